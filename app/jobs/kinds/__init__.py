@@ -1,0 +1,1 @@
+"""One module per job kind family; each registers with @job_kind."""

@@ -1,0 +1,62 @@
+"""Plain records that importers produce and exporters consume.
+
+Formats (COCO, YOLO, VOC, labelme, RGB-D folders) only translate files to and from these
+records; the store alone turns them into rows. That keeps every import one transaction in one
+place (`Store.import_records`) and keeps SQL out of the format modules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+OCCLUSION_LEVELS = ("low", "medium", "high", "unknown")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class BoxRecord:
+    """One box in pixel coordinates (x1 < x2, y1 < y2, inside the image)."""
+
+    class_name: str
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    occlusion: str = "unknown"
+    score: float | None = None
+    source: str = "human"
+
+
+@dataclass
+class ImageRecord:
+    """One image to import: from a file on disk (`file`) or from bytes (`data`, e.g. a zip entry).
+
+    `name` is the image's original file name, kept so exports can write it back.
+    Depth, when present, is a 16-bit PNG (file or bytes) whose values divided by
+    `depth_scale` give metres (1000 = millimetres, TUM uses 5000).
+    """
+
+    name: str
+    width: int
+    height: int
+    file: Path | None = None
+    data: bytes | None = None
+    boxes: list[BoxRecord] = field(default_factory=list)
+    split: str = "train"
+    source: str = "import"
+    depth_file: Path | None = None
+    depth_data: bytes | None = None
+    depth_scale: float = 1000.0
+    intrinsics: dict | None = None  # {"fx","fy","cx","cy","width","height","distortion":[...]}
+    capture_time: float | None = None
+    pose: tuple[float, float, float] | None = None  # (x, y, yaw) in the map frame
+    stixels: list[int | None] | None = None  # obstacle row per 20-px stripe, None = free
+
+
+@dataclass
+class DatasetRecords:
+    """A whole dataset in memory: the classes it names and its images with their boxes."""
+
+    classes: list[str] = field(default_factory=list)
+    images: list[ImageRecord] = field(default_factory=list)

@@ -1,0 +1,34 @@
+"""Shared fixtures: a fresh store on disk and in memory, and the path to ../shared/."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("HAZARDNAV_SHARED", REPO.parent / "shared"))
+REALDATA = SHARED / "realdata"
+
+needs_shared = pytest.mark.skipif(
+    not REALDATA.is_dir(), reason=f"real public test files not present at {REALDATA}"
+)
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    from labeling.store import Store
+
+    s = Store.open(tmp_path / "test.db")
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def mem_store():
+    from labeling.store import Store
+
+    s = Store.memory()
+    yield s
+    s.close()
