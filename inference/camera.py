@@ -144,3 +144,28 @@ def optical_to_map(points: np.ndarray, mount: CameraMount, pose: Pose2D) -> np.n
 
 def map_to_optical(points: np.ndarray, mount: CameraMount, pose: Pose2D) -> np.ndarray:
     return mount.base_to_optical(pose.map_to_base(points))
+
+
+def pixel_rays(intr: Intrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Optical-frame ray directions (..., 3) through pixels (u, v), scaled so that z = 1.
+
+    A point at depth z along that ray is `z * ray`, which is what `backproject` computes.
+    """
+    return backproject(intr, u, v, 1.0)
+
+
+def floor_points(
+    intr: Intrinsics, mount: CameraMount, u: np.ndarray, v: np.ndarray
+) -> np.ndarray:
+    """Where the rays through pixels (u, v) meet the floor (base z = 0), in the optical frame.
+
+    Used when depth cannot be trusted (glass, dropouts) but the pixel is known to touch the
+    floor: the camera's height and pitch alone then fix the point. Rays at or above the horizon
+    never reach the floor; their rows are NaN.
+    """
+    rays = pixel_rays(intr, u, v)
+    r_base = rays @ mount.rotation_base_optical().T  # ray directions in the base frame
+    down = r_base[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(down < -1e-9, -mount.height / down, np.nan)
+    return rays * s[..., None]

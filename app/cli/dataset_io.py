@@ -1,0 +1,174 @@
+"""`hazardnav import FORMAT ...` and `hazardnav export FORMAT OUT_DIR`.
+
+Reading (parsing + checking every file) shows a tqdm bar; the store then writes everything in
+one transaction, so a refused import changes nothing. Errors are HazardnavError subclasses, which
+`main` prints as one line.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+from tqdm import tqdm
+
+from app.cli.main import pass_ctx
+from labeling.errors import HazardnavError
+
+
+class UsageError(HazardnavError):
+    """A command-line value the formats cannot use (e.g. a bad --map entry)."""
+
+
+def _class_map(entries: tuple[str, ...]) -> dict[str, str]:
+    out = {}
+    for e in entries:
+        old, sep, new = e.partition("=")
+        if not sep or not old.strip() or not new.strip():
+            raise UsageError(f"--map '{e}': expected OLD=NEW (e.g. Stairs=staircase)")
+        out[old.strip()] = new.strip()
+    return out
+
+
+def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: bool,
+                class_map: tuple[str, ...], as_json: bool, **opts) -> None:
+    from labeling.formats import read_dataset
+
+    mapping = _class_map(class_map)
+    with tqdm(total=100, desc=f"reading {fmt}", unit="%", leave=False,
+              disable=as_json, bar_format="{l_bar}{bar}| {elapsed}") as bar:
+
+        def progress(f: float) -> None:
+            bar.update(int(100 * f) - bar.n)
+
+        records = read_dataset(fmt, path, images, progress=progress, class_map=mapping, **opts)
+    n_boxes = sum(len(i.boxes) for i in records.images)
+    store = ctx.open_store()
+    try:
+        with tqdm(total=len(records.images), desc="storing", unit="img", leave=False,
+                  disable=as_json) as bar:
+
+            def store_progress(done: int, total: int) -> None:
+                bar.update(done - bar.n)
+
+            summary = store.import_records(records, add_classes=add_classes,
+                                           progress=store_progress)
+    finally:
+        store.close()
+    if as_json:
+        click.echo(json.dumps(summary, default=str))
+        return
+    added = summary.get("classes_added") or []
+    click.echo(f"imported {summary.get('images', len(records.images))} images "
+               f"({summary.get('images_existing', 0)} already stored), "
+               f"{summary.get('boxes', n_boxes)} boxes from {path}"
+               + (f"; added classes: {', '.join(added)}" if added else ""))
+
+
+_common = [
+    click.option("--add-classes", is_flag=True, help="Add classes the store does not have."),
+    click.option("--map", "class_map", multiple=True, metavar="OLD=NEW",
+                 help="Rename a class while importing (repeatable), e.g. --map Stairs=staircase."),
+    click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
+                 help="Put every image in this split (default: from the layout, else train)."),
+    click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON."),
+]
+
+
+def _with_common(f):
+    for opt in reversed(_common):
+        f = opt(f)
+    return f
+
+
+def register(cli: click.Group) -> None:
+    @cli.group("import")
+    def import_group() -> None:
+        """Import a labelled dataset (COCO, YOLO, VOC, labelme) or RGB-D frames into the store."""
+
+    @import_group.command("coco")
+    @click.argument("annotations", type=click.Path(exists=True, path_type=Path))
+    @click.option("--images", type=click.Path(exists=True, file_okay=False, path_type=Path),
+                  default=None, help="Folder holding the images (default: beside the JSON, "
+                  "or images/<split>/).")
+    @_with_common
+    @pass_ctx
+    def import_coco(ctx, annotations: Path, images: Path | None, add_classes: bool,
+                    class_map: tuple[str, ...], split: str | None, as_json: bool) -> None:
+        """COCO JSON file, a dataset folder, or a .zip of one.
+
+        Example: hazardnav import coco instances_train.json --images images/ --add-classes"""
+        _run_import(ctx, "coco", annotations, images, add_classes, class_map, as_json, split=split)
+
+    def _folder_cmd(fmt: str, doc: str):
+        @import_group.command(fmt, help=doc)
+        @click.argument("path", type=click.Path(exists=True, path_type=Path))
+        @click.option("--images", type=click.Path(exists=True, file_okay=False, path_type=Path),
+                      default=None, hidden=fmt == "yolo",
+                      help="Extra folder to look for images in.")
+        @_with_common
+        @pass_ctx
+        def cmd(ctx, path: Path, images: Path | None, add_classes: bool,
+                class_map: tuple[str, ...], split: str | None, as_json: bool) -> None:
+            _run_import(ctx, fmt, path, images, add_classes, class_map, as_json, split=split)
+
+        return cmd
+
+    _folder_cmd("yolo", "YOLO dataset folder or .zip (Ultralytics data.yaml, Darknet obj.data/"
+                "obj.names, Roboflow).\n\nExample: hazardnav import yolo my_yolo_export/")
+    _folder_cmd("voc", "Pascal VOC folder (Annotations/ + JPEGImages/, or Roboflow's XML beside "
+                "images).\n\nExample: hazardnav import voc stairs_voc/ --map Stairs=staircase")
+    _folder_cmd("labelme", "Folder of labelme JSON files (rectangles/polygons become boxes)."
+                "\n\nExample: hazardnav import labelme shots/ --add-classes")
+
+    @import_group.command("rgbd")
+    @click.argument("path", type=click.Path(exists=True, file_okay=False, path_type=Path))
+    @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  default=None, help="JSON with intrinsic_matrix (Open3D/RealSense) or fx/fy/cx/cy.")
+    @click.option("--depth-scale", type=float, default=None,
+                  help="Depth units per metre (default 1000 = mm; TUM folders default to 5000).")
+    @click.option("--depth-format", type=click.Choice(["auto", "mm", "tum", "sun", "nyu"]),
+                  default="auto", show_default=True, help="How depth values are encoded.")
+    @click.option("--max-dt", type=float, default=0.02, show_default=True,
+                  help="TUM: largest colour/depth timestamp gap to pair (s).")
+    @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None)
+    @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    @pass_ctx
+    def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,
+                    depth_format: str, max_dt: float, split: str | None, as_json: bool) -> None:
+        """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match.
+
+        Example: hazardnav import rgbd tum_freiburg1_xyz/ --intrinsics fr1.json"""
+        _run_import(ctx, "rgbd", path, None, False, (), as_json, intrinsics=intrinsics,
+                    depth_scale=depth_scale, depth_format=depth_format, split=split,
+                    max_dt=max_dt)
+
+    @cli.command("export")
+    @click.argument("fmt", metavar="FORMAT", type=click.Choice(["coco", "yolo", "voc", "labelme"]))
+    @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+    @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
+                  help="Export only this split.")
+    @click.option("--with-model-boxes", is_flag=True, help="Also export model boxes (with scores).")
+    @pass_ctx
+    def export_cmd(ctx, fmt: str, out_dir: Path, split: str | None, with_model_boxes: bool) -> None:
+        """Write the store's images and boxes as FORMAT into OUT_DIR.
+
+        Example: hazardnav export yolo out/yolo --split train"""
+        from labeling.formats import write_dataset
+
+        store = ctx.open_store(create=False) if ctx.db_path.exists() else ctx.open_store()
+        try:
+            records = store.export_records(split, human_only=not with_model_boxes)
+            with tqdm(total=100, desc=f"writing {fmt}", unit="%", leave=False,
+                      bar_format="{l_bar}{bar}| {elapsed}") as bar:
+
+                def progress(f: float) -> None:
+                    bar.update(int(100 * f) - bar.n)
+
+                write_dataset(fmt, records, out_dir, progress=progress)
+        finally:
+            store.close()
+        n_boxes = sum(len(i.boxes) for i in records.images)
+        click.echo(f"exported {len(records.images)} images, {n_boxes} boxes, "
+                   f"{len(records.classes)} classes as {fmt} to {out_dir}")

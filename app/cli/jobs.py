@@ -1,0 +1,228 @@
+"""`hazardnav worker` and `hazardnav jobs ...`: run, list, follow, submit, cancel, retry jobs.
+
+Thin on purpose: each command opens the store, calls one queue method, prints the answer.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from typing import Any
+
+import click
+
+from app.cli.main import pass_ctx
+
+_TERMINAL = ("done", "failed", "cancelled")
+
+
+def _age(seconds: float | None) -> str:
+    if seconds is None:
+        return "-"
+    s = max(0.0, seconds)
+    for unit, size in (("d", 86400), ("h", 3600), ("m", 60)):
+        if s >= size:
+            return f"{s / size:.0f}{unit}"
+    return f"{s:.0f}s"
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(header, widths, strict=True)).rstrip()]
+    for r in rows:
+        lines.append("  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+    return "\n".join(lines)
+
+
+def _parse_params(pairs: tuple[str, ...], params_json: str | None) -> dict[str, Any]:
+    params: dict[str, Any] = {}
+    if params_json:
+        try:
+            params = json.loads(params_json)
+        except json.JSONDecodeError as e:
+            raise click.BadParameter(f"not JSON: {e}", param_hint="--params-json") from e
+        if not isinstance(params, dict):
+            raise click.BadParameter("must be a JSON object", param_hint="--params-json")
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise click.BadParameter(f"'{pair}' is not KEY=VALUE", param_hint="--param")
+        try:  # numbers, true/false, null, lists come through typed; anything else is a string
+            params[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            params[key] = raw
+    return params
+
+
+def _follow(store: Any, job_id: int, poll_s: float = 0.2) -> None:
+    """Show a job's progress bar and new log lines until it ends; failure -> exit code 1."""
+    from tqdm import tqdm
+
+    job = store.job(job_id)
+    shown = 0
+    with tqdm(total=100, desc=f"job {job_id} {job['kind']}", unit="%",
+              bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}", file=sys.stderr) as bar:
+        while True:
+            job = store.job(job_id)
+            log = job.get("log") or ""
+            if len(log) > shown:
+                for line in log[shown:].splitlines():
+                    bar.write(line)
+                shown = len(log)
+            bar.n = round(100 * float(job["progress"] or 0.0), 1)
+            bar.set_postfix_str(f"{job['state']} {job.get('message') or ''}".strip())
+            if job["state"] in _TERMINAL:
+                break
+            time.sleep(poll_s)
+    if job["state"] == "done":
+        click.echo(json.dumps(job.get("result") or {}))
+        return
+    reason = job.get("error") or job.get("message") or job["state"]
+    raise click.ClickException(f"job {job_id} {job['state']}: {reason}")
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("worker")
+    @click.option("--concurrency", "-n", type=click.IntRange(min=1), default=1, show_default=True,
+                  help="Jobs run at once (one process each).")
+    @click.option("--until-idle", is_flag=True,
+                  help="Exit once no job is queued or running (tests, scripts).")
+    @click.option("--lease", "lease_s", type=click.FloatRange(min=0.1), default=30.0,
+                  show_default=True,
+                  help="Seconds a job stays ours without a heartbeat; after that another "
+                       "worker re-queues it.")
+    @click.option("--poll", "poll_s", type=click.FloatRange(min=0.01), default=0.5,
+                  show_default=True, help="Seconds between looks at an empty queue.")
+    @click.option("--kinds", default=None, help="Only these kinds (comma-separated).")
+    @pass_ctx
+    def worker_cmd(ctx, concurrency: int, until_idle: bool, lease_s: float, poll_s: float,
+                   kinds: str | None) -> None:
+        """Run queued jobs (Ctrl-C / SIGTERM: the current job is handed back to the queue)."""
+        from app.jobs.worker import Worker
+
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s",
+                            stream=sys.stderr)
+        worker = Worker(ctx.db_path, concurrency=concurrency, lease_s=lease_s, poll_s=poll_s,
+                        kinds=kinds.split(",") if kinds else None)
+        click.echo(f"worker {worker.worker_id} on {ctx.db_path} (concurrency {concurrency}, "
+                   f"lease {lease_s:g}s)", err=True)
+        n = worker.run_until_idle() if until_idle else worker.run_forever()
+        click.echo(f"worker {worker.worker_id} stopped after {n} job(s)", err=True)
+
+    @cli.group("jobs", invoke_without_command=True)
+    @click.option("--state", type=click.Choice(["queued", "running", "done", "failed",
+                                                "cancelled"]), default=None)
+    @click.option("--kind", default=None)
+    @click.option("--limit", type=click.IntRange(min=1), default=30, show_default=True)
+    @click.option("--follow", "follow_id", type=int, default=None, metavar="ID",
+                  help="Follow job ID with a progress bar until it ends.")
+    @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
+    @click.pass_context
+    def jobs_cmd(cctx: click.Context, state: str | None, kind: str | None, limit: int,
+                 follow_id: int | None, as_json: bool) -> None:
+        """List jobs (newest first); subcommands submit, show, cancel, retry."""
+        if cctx.invoked_subcommand is not None:
+            return
+        store = cctx.obj.open_store()
+        try:
+            if follow_id is not None:
+                _follow(store, follow_id)
+                return
+            rows = store.jobs(state=state, kind=kind, limit=limit)
+            if as_json:
+                for r in rows:
+                    r.pop("log", None)
+                click.echo(json.dumps(rows))
+                return
+            now = time.time()
+            table = [[str(r["id"]), r["kind"], r["state"],
+                      f"{100 * float(r['progress'] or 0):.0f}%",
+                      f"{r['attempts']}/{r['max_attempts']}", _age(now - (r["created"] or now)),
+                      (r.get("error") if r["state"] == "failed" else r.get("message")) or ""]
+                     for r in rows]
+            click.echo(_table(table, ["id", "kind", "state", "progress", "attempts", "age",
+                                      "message"]) if table else "no jobs")
+            counts = store.job_counts()
+            click.echo(", ".join(f"{k} {v}" for k, v in counts.items()), err=True)
+        finally:
+            store.close()
+
+    @jobs_cmd.command("submit")
+    @click.argument("kind")
+    @click.option("--param", "-p", "pairs", multiple=True, metavar="KEY=VALUE",
+                  help="A parameter (VALUE parsed as JSON when it is, else a string).")
+    @click.option("--params-json", default=None, help="All parameters as one JSON object.")
+    @click.option("--priority", type=int, default=0, show_default=True)
+    @click.option("--max-attempts", type=click.IntRange(min=1), default=3, show_default=True)
+    @click.option("--follow", is_flag=True, help="Then follow it (needs a running worker).")
+    @pass_ctx
+    def submit_cmd(ctx, kind: str, pairs: tuple[str, ...], params_json: str | None,
+                   priority: int, max_attempts: int, follow: bool) -> None:
+        """Queue a job of KIND; prints its id."""
+        from app.jobs.registry import get_kind
+
+        get_kind(kind)  # unknown kind: one readable line listing the known ones
+        params = _parse_params(pairs, params_json)
+        store = ctx.open_store()
+        try:
+            job_id = store.enqueue_job(kind, params, max_attempts=max_attempts,
+                                       priority=priority)
+            click.echo(job_id)
+            if follow:
+                _follow(store, job_id)
+        finally:
+            store.close()
+
+    @jobs_cmd.command("show")
+    @click.argument("job_id", type=int)
+    @click.option("--json", "as_json", is_flag=True)
+    @pass_ctx
+    def show_cmd(ctx, job_id: int, as_json: bool) -> None:
+        """Everything about one job, its log included."""
+        store = ctx.open_store(create=False)
+        try:
+            job = store.job(job_id)
+        finally:
+            store.close()
+        if as_json:
+            click.echo(json.dumps(job))
+            return
+        for key in ("id", "kind", "state", "progress", "message", "attempts", "max_attempts",
+                    "priority", "worker_id", "error"):
+            click.echo(f"{key:>13}: {job.get(key)}")
+        for key in ("created", "started", "finished"):
+            v = job.get(key)
+            click.echo(f"{key:>13}: " + (time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(v))
+                                         if v else "-"))
+        click.echo(f"{'params':>13}: {json.dumps(job.get('params'))}")
+        click.echo(f"{'result':>13}: {json.dumps(job.get('result'))}")
+        if job.get("log"):
+            click.echo("log:")
+            click.echo(job["log"].rstrip("\n"))
+
+    @jobs_cmd.command("cancel")
+    @click.argument("job_id", type=int)
+    @pass_ctx
+    def cancel_cmd(ctx, job_id: int) -> None:
+        """Cancel a queued job now, or ask a running one to stop at its next progress report."""
+        store = ctx.open_store(create=False)
+        try:
+            state = store.cancel_job(job_id)
+        finally:
+            store.close()
+        click.echo(f"job {job_id}: " + ("cancelled" if state == "cancelled" else
+                                         "cancel requested (stops at its next progress report)"))
+
+    @jobs_cmd.command("retry")
+    @click.argument("job_id", type=int)
+    @pass_ctx
+    def retry_cmd(ctx, job_id: int) -> None:
+        """Queue a failed or cancelled job again, with a fresh attempt budget."""
+        store = ctx.open_store(create=False)
+        try:
+            store.retry_job(job_id)
+        finally:
+            store.close()
+        click.echo(f"job {job_id}: queued again")

@@ -1,0 +1,68 @@
+"""Dataset kinds: `import` and `export`, the queued form of `hazardnav import` / `export`.
+
+Reading the files (the slow part: parsing, hashing, image headers) reports progress; the rows
+are written by `Store.import_records` in ONE transaction, so a failed or cancelled import leaves
+the store as it was and a retry starts clean.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from app.jobs.context import JobContext, JobFailed
+from app.jobs.registry import job_kind
+
+
+def _require(params: dict, key: str) -> str:
+    v = params.get(key)
+    if not v or not isinstance(v, str):
+        raise JobFailed(f"param '{key}' is required (a string), got {v!r}")
+    return v
+
+
+@job_kind("import")
+def import_job(ctx: JobContext, params: dict) -> dict:
+    """Params: format (coco|yolo|voc|labelme|rgbd), path, images (optional folder),
+    add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}).
+    Result: the store's import summary."""
+    from labeling.formats import read_dataset
+
+    fmt = _require(params, "format")
+    path = Path(_require(params, "path"))
+    images = Path(params["images"]) if params.get("images") else None
+    opts = {k: params[k] for k in ("split", "class_map") if params.get(k)}
+    ctx.progress(0.0, f"reading {fmt} from {path.name}")
+    records = read_dataset(fmt, path, images=images,
+                           progress=lambda f: ctx.progress(0.4 * f, f"reading {path.name}"),
+                           **opts)
+    n_boxes = sum(len(i.boxes) for i in records.images)
+    ctx.log(f"read {len(records.images)} images, {n_boxes} boxes from {path}")
+    ctx.progress(0.4, "checking and writing rows")
+
+    def rows_progress(done: int, total: int) -> None:
+        ctx.progress(0.4 + 0.55 * done / max(1, total), f"image {done}/{total}")
+
+    summary = ctx.store.import_records(records, add_classes=bool(params.get("add_classes")),
+                                       progress=rows_progress)
+    ctx.log(f"import summary: {summary}")
+    ctx.progress(1.0, "imported")
+    return dict(summary) if isinstance(summary, dict) else {"summary": summary}
+
+
+@job_kind("export")
+def export_job(ctx: JobContext, params: dict) -> dict:
+    """Params: format, out_dir, split (optional). Result: counts written and the folder."""
+    from labeling.formats import write_dataset
+
+    fmt = _require(params, "format")
+    out_dir = Path(_require(params, "out_dir"))
+    ctx.progress(0.0, "reading rows")
+    records = ctx.store.export_records(params.get("split"))
+    ctx.progress(0.1, f"writing {fmt} to {out_dir}")
+    write_dataset(fmt, records, out_dir,
+                  progress=lambda f: ctx.progress(0.1 + 0.9 * f, f"writing {out_dir.name}"))
+    n_boxes = sum(len(i.boxes) for i in records.images)
+    ctx.log(f"wrote {len(records.images)} images, {n_boxes} boxes to {out_dir}")
+    ctx.progress(1.0, "exported")
+    return {"format": fmt, "out_dir": str(out_dir), "images": len(records.images),
+            "boxes": n_boxes, "classes": list(records.classes)}

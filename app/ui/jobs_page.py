@@ -1,0 +1,281 @@
+"""Jobs page: forms that queue work, and a live list of the newest jobs.
+
+What it shows: one form per job kind (its key settings as fields, plus a JSON box for anything
+else), and a fixed number of job rows, each with state, a progress bar, elapsed time, the last
+log lines, cancel and retry, and a link to the result (a run opens in Review).
+
+Why fixed rows: the list is refreshed twice a second for every browser; updating the props of
+existing rows (only those that changed) costs a few small messages, while rebuilding the list
+would re-send the whole panel and make the buttons flicker under the pointer.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import viser
+
+from app.ui.notify import guarded, notify
+from app.ui.state import AppState, ClientState
+
+ROWS = 6
+LOG_LINES = 4
+
+# Key settings per kind: (param, default). Kinds not registered in this install are hidden.
+KIND_FORMS: dict[str, tuple[tuple[str, Any], ...]] = {
+    "finetune": (("arch", "context"), ("epochs", 2), ("batch_size", 2), ("max_images", 60),
+                 ("image_size", 320), ("activate", True)),
+    "detect": (("model_id", 0), ("split", "val"), ("score_threshold", 0.3)),
+    "evaluate": (("model_id", 0), ("split", "val")),
+    "distance": (("run_id", 0), ("split", "val")),
+    "stixels": (("epochs", 2), ("max_images", 60)),
+    "synthesize": (("images", 60), ("seed", 0)),
+    "sleep": (("steps", 20), ("step_s", 0.1)),
+    "count": (("n", 200000),),
+}
+
+
+def available_kinds() -> list[str]:
+    try:
+        from app.jobs.registry import load_all_kinds
+
+        registered = set(load_all_kinds())
+    except Exception:  # noqa: BLE001 - a broken kind module must not hide the page
+        registered = set()
+    ordered = [k for k in KIND_FORMS if k in registered]
+    return ordered + sorted(registered - set(ordered))
+
+
+def job_params(kind: str, fields: dict[str, Any], extra_json: str) -> dict:
+    """Form values -> job params: zero ids mean "not given" (the kind picks its default)."""
+    params: dict[str, Any] = {}
+    for name, value in fields.items():
+        if name.endswith("_id") and not value:
+            continue
+        params[name] = value
+    extra = extra_json.strip()
+    if extra:
+        try:
+            more = json.loads(extra)
+        except json.JSONDecodeError as e:
+            from labeling.errors import ValidationError
+
+            raise ValidationError(f"extra params are not JSON: {e.msg} at char {e.pos}") from e
+        if not isinstance(more, dict):
+            from labeling.errors import ValidationError
+
+            raise ValidationError("extra params must be a JSON object, like {\"seed\": 3}")
+        params.update(more)
+    return params
+
+
+def fmt_elapsed(job: dict, now: float | None = None) -> str:
+    start = job.get("started")
+    if not start:
+        return "-"
+    end = job.get("finished") or (now or time.time())
+    s = max(0.0, float(end) - float(start))
+    return f"{s:.1f} s" if s < 120 else f"{s / 60:.1f} min"
+
+
+def log_tail(job: dict, n: int = LOG_LINES) -> str:
+    lines = [ln for ln in str(job.get("log") or "").splitlines() if ln.strip()]
+    return "\n".join(lines[-n:])
+
+
+def result_summary(job: dict) -> str:
+    r = job.get("result")
+    if not r:
+        return ""
+    if isinstance(r, str):
+        try:
+            r = json.loads(r)
+        except json.JSONDecodeError:
+            return r[:200]
+    parts = []
+    for k, v in list(r.items())[:8]:
+        if isinstance(v, float):
+            v = f"{v:.3g}"
+        elif isinstance(v, dict | list):
+            continue
+        parts.append(f"{k}={v}")
+    return ", ".join(parts)
+
+
+@dataclass
+class JobRow:
+    folder: Any
+    text: Any
+    bar: Any
+    log: Any
+    buttons: Any
+    job_id: int | None = None
+    shown: tuple = ()
+
+
+@dataclass
+class JobsPage:
+    client: viser.ClientHandle
+    app: AppState
+    cs: ClientState
+    kind: Any = None
+    forms: dict[str, dict[str, Any]] = field(default_factory=dict)
+    folders: dict[str, Any] = field(default_factory=dict)
+    extra: Any = None
+    rows: list[JobRow] = field(default_factory=list)
+    summary: Any = None
+    seen_progress: dict[int, list[float]] = field(default_factory=dict)
+
+    def submit(self) -> int:
+        kind = self.kind.value
+        fields = {name: h.value for name, h in self.forms.get(kind, {}).items()}
+        params = job_params(kind, fields, self.extra.value)
+        job_id = self.app.store.enqueue_job(kind, params)
+        notify(self.client, f"Job {job_id} queued", f"{kind} {json.dumps(params)}", "green", 4.0)
+        return job_id
+
+    def update(self, jobs: list[dict], counts: dict | None) -> None:
+        """Push only what changed since the last refresh."""
+        now = time.time()
+        if counts is not None:
+            text = " · ".join(f"{k} {v}" for k, v in counts.items() if v)
+            if self.summary.content != (text or "no jobs yet"):
+                self.summary.content = text or "no jobs yet"
+        for i, row in enumerate(self.rows):
+            job = jobs[i] if i < len(jobs) else None
+            if job is None:
+                if row.shown != ("hidden",):
+                    row.folder.visible = False
+                    row.job_id = None
+                    row.shown = ("hidden",)
+                continue
+            jid = int(job["id"])
+            state = job["state"]
+            prog = float(job.get("progress") or 0.0)
+            self.seen_progress.setdefault(jid, [])
+            if not self.seen_progress[jid] or self.seen_progress[jid][-1] != prog:
+                self.seen_progress[jid].append(prog)
+            head = (f"**#{jid} {job['kind']}** · {state} · {fmt_elapsed(job, now)}"
+                    f" · attempt {job.get('attempts', 0)}/{job.get('max_attempts', '?')}")
+            msg = job.get("error") if state == "failed" else job.get("message")
+            body = head + (f"  \n{msg}" if msg else "")
+            res = result_summary(job) if state == "done" else ""
+            if res:
+                body += f"  \nresult: {res}"
+            tail = log_tail(job)
+            sig = (jid, state, round(prog, 3), body, tail)
+            if sig == row.shown:
+                continue
+            row.job_id = jid
+            if row.shown == ("hidden",) or not row.shown:
+                row.folder.visible = True
+            row.text.content = body
+            row.bar.value = round(prog * 100.0, 1)
+            row.bar.animated = state == "running"
+            row.bar.color = {"done": "green", "failed": "red", "cancelled": "gray"}.get(state, "blue")
+            row.log.content = f"```\n{tail}\n```" if tail else ""
+            row.shown = sig
+
+    def row_action(self, row: JobRow, action: str) -> None:
+        if row.job_id is None:
+            return
+        store = self.app.store
+        if action == "Cancel":
+            state = store.cancel_job(row.job_id)
+            notify(self.client, f"Job {row.job_id}", f"now {state}", "gray", 3.0)
+        elif action == "Retry":
+            store.retry_job(row.job_id)
+            notify(self.client, f"Job {row.job_id}", "queued again", "gray", 3.0)
+        elif action == "Result":
+            self.open_result(store.job(row.job_id))
+
+    def open_result(self, job: dict) -> None:
+        r = job.get("result") or {}
+        if isinstance(r, str):
+            r = json.loads(r)
+        review = self.cs.pages.get("review")
+        run_id = r.get("run_id") if isinstance(r, dict) else None
+        if run_id and review is not None:
+            review.open_run(int(run_id))
+            notify(self.client, "Run opened", f"Run {run_id} is in the Review tab.", "green", 4.0)
+            return
+        notify(self.client, f"Job {job['id']} result", json.dumps(r, default=str)[:600], "blue",
+               12.0)
+
+
+def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> JobsPage:
+    gui = client.gui
+    page = JobsPage(client=client, app=app, cs=cs)
+    kinds = available_kinds() or ["sleep"]
+    with gui.add_folder("New job"):
+        page.kind = gui.add_dropdown("Kind", kinds, initial_value=kinds[0])
+        for kind in kinds:
+            folder = gui.add_folder(kind, visible=(kind == kinds[0]))
+            page.folders[kind] = folder
+            page.forms[kind] = {}
+            with folder:
+                for name, default in KIND_FORMS.get(kind, ()):
+                    if isinstance(default, bool):
+                        h = gui.add_checkbox(name, default)
+                    elif isinstance(default, int | float):
+                        h = gui.add_number(name, default)
+                    else:
+                        h = gui.add_text(name, str(default))
+                    page.forms[kind][name] = h
+        page.extra = gui.add_text("Extra params (JSON)", "")
+        start = gui.add_button("Start job", icon=viser.Icon.PLAYER_PLAY, color="green")
+    page.summary = gui.add_markdown("no jobs yet")
+    for i in range(ROWS):
+        folder = gui.add_folder(f"Job slot {i + 1}", visible=False)
+        with folder:
+            text = gui.add_markdown("")
+            bar = gui.add_progress_bar(0.0, animated=False)
+            log = gui.add_markdown("")
+            buttons = gui.add_button_group("Actions", ("Cancel", "Retry", "Result"))
+        row = JobRow(folder=folder, text=text, bar=bar, log=log, buttons=buttons)
+        page.rows.append(row)
+
+        @buttons.on_click
+        @guarded(client)
+        def _(event, row=row) -> None:
+            page.row_action(row, event.target.value)
+
+    @page.kind.on_update
+    @guarded(client)
+    def _(_e) -> None:
+        for kind, folder in page.folders.items():
+            folder.visible = kind == page.kind.value
+
+    @start.on_click
+    @guarded(client)
+    def _(_e) -> None:
+        page.submit()
+        refresh_page(page)
+
+    refresh_page(page)
+    return page
+
+
+def refresh_page(page: JobsPage) -> None:
+    store = page.app.store
+    page.update(store.jobs(limit=ROWS), store.job_counts())
+
+
+def refresh_all(server: viser.ViserServer, app: AppState) -> None:
+    """One store read for all browsers, then per-browser prop updates."""
+    with app.lock:
+        pages = [cs.pages.get("jobs") for cs in app.clients.values()]
+    pages = [p for p in pages if p is not None]
+    if not pages:
+        return
+    store = app.store
+    jobs = store.jobs(limit=ROWS)
+    counts = store.job_counts()
+    for p in pages:
+        try:
+            p.update(jobs, counts)
+        except Exception:  # noqa: BLE001 - a client that just left
+            continue

@@ -1,0 +1,162 @@
+"""The operator UI: one viser server, four tabs (Annotate, Review, Jobs, Live map) per browser.
+
+Each browser gets its own GUI and its own Annotate/Review scene nodes (two annotators look at
+different images); the Live map is one shared robot run drawn in the shared scene. Each browser
+is asked once for an annotator name, kept in its localStorage, so every edit has an author.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import viser
+
+from app.ui import annotate, jobs_page, livemap, review
+from app.ui.notify import guarded, notify
+from app.ui.scene import ANNOTATE_ORIGIN, plane_camera
+from app.ui.state import DEFAULT_AUTHOR, AppState, ClientState, StoreHub
+
+log = logging.getLogger("hazardnav.ui")
+
+TAB_NAMES = ("Annotate", "Review", "Jobs", "Live map")
+AUTHOR_KEY = "hazardnav.author"
+
+
+@dataclass
+class UiOptions:
+    host: str = "127.0.0.1"
+    port: int = 8080
+    live: bool = True  # run the simulated robot on the Live map
+    live_fps: float = 10.0
+    ask_name: bool = True
+    refresh_s: float = 0.5  # how often the Jobs list polls the store
+
+
+class HazardnavUI:
+    """Owns the viser server, the shared state and the background refresh thread."""
+
+    def __init__(self, db_path: Path, options: UiOptions | None = None) -> None:
+        self.options = options or UiOptions()
+        self.state = AppState(stores=StoreHub(Path(db_path)))
+        self.state.store  # open (and migrate) now, so a bad path fails before serving
+        self.server = viser.ViserServer(
+            host=self.options.host, port=self.options.port, label="hazardnav", verbose=False
+        )
+        pos, look, up = plane_camera(ANNOTATE_ORIGIN, 640, 480)
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = tuple(pos), tuple(look), tuple(up)
+        cam.fov = float(annotate.PLANE_FOV)
+        self.server.scene.set_up_direction("+z")
+        self._stop = threading.Event()
+        self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps)
+        self.state.live = self.live
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        self._refresher = threading.Thread(target=self._refresh_loop, name="ui-refresh", daemon=True)
+        self._refresher.start()
+        if self.options.live:
+            self.live.start()
+
+    # ---- public -------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.options.host
+        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{shown}:{self.port}"
+
+    def client_state(self, client_id: int) -> ClientState | None:
+        return self.state.clients.get(client_id)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.live.stop()
+        self.server.stop()
+        self._refresher.join(timeout=2.0)
+        self.state.stores.close()
+
+    # ---- per client ---------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        cs = ClientState(client_id=client.client_id)
+        with self.state.lock:
+            self.state.clients[client.client_id] = cs
+        try:
+            self._build_client(client, cs)
+        except Exception as e:  # noqa: BLE001 - a broken page must not kill the connection
+            log.exception("building the UI for client %s failed", client.client_id)
+            notify(client, "Internal error", f"building the UI failed: {e}", "red", None)
+        if self.options.ask_name:
+            threading.Thread(target=self._ask_name, args=(client, cs), daemon=True).start()
+
+    def _build_client(self, client: viser.ClientHandle, cs: ClientState) -> None:
+        author = client.gui.add_markdown(f"Annotator: **{cs.author}**")
+        cs.pages["author_md"] = author
+        tabs = client.gui.add_tab_group()
+        with tabs.add_tab("Annotate", viser.Icon.PENCIL):
+            cs.pages["annotate"] = annotate.build(client, self.state, cs)
+        with tabs.add_tab("Review", viser.Icon.CHECKLIST):
+            cs.pages["review"] = review.build(client, self.state, cs)
+        with tabs.add_tab("Jobs", viser.Icon.LIST_CHECK):
+            cs.pages["jobs"] = jobs_page.build(client, self.state, cs)
+        with tabs.add_tab("Live map", viser.Icon.MAP):
+            cs.pages["livemap"] = livemap.build_panel(client, self.state, cs)
+        cs.pages["tabs"] = tabs
+
+    def _ask_name(self, client: viser.ClientHandle, cs: ClientState) -> None:
+        """Use the name this browser gave before; else ask once in a modal."""
+        try:
+            name = client.local_storage.get_item(AUTHOR_KEY, timeout=10.0)
+        except Exception:  # noqa: BLE001 - no storage: just ask
+            name = None
+        if name:
+            self._set_author(client, cs, name)
+            return
+        with client.gui.add_modal("Who is annotating?") as modal:
+            client.gui.add_markdown("Your name is saved with every edit you make.")
+            text = client.gui.add_text("Annotator name", initial_value="")
+            ok = client.gui.add_button("Start")
+
+        @ok.on_click
+        @guarded(client)
+        def _(_event) -> None:
+            value = text.value.strip()
+            if not value:
+                notify(client, "Name needed", "Type a name so your edits carry it.", "orange")
+                return
+            client.local_storage.set_item(AUTHOR_KEY, value)
+            self._set_author(client, cs, value)
+            modal.close()
+
+        cs.pages["name_modal"] = modal
+
+    def _set_author(self, client: viser.ClientHandle, cs: ClientState, name: str) -> None:
+        cs.author = name or DEFAULT_AUTHOR
+        md = cs.pages.get("author_md")
+        if md is not None:
+            md.content = f"Annotator: **{cs.author}**"
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self.state.lock:
+            self.state.clients.pop(client.client_id, None)
+
+    # ---- background ---------------------------------------------------------------------
+    def _refresh_loop(self) -> None:
+        """Poll the store for job changes and push them to every Jobs page."""
+        while not self._stop.wait(self.options.refresh_s):
+            try:
+                jobs_page.refresh_all(self.server, self.state)
+            except Exception:  # noqa: BLE001 - keep refreshing; log once per failure
+                log.exception("jobs refresh failed")
+            time.sleep(0)
+
+
+def serve(db_path: Path, options: UiOptions | None = None) -> HazardnavUI:
+    """Start the UI (non-blocking); the caller keeps the process alive and calls stop()."""
+    return HazardnavUI(db_path, options)

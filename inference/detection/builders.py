@@ -1,0 +1,310 @@
+"""Build every detector this project trains from torchvision parts, never downloading weights.
+
+Two-stage: ``baseline`` (plain Faster R-CNN + FPN) and ``context`` (the same with
+``ContextRoIHeads``). One-stage, for the seed-001 style comparison: ``retinanet``, ``ssdlite``,
+``fcos``. Backbones: ``resnet50`` (the paper's), ``resnet18`` and ``mobilenet_v3`` (for CPUs).
+Input size is a model setting (480 px short side for the ResNets, 320 for MobileNet), because
+torchvision's 800 px default is far too slow on the CPUs this runs on.
+
+Weights: random init unless ``backbone_weights`` names a local torchvision ImageNet state_dict
+for the classification body. ``num_classes`` includes the background (torchvision's rule): it is
+``1 + len(store classes)``.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torchvision.models import mobilenet_v3_large, resnet18, resnet50
+from torchvision.models.detection import FCOS, FasterRCNN, RetinaNet
+from torchvision.models.detection.anchor_utils import AnchorGenerator, DefaultBoxGenerator
+from torchvision.models.detection.backbone_utils import _mobilenet_extractor, _resnet_fpn_extractor
+from torchvision.models.detection.ssd import SSD
+from torchvision.models.detection.ssdlite import SSDLiteHead
+from torchvision.models.detection.ssdlite import _mobilenet_extractor as _ssdlite_extractor
+from torchvision.ops import FrozenBatchNorm2d
+from torchvision.ops.feature_pyramid_network import LastLevelP6P7
+
+from inference.detection.context import ContextEncoder, ContextRoIHeads, ContextTwoMLPHead
+from inference.detection.errors import BadWeights, DetectorError
+
+ARCHS = ("baseline", "context", "retinanet", "ssdlite", "fcos")
+TWO_STAGE = ("baseline", "context")
+BACKBONES = ("resnet50", "resnet18", "mobilenet_v3")
+DEFAULT_MIN_SIZE = {"resnet50": 480, "resnet18": 480, "mobilenet_v3": 320}
+# RPN proposals kept at test time (before / after NMS); the fast preset is for the live pipeline.
+DEFAULT_PROPOSALS = {"resnet50": (1000, 1000), "resnet18": (1000, 1000), "mobilenet_v3": (150, 150)}
+FAST_PROPOSALS = (100, 50)
+FAST_DETECTIONS = 50
+
+
+class _NoBackgroundLabel:
+    """Sigmoid one-stage heads have a slot for label 0 too (torchvision counts the background
+    in num_classes); it is never a target, so never report it."""
+
+    def postprocess_detections(self, *args: Any, **kwargs: Any) -> list[dict[str, torch.Tensor]]:
+        out = super().postprocess_detections(*args, **kwargs)  # type: ignore[misc]
+        return [{k: v[d["labels"] > 0] for k, v in d.items()} for d in out]
+
+
+class HazardRetinaNet(_NoBackgroundLabel, RetinaNet):
+    """RetinaNet that never reports the background slot."""
+
+
+class HazardFCOS(_NoBackgroundLabel, FCOS):
+    """FCOS that never reports the background slot."""
+
+
+def _classifier(backbone: str, frozen_bn: bool) -> nn.Module:
+    if backbone in ("resnet50", "resnet18"):
+        norm = FrozenBatchNorm2d if frozen_bn else nn.BatchNorm2d
+        ctor = resnet50 if backbone == "resnet50" else resnet18
+        return ctor(weights=None, norm_layer=norm)
+    if backbone == "mobilenet_v3":
+        norm = FrozenBatchNorm2d if frozen_bn else partial(nn.BatchNorm2d, eps=0.001, momentum=0.03)
+        return mobilenet_v3_large(weights=None, norm_layer=norm)
+    raise DetectorError(f"unknown backbone '{backbone}'; choose one of {', '.join(BACKBONES)}")
+
+
+def load_backbone_weights(model: nn.Module, path: Path) -> None:
+    """Load a local torchvision ImageNet state_dict; only the classifier head may be missing."""
+    path = Path(path)
+    if not path.is_file():
+        raise BadWeights(f"{path}: backbone weights file not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a bad file
+        raise BadWeights(f"{path}: not a torch state_dict ({e})") from e
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise BadWeights(f"{path}: expected a state_dict, got {type(state).__name__}")
+    try:
+        result = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:
+        raise BadWeights(f"{path}: does not fit {type(model).__name__}: {e}") from e
+    head = ("fc.", "classifier.")
+    missing = [k for k in result.missing_keys if not k.startswith(head)]
+    unexpected = [k for k in result.unexpected_keys if not k.startswith(head)]
+    if missing or unexpected:
+        raise BadWeights(
+            f"{path}: does not fit {type(model).__name__}: missing {missing[:5]}"
+            f" unexpected {unexpected[:5]}"
+        )
+
+
+def _trainable(backbone: str, pretrained: bool, trainable: int | None) -> int:
+    top = 5 if backbone.startswith("resnet") else 6
+    value = (3 if pretrained else top) if trainable is None else trainable
+    if not 0 <= value <= top:
+        raise DetectorError(f"trainable_backbone_layers must be in 0..{top}, got {value}")
+    return value
+
+
+def _fpn_backbone(backbone: str, body: nn.Module, trainable: int, one_stage: bool) -> nn.Module:
+    if backbone.startswith("resnet"):
+        if one_stage:
+            c5 = 2048 if backbone == "resnet50" else 512
+            return _resnet_fpn_extractor(
+                body, trainable, returned_layers=[2, 3, 4], extra_blocks=LastLevelP6P7(c5, 256)
+            )
+        return _resnet_fpn_extractor(body, trainable)
+    return _mobilenet_extractor(body, True, trainable)
+
+
+def _levels(backbone: str, one_stage: bool) -> int:
+    return 3 if backbone == "mobilenet_v3" else 5
+
+
+def _first_stride(backbone: str, one_stage: bool) -> int:
+    if backbone == "mobilenet_v3":
+        return 16
+    return 8 if one_stage else 4
+
+
+def build_detector(
+    *,
+    arch: str,
+    backbone: str,
+    num_classes: int,
+    min_size: int | None = None,
+    max_size: int | None = None,
+    backbone_weights: Path | None = None,
+    trainable_backbone_layers: int | None = None,
+    box_detections_per_img: int = 100,
+    box_score_thresh: float = 0.05,
+    box_nms_thresh: float = 0.5,
+    rpn_pre_nms_top_n_test: int | None = None,
+    rpn_post_nms_top_n_test: int | None = None,
+    rpn_pre_nms_top_n_train: int = 2000,
+    rpn_post_nms_top_n_train: int = 2000,
+    rpn_batch_size_per_image: int = 256,
+    box_batch_size_per_image: int = 512,
+    context_level: str = "pool",
+    context_dilations: tuple[int, int] = (1, 2),
+    fast: bool = False,
+) -> nn.Module:
+    """One detector, randomly initialised unless ``backbone_weights`` is given.
+
+    ``fast`` is the live-pipeline preset: fewer proposals and detections.
+    """
+    if arch not in ARCHS:
+        raise DetectorError(f"unknown arch '{arch}'; choose one of {', '.join(ARCHS)}")
+    if backbone not in BACKBONES:
+        raise DetectorError(f"unknown backbone '{backbone}'; choose one of {', '.join(BACKBONES)}")
+    if num_classes < 2:
+        raise DetectorError(f"num_classes counts the background, so it must be >= 2, got {num_classes}")
+    min_size = int(min_size or DEFAULT_MIN_SIZE[backbone])
+    max_size = int(max_size or round(min_size * 5 / 3))
+    pretrained = backbone_weights is not None
+    body = _classifier(backbone, frozen_bn=pretrained)
+    if pretrained:
+        load_backbone_weights(body, Path(backbone_weights))
+    trainable = _trainable(backbone, pretrained, trainable_backbone_layers)
+    pre, post = DEFAULT_PROPOSALS[backbone]
+    if fast:
+        pre, post = FAST_PROPOSALS
+        box_detections_per_img = min(box_detections_per_img, FAST_DETECTIONS)
+    pre = rpn_pre_nms_top_n_test or pre
+    post = rpn_post_nms_top_n_test or post
+    common: dict[str, Any] = {"min_size": min_size, "max_size": max_size}
+
+    if arch in TWO_STAGE:
+        fpn = _fpn_backbone(backbone, body, trainable, one_stage=False)
+        anchors = None
+        if backbone == "mobilenet_v3":
+            anchors = AnchorGenerator(((32, 64, 128, 256, 512),) * 3, ((0.5, 1.0, 2.0),) * 3)
+        model = FasterRCNN(
+            fpn,
+            num_classes=num_classes,
+            rpn_anchor_generator=anchors,
+            rpn_pre_nms_top_n_test=pre,
+            rpn_post_nms_top_n_test=post,
+            rpn_pre_nms_top_n_train=rpn_pre_nms_top_n_train,
+            rpn_post_nms_top_n_train=rpn_post_nms_top_n_train,
+            rpn_batch_size_per_image=rpn_batch_size_per_image,
+            box_batch_size_per_image=box_batch_size_per_image,
+            box_detections_per_img=box_detections_per_img,
+            box_score_thresh=box_score_thresh,
+            box_nms_thresh=box_nms_thresh,
+            **common,
+        )
+        if arch == "context":
+            model.roi_heads = _context_heads(
+                model.roi_heads, fpn.out_channels, context_level, context_dilations
+            )
+        return model
+
+    one_stage: dict[str, Any] = {
+        "score_thresh": box_score_thresh,
+        "nms_thresh": box_nms_thresh,
+        "detections_per_img": box_detections_per_img,
+        **common,
+    }
+    if arch == "ssdlite":
+        bn = partial(nn.BatchNorm2d, eps=0.001, momentum=0.03)
+        if backbone == "mobilenet_v3":
+            feats = _ssdlite_extractor(body, trainable, bn)
+            levels = 6
+        else:
+            feats = _fpn_backbone(backbone, body, trainable, one_stage=True)
+            levels = 5
+        size = (min_size, min_size)
+        boxes = DefaultBoxGenerator([[2, 3] for _ in range(levels)], min_ratio=0.2, max_ratio=0.95)
+        with torch.no_grad():
+            was = feats.training
+            feats.eval()
+            out = feats(torch.zeros(1, 3, *size))
+            feats.train(was)
+        channels = [o.shape[1] for o in out.values()]
+        head = SSDLiteHead(channels, boxes.num_anchors_per_location(), num_classes, bn)
+        ssd_opts = {k: v for k, v in one_stage.items() if k not in common}
+        return SSD(
+            feats, boxes, size, num_classes, head=head, topk_candidates=300,
+            image_mean=[0.5, 0.5, 0.5], image_std=[0.5, 0.5, 0.5], **ssd_opts,
+        )
+    fpn = _fpn_backbone(backbone, body, trainable, one_stage=True)
+    levels = _levels(backbone, one_stage=True)
+    stride = _first_stride(backbone, one_stage=True)
+    if arch == "retinanet":
+        sizes = tuple(
+            (x, int(x * 2 ** (1 / 3)), int(x * 2 ** (2 / 3)))
+            for x in (4 * stride * 2**i for i in range(levels))
+        )
+        gen = AnchorGenerator(sizes, ((0.5, 1.0, 2.0),) * levels)
+        return HazardRetinaNet(fpn, num_classes, anchor_generator=gen, **one_stage)
+    gen = AnchorGenerator(tuple((stride * 2**i,) for i in range(levels)), ((1.0,),) * levels)
+    return HazardFCOS(fpn, num_classes, anchor_generator=gen, **one_stage)
+
+
+def _context_heads(
+    old: nn.Module, channels: int, level: str, dilations: tuple[int, int]
+) -> ContextRoIHeads:
+    """Swap torchvision's RoIHeads for the context-aware one, keeping every other setting."""
+    resolution = old.box_roi_pool.output_size[0]
+    rep = old.box_head.fc7.out_features
+    return ContextRoIHeads(
+        old.box_roi_pool,
+        ContextTwoMLPHead(channels, resolution, rep),
+        old.box_predictor,
+        old.proposal_matcher.high_threshold,
+        old.proposal_matcher.low_threshold,
+        old.fg_bg_sampler.batch_size_per_image,
+        old.fg_bg_sampler.positive_fraction,
+        old.box_coder.weights,
+        old.score_thresh,
+        old.nms_thresh,
+        old.detections_per_img,
+        context_encoder=ContextEncoder(channels, channels, dilations=dilations),
+        context_level=level,
+    )
+
+
+BUILD_KEYS = (
+    "arch", "backbone", "num_classes", "min_size", "max_size", "trainable_backbone_layers",
+    "box_detections_per_img", "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
+    "rpn_post_nms_top_n_test", "context_level", "context_dilations", "fast",
+)
+
+
+def build_from_config(config: dict, **overrides: Any) -> nn.Module:
+    """Rebuild a detector from a checkpoint's saved build settings (no backbone weights: the
+    checkpoint's state_dict replaces them)."""
+    kwargs = {k: config[k] for k in BUILD_KEYS if k in config}
+    kwargs.update(overrides)
+    if "context_dilations" in kwargs:
+        kwargs["context_dilations"] = tuple(kwargs["context_dilations"])
+    return build_detector(**kwargs)
+
+
+def set_inference_options(
+    model: nn.Module,
+    *,
+    score_thresh: float | None = None,
+    nms_thresh: float | None = None,
+    proposals: int | None = None,
+    detections: int | None = None,
+) -> None:
+    """Change thresholds and proposal counts of a built model in place (detect-time settings)."""
+    heads = getattr(model, "roi_heads", None)
+    if heads is not None:
+        if score_thresh is not None:
+            heads.score_thresh = score_thresh
+        if nms_thresh is not None:
+            heads.nms_thresh = nms_thresh
+        if detections is not None:
+            heads.detections_per_img = detections
+        if proposals is not None:
+            model.rpn._pre_nms_top_n["testing"] = max(proposals, 1)
+            model.rpn._post_nms_top_n["testing"] = max(proposals, 1)
+        return
+    if score_thresh is not None:
+        model.score_thresh = score_thresh
+    if nms_thresh is not None:
+        model.nms_thresh = nms_thresh
+    if detections is not None:
+        model.detections_per_img = detections

@@ -1,0 +1,173 @@
+"""The image-level context encoding module of seed 000 and the RoI heads that use it.
+
+The paper concatenates a 7x7 broadcast of the image's context vector with every proposal's 7x7
+RoI feature and feeds that to the box head's first FC layer (fc6). The context half of that
+input is identical for every proposal of an image, so its product with fc6 is computed once per
+image here and added to the RoI half's product: numerically the paper's concatenation, at almost
+no per-proposal cost (``ContextTwoMLPHead.fc6_weight`` is the concatenated layer's weight).
+
+Deviation, stated: torchvision's FPN gives 256-channel RoI features, not 512, so the 512-d
+context vector goes through a 1x1 projection (a Linear on the pooled vector) to the RoI channel
+count before the concatenation; with 512-channel RoI features the projection is the identity.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss
+
+
+class ContextEncoder(nn.Module):
+    """Two parallel dilated 3x3 convs (512 filters each) fused by sum, then global avg pooling.
+
+    Sits on one coarse backbone level so its cost is small next to the detector's.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        *,
+        filters: int = 512,
+        dilations: tuple[int, int] = (1, 2),
+    ) -> None:
+        super().__init__()
+        self.branches = nn.ModuleList(
+            nn.Conv2d(in_channels, filters, 3, padding=d, dilation=d) for d in dilations
+        )
+        self.project = nn.Identity() if filters == out_channels else nn.Linear(filters, out_channels)
+        self.filters = filters
+        self.out_channels = out_channels
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(B, C_in, H, W) feature map -> (B, out_channels) context vector."""
+        fused = F.relu(sum(branch(x) for branch in self.branches))
+        pooled = fused.mean(dim=(2, 3))
+        return self.project(pooled)
+
+
+class ContextTwoMLPHead(nn.Module):
+    """torchvision's TwoMLPHead with fc6 taking [RoI feature ; broadcast context] (2C x 7 x 7).
+
+    fc6 is held as two halves: ``fc6_roi`` (with the bias) for the RoI channels and ``fc6_ctx``
+    for the context channels. Because the context is spatially constant, fc6_ctx's weight summed
+    over the 7x7 positions times the context vector equals fc6_ctx applied to the broadcast map.
+    """
+
+    def __init__(self, in_channels: int, resolution: int, representation_size: int) -> None:
+        super().__init__()
+        n = in_channels * resolution * resolution
+        self.in_channels = in_channels
+        self.resolution = resolution
+        self.fc6_roi = nn.Linear(n, representation_size)
+        self.fc6_ctx = nn.Linear(n, representation_size, bias=False)
+        self.fc7 = nn.Linear(representation_size, representation_size)
+
+    @property
+    def fc6_weight(self) -> Tensor:
+        """The concatenated fc6 weight (rep, 2*C*7*7), RoI channels first: the paper's layer."""
+        return torch.cat([self.fc6_roi.weight, self.fc6_ctx.weight], dim=1)
+
+    def summed_context_weight(self) -> Tensor:
+        """fc6_ctx's weight summed over the 7x7 positions, (C, rep).
+
+        Cached while the weight is unchanged and no gradient is needed (inference): the sum is
+        the only context cost that would otherwise be paid on every forward.
+        """
+        weight = self.fc6_ctx.weight
+        if torch.is_grad_enabled():
+            rep = weight.shape[0]
+            return weight.view(rep, self.in_channels, -1).sum(dim=2).t()
+        key = (weight.data_ptr(), weight._version, weight.device, weight.dtype)
+        cached = getattr(self, "_summed_cache", None)
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                rep = weight.shape[0]
+                summed = weight.view(rep, self.in_channels, -1).sum(dim=2).t().contiguous()
+            cached = (key, summed)
+            self._summed_cache = cached
+        return cached[1]
+
+    def context_term(self, context: Tensor) -> Tensor:
+        """(B, C) context vectors -> (B, rep): fc6's response to each image's broadcast context."""
+        return context @ self.summed_context_weight()
+
+    def forward(self, x: Tensor, context: Tensor, counts: list[int]) -> Tensor:
+        """x: (R, C, 7, 7) RoI features of all images; context: (B, C); counts: RoIs per image."""
+        per_image = self.context_term(context)
+        index = torch.repeat_interleave(
+            torch.arange(len(counts), device=x.device), torch.as_tensor(counts, device=x.device)
+        )
+        h = F.relu(self.fc6_roi(x.flatten(start_dim=1)) + per_image[index])
+        return F.relu(self.fc7(h))
+
+
+class ContextRoIHeads(RoIHeads):
+    """RoIHeads whose box head also sees the image-level context vector.
+
+    The context is computed here from one backbone level, so it never enters the features dict
+    the RPN iterates. Boxes only (no masks/keypoints), which is all this project uses.
+    """
+
+    def __init__(
+        self,
+        *args,
+        context_encoder: ContextEncoder,
+        context_level: str,
+        **kwargs,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        self.context_encoder = context_encoder
+        self.context_level = context_level
+
+    def image_context(self, features: OrderedDict[str, Tensor]) -> Tensor:
+        return self.context_encoder(features[self.context_level])
+
+    def forward(
+        self,
+        features: dict[str, Tensor],
+        proposals: list[Tensor],
+        image_shapes: list[tuple[int, int]],
+        targets: list[dict[str, Tensor]] | None = None,
+    ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+        if self.training:
+            if targets is None:
+                raise ValueError("targets are required in training mode")
+            proposals, _, labels, regression_targets = self.select_training_samples(
+                proposals, targets
+            )
+        context = self.image_context(features)
+        box_features = self.box_roi_pool(features, proposals, image_shapes)
+        box_features = self.box_head(box_features, context, [len(p) for p in proposals])
+        class_logits, box_regression = self.box_predictor(box_features)
+
+        result: list[dict[str, Tensor]] = []
+        losses: dict[str, Tensor] = {}
+        if self.training:
+            loss_classifier, loss_box_reg = fastrcnn_loss(
+                class_logits, box_regression, labels, regression_targets
+            )
+            losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
+        else:
+            boxes, scores, labels = self.postprocess_detections(
+                class_logits, box_regression, proposals, image_shapes
+            )
+            for b, s, lab in zip(boxes, scores, labels, strict=True):
+                result.append({"boxes": b, "labels": lab, "scores": s})
+        return result, losses
+
+
+def context_parameters(model: nn.Module) -> list[nn.Parameter]:
+    """The context encoder and the FC layers that consume it (phase 3 trains only these)."""
+    heads = model.roi_heads
+    if not isinstance(heads, ContextRoIHeads):
+        raise TypeError("phase 3 needs the context architecture")
+    return [
+        *heads.context_encoder.parameters(),
+        *heads.box_head.parameters(),
+        *heads.box_predictor.parameters(),
+    ]

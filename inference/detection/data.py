@@ -1,0 +1,163 @@
+"""Datasets the training and evaluation code consume: torchvision detection format.
+
+Each item is ``(image float CxHxW in [0, 1], target)`` with target ``boxes`` (N, 4) xyxy px,
+``labels`` (N,) int64 = 1 + position of the class in the store's class list, ``image_id`` and
+``occlusion`` (N,) int64 codes (OCCLUSION_LEVELS index, -1 unknown; used by evaluation only).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from inference.detection.augment import Augment
+from inference.detection.errors import DetectorError
+
+OCCLUSION_LEVELS = ("low", "medium", "high")
+
+
+def occlusion_code(value: Any) -> int:
+    v = str(value or "unknown").lower()
+    return OCCLUSION_LEVELS.index(v) if v in OCCLUSION_LEVELS else -1
+
+
+def store_class_names(store: Any) -> list[str]:
+    """The store's class names in taxonomy order: label i+1 means names[i]."""
+    return [c["name"] for c in store.classes()]
+
+
+def _box_class(box: dict) -> str:
+    for key in ("class_name", "class", "name", "label"):
+        if key in box:
+            return str(box[key])
+    raise DetectorError(f"box {box.get('id', '?')} has no class name field")
+
+
+def to_tensor(rgb: np.ndarray) -> torch.Tensor:
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise DetectorError(f"expected an HxWx3 RGB image, got shape {rgb.shape}")
+    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
+
+
+class DetectionSamples(Dataset):
+    """Images + boxes already in memory (tests, generated benchmarks, the store adapter)."""
+
+    def __init__(
+        self,
+        images: Sequence[np.ndarray],
+        boxes: Sequence[np.ndarray],
+        labels: Sequence[np.ndarray],
+        *,
+        occlusion: Sequence[np.ndarray] | None = None,
+        image_ids: Sequence[int] | None = None,
+        augment: Augment | None = None,
+        seed: int = 0,
+    ) -> None:
+        if not (len(images) == len(boxes) == len(labels)):
+            raise DetectorError("images, boxes and labels must have the same length")
+        self.images = list(images)
+        self.boxes = [np.asarray(b, dtype=np.float32).reshape(-1, 4) for b in boxes]
+        self.labels = [np.asarray(lab, dtype=np.int64).reshape(-1) for lab in labels]
+        self.occlusion = (
+            [np.asarray(o, dtype=np.int64).reshape(-1) for o in occlusion]
+            if occlusion is not None
+            else [np.full(len(b), -1, dtype=np.int64) for b in self.boxes]
+        )
+        self.image_ids = list(image_ids) if image_ids is not None else list(range(len(images)))
+        self.augment = augment
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Different, reproducible augmentation per epoch (and per rank via the sampler)."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def load(self, index: int) -> np.ndarray:
+        return self.images[index]
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        rgb = self.load(index)
+        boxes, labels, occ = self.boxes[index], self.labels[index], self.occlusion[index]
+        if self.augment is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, index])
+            rgb, boxes, keep = self.augment(rgb, boxes, rng)
+            labels, occ = labels[keep], occ[keep]
+        target = {
+            "boxes": torch.as_tensor(boxes, dtype=torch.float32).reshape(-1, 4),
+            "labels": torch.as_tensor(labels, dtype=torch.int64),
+            "occlusion": torch.as_tensor(occ, dtype=torch.int64),
+            "image_id": torch.tensor(int(self.image_ids[index])),
+        }
+        return to_tensor(rgb), target
+
+
+class StoreDetections(DetectionSamples):
+    """One split of the store; images are read lazily, boxes once at construction."""
+
+    def __init__(
+        self,
+        store: Any,
+        split: str,
+        *,
+        classes: Sequence[str] | None = None,
+        source: str = "human",
+        augment: Augment | None = None,
+        seed: int = 0,
+        limit: int | None = None,
+    ) -> None:
+        names = list(classes) if classes is not None else store_class_names(store)
+        index = {n: i + 1 for i, n in enumerate(names)}
+        rows = store.list_images(split=split, limit=limit) if limit else _all_images(store, split)
+        ids, boxes, labels, occ = [], [], [], []
+        for row in rows:
+            image_id = int(row["id"] if isinstance(row, dict) else row)
+            bxs = store.boxes(image_id, source=source)
+            b, lab, o = [], [], []
+            for box in bxs:
+                name = _box_class(box)
+                if name not in index:
+                    raise DetectorError(f"image {image_id}: box class '{name}' not in {names}")
+                b.append([box["x1"], box["y1"], box["x2"], box["y2"]])
+                lab.append(index[name])
+                o.append(occlusion_code(box.get("occlusion")))
+            ids.append(image_id)
+            boxes.append(np.asarray(b, dtype=np.float32).reshape(-1, 4))
+            labels.append(np.asarray(lab, dtype=np.int64))
+            occ.append(np.asarray(o, dtype=np.int64))
+        super().__init__(
+            [None] * len(ids), boxes, labels, occlusion=occ, image_ids=ids, augment=augment,
+            seed=seed,
+        )
+        self.store = store
+        self.split = split
+        self.classes = names
+
+    def load(self, index: int) -> np.ndarray:
+        return np.asarray(self.store.load_rgb(self.image_ids[index]))
+
+
+def _all_images(store: Any, split: str) -> list:
+    """Every image of a split, paging if the store pages."""
+    out: list = []
+    page = 1000
+    while True:
+        try:
+            rows = store.list_images(split=split, limit=page, offset=len(out))
+        except TypeError:
+            return list(store.list_images(split=split))
+        rows = list(rows)
+        out.extend(rows)
+        if len(rows) < page:
+            return out
+
+
+def collate(batch: list) -> tuple[list[torch.Tensor], list[dict[str, torch.Tensor]]]:
+    images, targets = zip(*batch, strict=True)
+    return list(images), list(targets)

@@ -1,0 +1,200 @@
+"""StixelNet (seed 002, after Levi et al., BMVC 2015): per vertical image stripe, a softmax over
+N row bins for where the nearest floor obstacle stands.
+
+A frame is cropped to the floor band rows [h_min, h_max), halved, and cut into vertical stripes
+(default 32 stripes of 20 px at full resolution, 10 px after halving); every stripe of a frame
+goes through the network in one batch. The network is seed 002's: two convolutional layers
+(ReLU, max-pool, batch norm) then three fully connected layers with dropout after the first two.
+The forward pass returns logits; softmax and decoding are in `predict_rows`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from labeling.errors import HazardnavError
+
+
+class StixelError(HazardnavError):
+    """Bad stixel settings, input frames or labels."""
+
+
+@dataclass(frozen=True)
+class StixelConfig:
+    """Geometry of the input and sizes of the network (all settings, seed 002's defaults).
+
+    h_min, h_max: floor band rows at full resolution; stripe_width: full-resolution px per
+    stripe; n_bins: output row bins; threshold: minimum probability of the best bin for an
+    obstacle (seed 002 used P(k) > 0.30), else the stripe is free.
+    conv: (filters, kernel) of the two conv layers; fc: widths of the two hidden FC layers.
+    """
+
+    image_width: int = 640
+    image_height: int = 480
+    h_min: int = 280
+    h_max: int = 480
+    stripe_width: int = 20
+    n_bins: int = 50
+    threshold: float = 0.3
+    conv: tuple[tuple[int, int], tuple[int, int]] = ((32, 5), (64, 3))
+    fc: tuple[int, int] = (256, 128)
+    dropout: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.h_min < self.h_max <= self.image_height):
+            raise StixelError(
+                f"band h_min={self.h_min}, h_max={self.h_max} must satisfy 0 <= h_min < h_max <= {self.image_height}"
+            )
+        if (self.h_max - self.h_min) % 2 or self.stripe_width % 2:
+            raise StixelError("band height and stripe width must be even (the input is halved)")
+        if self.image_width % self.stripe_width:
+            raise StixelError(f"image width {self.image_width} is not a multiple of stripe width {self.stripe_width}")
+        if self.n_bins < 2:
+            raise StixelError(f"n_bins must be >= 2, got {self.n_bins}")
+
+    @property
+    def band_height(self) -> int:
+        return self.h_max - self.h_min
+
+    @property
+    def n_stripes(self) -> int:
+        return self.image_width // self.stripe_width
+
+    @property
+    def input_size(self) -> tuple[int, int]:
+        """(rows, cols) of one stripe as the network sees it (halved)."""
+        return self.band_height // 2, self.stripe_width // 2
+
+    @property
+    def bin_step(self) -> float:
+        return self.band_height / self.n_bins
+
+    def bin_rows(self) -> np.ndarray:
+        """Row of each bin k at full resolution: v = (h_max - h_min) / N * k + h_min."""
+        return self.h_min + self.bin_step * np.arange(self.n_bins)
+
+    def stripe_centres(self) -> np.ndarray:
+        """Column u of each stripe's centre: u = w s - w / 2 for s = 1..S."""
+        w = self.stripe_width
+        return w * np.arange(1, self.n_stripes + 1) - w / 2
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StixelConfig:
+        d = dict(d)
+        if "conv" in d:
+            d["conv"] = tuple(tuple(int(x) for x in c) for c in d["conv"])
+        if "fc" in d:
+            d["fc"] = tuple(int(x) for x in d["fc"])
+        known = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+class StixelNet(nn.Module):
+    """Two conv blocks (conv -> ReLU -> max-pool -> batch norm) and three FC layers."""
+
+    def __init__(self, config: StixelConfig | None = None) -> None:
+        super().__init__()
+        self.config = cfg = config or StixelConfig()
+        (f1, k1), (f2, k2) = cfg.conv
+        self.features = nn.Sequential(
+            nn.Conv2d(3, f1, k1, padding=k1 // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2), nn.BatchNorm2d(f1),
+            nn.Conv2d(f1, f2, k2, padding=k2 // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2), nn.BatchNorm2d(f2),
+        )
+        rows, cols = cfg.input_size
+        flat = f2 * (rows // 4) * (cols // 4)
+        h1, h2 = cfg.fc
+        self.classifier = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(flat, h1), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
+            nn.Linear(h1, h2), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
+            nn.Linear(h2, cfg.n_bins),
+        )
+
+    def forward(self, stripes: torch.Tensor) -> torch.Tensor:
+        """Stripes (B, 3, rows, cols) float -> logits (B, n_bins)."""
+        rows, cols = self.config.input_size
+        if stripes.ndim != 4 or tuple(stripes.shape[1:]) != (3, rows, cols):
+            raise StixelError(f"stripes must be (B, 3, {rows}, {cols}), got {tuple(stripes.shape)}")
+        return self.classifier(self.features(stripes))
+
+
+def halve(rgb_band: np.ndarray) -> np.ndarray:
+    """2x2 mean pooling of an (H, W, 3) uint8 band: the paper's "resized at half"."""
+    h, w = rgb_band.shape[:2]
+    b = rgb_band[: h - h % 2, : w - w % 2].astype(np.uint16)
+    return ((b[0::2, 0::2] + b[1::2, 0::2] + b[0::2, 1::2] + b[1::2, 1::2] + 2) // 4).astype(np.uint8)
+
+
+def band_to_stripes(half_band: np.ndarray, stripe_cols: int) -> torch.Tensor:
+    """Halved band (h, W, 3) uint8 -> stripes (W / stripe_cols, 3, h, stripe_cols) in [-0.5, 0.5]."""
+    h, w, _ = half_band.shape
+    s = w // stripe_cols
+    t = torch.from_numpy(np.ascontiguousarray(half_band[:, : s * stripe_cols]))
+    t = t.view(h, s, stripe_cols, 3).permute(1, 3, 0, 2)
+    return t.float().div_(255.0).sub_(0.5).contiguous()
+
+
+def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None) -> torch.Tensor:
+    """A full RGB frame (H, W, 3) uint8 -> its stripes for the band starting at `h_min`
+    (default the config's band)."""
+    cfg = config
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise StixelError(f"frame must be (H, W, 3) RGB, got shape {rgb.shape}")
+    if rgb.shape[0] != cfg.image_height or rgb.shape[1] != cfg.image_width:
+        raise StixelError(
+            f"frame is {rgb.shape[1]}x{rgb.shape[0]}, the stixel model expects {cfg.image_width}x{cfg.image_height}"
+        )
+    top = cfg.h_min if h_min is None else int(h_min)
+    band = rgb[top : top + cfg.band_height]
+    return band_to_stripes(halve(band), cfg.stripe_width // 2)
+
+
+@dataclass
+class StixelPrediction:
+    """Per stripe: row v (full resolution, NaN = free), column u, best-bin probability, bin."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    confidence: np.ndarray
+    bins: np.ndarray
+    probs: np.ndarray = field(repr=False)
+
+    def as_store_rows(self) -> list[int | None]:
+        """Rows for Store.set_stixels (int, or None where free)."""
+        return [None if not np.isfinite(r) else int(round(r)) for r in self.rows]
+
+
+def decode(probs: np.ndarray, config: StixelConfig, threshold: float | None = None) -> StixelPrediction:
+    """Softmax outputs (S, N) of one frame -> rows of the most probable bin where its
+    probability exceeds the threshold, else free (NaN)."""
+    p = np.asarray(probs, dtype=np.float64)
+    thr = config.threshold if threshold is None else threshold
+    k = p.argmax(axis=1)
+    conf = p[np.arange(len(p)), k]
+    rows = np.where(conf > thr, config.bin_rows()[k], np.nan)
+    return StixelPrediction(rows, config.stripe_centres()[: len(p)], conf, k, p)
+
+
+@torch.no_grad()
+def predict_rows(
+    model: StixelNet, frames: np.ndarray | list[np.ndarray], threshold: float | None = None
+) -> list[StixelPrediction]:
+    """Predict every stripe of each frame; a frame's stripes are one batch (all frames' stripes
+    are concatenated into one forward pass)."""
+    cfg = model.config
+    if isinstance(frames, np.ndarray) and frames.ndim == 3:
+        frames = [frames]
+    stripes = torch.cat([frame_to_stripes(f, cfg) for f in frames])
+    was_training = model.training
+    model.eval()
+    probs = torch.softmax(model(stripes), dim=1).numpy()
+    model.train(was_training)
+    s = cfg.n_stripes
+    return [decode(probs[i * s : (i + 1) * s], cfg, threshold) for i in range(len(frames))]

@@ -1,0 +1,216 @@
+"""COCO detection JSON <-> records.
+
+Reading accepts one annotations JSON, or a folder holding either Datumaro's layout
+(`annotations/instances_<split>.json` + `images/<split>/`) or Roboflow's
+(`<split>/_annotations.coco.json` with the images beside it). Boxes are COCO `bbox` = [x, y, w, h]
+in pixels, turned into xyxy. Crowd annotations (`iscrowd: 1`) keep their bbox as a normal box
+(the store has no crowd flag). Segmentations are ignored (we label boxes).
+
+Writing produces the Datumaro layout: `annotations/instances_<split>.json` (every category in
+every file, so the class list survives) and `images/<split>/<name>`. Coordinates are written as
+Python floats (exact), so a round trip is lossless to well below 1e-3 px.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from labeling.errors import ImportFormatError
+from labeling.formats.common import (
+    Progress,
+    all_classes,
+    as_number,
+    as_size,
+    check_box,
+    check_split,
+    find_image,
+    get_dict,
+    get_list,
+    get_str,
+    image_size,
+    load_json,
+    report,
+    split_alias,
+    type_name,
+    unique_names,
+    write_image,
+)
+from labeling.records import OCCLUSION_LEVELS, SPLITS, DatasetRecords, ImageRecord
+
+
+def _split_word(json_path: Path) -> str | None:
+    """The subset a JSON file names: instances_val.json -> 'val'; valid/_annotations.coco.json -> 'valid'."""
+    m = re.match(r"^(?:instances|annotations|person_keypoints|labels)_(.+)$", json_path.stem)
+    if m:
+        return m.group(1)
+    if json_path.stem.startswith("_annotations"):
+        return json_path.parent.name
+    return None
+
+
+def find_coco_files(root: Path) -> list[Path]:
+    """The COCO JSON files of a dataset folder (Datumaro, Roboflow or plain)."""
+    found = sorted((root / "annotations").glob("*.json")) if (root / "annotations").is_dir() else []
+    if not found:
+        found = sorted(root.glob("*/_annotations.coco.json")) + sorted(root.glob("_annotations.coco.json"))
+    if not found:
+        found = sorted(root.glob("*.json"))
+    if not found:
+        raise ImportFormatError(root, None, "no COCO annotations JSON found (looked for "
+                                "annotations/*.json, */_annotations.coco.json, *.json)")
+    return found
+
+
+def read_coco(path: Path, images: Path | None = None, *, split: str | None = None,
+              progress: Progress = None) -> DatasetRecords:
+    """Parse COCO JSON (file or dataset folder) into records; images must exist on disk."""
+    path = Path(path)
+    files = find_coco_files(path) if path.is_dir() else [path]
+    out = DatasetRecords()
+    for i, f in enumerate(files):
+        sub = _read_one(f, images, split, lambda x, i=i: report(progress, (i + x) / len(files)))
+        for c in sub.classes:
+            if c not in out.classes:
+                out.classes.append(c)
+        out.images.extend(sub.images)
+    report(progress, 1.0)
+    return out
+
+
+def _read_one(path: Path, images: Path | None, split: str | None, progress: Progress) -> DatasetRecords:
+    doc = get_dict(load_json(path), path, "(top level)")
+    word = _split_word(path)
+    if split is not None:
+        the_split = check_split(split)
+    else:
+        the_split = (split_alias(word) if word else None) or "train"
+
+    cats = get_list(doc, "categories", path, "categories")
+    cat_names: dict[int, str] = {}
+    classes: list[str] = []
+    for i, c in enumerate(cats):
+        fld = f"categories[{i}]"
+        get_dict(c, path, fld)
+        cid = _get_id(c, "id", path, f"{fld}.id")
+        name = get_str(c, "name", path, f"{fld}.name").strip()
+        if cid in cat_names:
+            raise ImportFormatError(path, f"{fld}.id", f"duplicate category id {cid!r}")
+        cat_names[cid] = name
+        if name not in classes:
+            classes.append(name)
+
+    base = path.parent
+    search_dirs: list[Path] = []
+    if images is not None:
+        search_dirs += [Path(images) / word] if word else []
+        search_dirs += [Path(images) / the_split, Path(images)]
+    else:
+        search_dirs += [base]
+        if word:
+            search_dirs += [base.parent / "images" / word, base / "images" / word]
+        search_dirs += [base.parent / "images" / the_split, base.parent / "images", base / "images"]
+
+    recs: dict[object, ImageRecord] = {}
+    imgs = get_list(doc, "images", path, "images")
+    n_total = len(imgs) + 1
+    for i, im in enumerate(imgs):
+        fld = f"images[{i}]"
+        get_dict(im, path, fld)
+        iid = _get_id(im, "id", path, f"{fld}.id")
+        if iid in recs:
+            raise ImportFormatError(path, f"{fld}.id", f"duplicate image id {iid!r}")
+        name = get_str(im, "file_name", path, f"{fld}.file_name")
+        rel = name.replace("\\", "/")
+        if rel.startswith("/") or ".." in rel.split("/"):
+            raise ImportFormatError(path, f"{fld}.file_name", f"'{name}' escapes the images folder")
+        cands = [d / rel for d in search_dirs] + [d / Path(rel).name for d in search_dirs]
+        file = find_image(cands)
+        if file is None:
+            raise ImportFormatError(path, f"{fld}.file_name", f"image file '{name}' not found "
+                                    f"(looked in {', '.join(str(d) for d in dict.fromkeys(search_dirs))})")
+        if "width" in im or "height" in im:
+            w = as_size(im.get("width"), path, f"{fld}.width")
+            h = as_size(im.get("height"), path, f"{fld}.height")
+        else:
+            w, h = image_size(file)
+        recs[iid] = ImageRecord(name=rel, width=w, height=h, file=file, split=the_split)
+        if i % 500 == 0:
+            report(progress, i / n_total)
+
+    anns = get_list(doc, "annotations", path, "annotations", required=False)
+    for i, a in enumerate(anns):
+        fld = f"annotations[{i}]"
+        if type(a) is not dict:
+            raise ImportFormatError(path, fld, f"expected an object, got {type_name(a)}")
+        iid = _get_id(a, "image_id", path, f"{fld}.image_id")
+        rec = recs.get(iid)
+        if rec is None:
+            raise ImportFormatError(path, f"{fld}.image_id", f"no image with id {iid!r}")
+        cid = _get_id(a, "category_id", path, f"{fld}.category_id")
+        cls = cat_names.get(cid)
+        if cls is None:
+            raise ImportFormatError(path, f"{fld}.category_id", f"no category with id {cid!r}")
+        bbox = a.get("bbox")
+        if type(bbox) is not list or len(bbox) != 4:
+            got = f"{len(bbox)}" if isinstance(bbox, list) else type_name(bbox)
+            raise ImportFormatError(path, f"{fld}.bbox", f"expected 4 numbers, got {got}")
+        x, y, w, h = (as_number(v, path, f"{fld}.bbox[{k}]") for k, v in enumerate(bbox))
+        if w <= 0 or h <= 0:
+            raise ImportFormatError(path, f"{fld}.bbox", f"width and height must be > 0, got {w:g} x {h:g}")
+        extra = {}
+        if "score" in a and a["score"] is not None:
+            extra["score"] = as_number(a["score"], path, f"{fld}.score")
+        attrs = a.get("attributes")
+        if isinstance(attrs, dict) and attrs.get("occlusion") in OCCLUSION_LEVELS:
+            extra["occlusion"] = attrs["occlusion"]
+        rec.boxes.append(check_box(path, f"{fld}.bbox", cls, x, y, x + w, y + h,
+                                   rec.width, rec.height, **extra))
+    report(progress, 1.0)
+    return DatasetRecords(classes=classes, images=list(recs.values()))
+
+
+def _get_id(obj: dict, key: str, path: Path, field: str) -> int | str:
+    if key not in obj:
+        raise ImportFormatError(path, field, "missing")
+    v = obj[key]
+    if isinstance(v, bool) or not isinstance(v, int | str) or (isinstance(v, str) and not v):
+        raise ImportFormatError(path, field, f"expected an integer id, got {type_name(v)}")
+    return v
+
+
+def write_coco(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
+    """Write `annotations/instances_<split>.json` + `images/<split>/` (Datumaro's COCO layout)."""
+    out_dir = Path(out_dir)
+    classes = all_classes(records)
+    cat_id = {c: i + 1 for i, c in enumerate(classes)}
+    categories = [{"id": cat_id[c], "name": c, "supercategory": ""} for c in classes]
+    names = unique_names(records.images, flat=False, per_split=True)
+    splits = [s for s in SPLITS if any(im.split == s for im in records.images)] or ["train"]
+    (out_dir / "annotations").mkdir(parents=True, exist_ok=True)
+    done = 0
+    for split in splits:
+        images, annotations = [], []
+        for im, name in zip(records.images, names, strict=True):
+            if im.split != split:
+                continue
+            iid = len(images) + 1
+            write_image(im, out_dir / "images" / split / name)
+            images.append({"id": iid, "file_name": name, "width": im.width, "height": im.height})
+            for b in im.boxes:
+                w, h = b.x2 - b.x1, b.y2 - b.y1
+                ann = {"id": len(annotations) + 1, "image_id": iid, "category_id": cat_id[b.class_name],
+                       "bbox": [b.x1, b.y1, w, h], "area": w * h, "iscrowd": 0, "segmentation": []}
+                if b.score is not None:
+                    ann["score"] = b.score
+                if b.occlusion != "unknown":
+                    ann["attributes"] = {"occlusion": b.occlusion}
+                annotations.append(ann)
+            done += 1
+            if done % 200 == 0:
+                report(progress, done / max(1, len(records.images)))
+        doc = {"info": {"description": "exported by hazardnav"}, "licenses": [],
+               "categories": categories, "images": images, "annotations": annotations}
+        (out_dir / "annotations" / f"instances_{split}.json").write_text(json.dumps(doc))
+    report(progress, 1.0)

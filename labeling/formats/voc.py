@@ -1,0 +1,202 @@
+"""Pascal VOC XML <-> records.
+
+Reading takes a folder with `Annotations/*.xml` (+ `JPEGImages/`, optional `ImageSets/Main/
+<split>.txt` naming each split) or, as Roboflow exports it, the XML files beside the images,
+possibly in `train/`, `valid/`, `test/` sub-folders (that folder names the split). The image is
+found by `<filename>` in JPEGImages/, beside the XML, or in --images. Size comes from `<size>`
+when it is there, else from the image header.
+
+Coordinates are taken as written (no 1-based shift: VOC's own devkit data, Roboflow, CVAT and
+Datumaro all write them so that `xmax - xmin` is the box width in pixels). VOC files in the wild
+carry fractional values, so we read floats and write up to 4 decimals (round-trip tolerance
+1e-4 px). The writer produces `Annotations/`, `JPEGImages/`, `ImageSets/Main/<split>.txt` and a
+`labels.txt` with the class list, which the reader uses when present so unused classes survive.
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+from labeling.errors import ImportFormatError
+from labeling.formats.common import (
+    Progress,
+    all_classes,
+    as_size,
+    check_box,
+    check_split,
+    find_image,
+    fmt_num,
+    image_size,
+    parse_number,
+    read_text,
+    report,
+    split_alias,
+    unique_names,
+    write_image,
+)
+from labeling.records import SPLITS, DatasetRecords, ImageRecord
+
+_OCC_FROM_VOC = {"0": "low", "1": "high"}
+
+
+def parse_xml(path: Path) -> ET.Element:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise ImportFormatError(path, None, f"cannot read file: {e.strerror or e}") from None
+    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
+        raise ImportFormatError(path, None, "XML with DOCTYPE/ENTITY declarations is refused")
+    try:
+        return ET.fromstring(data)
+    except ET.ParseError as e:
+        line, col = e.position
+        raise ImportFormatError(path, None, f"invalid XML at line {line} column {col}: {e.msg if hasattr(e, 'msg') else e}") from None
+
+
+def _text(el: ET.Element, tag: str, path: Path, field: str, required: bool = True) -> str | None:
+    child = el.find(tag)
+    if child is None or child.text is None or not child.text.strip():
+        if required:
+            raise ImportFormatError(path, field, "missing")
+        return None
+    return child.text.strip()
+
+
+def read_voc(path: Path, images: Path | None = None, *, split: str | None = None,
+             progress: Progress = None) -> DatasetRecords:
+    """Parse a VOC dataset folder (classic or Roboflow layout) into records."""
+    root = Path(path)
+    if not root.is_dir():
+        raise ImportFormatError(root, None, "expected a VOC dataset folder (Annotations/*.xml)")
+    forced = check_split(split) if split else None
+    if (root / "Annotations").is_dir():
+        xmls = sorted((root / "Annotations").rglob("*.xml"))
+    else:
+        xmls = []
+        for dirpath, dirnames, filenames in os.walk(root):
+            dirnames.sort()
+            xmls += [Path(dirpath) / f for f in sorted(filenames) if f.lower().endswith(".xml")]
+    if not xmls:
+        raise ImportFormatError(root, None, "no VOC annotation files (*.xml) found")
+
+    split_of: dict[str, str] = {}
+    main = root / "ImageSets" / "Main"
+    for s in SPLITS + ("trainval",):
+        f = main / f"{s}.txt"
+        if f.is_file() and s != "trainval":
+            for line in read_text(f).splitlines():
+                if line.strip():
+                    split_of.setdefault(line.split()[0], s)
+
+    classes: list[str] = []
+    labels = root / "labels.txt"
+    if labels.is_file():
+        classes = [ln.strip() for ln in read_text(labels).splitlines() if ln.strip()]
+
+    out = DatasetRecords()
+    for i, x in enumerate(xmls):
+        rel = x.relative_to(root)
+        sp = forced or split_of.get(x.stem) or next(
+            (split_alias(p) for p in rel.parts[:-1] if split_alias(p)), None) or "train"
+        rec = _read_one(x, root, images, sp)
+        for b in rec.boxes:
+            if b.class_name not in classes:
+                classes.append(b.class_name)
+        out.images.append(rec)
+        if i % 100 == 0:
+            report(progress, i / len(xmls))
+    out.classes = classes
+    report(progress, 1.0)
+    return out
+
+
+def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageRecord:
+    doc = parse_xml(x)
+    if doc.tag != "annotation":
+        raise ImportFormatError(x, None, f"root element is <{doc.tag}>, expected <annotation>")
+    fname = _text(doc, "filename", x, "annotation.filename", required=False)
+    if fname is None:
+        fname = x.stem + ".jpg"
+    rel = fname.replace("\\", "/")
+    if rel.startswith("/") or ".." in rel.split("/"):
+        raise ImportFormatError(x, "annotation.filename", f"'{fname}' escapes the dataset folder")
+    dirs = ([Path(images)] if images is not None else []) + [root / "JPEGImages", x.parent, root]
+    file = find_image([d / rel for d in dirs] + [d / Path(rel).name for d in dirs])
+    if file is None and "." not in Path(rel).name:
+        file = find_image([d / (rel + e) for d in dirs for e in (".jpg", ".png", ".jpeg")])
+    if file is None:
+        raise ImportFormatError(x, "annotation.filename", f"image file '{fname}' not found "
+                                f"(looked in {', '.join(str(d) for d in dirs)})")
+    size = doc.find("size")
+    w_t = _text(size, "width", x, "annotation.size.width", False) if size is not None else None
+    h_t = _text(size, "height", x, "annotation.size.height", False) if size is not None else None
+    if w_t is not None and h_t is not None:
+        wf = parse_number(w_t, x, "annotation.size.width")
+        hf = parse_number(h_t, x, "annotation.size.height")
+        if wf == 0 and hf == 0:  # some tools write 0 x 0 when they did not know the size
+            w, h = image_size(file)
+        else:
+            w = as_size(wf, x, "annotation.size.width")
+            h = as_size(hf, x, "annotation.size.height")
+    else:
+        w, h = image_size(file)
+    rec = ImageRecord(name=Path(rel).name, width=w, height=h, file=file, split=split)
+    for k, obj in enumerate(doc.findall("object")):
+        fld = f"object[{k}]"
+        name = _text(obj, "name", x, f"{fld}.name")
+        bb = obj.find("bndbox")
+        if bb is None:
+            raise ImportFormatError(x, f"{fld}.bndbox", "missing")
+        v = [parse_number(_text(bb, t, x, f"{fld}.bndbox.{t}"), x, f"{fld}.bndbox.{t}")
+             for t in ("xmin", "ymin", "xmax", "ymax")]
+        occ = _text(obj, "occluded", x, f"{fld}.occluded", required=False)
+        extra = {"occlusion": _OCC_FROM_VOC.get(occ, "unknown")} if occ else {}
+        hz = _text(obj, "hazardnav_occlusion", x, "", required=False)
+        if hz in ("low", "medium", "high", "unknown"):
+            extra["occlusion"] = hz
+        rec.boxes.append(check_box(x, f"{fld}.bndbox", name, *v, w, h, **extra))
+    return rec
+
+
+def write_voc(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
+    """Annotations/*.xml + JPEGImages/ + ImageSets/Main/<split>.txt + labels.txt."""
+    out_dir = Path(out_dir)
+    names = unique_names(records.images, flat=True, per_split=False, by_stem=True)
+    (out_dir / "Annotations").mkdir(parents=True, exist_ok=True)
+    (out_dir / "ImageSets" / "Main").mkdir(parents=True, exist_ok=True)
+    per_split: dict[str, list[str]] = {s: [] for s in SPLITS}
+    for k, (im, name) in enumerate(zip(records.images, names, strict=True)):
+        write_image(im, out_dir / "JPEGImages" / name)
+        stem = name.rpartition(".")[0]
+        per_split[im.split].append(stem)
+        objs = []
+        for b in im.boxes:
+            occ = {"low": "0", "high": "1", "medium": "1"}.get(b.occlusion)
+            objs.append(
+                "  <object>\n"
+                f"    <name>{escape(b.class_name)}</name>\n"
+                "    <pose>Unspecified</pose>\n    <truncated>0</truncated>\n"
+                "    <difficult>0</difficult>\n"
+                + (f"    <occluded>{occ}</occluded>\n" if occ else "")
+                + (f"    <hazardnav_occlusion>{b.occlusion}</hazardnav_occlusion>\n"
+                   if b.occlusion != "unknown" else "")
+                + "    <bndbox>\n"
+                f"      <xmin>{fmt_num(b.x1, 4)}</xmin>\n      <ymin>{fmt_num(b.y1, 4)}</ymin>\n"
+                f"      <xmax>{fmt_num(b.x2, 4)}</xmax>\n      <ymax>{fmt_num(b.y2, 4)}</ymax>\n"
+                "    </bndbox>\n  </object>\n")
+        xml = ("<annotation>\n  <folder>JPEGImages</folder>\n"
+               f"  <filename>{escape(name)}</filename>\n"
+               f"  <size>\n    <width>{im.width}</width>\n    <height>{im.height}</height>\n"
+               "    <depth>3</depth>\n  </size>\n  <segmented>0</segmented>\n"
+               + "".join(objs) + "</annotation>\n")
+        (out_dir / "Annotations" / f"{stem}.xml").write_text(xml, encoding="utf-8")
+        if k % 200 == 0:
+            report(progress, k / max(1, len(records.images)))
+    for s, stems in per_split.items():
+        if stems:
+            (out_dir / "ImageSets" / "Main" / f"{s}.txt").write_text("".join(f"{x}\n" for x in stems))
+    (out_dir / "labels.txt").write_text("".join(f"{c}\n" for c in all_classes(records)))
+    report(progress, 1.0)

@@ -1,0 +1,215 @@
+"""Content-addressed media files beside the database.
+
+A file is stored under its sha256 (`ab/cdef....png`), so one image imported twice is stored
+once and a dataset folder can be copied as a whole. Writes go to a temporary file in the same
+folder and are renamed into place, so a reader (or a crash) never sees half a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from labeling.errors import ValidationError
+
+_MAGIC: tuple[tuple[bytes, str], ...] = (
+    (b"\x89PNG\r\n\x1a\n", ".png"),
+    (b"\xff\xd8\xff", ".jpg"),
+    (b"BM", ".bmp"),
+    (b"II*\x00", ".tif"),
+    (b"MM\x00*", ".tif"),
+)
+
+
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def sniff_ext(data: bytes) -> str | None:
+    """File extension from the first bytes (None when not an image format we know)."""
+    for magic, ext in _MAGIC:
+        if data.startswith(magic):
+            return ext
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return ".webp"
+    return None
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) read from a PNG or JPEG header without decoding pixels; None if unknown.
+
+    Imports of thousands of images check sizes this way: decoding each would dominate.
+    """
+    if data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) >= 24 and data[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if data.startswith(b"\xff\xd8"):
+        i, n = 2, len(data)
+        while i + 4 <= n:
+            if data[i] != 0xFF:
+                return None
+            marker = data[i + 1]
+            if marker == 0xFF:  # fill byte
+                i += 1
+                continue
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            seg_len = struct.unpack(">H", data[i + 2 : i + 4])[0]
+            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
+                          0xCE, 0xCF):
+                if i + 9 > n:
+                    return None
+                h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+                return int(w), int(h)
+            i += 2 + seg_len
+    return None
+
+
+def encode_png(array: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", array)
+    if not ok:
+        raise ValidationError(f"could not encode an array of shape {array.shape} as PNG")
+    return buf.tobytes()
+
+
+def encode_rgb(rgb: np.ndarray) -> bytes:
+    """PNG bytes of an HxWx3 uint8 RGB array (lossless, so pixels read back exactly)."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValidationError(
+            f"an RGB image must be an HxWx3 uint8 array, got shape {rgb.shape} dtype {rgb.dtype}"
+        )
+    return encode_png(cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+
+
+def decode_rgb(data: bytes, what: str = "image") -> np.ndarray:
+    """HxWx3 uint8 RGB from encoded bytes (grey and RGBA are converted)."""
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if arr is None:
+        raise ValidationError(f"{what}: not a readable image")
+    return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+
+
+def encode_depth(depth: np.ndarray) -> bytes:
+    """16-bit single-channel PNG of a uint16 HxW depth array."""
+    if depth.ndim != 2 or depth.dtype != np.uint16:
+        raise ValidationError(
+            f"a depth image must be an HxW uint16 array, got shape {depth.shape} "
+            f"dtype {depth.dtype}"
+        )
+    return encode_png(np.ascontiguousarray(depth))
+
+
+def decode_depth(data: bytes, what: str = "depth") -> np.ndarray:
+    """HxW uint16 depth from PNG bytes exactly as stored."""
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_ANYDEPTH)
+    if arr is None:
+        raise ValidationError(f"{what}: not a readable depth image")
+    if arr.ndim != 2:
+        raise ValidationError(f"{what}: a depth image must have one channel, got {arr.shape}")
+    if arr.dtype != np.uint16:
+        if arr.dtype == np.uint8:
+            arr = arr.astype(np.uint16)
+        else:
+            raise ValidationError(f"{what}: depth must be 16-bit, got {arr.dtype}")
+    return arr
+
+
+def metres_to_depth(depth_m: np.ndarray, scale: float) -> np.ndarray:
+    """uint16 depth from float metres; NaN, inf, <= 0 and out of range become 0 (no return)."""
+    d = np.asarray(depth_m, dtype=np.float64) * scale
+    d = np.where(np.isfinite(d) & (d > 0) & (d <= 65535), np.rint(d), 0)
+    return d.astype(np.uint16)
+
+
+class MediaStore:
+    """A folder of content-addressed files. Paths returned are relative to `root`."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self._dirs: set[Path] = set()
+
+    def rel_path(self, digest: str, ext: str) -> str:
+        return f"{digest[:2]}/{digest[2:]}{ext}"
+
+    def path(self, rel: str) -> Path:
+        return self.root / rel
+
+    def exists(self, rel: str) -> bool:
+        return (self.root / rel).is_file()
+
+    def put(self, data: bytes, ext: str, digest: str | None = None) -> tuple[str, bool]:
+        """Store bytes; returns (relative path, True when this call created the file)."""
+        digest = digest or sha256(data)
+        rel = self.rel_path(digest, ext)
+        target = self.root / rel
+        if target.is_file():
+            return rel, False
+        parent = target.parent
+        if parent not in self._dirs:
+            parent.mkdir(parents=True, exist_ok=True)
+            self._dirs.add(parent)
+        tmp = parent / f".tmp-{os.getpid()}-{threading.get_ident()}-{digest[:16]}{ext}"
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+            os.replace(tmp, target)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return rel, True
+
+    def put_many(self, items: Sequence[tuple[bytes | Callable[[], bytes], str, str]],
+                 threads: int = 8) -> list[tuple[str, bool]]:
+        """put() for many (data or a function returning it, ext, digest) at once; file
+        system calls release the GIL, so a few threads hide most of their latency."""
+        def one(item: tuple[bytes | Callable[[], bytes], str, str]) -> tuple[str, bool]:
+            data, ext, digest = item
+            rel = self.rel_path(digest, ext)
+            if (self.root / rel).is_file():
+                return rel, False
+            return self.put(data() if callable(data) else data, ext, digest)
+
+        if len(items) < 16:
+            futures_results = []
+            for it in items:
+                try:
+                    futures_results.append(one(it))
+                except BaseException:
+                    self._undo(futures_results)
+                    raise
+            return futures_results
+        with ThreadPoolExecutor(threads) as ex:
+            futures = [ex.submit(one, it) for it in items]
+        done = [f.result() for f in futures if f.exception() is None]
+        errors = [f.exception() for f in futures if f.exception() is not None]
+        if errors:  # all or nothing: a failed batch leaves no new file behind
+            self._undo(done)
+            raise errors[0]
+        return [f.result() for f in futures]
+
+    def _undo(self, results: Sequence[tuple[str, bool]]) -> None:
+        for rel, new in results:
+            if new:
+                self.remove(rel)
+
+    def read(self, rel: str) -> bytes:
+        return (self.root / rel).read_bytes()
+
+    def remove(self, rel: str) -> None:
+        """Delete a file we created (used to undo a failed import); empty folders go too."""
+        p = self.root / rel
+        p.unlink(missing_ok=True)
+        try:
+            p.parent.rmdir()
+            self._dirs.discard(p.parent)
+        except OSError:
+            pass

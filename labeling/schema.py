@@ -1,0 +1,277 @@
+"""The store's tables, as ordered forward migrations.
+
+Each migration is applied once, in order, inside one transaction, and recorded in
+`schema_version`. A file written by newer code (a version we do not know) is refused rather
+than guessed at: an older hazardnav could silently drop columns it does not understand.
+
+To change the schema, APPEND a migration; never edit one that has shipped.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from labeling.errors import SchemaTooNew
+
+# Default taxonomy: (name, colour, hotkey). Colours are distinct at a glance on photos.
+DEFAULT_CLASSES: tuple[tuple[str, str, str], ...] = (
+    ("escalator", "#e6194b", "1"),
+    ("moving_walkway", "#f58231", "2"),
+    ("elevator", "#ffe119", "3"),
+    ("glass_door", "#42d4f4", "4"),
+    ("staircase", "#3cb44b", "5"),
+    ("display_cabinet", "#911eb4", "6"),
+    ("furniture", "#a9744f", "7"),
+    ("person", "#f032e6", "8"),
+)
+
+_V1 = """
+CREATE TABLE classes (
+    id INTEGER PRIMARY KEY,
+    name TEXT NOT NULL UNIQUE,
+    colour TEXT NOT NULL,
+    hotkey TEXT
+);
+
+CREATE TABLE images (
+    id INTEGER PRIMARY KEY,
+    sha256 TEXT NOT NULL UNIQUE,
+    file TEXT NOT NULL,              -- relative to the media folder
+    name TEXT,                       -- original file name
+    width INTEGER NOT NULL,
+    height INTEGER NOT NULL,
+    depth_file TEXT,                 -- relative to the media folder, 16-bit PNG
+    depth_scale REAL,                -- stored units per metre (1000 = mm)
+    intrinsics TEXT,                 -- JSON {fx, fy, cx, cy, width, height, distortion}
+    split TEXT NOT NULL DEFAULT 'train',
+    source TEXT NOT NULL DEFAULT 'import',
+    capture_time REAL,
+    pose_x REAL,
+    pose_y REAL,
+    pose_yaw REAL,
+    meta TEXT,                       -- JSON
+    flagged INTEGER NOT NULL DEFAULT 0,
+    n_boxes INTEGER NOT NULL DEFAULT 0,     -- kept by triggers: all boxes
+    n_pending INTEGER NOT NULL DEFAULT 0,   -- kept by triggers: unreviewed model boxes
+    created REAL NOT NULL
+);
+CREATE INDEX idx_images_split ON images(split, id);
+CREATE INDEX idx_images_source ON images(source, id);
+CREATE INDEX idx_images_unlabeled ON images(id) WHERE n_boxes = 0;
+CREATE INDEX idx_images_review ON images(id) WHERE (n_pending > 0 OR flagged = 1);
+
+CREATE TABLE boxes (
+    id INTEGER PRIMARY KEY,
+    image_id INTEGER NOT NULL REFERENCES images(id) ON DELETE CASCADE,
+    class_id INTEGER NOT NULL REFERENCES classes(id),
+    x1 REAL NOT NULL, y1 REAL NOT NULL, x2 REAL NOT NULL, y2 REAL NOT NULL,
+    source TEXT NOT NULL DEFAULT 'human',
+    score REAL,
+    occlusion TEXT NOT NULL DEFAULT 'unknown',
+    occlusion_fraction REAL,
+    review TEXT NOT NULL DEFAULT 'unreviewed',
+    author TEXT,
+    created REAL NOT NULL,
+    updated REAL NOT NULL,
+    version INTEGER NOT NULL DEFAULT 1
+);
+CREATE INDEX idx_boxes_image ON boxes(image_id, class_id);
+CREATE INDEX idx_boxes_class ON boxes(class_id, image_id);
+
+-- Bulk inserts (Store._insert_box_rows) put a row in bulk_mode for the length of their
+-- transaction and keep the counters themselves: per-row trigger UPDATEs would triple the
+-- cost of importing 50,000 boxes.
+CREATE TABLE bulk_mode (active INTEGER);
+CREATE TRIGGER boxes_ai AFTER INSERT ON boxes WHEN NOT EXISTS (SELECT 1 FROM bulk_mode) BEGIN
+    UPDATE images SET n_boxes = n_boxes + 1,
+        n_pending = n_pending + (NEW.review = 'unreviewed' AND NEW.source LIKE 'model:%')
+    WHERE id = NEW.image_id;
+END;
+CREATE TRIGGER boxes_ad AFTER DELETE ON boxes BEGIN
+    UPDATE images SET n_boxes = n_boxes - 1,
+        n_pending = n_pending - (OLD.review = 'unreviewed' AND OLD.source LIKE 'model:%')
+    WHERE id = OLD.image_id;
+END;
+CREATE TRIGGER boxes_au AFTER UPDATE OF image_id, review, source ON boxes BEGIN
+    UPDATE images SET n_boxes = n_boxes - 1,
+        n_pending = n_pending - (OLD.review = 'unreviewed' AND OLD.source LIKE 'model:%')
+    WHERE id = OLD.image_id;
+    UPDATE images SET n_boxes = n_boxes + 1,
+        n_pending = n_pending + (NEW.review = 'unreviewed' AND NEW.source LIKE 'model:%')
+    WHERE id = NEW.image_id;
+END;
+
+CREATE TABLE stixels (
+    id INTEGER PRIMARY KEY,
+    image_id INTEGER NOT NULL REFERENCES images(id) ON DELETE CASCADE,
+    stripe INTEGER NOT NULL,
+    stripe_width INTEGER NOT NULL,
+    row INTEGER,                     -- NULL = free stripe
+    source TEXT NOT NULL DEFAULT 'human',
+    version INTEGER NOT NULL DEFAULT 1,
+    author TEXT,
+    updated REAL NOT NULL,
+    UNIQUE (image_id, stripe, source)
+);
+CREATE INDEX idx_stixels_source ON stixels(source, image_id);
+
+CREATE TABLE jobs (
+    id INTEGER PRIMARY KEY,
+    kind TEXT NOT NULL,
+    params TEXT,                     -- JSON
+    state TEXT NOT NULL DEFAULT 'queued',
+    progress REAL NOT NULL DEFAULT 0,
+    message TEXT,
+    log TEXT,
+    result TEXT,                     -- JSON
+    error TEXT,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    max_attempts INTEGER NOT NULL DEFAULT 3,
+    lease_expires REAL,
+    worker_id TEXT,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    priority INTEGER NOT NULL DEFAULT 0,
+    created REAL,
+    started REAL,
+    finished REAL,
+    updated REAL
+);
+CREATE INDEX idx_jobs_claim ON jobs(state, priority, id);
+
+CREATE TABLE models (
+    id INTEGER PRIMARY KEY,
+    task TEXT NOT NULL,              -- 'detector' | 'stixels'
+    name TEXT,
+    arch TEXT,
+    backbone TEXT,
+    classes TEXT,                    -- JSON list of class names, index 0 = label 1
+    checkpoint TEXT,                 -- path (relative to the media folder when inside it)
+    metrics TEXT,                    -- JSON
+    config TEXT,                     -- JSON
+    parent_id INTEGER REFERENCES models(id) ON DELETE SET NULL,
+    job_id INTEGER REFERENCES jobs(id) ON DELETE SET NULL,
+    active INTEGER NOT NULL DEFAULT 0,
+    created REAL NOT NULL
+);
+CREATE INDEX idx_models_task ON models(task, active);
+
+CREATE TABLE runs (
+    id INTEGER PRIMARY KEY,
+    model_id INTEGER REFERENCES models(id) ON DELETE CASCADE,
+    kind TEXT NOT NULL,              -- 'detect' | 'stixels' | 'distance' | ...
+    name TEXT,
+    params TEXT,                     -- JSON
+    job_id INTEGER REFERENCES jobs(id) ON DELETE SET NULL,
+    state TEXT NOT NULL DEFAULT 'running',
+    created REAL NOT NULL,
+    finished REAL,
+    metrics TEXT                     -- JSON
+);
+CREATE INDEX idx_runs_kind ON runs(kind, id);
+
+CREATE TABLE detections (
+    id INTEGER PRIMARY KEY,
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    image_id INTEGER NOT NULL REFERENCES images(id) ON DELETE CASCADE,
+    class_id INTEGER REFERENCES classes(id),
+    x1 REAL NOT NULL, y1 REAL NOT NULL, x2 REAL NOT NULL, y2 REAL NOT NULL,
+    score REAL,
+    distance_m REAL,
+    distance_method TEXT,
+    distance_reason TEXT,
+    x REAL, y REAL, z REAL,          -- camera optical frame, metres
+    bearing REAL,                    -- radians
+    zone TEXT,                       -- 'red' | 'yellow' | 'green'
+    review TEXT
+);
+CREATE INDEX idx_detections_run ON detections(run_id, image_id);
+CREATE INDEX idx_detections_image ON detections(image_id);
+"""
+
+
+def _v1(conn: sqlite3.Connection) -> None:
+    for statement in _split_sql(_V1):
+        conn.execute(statement)
+    conn.executemany(
+        "INSERT INTO classes (name, colour, hotkey) VALUES (?, ?, ?)", DEFAULT_CLASSES
+    )
+
+
+def _split_sql(script: str) -> list[str]:
+    """Split a script into statements (executescript would COMMIT our transaction)."""
+    statements, buf = [], []
+    for line in script.splitlines():
+        code = line.split("--", 1)[0]
+        if not code.strip():
+            continue
+        buf.append(code)
+        joined = "\n".join(buf)
+        if sqlite3.complete_statement(joined):
+            statements.append(joined.strip())
+            buf = []
+    if buf:
+        raise ValueError(f"incomplete SQL statement: {' '.join(buf)[:80]}")
+    return statements
+
+
+# Ordered forward migrations: MIGRATIONS[i] brings a file from version i to version i + 1.
+MIGRATIONS: tuple[Callable[[sqlite3.Connection], None], ...] = (_v1,)
+SCHEMA_VERSION = len(MIGRATIONS)
+
+
+def file_version(conn: sqlite3.Connection) -> int:
+    """The schema version recorded in the file (0 for a new, empty file)."""
+    has = conn.execute(
+        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
+    ).fetchone()
+    if not has:
+        return 0
+    row = conn.execute("SELECT MAX(version) FROM schema_version").fetchone()
+    return int(row[0] or 0)
+
+
+def migrate(
+    conn: sqlite3.Connection,
+    name: str | Path,
+    migrations: tuple[Callable[[sqlite3.Connection], None], ...] = MIGRATIONS,
+) -> int:
+    """Bring the file up to the code's version; returns the version it is now at.
+
+    Runs with the connection in autocommit mode (isolation_level None). Each step takes the
+    write lock first (BEGIN IMMEDIATE) and re-reads the version, so two processes opening a
+    new file at once do not both create the tables.
+    """
+    ours = len(migrations)
+    current = file_version(conn)
+    if current > ours:
+        raise SchemaTooNew(
+            f"{name} has schema version {current}, but this hazardnav only knows up to "
+            f"version {ours}: upgrade hazardnav to open it"
+        )
+    while current < ours:
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            current = file_version(conn)
+            if current >= ours:
+                conn.execute("COMMIT")
+                break
+            if current == 0:
+                conn.execute(
+                    "CREATE TABLE IF NOT EXISTS schema_version "
+                    "(version INTEGER PRIMARY KEY, applied REAL NOT NULL)"
+                )
+            migrations[current](conn)
+            current += 1
+            conn.execute(
+                "INSERT INTO schema_version (version, applied) VALUES (?, ?)",
+                (current, time.time()),
+            )
+            conn.execute("COMMIT")
+        except BaseException:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
+    return current

@@ -1,0 +1,271 @@
+"""A* on an occupancy grid: 8-connected, octile heuristic, per-cell weights from inflation costs.
+
+Cost model: entering cell c costs step * weight[c], step = 1 straight and `diagonal_cost`
+diagonally (sqrt 2 = true octile distance; 1.0 reproduces pyastar2d's model exactly). Weights
+are >= 1 (inf = blocked), so the octile heuristic scaled by the smallest weight is admissible and
+consistent. The search runs in a numba-compiled kernel (an indexed binary heap over flat cell
+indices) when numba is installed; otherwise in a pure-Python heapq search with the same
+results, just slower. Both are exercised by the tests.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from maps.costmap import to_weights
+from maps.errors import GoalInCollision, PlanningError, StartInCollision
+from maps.grid import OccupancyGrid
+from maps.path import Path
+
+try:  # numba is optional at run time: the planner falls back to Python
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None
+    HAVE_NUMBA = False
+
+_DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1], np.int64)
+_DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1], np.int64)
+
+
+def _kernel_py(w, h, wd, start, goal, diag, wmin, cut):  # noqa: C901 - mirrors the numba kernel
+    """Reference implementation (also the fallback); same arguments as the compiled kernel."""
+    n = h * wd
+    g = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    closed = np.zeros(n, np.bool_)
+    gr, gc = goal // wd, goal % wd
+    wflat = w.ravel()
+    g[start] = 0.0
+    heap = [(0.0, 0.0, start)]
+    while heap:
+        _, _, cur = heapq.heappop(heap)
+        if closed[cur]:
+            continue
+        closed[cur] = True
+        if cur == goal:
+            break
+        r, c = divmod(cur, wd)
+        gcur = g[cur]
+        for k in range(8):
+            nr, nc = r + _DR[k], c + _DC[k]
+            if nr < 0 or nr >= h or nc < 0 or nc >= wd:
+                continue
+            nb = nr * wd + nc
+            wn = wflat[nb]
+            if closed[nb] or not wn < np.inf:
+                continue
+            straight = _DR[k] == 0 or _DC[k] == 0
+            if not straight and not cut and (
+                not wflat[r * wd + nc] < np.inf or not wflat[nr * wd + c] < np.inf
+            ):
+                continue
+            ng = gcur + (wn if straight else diag * wn)
+            if ng < g[nb]:
+                g[nb] = ng
+                parent[nb] = cur
+                dr, dc = abs(nr - gr), abs(nc - gc)
+                hh = wmin * (max(dr, dc) - min(dr, dc) + diag * min(dr, dc))
+                heapq.heappush(heap, (ng + hh, hh, nb))
+    return g[goal], parent
+
+
+if HAVE_NUMBA:
+
+    @numba.njit(cache=True, nogil=True)
+    def _kernel_nb(w, h, wd, start, goal, diag, wmin, cut):  # pragma: no cover - compiled
+        # lazy-deletion binary heap of (f, cell) pairs kept in two parallel arrays
+        n = h * wd
+        g = np.full(n, np.inf)
+        parent = np.full(n, -1, np.int32)
+        closed = np.zeros(n, np.bool_)
+        cap = max(1024, n // 8)
+        hf = np.empty(cap)
+        hi = np.empty(cap, np.int32)
+        wflat = w.ravel()
+        drs = (-1, -1, -1, 0, 0, 1, 1, 1)
+        dcs = (-1, 0, 1, -1, 1, -1, 0, 1)
+        gr = goal // wd
+        gc = goal - gr * wd
+        g[start] = 0.0
+        hf[0] = 0.0
+        hi[0] = start
+        size = 1
+        while size > 0:
+            cur = hi[0]
+            size -= 1
+            if size > 0:
+                lf = hf[size]
+                li = hi[size]
+                i = 0
+                while True:
+                    child = 2 * i + 1
+                    if child >= size:
+                        break
+                    if child + 1 < size and hf[child + 1] < hf[child]:
+                        child += 1
+                    if hf[child] < lf:
+                        hf[i] = hf[child]
+                        hi[i] = hi[child]
+                        i = child
+                    else:
+                        break
+                hf[i] = lf
+                hi[i] = li
+            if closed[cur]:
+                continue
+            closed[cur] = True
+            if cur == goal:
+                break
+            r = cur // wd
+            c = cur - r * wd
+            gcur = g[cur]
+            for k in range(8):
+                dr = drs[k]
+                dc = dcs[k]
+                nr = r + dr
+                nc = c + dc
+                if nr < 0 or nr >= h or nc < 0 or nc >= wd:
+                    continue
+                nb = nr * wd + nc
+                wn = wflat[nb]
+                if closed[nb] or not wn < np.inf:
+                    continue
+                straight = dr == 0 or dc == 0
+                if not straight and not cut:
+                    if not wflat[r * wd + nc] < np.inf or not wflat[nr * wd + c] < np.inf:
+                        continue
+                ng = gcur + (wn if straight else diag * wn)
+                if ng < g[nb]:
+                    g[nb] = ng
+                    parent[nb] = cur
+                    ar = abs(nr - gr)
+                    ac = abs(nc - gc)
+                    mn = min(ar, ac)
+                    fv = ng + wmin * (max(ar, ac) - mn + diag * mn)
+                    if size == cap:
+                        cap *= 2
+                        nf = np.empty(cap)
+                        ni = np.empty(cap, np.int32)
+                        nf[:size] = hf[:size]
+                        ni[:size] = hi[:size]
+                        hf = nf
+                        hi = ni
+                    i = size
+                    size += 1
+                    while i > 0:
+                        p = (i - 1) >> 1
+                        if fv < hf[p]:
+                            hf[i] = hf[p]
+                            hi[i] = hi[p]
+                            i = p
+                        else:
+                            break
+                    hf[i] = fv
+                    hi[i] = nb
+        return g[goal], parent
+
+
+def _trace(parent: np.ndarray, start: int, goal: int, wd: int) -> np.ndarray:
+    out = [goal]
+    cur = goal
+    while cur != start:
+        cur = int(parent[cur])
+        out.append(cur)
+    idx = np.array(out[::-1], np.int64)
+    return np.stack([idx // wd, idx % wd], axis=1)
+
+
+def astar_grid(
+    weights: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    *,
+    diagonal_cost: float = math.sqrt(2.0),
+    corner_cutting: bool = False,
+    backend: str = "auto",
+) -> tuple[np.ndarray, float] | None:
+    """Cells (N, 2) (row, col) from start to goal and their cost, or None if unreachable.
+
+    weights: float [H, W], >= 1 where passable, inf where blocked. Raises StartInCollision /
+    GoalInCollision when an end is blocked or off the grid.
+    """
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    h, wd = w.shape
+    for name, (r, c), err in (("start", start, StartInCollision), ("goal", goal, GoalInCollision)):
+        if not (0 <= r < h and 0 <= c < wd):
+            raise err(f"A*: {name} cell {(r, c)} is outside the {h}x{wd} grid")
+        if not w[r, c] < np.inf:
+            raise err(f"A*: {name} cell {(r, c)} is blocked (obstacle, inflation or hazard)")
+    finite = w[np.isfinite(w)]
+    wmin = float(finite.min()) if finite.size else 1.0
+    if wmin < 1.0 - 1e-9:
+        raise PlanningError(f"A*: weights must be >= 1 (got a minimum of {wmin})")
+    if diagonal_cost < 1.0:
+        raise PlanningError(f"A*: diagonal_cost must be >= 1, got {diagonal_cost}")
+    s, g = int(start[0]) * wd + int(start[1]), int(goal[0]) * wd + int(goal[1])
+    use_nb = backend == "numba" or (backend == "auto" and HAVE_NUMBA)
+    if use_nb and not HAVE_NUMBA:
+        raise PlanningError("A*: backend 'numba' asked for but numba is not installed")
+    kernel = _kernel_nb if use_nb else _kernel_py
+    cost, parent = kernel(w, h, wd, s, g, float(diagonal_cost), wmin, bool(corner_cutting))
+    if not np.isfinite(cost):
+        return None
+    return _trace(parent, s, g, wd), float(cost)
+
+
+@dataclass(frozen=True)
+class AStarOptions:
+    """diagonal_cost: multiplier of a diagonal step (sqrt 2 = geometric; 1.0 = pyastar2d's model).
+    corner_cutting: allow a diagonal step between two blocked cells (pyastar2d does).
+    cost_factor: how much inflation cost weighs against distance (see costmap.to_weights).
+    unknown_is_obstacle: plan through unknown cells or not.
+    backend: "auto" (numba if installed), "numba" or "python".
+    """
+
+    diagonal_cost: float = math.sqrt(2.0)
+    corner_cutting: bool = False
+    cost_factor: float = 3.0
+    unknown_is_obstacle: bool = True
+    backend: str = "auto"
+
+
+class AStarPlanner:
+    """Global planner in world metres over a grid's cost layer (swap costs every frame)."""
+
+    def __init__(self, grid: OccupancyGrid, costs: np.ndarray, options: AStarOptions | None = None) -> None:
+        self.grid = grid
+        self.options = options or AStarOptions()
+        self.set_costs(costs)
+
+    def set_costs(self, costs: np.ndarray) -> None:
+        """New nav2-scale costs (uint8 [H, W]), e.g. static inflation + this frame's hazards."""
+        if costs.shape != self.grid.data.shape:
+            raise PlanningError(f"A*: costs shape {costs.shape} != grid shape {self.grid.data.shape}")
+        self.costs = costs
+        self.weights = to_weights(costs, cost_factor=self.options.cost_factor,
+                                  unknown_is_obstacle=self.options.unknown_is_obstacle)
+
+    def _cell(self, p: tuple[float, float]) -> tuple[int, int]:
+        r, c = self.grid.world_to_cell(p[0], p[1])
+        return int(r), int(c)
+
+    def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> Path | None:
+        """Cell-centre path from the start's cell to the goal's, the exact start/goal points as
+        its ends; cost in weighted metres. None when no path exists."""
+        o = self.options
+        found = astar_grid(self.weights, self._cell(start), self._cell(goal), diagonal_cost=o.diagonal_cost,
+                           corner_cutting=o.corner_cutting, backend=o.backend)
+        if found is None:
+            return None
+        cells, cost = found
+        x, y = self.grid.cell_to_world(cells[:, 0], cells[:, 1])
+        pts = np.stack([x, y], axis=1)
+        pts[0] = start
+        pts[-1] = goal
+        return Path(points=pts, cost=cost * self.grid.resolution, cells=cells)

@@ -1,0 +1,199 @@
+"""RRT-Connect (Kuffner & LaValle 2000; seed 002's planner) in the plane.
+
+Two trees grow from the start and the goal towards random samples and try to connect after every
+step; a point is valid when its clearance (ClearanceField: obstacle cells and hazard discs) keeps
+`safety_radius`. Samples come from a square of `area_size` metres around the robot (seed 002's
+8 x 8 m bounded area: far objects do not matter), clipped to the map. The raw path is shortened
+by random shortcuts (seeded), then a greedy pass. The same seed gives the same path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from maps.clearance import ClearanceField
+from maps.errors import GoalInCollision, PlanningError, StartInCollision
+from maps.grid import OccupancyGrid
+from maps.hazard_layer import Hazard
+from maps.path import Path
+
+_TRAPPED, _ADVANCED, _REACHED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class RRTOptions:
+    """safety_radius (m): clearance kept from obstacles and hazards (footprint edge to their edge).
+    robot_radius (m): footprint radius (0 = point robot, as seed 002).
+    area_size (m): side of the square sampling area centred on the start (the robot).
+    step (m): longest tree extension (OMPL's `range`).
+    max_samples: samples before giving up (returns None).
+    shortcut_attempts: random shortcut tries in smoothing (0 = no smoothing at all).
+    check_step (m): spacing of collision checks along a segment (default: half a map cell).
+    seed: RNG seed; each plan() with the same seed and inputs returns the same path.
+    """
+
+    safety_radius: float = 0.2
+    robot_radius: float = 0.0
+    area_size: float = 8.0
+    step: float = 0.5
+    max_samples: int = 20000
+    shortcut_attempts: int = 60
+    check_step: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.safety_radius < 0 or self.robot_radius < 0:
+            raise PlanningError("RRTOptions: safety_radius and robot_radius must be >= 0")
+        if self.area_size <= 0 or self.step <= 0:
+            raise PlanningError(f"RRTOptions: area_size and step must be > 0, got {self.area_size}, {self.step}")
+
+
+class _Tree:
+    def __init__(self, root: np.ndarray, cap: int) -> None:
+        self.pts = np.empty((cap, 2))
+        self.parent = np.empty(cap, np.int64)
+        self.pts[0], self.parent[0], self.n = root, -1, 1
+
+    def nearest(self, q: np.ndarray) -> int:
+        d = self.pts[: self.n] - q
+        return int(np.argmin(np.einsum("ij,ij->i", d, d)))
+
+    def add(self, q: np.ndarray, parent: int) -> int:
+        if self.n == len(self.pts):
+            self.pts = np.concatenate([self.pts, np.empty_like(self.pts)])
+            self.parent = np.concatenate([self.parent, np.empty_like(self.parent)])
+        self.pts[self.n], self.parent[self.n] = q, parent
+        self.n += 1
+        return self.n - 1
+
+    def branch(self, i: int) -> np.ndarray:
+        out = []
+        while i >= 0:
+            out.append(self.pts[i])
+            i = int(self.parent[i])
+        return np.array(out)
+
+
+class RRTConnectPlanner:
+    """Bidirectional RRT over a grid's obstacles plus hazard discs (`set_hazards` each frame)."""
+
+    def __init__(
+        self,
+        grid: OccupancyGrid,
+        options: RRTOptions | None = None,
+        *,
+        hazards: Iterable[Any] = (),
+        keep_out: Callable[[Hazard], float] | None = None,
+        unknown_is_obstacle: bool = True,
+    ) -> None:
+        self.grid = grid
+        self.options = options or RRTOptions()
+        self.field = ClearanceField(grid, robot_radius=self.options.robot_radius,
+                                    unknown_is_obstacle=unknown_is_obstacle, keep_out=keep_out)
+        self.field.set_hazards(hazards)
+        self.check_step = self.options.check_step or grid.resolution / 2
+        self.samples_used = 0
+
+    def set_hazards(self, hazards: Iterable[Any]) -> None:
+        self.field.set_hazards(hazards)
+
+    def point_valid(self, p: np.ndarray) -> bool:
+        return bool(self.field(np.array([p[0]]), np.array([p[1]]))[0] >= self.options.safety_radius)
+
+    def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
+        return self.field.segment_clear(a, b, self.options.safety_radius, self.check_step)
+
+    def area(self, start: np.ndarray) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax): the sampling square around the robot, clipped to the map."""
+        h = self.options.area_size / 2
+        bx0, by0, bx1, by1 = self.grid.world_bounds()
+        return max(start[0] - h, bx0), max(start[1] - h, by0), min(start[0] + h, bx1), min(start[1] + h, by1)
+
+    def _extend(self, tree: _Tree, q: np.ndarray) -> tuple[int, int]:
+        i = tree.nearest(q)
+        near = tree.pts[i]
+        d = q - near
+        dist = float(np.hypot(d[0], d[1]))
+        reached = dist <= self.options.step
+        new = q if reached else near + d * (self.options.step / dist)
+        if not self.segment_valid(near, new):
+            return _TRAPPED, -1
+        j = tree.add(new.copy(), i)
+        return (_REACHED if reached else _ADVANCED), j
+
+    def _connect(self, tree: _Tree, q: np.ndarray) -> tuple[int, int]:
+        while True:
+            status, j = self._extend(tree, q)
+            if status != _ADVANCED:
+                return status, j
+
+    def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> Path | None:
+        o = self.options
+        s, g = np.asarray(start, float), np.asarray(goal, float)
+        if not self.point_valid(s):
+            raise StartInCollision(f"RRT-Connect: start {(float(s[0]), float(s[1]))} is within {o.safety_radius} m of an obstacle or hazard, or off the map")
+        if not self.point_valid(g):
+            raise GoalInCollision(f"RRT-Connect: goal {(float(g[0]), float(g[1]))} is within {o.safety_radius} m of an obstacle or hazard, or off the map")
+        x0, y0, x1, y1 = self.area(s)
+        if not (x0 <= g[0] <= x1 and y0 <= g[1] <= y1):
+            raise PlanningError(
+                f"RRT-Connect: goal {(float(g[0]), float(g[1]))} is outside the {o.area_size} m planning area around the robot "
+                f"([{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}])"
+            )
+        rng = np.random.default_rng(o.seed)
+        if self.segment_valid(s, g):
+            return Path(points=np.stack([s, g]), cost=float(np.hypot(*(g - s))))
+        ta, tb = _Tree(s, 1024), _Tree(g, 1024)
+        a_is_start = True
+        lo, span = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+        for k in range(o.max_samples):
+            q = lo + rng.random(2) * span
+            status, j = self._extend(ta, q)
+            if status != _TRAPPED:
+                status_b, jb = self._connect(tb, ta.pts[j])
+                if status_b == _REACHED:
+                    self.samples_used = k + 1
+                    first, second = ta.branch(j)[::-1], tb.branch(jb)[1:]
+                    raw = np.concatenate([first, second]) if a_is_start else np.concatenate([second[::-1], first[::-1]])
+                    pts = self._smooth(raw, rng)
+                    return Path(points=pts, cost=float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()))
+            ta, tb = tb, ta
+            a_is_start = not a_is_start
+        self.samples_used = o.max_samples
+        return None
+
+    def _smooth(self, pts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Greedy farthest-visible vertex pass, then random shortcuts between two random points
+        ALONG the path (not only vertices), then the greedy pass again. Never lengthens it."""
+        if self.options.shortcut_attempts <= 0:
+            return pts
+        pts = self._greedy(pts)
+        for _ in range(self.options.shortcut_attempts):
+            if len(pts) < 3:
+                break
+            seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            cum = np.concatenate([[0.0], np.cumsum(seg)])
+            s1, s2 = np.sort(rng.random(2) * cum[-1])
+            i, j = int(np.searchsorted(cum, s1, "right")) - 1, int(np.searchsorted(cum, s2, "right")) - 1
+            if i == j:
+                continue
+            j = min(j, len(pts) - 2)
+            p1 = pts[i] + (pts[i + 1] - pts[i]) * ((s1 - cum[i]) / max(seg[i], 1e-12))
+            p2 = pts[j] + (pts[j + 1] - pts[j]) * ((s2 - cum[j]) / max(seg[j], 1e-12))
+            if self.segment_valid(p1, p2):
+                pts = np.concatenate([pts[: i + 1], [p1, p2], pts[j + 1 :]])
+        return self._greedy(pts)
+
+    def _greedy(self, pts: np.ndarray) -> np.ndarray:
+        out, i = [pts[0]], 0
+        while i < len(pts) - 1:
+            j = len(pts) - 1
+            while j > i + 1 and not self.segment_valid(pts[i], pts[j]):
+                j -= 1
+            out.append(pts[j])
+            i = j
+        return np.array(out)

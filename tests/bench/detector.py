@@ -1,0 +1,91 @@
+"""Context vs baseline Faster R-CNN inference time, and the fast preset's frames/s.
+
+Both arms share backbone, input, proposal count and (copied) weights, so the proposals and the
+detections they post-process are the same; only the context encoder and the FC split differ.
+Arms are alternated, medians of several runs. Default: MobileNet-v3 at 320 px (< 60 s);
+``--full`` adds ResNet-50 at 480 px.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+
+from inference.detection.builders import build_detector
+
+
+def _time(model: torch.nn.Module, images: list[torch.Tensor]) -> float:
+    start = time.perf_counter()
+    with torch.inference_mode():
+        model(images)
+    return time.perf_counter() - start
+
+
+def _pair(backbone: str, size: int, proposals: int, reps: int, seed: int = 0) -> dict:
+    torch.manual_seed(seed)
+    base = build_detector(
+        arch="baseline", backbone=backbone, num_classes=9, min_size=size,
+        rpn_pre_nms_top_n_test=proposals, rpn_post_nms_top_n_test=proposals,
+    ).eval()
+    ctx = build_detector(
+        arch="context", backbone=backbone, num_classes=9, min_size=size,
+        rpn_pre_nms_top_n_test=proposals, rpn_post_nms_top_n_test=proposals,
+    ).eval()
+    # Same backbone + RPN + predictor weights; the RoI half of fc6 = baseline's fc6.
+    state = base.state_dict()
+    state = {k.replace("box_head.fc6.", "box_head.fc6_roi."): v for k, v in state.items()}
+    ctx.load_state_dict(state, strict=False)
+    images = [torch.rand(3, size, size * 4 // 3)]
+    for m in (base, ctx):
+        _time(m, images)
+    tb, tc = [], []
+    for _ in range(reps):
+        tb.append(_time(base, images))
+        tc.append(_time(ctx, images))
+    mb, mc = statistics.median(tb), statistics.median(tc)
+    return {
+        "backbone": backbone, "size": size, "proposals": proposals,
+        "baseline_ips": 1.0 / mb, "context_ips": 1.0 / mc, "ratio": mc / mb,
+    }
+
+
+def _fast_fps(size: int, reps: int) -> float:
+    torch.manual_seed(1)
+    model = build_detector(
+        arch="context", backbone="mobilenet_v3", num_classes=9, min_size=size, fast=True
+    ).eval()
+    images = [torch.rand(3, size, size * 4 // 3)]
+    _time(model, images)
+    return 1.0 / statistics.median(_time(model, images) for _ in range(reps))
+
+
+def run(full: bool) -> dict:
+    rows = [_pair("mobilenet_v3", 320, 150, reps=15 if not full else 30)]
+    if full:
+        rows.append(_pair("resnet50", 480, 1000, reps=7))
+    fast = _fast_fps(320, reps=15)
+    print(f"{'backbone':<14}{'px':>5}{'props':>7}{'base img/s':>12}{'ctx img/s':>11}{'ratio':>8}")
+    for r in rows:
+        print(
+            f"{r['backbone']:<14}{r['size']:>5}{r['proposals']:>7}"
+            f"{r['baseline_ips']:>12.2f}{r['context_ips']:>11.2f}{r['ratio']:>8.3f}"
+        )
+    print(f"fast preset (context, mobilenet_v3, 320 px): {fast:.1f} frames/s (goal >= 10)")
+    result = {
+        "baseline": "baseline faster r-cnn, same backbone/input/proposals",
+        "ratio": rows[0]["ratio"],
+        "goal_ratio": 1.05,
+        "mobilenet_baseline_ips": rows[0]["baseline_ips"],
+        "mobilenet_context_ips": rows[0]["context_ips"],
+        "fast_fps": fast,
+        "threads": torch.get_num_threads(),
+    }
+    if full:
+        result.update(
+            r50_ratio=rows[1]["ratio"],
+            r50_baseline_ips=rows[1]["baseline_ips"],
+            r50_context_ips=rows[1]["context_ips"],
+        )
+    return result

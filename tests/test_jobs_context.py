@@ -1,0 +1,118 @@
+"""JobContext + HeartbeatThread in-process: throttled progress writes, cancel, lost lease, and
+an in-process Worker running demo kinds."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from app.jobs.context import HeartbeatThread, JobCancelled, JobContext
+from app.jobs.worker import Worker, job_work_dir
+from labeling.store import Store
+
+
+class CountingQueue:
+    """The real store, counting how often the heartbeat thread writes through it."""
+
+    def __init__(self, store: Store) -> None:
+        self.store = store
+        self.writes = 0
+
+    def heartbeat_job(self, *args, **kwargs):
+        self.writes += 1
+        return self.store.heartbeat_job(*args, **kwargs)
+
+    def close(self) -> None:
+        self.store.close()
+
+
+def _running(db: Path, kind: str = "k") -> tuple[Store, int]:
+    store = Store.open(db)
+    jid = store.enqueue_job(kind)
+    store.claim_job("w", lease_s=30)
+    return store, jid
+
+
+def test_progress_writes_are_throttled_and_last_value_kept(tmp_path):
+    db = tmp_path / "c.db"
+    store, jid = _running(db)
+    ctx = JobContext(store, jid, "w", 1, {}, tmp_path)
+    spy = CountingQueue(Store.open(db))
+    hb = HeartbeatThread(ctx, lambda: spy, lease_s=30.0, min_interval_s=0.1)
+    hb.start()
+    t0 = time.monotonic()
+    n = 0
+    while time.monotonic() - t0 < 0.6:
+        n += 1
+        ctx.progress(min(0.999, n / 1e6), f"n={n}")
+        if n % 50 == 0:
+            ctx.log(f"line {n}")
+        time.sleep(0.0002)
+    hb.stop()
+    hb.join(5)
+    elapsed = time.monotonic() - t0
+    assert n > 200
+    assert 1 <= spy.writes <= elapsed * 10 + 3  # ~10 writes/s, not one per call
+    ctx.flush(store, 30.0)  # what the worker does at the end: the last values always land
+    job = store.job(jid)
+    assert job["message"] == f"n={n}"
+    assert job["progress"] == pytest.approx(min(0.999, n / 1e6))
+    assert job["log"].splitlines() == [f"line {k}" for k in range(50, n + 1, 50)]
+    store.close()
+
+
+def test_cancel_is_raised_at_a_progress_report(tmp_path):
+    db = tmp_path / "c.db"
+    store, jid = _running(db)
+    ctx = JobContext(store, jid, "w", 1, {}, tmp_path)
+    hb = HeartbeatThread(ctx, lambda: Store.open(db), lease_s=30.0)
+    hb.start()
+    ctx.progress(0.1)
+    Store.open(db).cancel_job(jid)
+    with pytest.raises(JobCancelled):
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            ctx.progress(0.2)
+            time.sleep(0.02)
+    hb.stop()
+    hb.join(5)
+    assert not hb.lease_lost.is_set()
+    store.close()
+
+
+def test_lost_lease_stops_the_job(tmp_path):
+    db = tmp_path / "c.db"
+    store, jid = _running(db)
+    other = Store.open(db)
+    other.requeue_expired(now=time.time() + 100)  # as if our lease had run out
+    other.claim_job("someone-else")
+    ctx = JobContext(store, jid, "w", 1, {}, tmp_path)
+    hb = HeartbeatThread(ctx, lambda: Store.open(db), lease_s=30.0)
+    hb.start()
+    with pytest.raises(JobCancelled):
+        for _ in range(200):
+            ctx.progress(0.5)
+            time.sleep(0.02)
+    hb.join(5)
+    assert hb.lease_lost.is_set()
+    assert other.job(jid)["worker_id"] == "someone-else"  # untouched by the old owner
+    other.close()
+    store.close()
+
+
+def test_in_process_worker_runs_until_idle(tmp_path):
+    db = tmp_path / "w.db"
+    store = Store.open(db)
+    a = store.enqueue_job("count", {"n": 3000})
+    b = store.enqueue_job("sleep", {"steps": 3, "step_s": 0.01}, priority=1)
+    worker = Worker(db, worker_id="inproc", lease_s=5, poll_s=0.05)
+    assert worker.run_until_idle() == 2
+    assert store.job(a)["result"] == {"n": 3000, "sum": 3000 * 2999 // 2}
+    job = store.job(b)
+    assert job["state"] == "done" and job["worker_id"] == "inproc"
+    assert job["started"] <= store.job(a)["started"]  # priority 1 ran first
+    wd = job_work_dir(store, b)
+    assert wd.is_dir() and (wd / "sleep_checkpoint.json").is_file()
+    store.close()

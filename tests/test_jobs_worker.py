@@ -1,0 +1,195 @@
+"""A real `hazardnav worker` subprocess on a real store file: leases, SIGKILL, retries, cancel,
+SIGTERM hand-back, concurrency."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from labeling.store import Store
+
+REPO = Path(__file__).resolve().parents[1]
+_SCRIPT = Path(sys.executable).parent / "hazardnav"
+HAZARDNAV = ([str(_SCRIPT)] if _SCRIPT.exists() else
+             [sys.executable, "-c", "import sys; from app.cli.main import main; sys.exit(main())"])
+
+
+def start_worker(db: Path, *args: str, lease: float = 1.0) -> subprocess.Popen:
+    log = open(db.with_suffix(f".worker{time.monotonic_ns()}.log"), "w")  # noqa: SIM115
+    return subprocess.Popen(
+        [*HAZARDNAV, "--db", str(db), "worker", "--lease", str(lease), "--poll", "0.1", *args],
+        stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
+    )
+
+
+def wait_for(pred: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout}s waiting for {what}")
+
+
+def finish(p: subprocess.Popen, timeout: float = 60) -> int:
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        raise
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> Path:
+    path = tmp_path / "jobs.db"
+    Store.open(path).close()
+    return path
+
+
+@pytest.fixture
+def queue(db: Path):
+    s = Store.open(db, create=False)
+    yield s
+    s.close()
+
+
+def test_sigkilled_worker_job_is_requeued_after_lease_and_completes_elsewhere(db, queue):
+    jid = queue.enqueue_job("sleep", {"steps": 20, "step_s": 0.1})
+    first = start_worker(db)
+    seen: list[float] = []
+
+    def moved_on() -> bool:
+        job = queue.job(jid)
+        if job["state"] == "running" and (not seen or job["progress"] != seen[-1]):
+            seen.append(job["progress"])
+        return len(seen) >= 3 and seen[-1] > 0
+
+    wait_for(moved_on, 30, "progress to move")
+    assert seen == sorted(seen) and 0 < seen[-1] < 1  # progress observed climbing
+    first.send_signal(signal.SIGKILL)
+    first.wait(10)
+    dead = queue.job(jid)
+    assert dead["state"] == "running" and dead["attempts"] == 1  # nobody knows yet
+
+    second = start_worker(db, "--until-idle")
+    assert finish(second) == 0
+    job = queue.job(jid)
+    assert job["state"] == "done", job
+    assert job["attempts"] == 2 and job["worker_id"] != dead["worker_id"]
+    assert job["result"]["attempt"] == 2
+    assert job["result"]["resumed_from"] > 0  # same work_dir: resumed from its checkpoint
+    assert "resuming after step" in job["log"]
+
+
+def test_job_that_keeps_killing_its_worker_fails_with_reason(db, queue):
+    """--concurrency 2 runs child processes and restarts the ones that die."""
+    jid = queue.enqueue_job("sleep", {"steps": 5, "step_s": 0.05, "crash_at": 1},
+                            max_attempts=2)
+    ok = queue.enqueue_job("count", {"n": 10})
+    p = start_worker(db, "--concurrency", "2", "--until-idle")
+    assert finish(p, 90) == 0
+    job = queue.job(jid)
+    assert job["state"] == "failed"
+    assert job["error"] == "worker lost (lease expired) after 2 attempts"
+    assert job["log"].count("crashing the worker") == 2
+    assert queue.job(ok)["state"] == "done"
+
+
+def test_errors_are_retried_then_failed_with_the_message(db, queue):
+    flaky = queue.enqueue_job("sleep", {"steps": 3, "step_s": 0.01, "fail_at": 1,
+                                        "fail_attempts": 1})
+    broken = queue.enqueue_job("sleep", {"steps": 3, "step_s": 0.01, "fail_at": 0},
+                               max_attempts=2)
+    permanent = queue.enqueue_job("sleep", {"steps": 3, "fail_at": 0, "permanent": True})
+    unknown = queue.enqueue_job("no_such_kind")
+    counted = queue.enqueue_job("count", {"n": 5000})
+    assert finish(start_worker(db, "--until-idle")) == 0
+
+    job = queue.job(flaky)
+    assert job["state"] == "done" and job["attempts"] == 2
+    assert "RuntimeError: demo failure at step 1 (attempt 1)" in job["log"]
+
+    job = queue.job(broken)
+    assert job["state"] == "failed" and job["attempts"] == 2
+    assert job["error"] == "RuntimeError: demo failure at step 0 (attempt 2)"
+    assert job["log"].count("Traceback (most recent call last)") == 2
+
+    job = queue.job(permanent)
+    assert job["state"] == "failed" and job["attempts"] == 1  # JobFailed: no retry
+    assert "permanent failure" in job["error"]
+
+    job = queue.job(unknown)
+    assert job["state"] == "failed" and job["attempts"] == 1
+    assert "unknown job kind 'no_such_kind'" in job["error"]
+
+    job = queue.job(counted)
+    assert job["state"] == "done" and job["progress"] == 1.0
+    assert job["result"] == {"n": 5000, "sum": 5000 * 4999 // 2}
+    assert "counted 5000" in job["log"] and job["message"] == "5000/5000"
+
+
+def test_cancel_running_job_stops_it_at_next_progress_report(db, queue):
+    jid = queue.enqueue_job("sleep", {"steps": 100, "step_s": 0.05})
+    p = start_worker(db)
+    try:
+        wait_for(lambda: queue.job(jid)["progress"] > 0, 30, "the job to start")
+        assert queue.cancel_job(jid) == "running"
+        job = wait_for(lambda: (j := queue.job(jid))["state"] == "cancelled" and j, 10,
+                       "the worker to notice the cancel")
+        assert job["progress"] < 0.9 and job["attempts"] == 1
+        # the worker survives a cancel and runs the next job
+        nxt = queue.enqueue_job("count", {"n": 10})
+        wait_for(lambda: queue.job(nxt)["state"] == "done", 30, "the next job")
+        assert p.poll() is None
+    finally:
+        p.send_signal(signal.SIGTERM)
+        assert finish(p, 30) == 0
+
+
+def test_sigterm_hands_the_running_job_back(db, queue):
+    jid = queue.enqueue_job("sleep", {"steps": 40, "step_s": 0.05}, max_attempts=1)
+    p = start_worker(db, lease=30.0)
+    wait_for(lambda: queue.job(jid)["progress"] > 0, 30, "the job to start")
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    assert finish(p, 30) == 0
+    assert time.monotonic() - t0 < 1.5  # did not wait for the 2 s job to end
+    job = queue.job(jid)
+    assert job["state"] == "queued" and job["attempts"] == 0  # not the job's fault
+    assert "stopped" in job["message"]
+    # with its one attempt intact, the job runs to the end on the next worker
+    assert finish(start_worker(db, "--until-idle")) == 0
+    assert queue.job(jid)["state"] == "done"
+
+
+def test_heartbeat_keeps_a_quiet_job_leased(db, queue):
+    """A job silent for 3x its lease is not taken away: the heartbeat thread renews it."""
+    jid = queue.enqueue_job("sleep", {"steps": 1, "step_s": 3.0})
+    p = start_worker(db, "--until-idle", lease=1.0)
+    wait_for(lambda: queue.job(jid)["state"] == "running", 30, "the job to start")
+    while p.poll() is None:
+        assert queue.requeue_expired() == 0  # what any other worker would do meanwhile
+        time.sleep(0.1)
+    assert p.returncode == 0
+    job = queue.job(jid)
+    assert job["state"] == "done" and job["attempts"] == 1
+
+
+@pytest.mark.skipif(os.cpu_count() == 1, reason="needs two cores to overlap")
+def test_concurrency_runs_jobs_in_parallel_processes(db, queue):
+    ids = [queue.enqueue_job("sleep", {"steps": 10, "step_s": 0.1}) for _ in range(4)]
+    assert finish(start_worker(db, "--concurrency", "2", "--until-idle"), 90) == 0
+    jobs = [queue.job(i) for i in ids]
+    assert all(j["state"] == "done" and j["attempts"] == 1 for j in jobs)
+    assert len({j["worker_id"] for j in jobs}) == 2
+    spans = sorted((j["started"], j["finished"]) for j in jobs)
+    assert any(b[0] < a[1] for a, b in zip(spans, spans[1:], strict=False))  # overlapped

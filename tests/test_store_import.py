@@ -1,0 +1,146 @@
+"""import_records / export_records: one transaction, nothing left behind on error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from labeling.errors import UnknownClasses, ValidationError
+from labeling.records import BoxRecord, DatasetRecords, ImageRecord
+from labeling.store import Store
+
+
+def _png(seed: int, w: int = 40, h: int = 30) -> bytes:
+    a = np.random.default_rng(seed).integers(0, 255, (h, w, 3), np.uint8)
+    return cv2.imencode(".png", a)[1].tobytes()
+
+
+def _records(n: int = 20, boxes: int = 3, bad_at: int | None = None) -> DatasetRecords:
+    imgs = []
+    for k in range(n):
+        bx = [BoxRecord("person" if j % 2 else "staircase", 1 + j, 2, 10 + j, 20,
+                        occlusion="medium") for j in range(boxes)]
+        if k == bad_at:
+            bx.append(BoxRecord("person", 30, 5, 45, 10))  # x2 = 45 > width 40
+        imgs.append(ImageRecord(name=f"im{k:03d}.png", width=40, height=30, data=_png(k),
+                                boxes=bx, split="val" if k % 4 == 0 else "train"))
+    return DatasetRecords(classes=["person", "staircase"], images=imgs)
+
+
+def _snapshot(store: Store) -> tuple:
+    files = sorted(p.relative_to(store.media_dir).as_posix()
+                   for p in store.media_dir.rglob("*") if p.is_file())
+    return store.info()["tables"], files
+
+
+def test_import_counts_and_content(store: Store) -> None:
+    counts = store.import_records(_records())
+    assert counts["images"] == 20 and counts["boxes"] == 60
+    assert store.count_images(split="val") == 5
+    first = store.next_image()
+    assert first["name"] == "im000.png"
+    bs = store.boxes(first["id"])
+    assert [b["class_name"] for b in bs] == ["staircase", "person", "staircase"]
+    assert bs[0]["occlusion"] == "medium"
+    assert (bs[1]["x1"], bs[1]["y1"], bs[1]["x2"], bs[1]["y2"]) == (2, 2, 11, 20)
+
+
+def test_reimport_is_a_no_op(store: Store) -> None:
+    store.import_records(_records(5))
+    before = _snapshot(store)
+    counts = store.import_records(_records(5))
+    assert counts["images"] == 0 and counts["images_existing"] == 5
+    assert counts["boxes"] == 0 and counts["boxes_skipped"] == 15
+    assert _snapshot(store) == before
+
+
+def test_bad_box_in_the_middle_changes_nothing(store: Store) -> None:
+    store.import_records(_records(3))
+    before = _snapshot(store)
+    with pytest.raises(ValidationError) as e:
+        store.import_records(_records(30, bad_at=17))
+    msg = str(e.value)
+    assert "im017.png" in msg and "box #3" in msg and "outside" in msg
+    assert _snapshot(store) == before
+
+
+def test_unknown_classes_listed_or_added(store: Store) -> None:
+    recs = _records(2)
+    recs.images[1].boxes.append(BoxRecord("trolley", 1, 1, 5, 5))
+    recs.classes.append("bin")
+    before = _snapshot(store)
+    with pytest.raises(UnknownClasses) as e:
+        store.import_records(recs)
+    assert "'trolley'" in str(e.value) and "'bin'" in str(e.value)
+    assert _snapshot(store) == before
+    counts = store.import_records(recs, add_classes=True)
+    assert set(counts["classes_added"]) == {"trolley", "bin"}
+    assert store.info()["boxes_per_class"]["trolley"] == 1
+
+
+def test_failure_after_media_written_removes_new_files(store: Store) -> None:
+    """A database error after media files were written (duplicate id forced by a trigger)
+    must remove those files again."""
+    store.import_records(_records(2))
+    before = _snapshot(store)
+    store.db.execute("CREATE TRIGGER no_more BEFORE INSERT ON boxes "
+                     "WHEN NEW.x1 = 3 BEGIN SELECT RAISE(ABORT, 'refused'); END")
+    with pytest.raises(Exception, match="refused"):
+        store.import_records(_records(6))
+    assert _snapshot(store) == before
+
+
+def test_missing_file_and_size_mismatch_named(store: Store, tmp_path: Path) -> None:
+    r = DatasetRecords(images=[ImageRecord(name="gone.jpg", width=40, height=30,
+                                           file=tmp_path / "gone.jpg")])
+    with pytest.raises(ValidationError, match="gone.jpg"):
+        store.import_records(r)
+    r = DatasetRecords(images=[ImageRecord(name="big.png", width=400, height=300,
+                                           data=_png(1))])
+    with pytest.raises(ValidationError, match="400x300.*40x30"):
+        store.import_records(r)
+    r = DatasetRecords(images=[ImageRecord(name="s.png", width=40, height=30, data=_png(1),
+                                           split="dev")])
+    with pytest.raises(ValidationError, match="'dev'"):
+        store.import_records(r)
+    assert store.count_images() == 0
+
+
+def test_rgbd_fields_round_trip_through_export(store: Store, tmp_path: Path) -> None:
+    depth = (np.arange(30 * 40, dtype=np.uint16).reshape(30, 40) * 5)
+    dpath = tmp_path / "d.png"
+    cv2.imwrite(str(dpath), depth)
+    src = tmp_path / "c.png"
+    src.write_bytes(_png(9))
+    intr = {"fx": 50.0, "fy": 50.0, "cx": 20.0, "cy": 15.0, "width": 40, "height": 30,
+            "distortion": []}
+    recs = DatasetRecords(classes=["person"], images=[ImageRecord(
+        name="c.png", width=40, height=30, file=src, depth_file=dpath, depth_scale=5000.0,
+        intrinsics=intr, capture_time=3.25, pose=(1.0, -2.0, 0.25), source="bag",
+        stixels=[None, 29], boxes=[BoxRecord("person", 1, 1, 9, 9, occlusion="low")])])
+    store.import_records(recs)
+    out = store.export_records()
+    assert out.classes == store.class_names()
+    (im,) = out.images
+    assert im.file.read_bytes() == src.read_bytes()
+    assert im.file.is_relative_to(store.media_dir)
+    np.testing.assert_array_equal(cv2.imread(str(im.depth_file), cv2.IMREAD_ANYDEPTH), depth)
+    assert (im.depth_scale, im.intrinsics, im.capture_time, im.pose, im.source) == (
+        5000.0, intr, 3.25, (1.0, -2.0, 0.25), "bag")
+    assert im.stixels == [None, 29]
+    assert [(b.class_name, b.x1, b.y2, b.occlusion) for b in im.boxes] == [
+        ("person", 1, 9, "low")]
+    # Into a second store: same rows.
+    other = Store.memory()
+    other.import_records(out)
+    assert other.info()["tables"] == store.info()["tables"]
+    other.close()
+
+
+def test_export_split_filter(store: Store) -> None:
+    store.import_records(_records(8))
+    assert len(store.export_records(split="val").images) == 2
+    assert len(store.export_records().images) == 8

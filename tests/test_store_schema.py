@@ -1,0 +1,135 @@
+"""Opening, migrations and connection settings of the store."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from labeling import schema
+from labeling.errors import NotFound, SchemaTooNew, StoreError
+from labeling.store import Store
+
+
+def test_new_file_has_current_version_and_default_classes(store: Store) -> None:
+    assert store.schema_version == schema.SCHEMA_VERSION
+    names = store.class_names()
+    assert names == ["escalator", "moving_walkway", "elevator", "glass_door", "staircase",
+                     "display_cabinet", "furniture", "person"]
+    assert [c["hotkey"] for c in store.classes()] == [str(i) for i in range(1, 9)]
+    assert len({c["colour"] for c in store.classes()}) == 8
+    for t in ("images", "boxes", "stixels", "models", "runs", "detections", "jobs"):
+        assert store.db[t].exists(), t
+
+
+def test_wal_foreign_keys_busy_timeout(store: Store) -> None:
+    assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert store.db.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+    assert store.db.execute("PRAGMA busy_timeout").fetchone()[0] >= 1000
+    with pytest.raises(sqlite3.IntegrityError):
+        store.db.execute("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, created, "
+                         "updated) VALUES (999, 1, 0, 0, 1, 1, 0, 0)")
+
+
+def test_media_dir_beside_db(tmp_path: Path) -> None:
+    s = Store.open(tmp_path / "data" / "set.db")
+    assert s.media_dir == tmp_path / "data" / "set_media"
+    assert s.media_dir.is_dir()
+    s.close()
+
+
+def test_reopen_keeps_data_and_does_not_reseed(tmp_path: Path) -> None:
+    p = tmp_path / "a.db"
+    s = Store.open(p)
+    s.add_class("trolley")
+    s.close()
+    s = Store.open(p, create=False)
+    assert s.class_names().count("person") == 1
+    assert "trolley" in s.class_names()
+    s.close()
+
+
+def test_newer_file_is_refused_with_clear_message(tmp_path: Path) -> None:
+    p = tmp_path / "new.db"
+    Store.open(p).close()
+    conn = sqlite3.connect(p)
+    conn.execute("INSERT INTO schema_version VALUES (?, 0)", (schema.SCHEMA_VERSION + 5,))
+    conn.commit()
+    conn.close()
+    with pytest.raises(SchemaTooNew) as e:
+        Store.open(p)
+    msg = str(e.value)
+    assert "new.db" in msg and str(schema.SCHEMA_VERSION + 5) in msg
+    assert str(schema.SCHEMA_VERSION) in msg
+
+
+def test_forward_migration_applies_missing_steps(tmp_path: Path) -> None:
+    p = tmp_path / "m.db"
+    Store.open(p).close()
+
+    def v2(conn: sqlite3.Connection) -> None:
+        conn.execute("ALTER TABLE images ADD COLUMN weather TEXT")
+
+    conn = sqlite3.connect(p, isolation_level=None)
+    assert schema.migrate(conn, p, schema.MIGRATIONS + (v2,)) == schema.SCHEMA_VERSION + 1
+    cols = [r[1] for r in conn.execute("PRAGMA table_info(images)")]
+    assert "weather" in cols
+    # Running again is a no-op.
+    assert schema.migrate(conn, p, schema.MIGRATIONS + (v2,)) == schema.SCHEMA_VERSION + 1
+    conn.close()
+
+
+def test_failed_migration_rolls_back(tmp_path: Path) -> None:
+    p = tmp_path / "f.db"
+    Store.open(p).close()
+
+    def bad(conn: sqlite3.Connection) -> None:
+        conn.execute("ALTER TABLE images ADD COLUMN half TEXT")
+        raise RuntimeError("boom")
+
+    conn = sqlite3.connect(p, isolation_level=None)
+    with pytest.raises(RuntimeError):
+        schema.migrate(conn, p, schema.MIGRATIONS + (bad,))
+    assert schema.file_version(conn) == schema.SCHEMA_VERSION
+    assert "half" not in [r[1] for r in conn.execute("PRAGMA table_info(images)")]
+    conn.close()
+
+
+def test_missing_file_without_create(tmp_path: Path) -> None:
+    with pytest.raises(NotFound, match="nothere.db"):
+        Store.open(tmp_path / "nothere.db", create=False)
+    assert not (tmp_path / "nothere.db").exists()
+
+
+def test_not_a_database(tmp_path: Path) -> None:
+    p = tmp_path / "junk.db"
+    p.write_bytes(b"this is not sqlite at all" * 100)
+    with pytest.raises(StoreError, match="junk.db"):
+        Store.open(p)
+
+
+def test_atomic_rolls_back_and_nests(store: Store) -> None:
+    with pytest.raises(RuntimeError):
+        with store.atomic():
+            store.add_class("a_class")
+            raise RuntimeError("x")
+    assert "a_class" not in store.class_names()
+    with store.atomic():
+        store.add_class("outer")
+        try:
+            with store.atomic():
+                store.add_class("inner")
+                raise RuntimeError("inner fails")
+        except RuntimeError:
+            pass
+    names = store.class_names()
+    assert "outer" in names and "inner" not in names
+
+
+def test_memory_store_cleans_media() -> None:
+    s = Store.memory()
+    d = s.media_dir
+    assert d.is_dir() and s.path is None
+    s.close()
+    assert not d.exists()

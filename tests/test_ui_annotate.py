@@ -1,0 +1,122 @@
+"""Annotate in a real browser: the page shows its four tabs, boxes drawn with the mouse land in
+SQLite at the pixels clicked, and a second browser's stale edit is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.ui import scene as sn
+from tests.browser import RunningUI, open_browser, screen_point, screenshot, wait_until
+
+pytestmark = pytest.mark.browser
+
+
+def _make_store(path):
+    from labeling.store import Store
+
+    s = Store.open(path)
+    rng = np.random.default_rng(3)
+    for i in range(3):
+        img = np.full((480, 640, 3), 60 + 40 * i, np.uint8)
+        img[100:300, 150:400] = rng.integers(0, 255, (200, 250, 3), dtype=np.uint8)
+        depth = np.full((480, 640), 1500 + 500 * i, np.uint16)
+        s.add_image(img, split="train", source="synthetic", depth=depth, name=f"frame{i}.png")
+    s.add_box(1, s.class_names()[0], 20, 30, 120, 140, author="seed")
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def ui(tmp_path_factory):
+    db = tmp_path_factory.mktemp("ui_annotate") / "ui.db"
+    _make_store(db)
+    r = RunningUI(db, live=False)
+    yield r
+    r.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    yield from open_browser()
+
+
+@pytest.fixture(scope="module")
+def tab(ui, browser):
+    page, cid, cs = ui.connect(browser, name="alice")
+    wait_until(lambda: cs.annotate.image_id == 1, what="first image shown")
+    return page, cid, cs
+
+
+def _click_pixel(ui, page, cid, u, v):
+    x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, u, v))
+    page.mouse.click(x, y)
+
+
+def test_page_shows_the_four_tabs(ui, tab):
+    page, _, _ = tab
+    for name in ("Annotate", "Review", "Jobs", "Live map"):
+        assert page.get_by_role("tab", name=name).count() == 1, name
+    screenshot(page, "annotate")
+
+
+def test_two_clicks_make_exactly_that_box(ui, tab):
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    before = {b["id"] for b in store.boxes(1)}
+    _click_pixel(ui, page, cid, 200, 150)
+    wait_until(lambda: cs.annotate.first_corner is not None, what="first corner registered")
+    _click_pixel(ui, page, cid, 330, 260)
+    new = wait_until(lambda: [b for b in store.boxes(1) if b["id"] not in before], what="box saved")
+    assert len(new) == 1
+    b = new[0]
+    assert abs(b["x1"] - 200) <= 2 and abs(b["y1"] - 150) <= 2, b
+    assert abs(b["x2"] - 330) <= 2 and abs(b["y2"] - 260) <= 2, b
+    assert b["author"] == "alice" and b["source"] == "human"
+    assert b["class_name"] == store.class_names()[0]
+
+
+def test_drag_makes_a_box_and_undo_removes_it(ui, tab):
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    before = {b["id"] for b in store.boxes(1)}
+    w = sn.pixel_to_world
+    x0, y0 = screen_point(ui.client(cid), w(sn.ANNOTATE_ORIGIN, 640, 480, 420, 300))
+    x1, y1 = screen_point(ui.client(cid), w(sn.ANNOTATE_ORIGIN, 640, 480, 560, 420))
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(x0 + (x1 - x0) * k / 10, y0 + (y1 - y0) * k / 10)
+        page.wait_for_timeout(30)
+    page.mouse.up()
+    new = wait_until(lambda: [b for b in store.boxes(1) if b["id"] not in before], what="drag box")
+    assert len(new) == 1
+    b = new[0]
+    assert abs(b["x1"] - 420) <= 2 and abs(b["y1"] - 300) <= 2, b
+    assert abs(b["x2"] - 560) <= 2 and abs(b["y2"] - 420) <= 2, b
+    page.get_by_role("button", name="Undo").click()
+    wait_until(lambda: all(x["id"] != b["id"] for x in store.boxes(1)), what="undo deleted box")
+    page.get_by_role("button", name="Redo").click()
+    wait_until(lambda: len(store.boxes(1)) == len(before) + 1, what="redo re-created box")
+
+
+def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    page2, cid2, cs2 = ui.connect(browser, name="bob", isolated=True)
+    wait_until(lambda: cs2.annotate.image_id == 1, what="second client on image 1")
+    ann1 = ui.ui.state.clients[cid].pages["annotate"]
+    ann2 = ui.ui.state.clients[cid2].pages["annotate"]
+    seed = next(b for b in store.boxes(1) if b["author"] == "seed")
+    # Both browsers see the seed box at its current version; alice moves it first.
+    ann1.select(seed["id"])
+    ann2.select(seed["id"])
+    page.get_by_role("button", name="Select").click()
+    ann1.change_box(seed["id"], x1=25.0)
+    assert store.box(seed["id"])["version"] == seed["version"] + 1
+    # Bob deletes it with the version he saw, through his browser's Delete button.
+    page2.get_by_role("button", name="Delete box").click()
+    page2.get_by_text("Conflict").first.wait_for(timeout=30_000)
+    assert store.box(seed["id"])["x1"] == 25.0  # alice's edit kept, not silently overwritten
+    wait_until(lambda: any(b["id"] == seed["id"] and b["version"] == seed["version"] + 1
+                           for b in ann2.ann.boxes), what="bob's page reloaded")
+    screenshot(page2, "annotate_conflict")
