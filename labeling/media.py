@@ -12,7 +12,6 @@ import os
 import struct
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -153,53 +152,53 @@ class MediaStore:
         target = self.root / rel
         if target.is_file():
             return rel, False
-        parent = target.parent
-        if parent not in self._dirs:
-            parent.mkdir(parents=True, exist_ok=True)
-            self._dirs.add(parent)
-        tmp = parent / f".tmp-{os.getpid()}-{threading.get_ident()}-{digest[:16]}{ext}"
-        try:
-            with open(tmp, "wb") as f:
-                f.write(data)
-            os.replace(tmp, target)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        self._write(data, rel)
         return rel, True
 
-    def put_many(self, items: Sequence[tuple[bytes | Callable[[], bytes], str, str]],
-                 threads: int = 8) -> list[tuple[str, bool]]:
-        """put() for many (data or a function returning it, ext, digest) at once; file
-        system calls release the GIL, so a few threads hide most of their latency."""
-        def one(item: tuple[bytes | Callable[[], bytes], str, str]) -> tuple[str, bool]:
-            data, ext, digest = item
-            rel = self.rel_path(digest, ext)
-            if (self.root / rel).is_file():
-                return rel, False
-            return self.put(data() if callable(data) else data, ext, digest)
-
-        if len(items) < 16:
-            futures_results = []
-            for it in items:
-                try:
-                    futures_results.append(one(it))
-                except BaseException:
-                    self._undo(futures_results)
-                    raise
-            return futures_results
-        with ThreadPoolExecutor(threads) as ex:
-            futures = [ex.submit(one, it) for it in items]
-        done = [f.result() for f in futures if f.exception() is None]
-        errors = [f.exception() for f in futures if f.exception() is not None]
-        if errors:  # all or nothing: a failed batch leaves no new file behind
-            self._undo(done)
-            raise errors[0]
-        return [f.result() for f in futures]
+    def put_many(self, items: Sequence[tuple[bytes | Callable[[], bytes], str, str]]
+                 ) -> list[tuple[str, bool]]:
+        """put() for many (data or a function returning it, ext, digest), all or nothing: when
+        one fails, the files this call created are removed again. (Sequential on purpose:
+        threads made it slower on a loaded 2-core box.)"""
+        results: list[tuple[str, bool]] = []
+        try:
+            for data, ext, digest in items:
+                rel = self.rel_path(digest, ext)
+                if (self.root / rel).is_file():
+                    results.append((rel, False))
+                else:
+                    self._write(data() if callable(data) else data, rel)
+                    results.append((rel, True))
+        except BaseException:
+            self._undo(results)
+            raise
+        return results
 
     def _undo(self, results: Sequence[tuple[str, bool]]) -> None:
         for rel, new in results:
             if new:
                 self.remove(rel)
+
+    def _write(self, data: bytes, rel: str) -> None:
+        """Write to a temporary name in the target folder, then rename into place."""
+        target = self.root / rel
+        parent = target.parent
+        if parent not in self._dirs:
+            parent.mkdir(parents=True, exist_ok=True)
+            self._dirs.add(parent)
+        tmp = parent / f".tmp-{os.getpid()}-{threading.get_ident()}-{target.name}"
+        try:
+            try:
+                f = open(tmp, "wb")
+            except FileNotFoundError:  # folder removed meanwhile (another Store's undo)
+                parent.mkdir(parents=True, exist_ok=True)
+                f = open(tmp, "wb")
+            with f:
+                f.write(data)
+            os.replace(tmp, target)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     def read(self, rel: str) -> bytes:
         return (self.root / rel).read_bytes()

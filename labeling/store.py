@@ -23,6 +23,7 @@ Times (created, updated, ...) are Unix seconds (float, UTC).
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import re
@@ -47,7 +48,7 @@ from labeling.errors import (
     VersionConflict,
 )
 from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
-from labeling.schema import SCHEMA_VERSION, file_version, migrate
+from labeling.schema import file_version, migrate
 from labeling.store_jobs import JobsMixin
 from labeling.store_models import ModelsMixin
 
@@ -55,6 +56,7 @@ IMAGE_SOURCES = ("import", "synthetic", "bag", "upload")
 REVIEW_STATES = ("unreviewed", "accepted", "rejected", "corrected")
 _COLOUR_RE = re.compile(r"^#[0-9a-fA-F]{6}$")
 _EDGE_TOL = 0.01  # px: boxes this far outside the image (float round-off) are clamped
+_KEEP_BYTES = 512 * 2**20  # import_records keeps this much image data in memory between passes
 _CHUNK = 500  # max SQL parameters per IN (...) query chunk
 _PALETTE = (
     "#4363d8", "#bfef45", "#469990", "#dcbeff", "#9a6324", "#fffac8", "#800000", "#aaffc3",
@@ -1049,8 +1051,10 @@ class StoreCore:
         prepared: list[dict] = []
         by_sha: dict[str, dict] = {}
         total = len(records.images)
+        budget = _KEEP_BYTES
         for k, rec in enumerate(records.images):
-            p = _prepare_record(rec, k)
+            p = _prepare_record(rec, k, keep=budget > 0)
+            budget -= len(p["data"] or b"")
             if p["sha256"] in by_sha:  # same bytes twice in one import: one image
                 by_sha[p["sha256"]]["boxes"].extend(p["boxes"])
                 if p["stixels"] is not None and by_sha[p["sha256"]]["stixels"] is None:
@@ -1077,7 +1081,7 @@ class StoreCore:
                 for p in new_prepared:
                     data = p.pop("data")
                     if data is None:
-                        data = (lambda f=p["file"], w=p["what"]: _read_path(f, w))
+                        data = functools.partial(_read_path, p["file"], p["what"])
                     items.append((data, p["ext"], p["sha256"]))
                     if p["depth"] is not None:
                         items.append((p["depth"], ".png", media.sha256(p["depth"])))
@@ -1231,6 +1235,7 @@ def _configure(conn: sqlite3.Connection, wal: bool) -> None:
         conn.execute("PRAGMA synchronous = NORMAL")
     conn.execute("PRAGMA foreign_keys = ON")
     conn.execute("PRAGMA busy_timeout = 30000")
+    conn.execute("PRAGMA cache_size = -32000")  # 32 MB: bulk imports touch big indexes
 
 
 def _check_class_name(name: Any) -> str:
@@ -1330,7 +1335,7 @@ def _box_key(class_id: int, b: dict) -> tuple:
             round(b["y2"], 3), b["source"])
 
 
-def _prepare_record(rec: ImageRecord, index: int) -> dict:
+def _prepare_record(rec: ImageRecord, index: int, keep: bool = True) -> dict:
     """Read and validate one ImageRecord (no writes). Errors name the image and the box."""
     what = f"image {rec.name!r}" if getattr(rec, "name", None) else f"image #{index}"
     if rec.data is not None:
@@ -1376,8 +1381,8 @@ def _prepare_record(rec: ImageRecord, index: int) -> dict:
            "depth_scale": float(rec.depth_scale) if depth is not None else None,
            "intrinsics": _intrinsics_dict(rec.intrinsics), "capture_time": rec.capture_time,
            "pose_x": px, "pose_y": py, "pose_yaw": pyaw}
-    # Bytes read from a file are dropped now and read again when written, so an import of
-    # thousands of photos does not hold them all in memory.
-    return {"sha256": row["sha256"], "data": data if rec.data is not None else None,
+    # Past a memory budget, bytes read from a file are dropped and read again when written,
+    # so an import of many thousand photos does not hold them all in memory.
+    return {"sha256": row["sha256"], "data": data if keep or rec.data is not None else None,
             "file": rec.file, "what": what, "ext": ext, "depth": depth, "row": row,
             "boxes": boxes, "stixels": stixels}

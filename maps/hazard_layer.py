@@ -99,14 +99,15 @@ class HazardLayer:
         """Metres from the hazard centre that the robot's footprint must not enter."""
         return h.radius + self.danger.get(h.class_name, self.default_radius)
 
-    def update(self, hazards: Iterable[Any]) -> np.ndarray:
-        """This frame's costs: static costs with every hazard's disc stamped in (max of both)."""
+    def update(self, hazards: Iterable[Any], extra_margin: float = 0.0) -> np.ndarray:
+        """This frame's costs: static costs with every hazard's disc stamped in (max of both).
+        extra_margin (m) grows every disc, e.g. to replan well around a hazard in the yellow zone."""
         self.hazards = as_hazards(hazards)
         costs = self.base_costs.copy()
         g = self.grid
         res = g.resolution
         for h in self.hazards:
-            blocked = self.keep_out_radius(h) + self.robot_radius
+            blocked = self.keep_out_radius(h) + self.robot_radius + extra_margin
             outer = blocked + self.falloff
             r0, c0 = g.world_to_cell(h.x, h.y)
             k = int(np.ceil(outer / res)) + 1

@@ -166,7 +166,14 @@ class RunningUI:
         cid = max(new)
         cs = self.ui.state.clients[cid]
         if name is not None and self.ui.options.ask_name:
-            field = page.get_by_role("dialog").locator("input[type=text]").first
+            dialog = page.get_by_role("dialog")
+            how = wait_until(lambda: "stored" if cs.author == name else
+                             ("ask" if dialog.count() and dialog.first.is_visible() else None),
+                             what="name prompt or stored name")
+            if how == "stored":  # this browser profile already gave its name
+                name = None
+        if name is not None and self.ui.options.ask_name:
+            field = page.get_by_role("dialog").locator("input").first
             field.wait_for(timeout=30_000)
             field.fill(name)
             page.get_by_role("dialog").get_by_role("button", name="Start").click()

@@ -6,7 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
-from inference.depth import DepthError, DepthRange, from_metres, read_depth_png, to_metres, valid_mask
+from inference.depth import (
+    DepthError,
+    DepthRange,
+    from_metres,
+    read_depth_png,
+    to_metres,
+    valid_mask,
+)
 from tests.conftest import REALDATA, needs_shared
 
 

@@ -144,3 +144,51 @@ def test_export_split_filter(store: Store) -> None:
     store.import_records(_records(8))
     assert len(store.export_records(split="val").images) == 2
     assert len(store.export_records().images) == 8
+
+
+def _counters_consistent(store: Store) -> bool:
+    bad = store.db.execute(
+        "SELECT COUNT(*) FROM images i WHERE n_boxes != (SELECT COUNT(*) FROM boxes b WHERE "
+        "b.image_id = i.id) OR n_pending != (SELECT COUNT(*) FROM boxes b WHERE b.image_id = "
+        "i.id AND b.review = 'unreviewed' AND b.source LIKE 'model:%')").fetchone()[0]
+    return bad == 0
+
+
+def test_filter_counters_follow_bulk_and_single_writes(store: Store) -> None:
+    recs = _records(6)
+    recs.images[2].boxes.append(BoxRecord("person", 1, 1, 5, 5, source="model:7", score=0.3))
+    store.import_records(recs)
+    assert _counters_consistent(store)
+    assert store.count_images(needs_review=True) == 1
+    img = store.next_image(needs_review=True)
+    more = _records(8)  # 6 existing images (boxes skipped) + 2 new
+    more.images[0].boxes.append(BoxRecord("person", 2, 2, 9, 9, source="model:7", score=0.8))
+    store.import_records(more)
+    assert _counters_consistent(store)
+    assert store.count_images(needs_review=True) == 2
+    for b in store.boxes(img["id"], source="model"):
+        store.update_box(b["id"], b["version"], review="rejected")
+    first = store.next_image()
+    for b in store.boxes(first["id"]):
+        store.delete_box(b["id"], b["version"])
+    store.merge_classes("staircase", "person")
+    assert _counters_consistent(store)
+    assert store.next_image(unlabeled=True)["id"] == first["id"]
+
+
+def test_two_processes_write_the_same_file(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    p = tmp_path / "mp.db"
+    s = Store.open(p)
+    iid = s.add_image(np.zeros((50, 50, 3), np.uint8))
+    code = ("import sys; from labeling.store import Store; s = Store.open(sys.argv[1]); "
+            "[s.update_box(s.add_box(int(sys.argv[2]), 'person', 1, 1, 2 + k % 40, 3), 1, "
+            "review='accepted') for k in range(60)]; s.close()")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(p), str(iid)],
+                              cwd=Path(__file__).resolve().parents[1]) for _ in range(2)]
+    assert [pr.wait(timeout=120) for pr in procs] == [0, 0]
+    assert len(s.boxes(iid)) == 120
+    assert _counters_consistent(s)
+    s.close()

@@ -82,7 +82,7 @@ def test_class_gating_and_static_smoothing() -> None:
         raw_err.append(np.linalg.norm(z - truth))
         res = tr.step(np.stack([z, z]), ["elevator", "person"])
         assert res.det_track_ids[0] != res.det_track_ids[1]  # same place, different classes
-        
+
     assert sorted(t.class_name for t in tr.tracks()) == ["elevator", "person"]
     el = next(t for t in tr.tracks() if t.class_name == "elevator")
     assert (el.vx, el.vy) == (0.0, 0.0)  # static model has no velocity

@@ -63,13 +63,13 @@ def _follow(store: Any, job_id: int, poll_s: float = 0.2) -> None:
     job = store.job(job_id)
     shown = 0
     with tqdm(total=100, desc=f"job {job_id} {job['kind']}", unit="%",
-              bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}", file=sys.stderr) as bar:
+              bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}{postfix}", file=sys.stderr) as bar:
         while True:
             job = store.job(job_id)
             log = job.get("log") or ""
             if len(log) > shown:
                 for line in log[shown:].splitlines():
-                    bar.write(line)
+                    bar.write(line, file=sys.stderr)
                 shown = len(log)
             bar.n = round(100 * float(job["progress"] or 0.0), 1)
             bar.set_postfix_str(f"{job['state']} {job.get('message') or ''}".strip())
@@ -109,7 +109,8 @@ def register(cli: click.Group) -> None:
         click.echo(f"worker {worker.worker_id} on {ctx.db_path} (concurrency {concurrency}, "
                    f"lease {lease_s:g}s)", err=True)
         n = worker.run_until_idle() if until_idle else worker.run_forever()
-        click.echo(f"worker {worker.worker_id} stopped after {n} job(s)", err=True)
+        done = f" after {n} job(s)" if concurrency == 1 else ""
+        click.echo(f"worker {worker.worker_id} stopped{done}", err=True)
 
     @cli.group("jobs", invoke_without_command=True)
     @click.option("--state", type=click.Choice(["queued", "running", "done", "failed",

@@ -82,4 +82,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m app.cli.main` runs this file as __main__; hand over to the importable module
+    # so commands and CliContext are the same objects the command modules imported.
+    from app.cli.main import main as _main
+
+    sys.exit(_main())

@@ -12,6 +12,11 @@ HeartbeatThread on its own connection renews the lease and writes progress. A jo
 vanished (SIGKILL, power cut) is re-queued by whichever worker next calls `requeue_expired()`
 after the lease runs out, until it has used `max_attempts`; then it is failed with the reason.
 
+Failures: an exception escaping a kind fails the attempt (error = the exception's last line, the
+full traceback goes to the job's log) and the job is re-queued while attempts remain; except a
+HazardnavError (JobFailed, ImportFormatError, UnknownClasses, ...): those name bad input that a
+retry cannot fix, so the job fails at once.
+
 Signals: the first SIGTERM/SIGINT asks the current job to stop at its next progress report and
 hands it back to the queue (not counted as an attempt); a second one interrupts it at once.
 """
@@ -37,7 +42,6 @@ from app.jobs.context import (
     HeartbeatThread,
     JobCancelled,
     JobContext,
-    JobFailed,
     WorkerStopping,
 )
 from labeling.errors import HazardnavError
@@ -85,6 +89,7 @@ class Worker:
         poll_s: float = 0.5,
         kinds: Iterable[str] | None = None,
         heartbeat_min_interval_s: float = 0.1,
+        parent_pid: int | None = None,
     ) -> None:
         if concurrency < 1:
             raise HazardnavError(f"worker concurrency must be >= 1, got {concurrency}")
@@ -97,6 +102,7 @@ class Worker:
         self.poll_s = float(poll_s)
         self.kinds = list(kinds) if kinds is not None else None
         self.heartbeat_min_interval_s = heartbeat_min_interval_s
+        self.parent_pid = parent_pid  # a supervised child stops when its parent is gone
         self._stop = threading.Event()
         self._signals = 0
         self._store: Any = None
@@ -154,6 +160,8 @@ class Worker:
         if self.concurrency > 1:
             return self._supervise(until_idle)
         restore = self._install_signals()
+        if self.parent_pid is not None:
+            threading.Thread(target=self._watch_parent, name="watch-parent", daemon=True).start()
         try:
             while not self._stop.is_set():
                 try:
@@ -172,6 +180,15 @@ class Worker:
             restore()
             self.close()
         return self.processed
+
+    def _watch_parent(self) -> None:
+        while not self._stop.is_set():
+            if os.getppid() != self.parent_pid:
+                log.warning("worker %s: supervisor %s is gone; stopping", self.worker_id,
+                            self.parent_pid)
+                self._stop.set()
+                return
+            self._stop.wait(1.0)
 
     def _idle(self) -> bool:
         counts = self.store.job_counts()
@@ -213,10 +230,7 @@ class Worker:
         outcome: tuple[str, Any]
         hb.start()
         try:
-            try:
-                fn = get_kind(job["kind"])
-            except HazardnavError as e:
-                raise JobFailed(str(e)) from e
+            fn = get_kind(job["kind"])  # unknown kind: HazardnavError, failed without retry
             result = fn(ctx, ctx.params)
             if result is None:
                 result = {}
@@ -227,7 +241,7 @@ class Worker:
             outcome = ("lost", e) if hb.lease_lost.is_set() else ("cancelled", e)
         except (WorkerStopping, _HardStop) as e:
             outcome = ("release", e)
-        except JobFailed as e:
+        except HazardnavError as e:  # JobFailed, bad input (ImportFormatError, ...): no retry
             ctx.log(traceback.format_exc().rstrip())
             outcome = ("fail", (_error_line(e), False))
         except Exception as e:  # a bug or a transient failure in the kind: retry it
@@ -276,7 +290,7 @@ class Worker:
     def _child_cmd(self, index: int, until_idle: bool) -> list[str]:
         cmd = [sys.executable, "-m", "app.jobs.worker", "--db", str(self.db_path),
                "--worker-id", f"{self.worker_id}.{index}", "--lease", str(self.lease_s),
-               "--poll", str(self.poll_s)]
+               "--poll", str(self.poll_s), "--parent-pid", str(os.getpid())]
         if until_idle:
             cmd.append("--until-idle")
         if self.kinds is not None:
@@ -284,17 +298,22 @@ class Worker:
         return cmd
 
     def _supervise(self, until_idle: bool) -> int:
-        """Run `concurrency` child workers; restart any that dies; forward stop signals."""
+        """Run `concurrency` child workers; restart any that dies; forward stop signals.
+
+        Returns 0: the children count their own jobs (see their log lines)."""
         self.store.requeue_expired()  # creates/migrates the file once, before the children race
         self.close()
         repo = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         children: dict[int, subprocess.Popen] = {}
+        started: dict[int, float] = {}
+        quick_deaths = 0
 
         def spawn(i: int) -> None:
             children[i] = subprocess.Popen(self._child_cmd(i, until_idle), env=env,
                                            start_new_session=True)
+            started[i] = time.monotonic()
 
         def forward(signum: int, _frame: Any) -> None:
             self._signals += 1
@@ -316,8 +335,16 @@ class Worker:
                         continue
                     del children[i]
                     if rc != 0 and not self._stop.is_set():
+                        # a child that dies at once every time (bad install) is not restarted
+                        # forever; one killed by its job (crash, OOM) is, so the queue goes on
+                        quick_deaths = quick_deaths + 1 if time.monotonic() - started[i] < 2 else 0
+                        if quick_deaths >= 5:
+                            raise HazardnavError(
+                                f"worker processes keep exiting at start (last exit code {rc}); "
+                                f"run `python -m app.jobs.worker --db {self.db_path}` to see why")
                         log.warning("worker %s.%d exited with %s; restarting it",
                                     self.worker_id, i, rc)
+                        time.sleep(0.2 * quick_deaths)
                         spawn(i)
                 time.sleep(0.1)
         finally:
@@ -344,11 +371,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--until-idle", action="store_true")
     ap.add_argument("--kinds", default=None, help="comma-separated kinds to claim")
     ap.add_argument("--concurrency", type=int, default=1)
+    ap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
     worker = Worker(
         args.db, worker_id=args.worker_id, concurrency=args.concurrency, lease_s=args.lease,
         poll_s=args.poll, kinds=args.kinds.split(",") if args.kinds else None,
+        parent_pid=args.parent_pid,
     )
     try:
         if args.until_idle:

@@ -40,7 +40,7 @@ class StixelConfig:
     stripe_width: int = 20
     n_bins: int = 50
     threshold: float = 0.3
-    conv: tuple[tuple[int, int], tuple[int, int]] = ((32, 5), (64, 3))
+    conv: tuple[tuple[int, int], tuple[int, int]] = ((16, 5), (32, 3))
     fc: tuple[int, int] = (256, 128)
     dropout: float = 0.5
 
@@ -191,10 +191,12 @@ def predict_rows(
     cfg = model.config
     if isinstance(frames, np.ndarray) and frames.ndim == 3:
         frames = [frames]
-    stripes = torch.cat([frame_to_stripes(f, cfg) for f in frames])
+    # channels-last: on CPU, NCHW max-pooling of these narrow stripes is several times slower
+    stripes = torch.cat([frame_to_stripes(f, cfg) for f in frames]).contiguous(memory_format=torch.channels_last)
+    model.to(memory_format=torch.channels_last)
     was_training = model.training
     model.eval()
-    probs = torch.softmax(model(stripes), dim=1).numpy()
+    probs = torch.softmax(model(stripes), dim=1).float().numpy()
     model.train(was_training)
     s = cfg.n_stripes
     return [decode(probs[i * s : (i + 1) * s], cfg, threshold) for i in range(len(frames))]

@@ -14,11 +14,13 @@ Python floats (exact), so a round trip is lossless to well below 1e-3 px.
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
 from labeling.errors import ImportFormatError
 from labeling.formats.common import (
+    BOX_SLOP_PX,
     Progress,
     all_classes,
     as_number,
@@ -37,7 +39,7 @@ from labeling.formats.common import (
     unique_names,
     write_image,
 )
-from labeling.records import OCCLUSION_LEVELS, SPLITS, DatasetRecords, ImageRecord
+from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
 
 
 def _split_word(json_path: Path) -> str | None:
@@ -113,6 +115,7 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
         search_dirs += [base.parent / "images" / the_split, base.parent / "images", base / "images"]
 
     recs: dict[object, ImageRecord] = {}
+    hit_dir: str | None = None
     imgs = get_list(doc, "images", path, "images")
     n_total = len(imgs) + 1
     for i, im in enumerate(imgs):
@@ -125,8 +128,14 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
         rel = name.replace("\\", "/")
         if rel.startswith("/") or ".." in rel.split("/"):
             raise ImportFormatError(path, f"{fld}.file_name", f"'{name}' escapes the images folder")
-        cands = [d / rel for d in search_dirs] + [d / Path(rel).name for d in search_dirs]
-        file = find_image(cands)
+        file = None
+        for d in ([hit_dir] if hit_dir else []) + search_dirs:
+            f = os.path.join(d, rel)
+            if os.path.isfile(f):
+                file, hit_dir = Path(f), d
+                break
+        if file is None:
+            file = find_image([Path(d) / Path(rel).name for d in search_dirs])
         if file is None:
             raise ImportFormatError(path, f"{fld}.file_name", f"image file '{name}' not found "
                                     f"(looked in {', '.join(str(d) for d in dict.fromkeys(search_dirs))})")
@@ -140,35 +149,63 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
             report(progress, i / n_total)
 
     anns = get_list(doc, "annotations", path, "annotations", required=False)
+    slop = BOX_SLOP_PX
     for i, a in enumerate(anns):
-        fld = f"annotations[{i}]"
-        if type(a) is not dict:
-            raise ImportFormatError(path, fld, f"expected an object, got {type_name(a)}")
-        iid = _get_id(a, "image_id", path, f"{fld}.image_id")
-        rec = recs.get(iid)
-        if rec is None:
-            raise ImportFormatError(path, f"{fld}.image_id", f"no image with id {iid!r}")
-        cid = _get_id(a, "category_id", path, f"{fld}.category_id")
-        cls = cat_names.get(cid)
-        if cls is None:
-            raise ImportFormatError(path, f"{fld}.category_id", f"no category with id {cid!r}")
-        bbox = a.get("bbox")
-        if type(bbox) is not list or len(bbox) != 4:
-            got = f"{len(bbox)}" if isinstance(bbox, list) else type_name(bbox)
-            raise ImportFormatError(path, f"{fld}.bbox", f"expected 4 numbers, got {got}")
-        x, y, w, h = (as_number(v, path, f"{fld}.bbox[{k}]") for k, v in enumerate(bbox))
-        if w <= 0 or h <= 0:
-            raise ImportFormatError(path, f"{fld}.bbox", f"width and height must be > 0, got {w:g} x {h:g}")
-        extra = {}
-        if "score" in a and a["score"] is not None:
-            extra["score"] = as_number(a["score"], path, f"{fld}.score")
-        attrs = a.get("attributes")
-        if isinstance(attrs, dict) and attrs.get("occlusion") in OCCLUSION_LEVELS:
-            extra["occlusion"] = attrs["occlusion"]
-        rec.boxes.append(check_box(path, f"{fld}.bbox", cls, x, y, x + w, y + h,
-                                   rec.width, rec.height, **extra))
+        # Fast path for the common well-formed annotation (50,000 of them must load in well
+        # under a second); anything unusual goes through _read_ann, which names the problem.
+        if type(a) is dict and "score" not in a and "attributes" not in a:
+            iid, cid, bbox = a.get("image_id"), a.get("category_id"), a.get("bbox")
+            if (type(iid) in _ID_TYPES and type(cid) in _ID_TYPES and type(bbox) is list
+                    and len(bbox) == 4):
+                x, y, w, h = bbox
+                rec, cls = recs.get(iid), cat_names.get(cid)
+                if (rec is not None and cls is not None and type(x) in _NUM and type(y) in _NUM
+                        and type(w) in _NUM and type(h) in _NUM and w > 0 and h > 0
+                        and x >= -slop and y >= -slop and x + w <= rec.width + slop
+                        and y + h <= rec.height + slop):
+                    x1, y1 = (float(x) if x > 0 else 0.0), (float(y) if y > 0 else 0.0)
+                    x2, y2 = min(float(rec.width), float(x + w)), min(float(rec.height), float(y + h))
+                    if x1 < x2 and y1 < y2:
+                        rec.boxes.append(BoxRecord(cls, x1, y1, x2, y2))
+                        continue
+        box, rec = _read_ann(a, i, path, recs, cat_names)
+        rec.boxes.append(box)
     report(progress, 1.0)
     return DatasetRecords(classes=classes, images=list(recs.values()))
+
+
+_ID_TYPES = (int, str)
+_NUM = (int, float)
+
+
+def _read_ann(a: object, i: int, path: Path, recs: dict, cat_names: dict) -> tuple[BoxRecord, ImageRecord]:
+    """One annotation, checked field by field (every problem raises naming the field)."""
+    fld = f"annotations[{i}]"
+    if type(a) is not dict:
+        raise ImportFormatError(path, fld, f"expected an object, got {type_name(a)}")
+    iid = _get_id(a, "image_id", path, f"{fld}.image_id")
+    rec = recs.get(iid)
+    if rec is None:
+        raise ImportFormatError(path, f"{fld}.image_id", f"no image with id {iid!r}")
+    cid = _get_id(a, "category_id", path, f"{fld}.category_id")
+    cls = cat_names.get(cid)
+    if cls is None:
+        raise ImportFormatError(path, f"{fld}.category_id", f"no category with id {cid!r}")
+    bbox = a.get("bbox")
+    if type(bbox) is not list or len(bbox) != 4:
+        got = f"{len(bbox)}" if isinstance(bbox, list) else type_name(bbox)
+        raise ImportFormatError(path, f"{fld}.bbox", f"expected 4 numbers, got {got}")
+    x, y, w, h = (as_number(v, path, f"{fld}.bbox[{k}]") for k, v in enumerate(bbox))
+    if w <= 0 or h <= 0:
+        raise ImportFormatError(path, f"{fld}.bbox", f"width and height must be > 0, got {w:g} x {h:g}")
+    extra = {}
+    if "score" in a and a["score"] is not None:
+        extra["score"] = as_number(a["score"], path, f"{fld}.score")
+    attrs = a.get("attributes")
+    if isinstance(attrs, dict) and attrs.get("occlusion") in OCCLUSION_LEVELS:
+        extra["occlusion"] = attrs["occlusion"]
+    box = check_box(path, f"{fld}.bbox", cls, x, y, x + w, y + h, rec.width, rec.height, **extra)
+    return box, rec
 
 
 def _get_id(obj: dict, key: str, path: Path, field: str) -> int | str:

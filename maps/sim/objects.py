@@ -66,6 +66,16 @@ class SceneObject:
             base += n
         return trimesh.Trimesh(np.concatenate(verts), np.array(tris), process=False)
 
+    def moved(self, dx: float, dy: float) -> SceneObject:
+        """The same object shifted on the floor (placement tries positions without rebuilding)."""
+        d3 = np.array([dx, dy, 0.0])
+        faces = [Face(f.verts + d3, f.colour, f.texture, f.glass, f.two_sided, f.tex_scale)
+                 for f in self.faces]
+        cut = [(a + dx, b + dx, c + dy, e + dy) for a, b, c, e in self.cutouts]
+        return SceneObject(self.id, self.cls, (self.pose[0] + dx, self.pose[1] + dy, self.pose[2]),
+                           self.extents, faces, [p + d3[:2] for p in self.footprints], cut,
+                           dict(self.attrs))
+
     def to_json(self) -> dict:
         return {
             "id": self.id, "class": self.cls,
@@ -90,8 +100,7 @@ class Builder:
     def box(self, lo, hi, colour, texture=TEX_PLAIN, *, foot: bool = True,
             tex_scale: float = 0.5, skip: tuple[str, ...] = ()) -> None:
         """Axis-aligned box from corner lo to corner hi (local frame); skip e.g. ('bottom',)."""
-        x0, y0, z0 = lo
-        x1, y1, z1 = hi
+        (x0, x1), (y0, y1), (z0, z1) = (sorted((float(a), float(b))) for a, b in zip(lo, hi))
         quads = {
             "bottom": [(x0, y0, z0), (x0, y1, z0), (x1, y1, z0), (x1, y0, z0)],
             "top": [(x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)],
@@ -104,7 +113,7 @@ class Builder:
         for name, q in quads.items():
             if name not in skip:
                 self.faces.append(Face(np.array(q, float), colour, texture, tex_scale=tex_scale))
-        orient_closed(self.faces[start:], (np.asarray(lo, float) + np.asarray(hi, float)) / 2)
+        del start  # the quads above are already wound outward (lo < hi on every axis)
         if foot:
             self.foot.append(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], float))
 
@@ -183,22 +192,35 @@ def _signed_area(p: np.ndarray) -> float:
 
 
 def face_normal(verts: np.ndarray) -> np.ndarray:
-    """Newell's normal (unit) of a planar polygon, following the vertex order (right hand)."""
-    v = np.asarray(verts, float)
-    w = np.roll(v, -1, axis=0)
-    n = np.array([np.sum((v[:, 1] - w[:, 1]) * (v[:, 2] + w[:, 2])),
-                  np.sum((v[:, 2] - w[:, 2]) * (v[:, 0] + w[:, 0])),
-                  np.sum((v[:, 0] - w[:, 0]) * (v[:, 1] + w[:, 1]))])
-    return n / (np.linalg.norm(n) + 1e-12)
+    """Newell's normal (unit) of a planar polygon, following the vertex order (right hand).
+
+    Plain-Python arithmetic: faces have <= 8 vertices and numpy's per-call cost dominates."""
+    v = verts.tolist() if isinstance(verts, np.ndarray) else verts
+    nx = ny = nz = 0.0
+    n = len(v)
+    for i in range(n):
+        x0, y0, z0 = v[i]
+        x1, y1, z1 = v[(i + 1) % n]
+        nx += (y0 - y1) * (z0 + z1)
+        ny += (z0 - z1) * (x0 + x1)
+        nz += (x0 - x1) * (y0 + y1)
+    norm = (nx * nx + ny * ny + nz * nz) ** 0.5 + 1e-12
+    return np.array([nx / norm, ny / norm, nz / norm])
 
 
-def orient_closed(faces: list[Face], centre: np.ndarray) -> None:
+def orient_closed(faces: list[Face], centre) -> None:
     """Flip faces whose normal points towards `centre` (the centroid of a convex part)."""
+    cx, cy, cz = (float(c) for c in centre)
     for f in faces:
         if f.two_sided:
             continue
         n = face_normal(f.verts)
-        if np.dot(n, f.verts.mean(axis=0) - centre) < 0:
+        v = f.verts.tolist()
+        k = len(v)
+        mx = sum(p[0] for p in v) / k - cx
+        my = sum(p[1] for p in v) / k - cy
+        mz = sum(p[2] for p in v) / k - cz
+        if n[0] * mx + n[1] * my + n[2] * mz < 0:
             f.verts = f.verts[::-1].copy()
 
 

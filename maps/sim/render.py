@@ -130,7 +130,7 @@ def light_colours(arr: FaceArrays, lights: Lights) -> np.ndarray:
         cos = np.einsum("fk,flk->fl", arr.normal, dirs)
         cos = np.where(arr.two_sided[:, None], np.abs(cos), np.maximum(cos, 0.0))
         fall = np.exp(-dist2 / lights.point_radius ** 2)
-        bright = bright + lights.point_gain * (0.35 + 0.65 * cos) * fall.sum(1).clip(0, 1.5)
+        bright = bright + lights.point_gain * ((0.35 + 0.65 * cos) * fall).sum(1).clip(0, 1.5)
     return (arr.colour * bright[:, None]).astype(np.float32)
 
 

@@ -1,0 +1,83 @@
+"""`hazardnav bag ...`: look into ROS bags and bring their camera frames into the store."""
+
+from __future__ import annotations
+
+import json
+
+import click
+from tqdm import tqdm
+
+from app.cli.main import CliContext, pass_ctx
+
+
+def _topic_options(f):
+    for name in ("color", "depth", "camera-info", "odometry"):
+        f = click.option(f"--{name}-topic", f"{name.replace('-', '_')}_topic", default=None,
+                         help=f"Override the auto-detected {name.replace('-', ' ')} topic.")(f)
+    return f
+
+
+def register(cli: click.Group) -> None:
+    @cli.group("bag")
+    def bag() -> None:
+        """ROS 1 .bag files and ROS 2 bag folders (.db3 / .mcap), read without ROS."""
+
+    @bag.command("info")
+    @click.argument("path", type=click.Path(path_type=str))
+    @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+    def info(path: str, as_json: bool) -> None:
+        """List a bag's topics, types, counts and duration, and the detected topic roles."""
+        from app.ros.bagfile import bag_info, open_bag
+        from app.ros.frames import detect_topics
+
+        data = bag_info(path)
+        with open_bag(path) as reader:
+            try:
+                roles = vars(detect_topics(list(reader.connections)))
+            except Exception as e:  # no colour topic: still show the listing
+                roles = {"error": str(e)}
+        data["roles"] = roles
+        if as_json:
+            click.echo(json.dumps(data, indent=2))
+            return
+        click.echo(f"{data['path']}: {data['messages']} messages, {data['duration_s']:.2f} s")
+        w = max([len(t["topic"]) for t in data["topics"]] + [5])
+        click.echo(f"{'topic':<{w}}  {'type':<36} count")
+        for t in data["topics"]:
+            click.echo(f"{t['topic']:<{w}}  {t['type']:<36} {t['count']}")
+        click.echo("roles: " + ", ".join(f"{k}={v}" for k, v in roles.items() if v))
+
+    @bag.command("import")
+    @click.argument("path", type=click.Path(path_type=str))
+    @click.option("--every", type=int, default=1, show_default=True, help="Keep every Nth colour frame.")
+    @click.option("--hz", type=float, default=None, help="Keep at most F frames per second.")
+    @click.option("--start", type=float, default=None, help="Seconds from the bag's start.")
+    @click.option("--end", type=float, default=None, help="Seconds from the bag's start.")
+    @click.option("--split", default="train", show_default=True)
+    @_topic_options
+    @pass_ctx
+    def import_(ctx: CliContext, path: str, every: int, hz: float | None, start: float | None,
+                end: float | None, split: str, color_topic, depth_topic, camera_info_topic,
+                odometry_topic) -> None:
+        """Import a bag's camera frames (RGB, depth, intrinsics, pose) for annotation."""
+        from app.ros.bag_import import import_bag
+        from app.ros.frames import FrameOptions, TopicMap
+
+        topics = TopicMap(color=color_topic, depth=depth_topic, camera_info=camera_info_topic,
+                          odometry=odometry_topic)
+        store = ctx.open_store()
+        bar = tqdm(desc="bag frames", unit="frame")
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        try:
+            counts = import_bag(store, path, topics=topics, split=split, progress=progress,
+                                options=FrameOptions(every=every, hz=hz, start=start, end=end))
+        finally:
+            bar.close()
+            store.close()
+        click.echo(f"imported {counts['frames']} frames ({counts['new']} new; "
+                   f"{counts['with_depth']} with depth, {counts['with_intrinsics']} with "
+                   f"intrinsics, {counts['with_pose']} with pose)")

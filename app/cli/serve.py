@@ -1,0 +1,103 @@
+"""`hazardnav serve` and `hazardnav demo`: the operator UI in a browser.
+
+viser has no login: anyone who can reach the port can edit the dataset, so the server binds
+127.0.0.1 unless --host says otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from app.cli.main import CliContext, pass_ctx
+
+
+class WorkerProcess:
+    """`hazardnav worker` as a child process, stopped (SIGTERM, then SIGKILL) on exit."""
+
+    def __init__(self, db_path: Path, extra: list[str] | None = None) -> None:
+        cmd = [sys.executable, "-m", "app.cli.main", "--db", str(db_path), "worker", *(extra or [])]
+        repo = Path(__file__).resolve().parents[2]
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(repo) + os.pathsep + env.get("PYTHONPATH", "")
+        self.proc = subprocess.Popen(cmd, cwd=str(repo), env=env)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 10.0) -> None:
+        if self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+
+
+def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True) -> None:
+    """Serve until Ctrl+C; restart the worker if it dies."""
+    from app.ui.server import HazardnavUI, UiOptions
+
+    ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live))
+    worker = WorkerProcess(db_path) if with_worker else None
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        click.echo(f"warning: listening on {host}: viser has no login, anyone who can reach "
+                   "this port can edit the dataset", err=True)
+    click.echo(f"hazardnav UI: {ui.url}  (Ctrl+C to stop)")
+    try:
+        while True:
+            time.sleep(1.0)
+            if worker is not None and not worker.alive():
+                click.echo("worker exited; restarting it", err=True)
+                worker = WorkerProcess(db_path)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if worker is not None:
+            worker.stop()
+        ui.stop()
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("serve")
+    @click.option("--host", default="127.0.0.1", show_default=True,
+                  help="Interface to bind. viser has no login: keep 127.0.0.1 unless you trust "
+                       "the network.")
+    @click.option("--port", default=8080, show_default=True, type=int,
+                  help="Port (the next free one is used if it is taken; the URL says which).")
+    @click.option("--with-worker", is_flag=True, help="Also run a job worker subprocess.")
+    @click.option("--no-live", is_flag=True, help="Do not run the simulated robot on Live map.")
+    @pass_ctx
+    def serve(ctx: CliContext, host: str, port: int, with_worker: bool, no_live: bool) -> None:
+        """Open the operator UI (Annotate, Review, Jobs, Live map) in a browser."""
+        run_ui(ctx.db_path, host, port, with_worker, live=not no_live)
+
+    @cli.command("demo")
+    @click.option("--host", default="127.0.0.1", show_default=True)
+    @click.option("--port", default=8080, show_default=True, type=int)
+    @click.option("--rebuild", is_flag=True, help="Build the demo store again from scratch.")
+    @click.option("--images", default=60, show_default=True, type=click.IntRange(min=4),
+                  help="Synthetic frames in a new demo store.")
+    @click.option("--build-only", is_flag=True, help="Build the demo store, then exit.")
+    @pass_ctx
+    def demo(ctx: CliContext, host: str, port: int, rebuild: bool, images: int,
+             build_only: bool) -> None:
+        """Build the demo store if missing (synthetic RGB-D dataset, world map, a queued
+        fine-tune job), then serve it with a worker and print the URL."""
+        from app.ui.demo import build_demo, demo_ready
+
+        if rebuild or not demo_ready(ctx.db_path):
+            build_demo(ctx.db_path, n_images=images, rebuild=rebuild, echo=click.echo)
+        else:
+            click.echo(f"using the demo store at {ctx.db_path} (--rebuild to start over)")
+        if build_only:
+            return
+        run_ui(ctx.db_path, host, port, with_worker=True, live=True)

@@ -1,0 +1,1 @@
+"""Robot data in and out: ROS bags (rosbags, no ROS install) and a live robot over rosbridge."""

@@ -1,0 +1,50 @@
+"""Bag frames into the store for annotation: RGB, depth, intrinsics, pose, time.
+
+The whole import is one transaction: a frame that fails to decode half-way rolls back every
+row written before it, and media files written for them are removed, so a bad bag imports
+nothing. Re-importing the same bag adds no duplicates because the store is content-addressed
+(the same colour bytes map to the existing image).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from app.ros.frames import FrameOptions, TopicMap, iter_frames
+
+
+def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
+               options: FrameOptions | None = None, split: str = "train",
+               progress: Callable[[int, int], None] | None = None) -> dict:
+    """Import a bag's camera frames; returns counts {"frames", "new", "with_depth", ...}.
+
+    `progress(done, total)` is called after each frame (tqdm in the CLI, job progress in a job).
+    """
+    total = {"n": 0}
+    counts = {"frames": 0, "new": 0, "with_depth": 0, "with_pose": 0, "with_intrinsics": 0}
+    before = store.count_images()
+    name = Path(path).name
+    try:
+        with store.atomic():
+            for frame in iter_frames(path, topics, options,
+                                     on_total=lambda n: total.__setitem__("n", n)):
+                store.add_image(
+                    frame.encoded if frame.encoded is not None else frame.rgb,
+                    split=split, source="bag", name=f"{name}#{frame.index:06d}",
+                    depth=frame.depth_mm, depth_scale=1000.0,
+                    intrinsics=frame.intrinsics.to_dict() if frame.intrinsics else None,
+                    capture_time=frame.time, pose=frame.pose,
+                    meta={"bag": str(path), "frame_index": frame.index},
+                )
+                counts["frames"] += 1
+                counts["with_depth"] += frame.depth_mm is not None
+                counts["with_pose"] += frame.pose is not None
+                counts["with_intrinsics"] += frame.intrinsics is not None
+                if progress:
+                    progress(counts["frames"], total["n"])
+    except BaseException:
+        store.gc_media()
+        raise
+    counts["new"] = store.count_images() - before
+    return counts

@@ -1,0 +1,326 @@
+"""Turn a bag's streams into camera frames: colour + aligned depth + intrinsics + pose + time.
+
+Topic mapping is auto-detected and can be overridden (`TopicMap`). Pairing rules:
+- depth: the depth message nearest in time to the colour frame, within `depth_tolerance_s`
+  (default 0.05 s, a third of a frame at 6 Hz, several frames at 30 Hz); none -> no depth;
+- CameraInfo: often sparse or latched, so the latest one at or before the frame, else the
+  nearest one after it;
+- pose: the nearest odometry message within `pose_tolerance_s` (default 0.1 s), else the
+  tf chain (map|odom -> base) at the frame time; none -> no pose.
+Times are header stamps, falling back to the bag's receive time when a stamp is zero.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.ros.bagfile import BagError, open_bag
+from app.ros.decode import (
+    DEPTH_ENCODINGS,
+    decode_compressed,
+    decode_image,
+    depth_to_mm,
+    image_encoding,
+    odometry_pose,
+    stamp_seconds,
+    yaw_from_quaternion,
+)
+from inference.camera import Intrinsics
+from inference.intrinsics_io import from_camera_info
+
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TF = "tf2_msgs/msg/TFMessage"
+GRID = "nav_msgs/msg/OccupancyGrid"
+BASE_FRAMES = ("base_link", "base_footprint")
+WORLD_FRAMES = ("map", "odom")
+
+
+@dataclass
+class TopicMap:
+    """Which topic plays which part; None = not used. `detect_topics` fills the blanks."""
+
+    color: str | None = None
+    depth: str | None = None
+    camera_info: str | None = None
+    odometry: str | None = None
+    tf: list[str] = field(default_factory=list)
+    map: str | None = None
+
+
+@dataclass
+class BagFrame:
+    """One camera frame from a bag."""
+
+    time: float  # seconds (header stamp)
+    index: int  # position among the colour messages
+    rgb: np.ndarray  # HxWx3 uint8
+    encoded: bytes | None  # the original JPEG/PNG bytes of a CompressedImage, else None
+    depth_mm: np.ndarray | None  # HxW uint16 millimetres
+    intrinsics: Intrinsics | None
+    pose: tuple[float, float, float] | None  # (x, y, yaw)
+
+
+def _namespace(topic: str) -> str:
+    parts = topic.strip("/").split("/")
+    return "/".join(parts[:-1]) if len(parts) > 1 else ""
+
+
+def detect_topics(connections: list[Any], overrides: TopicMap | None = None) -> TopicMap:
+    """Pick colour, depth, CameraInfo, odometry, tf and map topics from a bag's connections."""
+    o = overrides or TopicMap()
+    by_type: dict[str, list[str]] = {}
+    for c in connections:
+        by_type.setdefault(c.msgtype, []).append(c.topic)
+    images = sorted(set(by_type.get(IMAGE, []) + by_type.get(COMPRESSED, [])))
+    depth_like = [t for t in images if "depth" in t.lower() and "compresseddepth" not in t.lower()]
+    colour_like = [t for t in images if "depth" not in t.lower()]
+    # Prefer the raw colour topic over its compressed twin: lossless, and no decode needed.
+    colour_like.sort(key=lambda t: (t in by_type.get(COMPRESSED, []), len(t)))
+    tm = TopicMap(
+        color=o.color or (colour_like[0] if colour_like else None),
+        depth=o.depth or (depth_like[0] if depth_like else None),
+        odometry=o.odometry or (sorted(by_type.get(ODOMETRY, [])) or [None])[0],
+        tf=o.tf or sorted(by_type.get(TF, [])),
+        map=o.map or (sorted(by_type.get(GRID, [])) or [None])[0],
+    )
+    infos = sorted(by_type.get(CAMERA_INFO, []))
+    if o.camera_info:
+        tm.camera_info = o.camera_info
+    elif infos:
+        ns = _namespace(tm.color or "")
+        same_ns = [t for t in infos if tm.color and ns and _namespace(t).startswith(ns.split("/")[0])
+                   and "depth" not in t.lower()]
+        tm.camera_info = (same_ns or [t for t in infos if "depth" not in t.lower()] or infos)[0]
+    known = {c.topic for c in connections}
+    for name in ("color", "depth", "camera_info", "odometry", "map"):
+        t = getattr(tm, name)
+        if t is not None and t not in known:
+            raise BagError(f"topic '{t}' given for {name} is not in the bag "
+                           f"(topics: {', '.join(sorted(known))})")
+    if tm.color is None:
+        raise BagError("the bag has no colour image topic (sensor_msgs/Image or CompressedImage); "
+                       f"topics: {', '.join(sorted(known)) or 'none'}")
+    return tm
+
+
+class _TfBuffer:
+    """Enough of tf2 for a 2D robot: latest transform at or before t per (parent, child)."""
+
+    def __init__(self) -> None:
+        self.static: dict[str, tuple[str, tuple[float, float, float]]] = {}
+        self.dynamic: dict[str, tuple[str, list[float], list[tuple[float, float, float]]]] = {}
+
+    def add(self, msg: Any, is_static: bool, fallback_t: float) -> None:
+        for tr in getattr(msg, "transforms", None) or msg.get("transforms", []):
+            parent = _frame(tr.header.frame_id if hasattr(tr, "header") else tr["header"]["frame_id"])
+            child = _frame(tr.child_frame_id if hasattr(tr, "child_frame_id") else tr["child_frame_id"])
+            t = stamp_seconds(tr) or fallback_t
+            trans = tr.transform if hasattr(tr, "transform") else tr["transform"]
+            tx = trans.translation if hasattr(trans, "translation") else trans["translation"]
+            rot = trans.rotation if hasattr(trans, "rotation") else trans["rotation"]
+            x = float(tx.x if hasattr(tx, "x") else tx["x"])
+            y = float(tx.y if hasattr(tx, "y") else tx["y"])
+            pose = (x, y, yaw_from_quaternion(rot))
+            if is_static:
+                self.static[child] = (parent, pose)
+            else:
+                entry = self.dynamic.setdefault(child, (parent, [], []))
+                i = bisect.bisect(entry[1], t)
+                entry[1].insert(i, t)
+                entry[2].insert(i, pose)
+
+    def _edge(self, child: str, t: float) -> tuple[str, tuple[float, float, float]] | None:
+        if child in self.static:
+            return self.static[child]
+        if child in self.dynamic:
+            parent, times, poses = self.dynamic[child]
+            i = max(bisect.bisect(times, t) - 1, 0)
+            return parent, poses[i]
+        return None
+
+    def lookup(self, t: float) -> tuple[float, float, float] | None:
+        """Pose of the robot base in the map (or odom) frame at time t, composing the chain."""
+        for base in BASE_FRAMES:
+            frame, pose = base, (0.0, 0.0, 0.0)
+            for _ in range(16):
+                if frame in WORLD_FRAMES and frame != base:
+                    if frame == "map" or not self._reaches_map(frame, t):
+                        return pose
+                edge = self._edge(frame, t)
+                if edge is None:
+                    break
+                frame, parent_pose = edge[0], edge[1]
+                pose = _compose(parent_pose, pose)
+            if frame in WORLD_FRAMES and frame != base:
+                return pose
+        return None
+
+    def _reaches_map(self, frame: str, t: float) -> bool:
+        edge = self._edge(frame, t)
+        return edge is not None and edge[0] == "map"
+
+
+def _frame(name: str) -> str:
+    return name.lstrip("/")
+
+
+def _compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def _nearest(times: list[float], t: float, tol: float) -> int | None:
+    if not times:
+        return None
+    i = bisect.bisect_left(times, t)
+    best = min((j for j in (i - 1, i) if 0 <= j < len(times)), key=lambda j: abs(times[j] - t))
+    return best if abs(times[best] - t) <= tol else None
+
+
+@dataclass
+class FrameOptions:
+    """Sampling and pairing settings (seconds)."""
+
+    every: int = 1
+    hz: float | None = None
+    start: float | None = None  # seconds from the bag's first message
+    end: float | None = None
+    depth_tolerance_s: float = 0.05
+    pose_tolerance_s: float = 0.1
+
+
+def iter_frames(path: str | Path, topics: TopicMap | None = None,
+                options: FrameOptions | None = None,
+                on_total: Callable[[int], None] | None = None) -> Iterator[BagFrame]:
+    """Yield the bag's colour frames, each paired with depth, intrinsics and pose.
+
+    Two passes: the small streams (CameraInfo, odometry, tf, depth times) are indexed
+    first, then colour frames are decoded one at a time, so memory stays one frame deep.
+    """
+    opt = options or FrameOptions()
+    if opt.every < 1:
+        raise BagError(f"--every must be >= 1, got {opt.every}")
+    with open_bag(path) as reader:
+        tm = detect_topics(list(reader.connections), topics)
+        t0 = reader.start_time / 1e9
+        conns = {c.topic: c for c in reader.connections}
+
+        def msgs(topic_names: list[str]):
+            sel = [conns[t] for t in topic_names if t in conns]
+            for c, bag_t, raw in reader.messages(connections=sel):
+                try:
+                    msg = reader.deserialize(raw, c.msgtype)
+                except Exception as e:
+                    raise BagError(f"{path}: message on {c.topic} at {bag_t / 1e9:.3f} s "
+                                   f"cannot be decoded: {e}") from e
+                yield c, bag_t / 1e9, msg
+
+        infos: list[tuple[float, Intrinsics]] = []
+        odom_t: list[float] = []
+        odom_p: list[tuple[float, float, float]] = []
+        tf = _TfBuffer()
+        small = [t for t in [tm.camera_info, tm.odometry, *tm.tf] if t]
+        for c, bt, msg in msgs(small):
+            t = stamp_seconds(msg) or bt
+            if c.topic == tm.camera_info:
+                infos.append((t, from_camera_info(msg, where=f"{path}: {c.topic}")))
+            elif c.topic == tm.odometry:
+                odom_t.append(t)
+                odom_p.append(odometry_pose(msg))
+            else:
+                tf.add(msg, is_static=c.topic.endswith("tf_static"), fallback_t=bt)
+        infos.sort(key=lambda x: x[0])
+        order = np.argsort(odom_t) if odom_t else []
+        odom_t = [odom_t[i] for i in order]
+        odom_p = [odom_p[i] for i in order]
+
+        depth_index: list[tuple[float, int]] = []  # (stamp, bag time ns) of each depth message
+        if tm.depth:
+            for c, bt, msg in msgs([tm.depth]):
+                enc = image_encoding(msg) if c.msgtype == IMAGE else "compressed"
+                if c.msgtype == IMAGE and enc not in DEPTH_ENCODINGS:
+                    raise BagError(f"{path}: depth topic {c.topic} has encoding '{enc}', "
+                                   f"expected one of {sorted(DEPTH_ENCODINGS)}")
+                depth_index.append((stamp_seconds(msg) or bt, int(round(bt * 1e9))))
+            depth_index.sort()
+        depth_times = [d[0] for d in depth_index]
+
+        colour_times = [(stamp_seconds(m) or bt, bt) for _, bt, m in msgs([tm.color])]
+        keep: list[int] = []
+        last_t = -np.inf
+        for i, (t, bt) in enumerate(colour_times):
+            rel = bt - t0
+            if opt.start is not None and rel < opt.start:
+                continue
+            if opt.end is not None and rel > opt.end:
+                continue
+            if i % opt.every:
+                continue
+            if opt.hz and t - last_t < 1.0 / opt.hz - 1e-9:
+                continue
+            keep.append(i)
+            last_t = t
+        if on_total:
+            on_total(len(keep))
+        wanted = set(keep)
+
+        needed_depth: dict[int, int] = {}  # colour index -> depth message index
+        for i in keep:
+            j = _nearest(depth_times, colour_times[i][0], opt.depth_tolerance_s)
+            if j is not None:
+                needed_depth[i] = j
+        depth_cache: dict[int, np.ndarray] = {}
+        if needed_depth:
+            want_bt = {depth_index[j][1]: j for j in set(needed_depth.values())}
+            for c, bt, msg in msgs([tm.depth]):
+                j = want_bt.get(int(round(bt * 1e9)))
+                if j is None:
+                    continue
+                if c.msgtype == IMAGE:
+                    d = decode_image(msg, f"{path}: {c.topic}")
+                else:
+                    raise BagError(f"{path}: compressed depth on {c.topic} is not supported; "
+                                   "record raw 16UC1 or 32FC1 depth")
+                depth_cache[j] = depth_to_mm(d)
+
+        for i, (c, _bt, msg) in enumerate(msgs([tm.color])):
+            if i not in wanted:
+                continue
+            t = colour_times[i][0]
+            where = f"{path}: {c.topic} message {i}"
+            if c.msgtype == COMPRESSED:
+                rgb, encoded = decode_compressed(msg, where)
+            else:
+                rgb, encoded = decode_image(msg, where), None
+                if rgb.ndim != 3:
+                    raise BagError(f"{where}: colour topic carries a depth encoding")
+            depth = depth_cache.get(needed_depth[i]) if i in needed_depth else None
+            if depth is not None and depth.shape != rgb.shape[:2]:
+                raise BagError(f"{where}: depth {depth.shape[1]}x{depth.shape[0]} is not aligned "
+                               f"with colour {rgb.shape[1]}x{rgb.shape[0]}")
+            yield BagFrame(t, i, rgb, encoded, depth, _intrinsics_at(infos, t), _pose_at(
+                odom_t, odom_p, tf, t, opt.pose_tolerance_s))
+
+
+def _intrinsics_at(infos: list[tuple[float, Intrinsics]], t: float) -> Intrinsics | None:
+    if not infos:
+        return None
+    times = [x[0] for x in infos]
+    i = bisect.bisect_right(times, t) - 1
+    return infos[i][1] if i >= 0 else infos[0][1]
+
+
+def _pose_at(odom_t: list[float], odom_p: list, tf: _TfBuffer, t: float, tol: float):
+    j = _nearest(odom_t, t, tol)
+    if j is not None:
+        return odom_p[j]
+    return tf.lookup(t)

@@ -1,0 +1,182 @@
+"""Training StixelNet with the PL-loss: Adam on band-shifted samples, periodic validation,
+checkpoints that let a killed job resume where it stopped.
+
+Checkpoints are plain `torch.save` dicts (like the detector's): state_dict, config, arch,
+task, optimizer state, iteration, the sampler's RNG state, best metric and history. `last.pt`
+in the work folder is rewritten atomically every `checkpoint_every` iterations; `best.pt` holds
+the weights with the best validation within-4px fraction.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from inference.stixels.data import StixelData
+from inference.stixels.evaluate import evaluate_model
+from inference.stixels.loss import pl_loss
+from inference.stixels.model import StixelConfig, StixelError, StixelNet
+
+ARCH = "stixelnet"
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """iterations of `batch_size` band-shifted stripes; Adam with `lr` (seed 002: 5.25e-5 over
+    20,000 iterations of 64; a larger rate suits the short CPU budgets here)."""
+
+    iterations: int = 3000
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    lr_drop_at: float = 0.7  # fraction of iterations after which lr is divided by 10
+    eval_every: int = 500
+    checkpoint_every: int = 250
+    seed: int = 0
+    threads: int = 0  # torch threads; 0 = leave torch's default
+
+
+@dataclass
+class TrainResult:
+    best_path: Path
+    last_path: Path
+    metrics: dict
+    history: list[dict] = field(default_factory=list)
+    iterations: int = 0
+    resumed_from: int = 0
+
+
+def save_checkpoint(path: Path, payload: dict) -> None:
+    """Write atomically: a crash mid-write must not leave a truncated checkpoint to resume."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path) -> tuple[StixelNet, dict]:
+    """A StixelNet and the checkpoint dict it came from; refuses files that are not ours."""
+    p = Path(path)
+    if not p.is_file():
+        raise StixelError(f"{p}: checkpoint not found")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file to the user
+        raise StixelError(f"{p}: not a readable torch checkpoint ({e})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("arch") != ARCH or "state_dict" not in ckpt:
+        raise StixelError(f"{p}: not a StixelNet checkpoint (arch {ckpt.get('arch') if isinstance(ckpt, dict) else '?'})")
+    model = StixelNet(StixelConfig.from_dict(ckpt["config"]))
+    model.load_state_dict(ckpt["state_dict"])
+    model.eval()
+    return model, ckpt
+
+
+def _payload(model: StixelNet, opt, it: int, rng: np.random.Generator, best: dict, history: list,
+             settings: TrainSettings, metrics: dict | None) -> dict:
+    return {
+        "arch": ARCH,
+        "task": "stixels",
+        "config": model.config.to_dict(),
+        "state_dict": {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()},
+        "optimizer": opt.state_dict(),
+        "iteration": it,
+        "rng": rng.bit_generator.state,
+        "torch_rng": torch.get_rng_state(),
+        "best": best,
+        "history": history,
+        "train_settings": asdict(settings),
+        "metrics": metrics or {},
+        "saved": time.time(),
+    }
+
+
+def train_stixelnet(
+    train: StixelData,
+    val: StixelData | None,
+    work_dir: str | Path,
+    settings: TrainSettings | None = None,
+    config: StixelConfig | None = None,
+    init_state: dict | None = None,
+    progress: Callable[[float, str], None] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> TrainResult:
+    """Train (or resume, when work_dir/last.pt exists) and return the best checkpoint.
+
+    `init_state` (a state_dict) starts from earlier weights: the fine-tune case.
+    """
+    s = settings or TrainSettings()
+    cfg = config or train.config
+    if s.threads:
+        torch.set_num_threads(s.threads)
+    wd = Path(work_dir)
+    wd.mkdir(parents=True, exist_ok=True)
+    last_path, best_path = wd / "last.pt", wd / "best.pt"
+    torch.manual_seed(s.seed)
+    model = StixelNet(cfg).to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
+    rng = np.random.default_rng(s.seed)
+    start, best, history = 0, {"within": -1.0, "iteration": 0}, []
+    if last_path.is_file():
+        ck = torch.load(last_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["state_dict"])
+        opt.load_state_dict(ck["optimizer"])
+        rng.bit_generator.state = ck["rng"]
+        if "torch_rng" in ck:
+            torch.set_rng_state(ck["torch_rng"])
+        start, best, history = int(ck["iteration"]), ck["best"], list(ck["history"])
+        if log:
+            log(f"resuming from iteration {start} ({last_path})")
+    elif init_state is not None:
+        model.load_state_dict(init_state)
+    centres = torch.tensor(cfg.bin_rows(), dtype=torch.float32)
+    drop_at = int(s.lr_drop_at * s.iterations)
+
+    def set_lr(it: int) -> None:
+        for g in opt.param_groups:
+            g["lr"] = s.lr * (0.1 if it >= drop_at else 1.0)
+
+    def validate(it: int) -> dict:
+        m = evaluate_model(model, val) if val is not None and len(val) else {}
+        model.train()
+        entry = {"iteration": it, "loss": running, **{k: m.get(k) for k in ("within", "mse_px2", "missed", "false_alarm")}}
+        history.append(entry)
+        score = m.get("within")
+        if score is None:
+            score = -running  # no validation set: keep the latest (lowest-loss) weights
+        if score >= best["within"]:
+            best.update(within=score, iteration=it)
+            save_checkpoint(best_path, _payload(model, opt, it, rng, best, history, s, m))
+        if log:
+            log(f"iter {it}: loss {running:.4f} val within4 {m.get('within')} mse {m.get('mse_px2')}")
+        return m
+
+    model.train()
+    running = float("nan")
+    for it in range(start, s.iterations):
+        set_lr(it)
+        ii, ss, tops = train.sample_shifted(s.batch_size, rng)
+        x = train.batch(ii, ss, tops)
+        y = train.targets(ii, ss, tops)
+        loss = pl_loss(model(x), y, centres)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        lv = float(loss.detach())
+        running = lv if not np.isfinite(running) else 0.95 * running + 0.05 * lv
+        done = it + 1
+        if done % s.eval_every == 0 or done == s.iterations:
+            validate(done)
+        if done % s.checkpoint_every == 0 or done == s.iterations:
+            save_checkpoint(last_path, _payload(model, opt, done, rng, best, history, s, None))
+        if progress and (done % 10 == 0 or done == s.iterations):
+            progress(done / s.iterations, f"iteration {done}/{s.iterations} loss {running:.3f}")
+    if not best_path.is_file():  # resumed after the end: nothing new was saved
+        save_checkpoint(best_path, _payload(model, opt, s.iterations, rng, best, history, s, None))
+    best_model, ck = load_checkpoint(best_path)
+    metrics = evaluate_model(best_model, val) if val is not None and len(val) else {}
+    return TrainResult(best_path, last_path, metrics, history, s.iterations, start)

@@ -1,0 +1,111 @@
+"""`hazardnav jobs ...` and `hazardnav worker`, called through the real CLI entry point."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli.main import main
+from labeling.store import Store
+
+REPO = Path(__file__).resolve().parents[1]
+_SCRIPT = Path(sys.executable).parent / "hazardnav"
+HAZARDNAV = ([str(_SCRIPT)] if _SCRIPT.exists() else
+             [sys.executable, "-c", "import sys; from app.cli.main import main; sys.exit(main())"])
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> Path:
+    path = tmp_path / "cli.db"
+    Store.open(path).close()
+    return path
+
+
+def run(db: Path, *args: str) -> int:
+    return main(["--db", str(db), *args])
+
+
+def test_submit_parses_typed_params(db, capsys):
+    assert run(db, "jobs", "submit", "sleep", "--param", "steps=3", "-p", "step_s=0.01",
+               "-p", "path=/data/x.json", "-p", "resume=false", "--priority", "2") == 0
+    jid = int(capsys.readouterr().out.strip())
+    with Store.open(db) as s:
+        job = s.job(jid)
+    assert job["params"] == {"steps": 3, "step_s": 0.01, "path": "/data/x.json",
+                             "resume": False}
+    assert job["priority"] == 2 and job["state"] == "queued"
+
+    assert run(db, "jobs", "submit", "count", "--params-json", '{"n": 7}',
+               "--max-attempts", "1") == 0
+    jid2 = int(capsys.readouterr().out.strip())
+    with Store.open(db) as s:
+        assert s.job(jid2)["params"] == {"n": 7} and s.job(jid2)["max_attempts"] == 1
+
+
+def test_submit_refuses_bad_input_in_one_line(db, capsys):
+    assert run(db, "jobs", "submit", "nope") == 1
+    assert "unknown job kind 'nope'" in capsys.readouterr().err
+    assert run(db, "jobs", "submit", "count", "--params-json", "{bad") != 0
+    assert "not JSON" in capsys.readouterr().err
+    assert run(db, "jobs", "submit", "count", "-p", "novalue") != 0
+    assert "KEY=VALUE" in capsys.readouterr().err
+    with Store.open(db) as s:
+        assert s.jobs() == []
+
+
+def test_list_show_cancel_retry(db, capsys):
+    with Store.open(db) as s:
+        a = s.enqueue_job("sleep", {"steps": 2})
+        b = s.enqueue_job("count", {"n": 3})
+    assert run(db, "jobs") == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["id", "kind", "state", "progress", "attempts", "age", "message"]
+    assert [line.split()[:3] for line in out[1:]] == [[str(b), "count", "queued"],
+                                                      [str(a), "sleep", "queued"]]
+    assert run(db, "jobs", "cancel", str(a)) == 0
+    assert "cancelled" in capsys.readouterr().out
+    assert run(db, "jobs", "--state", "cancelled", "--json") == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["id"] for r in rows] == [a]
+    assert run(db, "jobs", "retry", str(a)) == 0
+    capsys.readouterr()
+    assert run(db, "jobs", "show", str(a), "--json") == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["state"] == "queued" and shown["params"] == {"steps": 2}
+    assert run(db, "jobs", "show", "999") == 1
+    assert "no job with id 999" in capsys.readouterr().err
+    assert run(db, "jobs", "retry", str(b)) == 1  # queued: nothing to retry
+    assert "only failed or cancelled" in capsys.readouterr().err
+
+
+def test_worker_until_idle_then_follow_exit_codes(db, capsys):
+    with Store.open(db) as s:
+        good = s.enqueue_job("count", {"n": 100})
+        bad = s.enqueue_job("sleep", {"steps": 2, "fail_at": 0}, max_attempts=1)
+    assert run(db, "worker", "--until-idle", "--lease", "2", "--poll", "0.05") == 0
+    capsys.readouterr()
+    assert run(db, "jobs", "--follow", str(good)) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out.strip().splitlines()[-1]) == {"n": 100, "sum": 4950}
+    assert "counted 100" in cap.err  # the log lines are shown
+    assert run(db, "jobs", "--follow", str(bad)) == 1
+    assert f"job {bad} failed: RuntimeError: demo failure at step 0" in capsys.readouterr().err
+
+
+def test_follow_a_live_job_shows_progress_and_log(db, capsys):
+    worker = subprocess.Popen([*HAZARDNAV, "--db", str(db), "worker", "--poll", "0.05"],
+                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert run(db, "jobs", "submit", "sleep", "-p", "steps=8", "-p", "step_s=0.1",
+                   "--follow") == 0
+        cap = capsys.readouterr()
+        assert json.loads(cap.out.strip().splitlines()[-1])["steps"] == 8
+        assert "step 8/8" in cap.err and "100%" in cap.err
+    finally:
+        worker.send_signal(signal.SIGTERM)
+        assert worker.wait(30) == 0

@@ -1,0 +1,110 @@
+"""Bags in: real ROS 1 / ROS 2 bags written with rosbags, then read, paired and imported."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.ros.bag_import import import_bag
+from app.ros.bagfile import BagError, bag_info
+from app.ros.frames import FrameOptions, TopicMap, iter_frames
+from tests.bagmaker import BagSpec, frame_depth_mm, frame_rgb, pose_at, write_bag
+from tests.conftest import REALDATA, needs_shared
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+@pytest.mark.parametrize("compressed", [False, True])
+def test_frames_pair_depth_pose_and_intrinsics(tmp_path, ros2, compressed):
+    spec = BagSpec(frames=5, compressed=compressed, depth="32FC1" if ros2 else "16UC1")
+    bag = write_bag(tmp_path / ("b2" if ros2 else "b.bag"), spec, ros2=ros2)
+    frames = list(iter_frames(bag))
+    assert [f.index for f in frames] == list(range(5))
+    for i, f in enumerate(frames):
+        np.testing.assert_array_equal(f.rgb, frame_rgb(i, spec.width, spec.height))
+        np.testing.assert_array_equal(f.depth_mm, frame_depth_mm(i, spec.width, spec.height))
+        assert f.intrinsics is not None and f.intrinsics.fx == 60.0
+        assert f.pose == pytest.approx(pose_at(i))
+        assert f.time == pytest.approx(spec.t0 + i / spec.hz)
+        assert (f.encoded is not None) == compressed
+
+
+def test_pose_from_tf_when_no_odometry(tmp_path):
+    bag = write_bag(tmp_path / "tf.bag", BagSpec(frames=4, odometry=False, tf=True))
+    poses = [f.pose for f in iter_frames(bag)]
+    assert poses == [pytest.approx(pose_at(i)) for i in range(4)]
+
+
+def test_sparse_camera_info_uses_latest_before(tmp_path):
+    bag = write_bag(tmp_path / "ci.bag", BagSpec(frames=6, camera_info_every=3))
+    assert all(f.intrinsics is not None for f in iter_frames(bag))
+
+
+def test_sampling_every_and_hz(tmp_path):
+    # the bag starts with a CameraInfo 0.2 s before frame 0, so frame i is at 0.2 + 0.1 i s
+    bag = write_bag(tmp_path / "s.bag", BagSpec(frames=10, hz=10.0))
+    assert [f.index for f in iter_frames(bag, options=FrameOptions(every=3))] == [0, 3, 6, 9]
+    assert [f.index for f in iter_frames(bag, options=FrameOptions(hz=4.0))] == [0, 3, 6, 9]
+    assert [f.index for f in iter_frames(bag, options=FrameOptions(start=0.45, end=0.75))] == [3, 4, 5]
+
+
+def test_info_lists_topics(tmp_path):
+    bag = write_bag(tmp_path / "i.bag", BagSpec(frames=3, grid=True))
+    info = bag_info(bag)
+    topics = {t["topic"]: t for t in info["topics"]}
+    assert topics["/camera/color/image_raw"]["count"] == 3
+    assert topics["/map"]["type"] == "nav_msgs/msg/OccupancyGrid"
+    assert info["duration_s"] > 0.2
+
+
+def test_import_into_store_is_idempotent(tmp_path, store):
+    bag = write_bag(tmp_path / "imp.bag", BagSpec(frames=4))
+    counts = import_bag(store, bag)
+    assert counts["frames"] == 4 and counts["new"] == 4 and counts["with_depth"] == 4
+    again = import_bag(store, bag)
+    assert again["frames"] == 4 and again["new"] == 0
+    assert store.count_images() == 4
+    img = store.list_images()[0]
+    row = store.image(img["id"])
+    assert row["source"] == "bag" and row["intrinsics"]["fx"] == 60.0
+    depth = store.load_depth(img["id"])
+    assert depth is not None and depth.dtype == np.uint16
+
+
+def test_truncated_bag_imports_nothing(tmp_path, store):
+    bag = write_bag(tmp_path / "t.bag", BagSpec(frames=6))
+    data = bag.read_bytes()
+    bad = tmp_path / "trunc.bag"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BagError, match="trunc.bag"):
+        import_bag(store, bad)
+    assert store.count_images() == 0
+    assert not [p for p in store.media_dir.glob("??/*")]
+
+
+def test_unknown_topic_override_is_refused(tmp_path):
+    bag = write_bag(tmp_path / "o.bag", BagSpec(frames=2))
+    with pytest.raises(BagError, match="/nope"):
+        list(iter_frames(bag, TopicMap(color="/nope")))
+
+
+def test_not_a_bag_is_refused_naming_it(tmp_path):
+    bogus = tmp_path / "notes.bag"
+    bogus.write_text("this is not a bag")
+    with pytest.raises(BagError, match="notes.bag"):
+        bag_info(bogus)
+
+
+@needs_shared
+def test_real_raspicam_bag_imports_with_intrinsics(store):
+    bag = REALDATA / "bags" / "fiducials" / "aruco_images.bag"
+    counts = import_bag(store, bag)
+    assert counts["frames"] == 1 and counts["with_intrinsics"] == 1
+    row = store.image(store.list_images()[0]["id"])
+    assert (row["width"], row["height"]) == (1280, 960)
+    assert row["intrinsics"]["fx"] == pytest.approx(1014.3, abs=0.1)
+
+
+@needs_shared
+def test_real_bag_without_images_says_so():
+    with pytest.raises(BagError, match="no colour image topic"):
+        list(iter_frames(REALDATA / "bags" / "embag" / "test.bag"))

@@ -1,0 +1,87 @@
+"""Jobs page in a real browser: a job started from the form runs on a real worker process,
+its progress bar is seen moving in the page, it reaches done, and cancel/retry work."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from app.cli.serve import WorkerProcess
+from tests.browser import RunningUI, open_browser, screenshot, wait_until
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def ui(tmp_path_factory):
+    from labeling.store import Store
+
+    db = tmp_path_factory.mktemp("ui_jobs") / "ui.db"
+    s = Store.open(db)
+    s.add_image(np.zeros((48, 64, 3), np.uint8), split="train", source="synthetic")
+    s.close()
+    r = RunningUI(db, live=False, refresh_s=0.2)
+    worker = WorkerProcess(db, ["--poll", "0.2"])
+    yield r
+    worker.stop()
+    r.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    yield from open_browser()
+
+
+def _progress_values(page) -> list[float]:
+    return page.locator("[role=progressbar]").evaluate_all(
+        "els => els.filter(e => e.offsetParent !== null)"
+        ".map(e => parseFloat(e.getAttribute('aria-valuenow') || '0'))"
+    )
+
+
+def test_job_from_form_runs_with_visible_progress(ui, browser):
+    page, cid, cs = ui.connect(browser, name="carol")
+    page.get_by_role("tab", name="Jobs").click()
+    jobs = cs.pages["jobs"]
+    jobs.kind.value = "sleep"
+    wait_until(lambda: jobs.folders["sleep"].visible, what="sleep form shown")
+    jobs.forms["sleep"]["steps"].value = 25
+    jobs.forms["sleep"]["step_s"].value = 0.12
+    store = ui.ui.state.store
+    n_before = len(store.jobs())
+    page.get_by_role("button", name="Start job").click()
+    job = wait_until(lambda: len(store.jobs()) > n_before and store.jobs()[0], what="job queued")
+    assert job["kind"] == "sleep" and job["params"]["steps"] == 25
+    seen: set[float] = set()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        vals = _progress_values(page)
+        if vals:
+            seen.add(vals[0])
+        if store.job(job["id"])["state"] == "done":
+            break
+        page.wait_for_timeout(150)
+    assert store.job(job["id"])["state"] == "done"
+    wait_until(lambda: _progress_values(page) and _progress_values(page)[0] == 100.0,
+               what="bar at 100%")
+    partial = {v for v in seen if 0.0 < v < 100.0}
+    assert len(partial) >= 2, f"progress never seen moving in the browser: {sorted(seen)}"
+    page.get_by_text("done").first.wait_for(timeout=10_000)
+    screenshot(page, "jobs")
+
+
+def test_cancel_and_retry_from_the_page(ui, browser):
+    page, cid, cs = ui.connect(browser, name="carol")
+    page.get_by_role("tab", name="Jobs").click()
+    store = ui.ui.state.store
+    jid = store.enqueue_job("sleep", {"steps": 200, "step_s": 0.05})
+    wait_until(lambda: store.job(jid)["state"] == "running", what="long job running")
+    jobs = cs.pages["jobs"]
+    wait_until(lambda: jobs.rows[0].job_id == jid, what="row shows the job")
+    page.get_by_role("button", name="Cancel").first.click()
+    wait_until(lambda: store.job(jid)["state"] == "cancelled", what="job cancelled")
+    page.get_by_role("button", name="Retry").first.click()
+    wait_until(lambda: store.job(jid)["state"] in ("queued", "running"), what="job retried")
+    store.cancel_job(jid)
