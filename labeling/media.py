@@ -7,6 +7,7 @@ folder and are renamed into place, so a reader (or a crash) never sees half a fi
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import struct
@@ -134,7 +135,7 @@ class MediaStore:
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
-        self._dirs: set[Path] = set()
+        self._dirs: set[str] = set()
 
     def rel_path(self, digest: str, ext: str) -> str:
         return f"{digest[:2]}/{digest[2:]}{ext}"
@@ -162,9 +163,10 @@ class MediaStore:
         threads made it slower on a loaded 2-core box.)"""
         results: list[tuple[str, bool]] = []
         try:
+            root = os.fspath(self.root)
             for data, ext, digest in items:
                 rel = self.rel_path(digest, ext)
-                if (self.root / rel).is_file():
+                if os.path.isfile(os.path.join(root, rel)):
                     results.append((rel, False))
                 else:
                     self._write(data() if callable(data) else data, rel)
@@ -181,23 +183,25 @@ class MediaStore:
 
     def _write(self, data: bytes, rel: str) -> None:
         """Write to a temporary name in the target folder, then rename into place."""
-        target = self.root / rel
-        parent = target.parent
+        target = os.path.join(self.root, rel)
+        parent = os.path.dirname(target)
         if parent not in self._dirs:
-            parent.mkdir(parents=True, exist_ok=True)
+            os.makedirs(parent, exist_ok=True)
             self._dirs.add(parent)
-        tmp = parent / f".tmp-{os.getpid()}-{threading.get_ident()}-{target.name}"
+        tmp = os.path.join(parent, f".tmp-{os.getpid()}-{threading.get_ident()}-"
+                                   f"{os.path.basename(target)}")
         try:
             try:
                 f = open(tmp, "wb")
             except FileNotFoundError:  # folder removed meanwhile (another Store's undo)
-                parent.mkdir(parents=True, exist_ok=True)
+                os.makedirs(parent, exist_ok=True)
                 f = open(tmp, "wb")
             with f:
                 f.write(data)
             os.replace(tmp, target)
         except BaseException:
-            tmp.unlink(missing_ok=True)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
             raise
 
     def read(self, rel: str) -> bytes:
@@ -209,6 +213,6 @@ class MediaStore:
         p.unlink(missing_ok=True)
         try:
             p.parent.rmdir()
-            self._dirs.discard(p.parent)
+            self._dirs.discard(os.fspath(p.parent))
         except OSError:
             pass

@@ -57,7 +57,8 @@ REVIEW_STATES = ("unreviewed", "accepted", "rejected", "corrected")
 _COLOUR_RE = re.compile(r"^#[0-9a-fA-F]{6}$")
 _EDGE_TOL = 0.01  # px: boxes this far outside the image (float round-off) are clamped
 _KEEP_BYTES = 512 * 2**20  # import_records keeps this much image data in memory between passes
-_CHUNK = 500  # max SQL parameters per IN (...) query chunk
+_CHUNK = 500
+_NUM = (int, float)  # max SQL parameters per IN (...) query chunk
 _PALETTE = (
     "#4363d8", "#bfef45", "#469990", "#dcbeff", "#9a6324", "#fffac8", "#800000", "#aaffc3",
     "#808000", "#ffd8b1", "#000075", "#fabed4", "#808080",
@@ -711,6 +712,7 @@ class StoreCore:
         benchmarks). Keys: sha256, file, width, height; optional name, split, source,
         depth_file, depth_scale, intrinsics (dict), capture_time, pose_x/y/yaw, meta (dict).
         One transaction; returns the new ids in order. Duplicate sha256 raise ValidationError."""
+        rows = [{k: v for k, v in r.items() if k not in ("n_boxes", "n_pending")} for r in rows]
         with self.atomic():
             return self._insert_image_rows(rows)
 
@@ -732,12 +734,14 @@ class StoreCore:
                 r.get("split", "train"), r.get("source", "import"), r.get("capture_time"),
                 r.get("pose_x"), r.get("pose_y"), r.get("pose_yaw"),
                 meta if isinstance(meta, str) or meta is None else _dumps(meta), now,
+                int(r.get("n_boxes", 0)), int(r.get("n_pending", 0)),
             ))
         try:
             self._conn.executemany(
                 "INSERT INTO images (id, sha256, file, name, width, height, depth_file, "
                 "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
-                "pose_yaw, meta, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", tuples)
+                "pose_yaw, meta, created, n_boxes, n_pending) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", tuples)
         except sqlite3.IntegrityError as e:
             raise ValidationError(f"cannot insert images: {e}") from None
         return list(range(first, first + len(rows)))
@@ -748,9 +752,10 @@ class StoreCore:
         with self.atomic():
             return self._insert_box_rows(rows)
 
-    def _insert_box_rows(self, rows: Sequence[dict]) -> int:
+    def _insert_box_rows(self, rows: Sequence[dict], counted: set[int] | None = None) -> int:
         """executemany insert; the images' box counters are updated once per image here
-        (the per-row trigger is switched off through bulk_mode inside this transaction)."""
+        (the per-row trigger is switched off through bulk_mode inside this transaction).
+        `counted`: images inserted just now with their counters already set."""
         if not rows:
             return 0
         now = _now()
@@ -775,7 +780,8 @@ class StoreCore:
                 self._conn.execute("DELETE FROM bulk_mode")
             self._conn.executemany(
                 "UPDATE images SET n_boxes = n_boxes + ?, n_pending = n_pending + ? "
-                "WHERE id = ?", [(a, b, i) for i, (a, b) in delta.items()])
+                "WHERE id = ?",
+                [(a, b, i) for i, (a, b) in delta.items() if not counted or i not in counted])
         return len(rows)
 
     # ------------------------------------------------------------------ boxes
@@ -1096,7 +1102,9 @@ class StoreCore:
                         depth_rel, new = next(results)
                         if new:
                             created.append(depth_rel)
-                    p["row"].update(file=rel, depth_file=depth_rel)
+                    p["row"].update(
+                        file=rel, depth_file=depth_rel, n_boxes=len(p["boxes"]),
+                        n_pending=sum(b["source"] != "human" for b in p["boxes"]))
                     new_rows.append(p["row"])
                 for p, iid in zip(new_prepared, self._insert_image_rows(new_rows), strict=True):
                     p["image_id"] = iid
@@ -1121,7 +1129,8 @@ class StoreCore:
                                 continue
                             seen.add(key)
                         box_rows.append(b)
-                counts["boxes"] = self._insert_box_rows(box_rows)
+                counts["boxes"] = self._insert_box_rows(
+                    box_rows, counted={p["image_id"] for p in new_prepared})
 
                 stix = []
                 now = _now()
@@ -1266,7 +1275,8 @@ def _check_depth_scale(scale: Any, what: str) -> float:
 
 def _read_path(p: str | Path, what: str) -> bytes:
     try:
-        return Path(p).read_bytes()
+        with open(p, "rb") as f:
+            return f.read()
     except FileNotFoundError:
         raise ValidationError(f"{what}: file {p} does not exist") from None
     except OSError as e:
@@ -1341,7 +1351,7 @@ def _prepare_record(rec: ImageRecord, index: int, keep: bool = True) -> dict:
     if rec.data is not None:
         data, ext, size = _rgb_bytes(rec.data, what)
     elif rec.file is not None:
-        data, ext, size = _rgb_bytes(Path(rec.file), what)
+        data, ext, size = _rgb_bytes(rec.file, what)
     else:
         raise ValidationError(f"{what}: has neither a file nor data")
     w, h = size
@@ -1355,17 +1365,30 @@ def _prepare_record(rec: ImageRecord, index: int, keep: bool = True) -> dict:
     _check_choice(rec.split, SPLITS, f"split for {what}:")
     _check_choice(rec.source, IMAGE_SOURCES, f"image source for {what}:")
     boxes = []
+    lo_w, hi_w, lo_h, hi_h = -_EDGE_TOL, w + _EDGE_TOL, -_EDGE_TOL, h + _EDGE_TOL
     for j, b in enumerate(rec.boxes):
-        where = f"{what} box #{j} ({b.class_name})"
-        c = _box_coords(b.x1, b.y1, b.x2, b.y2, w, h, where)
-        _check_choice(b.occlusion, OCCLUSION_LEVELS, f"occlusion level in {where}:")
-        try:
-            _check_box_source(b.source)
-        except ValidationError as e:
-            raise ValidationError(f"{where}: {e}") from None
-        boxes.append({"class_name": b.class_name, "x1": c[0], "y1": c[1], "x2": c[2],
-                      "y2": c[3], "source": b.source, "score": _check_score(b.score, where),
-                      "occlusion": b.occlusion})
+        x1, y1, x2, y2, score = b.x1, b.y1, b.x2, b.y2, b.score
+        # Fast path for the common, valid box (bounded comparisons also reject NaN/inf);
+        # anything else goes through the checks that explain what is wrong.
+        if not (type(x1) in _NUM and type(y1) in _NUM and type(x2) in _NUM
+                and type(y2) in _NUM and lo_w <= x1 < x2 <= hi_w and lo_h <= y1 < y2 <= hi_h
+                and b.occlusion in OCCLUSION_LEVELS and b.source == "human"
+                and (score is None or type(score) in _NUM and math.isfinite(score))):
+            where = f"{what} box #{j} ({b.class_name})"
+            x1, y1, x2, y2 = _box_coords(x1, y1, x2, y2, w, h, where)
+            _check_choice(b.occlusion, OCCLUSION_LEVELS, f"occlusion level in {where}:")
+            try:
+                _check_box_source(b.source)
+            except ValidationError as e:
+                raise ValidationError(f"{where}: {e}") from None
+            score = _check_score(score, where)
+        else:
+            x1, y1, x2, y2 = float(x1), float(y1), float(x2), float(y2)
+            if x1 < 0 or y1 < 0 or x2 > w or y2 > h:
+                x1, y1, x2, y2 = max(x1, 0.0), max(y1, 0.0), min(x2, float(w)), min(y2, float(h))
+            score = None if score is None else float(score)
+        boxes.append({"class_name": b.class_name, "x1": x1, "y1": y1, "x2": x2, "y2": y2,
+                      "source": b.source, "score": score, "occlusion": b.occlusion})
     depth = None
     if rec.depth_data is not None or rec.depth_file is not None:
         scale = _check_depth_scale(rec.depth_scale, what)

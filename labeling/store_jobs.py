@@ -42,7 +42,10 @@ def _row_dict(cursor: sqlite3.Cursor, row: tuple) -> dict[str, Any]:
     job = {d[0]: v for d, v in zip(cursor.description, row, strict=True)}
     for key in _JSON_FIELDS:
         if isinstance(job.get(key), str):
-            job[key] = json.loads(job[key])
+            try:
+                job[key] = json.loads(job[key])
+            except json.JSONDecodeError:  # written by hand? keep the text; the worker refuses it
+                pass
     if "cancel_requested" in job:
         job["cancel_requested"] = bool(job["cancel_requested"])
     return job

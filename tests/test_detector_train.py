@@ -24,7 +24,9 @@ def _one_thread():
 
 def _build(arch: str) -> tuple[torch.nn.Module, dict]:
     cfg = {"arch": arch, "backbone": "mobilenet_v3", "num_classes": 3, "min_size": 96,
-           "rpn_pre_nms_top_n_test": 50, "rpn_post_nms_top_n_test": 50}
+           "rpn_pre_nms_top_n_test": 50, "rpn_post_nms_top_n_test": 50,
+           "rpn_pre_nms_top_n_train": 200, "rpn_post_nms_top_n_train": 100,
+           "box_batch_size_per_image": 32}
     torch.manual_seed(0)
     return build_detector(**cfg), cfg
 
@@ -43,7 +45,7 @@ def test_training_steps_lower_the_loss_on_a_fixed_batch() -> None:
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
     assert sum(losses[-2:]) / 2 < 0.8 * losses[0], losses
 
 

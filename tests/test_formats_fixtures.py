@@ -113,3 +113,14 @@ def test_real_fixtures_into_the_store(store) -> None:
     ids = [i["id"] for i in store.list_images() if i["name"].endswith("SUN_color.jpg")]
     depth = store.load_depth(ids[0])
     assert depth.dtype.name == "uint16" and 1000 < depth[depth > 0].mean() < 9000  # mm, decoded
+
+
+def test_cvat_xml_exports_bonus_format() -> None:
+    cv = A / "cvat_dataset" / "for_images"
+    task = read_dataset("cvat", cv / "export_task" / "train.xml")
+    assert task.classes == ["label1", "label2"]
+    assert boxes(task) == {("train", "img0.jpg"): [("label1", 0, 2, 4, 4)], ("train", "img1.jpg"): []}
+    assert task.images[0].boxes[0].occlusion == "high"
+    proj = read_dataset("cvat", cv / "export_project")
+    assert sorted(s for s, _ in boxes(proj)) == ["test", "test", "train", "train", "val", "val"]
+    assert all(b == [("label1", 1, 2, 6, 5)] for (s, n), b in boxes(proj).items() if n == "img1.jpg")

@@ -15,6 +15,7 @@ from PIL import Image
 
 from labeling.errors import ImportFormatError, UnknownClasses, ValidationError
 from labeling.formats.coco import read_coco
+from labeling.formats.cvat import read_cvat
 from labeling.formats.labelme import read_labelme
 from labeling.formats.rgbd import read_intrinsics, read_rgbd
 from labeling.formats.voc import read_voc
@@ -136,10 +137,10 @@ xml_junk = st.sampled_from(["", "nan", "inf", "-5", "1e9", "abc", "<", "&amp;", 
 
 
 @st.composite
-def mutated_xml(draw):
+def mutated_xml(draw, base: str = VOC_XML):
     import re
 
-    text = VOC_XML
+    text = base
     for _ in range(draw(st.integers(1, 3))):
         spans = [m.span(1) for m in re.finditer(r">([^<]*)<", text)]
         tags = [m.span() for m in re.finditer(r"<[^>]+>", text)]
@@ -266,3 +267,19 @@ def test_fuzz_broken_image_files(data: bytes) -> None:
         (d / "ann.json").write_text(json.dumps({"images": [{"id": 1, "file_name": "a.png"}],
                                                 "categories": [], "annotations": []}))
         only_format_errors(read_coco, d / "ann.json")
+
+
+CVAT_XML = """<annotations><version>1.1</version><meta><task><labels><label><name>person</name></label>
+</labels></task></meta><image id="0" name="a.png" width="20" height="10" subset="Train">
+<box label="person" occluded="1" xtl="1" ytl="2" xbr="5" ybr="7" rotation="10"></box>
+<polygon label="staircase" points="1,2;3,4;6,5"/><points label="person" points="1,2"/></image></annotations>"""
+
+
+@FUZZ
+@given(text=mutated_xml(CVAT_XML))
+def test_fuzz_cvat(text: str) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        png(d / "a.png")
+        (d / "annotations.xml").write_text(text, encoding="utf-8", errors="surrogateescape")
+        only_format_errors(read_cvat, d / "annotations.xml")

@@ -116,3 +116,22 @@ def test_in_process_worker_runs_until_idle(tmp_path):
     wd = job_work_dir(store, b)
     assert wd.is_dir() and (wd / "sleep_checkpoint.json").is_file()
     store.close()
+
+
+def test_worker_fails_a_job_with_unreadable_params_and_goes_on(tmp_path):
+    import sqlite3
+
+    db = tmp_path / "w.db"
+    store = Store.open(db)
+    bad = store.enqueue_job("count", {"n": 1})
+    good = store.enqueue_job("count", {"n": 2})
+    raw = sqlite3.connect(db)  # as if someone edited the file by hand
+    with raw:
+        raw.execute("UPDATE jobs SET params = '{broken' WHERE id = ?", (bad,))
+    raw.close()
+    assert Worker(db, lease_s=5, poll_s=0.05).run_until_idle() == 2
+    job = store.job(bad)
+    assert job["state"] == "failed" and job["attempts"] == 1
+    assert "not a JSON object" in job["error"]
+    assert store.job(good)["state"] == "done"
+    store.close()

@@ -4,7 +4,6 @@ zone history; the red-zone reaction stops forward motion and turns away."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from maps.grid import OccupancyGrid
 from maps.navigate import NavOptions, navigate
@@ -73,8 +72,7 @@ def test_goal_that_moves_more_than_R_triggers_a_replan():
     assert np.hypot(*(r.positions[-1] - (7.0, 3.0))) <= 0.2 + 1e-9
 
 
-@pytest.mark.parametrize("start", [(0.05, 0.05, 0.0)])
-def test_start_off_the_map_is_reported(start):
+def test_start_inside_a_wall_is_reported_as_a_collision():
     g = _hall()
-    r = navigate(g, start, (7.0, 7.0), (), NavOptions(max_time=2))
-    assert not r.reached
+    r = navigate(g, (0.02, 0.02, 0.0), (7.0, 7.0), (), NavOptions(max_time=1))
+    assert r.collided and not r.reached and r.frames[0].obstacle_clearance < 0

@@ -108,3 +108,31 @@ def test_real_raspicam_bag_imports_with_intrinsics(store):
 def test_real_bag_without_images_says_so():
     with pytest.raises(BagError, match="no colour image topic"):
         list(iter_frames(REALDATA / "bags" / "embag" / "test.bag"))
+
+
+def test_export_results_writes_mcap_markers_and_zones(tmp_path, store):
+    from rosbags.highlevel import AnyReader
+
+    from app.ros.results_export import export_results
+
+    img = store.add_image(frame_rgb(1, 64, 48), source="bag", capture_time=1234.5)
+    run = store.add_run(None, "detect", name="t")
+    store.add_detections(run, img, [
+        {"class_name": "person", "x1": 1, "y1": 2, "x2": 30, "y2": 40, "score": 0.9},
+        {"class_name": "staircase", "x1": 5, "y1": 5, "x2": 20, "y2": 20, "score": 0.8},
+    ])
+    d0, d1 = store.detections(run)
+    store.update_detection(d0["id"], distance_m=0.4, x=0.1, y=0.2, z=0.4, zone="red")
+    store.update_detection(d1["id"], zone="green")  # no 3D position: no marker, zone still counts
+    counts = export_results(store, run, tmp_path / "out")
+    assert counts == {"images": 1, "detections": 2, "markers": 2, "path": str(tmp_path / "out")}
+    assert list((tmp_path / "out").glob("*.mcap"))
+    with AnyReader([tmp_path / "out"]) as r:
+        msgs = {c.topic: r.deserialize(raw, c.msgtype) for c, _t, raw in r.messages()}
+    markers = msgs["/hazardnav/hazards"].markers
+    assert [m.type for m in markers] == [2, 9]
+    assert markers[0].pose.position.z == pytest.approx(0.4)
+    assert markers[1].text == "person 0.40 m"
+    assert '"zone": "red"' in msgs["/hazardnav/zone"].data
+    with pytest.raises(BagError, match="already exists"):
+        export_results(store, run, tmp_path / "out")

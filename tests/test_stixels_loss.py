@@ -41,7 +41,7 @@ def test_all_free_batch_is_zero_and_differentiable() -> None:
     logits = torch.randn(3, 50, requires_grad=True)
     loss = pl_loss(logits, torch.full((3,), float("nan")), torch.arange(50.0))
     loss.backward()
-    assert float(loss) == 0.0 and torch.all(logits.grad == 0)
+    assert loss.item() == 0.0 and torch.all(logits.grad == 0)
 
 
 def test_gradient_moves_mass_to_the_bracketing_bins() -> None:

@@ -119,6 +119,8 @@ def register(cli: click.Group) -> None:
                 "obj.names, Roboflow).\n\nExample: hazardnav import yolo my_yolo_export/")
     _folder_cmd("voc", "Pascal VOC folder (Annotations/ + JPEGImages/, or Roboflow's XML beside "
                 "images).\n\nExample: hazardnav import voc stairs_voc/ --map Stairs=staircase")
+    _folder_cmd("cvat", "CVAT for-images XML (1.1): the XML file or a folder of them (.zip too)."
+                "\n\nExample: hazardnav import cvat annotations.xml --add-classes")
     _folder_cmd("labelme", "Folder of labelme JSON files (rectangles/polygons become boxes)."
                 "\n\nExample: hazardnav import labelme shots/ --add-classes")
 

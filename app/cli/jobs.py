@@ -126,7 +126,7 @@ def register(cli: click.Group) -> None:
         """List jobs (newest first); subcommands submit, show, cancel, retry."""
         if cctx.invoked_subcommand is not None:
             return
-        store = cctx.obj.open_store()
+        store = cctx.obj.open_store(create=False)
         try:
             if follow_id is not None:
                 _follow(store, follow_id)

@@ -81,3 +81,19 @@ def register(cli: click.Group) -> None:
         click.echo(f"imported {counts['frames']} frames ({counts['new']} new; "
                    f"{counts['with_depth']} with depth, {counts['with_intrinsics']} with "
                    f"intrinsics, {counts['with_pose']} with pose)")
+
+    @bag.command("export-results")
+    @click.argument("run_id", type=int)
+    @click.argument("out", type=click.Path(path_type=str))
+    @pass_ctx
+    def export_results_cmd(ctx: CliContext, run_id: int, out: str) -> None:
+        """Write run RUN_ID's detections, hazards and zones as an MCAP bag folder OUT."""
+        from app.ros.results_export import export_results
+
+        store = ctx.open_store(create=False)
+        try:
+            counts = export_results(store, run_id, out)
+        finally:
+            store.close()
+        click.echo(f"wrote {counts['path']}: {counts['images']} images, "
+                   f"{counts['detections']} detections, {counts['markers']} markers")

@@ -42,6 +42,7 @@ from app.jobs.context import (
     HeartbeatThread,
     JobCancelled,
     JobContext,
+    JobFailed,
     WorkerStopping,
 )
 from labeling.errors import HazardnavError
@@ -169,6 +170,11 @@ class Worker:
                 except sqlite3.OperationalError as e:  # locked by a long writer: poll again
                     log.warning("worker %s: database busy (%s); retrying", self.worker_id, e)
                     ran = None
+                except HazardnavError:
+                    raise
+                except Exception:  # a bug of ours must not kill a long-running worker
+                    log.exception("worker %s: unexpected error; continuing", self.worker_id)
+                    ran = None
                 if ran is not None:
                     continue
                 if until_idle and self._idle():
@@ -216,9 +222,10 @@ class Worker:
         job_id = int(job["id"])
         work_dir = job_work_dir(store, job_id)
         work_dir.mkdir(parents=True, exist_ok=True)
+        params = job["params"] if job["params"] is not None else {}
         ctx = JobContext(
-            store, job_id, self.worker_id, int(job["attempts"]), dict(job["params"] or {}),
-            work_dir, stop_event=self._stop,
+            store, job_id, self.worker_id, int(job["attempts"]),
+            params if isinstance(params, dict) else {}, work_dir, stop_event=self._stop,
         )
         hb = HeartbeatThread(
             ctx, lambda: open_store(self.db_path, create=False), self.lease_s,
@@ -230,6 +237,8 @@ class Worker:
         outcome: tuple[str, Any]
         hb.start()
         try:
+            if not isinstance(params, dict):
+                raise JobFailed(f"params of job {job_id} are not a JSON object: {params!r:.80}")
             fn = get_kind(job["kind"])  # unknown kind: HazardnavError, failed without retry
             result = fn(ctx, ctx.params)
             if result is None:

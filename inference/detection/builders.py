@@ -267,7 +267,9 @@ def _context_heads(
 BUILD_KEYS = (
     "arch", "backbone", "num_classes", "min_size", "max_size", "trainable_backbone_layers",
     "box_detections_per_img", "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
-    "rpn_post_nms_top_n_test", "context_level", "context_dilations", "fast",
+    "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
+    "rpn_batch_size_per_image", "box_batch_size_per_image", "context_level", "context_dilations",
+    "fast",
 )
 
 

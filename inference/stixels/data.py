@@ -71,10 +71,10 @@ class StixelData:
         ii, ss = ii[pick], ss[pick]
         y = self.labels[ii, ss]
         h = cfg.band_height
-        lo = np.clip(np.floor(y) - h + 1, 0, cfg.image_height - h)
-        hi = np.clip(np.floor(y), 0, cfg.image_height - h)
-        tops = lo + np.floor(rng.random(n) * (hi - lo + 1))
-        tops = (tops // 2 * 2).astype(np.int64)  # even: the halved image has whole rows
+        # even tops (the halved image has whole rows) with top <= y < top + h
+        lo = np.ceil(np.clip(np.floor(y) - h + 1, 0, cfg.image_height - h) / 2)
+        hi = np.floor(np.clip(np.floor(y), 0, cfg.image_height - h) / 2)
+        tops = (2 * (lo + np.floor(rng.random(n) * (hi - lo + 1)))).astype(np.int64)
         return ii, ss, tops
 
 

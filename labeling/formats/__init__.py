@@ -16,9 +16,9 @@ from pathlib import Path
 from labeling.errors import ImportFormatError
 from labeling.records import DatasetRecords
 
-READ_FORMATS = ("coco", "yolo", "voc", "labelme", "rgbd")
+READ_FORMATS = ("coco", "yolo", "voc", "labelme", "rgbd", "cvat")
 WRITE_FORMATS = ("coco", "yolo", "voc", "labelme")
-ZIP_FORMATS = ("coco", "yolo", "voc", "labelme")
+ZIP_FORMATS = ("coco", "yolo", "voc", "labelme", "cvat")
 
 
 def _reader(fmt: str) -> Callable[..., DatasetRecords]:
@@ -32,6 +32,8 @@ def _reader(fmt: str) -> Callable[..., DatasetRecords]:
         from labeling.formats.labelme import read_labelme as f
     elif fmt == "rgbd":
         from labeling.formats.rgbd import read_rgbd as f
+    elif fmt == "cvat":
+        from labeling.formats.cvat import read_cvat as f
     else:
         raise ImportFormatError(fmt, None, f"unknown format (known: {', '.join(READ_FORMATS)})")
     return f

@@ -223,8 +223,8 @@ def unique_names(images: list[ImageRecord], flat: bool, per_split: bool,
         base, dot, ext = n.rpartition(".")
         k = 1
 
-        def key(n: str) -> tuple[str, str]:
-            return (key_split, (n.rpartition(".")[0] if by_stem else n).lower())
+        def key(n: str, split: str = key_split) -> tuple[str, str]:
+            return (split, (n.rpartition(".")[0] if by_stem else n).lower())
 
         while key(n) in seen:
             n = f"{base}_{k}{dot}{ext}"

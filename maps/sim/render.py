@@ -195,13 +195,21 @@ class NoiseBank:
         blob = rng.standard_normal((n, h // 8, w // 8)).astype(np.float32)
         self.blobs = np.stack([cv2.resize(cv2.GaussianBlur(b, (0, 0), 1.2), (w, h))
                                for b in blob])
+        self._thr: dict[tuple[int, float], float] = {}
+
+    def blob_thr(self, j: int, fraction: float) -> float:
+        """Threshold above which `fraction` of blob bank j lies (glass dropout patches)."""
+        key = (j, fraction)
+        if key not in self._thr:
+            self._thr[key] = float(np.quantile(self.blobs[j], 1 - fraction))
+        return self._thr[key]
 
 
 def vignette(h: int, w: int, strength: float = 0.25) -> np.ndarray:
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
     v = 1.0 - strength * r2 / 2.0
-    return np.repeat((v * 255).clip(0, 255).astype(np.uint8)[..., None], 3, axis=2)
+    return (v * 255).clip(0, 255).astype(np.uint8)
 
 
 # --- frame ------------------------------------------------------------------------------------
@@ -212,13 +220,14 @@ class RenderOptions:
     """What to add beyond exact geometry. Tests turn noise off to check the geometry exactly."""
 
     textures: bool = True
-    texture_downscale: int = 2  # textures are warped at 1/k resolution then upsampled
+    texture_downscale: int = 3  # textures are warped at 1/k resolution then upsampled
     rgb_noise: bool = True
     depth_noise: bool = True
     depth_noise_k: float = 0.0025  # sigma = k * z^2 metres (~1 cm at 2 m)
     edge_dropout: float = 0.5  # probability a depth-edge pixel reads 0
     glass_dropout: float = 0.25  # fraction of glass pixels with no return
     exposure_jitter: float = 0.15
+    max_textured: int = 16  # the largest textured faces in view get textures, the rest flat
 
 
 @dataclass
@@ -226,8 +235,8 @@ class RawFrame:
     """One rendered view.
 
     - rgb: uint8 (H, W, 3), RGB order.
-    - depth: uint16 mm (0 = no return), noisy if enabled; depth_m: exact float32 metres of the
-      opaque surface hit (0 = none), what `depth` would read without noise and range limits.
+    - depth: uint16 mm (0 = no return, outside 0.2-10 m), noisy if enabled; inv_depth: exact
+      float32 1/z of the opaque surface hit (0 = none); `depth_m` converts it to metres.
     - instances: int32 front-most instance id INCLUDING glass panes (what a labeller sees).
     - surface_ids: int32 id of the opaque surface the depth camera measured (through glass).
     - face_index: int32 index into the frame's face arrays of the opaque surface (-1 = none).
@@ -236,7 +245,7 @@ class RawFrame:
 
     rgb: np.ndarray
     depth: np.ndarray
-    depth_m: np.ndarray
+    inv_depth: np.ndarray
     instances: np.ndarray
     surface_ids: np.ndarray
     face_index: np.ndarray
@@ -247,6 +256,13 @@ class RawFrame:
     faces: FaceArrays
     drawn: np.ndarray  # indices of faces that survived culling (opaque then glass)
     drawn_boxes: dict  # face index -> (r0, r1, c0, c1) inclusive screen bbox of its spans
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        """Exact float32 metres of the opaque surface hit (0 = none), no noise, no range cut."""
+        out = np.zeros_like(self.inv_depth)
+        np.divide(1.0, self.inv_depth, out=out, where=self.inv_depth > 0)
+        return out
 
 
 def camera_transform(pose: Pose2D, mount: CameraMount) -> tuple[np.ndarray, np.ndarray]:
@@ -274,76 +290,111 @@ def clip_near(poly: np.ndarray, near: float = NEAR) -> np.ndarray:
     return np.array(out) if out else np.zeros((0, 3))
 
 
-def spans(pu: np.ndarray, pv: np.ndarray, h: int, w: int):
-    """Pixel-centre coverage of a convex screen polygon as per-row [lo, hi] column spans.
+PAD = MAX_VERTS + 2  # a near-clipped polygon gains at most one vertex (plus slack)
+STRUCTURE_MAX_ID = 999  # ids below this (floor, ceiling, walls) are drawn first as occluders
+TILE = 16
 
-    Returns (r0, lo, hi) with rows r0.. r0+len(lo)-1, or None when no pixel centre is inside.
-    Both bounds are inclusive; a centre exactly on an edge counts as inside (shared edges are
-    covered by both faces, never by neither)."""
-    vmin, vmax = pv.min(), pv.max()
-    r0 = max(int(np.ceil(vmin - 1e-9)), 0)
-    r1 = min(int(np.floor(vmax + 1e-9)), h - 1)
-    if r1 < r0 or pu.max() < -0.5 or pu.min() > w - 0.5:
-        return None
-    qu, qv = np.roll(pu, -1), np.roll(pv, -1)
-    area = float(np.sum(pu * qv - qu * pv))
-    if abs(area) < 1e-9:
-        return None
-    if area < 0:
-        pu, pv, qu, qv = qu, qv, pu, pv
+
+@dataclass
+class Setup:
+    """Screen-space set-up of the faces to draw, arrays aligned with `idx`.
+
+    A pixel centre (u, v) with bbox rows r0..r1 is inside face j iff
+    max_e(bl[j,e] * v + cl[j,e]) <= u <= min_e(bh[j,e] * v + ch[j,e]) (the edge half-planes
+    solved for u), and its inverse depth is a*u + b*v + c."""
+
+    idx: np.ndarray  # (K,) face indices
+    box: np.ndarray  # (K, 4) int r0, r1, c0, c1 (inclusive, inside the image)
+    bl: np.ndarray
+    cl: np.ndarray
+    bh: np.ndarray
+    ch: np.ndarray
+    plane: np.ndarray  # (K, 3)
+    near_invz: np.ndarray  # (K,) largest 1/z over the face (inf when near-clipped)
+
+
+def setup_faces(faces: FaceArrays, keep: np.ndarray, vc: np.ndarray, nc: np.ndarray,
+                intr: Intrinsics) -> Setup:
+    h, w = intr.height, intr.width
+    v = vc[keep]
+    k = len(keep)
+    pu = np.empty((k, PAD))
+    pv = np.empty((k, PAD))
+    clip = (v[..., 2] < NEAR).any(1)
+    ok = np.ones(k, bool)
+    near_invz = np.full(k, np.inf)
+    nc_ = ~clip
+    if nc_.any():
+        z = v[nc_, :, 2]
+        u_ = intr.fx * v[nc_, :, 0] / z + intr.cx
+        v_ = intr.fy * v[nc_, :, 1] / z + intr.cy
+        pu[nc_, :MAX_VERTS] = u_
+        pv[nc_, :MAX_VERTS] = v_
+        pu[nc_, MAX_VERTS:] = u_[:, -1:]
+        pv[nc_, MAX_VERTS:] = v_[:, -1:]
+        near_invz[nc_] = (1.0 / z).max(1)
+    for j in np.nonzero(clip)[0]:
+        poly = clip_near(v[j, :faces.nverts[keep[j]]])
+        if len(poly) < 3:
+            ok[j] = False
+            pu[j] = pv[j] = 0.0
+            continue
+        uu = intr.fx * poly[:, 0] / poly[:, 2] + intr.cx
+        vv = intr.fy * poly[:, 1] / poly[:, 2] + intr.cy
+        m = len(uu)
+        pu[j, :m], pv[j, :m] = uu, vv
+        pu[j, m:], pv[j, m:] = uu[-1], vv[-1]
+    qu, qv = np.roll(pu, -1, axis=1), np.roll(pv, -1, axis=1)
+    area = (pu * qv - qu * pv).sum(1)
+    sgn = np.where(area < 0, -1.0, 1.0)[:, None]
     ex, ey = qu - pu, qv - pv
-    a = -ey
-    b = ex
-    c = ey * pu - ex * pv
-    rows = np.arange(r0, r1 + 1, dtype=float)
-    pos, neg = a > 1e-12, a < -1e-12
-    lo = np.zeros(len(rows))
-    hi = np.full(len(rows), w - 1.0)
-    if pos.any():
-        bound = -(np.outer(rows, b[pos]) + c[pos]) / a[pos]
-        lo = np.maximum(np.ceil(bound.max(axis=1) - 1e-7), 0.0)
-    if neg.any():
-        bound = -(np.outer(rows, b[neg]) + c[neg]) / a[neg]
-        hi = np.minimum(np.floor(bound.min(axis=1) + 1e-7), w - 1.0)
-    ok = lo <= hi
-    if not ok.any():
-        return None
-    first = int(np.argmax(ok))
-    last = len(ok) - int(np.argmax(ok[::-1]))
-    lo, hi = lo[first:last], hi[first:last]
-    empty = lo > hi
-    if empty.any():  # a row inside the vertical range with no centre: keep it empty
-        lo = lo.copy()
-        lo[empty] = w
-        hi = hi.copy()
-        hi[empty] = -1
-    return r0 + first, lo.astype(np.int32), hi.astype(np.int32)
-
-
-def span_mask(lo: np.ndarray, hi: np.ndarray, c0: int, c1: int) -> np.ndarray:
-    cols = np.arange(c0, c1 + 1, dtype=np.int32)[None, :]
-    return (cols >= lo[:, None]) & (cols <= hi[:, None])
+    a_ = -ey * sgn
+    b_ = ex * sgn
+    c_ = (ey * pu - ex * pv) * sgn
+    pos, neg = a_ > 1e-12, a_ < -1e-12
+    safe = np.where(pos | neg, a_, 1.0)
+    bl = np.where(pos, -b_ / safe, 0.0)
+    cl = np.where(pos, -c_ / safe - 1e-7, -1e9)
+    bh = np.where(neg, -b_ / safe, 0.0)
+    ch = np.where(neg, -c_ / safe + 1e-7, 1e9)
+    r0 = np.maximum(np.ceil(pv.min(1) - 1e-9), 0)
+    r1 = np.minimum(np.floor(pv.max(1) + 1e-9), h - 1)
+    c0 = np.maximum(np.ceil(pu.min(1) - 1e-7), 0)
+    c1 = np.minimum(np.floor(pu.max(1) + 1e-7), w - 1)
+    n_ = nc[keep]
+    d = (n_ * v[:, 0]).sum(1)
+    ok &= (r1 >= r0) & (c1 >= c0) & (np.abs(area) > 1e-9) & (np.abs(d) > 1e-12)
+    dd = np.where(ok, d, 1.0)
+    plane = np.column_stack([n_[:, 0] / (intr.fx * dd), n_[:, 1] / (intr.fy * dd),
+                             (n_[:, 2] - n_[:, 0] * intr.cx / intr.fx
+                              - n_[:, 1] * intr.cy / intr.fy) / dd])
+    box = np.column_stack([r0, r1, c0, c1]).astype(np.int64)
+    return Setup(keep[ok], box[ok], bl[ok], cl[ok], bh[ok], ch[ok], plane[ok], near_invz[ok])
 
 
 class Renderer:
     """Draws a world's faces for any camera pose. Textures/noise banks are built once."""
 
     def __init__(self, static: FaceArrays, intr: Intrinsics | None = None, *,
-                 options: RenderOptions | None = None, lights: Lights | None = None,
-                 seed: int = 0) -> None:
+                 options: RenderOptions | None = None, seed: int = 0) -> None:
         self.static = static
         self.intr = intr or Intrinsics.d435i()
         self.options = options or RenderOptions()
-        self.lights = lights or Lights()
         h, w = self.intr.height, self.intr.width
         self.textures = make_textures(seed)
         self.noise = NoiseBank(h, w, seed)
         self.vignette = vignette(h, w)
         self.seed = seed
+        self._rows = np.arange(h, dtype=np.float64)[:, None]
+        self._rows32 = self._rows.astype(np.float32)
+        self._cols = np.arange(w, dtype=np.float64)
+        self._cols32 = self._cols.astype(np.float32)
 
     # -- geometry pass -------------------------------------------------------------------------
 
-    def _cull(self, faces: FaceArrays, r: np.ndarray, t: np.ndarray):
+    def cull(self, faces: FaceArrays, r: np.ndarray, t: np.ndarray):
+        """Faces that may cover a pixel: front-facing (or two-sided), not wholly outside one
+        frustum plane. Returns (kept indices, optical-frame vertices, optical normals)."""
         vc = faces.verts @ r.T + t  # (F, 8, 3)
         nc = faces.normal @ r.T
         front = faces.two_sided | (np.einsum("fk,fk->f", nc, vc[:, 0]) < 0)
@@ -358,83 +409,113 @@ class Renderer:
         keep = np.nonzero(front & ~out)[0]
         return keep, vc, nc
 
-    def _plane(self, n: np.ndarray, p0: np.ndarray) -> tuple[float, float, float] | None:
-        d = float(n @ p0)
-        if abs(d) < 1e-9:
-            return None
-        i = self.intr
-        return (n[0] / (i.fx * d), n[1] / (i.fy * d),
-                (n[2] - n[0] * i.cx / i.fx - n[1] * i.cy / i.fy) / d)
+    def _cover(self, st: Setup, j: int):
+        """Coverage mask of set-up face j over its bbox, and the bbox."""
+        r0, r1, c0, c1 = st.box[j].tolist()
+        rows = self._rows[r0:r1 + 1]
+        lo = (rows * st.bl[j] + st.cl[j]).max(1)
+        hi = (rows * st.bh[j] + st.ch[j]).min(1)
+        cols = self._cols32[c0:c1 + 1]
+        m = (cols >= lo.astype(np.float32)[:, None]) & (cols <= hi.astype(np.float32)[:, None])
+        return m, r0, r1, c0, c1
 
-    def _raster_face(self, k: int, faces: FaceArrays, vc: np.ndarray, nc: np.ndarray):
-        """Spans and inverse-depth plane of face k, or None if it covers no pixel centre."""
-        i = self.intr
-        poly = vc[k, :faces.nverts[k]]
-        if (poly[:, 2] < NEAR).any():
-            poly = clip_near(poly)
-            if len(poly) < 3:
-                return None
-        pu = i.fx * poly[:, 0] / poly[:, 2] + i.cx
-        pv = i.fy * poly[:, 1] / poly[:, 2] + i.cy
-        sp = spans(pu, pv, i.height, i.width)
-        if sp is None:
-            return None
-        plane = self._plane(nc[k], vc[k, 0])
-        if plane is None:
-            return None
-        r0, lo, hi = sp
-        c0, c1 = int(lo.min()), int(hi.max())
-        if c1 < c0:
-            return None
-        return r0, lo, hi, c0, c1, plane
+    def _invz(self, st: Setup, j: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        a, b, c = st.plane[j].tolist()
+        return self._cols32[c0:c1 + 1] * np.float32(a) + (self._rows32[r0:r1 + 1] * np.float32(b)
+                                                          + np.float32(c))
 
     def rasterise(self, faces: FaceArrays, pose: Pose2D, mount: CameraMount):
-        """Geometry only: inverse-depth buffer, opaque/glass face-index buffers, drawn faces."""
+        """Geometry only: inverse-depth buffer, opaque/glass face-index buffers, instance ids."""
         h, w = self.intr.height, self.intr.width
         r, t = camera_transform(pose, mount)
-        keep, vc, nc = self._cull(faces, r, t)
+        keep, vc, nc = self.cull(faces, r, t)
+        st = setup_faces(faces, keep, vc, nc, self.intr)
         zbuf = np.zeros((h, w), np.float32)
         fbuf = np.full((h, w), -1, np.int32)
+        ibuf = np.zeros((h, w), np.int32)
         gz = np.zeros((h, w), np.float32)
         gbuf = np.full((h, w), -1, np.int32)
         boxes: dict[int, tuple[int, int, int, int]] = {}
         glass_draws = []
-        colsf = np.arange(w, dtype=np.float32)
-        opaque = keep[~faces.glass[keep]]
-        glass = keep[faces.glass[keep]]
-        for k in opaque:
-            ras = self._raster_face(int(k), faces, vc, nc)
-            if ras is None:
-                continue
-            r0, lo, hi, c0, c1, (a, b, c) = ras
-            r1 = r0 + len(lo) - 1
-            boxes[int(k)] = (r0, r1, c0, c1)
-            m = span_mask(lo, hi, c0, c1)
-            rows = np.arange(r0, r1 + 1, dtype=np.float32)
-            iz = (a * colsf[c0:c1 + 1])[None, :] + (b * rows + c)[:, None]
+        inst = faces.inst[st.idx]
+        glass = faces.glass[st.idx]
+        structure = np.nonzero(~glass & (inst <= STRUCTURE_MAX_ID))[0]
+
+        def draw(j: int) -> None:
+            m, r0, r1, c0, c1 = self._cover(st, j)
+            k = int(st.idx[j])
+            boxes[k] = (r0, r1, c0, c1)
+            iz = self._invz(st, j, r0, r1, c0, c1)
             zs = zbuf[r0:r1 + 1, c0:c1 + 1]
             upd = m & (iz > zs)
             np.copyto(zs, iz, where=upd)
             np.copyto(fbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
-        for k in glass:
-            ras = self._raster_face(int(k), faces, vc, nc)
-            if ras is None:
-                continue
-            r0, lo, hi, c0, c1, (a, b, c) = ras
-            r1 = r0 + len(lo) - 1
-            boxes[int(k)] = (r0, r1, c0, c1)
-            m = span_mask(lo, hi, c0, c1)
-            rows = np.arange(r0, r1 + 1, dtype=np.float32)
-            iz = (a * colsf[c0:c1 + 1])[None, :] + (b * rows + c)[:, None]
+            np.copyto(ibuf[r0:r1 + 1, c0:c1 + 1], inst[j], where=upd)
+
+        for j in structure:
+            draw(int(j))
+        # occlusion culling per object: skip objects wholly behind what is already drawn
+        rest = np.nonzero(~glass & (inst > STRUCTURE_MAX_ID))[0]
+        if len(rest):
+            th, tw = (h + TILE - 1) // TILE, (w + TILE - 1) // TILE
+            pad = np.zeros((th * TILE, tw * TILE), np.float32)
+            pad[:h, :w] = zbuf
+            tmin = pad.reshape(th, TILE, tw, TILE).min(axis=(1, 3))
+            order = np.argsort(inst[rest], kind="stable")
+            rest = rest[order]
+            ids = inst[rest]
+            starts = np.concatenate([[0], np.nonzero(np.diff(ids))[0] + 1])
+            bx = st.box[rest]
+            r0s = np.minimum.reduceat(bx[:, 0], starts) // TILE
+            r1s = np.maximum.reduceat(bx[:, 1], starts) // TILE
+            c0s = np.minimum.reduceat(bx[:, 2], starts) // TILE
+            c1s = np.maximum.reduceat(bx[:, 3], starts) // TILE
+            nz = np.maximum.reduceat(st.near_invz[rest], starts)
+            ends = np.append(starts[1:], len(rest))
+            for g in range(len(starts)):
+                if nz[g] < tmin[r0s[g]:r1s[g] + 1, c0s[g]:c1s[g] + 1].min():
+                    continue
+                for j in rest[starts[g]:ends[g]]:
+                    draw(int(j))
+        for j in np.nonzero(glass)[0]:
+            m, r0, r1, c0, c1 = self._cover(st, int(j))
+            iz = self._invz(st, int(j), r0, r1, c0, c1)
             front = m & (iz > zbuf[r0:r1 + 1, c0:c1 + 1])
             if not front.any():
                 continue
+            k = int(st.idx[j])
+            boxes[k] = (r0, r1, c0, c1)
             gs = gz[r0:r1 + 1, c0:c1 + 1]
             upd = front & (iz > gs)
             np.copyto(gs, iz, where=upd)
             np.copyto(gbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
-            glass_draws.append((int(k), r0, r1, c0, c1, front))
-        return zbuf, fbuf, gbuf, boxes, glass_draws, (r, t)
+            glass_draws.append((k, r0, r1, c0, c1, front))
+        return zbuf, fbuf, ibuf, gbuf, boxes, glass_draws, (r, t), st
+
+    def coverage(self, faces: FaceArrays, face_idx: np.ndarray, pose: Pose2D,
+                 mount: CameraMount) -> tuple[int, tuple[int, int, int, int] | None]:
+        """Pixels covered by these faces drawn alone (their union) and its bbox: the area an
+        object would have with nothing in front of it (occlusion fraction denominator)."""
+        r, t = camera_transform(pose, mount)
+        sub = FaceArrays(*(getattr(faces, f)[face_idx] for f in FaceArrays.__dataclass_fields__))
+        keep, vc, nc = self.cull(sub, r, t)
+        if not len(keep):
+            return 0, None
+        st = setup_faces(sub, keep, vc, nc, self.intr)
+        if not len(st.idx):
+            return 0, None
+        r0, c0 = int(st.box[:, 0].min()), int(st.box[:, 2].min())
+        r1, c1 = int(st.box[:, 1].max()), int(st.box[:, 3].max())
+        acc = np.zeros((r1 - r0 + 1, c1 - c0 + 1), bool)
+        for j in range(len(st.idx)):
+            m, a0, a1, b0, b1 = self._cover(st, j)
+            acc[a0 - r0:a1 - r0 + 1, b0 - c0:b1 - c0 + 1] |= m
+        n = int(acc.sum())
+        if n == 0:
+            return 0, None
+        rr = np.nonzero(acc.any(1))[0]
+        cc = np.nonzero(acc.any(0))[0]
+        return n, (r0 + int(rr[0]), r0 + int(rr[-1]), c0 + int(cc[0]), c0 + int(cc[-1]))
 
     # -- shading ------------------------------------------------------------------------------
 
@@ -448,27 +529,22 @@ class Renderer:
         r, t = rt
         i = self.intr
         kmat = np.array([[i.fx / k, 0, i.cx / k], [0, i.fy / k, i.cy / k], [0, 0, 1.0]])
-        for f, (r0, r1, c0, c1) in boxes.items():
-            tex = faces.texture[f]
-            if tex == 0 or faces.glass[f]:
-                continue
+        cand = [(f, b) for f, b in boxes.items() if faces.texture[f] and not faces.glass[f]]
+        cand.sort(key=lambda fb: -(fb[1][1] - fb[1][0] + 1) * (fb[1][3] - fb[1][2] + 1))
+        for f, (r0, r1, c0, c1) in cand[:self.options.max_textured]:
             lr0, lr1, lc0, lc1 = -(-r0 // k), r1 // k, -(-c0 // k), c1 // k
             if lr1 < lr0 or lc1 < lc0:
                 continue
-            sub = fl[lr0:lr1 + 1, lc0:lc1 + 1]
-            m = sub == f
-            if not m.any():
-                continue
+            m = fl[lr0:lr1 + 1, lc0:lc1 + 1] == f
             v = faces.verts[f]
-            o = v[0]
             e1 = v[1] - v[0]
-            e1 /= np.linalg.norm(e1) + 1e-12
+            e1 = e1 / (np.linalg.norm(e1) + 1e-12)
             e2 = np.cross(faces.normal[f], e1)
             sc = faces.tex_scale[f] / TEX_SIZE
-            hmat = kmat @ np.column_stack([r @ (e1 * sc), r @ (e2 * sc), r @ o + t])
+            hmat = kmat @ np.column_stack([r @ (e1 * sc), r @ (e2 * sc), r @ v[0] + t])
             hmat = np.array([[1, 0, -lc0], [0, 1, -lr0], [0, 0, 1.0]]) @ hmat
-            warped = cv2.warpPerspective(self.textures[tex], hmat, (lc1 - lc0 + 1, lr1 - lr0 + 1),
-                                         flags=cv2.INTER_NEAREST,
+            warped = cv2.warpPerspective(self.textures[faces.texture[f]], hmat,
+                                         (lc1 - lc0 + 1, lr1 - lr0 + 1), flags=cv2.INTER_NEAREST,
                                          borderMode=cv2.BORDER_WRAP)
             np.copyto(out[lr0:lr1 + 1, lc0:lc1 + 1], warped, where=m)
         if k > 1:
@@ -480,14 +556,18 @@ class Renderer:
         opt = self.options
         gain = 1.0 + opt.exposure_jitter * rng.uniform(-1, 1)
         wb = 1.0 + 0.06 * rng.uniform(-1, 1, 3)
-        lut = np.zeros((faces.n + 1, 3), np.uint8)
-        lut[:faces.n] = np.clip(faces.colour * (gain * wb * 255.0), 0, 255).astype(np.uint8)
-        lut[faces.n] = (20, 20, 24)
-        rgb = np.take(lut, fbuf, axis=0)  # -1 (no surface) takes the last row
+        lut = np.zeros((faces.n + 1, 4), np.uint8)
+        lut[:faces.n, :3] = np.clip(faces.colour * (gain * wb * 255.0), 0, 255).astype(np.uint8)
+        lut[faces.n, :3] = (20, 20, 24)
+        packed = lut.view(np.uint32).ravel()
+        rgba = np.take(packed, fbuf).view(np.uint8).reshape(fbuf.shape + (4,))
+        rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)  # -1 (no surface) took the last row
         if opt.textures:
-            tex = self._texture(faces, fbuf, boxes, rt)
+            tex = cv2.multiply(self._texture(faces, fbuf, boxes, rt), self.vignette,
+                               scale=1.0 / 255.0)
             rgb = cv2.multiply(rgb, cv2.merge([tex, tex, tex]), scale=1.0 / 128.0)
-        rgb = cv2.multiply(rgb, self.vignette, scale=1.0 / 255.0)
+        else:
+            rgb = cv2.multiply(rgb, cv2.merge([self.vignette] * 3), scale=1.0 / 255.0)
         for k, r0, r1, c0, c1, front in glass_draws:
             tint = np.clip(faces.colour[k] * gain * 255.0, 0, 255)
             sl = rgb[r0:r1 + 1, c0:c1 + 1]
@@ -503,33 +583,27 @@ class Renderer:
             rgb = cv2.subtract(rgb, self.noise.rgb_neg[j])
         return rgb
 
-    def depth_image(self, zbuf: np.ndarray, gbuf: np.ndarray, frame_key: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def depth_image(self, zbuf: np.ndarray, gbuf: np.ndarray, frame_key: int) -> np.ndarray:
+        """uint16 mm from the inverse-depth buffer, with the noise model when enabled."""
         opt = self.options
-        depth_m = np.zeros_like(zbuf)
-        np.divide(1.0, zbuf, out=depth_m, where=zbuf > 0)
-        z = depth_m
+        mm = cv2.divide(1000.0, zbuf)  # 0 where zbuf == 0 (no surface)
+        valid = cv2.inRange(mm, DEPTH_MIN * 1000.0, DEPTH_MAX * 1000.0)
         if opt.depth_noise:
             j = frame_key % self.noise.n
-            z = depth_m + (opt.depth_noise_k * depth_m * depth_m) * self.noise.depth[j]
-        mm = z * 1000.0
-        mm[(depth_m < DEPTH_MIN) | (depth_m > DEPTH_MAX)] = 0
-        depth = mm.astype(np.uint16)
-        if opt.depth_noise:
-            j = frame_key % self.noise.n
-            u = self.noise.uniform[(j + 1) % self.noise.n]
-            dz = np.abs(np.diff(depth_m, axis=1))
-            edge = np.zeros(depth_m.shape, bool)
-            e = dz > 0.04 * np.maximum(depth_m[:, 1:], 0.2)
-            edge[:, 1:] |= e
-            edge[:, :-1] |= e
-            depth[edge & (u < opt.edge_dropout)] = 0
-            if opt.glass_dropout > 0:
-                g = gbuf >= 0
-                if g.any():
-                    thr = np.quantile(self.noise.blobs[j], 1 - opt.glass_dropout)
-                    depth[g & (self.noise.blobs[j] > thr)] = 0
-        return depth, depth_m
+            sigma = cv2.multiply(mm, mm, scale=opt.depth_noise_k / 1000.0)
+            mm = cv2.add(mm, cv2.multiply(sigma, self.noise.depth[j]))
+            grad = cv2.morphologyEx(mm, cv2.MORPH_GRADIENT, np.ones((1, 3), np.uint8))
+            edge = cv2.compare(grad, cv2.multiply(mm, 0.04), cv2.CMP_GT)
+            drop = cv2.compare(self.noise.uniform[(j + 1) % self.noise.n], opt.edge_dropout,
+                               cv2.CMP_LT)
+            valid = cv2.bitwise_and(valid, cv2.bitwise_not(cv2.bitwise_and(edge, drop)))
+            if opt.glass_dropout > 0 and glass_present(gbuf):
+                blob = cv2.compare(self.noise.blobs[j], self.noise.blob_thr(j, opt.glass_dropout),
+                                   cv2.CMP_GT)
+                g = cv2.compare(gbuf, -1, cv2.CMP_GT)
+                valid = cv2.bitwise_and(valid, cv2.bitwise_not(cv2.bitwise_and(g, blob)))
+        depth = cv2.add(mm, 0.5).astype(np.uint16)
+        return cv2.bitwise_and(depth, depth, mask=valid)
 
     def render(self, pose: Pose2D, mount: CameraMount, *, dynamic: FaceArrays | None = None,
                frame_key: int = 0) -> RawFrame:
@@ -537,16 +611,18 @@ class Renderer:
         (renderer seed, frame_key)."""
         faces = self.static if dynamic is None or dynamic.n == 0 else \
             FaceArrays.concat([self.static, dynamic])
-        zbuf, fbuf, gbuf, boxes, glass_draws, rt = self.rasterise(faces, pose, mount)
+        zbuf, fbuf, ibuf, gbuf, boxes, glass_draws, rt, _ = self.rasterise(faces, pose, mount)
         rng = np.random.default_rng([self.seed, frame_key])
         rgb = self.shade(faces, fbuf, boxes, glass_draws, rt, rng, frame_key)
-        depth, depth_m = self.depth_image(zbuf, gbuf, frame_key)
-        inst_lut = np.append(faces.inst, np.int32(ID_NONE))
-        surface = np.take(inst_lut, fbuf)
-        instances = surface.copy()
-        g = gbuf >= 0
-        if g.any():
+        depth = self.depth_image(zbuf, gbuf, frame_key)
+        instances = ibuf
+        if glass_draws:
+            instances = ibuf.copy()
+            g = gbuf >= 0
             instances[g] = faces.inst[gbuf[g]]
-        drawn = np.array(sorted(boxes), int)
-        return RawFrame(rgb, depth, depth_m, instances, surface, fbuf, gbuf, pose, mount,
-                        self.intr, faces, drawn, boxes)
+        return RawFrame(rgb, depth, zbuf, instances, ibuf, fbuf, gbuf, pose, mount,
+                        self.intr, faces, np.array(sorted(boxes), int), boxes)
+
+
+def glass_present(gbuf: np.ndarray) -> bool:
+    return bool(gbuf.max() >= 0)

@@ -64,27 +64,30 @@ def run(full: bool = False) -> dict:
         d = Path(d)
         ann = make_dataset(d / "data", n_images, per)
 
-        t_coco = []
+        t_coco, c_coco = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             with contextlib.redirect_stdout(io.StringIO()):
                 COCO(str(ann))
             t_coco.append(time.perf_counter() - t0)
+            c_coco.append(time.process_time() - c0)
 
-        t_parse, t_full, t_store = [], [], []
+        t_parse, t_full, t_store, c_parse, c_full = [], [], [], [], []
         for k in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             recs = read_dataset("coco", ann, images=d / "data" / "images")
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             store = Store.open(d / f"bench_{k}.db")
             try:
                 summary = store.import_records(recs)
             finally:
                 store.close()
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
             t_parse.append(t1 - t0)
             t_store.append(t2 - t1)
             t_full.append(t2 - t0)
+            c_parse.append(c1 - c0)
+            c_full.append(c2 - c0)
         assert summary["images"] == n_images and summary["boxes"] == n_images * per, summary
 
     pc, hp, hf, hs = min(t_coco), min(t_parse), min(t_full), min(t_store)
@@ -92,10 +95,16 @@ def run(full: bool = False) -> dict:
             ("hazardnav parse + validate (annotations only)", hp),
             ("hazardnav store write (hash + copy media, rows)", hs),
             ("hazardnav full import (with media)", hf)]
-    print(f"COCO import: {n_images} images, {n_images * per} boxes (best of {repeats})")
+    print(f"COCO import: {n_images} images, {n_images * per} boxes (best of {repeats}; wall "
+          "clock, then CPU seconds of this process, which shared machines distort less)")
     for name, t in rows:
         print(f"  {name:<50s} {t:7.3f} s  {t / pc:5.2f}x")
+    cc, cp, cf = min(c_coco), min(c_parse), min(c_full)
+    print(f"  CPU: pycocotools {cc:.3f} s, parse + validate {cp:.3f} s ({cp / cc:.2f}x), "
+          f"full import {cf:.3f} s ({cf / cc:.2f}x)")
     return {"images": n_images, "boxes": n_images * per, "pycocotools_s": round(pc, 4),
             "hazardnav_s": round(hf, 4), "hazardnav_parse_s": round(hp, 4),
             "hazardnav_store_s": round(hs, 4), "ratio": round(hf / pc, 3),
-            "ratio_annotations_only": round(hp / pc, 3), "target_ratio": 3.0}
+            "ratio_annotations_only": round(hp / pc, 3),
+            "ratio_cpu": round(cf / cc, 3), "ratio_cpu_annotations_only": round(cp / cc, 3),
+            "target_ratio": 3.0}

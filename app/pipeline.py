@@ -1,0 +1,229 @@
+"""The live frame pipeline: one robot frame in, everything the Live map draws out.
+
+    frame (rgb, depth, intrinsics, pose, ground truth)
+      -> detections (the active detector model if there is one, else the simulator's ground
+         truth, labelled as ground truth)
+      -> distances (depth in each box)          -> map-frame hazard points
+      -> tracks (Kalman, per class)             -> hazards for the planner
+      -> plan (hazard layer + A* + replanning + DWA, maps.navigate.Navigator)
+      -> zones (path segments coloured green / yellow / red)
+
+Each stage is a small object with `__call__(result)`: the pipeline is the list of stages, run
+in order, so a source without a camera simply has no detect/distance stages, and a test can
+run one stage alone. A stage that fails records its error on the result and the rest still run
+(the map keeps moving; the UI shows the error).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+GROUND_TRUTH = "ground truth"
+
+
+@dataclass
+class Frame:
+    """One robot frame. `truth`: the simulator's visible objects, each {class_name, box (xyxy
+    px) or None, x, y (map m), radius (m)}; empty for real robots."""
+
+    t: float
+    pose: tuple[float, float, float]  # x, y, yaw in the map frame
+    rgb: np.ndarray | None = None
+    depth: np.ndarray | None = None  # uint16 mm
+    intrinsics: Any = None  # inference.camera.Intrinsics
+    mount: Any = None  # inference.camera.CameraMount
+    truth: list[dict] = field(default_factory=list)
+    stixels: list[int | None] | None = None
+
+
+@dataclass
+class FrameResult:
+    frame: Frame
+    detections: list[dict] = field(default_factory=list)  # {class_name, box, score, x?, y?, distance_m?}
+    detection_source: str = GROUND_TRUTH
+    hazards: list[Any] = field(default_factory=list)  # maps.hazard_layer.Hazard
+    tracks: list[Any] = field(default_factory=list)
+    command: tuple[float, float] = (0.0, 0.0)  # v (m/s), w (rad/s)
+    path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3)))
+    segment_zones: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    zone: str = "green"
+    replan: str = ""
+    flagged: str = ""  # why this frame should go to annotation ("" = not flagged)
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+
+
+Stage = Callable[[FrameResult], None]
+
+
+class FramePipeline:
+    """Runs its stages in order on each frame, timing each one."""
+
+    def __init__(self, stages: Sequence[tuple[str, Stage]]) -> None:
+        self.stages = list(stages)
+
+    def __call__(self, frame: Frame) -> FrameResult:
+        res = FrameResult(frame=frame)
+        for name, stage in self.stages:
+            t0 = time.perf_counter()
+            try:
+                stage(res)
+            except Exception as e:  # noqa: BLE001 - one broken stage must not stop the robot view
+                res.errors[name] = f"{type(e).__name__}: {e}"
+            res.timings_ms[name] = (time.perf_counter() - t0) * 1e3
+        return res
+
+
+# ---- stages ---------------------------------------------------------------------------------
+class TruthDetections:
+    """Boxes from the simulator's ground truth, labelled as such (no model active yet)."""
+
+    def __call__(self, res: FrameResult) -> None:
+        res.detection_source = GROUND_TRUTH
+        res.detections = [dict(o, score=1.0) for o in res.frame.truth if o.get("box") is not None]
+
+
+class ModelDetections:
+    """The store's active detector on the frame's RGB; falls back to ground truth without one.
+
+    The model is reloaded when the active model changes (e.g. the demo's fine-tune finishes).
+    `load(model_row) -> predict(rgb) -> list[{class_name, box, score}]` is injected so this
+    module does not depend on torch.
+    """
+
+    def __init__(self, active: Callable[[], dict | None],
+                 load: Callable[[dict], Callable[[np.ndarray], list[dict]]],
+                 score_threshold: float = 0.3, check_every_s: float = 5.0) -> None:
+        self.active, self.load = active, load
+        self.threshold = score_threshold
+        self.check_every_s = check_every_s
+        self._model_id: int | None = None
+        self._predict: Callable[[np.ndarray], list[dict]] | None = None
+        self._name = ""
+        self._checked = 0.0
+        self._truth = TruthDetections()
+
+    def _refresh(self) -> None:
+        now = time.monotonic()
+        if now - self._checked < self.check_every_s:
+            return
+        self._checked = now
+        row = self.active()
+        mid = None if row is None else int(row["id"])
+        if mid != self._model_id:
+            self._model_id = mid
+            self._predict = None if row is None else self.load(row)
+            self._name = "" if row is None else f"model {row.get('name') or mid}"
+
+    def __call__(self, res: FrameResult) -> None:
+        self._refresh()
+        if self._predict is None or res.frame.rgb is None:
+            self._truth(res)
+            return
+        dets = [d for d in self._predict(res.frame.rgb) if d.get("score", 1.0) >= self.threshold]
+        res.detections = dets
+        res.detection_source = self._name
+        if not dets and any(o.get("box") is not None for o in res.frame.truth):
+            res.flagged = "model saw nothing where the simulator has objects"
+        elif dets and min(d.get("score", 1.0) for d in dets) < self.threshold + 0.15:
+            res.flagged = "low-confidence detection"
+
+
+class Distances:
+    """Depth in each box -> distance and a map-frame point (inference.distance)."""
+
+    def __call__(self, res: FrameResult) -> None:
+        f = res.frame
+        if f.depth is None or f.intrinsics is None or not res.detections:
+            return
+        from inference.camera import Pose2D
+        from inference.distance import estimate_distances
+
+        boxes = np.array([d["box"] for d in res.detections], float).reshape(-1, 4)
+        depth_m = np.where(f.depth > 0, f.depth.astype(np.float32) / 1000.0, np.nan)
+        out = estimate_distances(boxes, [d["class_name"] for d in res.detections], depth_m,
+                                 f.intrinsics, f.mount)
+        pose = Pose2D(*f.pose)
+        pts = pose.base_to_map(np.asarray(out.point_base, float))
+        for i, d in enumerate(res.detections):
+            row = out.row(i)
+            d["distance_m"] = row["distance_m"]
+            if row["point_base"] is not None:
+                d["x"], d["y"] = float(pts[i, 0]), float(pts[i, 1])
+
+
+class Track:
+    """Detections with a map position -> Kalman tracks; tracks become the planner's hazards."""
+
+    def __init__(self, settings: Any = None) -> None:
+        from inference.tracking import Tracker
+
+        self.tracker = Tracker(settings) if settings is not None else Tracker()
+
+    def __call__(self, res: FrameResult) -> None:
+        placed = [d for d in res.detections if d.get("x") is not None]
+        pos = np.array([[d["x"], d["y"]] for d in placed], float).reshape(-1, 2)
+        self.tracker.step(pos, [d["class_name"] for d in placed])
+        res.tracks = list(self.tracker.tracks())
+
+
+class Hazards:
+    """What the planner avoids: confirmed tracks, plus (simulation) ground-truth objects that
+    have no camera detection, e.g. behind the robot, so the map still shows every hazard."""
+
+    def __init__(self, include_truth: bool = True) -> None:
+        self.include_truth = include_truth
+
+    def __call__(self, res: FrameResult) -> None:
+        from maps.hazard_layer import Hazard
+
+        hz = [Hazard(t.class_name, t.x, t.y, 0.25) for t in res.tracks if t.confirmed]
+        if self.include_truth:
+            hz += [Hazard(o["class_name"], o["x"], o["y"], float(o.get("radius", 0.0)))
+                   for o in res.frame.truth if o.get("x") is not None]
+        res.hazards = hz
+
+
+class Plan:
+    """One control period of maps.navigate.Navigator: zone, replanning, path and command."""
+
+    def __init__(self, navigator: Any, goal: Callable[[], tuple[float, float]]) -> None:
+        self.nav = navigator
+        self.goal = goal
+
+    def __call__(self, res: FrameResult) -> None:
+        from maps.dwa import RobotState
+        from maps.zones import ZONE_NAMES
+
+        x, y, yaw = res.frame.pose
+        v, w, rec = self.nav.frame(res.frame.t, RobotState(x, y, yaw), res.hazards, self.goal())
+        res.command = (float(v), float(w))
+        res.zone = ZONE_NAMES[int(rec.zone)]
+        res.replan = rec.replan
+        if self.nav.path is not None:
+            res.path = np.asarray(self.nav.path.points, float)
+        if res.zone == "red" and not res.detections:
+            res.flagged = res.flagged or "red zone with no detection"
+
+
+class Zones:
+    """Colour the current path by clearance to the hazards (maps.zones.colour_path)."""
+
+    def __init__(self, settings: Any = None) -> None:
+        self.settings = settings
+
+    def __call__(self, res: FrameResult) -> None:
+        from maps.zones import ZoneSettings, colour_path
+
+        if len(res.path) < 2:
+            res.segments = np.zeros((0, 2, 3))
+            res.segment_zones = np.zeros(0, np.int8)
+            return
+        cp = colour_path(res.path, res.hazards, self.settings or ZoneSettings(), z=0.03)
+        res.segments, res.segment_zones = cp.segments, np.asarray(cp.zones, np.int8)

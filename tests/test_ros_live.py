@@ -1,0 +1,77 @@
+"""Live robot over rosbridge: a protocol-level test against a local rosbridge v2 server."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from app.ros.live import RosbridgeSource, parse_url
+from tests.rosbridge_server import RosbridgeTestServer
+
+
+def _stamp(t: float) -> dict:
+    return {"header": {"stamp": {"secs": int(t), "nsecs": int((t % 1) * 1e9)}, "frame_id": "cam"}}
+
+
+def test_bad_url_is_refused():
+    with pytest.raises(Exception, match="ws://HOST:9090"):
+        parse_url("http://robot")
+
+
+def test_subscribe_frames_publish_and_reconnect():
+    server = RosbridgeTestServer()
+    frames = []
+    src = RosbridgeSource(f"ws://127.0.0.1:{server.port}", frames.append)
+    try:
+        src.start(timeout=10)
+        t = src.topics
+        assert server.wait_for(lambda: {t.color, t.depth, t.camera_info, t.odometry}
+                               <= set(server.subscriptions))
+        server.publish(t.camera_info, {**_stamp(1.0), "width": 32, "height": 24,
+                                       "K": [50, 0, 16, 0, 50, 12, 0, 0, 1], "D": [0] * 5})
+        server.publish(t.odometry, {**_stamp(1.0), "pose": {"pose": {
+            "position": {"x": 1.5, "y": -2.0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}}})
+        depth = np.full((24, 32), 1234, np.uint16)
+        server.publish(t.depth, {**_stamp(1.0), "height": 24, "width": 32, "encoding": "16UC1",
+                                 "is_bigendian": 0, "step": 64,
+                                 "data": base64.b64encode(depth.tobytes()).decode()})
+        rgb = np.zeros((24, 32, 3), np.uint8)
+        rgb[:, :16] = (255, 0, 0)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        assert server.wait_for(lambda: src._pose is not None and src._depth is not None
+                               and src._intrinsics is not None)
+        server.publish(t.color, {**_stamp(1.02), "format": "png",
+                                 "data": base64.b64encode(png.tobytes()).decode()})
+        assert server.wait_for(lambda: len(frames) == 1)
+        f = frames[0]
+        np.testing.assert_array_equal(f.rgb, rgb)
+        assert f.depth_mm is not None and int(f.depth_mm[0, 0]) == 1234
+        assert f.intrinsics.fx == 50 and f.pose == pytest.approx((1.5, -2.0, 0.0))
+
+        src.publish_zone("yellow", {"hazards": 1})
+        src.publish_hazards([{"x": 1.0, "y": 2.0, "label": "staircase", "zone": "yellow"}])
+        assert server.wait_for(lambda: any(m.get("op") == "publish" and m["topic"] == t.zone_out
+                                           for m in server.received))
+        zone = next(m for m in server.received if m.get("op") == "publish" and m["topic"] == t.zone_out)
+        assert json.loads(zone["msg"]["data"]) == {"zone": "yellow", "hazards": 1}
+        assert server.wait_for(lambda: any(m.get("op") == "publish" and m["topic"] == t.hazards_out
+                                           for m in server.received))
+        adv = {m["topic"] for m in server.received if m.get("op") == "advertise"}
+        assert {t.zone_out, t.hazards_out} <= adv
+
+        # Drop the connection: the client reconnects, re-subscribes, and keeps its state.
+        n_before = server.connections
+        server.drop_clients()
+        assert server.wait_for(lambda: server.connections > n_before and server.subscriptions.get(t.color),
+                               timeout=20)
+        server.publish(t.color, {**_stamp(1.05), "format": "png",
+                                 "data": base64.b64encode(png.tobytes()).decode()})
+        assert server.wait_for(lambda: len(frames) == 2)
+        assert frames[1].intrinsics.fx == 50 and frames[1].pose == pytest.approx((1.5, -2.0, 0.0))
+    finally:
+        src.stop()
+        server.close()

@@ -1,0 +1,73 @@
+"""Training: a few PL-loss steps lower the loss; a killed run resumes to the same weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from inference.stixels.data import data_from_arrays
+from inference.stixels.loss import pl_loss
+from inference.stixels.model import StixelConfig, StixelNet
+from inference.stixels.train import TrainSettings, load_checkpoint, train_stixelnet
+from tests.test_stixels_data import synthetic_frames
+
+SMALL = StixelConfig(conv=((8, 3), (16, 3)), fc=(64, 32))
+
+
+@pytest.fixture(scope="module")
+def data():
+    torch.set_num_threads(1)
+    frames, labels = synthetic_frames(6, seed=3)
+    return data_from_arrays(frames, labels, SMALL)
+
+
+def test_few_steps_lower_the_loss(data) -> None:
+    torch.manual_seed(0)
+    model = StixelNet(SMALL)
+    centres = torch.tensor(SMALL.bin_rows(), dtype=torch.float32)
+    rng = np.random.default_rng(0)
+    ii, ss, tops = data.sample_shifted(256, rng)
+    x, y = data.batch(ii, ss, tops), data.targets(ii, ss, tops)
+
+    def held_out() -> float:
+        model.eval()
+        with torch.no_grad():
+            v = float(pl_loss(model(x), y, centres))
+        model.train()
+        return v
+
+    before = held_out()
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    for _ in range(60):
+        a, b, t = data.sample_shifted(32, rng)
+        loss = pl_loss(model(data.batch(a, b, t)), data.targets(a, b, t), centres)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = held_out()
+    assert after < before - 0.3, (before, after)
+
+
+def test_killed_run_resumes_to_identical_weights(data, tmp_path) -> None:
+    s = TrainSettings(iterations=20, batch_size=16, eval_every=10, checkpoint_every=5, seed=1)
+    straight = train_stixelnet(data, data, tmp_path / "a", s, SMALL)
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_10(frac: float, msg: str) -> None:
+        if frac >= 0.5:
+            raise Killed(msg)
+
+    with pytest.raises(Killed):
+        train_stixelnet(data, data, tmp_path / "b", s, SMALL, progress=kill_at_10)
+    resumed = train_stixelnet(data, data, tmp_path / "b", s, SMALL)
+    assert resumed.resumed_from == 10
+    a = torch.load(straight.last_path, weights_only=False)["state_dict"]
+    b = torch.load(resumed.last_path, weights_only=False)["state_dict"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    model, ck = load_checkpoint(resumed.best_path)
+    assert ck["arch"] == "stixelnet" and ck["config"]["conv"] == ((8, 3), (16, 3))
+    assert "within" in resumed.metrics and len(resumed.history) == 2
