@@ -227,3 +227,29 @@ class Zones:
             return
         cp = colour_path(res.path, res.hazards, self.settings or ZoneSettings(), z=0.03)
         res.segments, res.segment_zones = cp.segments, np.asarray(cp.zones, np.int8)
+
+
+def store_detector_loader(store: Any) -> Callable[[dict], Callable[[np.ndarray], list[dict]]]:
+    """`load` for ModelDetections: a model row -> a CPU predict(rgb) for that checkpoint."""
+
+    def load(row: dict) -> Callable[[np.ndarray], list[dict]]:
+        import torch
+
+        from inference.detection.checkpoint import load_detector
+        from inference.detection.data import store_class_names, to_tensor
+        from inference.detection.service import checkpoint_path
+
+        names = store_class_names(store)
+        model, _ = load_detector(checkpoint_path(store, row), store_classes=names)
+
+        def predict(rgb: np.ndarray) -> list[dict]:
+            with torch.inference_mode():
+                out = model([to_tensor(rgb)])[0]
+            return [{"class_name": names[int(lab) - 1], "box": [float(v) for v in box],
+                     "score": float(sc)}
+                    for box, lab, sc in zip(out["boxes"], out["labels"], out["scores"],
+                                            strict=True) if 0 < int(lab) <= len(names)]
+
+        return predict
+
+    return load

@@ -3,8 +3,8 @@ function), with a floor-plane fallback for glass.
 
 Per box: depth is read on a fixed grid of samples inside the box's inner region (edges of a box
 are background), invalid returns dropped, each sample turned into its horizontal range from the
-camera, and a low percentile (or the median) taken; the point at that range on the box centre's
-ray gives the 3D position and the bearing. Fewer valid pixels than a
+camera, and a low percentile (or the median) taken; the pixel that percentile came from, at
+that range, gives the 3D position (the near part of the hazard) and the bearing. Fewer valid pixels than a
 minimum gives no distance and says why; a number is never made up.
 
 Glass (glass doors, display cabinets) is transparent to active depth sensors: the depth inside
@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from inference.camera import CameraMount, Intrinsics, floor_points, pixel_rays
+from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, pixel_rays
 from labeling.errors import HazardnavError
 
 TRANSPARENT_CLASSES: tuple[str, ...] = ("glass_door", "display_cabinet")
@@ -112,7 +112,9 @@ class DistanceResult:
         (kept even when the floor method overrides it, to show what the depth said).
     floor_range_m: horizontal range of the bottom-edge floor contact, NaN when the edge is not
         on the floor (above the horizon, or cut by the image border).
-    point_optical / point_base: the hazard point (N, 3) in the optical and robot base frames.
+    point_optical / point_base: the hazard point (N, 3) in the optical and robot base frames:
+        for the depth method the pixel whose range is the chosen percentile (the hazard's near
+        part), for the floor method the bottom edge's centre on the floor.
     bearing: angle of the hazard point in the base frame, radians CCW from straight ahead.
     method: "depth", "floor_plane" or "none"; reason: why (empty when the depth method worked).
     zone: "red", "yellow", "green" or "unknown".
@@ -133,6 +135,11 @@ class DistanceResult:
 
     def __len__(self) -> int:
         return len(self.distance_m)
+
+    def points_map(self, pose: Pose2D | None) -> np.ndarray:
+        """Hazard points (N, 3) in the map frame (base frame when the pose is unknown); NaN rows
+        where there is no distance. What the tracker and the hazard map take."""
+        return self.point_base.copy() if pose is None else pose.base_to_map(self.point_base)
 
     def row(self, i: int) -> dict:
         """One box's result as plain Python values (what the store's detection row takes)."""
@@ -191,10 +198,11 @@ def sample_box_ranges(
     mount: CameraMount,
     inner_fraction: float,
     grid: int,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Horizontal range from the camera (metres on the floor plane) of a regular grid of depth
-    samples over each box's inner region, (N, grid*grid), NaN where depth has no return; and
-    each inner region's area in pixels (to count distinct pixels when the grid oversamples).
+    samples over each box's inner region, (N, grid*grid), NaN where depth has no return; each
+    inner region's area in pixels (to count distinct pixels when the grid oversamples); and
+    each sample's flat pixel index (N, grid*grid).
 
     Range, not optical depth, is what the statistic is taken over: with a pitched camera the
     optical depth of an upright surface changes from its top to its bottom, its range does not.
@@ -210,14 +218,22 @@ def sample_box_ranges(
     flat = (vs * w)[:, :, None] + us[:, None, :]  # (N, G rows, G cols) flat pixel indices
     rng = depth_m.ravel().take(flat) * range_factor(intr, mount).ravel().take(flat)
     area = np.maximum(2 * hw, 1.0) * np.maximum(2 * hh, 1.0)
-    return rng.reshape(len(boxes), grid * grid), area
+    return rng.reshape(len(boxes), grid * grid), area, flat.reshape(len(boxes), grid * grid)
 
 
 def robust_depth(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
     """Row-wise q-th percentile of the finite samples (numpy's linear interpolation), and the
     number of finite samples per row. Rows without any finite sample give NaN."""
+    val, n, _ = _robust_with_index(samples, q)
+    return val, n
+
+
+def _robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """As robust_depth, plus per row the column of the sample at (the lower side of) the
+    percentile, so the caller knows which pixel the distance came from."""
     s = np.where(np.isfinite(samples), samples, np.inf)
-    s.sort(axis=1)
+    order = np.argsort(s, axis=1, kind="stable")
+    s = np.take_along_axis(s, order, axis=1)
     n = np.isfinite(s).sum(axis=1)
     pos = (q / 100.0) * np.maximum(n - 1, 0)
     lo = np.floor(pos).astype(np.intp)
@@ -227,7 +243,7 @@ def robust_depth(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]
     with np.errstate(invalid="ignore"):
         val = s[rows, lo] * (1 - frac) + np.where(frac > 0, s[rows, hi] * frac, 0.0)
     val = np.where(n > 0, val, np.nan)
-    return val, n
+    return val, n, order[rows, lo] if len(s) else np.zeros(0, np.intp)
 
 
 def estimate_distances(
@@ -256,8 +272,8 @@ def estimate_distances(
     cls = np.asarray(list(classes), dtype=object)
 
     inside = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])  # empty once clipped: outside the image
-    samples, area = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid)
-    r_depth, n_valid = robust_depth(samples, s.q)
+    samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid)
+    r_depth, n_valid, pick = _robust_with_index(samples, s.q)
     g2 = s.grid * s.grid
     valid_px = n_valid / g2 * np.minimum(area, g2)  # distinct valid pixels, estimated
     min_px = np.maximum(s.min_valid_pixels, s.min_valid_fraction * np.minimum(area, g2))
@@ -265,7 +281,6 @@ def estimate_distances(
 
     # Floor contact of the bottom edge's centre: only meaningful for boxes not cut by the border.
     u_c = 0.5 * (b[:, 0] + b[:, 2])
-    v_c = 0.5 * (b[:, 1] + b[:, 3])
     p_floor = floor_points(intr, mount, u_c, b[:, 3])
     on_floor = np.isfinite(p_floor[:, 2]) & (b[:, 3] < intr.height - s.min_bottom_margin_px) & inside
     cam = mount.translation()
@@ -296,8 +311,10 @@ def estimate_distances(
         why[~inside[none]] = "box lies outside the image"
         reason[none] = why
 
-    # Depth method: the point on the box centre's ray at the robust horizontal range.
-    rc = pixel_rays(intr, u_c, v_c) @ mount.rotation_base_optical().T
+    # Depth method: the point at the robust range on the ray of the pixel it came from, i.e.
+    # the near part of the hazard (what clearance is about), not the box centre.
+    px = flat[np.arange(n), pick] if n else np.zeros(0, np.intp)
+    rc = pixel_rays(intr, px % intr.width, px // intr.width) @ mount.rotation_base_optical().T
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(use_depth, r_depth, np.nan) / np.hypot(rc[:, 0], rc[:, 1])
     p_base = cam + rc * scale[:, None]

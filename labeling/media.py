@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from labeling.errors import ValidationError
+from labeling.errors import StoreError, ValidationError
 
 _MAGIC: tuple[tuple[bytes, str], ...] = (
     (b"\x89PNG\r\n\x1a\n", ".png"),
@@ -91,8 +91,13 @@ def encode_rgb(rgb: np.ndarray) -> bytes:
 
 
 def decode_rgb(data: bytes, what: str = "image") -> np.ndarray:
-    """HxWx3 uint8 RGB from encoded bytes (grey and RGBA are converted)."""
-    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    """HxWx3 uint8 RGB from encoded bytes (grey and RGBA are converted).
+
+    EXIF orientation is ignored on purpose: the stored width/height and every box refer to
+    the pixels as they are in the file, so what is drawn must be those same pixels.
+    """
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8),
+                       cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if arr is None:
         raise ValidationError(f"{what}: not a readable image")
     return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
@@ -185,12 +190,12 @@ class MediaStore:
         """Write to a temporary name in the target folder, then rename into place."""
         target = os.path.join(self.root, rel)
         parent = os.path.dirname(target)
-        if parent not in self._dirs:
-            os.makedirs(parent, exist_ok=True)
-            self._dirs.add(parent)
         tmp = os.path.join(parent, f".tmp-{os.getpid()}-{threading.get_ident()}-"
                                    f"{os.path.basename(target)}")
         try:
+            if parent not in self._dirs:
+                os.makedirs(parent, exist_ok=True)
+                self._dirs.add(parent)
             try:
                 f = open(tmp, "wb")
             except FileNotFoundError:  # folder removed meanwhile (another Store's undo)
@@ -199,9 +204,12 @@ class MediaStore:
             with f:
                 f.write(data)
             os.replace(tmp, target)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
+        except BaseException as e:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
+            if isinstance(e, OSError):
+                raise StoreError(f"cannot write media file {target}: "
+                                 f"{e.strerror or e}") from e
             raise
 
     def read(self, rel: str) -> bytes:

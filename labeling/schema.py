@@ -81,11 +81,10 @@ CREATE TABLE boxes (
 CREATE INDEX idx_boxes_image ON boxes(image_id, class_id);
 CREATE INDEX idx_boxes_class ON boxes(class_id, image_id);
 
--- Bulk inserts (Store._insert_box_rows) put a row in bulk_mode for the length of their
--- transaction and keep the counters themselves: per-row trigger UPDATEs would triple the
--- cost of importing 50,000 boxes.
-CREATE TABLE bulk_mode (active INTEGER);
-CREATE TRIGGER boxes_ai AFTER INSERT ON boxes WHEN NOT EXISTS (SELECT 1 FROM bulk_mode) BEGIN
+-- Bulk inserts (Store._insert_box_tuples) drop boxes_ai inside their transaction, keep the
+-- counters themselves and re-create it before COMMIT: per-row trigger UPDATEs would double
+-- the cost of importing 50,000 boxes.
+CREATE TRIGGER boxes_ai AFTER INSERT ON boxes BEGIN
     UPDATE images SET n_boxes = n_boxes + 1,
         n_pending = n_pending + (NEW.review = 'unreviewed' AND NEW.source LIKE 'model:%')
     WHERE id = NEW.image_id;

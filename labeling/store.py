@@ -22,6 +22,7 @@ Times (created, updated, ...) are Unix seconds (float, UTC).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import functools
 import json
@@ -217,6 +218,7 @@ class StoreCore:
         self.media_dir = Path(media_dir)
         self.media = media.MediaStore(self.media_dir)
         self._lock = threading.RLock()
+        self._tx_media: list[str] = []
         self._owns_media = owns_media
         self._closed = False
 
@@ -228,6 +230,8 @@ class StoreCore:
         Raises NotFound when the file is missing and create is False, SchemaTooNew when the
         file was written by a newer hazardnav, StoreError when it is not a store at all.
         """
+        if str(path) == ":memory:":
+            return cls.memory()
         path = Path(path)
         if not path.exists():
             if not create:
@@ -244,9 +248,10 @@ class StoreCore:
         except BaseException:
             conn.close()
             raise
+        path = path.resolve()
         media_dir = path.parent / f"{path.stem}_media"
         media_dir.mkdir(parents=True, exist_ok=True)
-        return cls(conn, path.resolve(), media_dir)  # type: ignore[return-value]
+        return cls(conn, path, media_dir)  # type: ignore[return-value]
 
     @classmethod
     def memory(cls) -> Store:
@@ -287,9 +292,14 @@ class StoreCore:
     @contextlib.contextmanager
     def atomic(self) -> Iterator[sqlite_utils.Database]:
         """One transaction (BEGIN IMMEDIATE: takes the write lock at once). Nested blocks
-        become savepoints, so an inner failure that is caught rolls back only the inner part."""
+        become savepoints, so an inner failure that is caught rolls back only the inner part.
+
+        Media files created inside a block (see `_created_media`) are deleted again when that
+        block rolls back, so a failed transaction leaves neither rows nor files behind.
+        """
         with self._lock:
             conn = self._conn
+            mark = len(self._tx_media)
             if conn.in_transaction:
                 name = f"sp_{id(conn)}_{time.perf_counter_ns()}"
                 conn.execute(f"SAVEPOINT {name}")
@@ -299,6 +309,7 @@ class StoreCore:
                     if conn.in_transaction:
                         conn.execute(f"ROLLBACK TO SAVEPOINT {name}")
                         conn.execute(f"RELEASE SAVEPOINT {name}")
+                    self._drop_media(mark)
                     raise
                 else:
                     conn.execute(f"RELEASE SAVEPOINT {name}")
@@ -309,9 +320,22 @@ class StoreCore:
                 except BaseException:
                     if conn.in_transaction:
                         conn.execute("ROLLBACK")
+                    self._drop_media(0)
                     raise
                 else:
                     conn.execute("COMMIT")
+                    self._tx_media.clear()
+
+    def _created_media(self, rel: str, new: bool) -> str:
+        """Record a media file written inside the current transaction (if `new`)."""
+        if new and self._conn.in_transaction:
+            self._tx_media.append(rel)
+        return rel
+
+    def _drop_media(self, mark: int) -> None:
+        for rel in reversed(self._tx_media[mark:]):
+            self.media.remove(rel)
+        del self._tx_media[mark:]
 
     def _rows(self, sql: str, params: Sequence | dict = ()) -> list[dict]:
         with self._lock:
@@ -457,32 +481,22 @@ class StoreCore:
             depth_bytes = _depth_bytes(depth, depth_scale, (w, h), what)
         intr = _intrinsics_dict(intrinsics)
         px, py, pyaw = _pose_tuple(pose)
-        created: list[str] = []
-        try:
-            with self.atomic():
-                existing = self._scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
-                if existing is not None:
-                    return int(existing)
-                rel, new = self.media.put(data, ext, digest)
-                if new:
-                    created.append(rel)
-                depth_rel = None
-                if depth_bytes is not None:
-                    depth_rel, new = self.media.put(depth_bytes, ".png")
-                    if new:
-                        created.append(depth_rel)
-                return int(self._exec(
-                    "INSERT INTO images (sha256, file, name, width, height, depth_file, "
-                    "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
-                    "pose_yaw, meta, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                    (digest, rel, name, w, h, depth_rel,
-                     depth_scale if depth_rel else None, _dumps(intr), split, source,
-                     capture_time, px, py, pyaw, _dumps(meta), _now()),
-                ).lastrowid)
-        except BaseException:
-            for rel in created:
-                self.media.remove(rel)
-            raise
+        with self.atomic():
+            existing = self._scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
+            if existing is not None:
+                return int(existing)
+            rel = self._created_media(*self.media.put(data, ext, digest))
+            depth_rel = None
+            if depth_bytes is not None:
+                depth_rel = self._created_media(*self.media.put(depth_bytes, ".png"))
+            return int(self._exec(
+                "INSERT INTO images (sha256, file, name, width, height, depth_file, "
+                "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
+                "pose_yaw, meta, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                (digest, rel, name, w, h, depth_rel,
+                 depth_scale if depth_rel else None, _dumps(intr), split, source,
+                 capture_time, px, py, pyaw, _dumps(meta), _now()),
+            ).lastrowid)
 
     def image(self, image_id: int) -> dict:
         """The image row: JSON fields parsed, `pose` as (x, y, yaw) or None, plus `path`."""
@@ -639,17 +653,38 @@ class StoreCore:
                 params.append(cid)
         return where, params, cid
 
+    def _select(self, columns: str, split: str | None, class_name: str | None,
+                unlabeled: bool | None, needs_review: bool | None, source: str | None
+                ) -> tuple[str, list[Any], str]:
+        """(SELECT ... FROM ... WHERE ..., params, ordering column) for the filters.
+
+        A class filter drives the query from the (class_id, image_id) index, DISTINCT in index
+        order, so its cost follows the boxes of that class rather than the number of images.
+        """
+        where, params, cid = self._filters(split, class_name, unlabeled, needs_review, source,
+                                           with_class=False)
+        cond = (" WHERE " + " AND ".join(where)) if where else ""
+        if cid is None:
+            return f"SELECT {columns} FROM images i{cond}", params, "i.id"
+        params.insert(0, cid)
+        if columns.startswith("COUNT"):
+            return (f"SELECT {columns} FROM (SELECT DISTINCT image_id FROM boxes "
+                    f"WHERE class_id = ?) c CROSS JOIN images i ON i.id = c.image_id{cond}",
+                    params, "i.id")
+        # GROUP BY in index order streams, so LIMIT stops early (DISTINCT would sort).
+        cond = " AND ".join(["b.class_id = ?", *where])
+        return (f"SELECT {columns} FROM boxes b CROSS JOIN images i ON i.id = b.image_id "
+                f"WHERE {cond} GROUP BY b.image_id", params, "b.image_id")
+
     def list_images(self, split: str | None = None, class_name: str | None = None,
                     unlabeled: bool | None = None, needs_review: bool | None = None,
                     source: str | None = None, limit: int | None = None,
                     offset: int = 0) -> list[dict]:
         """Images matching every filter given, in id order. needs_review = has unreviewed
         boxes from a model, or flagged; unlabeled = has no boxes at all."""
-        where, params, _ = self._filters(split, class_name, unlabeled, needs_review, source)
-        sql = "SELECT i.* FROM images i"
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY i.id LIMIT ? OFFSET ?"
+        sql, params, order = self._select("i.*", split, class_name, unlabeled, needs_review,
+                                          source)
+        sql += f" ORDER BY {order} LIMIT ? OFFSET ?"
         params += [-1 if limit is None else int(limit), int(offset)]
         return [self._image_dict(r) for r in self._rows(sql, params)]
 
@@ -657,16 +692,16 @@ class StoreCore:
                   unlabeled: bool | None = None, needs_review: bool | None = None,
                   source: str | None = None) -> list[int]:
         """Just the ids (cheap for training sets of thousands of images)."""
-        where, params, _ = self._filters(split, class_name, unlabeled, needs_review, source)
-        sql = "SELECT i.id FROM images i" + (" WHERE " + " AND ".join(where) if where else "")
+        sql, params, order = self._select("i.id", split, class_name, unlabeled, needs_review,
+                                          source)
         with self._lock:
-            return [r[0] for r in self._conn.execute(sql + " ORDER BY i.id", params)]
+            return [r[0] for r in self._conn.execute(f"{sql} ORDER BY {order}", params)]
 
     def count_images(self, split: str | None = None, class_name: str | None = None,
                      unlabeled: bool | None = None, needs_review: bool | None = None,
                      source: str | None = None) -> int:
-        where, params, _ = self._filters(split, class_name, unlabeled, needs_review, source)
-        sql = "SELECT COUNT(*) FROM images i" + (" WHERE " + " AND ".join(where) if where else "")
+        sql, params, _ = self._select("COUNT(*)", split, class_name, unlabeled, needs_review,
+                                      source)
         return int(self._scalar(sql, params))
 
     def _neighbour(self, ref_id: int | None, forward: bool, filters: dict) -> dict | None:
@@ -752,37 +787,48 @@ class StoreCore:
         with self.atomic():
             return self._insert_box_rows(rows)
 
-    def _insert_box_rows(self, rows: Sequence[dict], counted: set[int] | None = None) -> int:
-        """executemany insert; the images' box counters are updated once per image here
-        (the per-row trigger is switched off through bulk_mode inside this transaction).
-        `counted`: images inserted just now with their counters already set."""
-        if not rows:
-            return 0
+    def _insert_box_rows(self, rows: Sequence[dict]) -> int:
         now = _now()
+        tuples = [(r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
+                   r.get("source", "human"), r.get("score"), r.get("occlusion", "unknown"),
+                   r.get("occlusion_fraction"), r.get("review", "unreviewed"), r.get("author"),
+                   now, now) for r in rows]
+        return self._insert_box_tuples(tuples)
+
+    def _insert_box_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None
+                           ) -> int:
+        """executemany insert of (image_id, class_id, x1, y1, x2, y2, source, score,
+        occlusion, occlusion_fraction, review, author, created, updated) with the images'
+        box counters updated once per image here instead of by the per-row trigger (which is
+        dropped and re-created inside this transaction, so no other connection ever sees it
+        missing). `counted`: images inserted just now with their counters already set."""
+        if not tuples:
+            return 0
         delta: dict[int, list[int]] = {}
-        tuples = []
-        for r in rows:
-            source, review = r.get("source", "human"), r.get("review", "unreviewed")
-            d = delta.setdefault(r["image_id"], [0, 0])
+        for t in tuples:
+            if counted and t[0] in counted:
+                continue
+            d = delta.setdefault(t[0], [0, 0])
             d[0] += 1
-            d[1] += review == "unreviewed" and source.startswith("model:")
-            tuples.append((r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
-                           source, r.get("score"), r.get("occlusion", "unknown"),
-                           r.get("occlusion_fraction"), review, r.get("author"), now, now))
+            d[1] += t[10] == "unreviewed" and t[6].startswith("model:")
         with self.atomic():
-            self._conn.execute("INSERT INTO bulk_mode (active) VALUES (1)")
+            trigger = self._scalar(
+                "SELECT sql FROM sqlite_master WHERE type = 'trigger' AND name = 'boxes_ai'")
+            if trigger:
+                self._conn.execute("DROP TRIGGER boxes_ai")
             try:
                 self._conn.executemany(
                     "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
                     "occlusion, occlusion_fraction, review, author, created, updated, version) "
                     "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)", tuples)
             finally:
-                self._conn.execute("DELETE FROM bulk_mode")
+                # After an error that already ended the transaction, ROLLBACK restored it.
+                if trigger and self._conn.in_transaction:
+                    self._conn.execute(trigger)
             self._conn.executemany(
                 "UPDATE images SET n_boxes = n_boxes + ?, n_pending = n_pending + ? "
-                "WHERE id = ?",
-                [(a, b, i) for i, (a, b) in delta.items() if not counted or i not in counted])
-        return len(rows)
+                "WHERE id = ?", [(n, k, i) for i, (n, k) in delta.items()])
+        return len(tuples)
 
     # ------------------------------------------------------------------ boxes
     def add_box(self, image_id: int, class_name: str | int, x1: float, y1: float, x2: float,
@@ -1071,85 +1117,102 @@ class StoreCore:
             if progress is not None:
                 progress(k + 1, total)
 
-        created: list[str] = []
         counts = {"images": 0, "images_existing": 0, "boxes": 0, "boxes_skipped": 0,
                   "stixels": 0, "classes_added": list(wanted)}
-        try:
-            with self.atomic():
-                for n in wanted:
-                    known[n] = self.add_class(n)
-                existing = self._ids_by_sha([p["sha256"] for p in prepared])
-                new_prepared = [p for p in prepared if p["sha256"] not in existing]
-                for p in prepared:
-                    if p["sha256"] in existing:
-                        p["image_id"] = existing[p["sha256"]]
-                items: list[tuple[Any, str, str]] = []
-                for p in new_prepared:
-                    data = p.pop("data")
-                    if data is None:
-                        data = functools.partial(_read_path, p["file"], p["what"])
-                    items.append((data, p["ext"], p["sha256"]))
-                    if p["depth"] is not None:
-                        items.append((p["depth"], ".png", media.sha256(p["depth"])))
-                results = iter(self.media.put_many(items))
-                new_rows = []
-                for p in new_prepared:
-                    rel, new = next(results)
-                    if new:
-                        created.append(rel)
-                    depth_rel = None
-                    if p.pop("depth") is not None:
-                        depth_rel, new = next(results)
-                        if new:
-                            created.append(depth_rel)
-                    p["row"].update(
-                        file=rel, depth_file=depth_rel, n_boxes=len(p["boxes"]),
-                        n_pending=sum(b["source"] != "human" for b in p["boxes"]))
-                    new_rows.append(p["row"])
-                for p, iid in zip(new_prepared, self._insert_image_rows(new_rows), strict=True):
-                    p["image_id"] = iid
-                counts["images"] = len(new_prepared)
-                counts["images_existing"] = len(prepared) - len(new_prepared)
-
-                have: dict[int, set] = {}
-                old_ids = [p["image_id"] for p in prepared if p["sha256"] in existing]
-                if old_ids:
-                    for iid, bxs in self.boxes_for_images(old_ids).items():
-                        have[iid] = {_box_key(b["class_id"], b) for b in bxs}
-                box_rows = []
-                for p in prepared:
-                    iid = p["image_id"]
-                    seen = have.get(iid)
-                    for b in p["boxes"]:
-                        b["image_id"], b["class_id"] = iid, known[b.pop("class_name")]
-                        if seen is not None:
-                            key = _box_key(b["class_id"], b)
-                            if key in seen:
-                                counts["boxes_skipped"] += 1
-                                continue
-                            seen.add(key)
-                        box_rows.append(b)
-                counts["boxes"] = self._insert_box_rows(
-                    box_rows, counted={p["image_id"] for p in new_prepared})
-
-                stix = []
-                now = _now()
-                for p in prepared:
-                    if p["stixels"] is not None and (
-                        p["sha256"] not in existing or not self._scalar(
-                            "SELECT 1 FROM stixels WHERE image_id = ? AND source = 'human'",
-                            (p["image_id"],))):
-                        stix += [(p["image_id"], k, 20, v, "human", 1, None, now)
-                                 for k, v in enumerate(p["stixels"])]
-                        counts["stixels"] += 1
-                self._conn.executemany(
-                    "INSERT INTO stixels (image_id, stripe, stripe_width, row, source, version, "
-                    "author, updated) VALUES (?,?,?,?,?,?,?,?)", stix)
-        except BaseException:
-            for rel in created:
-                self.media.remove(rel)
-            raise
+        with self.atomic():
+            for n in wanted:
+                known[n] = self.add_class(n)
+            existing = self._ids_by_sha([p["sha256"] for p in prepared])
+            new_prepared = [p for p in prepared if p["sha256"] not in existing]
+            for p in prepared:
+                if p["sha256"] in existing:
+                    p["image_id"] = existing[p["sha256"]]
+            items: list[tuple[Any, str, str]] = []
+            for p in new_prepared:
+                data = p.pop("data")
+                if data is None:
+                    data = functools.partial(_read_path, p["file"], p["what"])
+                items.append((data, p["ext"], p["sha256"]))
+                if p["depth"] is not None:
+                    p["depth_sha"] = media.sha256(p["depth"])
+                    items.append((p["depth"], ".png", p["depth_sha"]))
+            # A helper thread writes the files while this one inserts the rows (both release
+            # the GIL, in system calls and in SQLite); the COMMIT waits for the files.
+            writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="media")
+            written = writer.submit(self.media.put_many, items)
+            writer.shutdown(wait=False)
+            row_error: BaseException | None = None
+            try:
+                self._import_rows(prepared, new_prepared, existing, known, counts)
+            except BaseException as e:
+                row_error = e
+            try:
+                results = written.result()  # on failure put_many removed its own files
+            except BaseException:
+                if row_error is not None:
+                    raise row_error from None
+                raise
+            for rel, new in results:
+                self._created_media(rel, new)  # so the rollback below removes them
+            if row_error is not None:
+                raise row_error
         return counts
+
+    def _import_rows(self, prepared: list[dict], new_prepared: list[dict],
+                     existing: dict[str, int], known: dict[str, int], counts: dict) -> None:
+        """The row half of import_records (inside its transaction)."""
+        new_rows = []
+        for p in new_prepared:
+            depth = p.pop("depth")
+            p["row"].update(
+                file=self.media.rel_path(p["sha256"], p["ext"]),
+                depth_file=(None if depth is None
+                            else self.media.rel_path(p["depth_sha"], ".png")),
+                n_boxes=len(p["boxes"]),
+                n_pending=sum(b[5] != "human" for b in p["boxes"]))
+            new_rows.append(p["row"])
+        for p, iid in zip(new_prepared, self._insert_image_rows(new_rows), strict=True):
+            p["image_id"] = iid
+        counts["images"] = len(new_prepared)
+        counts["images_existing"] = len(prepared) - len(new_prepared)
+
+        have: dict[int, set] = {}
+        old_ids = [p["image_id"] for p in prepared if p["sha256"] in existing]
+        if old_ids:
+            for iid, bxs in self.boxes_for_images(old_ids).items():
+                have[iid] = {_box_key(b["class_id"], b) for b in bxs}
+        tuples = []
+        now = _now()
+        for p in prepared:
+            iid = p["image_id"]
+            seen = have.get(iid)
+            for name, x1, y1, x2, y2, source, score, occ in p["boxes"]:
+                cid = known[name]
+                if seen is not None:
+                    key = (cid, round(x1, 3), round(y1, 3), round(x2, 3),
+                           round(y2, 3), source)
+                    if key in seen:
+                        counts["boxes_skipped"] += 1
+                        continue
+                    seen.add(key)
+                tuples.append((iid, cid, x1, y1, x2, y2, source, score, occ, None,
+                               "unreviewed", None, now, now))
+        counts["boxes"] = self._insert_box_tuples(
+            tuples, counted={p["image_id"] for p in new_prepared})
+
+        stix = []
+        now = _now()
+        for p in prepared:
+            if p["stixels"] is not None and (
+                p["sha256"] not in existing or not self._scalar(
+                    "SELECT 1 FROM stixels WHERE image_id = ? AND source = 'human'",
+                    (p["image_id"],))):
+                stix += [(p["image_id"], k, 20, v, "human", 1, None, now)
+                         for k, v in enumerate(p["stixels"])]
+                counts["stixels"] += 1
+        self._conn.executemany(
+            "INSERT INTO stixels (image_id, stripe, stripe_width, row, source, version, "
+            "author, updated) VALUES (?,?,?,?,?,?,?,?)", stix)
 
     def _ids_by_sha(self, shas: Sequence[str]) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -1228,11 +1291,19 @@ class StoreCore:
                 "images_unlabeled": self.count_images(unlabeled=True),
                 "images_need_review": self.count_images(needs_review=True),
                 "jobs_per_state": jobs,
+                "active_models": {r["task"]: r["id"] for r in self._rows(
+                    "SELECT task, MAX(id) AS id FROM models WHERE active = 1 GROUP BY task "
+                    "ORDER BY task")},
             }
 
 
 class Store(JobsMixin, ModelsMixin, StoreCore):
-    """The dataset store (see the module docstring for the concurrency model)."""
+    """The dataset store: `Store.open(path)` or `Store.memory()`.
+
+    Thread-safe: one connection (check_same_thread=False) guarded by a re-entrant lock, so
+    viser's thread pool may share one Store; other processes open their own (WAL). See the
+    module docstring for the whole concurrency model.
+    """
 
 
 # ---------------------------------------------------------------------- helpers
@@ -1387,8 +1458,7 @@ def _prepare_record(rec: ImageRecord, index: int, keep: bool = True) -> dict:
             if x1 < 0 or y1 < 0 or x2 > w or y2 > h:
                 x1, y1, x2, y2 = max(x1, 0.0), max(y1, 0.0), min(x2, float(w)), min(y2, float(h))
             score = None if score is None else float(score)
-        boxes.append({"class_name": b.class_name, "x1": x1, "y1": y1, "x2": x2, "y2": y2,
-                      "source": b.source, "score": score, "occlusion": b.occlusion})
+        boxes.append((b.class_name, x1, y1, x2, y2, b.source, score, b.occlusion))
     depth = None
     if rec.depth_data is not None or rec.depth_file is not None:
         scale = _check_depth_scale(rec.depth_scale, what)

@@ -87,9 +87,6 @@ class JobsMixin:
             cur = self._conn.execute(sql, tuple(params))
             return [_row_dict(cur, r) for r in cur.fetchall()]
 
-    def _ensure_jobs_columns(self) -> None:
-        """Hook for columns the queue needs beyond the schema's; none are needed today."""
-
     # -- producer side -------------------------------------------------------------------------
 
     def enqueue_job(
@@ -126,9 +123,18 @@ class JobsMixin:
         return rows[0]
 
     def jobs(
-        self, state: str | None = None, kind: str | None = None, limit: int = 100
+        self,
+        state: str | None = None,
+        kind: str | None = None,
+        limit: int = 100,
+        *,
+        log_chars: int | None = None,
     ) -> list[dict[str, Any]]:
-        """Newest jobs first, optionally filtered by state and kind."""
+        """Newest jobs first, optionally filtered by state and kind.
+
+        `log_chars`: return only the last N characters of each log (a page that polls the list
+        every second should not pull megabytes of logs each time); None: the whole log.
+        """
         if state is not None and state not in JOB_STATES:
             raise StoreError(f"unknown job state '{state}'; one of {', '.join(JOB_STATES)}")
         where, args = [], []
@@ -138,8 +144,14 @@ class JobsMixin:
         if kind is not None:
             where.append("kind = ?")
             args.append(kind)
-        sql = "SELECT * FROM jobs" + (" WHERE " + " AND ".join(where) if where else "")
-        return self._jobs_read(sql + " ORDER BY id DESC LIMIT ?", (*args, int(limit)))
+        cols, col_args = "*", []
+        if log_chars is not None:
+            names = [r["name"] for r in self._jobs_read("PRAGMA table_info(jobs)")]
+            cols = ", ".join(n if n != "log" else "substr(COALESCE(log, ''), ?) AS log"
+                             for n in names)
+            col_args = [-max(1, int(log_chars))]
+        sql = f"SELECT {cols} FROM jobs" + (" WHERE " + " AND ".join(where) if where else "")
+        return self._jobs_read(sql + " ORDER BY id DESC LIMIT ?", (*col_args, *args, int(limit)))
 
     def job_counts(self) -> dict[str, int]:
         """How many jobs are in each state (every state present, zeros included)."""
@@ -200,6 +212,10 @@ class JobsMixin:
                 return None
             kind_sql = f" AND kind IN ({', '.join('?' * len(kinds))})"
             kind_args = kinds
+        # A read first: idle workers polling an empty queue never take the write lock.
+        if not self._jobs_read("SELECT 1 AS x FROM jobs WHERE state = 'queued'" + kind_sql
+                               + " LIMIT 1", kind_args):
+            return None
         rows = self._jobs_write(
             "UPDATE jobs SET state = 'running', worker_id = ?, attempts = attempts + 1,"
             " started = ?, lease_expires = ?, updated = ?, progress = 0.0,"
@@ -329,6 +345,11 @@ class JobsMixin:
         the reason; one that was being cancelled becomes cancelled. Returns how many changed.
         """
         now = time.time() if now is None else float(now)
+        # Every worker calls this on every loop: a read answers the usual "nothing expired"
+        # without the write lock; the UPDATE re-checks the condition itself.
+        if not self._jobs_read("SELECT 1 AS x FROM jobs WHERE state = 'running'"
+                               " AND lease_expires < ? LIMIT 1", (now,)):
+            return 0
         rows = self._jobs_write(
             "UPDATE jobs SET"
             " state = CASE WHEN cancel_requested THEN 'cancelled'"

@@ -78,18 +78,21 @@ def _kernel_py(w, h, wd, start, goal, diag, wmin, cut):  # noqa: C901 - mirrors 
 if HAVE_NUMBA:
 
     @numba.njit(cache=True, nogil=True)
-    def _kernel_nb(w, h, wd, start, goal, diag, wmin, cut):  # pragma: no cover - compiled
-        # lazy-deletion binary heap of (f, cell) pairs kept in two parallel arrays
-        n = h * wd
+    def _kernel_nb(wp, wd, start, goal, diag, wmin, cut):  # pragma: no cover - compiled
+        """wp: flat weights of the grid PADDED with a border of inf, row width wd (= W + 2);
+        start/goal are padded flat indices. The border removes every bounds check. A lazy
+        binary heap of (f, cell) pairs lives in two parallel arrays."""
+        n = wp.size
         g = np.full(n, np.inf)
         parent = np.full(n, -1, np.int32)
         closed = np.zeros(n, np.bool_)
         cap = max(1024, n // 8)
         hf = np.empty(cap)
         hi = np.empty(cap, np.int32)
-        wflat = w.ravel()
-        drs = (-1, -1, -1, 0, 0, 1, 1, 1)
-        dcs = (-1, 0, 1, -1, 1, -1, 0, 1)
+        offs = np.array([-wd - 1, -wd, -wd + 1, -1, 1, wd - 1, wd, wd + 1], np.int64)
+        side1 = np.array([-wd, 0, -wd, 0, 0, wd, 0, wd], np.int64)  # the two orthogonal cells
+        side2 = np.array([-1, 0, 1, 0, 0, -1, 0, 1], np.int64)  # a diagonal step passes
+        isdiag = np.array([True, False, True, False, False, True, False, True])
         gr = goal // wd
         gc = goal - gr * wd
         g[start] = 0.0
@@ -122,30 +125,23 @@ if HAVE_NUMBA:
             closed[cur] = True
             if cur == goal:
                 break
-            r = cur // wd
-            c = cur - r * wd
             gcur = g[cur]
             for k in range(8):
-                dr = drs[k]
-                dc = dcs[k]
-                nr = r + dr
-                nc = c + dc
-                if nr < 0 or nr >= h or nc < 0 or nc >= wd:
+                nb = cur + offs[k]
+                wn = wp[nb]
+                if not wn < np.inf or closed[nb]:
                     continue
-                nb = nr * wd + nc
-                wn = wflat[nb]
-                if closed[nb] or not wn < np.inf:
-                    continue
-                straight = dr == 0 or dc == 0
-                if not straight and not cut:
-                    if not wflat[r * wd + nc] < np.inf or not wflat[nr * wd + c] < np.inf:
+                d = isdiag[k]
+                if d and not cut:
+                    if not wp[cur + side1[k]] < np.inf or not wp[cur + side2[k]] < np.inf:
                         continue
-                ng = gcur + (wn if straight else diag * wn)
+                ng = gcur + (diag * wn if d else wn)
                 if ng < g[nb]:
                     g[nb] = ng
                     parent[nb] = cur
+                    nr = nb // wd
                     ar = abs(nr - gr)
-                    ac = abs(nc - gc)
+                    ac = abs(nb - nr * wd - gc)
                     mn = min(ar, ac)
                     fv = ng + wmin * (max(ar, ac) - mn + diag * mn)
                     if size == cap:
@@ -195,25 +191,33 @@ def astar_grid(
     weights: float [H, W], >= 1 where passable, inf where blocked. Raises StartInCollision /
     GoalInCollision when an end is blocked or off the grid.
     """
-    w = np.ascontiguousarray(weights, dtype=np.float64)
+    w = np.asarray(weights)
     h, wd = w.shape
     for name, (r, c), err in (("start", start, StartInCollision), ("goal", goal, GoalInCollision)):
         if not (0 <= r < h and 0 <= c < wd):
             raise err(f"A*: {name} cell {(r, c)} is outside the {h}x{wd} grid")
         if not w[r, c] < np.inf:
             raise err(f"A*: {name} cell {(r, c)} is blocked (obstacle, inflation or hazard)")
-    finite = w[np.isfinite(w)]
-    wmin = float(finite.min()) if finite.size else 1.0
+    wmin = float(np.min(w, initial=np.inf, where=np.isfinite(w)))
+    wmin = wmin if np.isfinite(wmin) else 1.0
     if wmin < 1.0 - 1e-9:
         raise PlanningError(f"A*: weights must be >= 1 (got a minimum of {wmin})")
     if diagonal_cost < 1.0:
         raise PlanningError(f"A*: diagonal_cost must be >= 1, got {diagonal_cost}")
-    s, g = int(start[0]) * wd + int(start[1]), int(goal[0]) * wd + int(goal[1])
     use_nb = backend == "numba" or (backend == "auto" and HAVE_NUMBA)
     if use_nb and not HAVE_NUMBA:
         raise PlanningError("A*: backend 'numba' asked for but numba is not installed")
-    kernel = _kernel_nb if use_nb else _kernel_py
-    cost, parent = kernel(w, h, wd, s, g, float(diagonal_cost), wmin, bool(corner_cutting))
+    if use_nb:
+        wp = np.full((h + 2, wd + 2), np.inf)
+        wp[1:-1, 1:-1] = w
+        s = (int(start[0]) + 1) * (wd + 2) + int(start[1]) + 1
+        g = (int(goal[0]) + 1) * (wd + 2) + int(goal[1]) + 1
+        cost, parent = _kernel_nb(wp.ravel(), wd + 2, s, g, float(diagonal_cost), wmin, bool(corner_cutting))
+        if not np.isfinite(cost):
+            return None
+        return _trace(parent, s, g, wd + 2) - 1, float(cost)
+    s, g = int(start[0]) * wd + int(start[1]), int(goal[0]) * wd + int(goal[1])
+    cost, parent = _kernel_py(w.astype(np.float64), h, wd, s, g, float(diagonal_cost), wmin, bool(corner_cutting))
     if not np.isfinite(cost):
         return None
     return _trace(parent, s, g, wd), float(cost)

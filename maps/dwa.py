@@ -106,8 +106,18 @@ class DWAResult:
 class DWAController:
     """clearance(x, y) -> metres from the footprint to the nearest obstacle/hazard (ClearanceField)."""
 
-    def __init__(self, clearance: Callable[[np.ndarray, np.ndarray], np.ndarray], options: DWAOptions | None = None) -> None:
+    def __init__(
+        self,
+        clearance: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        options: DWAOptions | None = None,
+        *,
+        hard_clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        """hard_clearance: clearance to what must never be touched (walls); `clearance` may also
+        hold soft keep-out discs that a hazard can push onto the robot, so the robot is allowed
+        to move out of those but never into a wall."""
         self.clearance = clearance
+        self.hard_clearance = hard_clearance
         self.options = options or DWAOptions()
 
     def window(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
@@ -147,6 +157,10 @@ class DWAController:
         here = float(np.asarray(self.clearance(np.array([state.x]), np.array([state.y])))[0])
         # a rollout that starts in contact may still move away from it: judge it against here
         ok = clear >= min(o.min_clearance, here - 1e-6)
+        if self.hard_clearance is not None:
+            hard = np.asarray(self.hard_clearance(traj[..., 0], traj[..., 1])).min(axis=1)
+            hard_here = float(np.asarray(self.hard_clearance(np.array([state.x]), np.array([state.y])))[0])
+            ok &= hard >= min(o.min_clearance, hard_here - 1e-6)
         if not ok.any():
             turn = float(np.sign(wrap_angle(np.arctan2(carrot[1] - state.y, carrot[0] - state.x) - state.yaw)) or 1.0)
             wcmd = float(np.clip(turn * o.max_yaw_rate, state.w - o.max_yaw_accel * o.dt, state.w + o.max_yaw_accel * o.dt))

@@ -144,7 +144,7 @@ class Navigator:
                                     unknown_is_obstacle=o.astar.unknown_is_obstacle)
         self.physical = ClearanceField(grid, robot_radius=o.robot_radius, unknown_is_obstacle=False)
         self.planner = AStarPlanner(grid, self.static_costs, o.astar)
-        self.dwa = DWAController(self.field, o.dwa)
+        self.dwa = DWAController(self.field, o.dwa, hard_clearance=self.physical.obstacle_clearance)
         self.rule = ReplanRule(o.replan)
         self.tracker = ZoneTracker(o.zones)
         self.path: Path | None = None
@@ -164,7 +164,11 @@ class Navigator:
             if cell is None:
                 return None
             x, y = self.grid.cell_to_world(*cell)
-            p = self.planner.plan((float(x), float(y)), self.goal)
+            try:
+                p = self.planner.plan((float(x), float(y)), self.goal)
+            except GoalInCollision as e:
+                self.last_error = str(e)
+                return None
             if p is None:
                 return None
             return Path(points=np.vstack([start, p.points]), cost=p.cost, cells=None)
@@ -268,3 +272,13 @@ def navigate(
     else:
         failure = failure or f"goal not reached in {o.max_time} s" + (f" ({nav.last_error})" if nav.last_error else "")
     return NavResult(reached=reached, collided=collided, frames=frames, paths=paths, failure=failure)
+
+
+def sim_hazards(world: Any, t: float, person_radius: float = 0.25) -> list[Hazard]:
+    """The hazards of a maps.sim World at time t: its walking people (moving discs) and its
+    hazard objects (discs of half their smaller floor extent: their footprints are already
+    occupied in world.grid, the disc carries the class's danger margin around them)."""
+    out = [Hazard("person", s["x"], s["y"], person_radius) for s in (w.state(t) for w in world.walkers)]
+    for o in world.hazards:
+        out.append(Hazard(o.cls, float(o.pose[0]), float(o.pose[1]), 0.5 * float(min(o.extents[0], o.extents[1]))))
+    return out

@@ -94,18 +94,43 @@ class RRTConnectPlanner:
         self.options = options or RRTOptions()
         self.field = ClearanceField(grid, robot_radius=self.options.robot_radius,
                                     unknown_is_obstacle=unknown_is_obstacle, keep_out=keep_out)
-        self.field.set_hazards(hazards)
         self.check_step = self.options.check_step or grid.resolution / 2
         self.samples_used = 0
+        # the same rule as the clearance field, precomputed for the hot loop: a cell mask for the
+        # static obstacles, (x, y, squared radius) rows for the hazard discs
+        self._ok = self.field.obstacle_distance - self.field.robot_radius >= self.options.safety_radius
+        ox, oy, yaw = grid.origin
+        self._frame = (ox, oy, np.cos(yaw), np.sin(yaw), grid.resolution, grid.height, grid.width)
+        self.set_hazards(hazards)
 
     def set_hazards(self, hazards: Iterable[Any]) -> None:
         self.field.set_hazards(hazards)
+        r = self.field._hz[:, 2] + self.field.robot_radius + self.options.safety_radius
+        self._hz = np.stack([self.field._hz[:, 0], self.field._hz[:, 1], r * r], axis=1)
+
+    def _valid(self, px: np.ndarray, py: np.ndarray) -> bool:
+        ox, oy, c, s, res, h, w = self._frame
+        dx, dy = px - ox, py - oy
+        col = np.floor((c * dx + s * dy) / res).astype(np.int64)
+        row = np.floor((c * dy - s * dx) / res).astype(np.int64)
+        if row.min() < 0 or col.min() < 0 or row.max() >= h or col.max() >= w:
+            return False
+        if not self._ok[row, col].all():
+            return False
+        for hx, hy, r2 in self._hz:
+            if ((px - hx) ** 2 + (py - hy) ** 2 < r2).any():
+                return False
+        return True
 
     def point_valid(self, p: np.ndarray) -> bool:
-        return bool(self.field(np.array([p[0]]), np.array([p[1]]))[0] >= self.options.safety_radius)
+        return self._valid(np.array([float(p[0])]), np.array([float(p[1])]))
 
     def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
-        return self.field.segment_clear(a, b, self.options.safety_radius, self.check_step)
+        """Every point of a-b (sampled every check_step, ends included) keeps the safety radius."""
+        dx, dy = b[0] - a[0], b[1] - a[1]
+        n = max(2, int(np.ceil(np.hypot(dx, dy) / self.check_step)) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        return self._valid(a[0] + t * dx, a[1] + t * dy)
 
     def area(self, start: np.ndarray) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax): the sampling square around the robot, clipped to the map."""

@@ -26,7 +26,7 @@ def _build(arch: str) -> tuple[torch.nn.Module, dict]:
     cfg = {"arch": arch, "backbone": "mobilenet_v3", "num_classes": 3, "min_size": 96,
            "rpn_pre_nms_top_n_test": 50, "rpn_post_nms_top_n_test": 50,
            "rpn_pre_nms_top_n_train": 200, "rpn_post_nms_top_n_train": 100,
-           "box_batch_size_per_image": 32}
+           "box_batch_size_per_image": 32, "representation_size": 128}
     torch.manual_seed(0)
     return build_detector(**cfg), cfg
 

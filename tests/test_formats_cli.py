@@ -116,6 +116,8 @@ def test_store_validation_error_rolls_back(tmp_path: Path, capsys) -> None:
     assert main(["--db", str(db), "import", "coco", str(d / "ann.json"), "--images", str(d / "img")]) == 1
     assert "30x10" in capsys.readouterr().err
     assert _counts(db) == (0, 0, 8)
+    media = tmp_path / "h_media"
+    assert not media.exists() or not [p for p in media.rglob("*") if p.is_file()]
 
 
 def test_bad_map_option(tmp_path: Path, capsys) -> None:
@@ -140,5 +142,20 @@ def test_cli_real_fixtures(tmp_path: Path) -> None:
         info = s.info()
         assert info["boxes_per_class"]["staircase"] == 74
         assert info["images_with_depth"] == 8
+    finally:
+        s.close()
+
+
+def test_class_names_match_ignoring_case_and_separators(tmp_path: Path, capsys) -> None:
+    db = tmp_path / "h.db"
+    d = _coco(tmp_path, [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [1, 1, 5, 5]},
+                         {"id": 2, "image_id": 2, "category_id": 2, "bbox": [1, 1, 5, 5]}],
+              cats=[{"id": 1, "name": "Glass Door"}, {"id": 2, "name": "PERSON"}])
+    assert main(["--db", str(db), "import", "coco", str(d / "ann.json"), "--images", str(d / "img")]) == 0
+    assert "Glass Door -> glass_door" in capsys.readouterr().out
+    s = Store.open(db)
+    try:
+        per = s.info()["boxes_per_class"]
+        assert per["glass_door"] == 1 and per["person"] == 1 and _counts(db)[2] == 8
     finally:
         s.close()

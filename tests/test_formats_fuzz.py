@@ -283,3 +283,40 @@ def test_fuzz_cvat(text: str) -> None:
         png(d / "a.png")
         (d / "annotations.xml").write_text(text, encoding="utf-8", errors="surrogateescape")
         only_format_errors(read_cvat, d / "annotations.xml")
+
+
+entry_name = st.sampled_from(["ok.txt", "a/b.png", "../x", "a/../../x", "/abs", "C:/x", "..\\x",
+                              "./fine.txt", "dir/", "a//b", "..", "~/x"])
+
+
+@FUZZ
+@given(names=st.lists(entry_name, min_size=1, max_size=4, unique=True),
+       fmt=st.sampled_from(["coco", "yolo"]))
+def test_fuzz_zip_entries(names: list[str], fmt: str) -> None:
+    """Whatever the entry names, nothing lands outside the target and only format errors escape."""
+    import zipfile
+
+    from labeling.formats import read_dataset
+    from labeling.formats.archive import extract_zip
+
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        z = d / "x.zip"
+        with zipfile.ZipFile(z, "w") as zf:
+            for n in names:
+                info = zipfile.ZipInfo("tmp")
+                info.filename = n
+                zf.writestr(info, b"data")
+        target = d / "a" / "b" / "target"
+        try:
+            extract_zip(z, target)
+        except ImportFormatError:
+            pass
+        outside = [p for p in d.rglob("*") if p != z and target not in p.parents and p != target
+                   and p not in target.parents]
+        assert outside == []
+        try:
+            read_dataset(fmt, z)
+        except ImportFormatError:
+            pass
+        assert not Path("/abs").exists()

@@ -46,8 +46,8 @@ def _coco(tmp: Path, doc: dict) -> Path:
      r"field 'images\[0\]\.width': expected a positive integer, got -3"),
     ({"images": [{"id": 1, "file_name": "a.png"}, {"id": 1, "file_name": "a.png"}], "categories": []},
      r"field 'images\[1\]\.id': duplicate image id 1"),
-    ({"images": [{"id": 1, "file_name": "../a.png"}], "categories": []},
-     r"field 'images\[0\]\.file_name': '\.\./a\.png' escapes"),
+    ({"images": [{"id": 1, "file_name": "../x/zz.png"}], "categories": []},
+     r"field 'images\[0\]\.file_name': image file '\.\./x/zz\.png' not found"),
     ({"images": [{"id": 1, "file_name": "a.png"}], "categories": [{"id": 1, "name": "x"}],
       "annotations": [{"image_id": 1, "category_id": 2, "bbox": [0, 0, 1, 1]}]},
      r"field 'annotations\[0\]\.category_id': no category with id 2"),
@@ -172,3 +172,32 @@ def test_exports_have_the_documented_layouts(tmp_path: Path) -> None:
     assert lm["imagePath"] == "a.png" and lm["shapes"][0]["shape_type"] == "rectangle"
     for fmt in ("yolo", "voc", "labelme"):  # unused classes survive every format
         assert read_dataset(fmt, tmp_path / fmt).classes == ["person", "unused"]
+
+
+def test_paths_that_leave_the_folder_are_looked_up_by_name_only(tmp_path: Path) -> None:
+    """'../images/a.png' (labelme's habit) or '/abs/a.png' is never followed; the name is."""
+    _png(tmp_path / "ds" / "images" / "a.png")
+    (tmp_path / "ds" / "json").mkdir(parents=True)
+    (tmp_path / "ds" / "json" / "a.json").write_text(json.dumps(
+        {"imagePath": "..\\images\\a.png", "imageWidth": 20, "imageHeight": 10, "shapes": []}))
+    r = read_dataset("labelme", tmp_path / "ds" / "json")
+    assert r.images[0].file == tmp_path / "ds" / "images" / "a.png"
+    _png(tmp_path / "secret.png")  # outside: an absolute path to it must not be read
+    (tmp_path / "c").mkdir()
+    _png(tmp_path / "c" / "b.png")
+    (tmp_path / "c" / "ann.json").write_text(json.dumps({"categories": [], "images": [
+        {"id": 1, "file_name": str(tmp_path / "secret.png")}, {"id": 2, "file_name": "/x/b.png"}]}))
+    with pytest.raises(ImportFormatError, match="image file .*secret.png' not found"):
+        read_dataset("coco", tmp_path / "c" / "ann.json")
+
+
+def test_coco_2017_layout(tmp_path: Path) -> None:
+    """annotations/instances_val2017.json with the images in val2017/ (COCO's own layout)."""
+    _png(tmp_path / "val2017" / "000000000139.jpg")
+    (tmp_path / "annotations").mkdir()
+    (tmp_path / "annotations" / "instances_val2017.json").write_text(json.dumps({
+        "images": [{"id": 139, "file_name": "000000000139.jpg", "width": 20, "height": 10}],
+        "categories": [{"id": 1, "name": "person"}],
+        "annotations": [{"id": 1, "image_id": 139, "category_id": 1, "bbox": [1, 1, 2, 2]}]}))
+    r = read_dataset("coco", tmp_path)
+    assert [(im.split, im.file.parent.name, len(im.boxes)) for im in r.images] == [("val", "val2017", 1)]

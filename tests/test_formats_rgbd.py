@@ -137,3 +137,12 @@ def test_rgbd_into_store_keeps_depth_and_intrinsics(tmp_path: Path, store) -> No
     iid = store.list_images()[0]["id"]
     assert int(store.load_depth(iid)[0, 0]) == 1234
     assert store.image(iid)["intrinsics"]["fx"] == 5
+
+
+def test_intrinsics_file_in_the_folder_is_used(tmp_path: Path) -> None:
+    _rgb(tmp_path / "color" / "a.png")
+    _depth(tmp_path / "depth" / "a.png", 7)
+    (tmp_path / "camera_intrinsic.json").write_text(json.dumps(
+        {"width": 8, "height": 6, "intrinsic_matrix": [4, 0, 0, 0, 4, 0, 3.5, 2.5, 1]}))
+    r = read_dataset("rgbd", tmp_path)
+    assert r.images[0].intrinsics["fx"] == 4 and r.images[0].intrinsics["cy"] == 2.5

@@ -81,8 +81,12 @@ def assert_same(a: DatasetRecords, b: DatasetRecords, fmt: str) -> None:
         assert len(got.boxes) == len(im.boxes)
         tol_x = TOL.get(fmt, 1e-4 * im.width)
         tol_y = TOL.get(fmt, 1e-4 * im.height)
-        key = lambda bx: (bx.class_name, round(bx.x1), round(bx.y1), round(bx.x2), round(bx.y2))  # noqa: E731
-        for want, have in zip(sorted(im.boxes, key=key), sorted(got.boxes, key=key), strict=True):
+        left = list(got.boxes)
+        for want in im.boxes:  # match each box to the closest one of its class that is left
+            dist = [max(abs(h.x1 - want.x1), abs(h.y1 - want.y1), abs(h.x2 - want.x2),
+                        abs(h.y2 - want.y2)) if h.class_name == want.class_name else float("inf")
+                    for h in left]
+            have = left.pop(min(range(len(left)), key=dist.__getitem__))
             assert have.class_name == want.class_name
             assert abs(have.x1 - want.x1) <= tol_x and abs(have.x2 - want.x2) <= tol_x
             assert abs(have.y1 - want.y1) <= tol_y and abs(have.y2 - want.y2) <= tol_y
@@ -129,9 +133,9 @@ def test_names_are_kept_and_clashes_renamed(tmp_path: Path) -> None:
     ds = DatasetRecords(classes=["x"], images=ims)
     write_dataset("voc", ds, tmp_path / "voc")
     names = sorted(p.name for p in (tmp_path / "voc" / "JPEGImages").iterdir())
-    assert names == ["a.png", "a_1.png", "a_2.jpg"]
+    assert names == ["a.png", "a_1.png", "a_2.png"]  # a.jpg holds PNG bytes: named for them
     write_dataset("yolo", ds, tmp_path / "yolo")
     assert (tmp_path / "yolo" / "images" / "val" / "a.png").is_file()
     back = read_dataset("yolo", tmp_path / "yolo")
     assert sorted((i.split, i.name) for i in back.images) == [
-        ("train", "a.png"), ("train", "a_1.jpg"), ("val", "a.png")]
+        ("train", "a.png"), ("train", "a_1.png"), ("val", "a.png")]

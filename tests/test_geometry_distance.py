@@ -139,3 +139,18 @@ def test_bad_input_is_named() -> None:
         DistanceSettings(statistic="mean")
     r = estimate_distances(np.zeros((0, 4)), [], d, INTR, MOUNT)
     assert len(r) == 0
+
+
+def test_points_map_feed_the_tracker() -> None:
+    from inference.camera import Pose2D
+    from inference.tracking import Tracker, TrackerSettings
+
+    wall = Panel(x=2.15, y0=-0.4, y1=0.4, top=1.8)
+    depth = render_depth(INTR, MOUNT, [wall])
+    r = estimate_distances(panel_box(INTR, MOUNT, wall)[None], ["elevator"], depth, INTR, MOUNT)
+    pose = Pose2D(5.0, -1.0, np.pi)
+    pm = r.points_map(pose)
+    assert pm[0, 0] == pytest.approx(5.0 - 2.15, abs=0.03)  # facing -x
+    tr = Tracker(TrackerSettings(confirm_hits=1))
+    tr.step(pm[:, :2], ["elevator"])
+    assert tr.tracks()[0].x == pytest.approx(pm[0, 0])

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import click
 import pytest
 
 from app.cli.main import main
@@ -109,3 +110,28 @@ def test_follow_a_live_job_shows_progress_and_log(db, capsys):
     finally:
         worker.send_signal(signal.SIGTERM)
         assert worker.wait(30) == 0
+
+
+def test_every_jobs_command_and_option_has_help():
+    from app.cli.main import cli
+
+    for name in ("worker", "jobs"):
+        cmd = cli.commands[name]
+        subs = list(getattr(cmd, "commands", {}).values())
+        for c in [cmd, *subs]:
+            assert c.help, f"{c.name} has no help text"
+            for p in c.params:
+                if isinstance(p, click.Option) and p.name != "help":
+                    assert p.help, f"{c.name} {p.opts} has no help text"
+
+
+def test_worker_runs_under_python_dash_m(db):
+    """`hazardnav serve` starts its worker as `python -m app.cli.main ... worker`."""
+    with Store.open(db) as s:
+        jid = s.enqueue_job("count", {"n": 3})
+    p = subprocess.run([sys.executable, "-m", "app.cli.main", "--db", str(db), "worker",
+                        "--until-idle", "--poll", "0.05"], cwd=REPO, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    with Store.open(db) as s:
+        assert s.job(jid)["state"] == "done"

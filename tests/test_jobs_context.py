@@ -135,3 +135,24 @@ def test_worker_fails_a_job_with_unreadable_params_and_goes_on(tmp_path):
     assert "not a JSON object" in job["error"]
     assert store.job(good)["state"] == "done"
     store.close()
+
+
+def test_worker_in_a_thread_stops_and_hands_the_job_back(tmp_path):
+    import threading
+
+    db = tmp_path / "w.db"
+    store = Store.open(db)
+    jid = store.enqueue_job("sleep", {"steps": 100, "step_s": 0.05})
+    worker = Worker(db, lease_s=30, poll_s=0.05)
+    t = threading.Thread(target=worker.run_forever)
+    t.start()
+    deadline = time.monotonic() + 20
+    while store.job(jid)["progress"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert store.job(jid)["state"] == "running"
+    worker.stop()
+    t.join(10)
+    assert not t.is_alive()
+    job = store.job(jid)
+    assert job["state"] == "queued" and job["attempts"] == 0 and job["worker_id"] is None
+    store.close()

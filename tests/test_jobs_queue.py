@@ -266,6 +266,8 @@ def test_log_keeps_the_newest_part(store, monkeypatch):
         store.append_job_log(jid, f"line {i:03d}")
     log = store.job(jid)["log"]
     assert len(log) == 100 and log.endswith("line 049\n")
+    (listed,) = store.jobs(log_chars=9)
+    assert listed["log"] == "line 049\n" and listed["id"] == jid and listed["kind"] == "k"
 
 
 def test_claim_inside_callers_transaction_rolls_back_with_it(store):

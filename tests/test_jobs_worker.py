@@ -156,7 +156,7 @@ def test_cancel_running_job_stops_it_at_next_progress_report(db, queue):
 
 
 def test_sigterm_hands_the_running_job_back(db, queue):
-    jid = queue.enqueue_job("sleep", {"steps": 40, "step_s": 0.05}, max_attempts=1)
+    jid = queue.enqueue_job("sleep", {"steps": 30, "step_s": 0.05}, max_attempts=1)
     p = start_worker(db, lease=30.0)
     wait_for(lambda: queue.job(jid)["progress"] > 0, 30, "the job to start")
     p.send_signal(signal.SIGTERM)

@@ -76,3 +76,27 @@ def test_start_inside_a_wall_is_reported_as_a_collision():
     g = _hall()
     r = navigate(g, (0.02, 0.02, 0.0), (7.0, 7.0), (), NavOptions(max_time=1))
     assert r.collided and not r.reached and r.frames[0].obstacle_clearance < 0
+
+
+def test_drive_through_the_simulated_world_past_a_walking_person():
+    """[sim]'s procedural building (seed 0): cross the corridor one of its people walks along,
+    with the world's hazard objects as keep-out discs."""
+    from maps.costmap import InflationOptions
+    from maps.navigate import sim_hazards
+    from maps.sim.world import build_world
+
+    world = build_world(0)
+    walker = next(w for w in world.walkers if w.id == 5002)
+    p0, p1 = walker.waypoints
+    d = (p1 - p0) / np.linalg.norm(p1 - p0)
+    n = np.array([-d[1], d[0]])
+    mid = (p0 + p1) / 2
+    start, goal = mid - 1.5 * n, mid + 1.5 * n
+    opts = NavOptions(robot_radius=0.3, inflation=InflationOptions(robot_radius=0.3, inflation_radius=0.7),
+                      max_time=60)
+    r = navigate(world.grid, (start[0], start[1], 0.0), (goal[0], goal[1]), lambda t: sim_hazards(world, t), opts)
+    s = r.summary()
+    assert r.reached and not r.collided, s
+    assert s["min_hazard_clearance_m"] > 0.3 and s["min_obstacle_clearance_m"] > 0.0
+    assert len(r.replans) >= 2 and "yellow" in s["zone_changes"]
+    assert all(cp.colours.shape == (len(p.points) - 1, 3) for _, p, cp in r.paths)

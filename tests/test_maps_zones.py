@@ -10,7 +10,16 @@ from hypothesis import strategies as st
 from maps.costmap import INSCRIBED
 from maps.grid import OccupancyGrid
 from maps.hazard_layer import HazardLayer
-from maps.zones import GREEN, RED, YELLOW, ZONE_COLOURS, ZoneSettings, ZoneTracker, colour_path, point_clearance
+from maps.zones import (
+    GREEN,
+    RED,
+    YELLOW,
+    ZONE_COLOURS,
+    ZoneSettings,
+    ZoneTracker,
+    colour_path,
+    point_clearance,
+)
 
 xy = st.tuples(st.floats(-5, 5), st.floats(-5, 5))
 hazard = st.tuples(st.sampled_from(["person", "staircase", "glass_door"]), st.floats(-5, 5),

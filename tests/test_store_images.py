@@ -201,3 +201,46 @@ def test_set_split_and_delete(store: Store) -> None:
     assert store.db.execute("SELECT COUNT(*) FROM boxes WHERE image_id = ?",
                             (ids[0],)).fetchone()[0] == 0
     assert store.gc_media() == 1
+
+
+def test_failed_outer_transaction_leaves_no_media(store: Store) -> None:
+    """A caller grouping many add_image calls (bag import) that fails half way leaves
+    neither rows nor files; a caught inner failure undoes only its own files."""
+    keep = store.add_image(_rgb(50))
+    with pytest.raises(RuntimeError):
+        with store.atomic():
+            store.add_image(_rgb(51), depth=np.ones((24, 32), np.uint16))
+            store.add_image(_rgb(52))
+            raise RuntimeError("bag reader failed")
+    assert [r["id"] for r in store.list_images()] == [keep]
+    assert len([f for f in store.media_dir.rglob("*") if f.is_file()]) == 1
+    with store.atomic():
+        store.add_image(_rgb(53))
+        try:
+            with store.atomic():
+                store.add_image(_rgb(54))
+                raise RuntimeError("inner")
+        except RuntimeError:
+            pass
+    assert store.count_images() == 2
+    assert len([f for f in store.media_dir.rglob("*") if f.is_file()]) == 2
+
+
+def test_header_size_matches_decoder(tmp_path: Path) -> None:
+    """Imports read sizes from headers (no decode); they must agree with OpenCV's decode,
+    for baseline and progressive JPEG, PNG, and the real photos in ../shared when present."""
+    from labeling import media
+    from tests.conftest import REALDATA
+
+    a = _rgb(60, h=37, w=53)
+    bgr = cv2.cvtColor(a, cv2.COLOR_RGB2BGR)
+    samples = [cv2.imencode(".png", bgr)[1].tobytes(),
+               cv2.imencode(".jpg", bgr)[1].tobytes(),
+               cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()]
+    if REALDATA.is_dir():
+        samples += [p.read_bytes() for p in sorted(REALDATA.rglob("*.jpg"))[:15]]
+        samples += [p.read_bytes() for p in sorted(REALDATA.rglob("*.png"))[:5]]
+    for data in samples:
+        size = media.header_size(data)
+        assert size is not None
+        assert size == media.decode_rgb(data).shape[1::-1]

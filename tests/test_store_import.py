@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from labeling.errors import UnknownClasses, ValidationError
+from labeling.errors import StoreError, UnknownClasses, ValidationError
 from labeling.records import BoxRecord, DatasetRecords, ImageRecord
 from labeling.store import Store
 
@@ -172,6 +172,7 @@ def test_filter_counters_follow_bulk_and_single_writes(store: Store) -> None:
     for b in store.boxes(first["id"]):
         store.delete_box(b["id"], b["version"])
     store.merge_classes("staircase", "person")
+    store.add_box(first["id"] + 1, "person", 1, 1, 3, 3, source="model:2")  # trigger is back
     assert _counters_consistent(store)
     assert store.next_image(unlabeled=True)["id"] == first["id"]
 
@@ -192,3 +193,19 @@ def test_two_processes_write_the_same_file(tmp_path: Path) -> None:
     assert len(s.boxes(iid)) == 120
     assert _counters_consistent(s)
     s.close()
+
+
+def test_media_write_failure_leaves_nothing(store: Store) -> None:
+    """A real file-system failure while writing media (a plain file sits where one image's
+    folder must go) rolls back the rows and removes the files already written."""
+    import hashlib
+
+    recs = _records(12)
+    blocker = store.media_dir / hashlib.sha256(recs.images[7].data).hexdigest()[:2]
+    blocker.write_bytes(b"in the way")
+    before = _snapshot(store)
+    with pytest.raises(StoreError, match="cannot write media file"):
+        store.import_records(recs)
+    assert _snapshot(store) == before
+    blocker.unlink()
+    assert store.import_records(recs)["images"] == 12

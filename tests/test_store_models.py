@@ -25,6 +25,7 @@ def test_activate_is_exclusive_per_task(tmp_path: Path) -> None:
     assert [m["active"] for m in a.models("detector")] == [False, True]
     assert a.model(m1)["metrics"] == {"map50": 0.4} and a.model(m2)["parent_id"] == m1
     assert a.active_model("none") is None
+    assert a.info()["active_models"] == {"detector": m2, "stixels": s1}
     with pytest.raises(NotFound):
         a.activate_model(999)
     assert a.active_model("detector")["id"] == m2

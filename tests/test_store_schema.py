@@ -133,3 +133,22 @@ def test_memory_store_cleans_media() -> None:
     assert d.is_dir() and s.path is None
     s.close()
     assert not d.exists()
+
+
+def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
+    """UI and worker started together on a new path: one creates the schema, none fails."""
+    import subprocess
+    import sys
+
+    p = tmp_path / "race.db"
+    code = ("import sys; from labeling.store import Store; s = Store.open(sys.argv[1]); "
+            "print(len(s.classes())); s.close()")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(p)], stdout=subprocess.PIPE,
+                              text=True, cwd=Path(__file__).resolve().parents[1])
+             for _ in range(4)]
+    outs = [pr.communicate(timeout=120)[0].strip() for pr in procs]
+    assert [pr.returncode for pr in procs] == [0] * 4
+    assert outs == ["8"] * 4
+    s = Store.open(p)
+    assert s.db.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 1
+    s.close()

@@ -33,6 +33,8 @@ def format_info(info: dict) -> str:
     lines += _section("images", {"with depth": info["images_with_depth"],
                                  "unlabeled": info["images_unlabeled"],
                                  "need review": info["images_need_review"]})
+    if info.get("active_models"):
+        lines += _section("active model per task", info["active_models"])
     if info.get("jobs_per_state"):
         lines += _section("jobs per state", info["jobs_per_state"])
     return "\n".join(lines)

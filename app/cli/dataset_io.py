@@ -31,6 +31,24 @@ def _class_map(entries: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
+def _norm(name: str) -> str:
+    return "".join(ch for ch in name.lower() if ch.isalnum())
+
+
+def _near_names(records, known: list[str], explicit: dict[str, str]) -> dict[str, str]:
+    """Classes that differ from a store class only in case, spaces, '-' or '_' ('Glass Door' ->
+    glass_door) are matched to it; anything else still needs --map or --add-classes."""
+    by_norm = {_norm(k): k for k in known}
+    out = {}
+    for c in records.classes + [b.class_name for im in records.images for b in im.boxes]:
+        if c in known or c in explicit or c in out:
+            continue
+        k = by_norm.get(_norm(c))
+        if k is not None:
+            out[c] = k
+    return out
+
+
 def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: bool,
                 class_map: tuple[str, ...], as_json: bool, **opts) -> None:
     from labeling.formats import read_dataset
@@ -46,6 +64,13 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
     n_boxes = sum(len(i.boxes) for i in records.images)
     store = ctx.open_store()
     try:
+        near = _near_names(records, store.class_names(), mapping)
+        if near:
+            from labeling.formats import rename_classes
+
+            rename_classes(records, near)
+            if not as_json:
+                click.echo("matched classes: " + ", ".join(f"{a} -> {b}" for a, b in near.items()))
         with tqdm(total=len(records.images), desc="storing", unit="img", leave=False,
                   disable=as_json) as bar:
 

@@ -1,6 +1,9 @@
 """`hazardnav worker` and `hazardnav jobs ...`: run, list, follow, submit, cancel, retry jobs.
 
 Thin on purpose: each command opens the store, calls one queue method, prints the answer.
+Commands take the CliContext through `click.pass_obj` rather than `pass_ctx`: under
+`python -m app.cli.main` (how `hazardnav serve` starts its worker) main.py runs as `__main__`,
+so its CliContext class differs from `app.cli.main.CliContext` and `pass_ctx` finds nothing.
 """
 
 from __future__ import annotations
@@ -12,8 +15,6 @@ import time
 from typing import Any
 
 import click
-
-from app.cli.main import pass_ctx
 
 _TERMINAL = ("done", "failed", "cancelled")
 
@@ -96,7 +97,7 @@ def register(cli: click.Group) -> None:
     @click.option("--poll", "poll_s", type=click.FloatRange(min=0.01), default=0.5,
                   show_default=True, help="Seconds between looks at an empty queue.")
     @click.option("--kinds", default=None, help="Only these kinds (comma-separated).")
-    @pass_ctx
+    @click.pass_obj  # the CliContext; pass_obj also works under `python -m app.cli.main`
     def worker_cmd(ctx, concurrency: int, until_idle: bool, lease_s: float, poll_s: float,
                    kinds: str | None) -> None:
         """Run queued jobs (Ctrl-C / SIGTERM: the current job is handed back to the queue)."""
@@ -114,9 +115,11 @@ def register(cli: click.Group) -> None:
 
     @cli.group("jobs", invoke_without_command=True)
     @click.option("--state", type=click.Choice(["queued", "running", "done", "failed",
-                                                "cancelled"]), default=None)
-    @click.option("--kind", default=None)
-    @click.option("--limit", type=click.IntRange(min=1), default=30, show_default=True)
+                                                "cancelled"]), default=None,
+                  help="Only jobs in this state.")
+    @click.option("--kind", default=None, help="Only jobs of this kind.")
+    @click.option("--limit", type=click.IntRange(min=1), default=30, show_default=True,
+                  help="How many of the newest jobs to list.")
     @click.option("--follow", "follow_id", type=int, default=None, metavar="ID",
                   help="Follow job ID with a progress bar until it ends.")
     @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
@@ -131,7 +134,7 @@ def register(cli: click.Group) -> None:
             if follow_id is not None:
                 _follow(store, follow_id)
                 return
-            rows = store.jobs(state=state, kind=kind, limit=limit)
+            rows = store.jobs(state=state, kind=kind, limit=limit, log_chars=1)
             if as_json:
                 for r in rows:
                     r.pop("log", None)
@@ -155,10 +158,12 @@ def register(cli: click.Group) -> None:
     @click.option("--param", "-p", "pairs", multiple=True, metavar="KEY=VALUE",
                   help="A parameter (VALUE parsed as JSON when it is, else a string).")
     @click.option("--params-json", default=None, help="All parameters as one JSON object.")
-    @click.option("--priority", type=int, default=0, show_default=True)
-    @click.option("--max-attempts", type=click.IntRange(min=1), default=3, show_default=True)
+    @click.option("--priority", type=int, default=0, show_default=True,
+                  help="Higher runs first; equal priorities run oldest first.")
+    @click.option("--max-attempts", type=click.IntRange(min=1), default=3, show_default=True,
+                  help="Runs (failures or lost workers) before the job is marked failed.")
     @click.option("--follow", is_flag=True, help="Then follow it (needs a running worker).")
-    @pass_ctx
+    @click.pass_obj
     def submit_cmd(ctx, kind: str, pairs: tuple[str, ...], params_json: str | None,
                    priority: int, max_attempts: int, follow: bool) -> None:
         """Queue a job of KIND; prints its id."""
@@ -178,8 +183,8 @@ def register(cli: click.Group) -> None:
 
     @jobs_cmd.command("show")
     @click.argument("job_id", type=int)
-    @click.option("--json", "as_json", is_flag=True)
-    @pass_ctx
+    @click.option("--json", "as_json", is_flag=True, help="The whole row as one JSON object.")
+    @click.pass_obj
     def show_cmd(ctx, job_id: int, as_json: bool) -> None:
         """Everything about one job, its log included."""
         store = ctx.open_store(create=False)
@@ -205,7 +210,7 @@ def register(cli: click.Group) -> None:
 
     @jobs_cmd.command("cancel")
     @click.argument("job_id", type=int)
-    @pass_ctx
+    @click.pass_obj
     def cancel_cmd(ctx, job_id: int) -> None:
         """Cancel a queued job now, or ask a running one to stop at its next progress report."""
         store = ctx.open_store(create=False)
@@ -218,7 +223,7 @@ def register(cli: click.Group) -> None:
 
     @jobs_cmd.command("retry")
     @click.argument("job_id", type=int)
-    @pass_ctx
+    @click.pass_obj
     def retry_cmd(ctx, job_id: int) -> None:
         """Queue a failed or cancelled job again, with a fresh attempt budget."""
         store = ctx.open_store(create=False)

@@ -120,7 +120,8 @@ def register(cli: click.Group) -> None:
         dt = time.perf_counter() - t0
         if p is None:
             raise click.ClickException(f"no path from {s} to {e} on {yaml_path} ({planner})")
-        pts = p.points if planner == "rrt" else p.points[:: max(1, len(p.points) // 20)]
+        keep = np.unique(np.r_[np.arange(0, len(p.points), max(1, len(p.points) // 20)), len(p.points) - 1])
+        pts = p.points[keep]  # at most ~20 waypoints, always both ends
         click.echo(_table([("planner", planner), ("length (m)", f"{p.length:.3f}"), ("cost", f"{p.cost:.3f}"),
                            ("time (ms)", f"{dt * 1000:.1f}"), ("points", str(len(p.points)))]))
         for x, y in pts:

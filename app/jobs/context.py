@@ -146,6 +146,9 @@ class JobContext:
 class HeartbeatThread(threading.Thread):
     """Keeps a running job's lease alive and writes its progress, on its own connection.
 
+    `open_queue()` is called in the thread and gives the store to write through (a connection
+    the job does not use); `close_queue=False` leaves it open for the next job.
+
     Writes when there is something new (at most every `min_interval_s`) and otherwise every
     lease_s / 3, so the lease survives a job that goes quiet for a while (a long epoch). A
     write that finds the DB locked (the job holding a long import transaction) is retried on
@@ -159,10 +162,12 @@ class HeartbeatThread(threading.Thread):
         lease_s: float,
         *,
         min_interval_s: float = 0.1,
+        close_queue: bool = True,
     ) -> None:
         super().__init__(name=f"heartbeat-job-{ctx.job_id}", daemon=True)
         self.ctx = ctx
         self.open_queue = open_queue
+        self.close_queue = close_queue
         self.lease_s = float(lease_s)
         self.min_interval_s = float(min_interval_s)
         self.renew_every_s = max(0.05, self.lease_s / 3.0)
@@ -175,7 +180,14 @@ class HeartbeatThread(threading.Thread):
         self.ctx._wake.set()
 
     def run(self) -> None:
-        queue = self.open_queue()
+        queue = None
+        while queue is None:
+            try:
+                queue = self.open_queue()
+            except Exception as e:  # e.g. the file is locked by a long migration: retry
+                self.error = e
+                if self._done.wait(0.2):
+                    return
         try:
             last = time.monotonic()
             while not self._done.is_set():
@@ -201,5 +213,5 @@ class HeartbeatThread(threading.Thread):
                     time.sleep(min(self.min_interval_s, 0.1))
         finally:
             close = getattr(queue, "close", None)
-            if close is not None:
+            if self.close_queue and close is not None:
                 close()

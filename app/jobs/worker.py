@@ -77,7 +77,9 @@ def _error_line(e: BaseException) -> str:
 class Worker:
     """Runs queued jobs from the store at `db_path`.
 
-    `kinds` limits which job kinds this worker claims (None: every registered kind).
+    `kinds` limits which job kinds this worker claims (None: every registered kind). In the
+    main thread it handles SIGTERM/SIGINT itself; in another thread (e.g. beside the UI in one
+    process) end it with `stop()`: the current job is handed back at its next progress report.
     """
 
     def __init__(
@@ -107,6 +109,7 @@ class Worker:
         self._stop = threading.Event()
         self._signals = 0
         self._store: Any = None
+        self._hb_store: Any = None  # the heartbeat threads' own connection, one job at a time
         self.processed = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -117,10 +120,17 @@ class Worker:
             self._store = open_store(self.db_path)
         return self._store
 
+    def _heartbeat_store(self) -> Any:
+        if self._hb_store is None:
+            self._hb_store = open_store(self.db_path, create=False)
+        return self._hb_store
+
     def close(self) -> None:
-        if self._store is not None:
-            self._store.close()
-            self._store = None
+        for name in ("_store", "_hb_store"):
+            s = getattr(self, name)
+            if s is not None:
+                s.close()
+                setattr(self, name, None)
 
     def stop(self) -> None:
         """Ask the worker to stop after (or by releasing) its current job."""
@@ -228,8 +238,8 @@ class Worker:
             params if isinstance(params, dict) else {}, work_dir, stop_event=self._stop,
         )
         hb = HeartbeatThread(
-            ctx, lambda: open_store(self.db_path, create=False), self.lease_s,
-            min_interval_s=self.heartbeat_min_interval_s,
+            ctx, self._heartbeat_store, self.lease_s,
+            min_interval_s=self.heartbeat_min_interval_s, close_queue=False,
         )
         log.info("worker %s: job %d (%s) attempt %d/%d started", self.worker_id, job_id,
                  job["kind"], job["attempts"], job["max_attempts"])

@@ -51,6 +51,10 @@ class HazardnavUI:
         cam.position, cam.look_at, cam.up = tuple(pos), tuple(look), tuple(up)
         cam.fov = float(annotate.PLANE_FOV)
         self.server.scene.set_up_direction("+z")
+        # Flat, unshadowed lighting: everything here is maps and pictures, and shadow maps make
+        # software-WebGL browsers (no GPU) crawl.
+        self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.server.scene.configure_environment_map(hdri=None)
         self._stop = threading.Event()
         self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps)
         self.state.live = self.live
@@ -152,6 +156,7 @@ class HazardnavUI:
         while not self._stop.wait(self.options.refresh_s):
             try:
                 jobs_page.refresh_all(self.server, self.state)
+                livemap.refresh_status(self.state)
             except Exception:  # noqa: BLE001 - keep refreshing; log once per failure
                 log.exception("jobs refresh failed")
             time.sleep(0)

@@ -23,6 +23,7 @@ from torchvision.models import mobilenet_v3_large, resnet18, resnet50
 from torchvision.models.detection import FCOS, FasterRCNN, RetinaNet
 from torchvision.models.detection.anchor_utils import AnchorGenerator, DefaultBoxGenerator
 from torchvision.models.detection.backbone_utils import _mobilenet_extractor, _resnet_fpn_extractor
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.ssd import SSD
 from torchvision.models.detection.ssdlite import SSDLiteHead
 from torchvision.models.detection.ssdlite import _mobilenet_extractor as _ssdlite_extractor
@@ -144,6 +145,7 @@ def build_detector(
     rpn_post_nms_top_n_train: int = 2000,
     rpn_batch_size_per_image: int = 256,
     box_batch_size_per_image: int = 512,
+    representation_size: int = 1024,
     context_level: str = "pool",
     context_dilations: tuple[int, int] = (1, 2),
     fast: bool = False,
@@ -178,9 +180,11 @@ def build_detector(
         anchors = None
         if backbone == "mobilenet_v3":
             anchors = AnchorGenerator(((32, 64, 128, 256, 512),) * 3, ((0.5, 1.0, 2.0),) * 3)
+        resolution = 7
         model = FasterRCNN(
             fpn,
-            num_classes=num_classes,
+            box_head=TwoMLPHead(fpn.out_channels * resolution**2, representation_size),
+            box_predictor=FastRCNNPredictor(representation_size, num_classes),
             rpn_anchor_generator=anchors,
             rpn_pre_nms_top_n_test=pre,
             rpn_post_nms_top_n_test=post,
@@ -268,8 +272,8 @@ BUILD_KEYS = (
     "arch", "backbone", "num_classes", "min_size", "max_size", "trainable_backbone_layers",
     "box_detections_per_img", "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
     "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
-    "rpn_batch_size_per_image", "box_batch_size_per_image", "context_level", "context_dilations",
-    "fast",
+    "rpn_batch_size_per_image", "box_batch_size_per_image", "representation_size",
+    "context_level", "context_dilations", "fast",
 )
 
 

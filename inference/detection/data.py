@@ -114,13 +114,14 @@ class StoreDetections(DetectionSamples):
     ) -> None:
         names = list(classes) if classes is not None else store_class_names(store)
         index = {n: i + 1 for i, n in enumerate(names)}
-        rows = store.list_images(split=split, limit=limit) if limit else _all_images(store, split)
+        image_ids = list(store.image_ids(split=split))
+        if limit is not None:
+            image_ids = image_ids[:limit]
+        by_image = store.boxes_for_images(image_ids, source=source)
         ids, boxes, labels, occ = [], [], [], []
-        for row in rows:
-            image_id = int(row["id"] if isinstance(row, dict) else row)
-            bxs = store.boxes(image_id, source=source)
+        for image_id in image_ids:
             b, lab, o = [], [], []
-            for box in bxs:
+            for box in by_image.get(image_id, []):
                 name = _box_class(box)
                 if name not in index:
                     raise DetectorError(f"image {image_id}: box class '{name}' not in {names}")
@@ -141,21 +142,6 @@ class StoreDetections(DetectionSamples):
 
     def load(self, index: int) -> np.ndarray:
         return np.asarray(self.store.load_rgb(self.image_ids[index]))
-
-
-def _all_images(store: Any, split: str) -> list:
-    """Every image of a split, paging if the store pages."""
-    out: list = []
-    page = 1000
-    while True:
-        try:
-            rows = store.list_images(split=split, limit=page, offset=len(out))
-        except TypeError:
-            return list(store.list_images(split=split))
-        rows = list(rows)
-        out.extend(rows)
-        if len(rows) < page:
-            return out
 
 
 def collate(batch: list) -> tuple[list[torch.Tensor], list[dict[str, torch.Tensor]]]:

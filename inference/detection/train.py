@@ -55,6 +55,9 @@ class TrainConfig:
     grad_clip: float | None = 10.0
     max_iters_per_epoch: int | None = None
     time_budget_s: float | None = None  # whole run; stops after the iteration that crosses it
+    # Share of the budget each phase may use (cumulative deadlines); None: phases run in turn
+    # until the whole budget is spent.
+    phase_budget: tuple[float, ...] | None = None
     val_score_thresh: float = 0.5
     eval_every: int = 1
     seed: int = 0
@@ -67,7 +70,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        for key in ("phases", "lr_steps"):
+        for key in ("phases", "lr_steps", "phase_budget"):
             if key in known:
                 known[key] = tuple(known[key])
         return cls(**known)
@@ -170,6 +173,17 @@ def _agree(flag: bool) -> bool:
     return bool(t.item())
 
 
+def _deadline(cfg: TrainConfig, phase_index: int) -> float | None:
+    """Seconds since the start by which this phase must end (None: no budget)."""
+    if cfg.time_budget_s is None:
+        return None
+    if not cfg.phase_budget:
+        return cfg.time_budget_s
+    shares = list(cfg.phase_budget)[: len(cfg.phases)]
+    total = sum(shares) or 1.0
+    return cfg.time_budget_s * sum(shares[: phase_index + 1]) / total
+
+
 def train(
     model: nn.Module,
     train_set: Dataset,
@@ -235,7 +249,9 @@ def train(
             scheduler.load_state_dict(resume["scheduler"])
         resume = None
 
-        while state["epoch"] < config.epochs and not stopped:
+        deadline = _deadline(config, state["phase_index"])
+        phase_over = False
+        while state["epoch"] < config.epochs and not stopped and not phase_over:
             epoch = state["epoch"]
             if sampler is not None:
                 sampler.set_epoch(epoch)
@@ -255,7 +271,7 @@ def train(
                            for t in targets]
                 loss_dict = wrapped(images, targets)
                 loss = sum(loss_dict.values())
-                if not math.isfinite(float(loss)):
+                if not math.isfinite(loss.item()):
                     raise DetectorError(
                         f"loss became {float(loss)} at phase {phase} epoch {epoch + 1} iteration"
                         f" {i + 1}: lower the learning rate")
@@ -266,19 +282,22 @@ def train(
                 optimizer.step()
                 scheduler.step()
                 state["iteration"] += 1
-                losses_sum += float(loss)
+                losses_sum += loss.item()
                 n += 1
                 if (i + 1) % config.log_every == 0 or i == 0:
-                    parts = " ".join(f"{k} {float(v):.4f}" for k, v in loss_dict.items())
+                    parts = " ".join(f"{k} {v.item():.4f}" for k, v in loss_dict.items())
                     say(f"phase {phase} epoch {epoch + 1} iter {i + 1}/{iters}"
-                        f" loss {float(loss):.4f} ({parts}) lr {scheduler.get_last_lr()[0]:.5f}")
+                        f" loss {loss.item():.4f} ({parts}) lr {scheduler.get_last_lr()[0]:.5f}")
                 done = (state["phase_index"] * config.epochs + epoch + (i + 1) / iters)
                 report(min(done / total_epochs, 0.999),
-                       f"phase {phase} epoch {epoch + 1}/{config.epochs} loss {float(loss):.3f}")
-                over = config.time_budget_s is not None and \
-                    time.monotonic() - started > config.time_budget_s
+                       f"phase {phase} epoch {epoch + 1}/{config.epochs} loss {loss.item():.3f}")
+                over = deadline is not None and time.monotonic() - started > deadline
                 if _agree(over):
-                    stopped = True
+                    if state["phase_index"] == len(config.phases) - 1 or \
+                            deadline >= (config.time_budget_s or math.inf):
+                        stopped = True
+                    else:
+                        phase_over = True
                     break
             if phase == 2:
                 model.roi_heads.context_encoder.load_state_dict(module.encoder.state_dict())
@@ -297,7 +316,7 @@ def train(
                               val_images_per_s=ips)
             state["history"].append(record)
             state["elapsed_s"] = time.monotonic() - started
-            epoch_done = state["epoch"] >= config.epochs
+            epoch_done = state["epoch"] >= config.epochs or phase_over
             next_state = dict(state)
             if epoch_done:
                 next_state.update(phase_index=state["phase_index"] + 1, epoch=0)
@@ -324,6 +343,8 @@ def train(
             state.update(next_state)
             if world > 1:
                 dist.barrier()
+            if epoch_done:
+                break
         if phase == 2:
             model.roi_heads.context_encoder.load_state_dict(module.encoder.state_dict())
     for p in model.parameters():

@@ -52,21 +52,25 @@ def read_dataset(fmt: str, path: Path, images: Path | None = None, *,
     reader = _reader(fmt)
     if not path.exists():
         raise ImportFormatError(path, None, "no such file or folder")
-    workdir = None
     if path.is_file() and zipfile.is_zipfile(path):
         if fmt not in ZIP_FORMATS:
             raise ImportFormatError(path, None, f"zip archives are not accepted for {fmt}")
         from labeling.formats.archive import extract_zip
 
         workdir = tempfile.TemporaryDirectory(prefix="hazardnav_import_")
-        root = extract_zip(path, Path(workdir.name) / "x")
+        base = Path(workdir.name) / "x"
         try:
+            root = extract_zip(path, base)
             records = _guarded(reader, root, images, progress, opts)
         except ImportFormatError as e:
-            shown = str(e.file).replace(str(root), f"{path.name}!").replace(
-                str(Path(workdir.name) / "x"), f"{path.name}!")
             workdir.cleanup()
-            raise ImportFormatError(shown, e.field, _message_of(e)) from None
+
+            def shown(text: str) -> str:  # paths inside the archive, as 'data.zip!/a/b.json'
+                return text.replace(str(base), f"{path.name}!")
+
+            file = shown(str(e.file))
+            raise ImportFormatError(file[:-1] if file.endswith("!") else file, e.field,
+                                    shown(_message_of(e))) from None
         records._workdir = workdir  # keeps the extracted files alive with the records
     else:
         records = _guarded(reader, path, images, progress, opts)

@@ -59,6 +59,8 @@ def find_coco_files(root: Path) -> list[Path]:
         found = sorted(root.glob("*/_annotations.coco.json")) + sorted(root.glob("_annotations.coco.json"))
     if not found:
         found = sorted(root.glob("*.json"))
+    if not found:  # deeper (e.g. a zip holding <name>/train/_annotations.coco.json)
+        found = sorted(root.rglob("_annotations.coco.json")) or sorted(root.rglob("instances_*.json"))
     if not found:
         raise ImportFormatError(root, None, "no COCO annotations JSON found (looked for "
                                 "annotations/*.json, */_annotations.coco.json, *.json)")
@@ -110,8 +112,8 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
         search_dirs += [Path(images) / the_split, Path(images)]
     else:
         search_dirs += [base]
-        if word:
-            search_dirs += [base.parent / "images" / word, base / "images" / word]
+        if word:  # Datumaro: images/<subset>/; COCO's own: <subset>/ beside annotations/
+            search_dirs += [base.parent / "images" / word, base / "images" / word, base.parent / word]
         search_dirs += [base.parent / "images" / the_split, base.parent / "images", base / "images"]
 
     recs: dict[object, ImageRecord] = {}
@@ -126,8 +128,12 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
             raise ImportFormatError(path, f"{fld}.id", f"duplicate image id {iid!r}")
         name = get_str(im, "file_name", path, f"{fld}.file_name")
         rel = name.replace("\\", "/")
-        if rel.startswith("/") or ".." in rel.split("/"):
-            raise ImportFormatError(path, f"{fld}.file_name", f"'{name}' escapes the images folder")
+        if rel.startswith("/") or ".." in rel.split("/") or (len(rel) > 1 and rel[1] == ":"):
+            # absolute or '..' paths (some tools write them) are never followed: only the file
+            # name is looked up in the images folders
+            rel = rel.rsplit("/", 1)[-1]
+            if rel in ("", "..", "."):
+                raise ImportFormatError(path, f"{fld}.file_name", f"'{name}' names no file")
         file = None
         for d in ([hit_dir] if hit_dir else []) + search_dirs:
             f = os.path.join(d, rel)

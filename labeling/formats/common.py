@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -33,8 +34,12 @@ _SPLIT_ALIASES = {"train": "train", "training": "train", "val": "val", "valid": 
 
 
 def split_alias(word: str) -> str | None:
-    """'valid' / 'Validation' / 'train' ... -> one of SPLITS, or None if the word names no split."""
-    return _SPLIT_ALIASES.get(word.lower())
+    """'valid' / 'Validation' / 'train2017' ... -> one of SPLITS, or None if the word names none."""
+    w = word.lower()
+    if w in _SPLIT_ALIASES:
+        return _SPLIT_ALIASES[w]
+    m = re.match(r"^([a-z]+)[-_]?\d+$", w)  # COCO's train2017 / val2014
+    return _SPLIT_ALIASES.get(m.group(1)) if m else None
 
 
 def check_split(split: str) -> str:
@@ -184,6 +189,16 @@ def image_size(path: Path | None = None, data: bytes | None = None, *, label: ob
     return int(w), int(h)
 
 
+def walk_files(root: Path):
+    """Every file under root, sorted, skipping hidden entries and macOS zip debris
+    (`__MACOSX/`, `._name`), which are never part of a dataset."""
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and d != "__MACOSX")
+        for fn in sorted(filenames):
+            if not fn.startswith("."):
+                yield Path(dirpath) / fn
+
+
 def find_image(candidates: list[Path]) -> Path | None:
     for c in candidates:
         if c.is_file():
@@ -217,8 +232,13 @@ def unique_names(images: list[ImageRecord], flat: bool, per_split: bool,
         n = safe_rel_name(im.name)
         if flat:
             n = n.rsplit("/", 1)[-1]
-        if "." not in n.rsplit("/", 1)[-1]:
-            n += image_ext(im)
+        ext = image_ext(im)
+        leaf = n.rsplit("/", 1)[-1]
+        if "." not in leaf:
+            n += ext
+        elif _EQUIV.get(leaf.rpartition(".")[2].lower(), "") != _EQUIV.get(ext[1:], ext[1:]):
+            n = n.rpartition(".")[0] + ext  # e.g. a .ppm re-encoded as PNG on import
+
         key_split = im.split if per_split else ""
         base, dot, ext = n.rpartition(".")
         k = 1
@@ -234,7 +254,37 @@ def unique_names(images: list[ImageRecord], flat: bool, per_split: bool,
     return out
 
 
+_EQUIV = {"jpg": "jpg", "jpeg": "jpg", "jpe": "jpg", "png": "png", "bmp": "bmp", "tif": "tif",
+          "tiff": "tif", "webp": "webp", "gif": "gif", "ppm": "ppm", "pgm": "pgm"}
+
+
 def image_ext(im: ImageRecord) -> str:
+    """The extension the image's bytes call for (magic bytes first, then the file's suffix)."""
+    head = im.data[:12] if im.data is not None else _head(im.file)
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return ".png"
+    if head.startswith(b"\xff\xd8\xff"):
+        return ".jpg"
+    if head.startswith(b"BM"):
+        return ".bmp"
+    if head[:4] in (b"II*\x00", b"MM\x00*"):
+        return ".tif"
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        return ".webp"
+    return _image_ext_by_name(im)
+
+
+def _head(file: Path | None) -> bytes:
+    if file is None:
+        return b""
+    try:
+        with open(file, "rb") as f:
+            return f.read(12)
+    except OSError:
+        return b""
+
+
+def _image_ext_by_name(im: ImageRecord) -> str:
     if im.file is not None and Path(im.file).suffix:
         return Path(im.file).suffix.lower()
     if im.data is not None:

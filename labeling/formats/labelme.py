@@ -15,7 +15,6 @@ from __future__ import annotations
 import base64
 import binascii
 import json
-import os
 from pathlib import Path
 
 from labeling.errors import ImportFormatError
@@ -36,6 +35,7 @@ from labeling.formats.common import (
     split_alias,
     type_name,
     unique_names,
+    walk_files,
     write_image,
 )
 from labeling.records import OCCLUSION_LEVELS, DatasetRecords, ImageRecord
@@ -50,10 +50,7 @@ def read_labelme(path: Path, images: Path | None = None, *, split: str | None = 
     if root.is_file():
         files, root = [root], root.parent
     elif root.is_dir():
-        files = []
-        for dirpath, dirnames, filenames in os.walk(root):
-            dirnames.sort()
-            files += [Path(dirpath) / f for f in sorted(filenames) if f.lower().endswith(".json")]
+        files = [p for p in walk_files(root) if p.name.lower().endswith(".json")]
     else:
         raise ImportFormatError(root, None, "no such file or folder")
     if not files:
@@ -88,7 +85,14 @@ def _read_one(f: Path, images: Path | None, split: str) -> ImageRecord:
     if not rel.startswith("/") and ".." not in rel.split("/"):
         file = next((d / rel for d in dirs if (d / rel).is_file()), None)
     if file is None:
-        file = next((d / Path(rel).name for d in dirs if (d / Path(rel).name).is_file()), None)
+        # '../images/a.jpg' (labelme writes such paths) or an absolute path: never followed;
+        # the file name is looked up beside the JSON, in ../images/ and in --images
+        leaf = rel.rsplit("/", 1)[-1]
+        if leaf not in ("", ".", ".."):
+            for d in dirs + [f.parent.parent / "images", f.parent.parent]:
+                if (d / leaf).is_file():
+                    file = d / leaf
+                    break
     data = None
     if file is None:
         emb = doc.get("imageData")

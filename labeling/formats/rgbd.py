@@ -17,7 +17,8 @@ wild are handled per file (`depth_format="auto"`):
   NYU's toolbox formula 351.3 / (1092.5 - raw) metres (raw >= 1084 = no reading);
 - 32-bit float (TIFF / .npy): metres, converted to millimetres;
 - 8-bit depth is refused: it cannot hold metric depth (error names the file and its mode).
-Intrinsics come from a JSON file: Open3D/RealSense `intrinsic_matrix` (column-major 3x3, with
+Intrinsics come from a JSON file (`intrinsics` argument, else `intrinsics.json` /
+`camera_intrinsic.json` in the folder): Open3D/RealSense `intrinsic_matrix` (column-major 3x3, with
 width/height), `{"fx","fy","cx","cy"}` (or RealSense `ppx`/`ppy`), or `K` (row-major).
 """
 
@@ -47,6 +48,7 @@ from labeling.records import DatasetRecords, ImageRecord
 
 DEPTH_FORMATS = ("auto", "mm", "tum", "sun", "nyu")
 _COLOR_DIRS = ("color", "rgb", "image", "images", "colour")
+_INTRINSICS_NAMES = ("intrinsics.json", "camera_intrinsic.json", "camera_intrinsics.json")
 _DEPTH_EXTS = (".png", ".pgm", ".tif", ".tiff", ".npy")
 
 
@@ -314,6 +316,8 @@ def read_rgbd(path: Path, images: Path | None = None, *, intrinsics: Path | dict
     if depth_scale is not None and not (depth_scale > 0 and depth_scale < 1e9):
         raise ImportFormatError("--depth-scale", None, f"must be a positive number, got {depth_scale}")
     the_split = check_split(split) if split else "train"
+    if intrinsics is None:  # the names Open3D's reconstruction system and RealSense tools write
+        intrinsics = next((root / n for n in _INTRINSICS_NAMES if (root / n).is_file()), None)
     intr = read_intrinsics(intrinsics) if isinstance(intrinsics, str | Path) else intrinsics
     pairs = find_pairs(root, max_dt)
     if not pairs:

@@ -15,7 +15,6 @@ carry fractional values, so we read floats and write up to 4 decimals (round-tri
 
 from __future__ import annotations
 
-import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from xml.sax.saxutils import escape
@@ -35,6 +34,7 @@ from labeling.formats.common import (
     report,
     split_alias,
     unique_names,
+    walk_files,
     write_image,
 )
 from labeling.records import SPLITS, DatasetRecords, ImageRecord
@@ -75,10 +75,7 @@ def read_voc(path: Path, images: Path | None = None, *, split: str | None = None
     if (root / "Annotations").is_dir():
         xmls = sorted((root / "Annotations").rglob("*.xml"))
     else:
-        xmls = []
-        for dirpath, dirnames, filenames in os.walk(root):
-            dirnames.sort()
-            xmls += [Path(dirpath) / f for f in sorted(filenames) if f.lower().endswith(".xml")]
+        xmls = [p for p in walk_files(root) if p.name.lower().endswith(".xml")]
     if not xmls:
         raise ImportFormatError(root, None, "no VOC annotation files (*.xml) found")
 

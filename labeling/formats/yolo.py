@@ -21,7 +21,6 @@ round trip is exact to about 1e-8 of the image size (stated tolerance: 1e-4 rela
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
@@ -40,6 +39,7 @@ from labeling.formats.common import (
     report,
     split_alias,
     unique_names,
+    walk_files,
     write_image,
 )
 from labeling.records import SPLITS, DatasetRecords, ImageRecord
@@ -185,12 +185,7 @@ def read_yolo(path: Path, images: Path | None = None, *, split: str | None = Non
                     raise ImportFormatError(lst, f"line {n}", f"image file '{line}' not found")
                 listed.append((img, sp))
     else:
-        for dirpath, dirnames, filenames in os.walk(root):
-            dirnames.sort()
-            for fn in sorted(filenames):
-                p = Path(dirpath) / fn
-                if is_image_name(p):
-                    listed.append((p, None))
+        listed = [(p, None) for p in walk_files(root) if is_image_name(p)]
 
     used_labels: set[Path] = set()
     out = DatasetRecords(classes=classes)
@@ -207,16 +202,14 @@ def read_yolo(path: Path, images: Path | None = None, *, split: str | None = Non
         if i % 100 == 0:
             report(progress, i / max(1, len(listed)))
 
-    for dirpath, _dirs, filenames in os.walk(root):
-        d = Path(dirpath)
-        low = {p.lower() for p in d.relative_to(root).parts}
+    for p in walk_files(root):
+        fn = p.name
+        low = {q.lower() for q in p.parent.relative_to(root).parts}
         in_label_dir = bool(low & {"labels", "annotations"}) or any(
-            re.match(r"^obj_\w+_data$", p) for p in low)
-        for fn in filenames:
-            p = d / fn
-            if (in_label_dir and p.suffix == ".txt" and fn not in _META_TXT
-                    and not fn.lower().startswith("readme") and p.resolve() not in used_labels):
-                raise ImportFormatError(p, None, "label file has no matching image")
+            re.match(r"^obj_\w+_data$", q) for q in low)
+        if (in_label_dir and p.suffix == ".txt" and fn not in _META_TXT
+                and not fn.lower().startswith("readme") and p.resolve() not in used_labels):
+            raise ImportFormatError(p, None, "label file has no matching image")
     report(progress, 1.0)
     return out
 

@@ -100,7 +100,7 @@ class Builder:
     def box(self, lo, hi, colour, texture=TEX_PLAIN, *, foot: bool = True,
             tex_scale: float = 0.5, skip: tuple[str, ...] = ()) -> None:
         """Axis-aligned box from corner lo to corner hi (local frame); skip e.g. ('bottom',)."""
-        (x0, x1), (y0, y1), (z0, z1) = (sorted((float(a), float(b))) for a, b in zip(lo, hi))
+        (x0, x1), (y0, y1), (z0, z1) = (sorted((float(a), float(b))) for a, b in zip(lo, hi, strict=True))
         quads = {
             "bottom": [(x0, y0, z0), (x0, y1, z0), (x1, y1, z0), (x1, y0, z0)],
             "top": [(x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)],
@@ -109,11 +109,10 @@ class Builder:
             "left": [(x0, y1, z0), (x0, y1, z1), (x1, y1, z1), (x1, y1, z0)],
             "right": [(x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1)],
         }
-        start = len(self.faces)
+        # the quads above are already wound outward (lo < hi on every axis)
         for name, q in quads.items():
             if name not in skip:
                 self.faces.append(Face(np.array(q, float), colour, texture, tex_scale=tex_scale))
-        del start  # the quads above are already wound outward (lo < hi on every axis)
         if foot:
             self.foot.append(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], float))
 

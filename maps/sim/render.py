@@ -55,6 +55,8 @@ class FaceArrays:
     tex_scale: np.ndarray  # (F,)
     glass: np.ndarray  # (F,) bool
     two_sided: np.ndarray  # (F,) bool
+    tex_u: np.ndarray  # (F, 3) unit texture axis in the face plane (first edge)
+    tex_v: np.ndarray  # (F, 3) normal x tex_u
 
     @property
     def n(self) -> int:
@@ -72,7 +74,8 @@ class FaceArrays:
     def empty() -> FaceArrays:
         return FaceArrays(np.zeros((0, MAX_VERTS, 3)), np.zeros(0, int), np.zeros((0, 3)),
                           np.zeros(0, np.int32), np.zeros((0, 3), np.float32), np.zeros(0, int),
-                          np.zeros(0), np.zeros(0, bool), np.zeros(0, bool))
+                          np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros((0, 3)),
+                          np.zeros((0, 3)))
 
 
 @dataclass(frozen=True)
@@ -104,11 +107,13 @@ def compile_faces(faces: list[tuple[Face, int]], lights: Lights) -> FaceArrays:
         nv[i] = k
         normal[i] = face_normal(f.verts)
     colour = np.array([f.colour for f, _ in faces], np.float32)
+    e1 = verts[:, 1] - verts[:, 0]
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True) + 1e-12
     arr = FaceArrays(verts, nv, normal, np.array([i for _, i in faces], np.int32), colour,
                      np.array([f.texture for f, _ in faces], int),
                      np.array([f.tex_scale for f, _ in faces], float),
                      np.array([f.glass for f, _ in faces], bool),
-                     np.array([f.two_sided for f, _ in faces], bool))
+                     np.array([f.two_sided for f, _ in faces], bool), e1, np.cross(normal, e1))
     arr.colour = light_colours(arr, lights)
     return arr
 
@@ -210,6 +215,14 @@ def vignette(h: int, w: int, strength: float = 0.25) -> np.ndarray:
     r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
     v = 1.0 - strength * r2 / 2.0
     return (v * 255).clip(0, 255).astype(np.uint8)
+
+
+def reflections(h: int, w: int) -> np.ndarray:
+    """Diagonal specular streaks added on glass (offset per pane so panes differ)."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    s = 0.5 + 0.5 * np.sin(yy * 0.021 + xx * 0.037) * np.sin(yy * 0.005 - xx * 0.009 + 1.0)
+    v = (40.0 * s ** 6).astype(np.uint8)
+    return np.repeat(v[..., None], 3, axis=2)
 
 
 # --- frame ------------------------------------------------------------------------------------
@@ -382,13 +395,22 @@ class Renderer:
         self.options = options or RenderOptions()
         h, w = self.intr.height, self.intr.width
         self.textures = make_textures(seed)
-        self.noise = NoiseBank(h, w, seed)
+        self._noise: NoiseBank | None = None
         self.vignette = vignette(h, w)
+        self.reflection = reflections(h + 200, w + 200)
         self.seed = seed
         self._rows = np.arange(h, dtype=np.float64)[:, None]
         self._rows32 = self._rows.astype(np.float32)
         self._cols = np.arange(w, dtype=np.float64)
         self._cols32 = self._cols.astype(np.float32)
+        self._cols16 = self._cols.astype(np.int16)
+
+    @property
+    def noise(self) -> NoiseBank:
+        """Built on first use: exact (noise-free) renderers never pay for it."""
+        if self._noise is None:
+            self._noise = NoiseBank(self.intr.height, self.intr.width, self.seed)
+        return self._noise
 
     # -- geometry pass -------------------------------------------------------------------------
 
@@ -409,14 +431,37 @@ class Renderer:
         keep = np.nonzero(front & ~out)[0]
         return keep, vc, nc
 
-    def _cover(self, st: Setup, j: int):
+    @staticmethod
+    def span_table(st: Setup, sel: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Per-row [lo, hi] column bounds (int16, inclusive) of the faces `sel`, computed for
+        all of them in one vectorised pass (numpy's per-call cost, not pixels, dominates small
+        faces); returns {set-up index: (lo (n, 1), hi (n, 1))}."""
+        if not len(sel):
+            return {}
+        box = st.box[sel]
+        heights = box[:, 1] - box[:, 0] + 1
+        starts = np.concatenate([[0], np.cumsum(heights)[:-1]])
+        owner = np.repeat(np.arange(len(sel)), heights)
+        rows = (box[owner, 0] + np.arange(int(heights.sum())) - starts[owner]).astype(float)
+        f = sel[owner]
+        lo = (rows[:, None] * st.bl[f] + st.cl[f]).max(1)
+        hi = (rows[:, None] * st.bh[f] + st.ch[f]).min(1)
+        lo = np.ceil(lo).clip(-1, 32000).astype(np.int16)[:, None]
+        hi = np.floor(hi).clip(-1, 32000).astype(np.int16)[:, None]
+        out = {}
+        for i, j in enumerate(sel.tolist()):
+            a, b = int(starts[i]), int(starts[i] + heights[i])
+            out[j] = (lo[a:b], hi[a:b])
+        return out
+
+    def _cover(self, st: Setup, j: int, table: dict | None = None):
         """Coverage mask of set-up face j over its bbox, and the bbox."""
         r0, r1, c0, c1 = st.box[j].tolist()
-        rows = self._rows[r0:r1 + 1]
-        lo = (rows * st.bl[j] + st.cl[j]).max(1)
-        hi = (rows * st.bh[j] + st.ch[j]).min(1)
-        cols = self._cols32[c0:c1 + 1]
-        m = (cols >= lo.astype(np.float32)[:, None]) & (cols <= hi.astype(np.float32)[:, None])
+        if table is None:
+            table = self.span_table(st, np.array([j]))
+        lo16, hi16 = table[j]
+        cols = self._cols16[c0:c1 + 1]
+        m = (cols >= lo16) & (cols <= hi16)
         return m, r0, r1, c0, c1
 
     def _invz(self, st: Setup, j: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
@@ -432,7 +477,6 @@ class Renderer:
         st = setup_faces(faces, keep, vc, nc, self.intr)
         zbuf = np.zeros((h, w), np.float32)
         fbuf = np.full((h, w), -1, np.int32)
-        ibuf = np.zeros((h, w), np.int32)
         gz = np.zeros((h, w), np.float32)
         gbuf = np.full((h, w), -1, np.int32)
         boxes: dict[int, tuple[int, int, int, int]] = {}
@@ -441,19 +485,20 @@ class Renderer:
         glass = faces.glass[st.idx]
         structure = np.nonzero(~glass & (inst <= STRUCTURE_MAX_ID))[0]
 
-        def draw(j: int) -> None:
-            m, r0, r1, c0, c1 = self._cover(st, j)
+        def draw(j: int, table: dict) -> None:
+            m, r0, r1, c0, c1 = self._cover(st, j, table)
             k = int(st.idx[j])
             boxes[k] = (r0, r1, c0, c1)
             iz = self._invz(st, j, r0, r1, c0, c1)
             zs = zbuf[r0:r1 + 1, c0:c1 + 1]
-            upd = m & (iz > zs)
+            upd = np.greater(iz, zs)
+            upd &= m
             np.copyto(zs, iz, where=upd)
             np.copyto(fbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
-            np.copyto(ibuf[r0:r1 + 1, c0:c1 + 1], inst[j], where=upd)
 
+        table = self.span_table(st, structure)
         for j in structure:
-            draw(int(j))
+            draw(int(j), table)
         # occlusion culling per object: skip objects wholly behind what is already drawn
         rest = np.nonzero(~glass & (inst > STRUCTURE_MAX_ID))[0]
         if len(rest):
@@ -472,13 +517,17 @@ class Renderer:
             c1s = np.maximum.reduceat(bx[:, 3], starts) // TILE
             nz = np.maximum.reduceat(st.near_invz[rest], starts)
             ends = np.append(starts[1:], len(rest))
-            for g in range(len(starts)):
-                if nz[g] < tmin[r0s[g]:r1s[g] + 1, c0s[g]:c1s[g] + 1].min():
-                    continue
-                for j in rest[starts[g]:ends[g]]:
-                    draw(int(j))
-        for j in np.nonzero(glass)[0]:
-            m, r0, r1, c0, c1 = self._cover(st, int(j))
+            live = [rest[starts[g]:ends[g]] for g in range(len(starts))
+                    if nz[g] >= tmin[r0s[g]:r1s[g] + 1, c0s[g]:c1s[g] + 1].min()]
+            if live:
+                live = np.concatenate(live)
+                table = self.span_table(st, live)
+                for j in live:
+                    draw(int(j), table)
+        gsel = np.nonzero(glass)[0]
+        table = self.span_table(st, gsel)
+        for j in gsel:
+            m, r0, r1, c0, c1 = self._cover(st, int(j), table)
             iz = self._invz(st, int(j), r0, r1, c0, c1)
             front = m & (iz > zbuf[r0:r1 + 1, c0:c1 + 1])
             if not front.any():
@@ -490,6 +539,8 @@ class Renderer:
             np.copyto(gs, iz, where=upd)
             np.copyto(gbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
             glass_draws.append((k, r0, r1, c0, c1, front))
+        # one gather beats a per-face id write over every face's bbox
+        ibuf = np.take(np.append(faces.inst, np.int32(ID_NONE)), fbuf)
         return zbuf, fbuf, ibuf, gbuf, boxes, glass_draws, (r, t), st
 
     def coverage(self, faces: FaceArrays, face_idx: np.ndarray, pose: Pose2D,
@@ -507,8 +558,9 @@ class Renderer:
         r0, c0 = int(st.box[:, 0].min()), int(st.box[:, 2].min())
         r1, c1 = int(st.box[:, 1].max()), int(st.box[:, 3].max())
         acc = np.zeros((r1 - r0 + 1, c1 - c0 + 1), bool)
+        table = self.span_table(st, np.arange(len(st.idx)))
         for j in range(len(st.idx)):
-            m, a0, a1, b0, b1 = self._cover(st, j)
+            m, a0, a1, b0, b1 = self._cover(st, j, table)
             acc[a0 - r0:a1 - r0 + 1, b0 - c0:b1 - c0 + 1] |= m
         n = int(acc.sum())
         if n == 0:
@@ -536,12 +588,9 @@ class Renderer:
             if lr1 < lr0 or lc1 < lc0:
                 continue
             m = fl[lr0:lr1 + 1, lc0:lc1 + 1] == f
-            v = faces.verts[f]
-            e1 = v[1] - v[0]
-            e1 = e1 / (np.linalg.norm(e1) + 1e-12)
-            e2 = np.cross(faces.normal[f], e1)
             sc = faces.tex_scale[f] / TEX_SIZE
-            hmat = kmat @ np.column_stack([r @ (e1 * sc), r @ (e2 * sc), r @ v[0] + t])
+            hmat = kmat @ np.column_stack([r @ (faces.tex_u[f] * sc), r @ (faces.tex_v[f] * sc),
+                                           r @ faces.verts[f, 0] + t])
             hmat = np.array([[1, 0, -lc0], [0, 1, -lr0], [0, 0, 1.0]]) @ hmat
             warped = cv2.warpPerspective(self.textures[faces.texture[f]], hmat,
                                          (lc1 - lc0 + 1, lr1 - lr0 + 1), flags=cv2.INTER_NEAREST,
@@ -571,12 +620,13 @@ class Renderer:
         for k, r0, r1, c0, c1, front in glass_draws:
             tint = np.clip(faces.colour[k] * gain * 255.0, 0, 255)
             sl = rgb[r0:r1 + 1, c0:c1 + 1]
-            px = sl[front].astype(np.float32)
-            vv = np.nonzero(front)
-            streak = 0.5 + 0.5 * np.sin((vv[0] + r0) * 0.02 + (vv[1] + c0) * 0.035 + k)
-            alpha = (0.22 + 0.18 * streak)[:, None]
-            sl[front] = np.clip(px * (1 - alpha) + tint * alpha + 25 * streak[:, None] ** 8,
-                                0, 255).astype(np.uint8)
+            a = 0.28 + 0.04 * (k % 5)
+            mixed = cv2.addWeighted(sl, 1.0 - a, sl, 0.0, 0.0)
+            mixed = cv2.add(mixed, (float(tint[0] * a), float(tint[1] * a), float(tint[2] * a),
+                                    0.0))
+            ro, co = (k * 37) % 200, (k * 53) % 200
+            mixed = cv2.add(mixed, self.reflection[ro + r0:ro + r1 + 1, co + c0:co + c1 + 1])
+            np.copyto(sl, mixed, where=front[..., None])
         if opt.rgb_noise:
             j = frame_key % self.noise.n
             rgb = cv2.add(rgb, self.noise.rgb_pos[j])
@@ -602,7 +652,7 @@ class Renderer:
                                    cv2.CMP_GT)
                 g = cv2.compare(gbuf, -1, cv2.CMP_GT)
                 valid = cv2.bitwise_and(valid, cv2.bitwise_not(cv2.bitwise_and(g, blob)))
-        depth = cv2.add(mm, 0.5).astype(np.uint16)
+        depth = cv2.min(cv2.add(mm, 0.5), 65535.0).astype(np.uint16)
         return cv2.bitwise_and(depth, depth, mask=valid)
 
     def render(self, pose: Pose2D, mount: CameraMount, *, dynamic: FaceArrays | None = None,

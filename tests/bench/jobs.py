@@ -46,6 +46,24 @@ def _bare(conn: sqlite3.Connection, ids: list[int]) -> float:
     return len(ids) / (time.perf_counter() - t0)
 
 
+def _worker_end_to_end(tmp: Path, n: int) -> float:
+    """Whole jobs through the real Worker (claim, heartbeat thread, kind, finish) in-process."""
+    from app.jobs.worker import Worker
+    from labeling.store import Store
+
+    db = tmp / "worker.db"
+    with Store.open(db) as store:
+        for _ in range(n):
+            store.enqueue_job("count", {"n": 1})
+    worker = Worker(db, worker_id="bench-worker", poll_s=0.01)
+    t0 = time.perf_counter()
+    done = worker.run_until_idle()
+    dt = time.perf_counter() - t0
+    if done != n:
+        raise RuntimeError(f"worker ran {done} jobs, expected {n}")
+    return n / dt
+
+
 def run(full: bool = False) -> dict:
     """Blocks of ours / bare / ours-with-requeue alternate, so load from other processes on a
     shared machine hits all three alike; the medians of the per-block rates are reported."""
@@ -73,6 +91,7 @@ def run(full: bool = False) -> dict:
         left = store.job_counts()["queued"]
         bare_conn.close()
         store.close()
+        worker_per_s = _worker_end_to_end(Path(tmp), 2000 if full else 300)
     if left != 0:
         raise RuntimeError(f"{left} jobs still queued: claim skipped some")
     ours, loop, bare = (statistics.median(r) for r in (ours_r, loop_r, bare_r))
@@ -81,6 +100,7 @@ def run(full: bool = False) -> dict:
         ("claim_job + finish_job (ours)", ours, "cycles/s"),
         ("requeue_expired + claim + finish", loop, "cycles/s"),
         ("bare sqlite3 UPDATE + UPDATE", bare, "cycles/s"),
+        ("Worker end to end, trivial jobs", worker_per_s, "jobs/s"),
     ]
     print(f"job queue: {m} cycles in {blocks} alternating blocks, on-disk WAL store, "
           f"synchronous=NORMAL; medians of per-block rates")
@@ -94,6 +114,7 @@ def run(full: bool = False) -> dict:
         "cycles_per_s": round(ours, 1),
         "worker_loop_cycles_per_s": round(loop, 1),
         "enqueue_per_s": round(enqueue_per_s, 1),
+        "worker_jobs_per_s": round(worker_per_s, 1),
         "bare_sqlite_cycles_per_s": round(bare, 1),
         "ratio": round(ratio, 3),
         "baseline": "bare sqlite3 UPDATE+UPDATE per cycle by known id (autocommit, same table)",

@@ -66,7 +66,8 @@ def bench_astar(repeats: int) -> dict:
         "astar_backend": "numba" if HAVE_NUMBA else "python",
         "astar_ours_s": statistics.median(ours),
         "astar_pyastar2d_s": statistics.median(theirs),
-        "astar_ratio": statistics.median(ours) / statistics.median(theirs),
+        # runs are interleaved pairs: the median of per-pair ratios is robust to a shared, busy CPU
+        "astar_ratio": statistics.median(a / b for a, b in zip(ours, theirs, strict=True)),
         "astar_ratio_best": min(ours) / min(theirs),
         "astar_ours_octile_s": statistics.median(ours_oct),
         "astar_first_call_s": warmup,
@@ -92,9 +93,14 @@ def _rrt_maps() -> list[tuple[str, OccupancyGrid, list[tuple[tuple[float, float]
         clutter[r - 8 : r + 9, c - 8 : c + 9] = 0
     maps.append(("clutter 8x8 m", OccupancyGrid(clutter, 0.05), [((2.0, 2.0), (5.5, 5.5)), ((2.0, 6.0), (5.5, 2.5))]))
     try:
-        from maps.mapserver import load_map
-        from tests.conftest import REALDATA
+        import os
+        from pathlib import Path
 
+        from maps.mapserver import load_map
+
+        repo = Path(__file__).resolve().parents[2]
+        shared = Path(os.environ.get("HAZARDNAV_SHARED", repo.parent / "shared"))
+        REALDATA = shared / "realdata"  # noqa: N806 - as tests/conftest.py names it
         tb3 = load_map(REALDATA / "maps/turtlebot3/tb3_world_ros2_nav2/map.yaml")
         maps.append(("turtlebot3 world (real)", tb3, [((-2.0, -0.5), (1.5, 0.5)), ((-1.8, 0.0), (1.8, 0.0))]))
     except Exception:  # noqa: BLE001 - the shared data is optional
@@ -215,7 +221,7 @@ def run(full: bool = False) -> dict:
     print(f"  backend            {out['astar_backend']}")
     print(f"  ours (median)      {out['astar_ours_s'] * 1000:8.1f} ms   first call {out['astar_first_call_s'] * 1000:.0f} ms")
     print(f"  pyastar2d (median) {out['astar_pyastar2d_s'] * 1000:8.1f} ms")
-    print(f"  ratio ours/pyastar2d  {out['astar_ratio']:.2f} (best-of {out['astar_ratio_best']:.2f})")
+    print(f"  ratio ours/pyastar2d  {out['astar_ratio']:.2f} (median of paired runs; best-of {out['astar_ratio_best']:.2f})")
     print(f"  same cost          {out['astar_same_cost']} ({out['astar_cost_ours']:.3f} vs {out['astar_cost_pyastar2d']:.3f})")
     print(f"  ours, octile sqrt2 {out['astar_ours_octile_s'] * 1000:8.1f} ms")
     rrt = bench_rrt(seeds=20 if full else 6)

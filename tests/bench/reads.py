@@ -3,7 +3,8 @@
 Target: every filter (split, class, unlabeled, needs review, combinations) answers in < 5 ms
 (median). Baseline, measured in the same run on the same file: the obvious SQL without our
 counter columns and indexes (EXISTS / NOT EXISTS subqueries, `NOT INDEXED` images scan);
-`ratio` = baseline worst median / our worst median.
+`ratio` = baseline worst median / our worst median. count_images (the "n of m" a page may
+show) is timed too, for information: it is O(matching images), not O(log n).
 
 The store is filled through Store.add_image_rows / add_box_rows (one shared placeholder file,
 a distinct sha256 per row): the reads do not look at pixels.
@@ -36,18 +37,18 @@ def _build(store: Store, n_images: int, seed: int = 0) -> None:
     # Class frequencies from common to rare (the last class appears on ~0.2 % of images).
     p = np.array([30, 20, 15, 12, 10, 8, 4.8, 0.2])
     p /= p.sum()
-    boxes = []
-    for iid in ids:
-        r = rng.random()
-        if r < 0.05:
-            continue  # unlabeled
-        for _ in range(int(rng.integers(1, 9))):
-            x1, y1 = float(rng.uniform(0, 500)), float(rng.uniform(0, 400))
-            boxes.append({"image_id": iid, "class_id": int(rng.choice(cids, p=p)),
-                          "x1": x1, "y1": y1, "x2": x1 + 50, "y2": y1 + 50})
-        if r > 0.97:  # a model pre-label waiting for review
-            boxes.append({"image_id": iid, "class_id": cids[0], "x1": 1.0, "y1": 1.0,
-                          "x2": 20.0, "y2": 20.0, "source": "model:1", "score": 0.7})
+    r = rng.random(n_images)
+    per_image = np.where(r < 0.05, 0, rng.integers(1, 9, n_images))  # 5 % unlabeled
+    image_of = np.repeat(np.asarray(ids), per_image)
+    cls = rng.choice(np.asarray(cids), len(image_of), p=p)
+    x1, y1 = rng.uniform(0, 500, len(image_of)), rng.uniform(0, 400, len(image_of))
+    boxes = [{"image_id": int(i), "class_id": int(c), "x1": float(a), "y1": float(b),
+              "x2": float(a) + 50, "y2": float(b) + 50}
+             for i, c, a, b in zip(image_of, cls, x1, y1, strict=True)]
+    # 3 % of images carry a model pre-label waiting for review.
+    boxes += [{"image_id": int(i), "class_id": cids[0], "x1": 1.0, "y1": 1.0, "x2": 20.0,
+               "y2": 20.0, "source": "model:1", "score": 0.7}
+              for i in np.asarray(ids)[r > 0.97]]
     store.add_box_rows(boxes)
     for iid in rng.choice(ids, 20, replace=False):
         store.set_flag(int(iid))
@@ -73,13 +74,15 @@ def _naive(store: Store, ref: int, forward: bool, f: dict) -> object:
     return store._row(sql, params)
 
 
-def _time(fn, refs: list[int]) -> float:
+def _time(fn, refs: list[int]) -> tuple[float, float]:
+    """(median, 95th percentile) in ms; even calls go forward, odd ones backward."""
     times = []
     for k, ref in enumerate(refs):
         t = time.perf_counter()
         fn(ref, k % 2 == 0)
         times.append((time.perf_counter() - t) * 1000)
-    return statistics.median(times)
+    times.sort()
+    return statistics.median(times), times[int(0.95 * (len(times) - 1))]
 
 
 def run(full: bool = False) -> dict:
@@ -104,20 +107,23 @@ def run(full: bool = False) -> dict:
         }
         rng = np.random.default_rng(1)
         refs = [int(x) for x in rng.integers(1, n_images + 1, calls)]
-        ours, base = {}, {}
+        ours, p95, base, counts = {}, {}, {}, {}
         for label, f in filters.items():
-            ours[label] = _time(
+            ours[label], p95[label] = _time(
                 lambda ref, fwd, f=f: (store.next_image(ref, **f) if fwd
                                        else store.prev_image(ref, **f)), refs)
-            base[label] = _time(lambda ref, fwd, f=f: _naive(store, ref, fwd, f),
-                                refs[: max(20, calls // 5)])
+            counts[label], _ = _time(lambda ref, fwd, f=f: store.count_images(**f),
+                                     refs[:15])
+            base[label], _ = _time(lambda ref, fwd, f=f: _naive(store, ref, fwd, f),
+                                   refs[: max(20, calls // 5)])
         store.close()
 
     print(f"{n_images} images, store built in {build_s:.1f} s; median of {calls} "
           f"next/prev calls per filter")
-    print(f"{'filter':32s} {'ours ms':>9s} {'naive ms':>9s}")
+    print(f"{'filter':32s} {'ours ms':>9s} {'ours p95':>9s} {'naive ms':>9s} {'count ms':>9s}")
     for label in filters:
-        print(f"{label:32s} {ours[label]:9.3f} {base[label]:9.3f}")
+        print(f"{label:32s} {ours[label]:9.3f} {p95[label]:9.3f} {base[label]:9.3f} "
+              f"{counts[label]:9.3f}")
     worst = max(ours.values())
     base_worst = max(base.values())
     print(f"worst {worst:.3f} ms (target < {TARGET_MS} ms); naive worst {base_worst:.3f} ms")
@@ -131,6 +137,8 @@ def run(full: bool = False) -> dict:
         "baseline": "naive EXISTS subqueries, NOT INDEXED scan",
         "baseline_worst_ms": base_worst,
         "ratio": base_worst / worst if worst > 0 else None,
+        "worst_p95_ms": max(p95.values()),
         "per_filter_ms": ours,
+        "count_ms": counts,
         "build_s": build_s,
     }

@@ -59,8 +59,9 @@ def sleep_job(ctx: JobContext, params: dict) -> dict:
     t0 = time.monotonic()
     for i in range(start, steps):
         if crash_at is not None and i == crash_at and _applies(params, "crash", ctx.attempt):
-            ctx.log(f"attempt {ctx.attempt}: crashing the worker at step {i}")
-            time.sleep(0.3)  # let the heartbeat thread write the log line
+            # written straight away: the heartbeat thread dies with the process
+            ctx.store.append_job_log(ctx.job_id, f"attempt {ctx.attempt}: crashing the worker "
+                                                 f"at step {i}")
             os.kill(os.getpid(), signal.SIGKILL)
         if fail_at is not None and i == fail_at and _applies(params, "fail", ctx.attempt):
             if params.get("permanent"):

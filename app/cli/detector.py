@@ -1,0 +1,282 @@
+"""`hazardnav train | eval | detect`, `hazardnav model list|show|activate|export`,
+`hazardnav experiment detector`. Thin: each opens the store and calls
+inference.detection.service (the code the job kinds run), with a tqdm bar for progress.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import click
+
+from app.cli.main import CliContext, pass_ctx
+
+
+@contextmanager
+def _bar(desc: str):
+    from tqdm import tqdm
+
+    fmt = "{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}"
+    with tqdm(total=1000, desc=desc, file=sys.stderr, bar_format=fmt) as bar:
+
+        def progress(frac: float, msg: str = "") -> None:
+            bar.n = int(1000 * max(0.0, min(1.0, frac)))
+            if msg:
+                bar.set_postfix_str(msg, refresh=False)
+            bar.refresh()
+
+        yield progress, (lambda line: bar.write(line, file=sys.stderr))
+
+
+def _group(cli: click.Group, name: str, help_text: str) -> click.Group:
+    """A group shared with other areas' modules (get or create)."""
+    grp = cli.commands.get(name)
+    if isinstance(grp, click.Group):
+        return grp
+
+    @cli.group(name, help=help_text)
+    def _g() -> None:
+        pass
+
+    return _g
+
+
+def _train_options(fn):
+    opts = [
+        click.option("--arch", type=click.Choice(["baseline", "context", "retinanet", "ssdlite",
+                                                  "fcos"]), default="context", show_default=True),
+        click.option("--backbone", type=click.Choice(["resnet50", "resnet18", "mobilenet_v3"]),
+                     default="mobilenet_v3", show_default=True),
+        click.option("--phases", default=None,
+                     help="e.g. '1,2,3' (default: 1,2,3 for context, 1 otherwise)."),
+        click.option("--epochs", type=int, default=12, show_default=True, help="Per phase."),
+        click.option("--lr", type=float, default=0.004, show_default=True),
+        click.option("--batch-size", type=int, default=2, show_default=True),
+        click.option("--warmup-iters", type=int, default=100, show_default=True),
+        click.option("--lr-steps", default="8,11", show_default=True,
+                     help="Epochs (per phase) where lr is multiplied by --gamma."),
+        click.option("--gamma", type=float, default=0.1, show_default=True),
+        click.option("--min-size", type=int, default=None,
+                     help="Input short side (default 480 for ResNets, 320 for MobileNet)."),
+        click.option("--proposals", type=int, default=None, help="RPN proposals at test time."),
+        click.option("--budget-minutes", type=float, default=None,
+                     help="Stop training after this much wall time."),
+        click.option("--backbone-weights", type=click.Path(exists=True, dir_okay=False),
+                     default=None, help="Local torchvision ImageNet state_dict for the backbone."),
+        click.option("--weights", default=None, help="Start from our checkpoint (path or model id)."),
+        click.option("--nproc", type=int, default=1, show_default=True,
+                     help="Training processes (torchrun + DistributedDataParallel)."),
+        click.option("--name", default=None),
+        click.option("--no-promote", is_flag=True, help="Never make the result active."),
+        click.option("--limit", type=int, default=None, help="Use only the first N train images."),
+        click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+                     help="Checkpoints here; rerun with the same dir to resume."),
+    ]
+    for o in reversed(opts):
+        fn = o(fn)
+    return fn
+
+
+def _params(kw: dict) -> dict:
+    p = {k: v for k, v in kw.items() if v is not None and k not in ("work_dir", "no_promote",
+                                                                     "proposals", "lr_steps")}
+    p["promote"] = not kw.get("no_promote")
+    p["lr_steps"] = [int(x) for x in str(kw["lr_steps"]).split(",") if x.strip()]
+    if kw.get("proposals"):
+        p["rpn_pre_nms_top_n_test"] = p["rpn_post_nms_top_n_test"] = kw["proposals"]
+    return p
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("train")
+    @_train_options
+    @pass_ctx
+    def train_cmd(ctx: CliContext, **kw) -> None:
+        """Fine-tune a detector on the store's train split (val split picks the best epoch)."""
+        from inference.detection import service
+
+        store = ctx.open_store(create=False)
+        params = _params(kw)
+        work = kw["work_dir"] or Path(store.media_dir) / "train" / time.strftime("%Y%m%d-%H%M%S")
+        with _bar("train") as (progress, log):
+            result = service.finetune(store, params, work, progress=progress, log=log)
+        click.echo(f"model {result['model_id']}: val mAP@0.5 {result['val_map50']}"
+                   f"{' (active)' if result['promoted'] else ''}  checkpoint {result['checkpoint']}")
+
+    @cli.command("eval")
+    @click.option("--model", "model_ref", default=None, help="Model id or checkpoint (default: active).")
+    @click.option("--split", default="test", show_default=True)
+    @click.option("--score-thresh", type=float, default=0.5, show_default=True)
+    @click.option("--limit", type=int, default=None)
+    @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
+    @pass_ctx
+    def eval_cmd(ctx: CliContext, model_ref, split, score_thresh, limit, as_json) -> None:
+        """Evaluate a detector: per-class P/R/F1/accuracy/IoU, mAP, by occlusion level."""
+        from inference.detection import service
+        from inference.detection.evaluate import format_table
+
+        store = ctx.open_store(create=False)
+        with _bar("eval") as (progress, _log):
+            m = service.evaluate(store, model_ref, split=split, score_thresh=score_thresh,
+                                 limit=limit, progress=progress)
+        click.echo(json.dumps(m, default=float) if as_json else format_table(m))
+
+    @cli.command("detect")
+    @click.option("--model", "model_ref", default=None, help="Model id or checkpoint (default: active).")
+    @click.option("--split", default=None, help="Only this split (default: every image).")
+    @click.option("--image", "image_ids", type=int, multiple=True, help="Image id (repeatable).")
+    @click.option("--score-thresh", type=float, default=0.5, show_default=True)
+    @click.option("--nms-thresh", type=float, default=0.5, show_default=True)
+    @click.option("--batch-size", type=int, default=4, show_default=True)
+    @click.option("--proposals", type=int, default=None)
+    @pass_ctx
+    def detect_cmd(ctx: CliContext, model_ref, split, image_ids, score_thresh, nms_thresh,
+                   batch_size, proposals) -> None:
+        """Run a detector over images; detections are stored as one run."""
+        from inference.detection import service
+
+        store = ctx.open_store(create=False)
+        with _bar("detect") as (progress, _log):
+            r = service.detect(store, model_ref, split=split, image_ids=list(image_ids) or None,
+                               score_thresh=score_thresh, nms_thresh=nms_thresh,
+                               batch_size=batch_size, proposals=proposals, progress=progress)
+        click.echo(f"run {r['run_id']}: {r['detections']} detections on {r['images']} images"
+                   f" ({r['images_per_s']:.2f} images/s)")
+
+    model = _group(cli, "model", "Trained models: list, show, activate, export.")
+
+    @model.command("list")
+    @click.option("--task", default=None, help="detector or stixels (default: all).")
+    @pass_ctx
+    def model_list(ctx: CliContext, task) -> None:
+        """Models in the store; * marks the active one per task."""
+        store = ctx.open_store(create=False)
+        click.echo(f"{'':2}{'id':>4}  {'task':<9}{'arch':<10}{'backbone':<14}{'val mAP50':>10}"
+                   f"{'test mAP50':>11}  name")
+        for m in store.models(task):
+            met = m.get("metrics") or {}
+
+            def fmt(v):
+                return f"{v:.4f}" if isinstance(v, int | float) else "-"
+
+            click.echo(f"{'*' if m['active'] else ' ':2}{m['id']:>4}  {m['task']:<9}"
+                       f"{m['arch'] or '-':<10}{m['backbone'] or '-':<14}"
+                       f"{fmt(met.get('val_map50')):>10}{fmt(met.get('test_map50')):>11}"
+                       f"  {m.get('name') or ''}")
+
+    @model.command("show")
+    @click.argument("model_id", type=int)
+    @pass_ctx
+    def model_show(ctx: CliContext, model_id: int) -> None:
+        """One model's row (classes, config, metrics) as JSON."""
+        store = ctx.open_store(create=False)
+        row = dict(store.model(model_id))
+        met = dict(row.get("metrics") or {})
+        for ev in (met.get("eval") or {}).values():
+            ev.pop("pr_curve", None)
+            for occ in ev.get("by_occlusion", {}).values():
+                occ.pop("pr_curve", None)
+        row["metrics"] = met
+        click.echo(json.dumps(row, indent=2, default=str))
+
+    @model.command("activate")
+    @click.argument("model_id", type=int)
+    @pass_ctx
+    def model_activate(ctx: CliContext, model_id: int) -> None:
+        """Make a model the one its task uses by default."""
+        store = ctx.open_store(create=False)
+        store.activate_model(model_id)
+        row = store.model(model_id)
+        click.echo(f"model {model_id} is now the active {row['task']} model")
+
+    @model.command("export")
+    @click.argument("model_id", type=int)
+    @click.argument("dest", type=click.Path(dir_okay=False, path_type=Path))
+    @pass_ctx
+    def model_export(ctx: CliContext, model_id: int, dest: Path) -> None:
+        """Copy a model's checkpoint (a plain torch.save dict) to DEST."""
+        from inference.detection.service import checkpoint_path
+
+        store = ctx.open_store(create=False)
+        src = checkpoint_path(store, store.model(model_id))
+        if not src.is_file():
+            raise click.ClickException(f"model {model_id}: checkpoint file {src} is missing")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dest)
+        click.echo(f"exported model {model_id} to {dest}")
+
+    experiment = _group(cli, "experiment", "Reference experiments (one command each).")
+
+    @experiment.command("detector")
+    @click.option("--budget-minutes", type=float, default=30.0, show_default=True,
+                  help="Training wall time per arm.")
+    @click.option("--images", "n_images", type=int, default=1500, show_default=True,
+                  help="Synthetic images to generate when the store has none.")
+    @click.option("--seed", type=int, default=0, show_default=True)
+    @click.option("--backbone", default="mobilenet_v3", show_default=True)
+    @click.option("--min-size", type=int, default=320, show_default=True)
+    @click.option("--epochs", type=int, default=100, show_default=True,
+                  help="Upper bound; the budget normally ends training first.")
+    @click.option("--eval-limit", type=int, default=None, help="Evaluate on the first N test images.")
+    @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                  help="Also write the results as JSON here.")
+    @pass_ctx
+    def experiment_detector(ctx: CliContext, budget_minutes, n_images, seed, backbone,
+                            min_size, epochs, eval_limit, out) -> None:
+        """Baseline vs context Faster R-CNN on the synthetic benchmark, same budget, by occlusion."""
+        from inference.detection import service
+
+        store = ctx.open_store(create=True)
+        if store.count_images() == 0:
+            from maps.sim.dataset import generate_dataset
+
+            with _bar("generate") as (progress, _log):
+                gen = generate_dataset(store, n_images, seed, progress=progress)
+            click.echo(f"generated {n_images} synthetic images: {json.dumps(gen, default=str)[:300]}")
+        rows = {}
+        for arch in ("baseline", "context"):
+            work = Path(store.media_dir) / "experiment" / f"{arch}-{backbone}-{seed}"
+            params = {
+                "arch": arch, "backbone": backbone, "min_size": min_size, "epochs": epochs,
+                "budget_minutes": budget_minutes, "seed": seed, "promote": False,
+                "name": f"experiment-{arch}", "lr_steps": [epochs * 2 // 3, epochs * 8 // 9],
+                "box_batch_size_per_image": 128, "eval_every": 1,
+                # Same budget for both arms; the context arm spends it over its three phases.
+                "phases": [1] if arch == "baseline" else [1, 2, 3],
+            }
+            if arch == "context":
+                params["epochs"] = max(1, epochs)
+                params["budget_split"] = [0.7, 0.1, 0.2]
+            with _bar(f"train {arch}") as (progress, log):
+                res = service.finetune(store, params, work, progress=progress, log=log)
+            with _bar(f"eval {arch}") as (progress, _log):
+                m = service.evaluate(store, res["model_id"], split="test", limit=eval_limit,
+                                     progress=progress)
+            rows[arch] = {"model_id": res["model_id"], "val_map50": res["val_map50"],
+                          "iterations": res["iterations"], "metrics": m}
+        click.echo(_experiment_table(rows, budget_minutes, backbone, min_size))
+        if out:
+            out.write_text(json.dumps(rows, default=float, indent=1))
+
+
+def _experiment_table(rows: dict, budget: float, backbone: str, size: int) -> str:
+    def f(v):
+        return "-" if v is None else f"{v:.3f}"
+
+    lines = [f"reference experiment: {backbone} {size}px, {budget:g} min training per arm",
+             f"{'arch':<10}{'mAP50':>7}{'mAP':>7}{'P':>7}{'R':>7}{'F1':>7}{'Acc':>7}{'img/s':>7}"
+             f"{'low':>8}{'medium':>8}{'high':>8}  (mAP@0.5 by occlusion)"]
+    for arch, r in rows.items():
+        m = r["metrics"]
+        occ = m.get("by_occlusion", {})
+        lines.append(
+            f"{arch:<10}{f(m['map50']):>7}{f(m['map']):>7}{f(m['precision']):>7}"
+            f"{f(m['recall']):>7}{f(m['f1']):>7}{f(m['accuracy']):>7}{m['images_per_s']:>7.2f}"
+            + "".join(f"{f(occ.get(lv, {}).get('map50')):>8}" for lv in ("low", "medium", "high"))
+        )
+    return "\n".join(lines)

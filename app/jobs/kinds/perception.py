@@ -1,0 +1,348 @@
+"""Perception job kinds: `distance` (safe distance of a run's detections), `stixels` (run a
+StixelNet over images, store its rows beside the human ones) and `stixel_finetune` (train or
+fine-tune StixelNet from stixel labels, resumable).
+
+Each kind is a thin wrapper around a plain function taking the store and callbacks, so the CLI
+(`hazardnav distance`, `hazardnav stixels ...`) runs the same code in-process with a tqdm bar.
+
+Camera mount per image: `meta["camera_mount"]` (or `meta["mount"]`) = {height, pitch, forward}
+in metres / radians, else the job's `mount` param, else CameraMount() defaults. Positions stored
+on detections (x, y, z) are in the map frame when the image has a pose, else in the robot base
+frame; the job result says which frame each count used.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections import Counter, defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.jobs.context import JobContext, JobFailed
+from app.jobs.registry import job_kind
+
+Progress = Callable[[float, str], None]
+Log = Callable[[str], None]
+
+
+def _noop_progress(_f: float, _m: str = "") -> None:
+    return None
+
+
+def _noop_log(_line: str) -> None:
+    return None
+
+
+# ---------------------------------------------------------------------------------- helpers
+
+
+def camera_mount_for(image: dict, override: dict | None = None):
+    """The image's CameraMount: job override > image meta > defaults."""
+    from inference.camera import CameraMount
+
+    meta = image.get("meta") or {}
+    src = override or meta.get("camera_mount") or meta.get("mount") or {}
+    if not src and ("camera_height" in meta or "camera_pitch" in meta):
+        src = {"height": meta.get("camera_height", 0.6), "pitch": meta.get("camera_pitch", 0.0)}
+    d = CameraMount()
+    try:
+        return CameraMount(
+            height=float(src.get("height", d.height)),
+            pitch=float(src.get("pitch", d.pitch)),
+            forward=float(src.get("forward", d.forward)),
+        )
+    except (TypeError, ValueError, AttributeError):
+        raise JobFailed(f"image {image.get('id')}: camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
+
+
+def _pose_for(image: dict):
+    from inference.camera import Pose2D
+
+    p = image.get("pose")
+    return None if p is None or p[0] is None else Pose2D(float(p[0]), float(p[1]), float(p[2]))
+
+
+def distance_settings_from(params: dict):
+    """DistanceSettings from job params (statistic, percentile, inner_fraction, grid,
+    min_valid_pixels, glass_ratio, glass_margin_m, red_m, yellow_m, footprint_radius_m)."""
+    from inference.distance import DistanceError, DistanceSettings, ZoneSettings
+
+    z = {k: float(params[k]) for k in ("red_m", "yellow_m", "footprint_radius_m") if params.get(k) is not None}
+    kw: dict[str, Any] = {}
+    for k, cast in (("statistic", str), ("percentile", float), ("inner_fraction", float), ("grid", int),
+                    ("min_valid_pixels", int), ("glass_ratio", float), ("glass_margin_m", float)):
+        if params.get(k) is not None:
+            kw[k] = cast(params[k])
+    if params.get("transparent_classes") is not None:
+        kw["transparent_classes"] = tuple(params["transparent_classes"])
+    try:
+        return DistanceSettings(zones=ZoneSettings(**z), **kw)
+    except DistanceError as e:
+        raise JobFailed(str(e)) from None
+
+
+# ---------------------------------------------------------------------------------- distance
+
+
+def run_distance(store: Any, run_id: int, params: dict | None = None,
+                 progress: Progress = _noop_progress, log: Log = _noop_log) -> dict:
+    """Fill distance, method, reason, 3D position, bearing and zone into every detection of
+    `run_id`. All rows are written in one transaction at the end (a crash leaves none)."""
+    from inference.depth import DepthRange, to_metres
+    from inference.distance import METHOD_NONE, estimate_distances
+    from inference.intrinsics_io import IntrinsicsError, from_store
+
+    params = dict(params or {})
+    settings = distance_settings_from(params)
+    rng = DepthRange(float(params.get("min_depth_m", 0.2)), float(params.get("max_depth_m", 10.0)))
+    store.run(run_id)  # NotFound names the run
+    dets = store.detections(run_id)
+    by_image: dict[int, list[dict]] = defaultdict(list)
+    for d in dets:
+        by_image[int(d["image_id"])].append(d)
+    updates: list[tuple[int, dict]] = []
+    methods: Counter = Counter()
+    zones: Counter = Counter()
+    frames: Counter = Counter()
+    per_class: dict[str, list[float]] = defaultdict(list)
+    n_img = len(by_image)
+    for k, (iid, rows) in enumerate(sorted(by_image.items())):
+        img = store.image(iid)
+        reason = None
+        try:
+            intr = from_store(img.get("intrinsics"), f"image {iid} intrinsics")
+        except IntrinsicsError as e:
+            reason = str(e)
+        raw = store.load_depth(iid) if reason is None else None
+        if reason is None and raw is None:
+            reason = "image has no depth"
+        if reason is not None:
+            for d in rows:
+                updates.append((d["id"], {"distance_m": None, "distance_method": METHOD_NONE,
+                                          "distance_reason": reason, "x": None, "y": None, "z": None,
+                                          "bearing": None, "zone": None}))
+                methods[METHOD_NONE] += 1
+            continue
+        if raw.shape != (intr.height, intr.width):
+            # intrinsics describe another resolution: scale them to the depth image
+            intr = intr.scaled(raw.shape[1] / intr.width, raw.shape[0] / intr.height)
+        depth = to_metres(raw, scale=float(img.get("depth_scale") or 1000.0), valid=rng)
+        mount = camera_mount_for(img, params.get("mount"))
+        pose = _pose_for(img)
+        boxes = np.array([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in rows], float)
+        classes = [d.get("class_name") or "" for d in rows]
+        res = estimate_distances(boxes, classes, depth, intr, mount, settings)
+        pts = pose.base_to_map(res.point_base) if pose is not None else res.point_base
+        frames["map" if pose is not None else "base"] += len(rows)
+        for j, d in enumerate(rows):
+            r = res.row(j)
+            ok = r["distance_method"] != METHOD_NONE
+            updates.append((d["id"], {
+                "distance_m": r["distance_m"], "distance_method": r["distance_method"],
+                "distance_reason": r["distance_reason"],
+                "x": float(pts[j, 0]) if ok else None, "y": float(pts[j, 1]) if ok else None,
+                "z": float(pts[j, 2]) if ok else None, "bearing": r["bearing"],
+                "zone": r["zone"] if r["zone"] in ("red", "yellow", "green") else None,
+            }))
+            methods[r["distance_method"]] += 1
+            zones[r["zone"]] += 1
+            if ok:
+                per_class[classes[j]].append(r["distance_m"])
+        progress((k + 1) / max(1, n_img), f"image {k + 1}/{n_img}")
+    store.update_detections(updates)
+    log(f"distance: {len(updates)} detections on {n_img} images; methods {dict(methods)}; zones {dict(zones)}")
+    return {
+        "run_id": run_id, "images": n_img, "detections": len(updates),
+        "methods": dict(methods), "zones": dict(zones), "frames": dict(frames),
+        "per_class_median_m": {c: float(np.median(v)) for c, v in sorted(per_class.items())},
+    }
+
+
+@job_kind("distance")
+def distance_job(ctx: JobContext, params: dict) -> dict:
+    """Params: run_id (required); optional DistanceSettings fields (statistic, percentile,
+    inner_fraction, red_m, yellow_m, footprint_radius_m, ...), mount {height, pitch, forward},
+    min_depth_m / max_depth_m. Result: counts per method and zone."""
+    if params.get("run_id") is None:
+        raise JobFailed("param 'run_id' is required")
+    return run_distance(ctx.store, int(params["run_id"]), params, ctx.progress, ctx.log)
+
+
+# ---------------------------------------------------------------------------------- stixels
+
+
+def checkpoint_path(store: Any, model: dict) -> Path:
+    """Where a model row's checkpoint lives (absolute, or relative to the store's media)."""
+    ck = model.get("checkpoint")
+    if not ck:
+        raise JobFailed(f"model {model['id']} has no checkpoint file")
+    p = Path(ck)
+    if not p.is_absolute():
+        p = Path(store.media_dir) / p
+    if not p.is_file():
+        raise JobFailed(f"model {model['id']}: checkpoint {p} is missing")
+    return p
+
+
+def stixel_model_for(store: Any, model_id: int | None):
+    """(model row, StixelNet) for `model_id`, or the active stixels model."""
+    from inference.stixels.train import load_checkpoint
+
+    row = store.model(int(model_id)) if model_id is not None else store.active_model("stixels")
+    if row is None:
+        raise JobFailed("no stixels model given and none is active (train one: hazardnav stixels train)")
+    if row["task"] != "stixels":
+        raise JobFailed(f"model {row['id']} is a {row['task']} model, not a stixels model")
+    net, _ = load_checkpoint(checkpoint_path(store, row))
+    return row, net
+
+
+def _image_ids(store: Any, params: dict) -> list[int]:
+    if params.get("image_ids"):
+        return [int(i) for i in params["image_ids"]]
+    return [int(i) for i in store.image_ids(split=params.get("split"))]
+
+
+def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, log: Log = _noop_log) -> dict:
+    """Predict stixel rows for images and store them with source 'model:<id>'."""
+    from inference.stixels.model import predict_rows
+
+    row, net = stixel_model_for(store, params.get("model_id"))
+    cfg = net.config
+    ids = _image_ids(store, params)
+    thr = params.get("threshold")
+    source = f"model:{row['id']}"
+    run_id = store.add_run(row["id"], "stixels", params={k: v for k, v in params.items() if k != "image_ids"})
+    free = obstacles = skipped = 0
+    batch = max(1, int(params.get("batch_frames", 8)))
+    todo: list[tuple[int, np.ndarray]] = []
+
+    def flush() -> None:
+        nonlocal free, obstacles
+        preds = predict_rows(net, [f for _, f in todo], None if thr is None else float(thr))
+        for (iid, _), p in zip(todo, preds, strict=True):
+            rows = p.as_store_rows()
+            store.set_stixels(iid, rows, stripe_width=cfg.stripe_width, source=source)
+            free += sum(r is None for r in rows)
+            obstacles += sum(r is not None for r in rows)
+        todo.clear()
+
+    for k, iid in enumerate(ids):
+        rgb = store.load_rgb(iid)
+        if rgb.shape[:2] != (cfg.image_height, cfg.image_width):
+            skipped += 1
+            log(f"image {iid}: {rgb.shape[1]}x{rgb.shape[0]}, model expects {cfg.image_width}x{cfg.image_height}; skipped")
+            continue
+        todo.append((iid, rgb))
+        if len(todo) >= batch:
+            flush()
+        progress((k + 1) / max(1, len(ids)), f"image {k + 1}/{len(ids)}")
+    if todo:
+        flush()
+    result = {"model_id": row["id"], "run_id": run_id, "source": source, "images": len(ids) - skipped,
+              "skipped": skipped, "obstacle_stripes": obstacles, "free_stripes": free}
+    store.finish_run(run_id, metrics=result)
+    log(f"stixels: {result}")
+    return result
+
+
+@job_kind("stixels")
+def stixels_job(ctx: JobContext, params: dict) -> dict:
+    """Params: model_id (default: the active stixels model), image_ids or split, threshold,
+    batch_frames. Stores rows with source 'model:<id>'."""
+    return run_stixels(ctx.store, params, ctx.progress, ctx.log)
+
+
+def _config_from(params: dict, base=None):
+    from inference.stixels.model import StixelConfig, StixelError
+
+    d = base.to_dict() if base is not None else {}
+    for k in ("h_min", "h_max", "stripe_width", "n_bins", "threshold", "dropout", "image_width", "image_height"):
+        if params.get(k) is not None:
+            d[k] = params[k]
+    for k in ("conv", "fc"):
+        if params.get(k) is not None:
+            d[k] = params[k]
+    try:
+        return StixelConfig.from_dict(d) if d else StixelConfig()
+    except (StixelError, TypeError) as e:
+        raise JobFailed(f"stixel settings: {e}") from None
+
+
+def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Progress = _noop_progress,
+                        log: Log = _noop_log, job_id: int | None = None) -> dict:
+    """Train (or fine-tune from `parent_id`) on the store's stixel labels; resumable from
+    work_dir; records the model, and activates it when `promote` and it beats the active one."""
+    from inference.stixels.data import load_stixel_data
+    from inference.stixels.evaluate import evaluate_model
+    from inference.stixels.train import TrainSettings, train_stixelnet
+
+    source = params.get("source", "human")
+    parent = None
+    init_state = None
+    if params.get("parent_id") is not None:
+        parent, pnet = stixel_model_for(store, int(params["parent_id"]))
+        cfg = _config_from({k: params.get(k) for k in ("threshold",)}, pnet.config)
+        init_state = pnet.state_dict()
+    else:
+        cfg = _config_from(params)
+    train_ids = store.stixel_image_ids(source=source, split=params.get("train_split", "train"))
+    val_ids = store.stixel_image_ids(source=source, split=params.get("val_split", "val"))
+    if not train_ids:
+        raise JobFailed(f"no images in split '{params.get('train_split', 'train')}' have stixel labels from source '{source}'")
+    progress(0.0, f"loading {len(train_ids)} train / {len(val_ids)} val images")
+    train = load_stixel_data(store, train_ids, cfg, source)
+    val = load_stixel_data(store, val_ids, cfg, source) if val_ids else None
+    ts_kw = {k: params[k] for k in ("iterations", "batch_size", "lr", "weight_decay", "eval_every",
+                                     "checkpoint_every", "seed", "threads") if params.get(k) is not None}
+    try:
+        ts = TrainSettings(**ts_kw)
+    except TypeError as e:
+        raise JobFailed(f"training settings: {e}") from None
+    log(f"training StixelNet on {len(train)} images ({int(np.isfinite(train.labels).sum())} labelled stripes), "
+        f"val {0 if val is None else len(val)}; {ts}")
+    res = train_stixelnet(train, val, work_dir, ts, cfg, init_state,
+                          progress=lambda f, m: progress(0.02 + 0.93 * f, m), log=log)
+    # keep the best checkpoint beside the store's media (the job folder may be cleaned)
+    rel = Path("models") / f"stixelnet_{job_id or 'cli'}_{int(res.best_path.stat().st_mtime)}.pt"
+    dest = Path(store.media_dir) / rel
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(res.best_path, dest)
+    metrics = {k: v for k, v in res.metrics.items() if k != "zones"}
+    metrics["zones"] = res.metrics.get("zones")
+    model_id = store.add_model("stixels", "stixelnet", None, [], str(rel),
+                               name=params.get("name") or ("stixelnet-finetune" if parent else "stixelnet"),
+                               metrics=metrics, config={"model": cfg.to_dict(), "train": ts_kw, "source": source},
+                               parent_id=None if parent is None else parent["id"], job_id=job_id)
+    promoted = False
+    if params.get("promote", True):
+        active = store.active_model("stixels")
+        if active is None:
+            promoted = True
+        elif val is not None and len(val):
+            try:
+                _, anet = stixel_model_for(store, active["id"])
+                theirs = evaluate_model(anet, val).get("within") or 0.0
+            except JobFailed:
+                theirs = -1.0
+            promoted = (metrics.get("within") or 0.0) > theirs
+        if promoted:
+            store.activate_model(model_id)
+    progress(1.0, "done")
+    out = {"model_id": model_id, "promoted": promoted, "resumed_from": res.resumed_from,
+           "iterations": res.iterations, "checkpoint": str(rel),
+           **{k: metrics.get(k) for k in ("within", "mse_px2", "missed", "false_alarm", "n")}}
+    log(f"stixel training: {out}")
+    return out
+
+
+@job_kind("stixel_finetune")
+def stixel_finetune_job(ctx: JobContext, params: dict) -> dict:
+    """Params: source (label source, default 'human'), train_split/val_split, parent_id
+    (fine-tune from that model; else a fresh network with h_min, h_max, n_bins, conv, fc ...),
+    iterations, batch_size, lr, eval_every, checkpoint_every, seed, promote (default true),
+    name. Resumes from the job folder's last.pt after a re-queue."""
+    return run_stixel_training(ctx.store, params, ctx.work_dir, ctx.progress, ctx.log, ctx.job_id)

@@ -1,0 +1,87 @@
+"""Dataset generation into a real store, the `synthesize` job kind and the `synth` CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli.main import main
+from maps.sim.dataset import DatasetOptions, generate_dataset
+
+
+def test_generate_writes_frames_boxes_depth_stixels(store):
+    seen = []
+    res = generate_dataset(store, 6, seed=4, progress=lambda f, m="": seen.append(f),
+                           options=DatasetOptions(max_worlds=1))
+    assert res["images"] == 6 and res["boxes"] > 6
+    assert seen[-1] == 1.0 and seen == sorted(seen)
+    images = store.list_images()
+    assert len(images) == 6
+    levels, classes = set(), set()
+    for im in images:
+        iid = im["id"]
+        rgb = store.load_rgb(iid)
+        depth = store.load_depth(iid)
+        assert rgb.shape == (480, 640, 3) and depth.shape == (480, 640)
+        assert depth.dtype == np.uint16 and depth.max() > 0
+        rows = store.stixels(iid)
+        assert len(rows) == 32
+        for b in store.boxes(iid):
+            assert 0 <= b["x1"] < b["x2"] <= 640 and 0 <= b["y1"] < b["y2"] <= 480
+            levels.add(b["occlusion"])
+            classes.add(b["class_name"] if "class_name" in b else b.get("class"))
+    assert {"low", "medium", "high"} <= levels
+    assert len(classes) >= 5
+
+
+def test_same_seed_same_images(tmp_path):
+    from labeling.store import Store
+
+    digests = []
+    for k in range(2):
+        s = Store.open(tmp_path / f"s{k}.db")
+        generate_dataset(s, 2, seed=9, options=DatasetOptions(max_worlds=1))
+        digests.append([s.load_rgb(im["id"]).tobytes() for im in s.list_images()])
+        s.close()
+    assert digests[0] == digests[1]
+
+
+def test_synthesize_job_kind(store, tmp_path):
+    from app.jobs.context import JobContext
+    from app.jobs.registry import get_kind
+
+    fn = get_kind("synthesize")
+    ctx = JobContext(store, 1, "w", 1, {"images": 2, "seed": 1}, tmp_path)
+    out = fn(ctx, {"images": 2, "seed": 1})
+    assert out["images"] == 2
+    assert len(store.list_images()) == 2
+    assert ctx.last_progress == 1.0
+
+
+def test_cli_world_preview_and_dataset(tmp_path: Path):
+    out = tmp_path / "w"
+    assert main(["synth", "world", "--seed", "2", "--out", str(out)]) == 0
+    assert (out / "map.yaml").is_file() and (out / "map.pgm").is_file()
+    hz = json.loads((out / "hazards.json").read_text())
+    assert {h["class"] for h in hz["hazards"]} >= {"escalator", "staircase", "glass_door"}
+    from maps.mapserver import load_map
+    from maps.sim.world import build_world
+
+    grid = load_map(out / "map.yaml")
+    assert np.array_equal(grid.data, build_world(2).grid.data)
+    sheet = tmp_path / "sheet.png"
+    assert main(["synth", "preview", "--seed", "2", "--frames", "2", "--out", str(sheet)]) == 0
+    assert sheet.stat().st_size > 10_000
+    db = tmp_path / "cli.db"
+    assert main(["--db", str(db), "synth", "dataset", "--images", "1", "--seed", "3",
+                 "--occlusion-mix", "1,1,0"]) == 0
+    assert main(["--db", str(db), "synth", "dataset", "--images", "2",
+                 "--occlusion-mix", "1,x"]) != 0
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ValueError, match="occlusion_mix"):
+        DatasetOptions(occlusion_mix=(1, 1))

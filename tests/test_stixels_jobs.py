@@ -1,0 +1,88 @@
+"""`stixel_finetune` and `stixels` job kinds through the real worker, and the CLI: a model is
+trained from the store's labels, recorded and activated, fine-tuned with its parent recorded,
+and its predicted rows stored beside the human ones."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from app.jobs.worker import Worker
+from tests.test_stixels_data import synthetic_frames
+
+TINY = {"conv": [[8, 3], [16, 3]], "fc": [32, 16], "iterations": 30, "batch_size": 16,
+        "eval_every": 15, "checkpoint_every": 10, "threads": 1}
+
+
+def _fill(store) -> list[int]:
+    frames, labels = synthetic_frames(8, seed=5)
+    ids = []
+    for k, (f, rows) in enumerate(zip(frames, labels, strict=True)):
+        split = "train" if k < 5 else ("val" if k < 7 else "test")
+        iid = store.add_image(f, split=split, source="synthetic")
+        store.set_stixels(iid, rows)
+        ids.append(iid)
+    return ids
+
+
+def _work(store) -> None:
+    w = Worker(store.path, poll_s=0.05)
+    try:
+        w.run_until_idle()
+    finally:
+        w.close()
+
+
+def test_finetune_then_predict_jobs(store) -> None:
+    torch.set_num_threads(1)
+    ids = _fill(store)
+    j1 = store.enqueue_job("stixel_finetune", dict(TINY))
+    _work(store)
+    r1 = store.job(j1)
+    assert r1["state"] == "done", r1.get("error")
+    m1 = r1["result"]["model_id"]
+    assert store.active_model("stixels")["id"] == m1 and r1["result"]["promoted"]
+    assert store.model(m1)["metrics"]["n"] > 0
+    j2 = store.enqueue_job("stixel_finetune", {"parent_id": m1, "iterations": 10, "batch_size": 8,
+                                               "eval_every": 10, "checkpoint_every": 5, "promote": False})
+    j3 = store.enqueue_job("stixels", {"model_id": m1, "split": "test", "threshold": 0.0})
+    _work(store)
+    r2, r3 = store.job(j2), store.job(j3)
+    assert r2["state"] == "done", r2.get("error")
+    assert store.model(r2["result"]["model_id"])["parent_id"] == m1
+    assert store.active_model("stixels")["id"] == m1  # promote=False left the active one
+    assert r3["state"] == "done", r3.get("error")
+    test_ids = [i for i in ids if store.image(i)["split"] == "test"]
+    for iid in test_ids:
+        rows = store.stixels(iid, source=f"model:{m1}")
+        assert rows is not None and len(rows) == 32 and all(r is None or 280 <= r < 480 for r in rows)
+        assert store.stixels(iid) is not None  # human rows untouched beside them
+    assert r3["result"]["images"] == len(test_ids)
+
+
+def test_bad_params_fail_with_a_reason(store) -> None:
+    j = store.enqueue_job("stixel_finetune", {"train_split": "train"})
+    _work(store)
+    r = store.job(j)
+    assert r["state"] == "failed" and "stixel labels" in r["error"]
+    j = store.enqueue_job("stixels", {})
+    _work(store)
+    assert "none is active" in store.job(j)["error"]
+
+
+def test_cli_train_eval_predict(store, capsys) -> None:
+    from app.cli.main import main
+
+    _fill(store)
+    path = store.path
+    store.close()
+    torch.set_num_threads(1)
+    assert main(["--db", str(path), "stixels", "train", "--iterations", "20", "--batch-size", "16", "--threads", "1"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["model_id"] >= 1
+    assert main(["--db", str(path), "stixels", "eval", "--split", "test"]) == 0
+    text = capsys.readouterr().out
+    assert "within +-4 px" in text and json.loads(text.strip().splitlines()[-1])["n"] > 0
+    assert main(["--db", str(path), "stixels", "predict", "--split", "val"]) == 0
+    assert main(["--db", str(path), "stixels", "eval", "--split", "nosuch"]) == 1
