@@ -64,7 +64,10 @@ class DistanceSettings:
 
     inner_fraction: central fraction of the box's width and height that is read (0.5 = the
         middle half each way), because box edges hold background.
-    statistic: "percentile" (the near surface; robust to background leaking in) or "median".
+    statistic: "percentile" (the near surface; robust to background leaking in), "median", or
+        "layer": the nearest depth layer (samples within layer_tol of each other) that holds at
+        least layer_fraction of the valid samples, read at that layer's median; small nearer
+        things inside the box (clutter, a passing arm) then do not set the distance.
     percentile: which percentile of the valid samples, when statistic is "percentile".
     grid: samples per axis of the inner region (grid x grid samples per box).
     min_valid_pixels / min_valid_fraction: fewer valid distinct pixels than both -> no distance.
@@ -78,6 +81,9 @@ class DistanceSettings:
     inner_fraction: float = 0.5
     statistic: str = "percentile"
     percentile: float = 20.0
+    layer_fraction: float = 0.2
+    layer_tol_m: float = 0.15
+    layer_tol_rel: float = 0.05
     grid: int = 16
     min_valid_pixels: int = 12
     min_valid_fraction: float = 0.05
@@ -90,8 +96,8 @@ class DistanceSettings:
     def __post_init__(self) -> None:
         if not (0 < self.inner_fraction <= 1):
             raise DistanceError(f"inner_fraction must be in (0, 1], got {self.inner_fraction}")
-        if self.statistic not in ("percentile", "median"):
-            raise DistanceError(f"statistic must be 'percentile' or 'median', got {self.statistic!r}")
+        if self.statistic not in ("percentile", "median", "layer"):
+            raise DistanceError(f"statistic must be 'percentile', 'median' or 'layer', got {self.statistic!r}")
         if not (0 <= self.percentile <= 100):
             raise DistanceError(f"percentile must be in [0, 100], got {self.percentile}")
         if self.grid < 1:
@@ -228,6 +234,35 @@ def robust_depth(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]
     return val, n
 
 
+def _nearest_layer(samples: np.ndarray, fraction: float, tol_m: float, tol_rel: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row: the median of the nearest run of sorted samples spanning at most
+    tol_m + tol_rel * range and holding >= fraction of the row's finite samples; the count of
+    finite samples; and the column of the sample returned. Vectorised: rows are offset so one
+    searchsorted over the flattened array finds every window's end."""
+    s = np.where(np.isfinite(samples), samples, np.inf)
+    order = np.argsort(s, axis=1, kind="stable")
+    s = np.take_along_axis(s, order, axis=1)
+    n_rows, m = s.shape
+    n = np.isfinite(s).sum(axis=1)
+    if n_rows == 0:
+        return np.zeros(0), n, np.zeros(0, np.intp)
+    big = 1e6
+    off = (np.arange(n_rows) * big)[:, None]
+    fin = np.where(np.isfinite(s), s, big / 2)  # invalid samples sort last within their row
+    flat = (fin + off).ravel()
+    ends = np.searchsorted(flat, (fin + tol_m + tol_rel * fin + off).ravel(), side="right").reshape(n_rows, m)
+    count = ends - (np.arange(n_rows)[:, None] * m + np.arange(m)[None, :])
+    count = np.minimum(count, n[:, None] - np.arange(m)[None, :])  # never past the finite ones
+    need = np.maximum(1, np.ceil(fraction * n))[:, None]
+    ok = (count >= need) & (np.arange(m)[None, :] < n[:, None])
+    start = np.argmax(ok, axis=1)
+    rows = np.arange(n_rows)
+    mid = np.minimum(start + count[rows, start] // 2, np.maximum(n - 1, 0))
+    val = np.where((n > 0) & ok.any(axis=1), s[rows, mid], np.nan)
+    return val, n, order[rows, mid]
+
+
 def _robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """As robust_depth, plus per row the column of the sample at (the lower side of) the
     percentile, so the caller knows which pixel the distance came from."""
@@ -273,7 +308,10 @@ def estimate_distances(
 
     inside = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])  # empty once clipped: outside the image
     samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid)
-    r_depth, n_valid, pick = _robust_with_index(samples, s.q)
+    if s.statistic == "layer":
+        r_depth, n_valid, pick = _nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
+    else:
+        r_depth, n_valid, pick = _robust_with_index(samples, s.q)
     g2 = s.grid * s.grid
     valid_px = n_valid / g2 * np.minimum(area, g2)  # distinct valid pixels, estimated
     min_px = np.maximum(s.min_valid_pixels, s.min_valid_fraction * np.minimum(area, g2))

@@ -145,6 +145,9 @@ class TrackerSettings:
         positives die quickly instead of lingering T frames).
     gate_chi2: gate on the squared Mahalanobis distance (9.21 = 99% for 2 degrees of freedom).
     max_gate_m: and never associate farther than this, however uncertain a track has become.
+    meas_std: position noise of a person detection (depth noise, box jitter).
+    static_meas_std: position noise of a static hazard's detection: larger, because the part of
+        a big object (escalator, staircase) nearest the camera moves as the robot moves.
     """
 
     dt_s: float = 1.0 / 15.0
@@ -155,14 +158,15 @@ class TrackerSettings:
     max_gate_m: float = 1.5
     moving_classes: tuple[str, ...] = MOVING_CLASSES
     accel_std: float = 2.0
-    drift_std: float = 0.01
+    drift_std: float = 0.02
     meas_std: float = 0.1
+    static_meas_std: float = 0.35
     init_vel_std: float = 1.5
 
     def models(self) -> tuple[MotionModel, MotionModel]:
         """(moving, static) motion models."""
         mv = constant_velocity_model(self.dt_s, self.accel_std, self.meas_std, self.meas_std, self.init_vel_std)
-        st = static_model(self.drift_std, self.meas_std, self.meas_std)
+        st = static_model(self.drift_std, self.static_meas_std, self.static_meas_std)
         return mv, st
 
 

@@ -196,13 +196,18 @@ class MediaStore:
             if parent not in self._dirs:
                 os.makedirs(parent, exist_ok=True)
                 self._dirs.add(parent)
+            flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
             try:
-                f = open(tmp, "wb")
+                fd = os.open(tmp, flags, 0o644)
             except FileNotFoundError:  # folder removed meanwhile (another Store's undo)
                 os.makedirs(parent, exist_ok=True)
-                f = open(tmp, "wb")
-            with f:
-                f.write(data)
+                fd = os.open(tmp, flags, 0o644)
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view):]
+            finally:
+                os.close(fd)
             os.replace(tmp, target)
         except BaseException as e:
             with contextlib.suppress(OSError):

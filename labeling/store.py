@@ -22,7 +22,6 @@ Times (created, updated, ...) are Unix seconds (float, UTC).
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import functools
 import json
@@ -282,6 +281,14 @@ class StoreCore:
 
     def __repr__(self) -> str:
         return f"Store({str(self.path) if self.path else ':memory:'})"
+
+    def __reduce__(self) -> tuple:
+        """Pickling re-opens the same file (DataLoader workers, process pools each get their
+        own connection); a memory store cannot be shared with another process."""
+        if self.path is None:
+            raise StoreError("an in-memory store cannot be sent to another process; "
+                             "use Store.open(path)")
+        return (type(self).open, (self.path, False))
 
     @property
     def schema_version(self) -> int:
@@ -609,7 +616,8 @@ class StoreCore:
             raise NotFound(f"no image with id {image_id}")
 
     def gc_media(self) -> int:
-        """Delete media files no row refers to (after deletions or a crashed import)."""
+        """Delete content-addressed media files no image refers to (after deletions or a
+        crashed import); returns how many."""
         with self._lock:
             used = {r[0] for r in self._conn.execute(
                 "SELECT file FROM images UNION SELECT depth_file FROM images "
@@ -617,7 +625,10 @@ class StoreCore:
         n = 0
         for p in self.media_dir.glob("??/*"):
             rel = p.relative_to(self.media_dir).as_posix()
-            if p.is_file() and rel not in used and len(p.parent.name) == 2:
+            digest = p.parent.name + p.name.split(".", 1)[0]
+            # Only content-addressed files: models/, jobs/ and other folders are never touched.
+            if (p.is_file() and rel not in used and len(digest) == 64
+                    and all(c in "0123456789abcdef" for c in digest)):
                 p.unlink()
                 n += 1
         return n
@@ -795,32 +806,42 @@ class StoreCore:
                    now, now) for r in rows]
         return self._insert_box_tuples(tuples)
 
-    def _insert_box_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None
-                           ) -> int:
+    def _insert_box_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None,
+                           now: float | None = None) -> int:
         """executemany insert of (image_id, class_id, x1, y1, x2, y2, source, score,
-        occlusion, occlusion_fraction, review, author, created, updated) with the images'
-        box counters updated once per image here instead of by the per-row trigger (which is
-        dropped and re-created inside this transaction, so no other connection ever sees it
-        missing). `counted`: images inserted just now with their counters already set."""
+        occlusion, occlusion_fraction, review, author, created, updated) -- or, when `now` is
+        given, of the first nine, the rest being NULL, 'unreviewed', NULL, now, now (a third
+        fewer parameters to bind: imports are that much faster).
+
+        The images' box counters are updated once per image here instead of by the per-row
+        trigger, which is dropped and re-created inside this transaction, so no other
+        connection ever sees it missing. `counted`: images inserted just now with their
+        counters already set."""
         if not tuples:
             return 0
+        short = now is not None
         delta: dict[int, list[int]] = {}
         for t in tuples:
             if counted and t[0] in counted:
                 continue
             d = delta.setdefault(t[0], [0, 0])
             d[0] += 1
-            d[1] += t[10] == "unreviewed" and t[6].startswith("model:")
+            d[1] += (short or t[10] == "unreviewed") and t[6].startswith("model:")
+        if short:
+            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
+                   f"VALUES (?,?,?,?,?,?,?,?,?,NULL,'unreviewed',NULL,{now!r},{now!r},1)")
+        else:
+            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
+                   "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)")
         with self.atomic():
             trigger = self._scalar(
                 "SELECT sql FROM sqlite_master WHERE type = 'trigger' AND name = 'boxes_ai'")
             if trigger:
                 self._conn.execute("DROP TRIGGER boxes_ai")
             try:
-                self._conn.executemany(
-                    "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
-                    "occlusion, occlusion_fraction, review, author, created, updated, version) "
-                    "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)", tuples)
+                self._conn.executemany(sql, tuples)
             finally:
                 # After an error that already ended the transaction, ROLLBACK restored it.
                 if trigger and self._conn.in_transaction:
@@ -1136,26 +1157,12 @@ class StoreCore:
                 if p["depth"] is not None:
                     p["depth_sha"] = media.sha256(p["depth"])
                     items.append((p["depth"], ".png", p["depth_sha"]))
-            # A helper thread writes the files while this one inserts the rows (both release
-            # the GIL, in system calls and in SQLite); the COMMIT waits for the files.
-            writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="media")
-            written = writer.submit(self.media.put_many, items)
-            writer.shutdown(wait=False)
-            row_error: BaseException | None = None
-            try:
-                self._import_rows(prepared, new_prepared, existing, known, counts)
-            except BaseException as e:
-                row_error = e
-            try:
-                results = written.result()  # on failure put_many removed its own files
-            except BaseException:
-                if row_error is not None:
-                    raise row_error from None
-                raise
-            for rel, new in results:
-                self._created_media(rel, new)  # so the rollback below removes them
-            if row_error is not None:
-                raise row_error
+            # Files first (recorded, so a rollback removes them), then the rows. (A helper
+            # thread writing files during the inserts was tried: GIL hand-offs after every
+            # system call made it several times slower.)
+            for rel, new in self.media.put_many(items):
+                self._created_media(rel, new)
+            self._import_rows(prepared, new_prepared, existing, known, counts)
         return counts
 
     def _import_rows(self, prepared: list[dict], new_prepared: list[dict],
@@ -1181,24 +1188,25 @@ class StoreCore:
         if old_ids:
             for iid, bxs in self.boxes_for_images(old_ids).items():
                 have[iid] = {_box_key(b["class_id"], b) for b in bxs}
-        tuples = []
+        tuples: list[tuple] = []
         now = _now()
         for p in prepared:
             iid = p["image_id"]
             seen = have.get(iid)
+            if seen is None:  # a new image: every box goes in (the common, fast case)
+                tuples += [(iid, known[n], x1, y1, x2, y2, src, sc, occ)
+                           for n, x1, y1, x2, y2, src, sc, occ in p["boxes"]]
+                continue
             for name, x1, y1, x2, y2, source, score, occ in p["boxes"]:
                 cid = known[name]
-                if seen is not None:
-                    key = (cid, round(x1, 3), round(y1, 3), round(x2, 3),
-                           round(y2, 3), source)
-                    if key in seen:
-                        counts["boxes_skipped"] += 1
-                        continue
-                    seen.add(key)
-                tuples.append((iid, cid, x1, y1, x2, y2, source, score, occ, None,
-                               "unreviewed", None, now, now))
+                key = (cid, round(x1, 3), round(y1, 3), round(x2, 3), round(y2, 3), source)
+                if key in seen:
+                    counts["boxes_skipped"] += 1
+                    continue
+                seen.add(key)
+                tuples.append((iid, cid, x1, y1, x2, y2, source, score, occ))
         counts["boxes"] = self._insert_box_tuples(
-            tuples, counted={p["image_id"] for p in new_prepared})
+            tuples, counted={p["image_id"] for p in new_prepared}, now=now)
 
         stix = []
         now = _now()

@@ -106,22 +106,27 @@ class HazardLayer:
         costs = self.base_costs.copy()
         g = self.grid
         res = g.resolution
+        ox, oy, yaw = g.origin
+        c, sn = np.cos(yaw), np.sin(yaw)
         for h in self.hazards:
             blocked = self.keep_out_radius(h) + self.robot_radius + extra_margin
             outer = blocked + self.falloff
-            r0, c0 = g.world_to_cell(h.x, h.y)
-            k = int(np.ceil(outer / res)) + 1
-            rlo, rhi = max(int(r0) - k, 0), min(int(r0) + k + 1, g.height)
-            clo, chi = max(int(c0) - k, 0), min(int(c0) + k + 1, g.width)
+            # the hazard in fractional cell units of the grid frame (distances are rotation-free)
+            gx, gy = c * (h.x - ox) + sn * (h.y - oy), -sn * (h.x - ox) + c * (h.y - oy)
+            col_f, row_f = gx / res - 0.5, gy / res - 0.5
+            k = outer / res + 1.0
+            rlo, rhi = max(int(np.floor(row_f - k)), 0), min(int(np.ceil(row_f + k)) + 1, g.height)
+            clo, chi = max(int(np.floor(col_f - k)), 0), min(int(np.ceil(col_f + k)) + 1, g.width)
             if rlo >= rhi or clo >= chi:
                 continue  # off the map
-            rows, cols = np.mgrid[rlo:rhi, clo:chi]
-            x, y = g.cell_to_world(rows, cols)
-            d = np.hypot(x - h.x, y - h.y)
-            band = np.floor((INSCRIBED - 1) * np.exp(-self.cost_scaling_factor * (d - blocked)))
-            stamp = np.where(d <= blocked, INSCRIBED, np.where(d <= outer, band, 0)).astype(np.uint8)
+            dr = (np.arange(rlo, rhi, dtype=np.float32) - np.float32(row_f))[:, None]
+            dc = (np.arange(clo, chi, dtype=np.float32) - np.float32(col_f))[None, :]
+            d = np.sqrt(dr * dr + dc * dc) * np.float32(res)
+            band = np.floor((INSCRIBED - 1) * np.exp(np.float32(-self.cost_scaling_factor) * (d - np.float32(blocked))))
+            band[d > outer] = 0
+            band[d <= blocked] = INSCRIBED
             win = costs[rlo:rhi, clo:chi]
-            np.maximum(win, stamp, out=win)
+            np.maximum(win, band.astype(np.uint8), out=win)
         self.costs = costs
         return costs
 

@@ -106,6 +106,26 @@ class NavResult:
     def replans(self) -> list[tuple[float, str]]:
         return [(f.t, f.replan) for f in self.frames if f.replan]
 
+    def to_json(self) -> dict[str, Any]:
+        """The whole record (for the UI's replay and for files): frames, zone history, and every
+        path with its coloured segments ((N, 2, 3) points, (N, 3) RGB in [0, 1])."""
+        return {
+            "summary": self.summary(),
+            "zone_history": [{"t": t, "zone": z} for t, z in self.zone_history],
+            "frames": [
+                {"t": f.t, "x": f.x, "y": f.y, "yaw": f.yaw, "v": f.v, "w": f.w, "zone": ZONE_NAMES[f.zone],
+                 "hazard_clearance": f.hazard_clearance if np.isfinite(f.hazard_clearance) else None,
+                 "obstacle_clearance": f.obstacle_clearance, "replan": f.replan}
+                for f in self.frames
+            ],
+            "paths": [
+                {"t": t, "points": p.points.tolist(), "cost": p.cost,
+                 "segments": cp.segments.tolist(), "colours": cp.colours.tolist(),
+                 "zones": [ZONE_NAMES[z] for z in cp.zones]}
+                for t, p, cp in self.paths
+            ],
+        }
+
     def summary(self) -> dict[str, Any]:
         return {
             "reached": self.reached,
@@ -191,7 +211,8 @@ class Navigator:
         before = self.tracker.zone
         zone = self.tracker.update(hz_clear)
         reason = ""
-        decision = self.rule.check(self.path, self.goal, self.field, from_point=(state.x, state.y))
+        # the static map does not change during a drive: only hazards can enter the path
+        decision = self.rule.check(self.path, self.goal, self.field.hazard_clearance, from_point=(state.x, state.y))
         if decision.replan:
             reason = decision.reason
         elif zone == YELLOW and before == GREEN:

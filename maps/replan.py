@@ -53,6 +53,12 @@ class ReplanRule:
         if from_point is not None:
             i = int(np.argmin(np.hypot(pts[:, 0] - from_point[0], pts[:, 1] - from_point[1])))
             pts = pts[i:]
-        if (np.asarray(clearance(pts[:, 0], pts[:, 1])) < o.safety_margin).any():
+        bad = np.asarray(clearance(pts[:, 0], pts[:, 1])) < o.safety_margin
+        if from_point is not None and bad[0]:
+            # the robot is already inside a margin (a hazard came to it): the stretch it is
+            # leaving by is not something "entering" the path, only what lies beyond it counts
+            first_ok = int(np.argmin(bad)) if not bad.all() else len(bad)
+            bad = bad[first_ok:]
+        if bad.any():
             return ReplanDecision(True, "blocked")
         return ReplanDecision(False, "")

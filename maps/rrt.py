@@ -23,6 +23,32 @@ from maps.path import Path
 
 _TRAPPED, _ADVANCED, _REACHED = 0, 1, 2
 
+try:  # optional: a compiled segment check with early exit (same rule as the numpy one)
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _segment_ok_nb(ok, ox, oy, c, s, res, hz, ax, ay, bx, by, step):  # pragma: no cover
+        h, w = ok.shape
+        dx, dy = bx - ax, by - ay
+        n = max(2, int(np.ceil(np.hypot(dx, dy) / step)) + 1)
+        for i in range(n):
+            t = i / (n - 1)
+            px, py = ax + t * dx, ay + t * dy
+            ex, ey = px - ox, py - oy
+            col = int(np.floor((c * ex + s * ey) / res))
+            row = int(np.floor((c * ey - s * ex) / res))
+            if row < 0 or col < 0 or row >= h or col >= w or not ok[row, col]:
+                return False
+            for k in range(hz.shape[0]):
+                qx, qy = px - hz[k, 0], py - hz[k, 1]
+                if qx * qx + qy * qy < hz[k, 2]:
+                    return False
+        return True
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    HAVE_NUMBA = False
+
 
 @dataclass(frozen=True)
 class RRTOptions:
@@ -41,7 +67,7 @@ class RRTOptions:
     area_size: float = 8.0
     step: float = 0.5
     max_samples: int = 20000
-    shortcut_attempts: int = 60
+    shortcut_attempts: int = 150
     check_step: float | None = None
     seed: int = 0
 
@@ -89,8 +115,11 @@ class RRTConnectPlanner:
         hazards: Iterable[Any] = (),
         keep_out: Callable[[Hazard], float] | None = None,
         unknown_is_obstacle: bool = True,
+        compiled: bool = True,
     ) -> None:
+        """compiled: use the numba segment check when numba is installed (same results)."""
         self.grid = grid
+        self.compiled = compiled
         self.options = options or RRTOptions()
         self.field = ClearanceField(grid, robot_radius=self.options.robot_radius,
                                     unknown_is_obstacle=unknown_is_obstacle, keep_out=keep_out)
@@ -106,7 +135,7 @@ class RRTConnectPlanner:
     def set_hazards(self, hazards: Iterable[Any]) -> None:
         self.field.set_hazards(hazards)
         r = self.field._hz[:, 2] + self.field.robot_radius + self.options.safety_radius
-        self._hz = np.stack([self.field._hz[:, 0], self.field._hz[:, 1], r * r], axis=1)
+        self._hz = np.ascontiguousarray(np.stack([self.field._hz[:, 0], self.field._hz[:, 1], r * r], axis=1))
 
     def _valid(self, px: np.ndarray, py: np.ndarray) -> bool:
         ox, oy, c, s, res, h, w = self._frame
@@ -127,6 +156,10 @@ class RRTConnectPlanner:
 
     def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Every point of a-b (sampled every check_step, ends included) keeps the safety radius."""
+        if HAVE_NUMBA and self.compiled:
+            ox, oy, c, s, res, _, _ = self._frame
+            return _segment_ok_nb(self._ok, ox, oy, c, s, res, self._hz, float(a[0]), float(a[1]),
+                                  float(b[0]), float(b[1]), self.check_step)
         dx, dy = b[0] - a[0], b[1] - a[1]
         n = max(2, int(np.ceil(np.hypot(dx, dy) / self.check_step)) + 1)
         t = np.linspace(0.0, 1.0, n)

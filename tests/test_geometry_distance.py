@@ -154,3 +154,19 @@ def test_points_map_feed_the_tracker() -> None:
     tr = Tracker(TrackerSettings(confirm_hits=1))
     tr.step(pm[:, :2], ["elevator"])
     assert tr.tracks()[0].x == pytest.approx(pm[0, 0])
+
+
+def test_layer_statistic_ignores_small_nearer_things() -> None:
+    wall = Panel(x=3.15, y0=-0.6, y1=0.6, top=2.0)
+    depth = render_depth(INTR, MOUNT, [wall])
+    box = panel_box(INTR, MOUNT, wall)
+    box[[1, 3]] = np.clip(box[[1, 3]], 0, 480)
+    clutter = depth.copy()
+    x1, y1, x2, y2 = box.astype(int)
+    cx, cy = (x1 + x2) // 2, (y1 + y2) // 2
+    hw, hh = (x2 - x1) // 4, (y2 - y1) // 4  # the inner region
+    clutter[cy - hh : cy + hh, cx - hw : cx - hw + (2 * hw) // 7] = 1.2  # ~14 % of it: a bin in front
+    lay = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT, DistanceSettings(statistic="layer"))
+    pct = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT, DistanceSettings(percentile=10))
+    assert lay.point_base[0, 0] == pytest.approx(3.15, abs=0.05)
+    assert pct.point_base[0, 0] < 1.5  # the low percentile is what the bin sets

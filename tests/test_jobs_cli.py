@@ -88,7 +88,8 @@ def test_worker_until_idle_then_follow_exit_codes(db, capsys):
     with Store.open(db) as s:
         good = s.enqueue_job("count", {"n": 100})
         bad = s.enqueue_job("sleep", {"steps": 2, "fail_at": 0}, max_attempts=1)
-    assert run(db, "worker", "--until-idle", "--lease", "2", "--poll", "0.05") == 0
+    assert run(db, "worker", "--until-idle", "--lease", "2", "--poll", "0.05",
+               "--kinds", "count,sleep") == 0
     capsys.readouterr()
     assert run(db, "jobs", "--follow", str(good)) == 0
     cap = capsys.readouterr()
@@ -99,7 +100,8 @@ def test_worker_until_idle_then_follow_exit_codes(db, capsys):
 
 
 def test_follow_a_live_job_shows_progress_and_log(db, capsys):
-    worker = subprocess.Popen([*HAZARDNAV, "--db", str(db), "worker", "--poll", "0.05"],
+    worker = subprocess.Popen([*HAZARDNAV, "--db", str(db), "worker", "--poll", "0.05",
+                               "--kinds", "sleep"],
                               cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         assert run(db, "jobs", "submit", "sleep", "-p", "steps=8", "-p", "step_s=0.1",
@@ -130,7 +132,8 @@ def test_worker_runs_under_python_dash_m(db):
     with Store.open(db) as s:
         jid = s.enqueue_job("count", {"n": 3})
     p = subprocess.run([sys.executable, "-m", "app.cli.main", "--db", str(db), "worker",
-                        "--until-idle", "--poll", "0.05"], cwd=REPO, capture_output=True,
+                        "--until-idle", "--poll", "0.05", "--kinds", "count"], cwd=REPO,
+                       capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     with Store.open(db) as s:

@@ -107,7 +107,7 @@ def test_in_process_worker_runs_until_idle(tmp_path):
     store = Store.open(db)
     a = store.enqueue_job("count", {"n": 3000})
     b = store.enqueue_job("sleep", {"steps": 3, "step_s": 0.01}, priority=1)
-    worker = Worker(db, worker_id="inproc", lease_s=5, poll_s=0.05)
+    worker = Worker(db, worker_id="inproc", lease_s=5, poll_s=0.05, kinds=["count", "sleep"])
     assert worker.run_until_idle() == 2
     assert store.job(a)["result"] == {"n": 3000, "sum": 3000 * 2999 // 2}
     job = store.job(b)
@@ -129,7 +129,7 @@ def test_worker_fails_a_job_with_unreadable_params_and_goes_on(tmp_path):
     with raw:
         raw.execute("UPDATE jobs SET params = '{broken' WHERE id = ?", (bad,))
     raw.close()
-    assert Worker(db, lease_s=5, poll_s=0.05).run_until_idle() == 2
+    assert Worker(db, lease_s=5, poll_s=0.05, kinds=["count"]).run_until_idle() == 2
     job = store.job(bad)
     assert job["state"] == "failed" and job["attempts"] == 1
     assert "not a JSON object" in job["error"]
@@ -143,7 +143,7 @@ def test_worker_in_a_thread_stops_and_hands_the_job_back(tmp_path):
     db = tmp_path / "w.db"
     store = Store.open(db)
     jid = store.enqueue_job("sleep", {"steps": 100, "step_s": 0.05})
-    worker = Worker(db, lease_s=30, poll_s=0.05)
+    worker = Worker(db, lease_s=30, poll_s=0.05, kinds=["sleep"])
     t = threading.Thread(target=worker.run_forever)
     t.start()
     deadline = time.monotonic() + 20
@@ -156,3 +156,25 @@ def test_worker_in_a_thread_stops_and_hands_the_job_back(tmp_path):
     job = store.job(jid)
     assert job["state"] == "queued" and job["attempts"] == 0 and job["worker_id"] is None
     store.close()
+
+
+def test_find_kind_imports_only_the_module_that_declares_it():
+    """A `--kinds sleep` worker must not pay for modules that import torch."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from app.jobs.queue import find_kind, declared_kinds; "
+            "fn = find_kind('sleep'); "
+            "mods = [m for m in sys.modules if m.startswith('app.jobs.kinds.')]; "
+            "print(fn.__name__, sorted(mods), 'count' in declared_kinds())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["sleep_job", "['app.jobs.kinds.demo']", "True"]
+
+
+def test_unknown_kind_names_the_known_ones():
+    from app.jobs.queue import UnknownJobKind, find_kind
+
+    with pytest.raises(UnknownJobKind, match=r"unknown job kind 'nope'; known: .*count.*sleep"):
+        find_kind("nope")

@@ -43,7 +43,8 @@ def _dataset_info(store: Store) -> dict:
 
 
 def _work(db: Path) -> None:
-    Worker(db, worker_id="t", lease_s=10, poll_s=0.05).run_until_idle()
+    Worker(db, worker_id="t", lease_s=10, poll_s=0.05,
+           kinds=["import", "export"]).run_until_idle()
 
 
 def test_import_job_writes_rows_and_export_job_writes_files(tmp_path):

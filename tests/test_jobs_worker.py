@@ -22,10 +22,13 @@ HAZARDNAV = ([str(_SCRIPT)] if _SCRIPT.exists() else
              [sys.executable, "-c", "import sys; from app.cli.main import main; sys.exit(main())"])
 
 
-def start_worker(db: Path, *args: str, lease: float = 1.0) -> subprocess.Popen:
+def start_worker(db: Path, *args: str, lease: float = 1.0,
+                 kinds: str = "sleep,count") -> subprocess.Popen:
+    """`hazardnav worker` on `db`; `--kinds` keeps it from importing kinds that pull in torch."""
     log = open(db.with_suffix(f".worker{time.monotonic_ns()}.log"), "w")  # noqa: SIM115
     return subprocess.Popen(
-        [*HAZARDNAV, "--db", str(db), "worker", "--lease", str(lease), "--poll", "0.1", *args],
+        [*HAZARDNAV, "--db", str(db), "worker", "--lease", str(lease), "--poll", "0.1",
+         "--kinds", kinds, *args],
         stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
     )
 
@@ -112,7 +115,7 @@ def test_errors_are_retried_then_failed_with_the_message(db, queue):
     permanent = queue.enqueue_job("sleep", {"steps": 3, "fail_at": 0, "permanent": True})
     unknown = queue.enqueue_job("no_such_kind")
     counted = queue.enqueue_job("count", {"n": 5000})
-    assert finish(start_worker(db, "--until-idle")) == 0
+    assert finish(start_worker(db, "--until-idle", kinds="sleep,count,no_such_kind")) == 0
 
     job = queue.job(flaky)
     assert job["state"] == "done" and job["attempts"] == 2

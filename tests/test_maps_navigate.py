@@ -4,6 +4,7 @@ zone history; the red-zone reaction stops forward motion and turns away."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from maps.grid import OccupancyGrid
 from maps.navigate import NavOptions, navigate
@@ -81,6 +82,10 @@ def test_start_inside_a_wall_is_reported_as_a_collision():
 def test_drive_through_the_simulated_world_past_a_walking_person():
     """[sim]'s procedural building (seed 0): cross the corridor one of its people walks along,
     with the world's hazard objects as keep-out discs."""
+    from maps.astar import HAVE_NUMBA
+
+    if not HAVE_NUMBA:  # the pure-Python A* fallback takes seconds per replan on this map
+        pytest.skip("numba not installed: frame-rate replanning on the sim world needs the compiled A*")
     from maps.costmap import InflationOptions
     from maps.navigate import sim_hazards
     from maps.sim.world import build_world

@@ -50,3 +50,12 @@ def test_hazard_behind_the_robot_is_ignored(field):
 
 def test_no_path_means_replan(field):
     assert RULE.check(None, (1.0, 1.0), field).reason == "no path"
+
+
+def test_robot_already_inside_a_margin_is_not_blocked_by_its_own_exit(field):
+    # a person came up to the robot (at x = 1): the path away from it must not count as blocked
+    field.set_hazards([("person", 1.0, 0.3, 0.1)])
+    assert not RULE.check(PATH, (4.0, 0.0), field, from_point=(1.0, 0.0)).replan
+    # ... but a second hazard further along still does
+    field.set_hazards([("person", 1.0, 0.3, 0.1), ("person", 3.0, 0.3, 0.1)])
+    assert RULE.check(PATH, (4.0, 0.0), field, from_point=(1.0, 0.0)).reason == "blocked"

@@ -89,3 +89,14 @@ def test_no_path_returns_none():
     d[:, 30] = 100
     p = RRTConnectPlanner(OccupancyGrid(d, 0.05), RRTOptions(max_samples=300))
     assert p.plan((0.5, 1.5), (2.5, 1.5)) is None
+
+
+def test_compiled_and_numpy_segment_checks_give_the_same_path():
+    from maps.rrt import HAVE_NUMBA
+
+    if not HAVE_NUMBA:
+        pytest.skip("numba not installed: only the numpy check exists")
+    g = _zigzag()
+    a = RRTConnectPlanner(g, RRTOptions(seed=7, area_size=16.0), hazards=HAZARDS, compiled=True).plan((1, 1), (7, 1))
+    b = RRTConnectPlanner(g, RRTOptions(seed=7, area_size=16.0), hazards=HAZARDS, compiled=False).plan((1, 1), (7, 1))
+    assert np.array_equal(a.points, b.points)

@@ -81,3 +81,14 @@ def test_hazard_layer_discs_grow_with_danger_and_follow_hazards():
     c2 = layer.update([("staircase", 3.0, 2.5, 0.0)])  # moved: old disc gone
     assert c2[g.world_to_cell(1.0, 2.5)] == 0 and c2[g.world_to_cell(3.0, 2.5)] == INSCRIBED
     assert layer.clearance(np.array([3.0 + 1.5]), np.array([2.5]))[0] == np.float64(0.5)
+
+
+def test_hazard_layer_on_a_rotated_grid_matches_world_distances():
+    g = OccupancyGrid(np.zeros((60, 80), np.int8), 0.05, (1.0, -2.0, 0.7))
+    layer = HazardLayer(g, {"person": 0.5}, robot_radius=0.2, falloff=0.3)
+    hx, hy = g.cell_to_world(30, 40)
+    costs = layer.update([("person", float(hx) + 0.013, float(hy) - 0.02, 0.1)])
+    x, y = g.cell_centres()
+    d = np.hypot(x - (hx + 0.013), y - (hy - 0.02))
+    assert ((costs >= INSCRIBED) == (d <= 0.8 + 1e-6)).mean() > 0.999
+    assert (costs[d > 1.1 + 1e-6] == 0).all()

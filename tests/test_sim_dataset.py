@@ -50,10 +50,11 @@ def test_same_seed_same_images(tmp_path):
 
 
 def test_synthesize_job_kind(store, tmp_path):
+    from app.jobs import registry
     from app.jobs.context import JobContext
-    from app.jobs.registry import get_kind
+    from app.jobs.kinds.synth import synthesize as fn
 
-    fn = get_kind("synthesize")
+    assert registry._KINDS["synthesize"] is fn  # registered under the name the UI submits
     ctx = JobContext(store, 1, "w", 1, {"images": 2, "seed": 1}, tmp_path)
     out = fn(ctx, {"images": 2, "seed": 1})
     assert out["images"] == 2
@@ -85,3 +86,25 @@ def test_cli_world_preview_and_dataset(tmp_path: Path):
 def test_bad_options_are_refused():
     with pytest.raises(ValueError, match="occlusion_mix"):
         DatasetOptions(occlusion_mix=(1, 1))
+
+
+def test_round_trips_through_coco(store, tmp_path):
+    from labeling.formats.coco import read_coco, write_coco
+
+    generate_dataset(store, 3, seed=12, options=DatasetOptions(max_worlds=1, tries=1))
+    recs = store.export_records()
+    write_coco(recs, tmp_path / "coco")
+    back = read_coco(tmp_path / "coco")
+    want = sorted((b.class_name, b.occlusion, round(b.x1), round(b.y1), round(b.x2), round(b.y2))
+                  for im in recs.images for b in im.boxes)
+    got = sorted((b.class_name, b.occlusion, round(b.x1), round(b.y1), round(b.x2), round(b.y2))
+                 for im in back.images for b in im.boxes)
+    assert len(want) > 3
+    assert [w[0] for w in want] == [g[0] for g in got]
+    assert [w[2:] for w in want] == [g[2:] for g in got]
+
+
+def test_cli_run_writes_frames(tmp_path: Path):
+    out = tmp_path / "run"
+    assert main(["synth", "run", "--seed", "1", "--frames", "2", "--out", str(out)]) == 0
+    assert len((out / "frames.jsonl").read_text().splitlines()) == 2

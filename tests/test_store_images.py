@@ -200,7 +200,12 @@ def test_set_split_and_delete(store: Store) -> None:
     assert store.count_images() == 9
     assert store.db.execute("SELECT COUNT(*) FROM boxes WHERE image_id = ?",
                             (ids[0],)).fetchone()[0] == 0
+    keep = store.media_dir / "ab" / "notes.txt"  # not content-addressed: never collected
+    keep.parent.mkdir(exist_ok=True)
+    keep.write_text("x")
     assert store.gc_media() == 1
+    assert keep.is_file()
+    assert store.gc_media() == 0
 
 
 def test_failed_outer_transaction_leaves_no_media(store: Store) -> None:

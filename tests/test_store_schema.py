@@ -152,3 +152,17 @@ def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
     s = Store.open(p)
     assert s.db.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 1
     s.close()
+
+
+def test_pickle_reopens_file_store(store: Store) -> None:
+    import pickle
+
+    store.add_class("trolley")
+    other = pickle.loads(pickle.dumps(store))
+    assert other.path == store.path and other is not store
+    assert "trolley" in other.class_names()
+    other.close()
+    mem = Store.memory()
+    with pytest.raises(StoreError, match="in-memory"):
+        pickle.dumps(mem)
+    mem.close()

@@ -22,7 +22,15 @@ def _make_store(path):
         img[100:300, 150:400] = rng.integers(0, 255, (200, 250, 3), dtype=np.uint8)
         depth = np.full((480, 640), 1500 + 500 * i, np.uint16)
         s.add_image(img, split="train", source="synthetic", depth=depth, name=f"frame{i}.png")
-    s.add_box(1, s.class_names()[0], 20, 30, 120, 140, author="seed")
+    names = s.class_names()
+    s.add_box(1, names[0], 20, 30, 120, 140, author="seed")
+    s.add_box(2, names[1], 300, 200, 400, 300, author="seed")
+    model = s.add_model("detector", "context", "mobilenet_v3", names, None, name="m")
+    run = s.add_run(model, "detect", name="review me")
+    s.add_detections(run, 2, [
+        {"class_name": names[1], "x1": 302, "y1": 198, "x2": 401, "y2": 300, "score": 0.9},
+        {"class_name": names[3], "x1": 50, "y1": 50, "x2": 120, "y2": 110, "score": 0.6},
+    ])
     s.close()
 
 
@@ -120,3 +128,24 @@ def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
     wait_until(lambda: any(b["id"] == seed["id"] and b["version"] == seed["version"] + 1
                            for b in ann2.ann.boxes), what="bob's page reloaded")
     screenshot(page2, "annotate_conflict")
+
+
+def test_review_shows_the_run_and_accept_adds_a_human_box(ui, tab):
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    page.get_by_role("tab", name="Review").click()
+    review = cs.pages["review"]
+    wait_until(lambda: review.rv.run_id is not None and review.items, what="run opened")
+    kinds = sorted(m["kind"] for m in review.items)
+    assert kinds == ["fp", "tp"]
+    page.get_by_role("button", name="Next").last.click()  # one image only: stays
+    fp = next(i for i, m in enumerate(review.items) if m["kind"] == "fp")
+    review.gui["item"].value = review._label(fp, review.items[fp])
+    wait_until(lambda: review.rv.selected == fp, what="item selected")
+    n = len(store.boxes(2, source="human"))
+    page.get_by_role("button", name="Accept").click()
+    wait_until(lambda: len(store.boxes(2, source="human")) == n + 1, what="accepted box")
+    review.focus()
+    page.wait_for_timeout(800)
+    screenshot(page, "review")
+    page.get_by_role("tab", name="Annotate").click()

@@ -167,9 +167,9 @@ def register(cli: click.Group) -> None:
     def submit_cmd(ctx, kind: str, pairs: tuple[str, ...], params_json: str | None,
                    priority: int, max_attempts: int, follow: bool) -> None:
         """Queue a job of KIND; prints its id."""
-        from app.jobs.registry import get_kind
+        from app.jobs.queue import find_kind
 
-        get_kind(kind)  # unknown kind: one readable line listing the known ones
+        find_kind(kind)  # unknown kind: one readable line listing the known ones
         params = _parse_params(pairs, params_json)
         store = ctx.open_store()
         try:

@@ -126,3 +126,48 @@ def register(cli: click.Group) -> None:
                            ("time (ms)", f"{dt * 1000:.1f}"), ("points", str(len(p.points)))]))
         for x, y in pts:
             click.echo(f"{x:.3f},{y:.3f}")
+
+    @map_group.command("drive")
+    @click.option("--world-seed", default=0, show_default=True, help="maps.sim world to drive through.")
+    @click.option("--start", default=None, help="x,y in metres (default: beside a walking person's route).")
+    @click.option("--goal", default=None, help="x,y in metres (default: across that route).")
+    @click.option("--max-time", default=60.0, show_default=True, help="Seconds of simulated time.")
+    @click.option("--out", "out_json", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                  help="Write the full record (frames, zone history, coloured paths) as JSON.")
+    def drive(world_seed: int, start: str | None, goal: str | None, max_time: float, out_json: Path | None) -> None:
+        """Simulated drive start -> goal through a procedural world with hazards and people."""
+        from maps.costmap import InflationOptions
+        from maps.navigate import NavOptions, navigate, sim_hazards
+        from maps.sim.world import ROBOT_RADIUS, build_world
+
+        world = build_world(world_seed)
+        if start is None or goal is None:
+            walker = max(world.walkers, key=lambda w: w.speed) if world.walkers else None
+            if walker is None:
+                raise click.ClickException("this world has no people: give --start and --goal")
+            p0, p1 = walker.waypoints[0], walker.waypoints[1]
+            d = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
+            n, mid = np.array([-d[1], d[0]]), (p0 + p1) / 2
+            s_xy, g_xy = tuple(mid - 1.5 * n), tuple(mid + 1.5 * n)
+        else:
+            s_xy, g_xy = _point(start), _point(goal)
+        opts = NavOptions(robot_radius=ROBOT_RADIUS, max_time=max_time,
+                          inflation=InflationOptions(robot_radius=ROBOT_RADIUS, inflation_radius=ROBOT_RADIUS + 0.4))
+        r = navigate(world.grid, (s_xy[0], s_xy[1], 0.0), g_xy, lambda t: sim_hazards(world, t), opts)
+        s = r.summary()
+        click.echo(_table([
+            ("world seed", str(world_seed)),
+            ("start -> goal", f"({s_xy[0]:.2f}, {s_xy[1]:.2f}) -> ({g_xy[0]:.2f}, {g_xy[1]:.2f})"),
+            ("reached / collided", f"{s['reached']} / {s['collided']}"),
+            ("time (s)", f"{s['time_s']:.1f}"),
+            ("replans", str(s["replans"])),
+            ("zones", " > ".join(s["zone_changes"])),
+            ("min clearance hazard / wall (m)", f"{s['min_hazard_clearance_m']:.2f} / {s['min_obstacle_clearance_m']:.2f}"),
+            ("failure", s["failure"] or "-"),
+        ]))
+        if out_json is not None:
+            out_json.parent.mkdir(parents=True, exist_ok=True)
+            out_json.write_text(json.dumps(r.to_json()))
+            click.echo(f"record written to {out_json}")
+        if not s["reached"]:
+            raise click.ClickException(f"goal not reached: {s['failure']}")

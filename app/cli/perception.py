@@ -66,7 +66,7 @@ def _experiment_group(cli: click.Group) -> click.Group:
 def register(cli: click.Group) -> None:
     @cli.command("distance")
     @click.argument("run_id", type=int)
-    @click.option("--statistic", type=click.Choice(["percentile", "median"]), default=None,
+    @click.option("--statistic", type=click.Choice(["percentile", "median", "layer"]), default=None,
                   help="Robust statistic of the valid depth in a box's inner region.")
     @click.option("--percentile", type=float, default=None, help="Which percentile (default 20).")
     @click.option("--inner", "inner_fraction", type=float, default=None,
@@ -177,10 +177,19 @@ def register(cli: click.Group) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
         stixels_experiment(ctx, images, seed, iterations, threads)
 
+    @experiment.command("tracking")
+    @click.option("--frames", type=int, default=200, show_default=True, help="Frames of the robot run.")
+    @click.option("--seed", type=int, default=0, show_default=True)
+    @click.option("--fps", type=float, default=10.0, show_default=True)
+    def experiment_tracking(frames: int, seed: int, fps: float) -> None:
+        """Reference: track hazards and walking people over a simulated robot run (true
+        boxes -> distance -> map points -> tracker); identity switches and position error."""
+        tracking_experiment(frames, seed, fps)
+
     @experiment.command("distance")
     @click.option("--images", type=int, default=200, show_default=True, help="Synthetic frames to generate.")
     @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--statistic", type=click.Choice(["percentile", "median"]), default="percentile", show_default=True)
+    @click.option("--statistic", type=click.Choice(["percentile", "median", "layer"]), default="percentile", show_default=True)
     @click.option("--percentile", type=float, default=20.0, show_default=True)
     @pass_ctx
     def experiment_distance(ctx: CliContext, images: int, seed: int, statistic: str, percentile: float) -> None:
@@ -360,3 +369,75 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
               "within_25cm": within, "skipped": skipped, "settings": settings or {}}
     click.echo(json.dumps(result))
     return result
+
+
+def tracking_experiment(frames: int, seed: int, fps: float) -> dict:
+    """People and hazards tracked along a simulated robot run, scored against the simulator.
+
+    Detections are the frames' true boxes (so this measures geometry + tracking, not the
+    detector); positions come from estimate_distances on the run's depth. Scored: identity
+    switches per person (a person's detections joining a different track than before), how
+    many tracks were started per object seen, and the confirmed person tracks' position error
+    against the walkers' true positions.
+    """
+    import numpy as np
+
+    from inference.depth import to_metres
+    from inference.distance import estimate_distances
+    from inference.tracking import Tracker, TrackerSettings
+    from maps.sim.run import RobotRun, scripted_route
+    from maps.sim.world import build_world
+
+    world = build_world(seed)
+    run = RobotRun(world, scripted_route(world, seed), fps=fps, max_frames=frames, loop=True)
+    tracker = Tracker(TrackerSettings(dt_s=1.0 / fps))
+    last_track: dict[int, int] = {}
+    tracks_of: dict[int, set] = {}
+    switches = 0
+    person_err: list[float] = []
+    n_det = n_frames = 0
+    with _bar(f"robot run, {frames} frames") as (progress, _log):
+        for k, f in enumerate(run):
+            n_frames += 1
+            objs = [o for o in f.objects if o.visible_px >= 40]
+            if objs:
+                boxes = np.array([o.box for o in objs], float)
+                boxes[:, 2:] += 1
+                res = estimate_distances(boxes, [o.cls for o in objs], to_metres(f.depth), f.intrinsics, f.mount)
+                ok = res.method != "none"
+                pts = res.points_map(f.pose)[ok, :2]
+                kept = [o for o, g in zip(objs, ok, strict=True) if g]
+            else:
+                pts, kept = np.zeros((0, 2)), []
+            step = tracker.step(pts, [o.cls for o in kept])
+            n_det += len(kept)
+            for o, tid in zip(kept, step.det_track_ids, strict=True):
+                tracks_of.setdefault(o.id, set()).add(int(tid))
+                if o.cls == "person" and o.id in last_track and last_track[o.id] != tid:
+                    switches += 1
+                last_track[o.id] = int(tid)
+            truth = {int(p["id"]): (p["x"], p["y"]) for p in f.people}
+            conf = {t.id: t for t in tracker.tracks()}
+            for pid, tid in last_track.items():
+                if pid in truth and tid in conf:
+                    t = conf[tid]
+                    person_err.append(float(np.hypot(t.x - truth[pid][0], t.y - truth[pid][1])))
+            progress((k + 1) / frames, f"{len(tracker)} tracks")
+    people_seen = [i for i in tracks_of if i in {w.id for w in world.walkers}]
+    static_seen = [i for i in tracks_of if i not in people_seen]
+    per_obj = [len(tracks_of[i]) for i in static_seen]
+    err = np.array(person_err)
+    out = {
+        "frames": n_frames, "detections": n_det, "people_seen": len(people_seen),
+        "person_id_switches": switches,
+        "person_tracks_per_person": float(np.mean([len(tracks_of[i]) for i in people_seen])) if people_seen else None,
+        "static_objects_seen": len(static_seen),
+        "static_tracks_per_object": float(np.mean(per_obj)) if per_obj else None,
+        "person_position_err_median_m": float(np.median(err)) if len(err) else None,
+        "person_position_err_p90_m": float(np.percentile(err, 90)) if len(err) else None,
+    }
+    click.echo(f"tracking experiment: world {seed}, {n_frames} frames at {fps} fps, {n_det} detections (true boxes)")
+    for k, v in out.items():
+        click.echo(f"  {k:32s} {v if not isinstance(v, float) else round(v, 3)}")
+    click.echo(json.dumps(out))
+    return out

@@ -110,6 +110,7 @@ class Worker:
         self._signals = 0
         self._store: Any = None
         self._hb_store: Any = None  # the heartbeat threads' own connection, one job at a time
+        self._kind_fns: dict[str, Any] | None = None  # loaded before the first claim
         self.processed = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -170,6 +171,7 @@ class Worker:
     def _run(self, until_idle: bool) -> int:
         if self.concurrency > 1:
             return self._supervise(until_idle)
+        self.load_kinds()
         restore = self._install_signals()
         if self.parent_pid is not None:
             threading.Thread(target=self._watch_parent, name="watch-parent", daemon=True).start()
@@ -210,8 +212,26 @@ class Worker:
         counts = self.store.job_counts()
         return counts["queued"] == 0 and counts["running"] == 0
 
+    def load_kinds(self) -> dict[str, Any]:
+        """Import the kind modules this worker needs, once, BEFORE it claims anything: an
+        import of torch can take longer than a lease, and must not happen while holding one."""
+        if self._kind_fns is None:
+            from app.jobs.queue import load_kinds
+
+            self._kind_fns, _errors = load_kinds(self.kinds)  # errors are logged there
+        return self._kind_fns
+
+    def _kind_fn(self, name: str) -> Any:
+        fn = self.load_kinds().get(name)
+        if fn is None:
+            from app.jobs.queue import find_kind
+
+            fn = find_kind(name)  # a module added since start; else UnknownJobKind
+        return fn
+
     def run_one(self) -> int | None:
         """Re-queue expired jobs, then claim and run one job. Returns its id (None: no job)."""
+        self.load_kinds()
         store = self.store
         n = store.requeue_expired()
         if n:
@@ -226,8 +246,6 @@ class Worker:
         return int(job["id"])
 
     def _run_job(self, job: dict) -> None:
-        from app.jobs.registry import get_kind
-
         store = self.store
         job_id = int(job["id"])
         work_dir = job_work_dir(store, job_id)
@@ -249,7 +267,7 @@ class Worker:
         try:
             if not isinstance(params, dict):
                 raise JobFailed(f"params of job {job_id} are not a JSON object: {params!r:.80}")
-            fn = get_kind(job["kind"])  # unknown kind: HazardnavError, failed without retry
+            fn = self._kind_fn(job["kind"])  # unknown: UnknownJobKind, failed without retry
             result = fn(ctx, ctx.params)
             if result is None:
                 result = {}

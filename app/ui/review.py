@@ -1,12 +1,138 @@
-"""Review page (being built)."""
+"""Review page: a detection run's outputs over the human ground truth, one image at a time.
+
+What it shows: pick a run; its detections drawn over the ground truth coloured TP (green) /
+FP (red) / FN (orange) / wrong class (purple); filters by class, score range, error type and
+occlusion level; accept a detection (it becomes a human box), reject it, or accept it with a
+corrected class; a per-class metrics table and plots (P-R curve, confusion matrix, score
+histogram) for the whole run; "send misses to annotation" flags the images with FN / FP so the
+Annotate page's "needs review" filter brings them up.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
+import numpy as np
 import viser
 
+from app.ui import scene as sn
+from app.ui.notify import guarded, notify
+from app.ui.render import REVIEW_COLOURS, box_segments, plot_curve, plot_matrix
 from app.ui.state import AppState, ClientState
+
+IOU_MATCH = 0.5
+ERROR_TYPES = ("all", "tp", "fp", "fn", "wrong_class")
+OCCLUSION = ("any", "low", "medium", "high")
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of boxes a (N, 4) and b (M, 4), xyxy."""
+    a = np.asarray(a, float).reshape(-1, 4)
+    b = np.asarray(b, float).reshape(-1, 4)
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
+
+
+def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) -> list[dict]:
+    """Greedy by score: a detection overlapping an unmatched ground-truth box by >= thr is TP
+    (same class) or wrong_class; others are FP; ground truth left over is FN.
+
+    Returns one item per detection and per missed ground-truth box: {kind, det, gt}.
+    """
+    order = sorted(range(len(dets)), key=lambda i: -(dets[i].get("score") or 0.0))
+    used: set[int] = set()
+    out: list[dict] = []
+    m = iou([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in dets],
+            [[g["x1"], g["y1"], g["x2"], g["y2"]] for g in gts]) if dets and gts else None
+    for i in order:
+        d = dets[i]
+        best, best_j = 0.0, -1
+        if m is not None:
+            for j in range(len(gts)):
+                if j in used:
+                    continue
+                # prefer a same-class match; a different class only if nothing else fits
+                score = m[i, j] + (1.0 if gts[j]["class_name"] == d["class_name"] else 0.0)
+                if m[i, j] >= thr and score > best:
+                    best, best_j = score, j
+        if best_j < 0:
+            out.append({"kind": "fp", "det": d, "gt": None})
+            continue
+        used.add(best_j)
+        g = gts[best_j]
+        out.append({"kind": "tp" if g["class_name"] == d["class_name"] else "wrong_class",
+                    "det": d, "gt": g})
+    out += [{"kind": "fn", "det": None, "gt": g} for j, g in enumerate(gts) if j not in used]
+    return out
+
+
+def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
+    """Per-class TP/FP/FN, P/R/F1, P-R curve points, confusion matrix and score lists."""
+    dets = store.detections(run_id)
+    by_image: dict[int, list[dict]] = {}
+    for d in dets:
+        by_image.setdefault(int(d["image_id"]), []).append(d)
+    gts = store.boxes_for_images(list(by_image), source="human") if by_image else {}
+    names = list(class_names)
+    idx = {n: i for i, n in enumerate(names)}
+    n = len(names)
+    conf = np.zeros((n + 1, n + 1), int)  # rows truth (last = background), cols predicted
+    per = {c: {"tp": 0, "fp": 0, "fn": 0} for c in names}
+    scored: list[tuple[float, bool, str]] = []
+    for iid, ds in by_image.items():
+        for item in match_detections(ds, gts.get(iid, [])):
+            d, g = item["det"], item["gt"]
+            if item["kind"] == "tp":
+                per[d["class_name"]]["tp"] += 1
+                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
+                scored.append((float(d.get("score") or 0), True, d["class_name"]))
+            elif item["kind"] == "wrong_class":
+                per[d["class_name"]]["fp"] += 1
+                per[g["class_name"]]["fn"] += 1
+                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
+                scored.append((float(d.get("score") or 0), False, d["class_name"]))
+            elif item["kind"] == "fp":
+                per[d["class_name"]]["fp"] += 1
+                conf[n, idx[d["class_name"]]] += 1
+                scored.append((float(d.get("score") or 0), False, d["class_name"]))
+            else:
+                per[g["class_name"]]["fn"] += 1
+                conf[idx[g["class_name"]], n] += 1
+    rows = {}
+    for c, v in per.items():
+        p = v["tp"] / max(v["tp"] + v["fp"], 1)
+        r = v["tp"] / max(v["tp"] + v["fn"], 1)
+        rows[c] = {**v, "precision": p, "recall": r, "f1": 2 * p * r / max(p + r, 1e-9)}
+    n_gt = sum(v["tp"] + v["fn"] for v in per.values())
+    scored.sort(key=lambda t: -t[0])
+    tp_cum = np.cumsum([s[1] for s in scored]) if scored else np.zeros(0)
+    k = np.arange(1, len(scored) + 1)
+    return {
+        "per_class": rows,
+        "pr_recall": tp_cum / max(n_gt, 1),
+        "pr_precision": tp_cum / np.maximum(k, 1),
+        "confusion": conf,
+        "scores_tp": np.array([s[0] for s in scored if s[1]]),
+        "scores_fp": np.array([s[0] for s in scored if not s[1]]),
+        "images": sorted(by_image),
+    }
+
+
+def metrics_markdown(stats: dict) -> str:
+    lines = ["| class | TP | FP | FN | P | R | F1 |", "|---|---|---|---|---|---|---|"]
+    for c, v in stats["per_class"].items():
+        if v["tp"] + v["fp"] + v["fn"] == 0:
+            continue
+        lines.append(f"| {c} | {v['tp']} | {v['fp']} | {v['fn']} | {v['precision']:.2f} | "
+                     f"{v['recall']:.2f} | {v['f1']:.2f} |")
+    return "\n".join(lines) if len(lines) > 2 else "No detections matched yet."
 
 
 @dataclass
@@ -14,11 +140,281 @@ class ReviewPage:
     client: viser.ClientHandle
     app: AppState
     cs: ClientState
+    gui: dict = field(default_factory=dict)
+    image: Any = None
+    images: list[int] = field(default_factory=list)
+    items: list[dict] = field(default_factory=list)  # filtered matches on the current image
+    class_names: list[str] = field(default_factory=list)
+    stats: dict | None = None
+    quiet: bool = False  # set while the page itself changes its controls
 
-    def open_run(self, run_id: int) -> None:
-        self.cs.review.run_id = run_id
+    @property
+    def rv(self):
+        return self.cs.review
+
+    def runs(self) -> list[dict]:
+        return [r for r in self.app.store.runs() if r.get("kind") in ("detect", "evaluate")]
+
+    def refresh_runs(self) -> None:
+        runs = self.runs()
+        opts = [f"{r['id']}: {r.get('name') or r['kind']}" for r in runs] or ["(no runs yet)"]
+        self.quiet = True
+        try:
+            self.gui["run"].options = opts
+            self.refresh_runs_value()
+        finally:
+            self.quiet = False
+        if self.rv.run_id is None and runs:
+            self.open_run(int(runs[-1]["id"]), focus=False)
+
+    def open_run(self, run_id: int, focus: bool = True) -> None:
+        store = self.app.store
+        self.rv.run_id = run_id
+        self.quiet = True
+        try:
+            self.refresh_runs_value()
+        finally:
+            self.quiet = False
+        self.stats = run_statistics(store, run_id, self.class_names)
+        self.images = self.stats["images"]
+        self.gui["metrics"].content = metrics_markdown(self.stats)
+        self._plots()
+        if self.images:
+            self.show_image(self.images[0], focus=focus)
+        else:
+            self.gui["info"].content = f"Run {run_id} has no detections."
+
+    def refresh_runs_value(self) -> None:
+        if self.rv.run_id is None:
+            return
+        for o in self.gui["run"].options:
+            if o.split(":")[0] == str(self.rv.run_id):
+                if self.gui["run"].value != o:
+                    self.gui["run"].value = o
+                return
+
+    def _plots(self) -> None:
+        s = self.stats
+        pr = plot_curve([s["pr_recall"]], [s["pr_precision"]], ["all classes"], "P-R curve",
+                        "recall", "precision")
+        names = self.class_names + ["(none)"]
+        cm = plot_matrix(s["confusion"], names, "confusion (rows: truth)")
+        bins = np.linspace(0, 1, 21)
+        h_tp = np.histogram(s["scores_tp"], bins)[0]
+        h_fp = np.histogram(s["scores_fp"], bins)[0]
+        peak = max(int(max(h_tp.max(initial=0), h_fp.max(initial=0))), 1)
+        hist = plot_curve([bins[:-1], bins[:-1]], [h_tp, h_fp], ["TP", "FP"], "score histogram",
+                          "score", "count", ylim=(0, peak))
+        for key, img in (("pr", pr), ("cm", cm), ("hist", hist)):
+            self.gui[key].image = img
+
+    def filtered(self, matches: list[dict]) -> list[dict]:
+        g = self.gui
+        cls, (lo, hi) = g["class"].value, g["score"].value
+        kind, occ = g["error"].value, g["occlusion"].value
+        out = []
+        for m in matches:
+            box = m["det"] or m["gt"]
+            if kind != "all" and m["kind"] != kind:
+                continue
+            if cls != "any" and box["class_name"] != cls and (m["gt"] or {}).get("class_name") != cls:
+                continue
+            if m["det"] is not None and not lo <= float(m["det"].get("score") or 0) <= hi:
+                continue
+            if occ != "any" and (m["gt"] or {}).get("occlusion") != occ:
+                continue
+            out.append(m)
+        return out
+
+    def show_image(self, image_id: int, focus: bool = True) -> None:
+        store = self.app.store
+        rgb = store.load_rgb(image_id)
+        h, w = rgb.shape[:2]
+        self.rv.image_id = image_id
+        dets = store.detections(self.rv.run_id, image_id)
+        gts = store.boxes(image_id, source="human")
+        self.items = self.filtered(match_detections(dets, gts))
+        self.rv.selected = None
+        if self.image is None:
+            self.image = self.client.scene.add_image(
+                sn.REVIEW_IMAGE, rgb, w * sn.PX, h * sn.PX, format="jpeg", wxyz=sn.PLANE_WXYZ,
+                position=tuple(sn.REVIEW_ORIGIN), cast_shadow=False, receive_shadow=False)
+        else:
+            self.image.image = rgb
+        self.rv.matches = self.items
+        self._draw(w, h, gts)
+        counts = {k: sum(1 for m in self.items if m["kind"] == k) for k in ERROR_TYPES[1:]}
+        pos = self.images.index(image_id) + 1 if image_id in self.images else "?"
+        self.gui["info"].content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
+                                    f"{len(self.images)})  \n" +
+                                    " · ".join(f"{k.upper()} {v}" for k, v in counts.items()))
+        self.quiet = True
+        try:
+            self.gui["item"].options = ["(none)"] + [self._label(i, m)
+                                                     for i, m in enumerate(self.items)]
+            self.gui["item"].value = "(none)"
+        finally:
+            self.quiet = False
+        if focus:
+            self.focus()
+
+    def _label(self, i: int, m: dict) -> str:
+        d = m["det"] or m["gt"]
+        sc = f" {m['det'].get('score') or 0:.2f}" if m["det"] else ""
+        return f"{i}: {m['kind'].upper()} {d['class_name']}{sc}"
+
+    def _draw(self, w: int, h: int, gts: list[dict]) -> None:
+        boxes, cols = [], []
+        for g in gts:
+            boxes.append([g["x1"], g["y1"], g["x2"], g["y2"]])
+            cols.append(REVIEW_COLOURS["gt"])
+        for i, m in enumerate(self.items):
+            b = m["det"] or m["gt"]
+            boxes.append([b["x1"], b["y1"], b["x2"], b["y2"]])
+            cols.append((255, 255, 255) if i == self.rv.selected else REVIEW_COLOURS[m["kind"]])
+        segs, col = box_segments(sn.REVIEW_ORIGIN, w, h, boxes, cols)
+        if not len(segs):
+            segs, col = np.zeros((1, 2, 3), np.float32), np.zeros((1, 2, 3), np.uint8)
+        self.client.scene.add_line_segments(sn.REVIEW_BOXES, segs, col, thickness=2.5,
+                                            thickness_units="screen")
+
+    def focus(self) -> None:
+        try:
+            look = np.asarray(self.client.camera.look_at)
+        except AssertionError:
+            return
+        if np.linalg.norm(look - sn.REVIEW_ORIGIN) > 20.0:
+            pos, look, up = sn.plane_camera(sn.REVIEW_ORIGIN, 640, 480)
+            cam = self.client.camera
+            cam.up_direction, cam.position, cam.look_at = tuple(up), tuple(pos), tuple(look)
+            cam.fov = float(sn.PLANE_FOV)
+
+    def step(self, direction: int) -> None:
+        if not self.images:
+            return
+        cur = self.rv.image_id
+        i = self.images.index(cur) if cur in self.images else -1
+        j = min(max(i + direction, 0), len(self.images) - 1)
+        self.show_image(self.images[j])
+
+    def selected(self) -> dict | None:
+        s = self.rv.selected
+        return self.items[s] if s is not None and 0 <= s < len(self.items) else None
+
+    def verdict(self, action: str) -> None:
+        """Accept (a human box from the detection), Reject, or Correct class (accept as the
+        class chosen in the dropdown)."""
+        m = self.selected()
+        if m is None or m["det"] is None:
+            notify(self.client, "Pick a detection", "Select a TP/FP/wrong-class item first.",
+                   "gray", 3.0)
+            return
+        store = self.app.store
+        d = m["det"]
+        if action == "Reject":
+            store.update_detection(int(d["id"]), review="rejected")
+            notify(self.client, "Rejected", f"detection {d['id']}", "gray", 2.0)
+        else:
+            cls = d["class_name"] if action == "Accept" else self.gui["new_class"].value
+            box_id = store.add_box(int(d["image_id"]), cls, d["x1"], d["y1"], d["x2"], d["y2"],
+                                   source="human", author=self.cs.author, review="accepted")
+            store.update_detection(int(d["id"]), review="accepted" if action == "Accept"
+                                   else "corrected")
+            notify(self.client, "Added as a human box", f"box {box_id} ({cls})", "green", 3.0)
+        self.show_image(self.rv.image_id)
+
+    def send_misses(self) -> int:
+        """Flag every image of the run with a miss or false alarm: the annotation queue."""
+        store = self.app.store
+        n = 0
+        for iid in self.images:
+            items = match_detections(store.detections(self.rv.run_id, iid),
+                                     store.boxes(iid, source="human"))
+            if any(m["kind"] != "tp" for m in items):
+                store.set_flag(iid, True)
+                n += 1
+        notify(self.client, "Sent to annotation", f"{n} images flagged: Annotate's 'Needs review "
+               "only' filter shows them.", "green")
+        return n
 
 
 def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewPage:
-    client.gui.add_markdown("Pick a run to review.")
-    return ReviewPage(client, app, cs)
+    gui = client.gui
+    page = ReviewPage(client=client, app=app, cs=cs)
+    page.class_names = [c["name"] for c in app.store.classes()]
+    g = page.gui
+    g["run"] = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
+    g["reload"] = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
+    g["info"] = gui.add_markdown("Pick a detection run (made by a detect job).")
+    g["nav"] = gui.add_button_group("Image", ("Previous", "Next"))
+    with gui.add_folder("Filters", expand_by_default=False):
+        g["class"] = gui.add_dropdown("Class", ["any"] + page.class_names, initial_value="any")
+        g["score"] = gui.add_multi_slider("Score", min=0.0, max=1.0, step=0.05,
+                                          initial_value=(0.0, 1.0))
+        g["error"] = gui.add_dropdown("Error type", ERROR_TYPES, initial_value="all")
+        g["occlusion"] = gui.add_dropdown("Occlusion", OCCLUSION, initial_value="any")
+    with gui.add_folder("Verdict"):
+        g["item"] = gui.add_dropdown("Item", ["(none)"], initial_value="(none)")
+        g["new_class"] = gui.add_dropdown("Correct class", page.class_names or ["-"],
+                                          initial_value=(page.class_names or ["-"])[0])
+        g["verdict"] = gui.add_button_group("Verdict", ("Accept", "Reject", "Correct class"))
+        g["misses"] = gui.add_button("Send misses to annotation", icon=viser.Icon.PENCIL)
+    with gui.add_folder("Metrics", expand_by_default=False):
+        g["metrics"] = gui.add_markdown("")
+        blank = np.full((60, 200, 3), 255, np.uint8)
+        g["pr"] = gui.add_image(blank, label="P-R curve")
+        g["cm"] = gui.add_image(blank, label="Confusion matrix")
+        g["hist"] = gui.add_image(blank, label="Score histogram")
+
+    @g["run"].on_update
+    @guarded(client)
+    def _(_e) -> None:
+        v = g["run"].value
+        if page.quiet:
+            return
+        if v[0].isdigit() and int(v.split(":")[0]) != page.rv.run_id:
+            page.open_run(int(v.split(":")[0]))
+
+    @g["reload"].on_click
+    @guarded(client)
+    def _(_e) -> None:
+        page.refresh_runs()
+        if page.rv.run_id is not None:
+            page.open_run(page.rv.run_id)
+
+    @g["nav"].on_click
+    @guarded(client)
+    def _(event) -> None:
+        page.step(+1 if event.target.value == "Next" else -1)
+
+    for key in ("class", "score", "error", "occlusion"):
+        @g[key].on_update
+        @guarded(client)
+        def _(_e) -> None:
+            if page.rv.image_id is not None and page.rv.run_id is not None:
+                page.show_image(page.rv.image_id)
+
+    @g["item"].on_update
+    @guarded(client)
+    def _(_e) -> None:
+        v = g["item"].value
+        if page.quiet:
+            return
+        page.rv.selected = None if v == "(none)" else int(v.split(":")[0])
+        if page.rv.image_id is not None:
+            img = page.app.store.image(page.rv.image_id)
+            page._draw(img["width"], img["height"],
+                       page.app.store.boxes(page.rv.image_id, source="human"))
+
+    @g["verdict"].on_click
+    @guarded(client)
+    def _(event) -> None:
+        page.verdict(event.target.value)
+
+    @g["misses"].on_click
+    @guarded(client)
+    def _(_e) -> None:
+        page.send_misses()
+
+    guarded(client)(page.refresh_runs)()
+    return page

@@ -200,7 +200,24 @@ class NoiseBank:
         blob = rng.standard_normal((n, h // 8, w // 8)).astype(np.float32)
         self.blobs = np.stack([cv2.resize(cv2.GaussianBlur(b, (0, 0), 1.2), (w, h))
                                for b in blob])
-        self._thr: dict[tuple[int, float], float] = {}
+        self._thr: dict = {}
+
+    def _cached(self, key, make):
+        if key not in self._thr:
+            self._thr[key] = make()
+        return self._thr[key]
+
+    def edge_drop(self, j: int, p: float) -> np.ndarray:
+        """uint8 mask (255 = drop) of pixels that lose their return when on a depth edge."""
+        return self._cached(("edge", j, p), lambda: np.where(
+            self.uniform[(j + 1) % self.n] < p, 255, 0).astype(np.uint8))
+
+    def glass_drop(self, j: int, fraction: float) -> np.ndarray:
+        return self._cached(("glass", j, fraction), lambda: np.where(
+            self.blobs[j] > self.blob_thr(j, fraction), 255, 0).astype(np.uint8))
+
+    def depth_scaled(self, j: int, k: float) -> np.ndarray:
+        return self._cached(("depth", j, k), lambda: (self.depth[j] * k).astype(np.float32))
 
     def blob_thr(self, j: int, fraction: float) -> float:
         """Threshold above which `fraction` of blob bank j lies (glass dropout patches)."""
@@ -446,12 +463,17 @@ class Renderer:
         f = sel[owner]
         lo = (rows[:, None] * st.bl[f] + st.cl[f]).max(1)
         hi = (rows[:, None] * st.bh[f] + st.ch[f]).min(1)
-        lo = np.ceil(lo).clip(-1, 32000).astype(np.int16)[:, None]
-        hi = np.floor(hi).clip(-1, 32000).astype(np.int16)[:, None]
+        lo = np.ceil(lo).clip(-1, 32000)
+        hi = np.floor(hi).clip(-1, 32000)
+        empty = hi < lo
+        # coverage is (col - lo) <= (hi - lo) compared as uint16: one subtraction and one
+        # comparison per pixel; an empty row gets lo = 32767 (col - lo wraps to >= 32769)
+        lo = np.where(empty, 32767, lo).astype(np.int16)[:, None]
+        span = np.where(empty, 0, hi - lo[:, 0]).astype(np.uint16)[:, None]
         out = {}
         for i, j in enumerate(sel.tolist()):
             a, b = int(starts[i]), int(starts[i] + heights[i])
-            out[j] = (lo[a:b], hi[a:b])
+            out[j] = (lo[a:b], span[a:b])
         return out
 
     def _cover(self, st: Setup, j: int, table: dict | None = None):
@@ -459,9 +481,8 @@ class Renderer:
         r0, r1, c0, c1 = st.box[j].tolist()
         if table is None:
             table = self.span_table(st, np.array([j]))
-        lo16, hi16 = table[j]
-        cols = self._cols16[c0:c1 + 1]
-        m = (cols >= lo16) & (cols <= hi16)
+        lo16, span = table[j]
+        m = np.subtract(self._cols16[c0:c1 + 1], lo16).view(np.uint16) <= span
         return m, r0, r1, c0, c1
 
     def _invz(self, st: Setup, j: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
@@ -491,8 +512,8 @@ class Renderer:
             boxes[k] = (r0, r1, c0, c1)
             iz = self._invz(st, j, r0, r1, c0, c1)
             zs = zbuf[r0:r1 + 1, c0:c1 + 1]
-            upd = np.greater(iz, zs)
-            upd &= m
+            upd = np.zeros(m.shape, bool)
+            np.greater(iz, zs, out=upd, where=m)
             np.copyto(zs, iz, where=upd)
             np.copyto(fbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
 
@@ -521,6 +542,11 @@ class Renderer:
                     if nz[g] >= tmin[r0s[g]:r1s[g] + 1, c0s[g]:c1s[g] + 1].min()]
             if live:
                 live = np.concatenate(live)
+                # then per face: steps hidden behind their own balustrade, far sides, ...
+                fb = st.box[live] // TILE
+                fz = st.near_invz[live]
+                live = live[[bool(fz[i] >= tmin[b[0]:b[1] + 1, b[2]:b[3] + 1].min())
+                             for i, b in enumerate(fb.tolist())]]
                 table = self.span_table(st, live)
                 for j in live:
                     draw(int(j), table)
@@ -596,9 +622,18 @@ class Renderer:
                                          (lc1 - lc0 + 1, lr1 - lr0 + 1), flags=cv2.INTER_NEAREST,
                                          borderMode=cv2.BORDER_WRAP)
             np.copyto(out[lr0:lr1 + 1, lc0:lc1 + 1], warped, where=m)
+        out = cv2.multiply(out, self._vignette_lo(k, out.shape), scale=1.0 / 255.0)
         if k > 1:
             out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
         return out
+
+    def _vignette_lo(self, k: int, shape: tuple[int, int]) -> np.ndarray:
+        key = (k, shape)
+        if getattr(self, "_vig_key", None) != key:
+            self._vig_key = key
+            self._vig_lo = cv2.resize(self.vignette, (shape[1], shape[0]),
+                                      interpolation=cv2.INTER_AREA)
+        return self._vig_lo
 
     def shade(self, faces: FaceArrays, fbuf: np.ndarray, boxes: dict, glass_draws: list, rt,
               rng: np.random.Generator, frame_key: int) -> np.ndarray:
@@ -612,8 +647,7 @@ class Renderer:
         rgba = np.take(packed, fbuf).view(np.uint8).reshape(fbuf.shape + (4,))
         rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)  # -1 (no surface) took the last row
         if opt.textures:
-            tex = cv2.multiply(self._texture(faces, fbuf, boxes, rt), self.vignette,
-                               scale=1.0 / 255.0)
+            tex = self._texture(faces, fbuf, boxes, rt)  # vignette included
             rgb = cv2.multiply(rgb, cv2.merge([tex, tex, tex]), scale=1.0 / 128.0)
         else:
             rgb = cv2.multiply(rgb, cv2.merge([self.vignette] * 3), scale=1.0 / 255.0)
@@ -634,24 +668,24 @@ class Renderer:
         return rgb
 
     def depth_image(self, zbuf: np.ndarray, gbuf: np.ndarray, frame_key: int) -> np.ndarray:
-        """uint16 mm from the inverse-depth buffer, with the noise model when enabled."""
+        """uint16 mm from the inverse-depth buffer, with the noise model when enabled:
+        z += k z^2 N(0, 1) (precomputed normals), dropouts on depth edges (relative jump
+        > 4 % to a horizontal neighbour, with probability `edge_dropout`) and in blotches on
+        glass (`glass_dropout` of glass pixels), range 0.2-10 m else 0."""
         opt = self.options
         mm = cv2.divide(1000.0, zbuf)  # 0 where zbuf == 0 (no surface)
         valid = cv2.inRange(mm, DEPTH_MIN * 1000.0, DEPTH_MAX * 1000.0)
         if opt.depth_noise:
-            j = frame_key % self.noise.n
-            sigma = cv2.multiply(mm, mm, scale=opt.depth_noise_k / 1000.0)
-            mm = cv2.add(mm, cv2.multiply(sigma, self.noise.depth[j]))
+            nb = self.noise
+            j = frame_key % nb.n
             grad = cv2.morphologyEx(mm, cv2.MORPH_GRADIENT, np.ones((1, 3), np.uint8))
             edge = cv2.compare(grad, cv2.multiply(mm, 0.04), cv2.CMP_GT)
-            drop = cv2.compare(self.noise.uniform[(j + 1) % self.noise.n], opt.edge_dropout,
-                               cv2.CMP_LT)
-            valid = cv2.bitwise_and(valid, cv2.bitwise_not(cv2.bitwise_and(edge, drop)))
+            valid = cv2.subtract(valid, cv2.bitwise_and(edge, nb.edge_drop(j, opt.edge_dropout)))
             if opt.glass_dropout > 0 and glass_present(gbuf):
-                blob = cv2.compare(self.noise.blobs[j], self.noise.blob_thr(j, opt.glass_dropout),
-                                   cv2.CMP_GT)
                 g = cv2.compare(gbuf, -1, cv2.CMP_GT)
-                valid = cv2.bitwise_and(valid, cv2.bitwise_not(cv2.bitwise_and(g, blob)))
+                valid = cv2.subtract(valid, cv2.bitwise_and(g, nb.glass_drop(j, opt.glass_dropout)))
+            noise = cv2.multiply(mm, nb.depth_scaled(j, opt.depth_noise_k / 1000.0))
+            cv2.accumulateProduct(noise, mm, mm)  # mm += k/1000 * mm^2 * N
         depth = cv2.min(cv2.add(mm, 0.5), 65535.0).astype(np.uint16)
         return cv2.bitwise_and(depth, depth, mask=valid)
 

@@ -55,7 +55,8 @@ def _worker_end_to_end(tmp: Path, n: int) -> float:
     with Store.open(db) as store:
         for _ in range(n):
             store.enqueue_job("count", {"n": 1})
-    worker = Worker(db, worker_id="bench-worker", poll_s=0.01)
+    worker = Worker(db, worker_id="bench-worker", poll_s=0.01, kinds=["count"])
+    worker.load_kinds()  # module imports are start-up cost, not per-job cost
     t0 = time.perf_counter()
     done = worker.run_until_idle()
     dt = time.perf_counter() - t0

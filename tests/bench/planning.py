@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import statistics
 import time
@@ -75,6 +76,22 @@ def bench_astar(repeats: int) -> dict:
         "astar_cost_pyastar2d": ref_cost,
         "astar_same_cost": bool(abs(got[1] - ref_cost) <= 1e-4 * ref_cost),
     }
+
+
+def bench_hazard_layer(frames: int) -> dict:
+    """Per-frame cost of restamping 20 moving hazards on the 1000 x 1000 static costs."""
+    from maps.hazard_layer import HazardLayer
+
+    g, _ = _astar_map()
+    layer = HazardLayer(g, base_costs=inflate(g))
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(1.0, 49.0, (20, 2))
+    classes = ["person", "staircase", "glass_door", "furniture"] * 5
+    t = time.perf_counter()
+    for _ in range(frames):
+        pos += rng.normal(0, 0.05, pos.shape)
+        layer.update([(c, x, y, 0.2) for c, (x, y) in zip(classes, pos, strict=True)])
+    return {"hazard_layer_ms_per_frame": 1000 * (time.perf_counter() - t) / frames}
 
 
 def _rrt_maps() -> list[tuple[str, OccupancyGrid, list[tuple[tuple[float, float], tuple[float, float]]]]]:
@@ -174,6 +191,8 @@ def bench_rrt(seeds: int) -> dict:
     ou.RNG.setSeed(12345)
     rows = []
     totals = {"ours": [], "ompl": []}
+    warm = _rrt_maps()[0]  # load the compiled segment check before timing
+    RRTConnectPlanner(warm[1], RRTOptions(safety_radius=SAFETY, area_size=AREA)).plan(*warm[2][0])
     for name, grid, pairs in _rrt_maps():
         stats = {"ours": {"ok": 0, "len": [], "t": [], "invalid": 0}, "ompl": {"ok": 0, "len": [], "t": [], "invalid": 0}}
         hazards = []
@@ -197,6 +216,7 @@ def bench_rrt(seeds: int) -> dict:
             row[f"{k}_invalid"] = s["invalid"]
             totals[k].extend(s["t"])
         rows.append(row)
+    gc.collect()  # drop OMPL objects before shutdown (nanobind reports leftovers as leaks)
     ours_t, ompl_t = float(np.mean(totals["ours"])), float(np.mean(totals["ompl"]))
     return {"rrt_rows": rows, "rrt_ours_mean_ms": 1000 * ours_t, "rrt_ompl_mean_ms": 1000 * ompl_t,
             "rrt_ratio": ours_t / ompl_t}
@@ -224,6 +244,8 @@ def run(full: bool = False) -> dict:
     print(f"  ratio ours/pyastar2d  {out['astar_ratio']:.2f} (median of paired runs; best-of {out['astar_ratio_best']:.2f})")
     print(f"  same cost          {out['astar_same_cost']} ({out['astar_cost_ours']:.3f} vs {out['astar_cost_pyastar2d']:.3f})")
     print(f"  ours, octile sqrt2 {out['astar_ours_octile_s'] * 1000:8.1f} ms")
+    out.update(bench_hazard_layer(frames=50))
+    print(f"  hazard layer: 20 hazards restamped on 1000x1000 costs {out['hazard_layer_ms_per_frame']:.2f} ms/frame")
     rrt = bench_rrt(seeds=20 if full else 6)
     print("\nRRT-Connect, safety radius 0.2 m, 8 x 8 m area: ours (+shortcuts) vs OMPL RRTConnect (+simplify)")
     hdr = f"  {'map':<26}{'runs':>5}  {'succ ours/ompl':>15}  {'length m ours/ompl':>19}  {'time ms ours/ompl':>18}  invalid"
