@@ -31,6 +31,8 @@ from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, pixe
 from labeling.errors import HazardnavError
 
 TRANSPARENT_CLASSES: tuple[str, ...] = ("glass_door", "display_cabinet")
+# hazards that lie along the floor away from the camera: they start at their box's bottom
+FLOOR_EXTENDED_CLASSES: tuple[str, ...] = ("staircase", "escalator", "moving_walkway")
 
 METHOD_DEPTH = "depth"
 METHOD_FLOOR = "floor_plane"
@@ -72,6 +74,9 @@ class DistanceSettings:
     grid: samples per axis of the inner region (grid x grid samples per box).
     min_valid_pixels / min_valid_fraction: fewer valid distinct pixels than both -> no distance.
     transparent_classes: classes whose depth may pass through (floor fallback applies).
+    bottom_classes / bottom_fraction: classes read in the bottom `bottom_fraction` of the box
+        height (full inner width) instead of the centred inner region: a staircase or an
+        escalator runs away from the camera, its centre is metres beyond where it begins.
     glass_ratio, glass_margin_m: depth reads "through the glass" when it exceeds
         floor_contact_depth * glass_ratio + glass_margin_m.
     min_bottom_margin_px: a box whose bottom edge is within this many pixels of the image's
@@ -88,6 +93,8 @@ class DistanceSettings:
     min_valid_pixels: int = 12
     min_valid_fraction: float = 0.05
     transparent_classes: tuple[str, ...] = TRANSPARENT_CLASSES
+    bottom_classes: tuple[str, ...] = FLOOR_EXTENDED_CLASSES
+    bottom_fraction: float = 0.25
     glass_ratio: float = 1.25
     glass_margin_m: float = 0.25
     min_bottom_margin_px: float = 2.0
@@ -204,11 +211,14 @@ def sample_box_ranges(
     mount: CameraMount,
     inner_fraction: float,
     grid: int,
+    bottom: np.ndarray | None = None,
+    bottom_fraction: float = 0.25,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Horizontal range from the camera (metres on the floor plane) of a regular grid of depth
     samples over each box's inner region, (N, grid*grid), NaN where depth has no return; each
     inner region's area in pixels (to count distinct pixels when the grid oversamples); and
-    each sample's flat pixel index (N, grid*grid).
+    each sample's flat pixel index (N, grid*grid). Rows where `bottom` is True are read in the
+    bottom `bottom_fraction` of the box instead of the centred inner region.
 
     Range, not optical depth, is what the statistic is taken over: with a pitched camera the
     optical depth of an upright surface changes from its top to its bottom, its range does not.
@@ -218,6 +228,10 @@ def sample_box_ranges(
     cy = 0.5 * (boxes[:, 1] + boxes[:, 3])
     hw = 0.5 * inner_fraction * (boxes[:, 2] - boxes[:, 0])
     hh = 0.5 * inner_fraction * (boxes[:, 3] - boxes[:, 1])
+    if bottom is not None and np.any(bottom):
+        bh = 0.5 * bottom_fraction * (boxes[:, 3] - boxes[:, 1])
+        cy = np.where(bottom, boxes[:, 3] - bh, cy)
+        hh = np.where(bottom, bh, hh)
     t = (np.arange(grid) + 0.5) / grid  # cell centres in [0, 1]
     us = np.clip(((cx - hw)[:, None] + (2 * hw)[:, None] * t).astype(np.intp), 0, w - 1)
     vs = np.clip(((cy - hh)[:, None] + (2 * hh)[:, None] * t).astype(np.intp), 0, h - 1)
@@ -307,7 +321,8 @@ def estimate_distances(
     cls = np.asarray(list(classes), dtype=object)
 
     inside = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])  # empty once clipped: outside the image
-    samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid)
+    bottom = np.isin(cls, list(s.bottom_classes))
+    samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid, bottom, s.bottom_fraction)
     if s.statistic == "layer":
         r_depth, n_valid, pick = _nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
     else:

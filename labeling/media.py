@@ -74,8 +74,13 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+# zlib level 1: still lossless, ~3x faster to write than OpenCV's default level 3 for camera
+# frames (files ~15% larger). Bag import and dataset synthesis are bound by this encode.
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+
+
 def encode_png(array: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", array)
+    ok, buf = cv2.imencode(".png", array, PNG_PARAMS)
     if not ok:
         raise ValidationError(f"could not encode an array of shape {array.shape} as PNG")
     return buf.tobytes()

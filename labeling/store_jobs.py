@@ -212,10 +212,6 @@ class JobsMixin:
                 return None
             kind_sql = f" AND kind IN ({', '.join('?' * len(kinds))})"
             kind_args = kinds
-        # A read first: idle workers polling an empty queue never take the write lock.
-        if not self._jobs_read("SELECT 1 AS x FROM jobs WHERE state = 'queued'" + kind_sql
-                               + " LIMIT 1", kind_args):
-            return None
         rows = self._jobs_write(
             "UPDATE jobs SET state = 'running', worker_id = ?, attempts = attempts + 1,"
             " started = ?, lease_expires = ?, updated = ?, progress = 0.0,"

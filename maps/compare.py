@@ -110,17 +110,25 @@ def rigid_fit(gt: OccupancyGrid, other: OccupancyGrid, options: CompareOptions =
         d = gt.lookup(dist, q[:, 0], q[:, 1], cap)
         return float(np.minimum(d, cap).mean())
 
-    step = gt.resolution
-    shifts = np.arange(-options.max_shift, options.max_shift + step / 2, step)
     yaws = np.deg2rad(np.arange(-options.max_rotation, options.max_rotation + 1e-9, options.rotation_step)) \
         if options.max_rotation > 0 else np.array([0.0])
+    # coarse-to-fine: a grid of at most 21 x 21 shifts, then one cell steps around the best
+    coarse = max(gt.resolution, options.max_shift / 10)
     best = (np.inf, 0.0, 0.0, 0.0)
     for yaw in yaws:
-        for dx in shifts:
-            for dy in shifts:
-                s = score(dx, dy, yaw, pts_s)
-                if s < best[0] - 1e-12:
-                    best = (s, dx, dy, yaw)
+        for dx in np.arange(-options.max_shift, options.max_shift + coarse / 2, coarse):
+            for dy in np.arange(-options.max_shift, options.max_shift + coarse / 2, coarse):
+                sc = score(dx, dy, yaw, pts_s)
+                if sc < best[0] - 1e-12:
+                    best = (sc, dx, dy, yaw)
+    if coarse > gt.resolution:
+        _, bx, by, yaw = best
+        fine = np.arange(-coarse, coarse + gt.resolution / 2, gt.resolution)
+        for dx in bx + fine:
+            for dy in by + fine:
+                sc = score(dx, dy, yaw, pts_s)
+                if sc < best[0] - 1e-12:
+                    best = (sc, dx, dy, yaw)
     # ICP refinement in the full form q = R p + T
     _, dx, dy, yaw = best
     gpts = _occupied_points(gt, thr)

@@ -47,6 +47,19 @@ def test_context_encoder_has_two_dilated_512_filter_branches() -> None:
     assert isinstance(ContextEncoder(512, 512).project, torch.nn.Identity)
 
 
+def test_context_encoder_equals_two_summed_dilated_convs_then_gap() -> None:
+    torch.manual_seed(1)
+    enc = ContextEncoder(8, 16, filters=12, dilations=(1, 3)).double()
+    x = torch.randn(2, 8, 6, 9, dtype=torch.double)
+    explicit = F.relu(enc.branches[0](x) + enc.branches[1](x)).mean(dim=(2, 3))
+    explicit = enc.project(explicit)
+    assert torch.allclose(enc(x), explicit, atol=1e-10)
+    with torch.no_grad():  # the cached inference path
+        assert torch.allclose(enc(x), explicit, atol=1e-10)
+        enc.branches[1].weight.add_(1.0)
+        assert not torch.allclose(enc(x), explicit)
+
+
 def test_fc_split_equals_explicit_concatenation_of_broadcast_context() -> None:
     torch.manual_seed(0)
     c, res, rep = 16, 7, 32

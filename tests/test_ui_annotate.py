@@ -138,7 +138,6 @@ def test_review_shows_the_run_and_accept_adds_a_human_box(ui, tab):
     wait_until(lambda: review.rv.run_id is not None and review.items, what="run opened")
     kinds = sorted(m["kind"] for m in review.items)
     assert kinds == ["fp", "tp"]
-    page.get_by_role("button", name="Next").last.click()  # one image only: stays
     fp = next(i for i, m in enumerate(review.items) if m["kind"] == "fp")
     review.gui["item"].value = review._label(fp, review.items[fp])
     wait_until(lambda: review.rv.selected == fp, what="item selected")

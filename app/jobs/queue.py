@@ -61,8 +61,7 @@ def load_kinds(names: Iterable[str] | None = None) -> tuple[dict[str, registry.J
             errors[module] = f"{type(e).__name__}: {e}"
             log.error("job kind module app.jobs.kinds.%s failed to import: %s", module,
                       errors[module])
-    # the registry keeps no public view of what is registered without importing everything
-    kinds = dict(registry._KINDS)
+    kinds = dict(registry.registered())
     if wanted is not None:
         kinds = {k: v for k, v in kinds.items() if k in wanted}
     return kinds, errors
@@ -83,7 +82,7 @@ def find_kind(name: str) -> registry.JobFn:
 
 
 def unknown_kind_message(name: str, errors: dict[str, str]) -> str:
-    known = sorted(set(declared_kinds()) | set(registry._KINDS))
+    known = sorted(set(declared_kinds()) | set(registry.registered()))
     msg = f"unknown job kind '{name}'; known: {', '.join(known) or 'none'}"
     if errors:
         msg += "; modules that failed to import: " + "; ".join(

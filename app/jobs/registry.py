@@ -41,3 +41,8 @@ def get_kind(name: str) -> JobFn:
 
         raise HazardnavError(f"unknown job kind '{name}'; known: {', '.join(sorted(kinds))}")
     return kinds[name]
+
+
+def registered() -> dict[str, JobFn]:
+    """Kinds registered so far, without importing the kind modules (cheap: no torch import)."""
+    return dict(_KINDS)

@@ -26,16 +26,19 @@ LOG_LINES = 4
 
 # Key settings per kind: (param, default). Kinds not registered in this install are hidden.
 KIND_FORMS: dict[str, tuple[tuple[str, Any], ...]] = {
-    "finetune": (("arch", "context"), ("epochs", 2), ("batch_size", 2), ("max_images", 60),
-                 ("image_size", 320), ("activate", True)),
-    "detect": (("model_id", 0), ("split", "val"), ("score_threshold", 0.3)),
-    "evaluate": (("model_id", 0), ("split", "val")),
-    "distance": (("run_id", 0), ("split", "val")),
-    "stixels": (("epochs", 2), ("max_images", 60)),
+    "finetune": (("arch", "context"), ("backbone", "mobilenet_v3"), ("epochs", 2),
+                 ("batch_size", 2), ("budget_minutes", 5), ("limit", 0), ("promote", True)),
+    "detect": (("model", 0), ("split", "val"), ("score_thresh", 0.5)),
+    "evaluate": (("model", 0), ("split", "test"), ("score_thresh", 0.5), ("limit", 0)),
+    "distance": (("run_id", 0),),
+    "stixels": (("model_id", 0), ("split", "val")),
+    "stixel_finetune": (("epochs", 2),),
     "synthesize": (("images", 60), ("seed", 0)),
     "sleep": (("steps", 20), ("step_s", 0.1)),
     "count": (("n", 200000),),
 }
+# Zero means "not given" for these (the kind then uses the active model / all images).
+ZERO_IS_UNSET = {"model", "model_id", "run_id", "limit"}
 
 
 def available_kinds() -> list[str]:
@@ -53,7 +56,7 @@ def job_params(kind: str, fields: dict[str, Any], extra_json: str) -> dict:
     """Form values -> job params: zero ids mean "not given" (the kind picks its default)."""
     params: dict[str, Any] = {}
     for name, value in fields.items():
-        if name.endswith("_id") and not value:
+        if name in ZERO_IS_UNSET and not value:
             continue
         params[name] = value
     extra = extra_json.strip()
@@ -201,6 +204,16 @@ class JobsPage:
         if run_id and review is not None:
             review.open_run(int(run_id))
             notify(self.client, "Run opened", f"Run {run_id} is in the Review tab.", "green", 4.0)
+            return
+        model_id = r.get("model_id") if isinstance(r, dict) else None
+        if model_id:
+            m = self.app.store.model(int(model_id))
+            metrics = {k: v for k, v in (m.get("metrics") or {}).items()
+                       if isinstance(v, int | float)}
+            text = ", ".join(f"{k} {v:.3g}" for k, v in list(metrics.items())[:10])
+            notify(self.client, f"Model {model_id} ({m.get('name') or m.get('arch')})",
+                   (text or "no metrics recorded") + (" · active" if m.get("active") else ""),
+                   "blue", 12.0)
             return
         notify(self.client, f"Job {job['id']} result", json.dumps(r, default=str)[:600], "blue",
                12.0)

@@ -43,10 +43,44 @@ class ContextEncoder(nn.Module):
         self.filters = filters
         self.out_channels = out_channels
 
+    def fused_weight(self) -> tuple[Tensor, Tensor]:
+        """Both branches' weights side by side (filters, 2*C_in*9) and their summed bias.
+
+        The sum of two convs is one GEMM over the two stacked im2col matrices; on CPU this is
+        faster than two convolutions (PyTorch runs dilated convs on a slow path there).
+        Cached while no gradient is needed and the weights are unchanged.
+        """
+        def build() -> tuple[Tensor, Tensor]:
+            w = torch.cat([b.weight.flatten(1) for b in self.branches], dim=1)
+            bias = sum(b.bias for b in self.branches)
+            return w, bias
+
+        if torch.is_grad_enabled():
+            return build()
+        key = tuple((b.weight.data_ptr(), b.weight._version, b.bias._version, b.weight.dtype,
+                     b.weight.device) for b in self.branches)
+        cached = getattr(self, "_fused_cache", None)
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                w, bias = build()
+            cached = (key, w.contiguous(), bias)
+            self._fused_cache = cached
+        return cached[1], cached[2]
+
     def forward(self, x: Tensor) -> Tensor:
-        """(B, C_in, H, W) feature map -> (B, out_channels) context vector."""
-        fused = F.relu(sum(branch(x) for branch in self.branches))
-        pooled = fused.mean(dim=(2, 3))
+        """(B, C_in, H, W) feature map -> (B, out_channels) context vector.
+
+        Equals ``relu(sum(branch(x) for branch in branches))`` averaged over space (tested).
+        """
+        b, _, h, w = x.shape
+        cols = torch.cat(
+            [F.unfold(x, br.kernel_size, dilation=br.dilation, padding=br.padding)
+             for br in self.branches],
+            dim=1,
+        )
+        weight, bias = self.fused_weight()
+        fused = F.relu(weight @ cols + bias[:, None])  # (B, filters, H*W)
+        pooled = fused.mean(dim=2)
         return self.project(pooled)
 
 
