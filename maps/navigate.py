@@ -11,7 +11,7 @@ with its coloured segments, and why each replan happened.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -158,7 +158,12 @@ class Navigator:
         self.grid = grid
         self.goal = (float(goal[0]), float(goal[1]))
         self.o = o = options or NavOptions()
-        self.static_costs = inflate(grid, o.inflation)
+        # inflation measures centre-to-centre; the footprint must clear the obstacle cell's EDGE
+        # (as the clearance field measures it): grow the inscribed radius by half a cell
+        inscribed = max(o.inflation.robot_radius, o.robot_radius) + grid.resolution / 2
+        self.inflation = replace(o.inflation, robot_radius=inscribed,
+                                 inflation_radius=max(o.inflation.inflation_radius, inscribed))
+        self.static_costs = inflate(grid, self.inflation)
         self.layer = HazardLayer(grid, o.danger_radius_by_class, base_costs=self.static_costs, robot_radius=o.robot_radius)
         self.field = ClearanceField(grid, robot_radius=o.robot_radius, keep_out=self.layer.keep_out_radius,
                                     unknown_is_obstacle=o.astar.unknown_is_obstacle)

@@ -82,6 +82,42 @@ def test_finetune_detect_evaluate_jobs(store) -> None:
     assert stored["eval"]["test"]["map50"] == m["map50"]
     assert store.run(m["run_id"])["metrics"]["num_images"] == 2
 
+    # The live pipeline's entry: the model with the fast preset.
+    from inference.detection.service import load_model
+
+    live, classes = load_model(store, model["id"], fast=True)
+    assert classes == store.class_names() and live.rpn._post_nms_top_n["testing"] == 50
+
+
+def test_cli_model_commands_eval_and_detect(store, tmp_path, capsys) -> None:
+    from app.cli.main import main
+
+    _fill(store)
+    db = ["--db", str(store.path)]
+    assert main([*db, "train", "--arch", "baseline", "--epochs", "1", "--warmup-iters", "1",
+                 "--min-size", "64", "--proposals", "30", "--no-promote",
+                 "--work-dir", str(tmp_path / "w")]) == 0
+    model_id = store.models("detector")[-1]["id"]
+    assert store.active_model("detector") is None  # --no-promote
+    assert main([*db, "model", "activate", str(model_id)]) == 0
+    assert store.active_model("detector")["id"] == model_id
+    capsys.readouterr()
+    assert main([*db, "model", "list"]) == 0
+    listing = capsys.readouterr().out
+    assert any(line.split()[:2] == ["*", str(model_id)] for line in listing.splitlines())
+    assert main([*db, "eval", "--split", "test"]) == 0  # the active model
+    table = capsys.readouterr().out
+    assert "mAP@0.5" in table and "staircase" in table and "occlusion" in table
+    assert main([*db, "detect", "--split", "test", "--score-thresh", "0"]) == 0
+    assert "detections on 2 images" in capsys.readouterr().out
+    out = tmp_path / "exported.pt"
+    assert main([*db, "model", "export", str(model_id), str(out)]) == 0
+    assert torch.load(out, weights_only=False)["classes"] == store.class_names()
+    assert main([*db, "model", "show", str(model_id)]) == 0
+    assert '"arch": "baseline"' in capsys.readouterr().out
+    assert main([*db, "eval", "--model", "9999"]) == 1  # a clear error, not a traceback
+    assert "9999" in capsys.readouterr().err
+
 
 def test_checkpoint_with_other_classes_is_refused(store, tmp_path) -> None:
     from inference.detection.builders import build_detector

@@ -109,5 +109,5 @@ def test_two_gloo_ranks_end_with_identical_weights(tmp_path: Path) -> None:
     result = json.loads((tmp_path / "result.json").read_text())
     # 4 images, batch 2, 2 ranks: one step per epoch on each rank.
     assert result["iterations"] == 2
-    start = read_checkpoint(tmp_path / "last.pt")
-    assert any(not torch.equal(start["state_dict"][k], v) for k, v in r0.items()) is False
+    saved = read_checkpoint(tmp_path / "last.pt")["state_dict"]  # rank 0's checkpoint
+    assert all(torch.equal(saved[k], v) for k, v in r0.items())

@@ -170,3 +170,15 @@ def test_layer_statistic_ignores_small_nearer_things() -> None:
     pct = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT, DistanceSettings(percentile=10))
     assert lay.point_base[0, 0] == pytest.approx(3.15, abs=0.05)
     assert pct.point_base[0, 0] < 1.5  # the low percentile is what the bin sets
+
+
+def test_floor_extended_classes_are_read_where_they_start() -> None:
+    # a flight of 10 risers rising away from the robot, first riser 2.0 m ahead of the camera
+    risers = [Panel(x=2.15 + 0.28 * i, y0=-0.6, y1=0.6, top=0.18 * (i + 1)) for i in range(10)]
+    depth = render_depth(INTR, MOUNT, risers)
+    boxes = np.stack([panel_box(INTR, MOUNT, p) for p in risers])
+    box = np.array([boxes[:, 0].min(), boxes[:, 1].min(), boxes[:, 2].max(), boxes[:, 3].max()])
+    stairs = estimate_distances(box[None], ["staircase"], depth, INTR, MOUNT)
+    as_furniture = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT)
+    assert stairs.distance_m[0] == pytest.approx(2.0, abs=0.1)
+    assert as_furniture.distance_m[0] > stairs.distance_m[0] + 0.2  # the centre is up the flight

@@ -208,3 +208,13 @@ def test_same_seed_same_bytes_different_seed_different_world():
     assert [o.to_json() for o in fa.objects] == [o.to_json() for o in fb.objects]
     fc = sa.frame(pose, extra=a.people(3.0), frame_key=5)
     assert fc.rgb.tobytes() != fa.rgb.tobytes()  # the sensor noise changes frame to frame
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_every_world_has_every_hazard_class(seed):
+    from maps.sim.objects import CLASSES
+
+    w = build_world(seed)
+    assert {o.cls for o in w.hazards} | {"person"} == set(CLASSES)
+    assert len(w.walkers) >= 1
+    assert any(o.attrs.get("direction") == "down" for o in w.hazards if o.cls == "staircase")

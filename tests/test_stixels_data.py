@@ -71,3 +71,16 @@ def test_store_labels_round_trip(store) -> None:
     store.set_stixels(ids[1], [300] * 40, stripe_width=16)
     with pytest.raises(StixelError, match="16-px stripes"):
         load_stixel_data(store, ids, cfg)
+
+
+def test_free_samples_hold_no_obstacle_foot() -> None:
+    from inference.stixels.data import sample_free
+
+    cfg = StixelConfig()
+    frames, labels = synthetic_frames(3, seed=4, free_fraction=0.3)
+    data = data_from_arrays(frames, labels, cfg)
+    ii, ss, tops = sample_free(data, 1000, np.random.default_rng(1))
+    y = data.labels[ii, ss]
+    assert len(ii) > 100 and np.all(tops % 2 == 0) and np.all((tops >= 0) & (tops <= 280))
+    assert np.all(~np.isfinite(y) | (y < tops))  # free stripe, or the foot is above the band
+    assert np.isnan(data.targets(ii, ss, tops).numpy()).all()

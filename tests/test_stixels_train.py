@@ -71,3 +71,21 @@ def test_killed_run_resumes_to_identical_weights(data, tmp_path) -> None:
     model, ck = load_checkpoint(resumed.best_path)
     assert ck["arch"] == "stixelnet" and ck["config"]["conv"] == ((8, 3), (16, 3))
     assert "within" in resumed.metrics and len(resumed.history) == 2
+
+
+def test_free_term_teaches_free_bands(data, tmp_path) -> None:
+    """With the optional floor-only term, bands without an obstacle foot get a flatter softmax
+    (lower best-bin probability) than with the PL-loss alone."""
+    from inference.stixels.data import sample_free
+
+    rng = np.random.default_rng(5)
+    fi, fs, ft = sample_free(data, 300, rng)
+    peak = []
+    for w in (0.0, 1.0):
+        s = TrainSettings(iterations=150, batch_size=32, lr=4e-3, eval_every=1000, checkpoint_every=1000,
+                          seed=2, free_weight=w)
+        res = train_stixelnet(data, None, tmp_path / f"w{w}", s, SMALL)
+        model, _ = load_checkpoint(res.last_path)
+        with torch.no_grad():
+            peak.append(float(torch.softmax(model(data.batch(fi, fs, ft)), 1).max(1).values.mean()))
+    assert peak[1] < 0.7 * peak[0], peak

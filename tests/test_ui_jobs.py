@@ -85,3 +85,16 @@ def test_cancel_and_retry_from_the_page(ui, browser):
     page.get_by_role("button", name="Retry").first.click()
     wait_until(lambda: store.job(jid)["state"] in ("queued", "running"), what="job retried")
     store.cancel_job(jid)
+
+
+def test_a_bad_form_value_becomes_a_notification_not_a_crash(ui, browser):
+    page, cid, cs = ui.connect(browser, name="carol")
+    page.get_by_role("tab", name="Jobs").click()
+    jobs = cs.pages["jobs"]
+    store = ui.ui.state.store
+    n = len(store.jobs(limit=1000))
+    jobs.extra.value = "{not json"
+    page.get_by_role("button", name="Start job").click()
+    page.get_by_text("extra params are not JSON").first.wait_for(timeout=20_000)
+    assert len(store.jobs(limit=1000)) == n  # nothing queued
+    jobs.extra.value = ""

@@ -59,13 +59,20 @@ def test_robot_runs_and_pause_stops_it(ui, browser):
     assert live.updates <= n + 1
     page.get_by_role("button", name="Play").click(no_wait_after=True)
     wait_until(lambda: live.updates > n + 3, what="playing again")
+    # The closed loop: the current camera frame goes to the dataset, flagged for annotation.
+    store = ui.ui.state.store
+    before = store.count_images()
+    page.get_by_role("button", name="Send frame to dataset").click(no_wait_after=True)
+    wait_until(lambda: store.count_images() == before + 1, what="frame sent to the dataset")
+    sent = store.list_images()[-1]
+    assert sent["flagged"] and sent["depth_file"] and sent["pose"] is not None
+    assert store.count_images(needs_review=True) >= 1
 
 
 def test_coloured_path_renders_in_the_canvas(ui, browser, tmp_path):
+    from app.ui.livemap import LiveView
     from maps.hazard_layer import Hazard
     from maps.zones import colour_path
-
-    from app.ui.livemap import LiveView
 
     page, cid, cs = ui.connect(browser, name=None)
     live = ui.ui.live

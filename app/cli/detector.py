@@ -74,6 +74,8 @@ def _train_options(fn):
         click.option("--name", default=None),
         click.option("--no-promote", is_flag=True, help="Never make the result active."),
         click.option("--limit", type=int, default=None, help="Use only the first N train images."),
+        click.option("--threads", type=int, default=None,
+                     help="torch threads (1 is fastest on a crowded CPU)."),
         click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                      help="Checkpoints here; rerun with the same dir to resume."),
     ]
@@ -130,19 +132,21 @@ def register(cli: click.Group) -> None:
     @click.option("--model", "model_ref", default=None, help="Model id or checkpoint (default: active).")
     @click.option("--split", default=None, help="Only this split (default: every image).")
     @click.option("--image", "image_ids", type=int, multiple=True, help="Image id (repeatable).")
+    @click.option("--source", default=None, help="Only images of this source (e.g. bag).")
     @click.option("--score-thresh", type=float, default=0.5, show_default=True)
     @click.option("--nms-thresh", type=float, default=0.5, show_default=True)
     @click.option("--batch-size", type=int, default=4, show_default=True)
     @click.option("--proposals", type=int, default=None)
     @pass_ctx
-    def detect_cmd(ctx: CliContext, model_ref, split, image_ids, score_thresh, nms_thresh,
-                   batch_size, proposals) -> None:
+    def detect_cmd(ctx: CliContext, model_ref, split, image_ids, source, score_thresh,
+                   nms_thresh, batch_size, proposals) -> None:
         """Run a detector over images; detections are stored as one run."""
         from inference.detection import service
 
         store = ctx.open_store(create=False)
         with _bar("detect") as (progress, _log):
             r = service.detect(store, model_ref, split=split, image_ids=list(image_ids) or None,
+                               source=source,
                                score_thresh=score_thresh, nms_thresh=nms_thresh,
                                batch_size=batch_size, proposals=proposals, progress=progress)
         click.echo(f"run {r['run_id']}: {r['detections']} detections on {r['images']} images"
@@ -225,9 +229,12 @@ def register(cli: click.Group) -> None:
     @click.option("--eval-limit", type=int, default=None, help="Evaluate on the first N test images.")
     @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
                   help="Also write the results as JSON here.")
+    @click.option("--arches", default="baseline,context", show_default=True,
+                  help="Detectors to compare, e.g. baseline,context,retinanet,ssdlite,fcos.")
+    @click.option("--threads", type=int, default=None, help="torch threads per run.")
     @pass_ctx
     def experiment_detector(ctx: CliContext, budget_minutes, n_images, seed, backbone,
-                            min_size, epochs, eval_limit, out) -> None:
+                            min_size, epochs, eval_limit, out, arches, threads) -> None:
         """Baseline vs context Faster R-CNN on the synthetic benchmark, same budget, by occlusion."""
         from inference.detection import service
 
@@ -239,15 +246,19 @@ def register(cli: click.Group) -> None:
                 gen = generate_dataset(store, n_images, seed, progress=progress)
             click.echo(f"generated {n_images} synthetic images: {json.dumps(gen, default=str)[:300]}")
         rows = {}
-        for arch in ("baseline", "context"):
-            work = Path(store.media_dir) / "experiment" / f"{arch}-{backbone}-{seed}"
+        for arch in [a.strip() for a in arches.split(",") if a.strip()]:
+            # Same command, same folder: an interrupted experiment resumes (a finished arm is
+            # reused); any other setting trains afresh.
+            key = f"{arch}-{backbone}-{min_size}px-{budget_minutes:g}min-{epochs}ep-seed{seed}"
+            work = Path(store.media_dir) / "experiment" / key
             params = {
                 "arch": arch, "backbone": backbone, "min_size": min_size, "epochs": epochs,
                 "budget_minutes": budget_minutes, "seed": seed, "promote": False,
                 "name": f"experiment-{arch}", "lr_steps": [epochs * 2 // 3, epochs * 8 // 9],
                 "box_batch_size_per_image": 128, "eval_every": 1,
                 # Same budget for both arms; the context arm spends it over its three phases.
-                "phases": [1] if arch == "baseline" else [1, 2, 3],
+                "phases": [1, 2, 3] if arch == "context" else [1],
+                "threads": threads,
             }
             if arch == "context":
                 params["epochs"] = max(1, epochs)
@@ -256,7 +267,7 @@ def register(cli: click.Group) -> None:
                 res = service.finetune(store, params, work, progress=progress, log=log)
             with _bar(f"eval {arch}") as (progress, _log):
                 m = service.evaluate(store, res["model_id"], split="test", limit=eval_limit,
-                                     progress=progress)
+                                     progress=progress, threads=threads)
             rows[arch] = {"model_id": res["model_id"], "val_map50": res["val_map50"],
                           "iterations": res["iterations"], "metrics": m}
         click.echo(_experiment_table(rows, budget_minutes, backbone, min_size))

@@ -103,6 +103,8 @@ def register(cli: click.Group) -> None:
     @click.option("--h-max", type=int, default=None, help="Floor band bottom row (default 480).")
     @click.option("--bins", "n_bins", type=int, default=None, help="Row bins N (default 50).")
     @click.option("--threads", type=int, default=0, help="torch threads (0 = default).")
+    @click.option("--free-weight", type=float, default=None,
+                  help="Weight of the optional floor-only term (0 = PL-loss alone, seed 002).")
     @click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Checkpoint folder; an existing last.pt there is resumed.")
     @click.option("--no-promote", is_flag=True, help="Do not activate the new model.")
@@ -172,10 +174,13 @@ def register(cli: click.Group) -> None:
     @click.option("--seed", type=int, default=0, show_default=True)
     @click.option("--iterations", type=int, default=4000, show_default=True)
     @click.option("--threads", type=int, default=0)
+    @click.option("--free-weight", type=float, default=0.0, show_default=True,
+                  help="Optional floor-only term (0 = the PL-loss alone, as seed 002).")
     @pass_ctx
-    def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, threads: int) -> None:
+    def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, threads: int,
+                           free_weight: float) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
-        stixels_experiment(ctx, images, seed, iterations, threads)
+        stixels_experiment(ctx, images, seed, iterations, threads, free_weight)
 
     @experiment.command("tracking")
     @click.option("--frames", type=int, default=200, show_default=True, help="Frames of the robot run.")
@@ -213,7 +218,8 @@ def _ensure_synthetic(store, images: int, seed: int) -> int:
     return images
 
 
-def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int, threads: int) -> dict:
+def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int, threads: int,
+                       free_weight: float = 0.0) -> dict:
     """Generate (or reuse) sim frames, train StixelNet on train/val, evaluate on test."""
     from app.jobs.kinds.perception import run_stixel_training, stixel_model_for
     from inference.stixels.data import load_stixel_data
@@ -222,8 +228,9 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     store = ctx.open_store()
     try:
         _ensure_synthetic(store, images, seed)
-        wd = Path(store.media_dir) / "experiment_stixels"
-        params = {"iterations": iterations, "threads": threads, "seed": seed, "name": "stixelnet-experiment"}
+        wd = Path(store.media_dir) / f"experiment_stixels_{iterations}_{free_weight:g}"
+        params = {"iterations": iterations, "threads": threads, "seed": seed, "free_weight": free_weight,
+                  "name": "stixelnet-experiment"}
         with _bar("training StixelNet") as (progress, log):
             res = run_stixel_training(store, params, wd, progress, log)
         row, net = stixel_model_for(store, res["model_id"])
@@ -231,7 +238,8 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         m = evaluate_model(net, load_stixel_data(store, ids, net.config, "human"))
     finally:
         store.close()
-    click.echo(f"StixelNet model {row['id']} ({iterations} iterations), test split, {len(ids)} images")
+    click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}), "
+               f"test split, {len(ids)} images")
     click.echo(_summary(m))
     click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (seed 002: 85%, 41.51 px^2)")
     click.echo(_zone_table(m))
@@ -389,7 +397,10 @@ def tracking_experiment(frames: int, seed: int, fps: float) -> dict:
     from maps.sim.world import build_world
 
     world = build_world(seed)
-    run = RobotRun(world, scripted_route(world, seed), fps=fps, max_frames=frames, loop=True)
+    try:
+        run = RobotRun(world, scripted_route(world, seed), fps=fps, max_frames=frames, loop=True)
+    except ValueError as e:  # the simulator could not script a route in this world
+        raise click.ClickException(f"world {seed}: no robot run ({e}); try another --seed") from None
     tracker = Tracker(TrackerSettings(dt_s=1.0 / fps))
     last_track: dict[int, int] = {}
     tracks_of: dict[int, set] = {}

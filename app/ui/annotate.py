@@ -604,6 +604,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         g["needs_review"] = gui.add_checkbox("Needs review only", False)
         g["nav"] = gui.add_button_group("Go", ("Previous", "Next"))
         g["image_id"] = gui.add_number("Image id", 0, min=0, step=1)
+        g["matching"] = gui.add_markdown("")
     with gui.add_folder("Boxes"):
         g["mode"] = gui.add_dropdown("Mode", ("Boxes", "Stixels"), initial_value="Boxes")
         g["tool"] = gui.add_button_group("Tool", ("Draw", "Select"))
@@ -621,6 +622,16 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
     @guarded(client, on_conflict=page.reload)
     def _(event) -> None:
         page.go(+1 if event.target.value == "Next" else -1)
+
+    def count_matching() -> None:
+        n = page.app.store.count_images(**page.filters())
+        g["matching"].content = f"{n} images match the filters"
+
+    for key in ("split", "class_filter", "unlabeled", "needs_review"):
+        @g[key].on_update
+        @guarded(client)
+        def _(_e) -> None:
+            count_matching()
 
     @g["image_id"].on_update
     @guarded(client)
@@ -682,6 +693,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         page.focus(force=True)
 
     _hotkeys(page)
+    guarded(client)(count_matching)()
     guarded(client)(page.go)(+1)
     return page
 

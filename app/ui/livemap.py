@@ -27,7 +27,13 @@ import viser.transforms as vtf
 
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
-from app.ui.render import hex_to_rgb, occupancy_image, render_overlay, zone_colours
+from app.ui.render import (
+    draw_stixels,
+    hex_to_rgb,
+    occupancy_image,
+    render_overlay,
+    zone_colours,
+)
 from app.ui.state import AppState, ClientState
 
 log = logging.getLogger("hazardnav.ui")
@@ -182,7 +188,15 @@ class SimDrive:
 
     def __init__(self, seed: int = 0, fps: float = 10.0, detect_stage: Any = None,
                  camera: bool = True) -> None:
-        from app.pipeline import Distances, FramePipeline, Hazards, Plan, Track, TruthDetections, Zones
+        from app.pipeline import (
+            Distances,
+            FramePipeline,
+            Hazards,
+            Plan,
+            Track,
+            TruthDetections,
+            Zones,
+        )
         from maps.navigate import Navigator, NavOptions
         from maps.sim.world import build_world
 
@@ -275,6 +289,10 @@ class SimDrive:
         from maps.dwa import RobotState, step
 
         res = self.pipeline(self.frame())
+        if self.t == 0.0 and len(res.path) >= 2:  # start facing along the first plan
+            d = res.path[min(8, len(res.path) - 1)] - res.path[0]
+            self.pose = (self.pose[0], self.pose[1], float(np.arctan2(d[1], d[0])))
+            res = self.pipeline(self.frame())
         v, w = res.command
         s = step(RobotState(*self.pose), v, w, self.dt)
         self.pose = (s.x, s.y, s.yaw)
@@ -402,6 +420,7 @@ class LiveMap:
                       "label": b["class_name"]} for b in res.detections]
             img = render_overlay(f.rgb, boxes, [d.colours.get(b["class_name"], (255, 255, 255))
                                                 for b in res.detections])
+            img = draw_stixels(img, f.stixels)
             step = max(1, img.shape[1] // FRUSTUM_WIDTH)
             v.frame_rgb = np.ascontiguousarray(img[::step, ::step])
             if f.mount is not None and f.intrinsics is not None:
@@ -443,9 +462,13 @@ class LiveMap:
             return None
         f = res.frame
         store = self.app.store
+        mount = None if f.mount is None else {"height": f.mount.height, "pitch": f.mount.pitch,
+                                              "forward": f.mount.forward}
         iid = store.add_image(f.rgb, split="train", source="synthetic", depth=f.depth,
                               intrinsics=f.intrinsics.to_dict() if f.intrinsics else None,
-                              pose=f.pose, capture_time=time.time())
+                              pose=f.pose, capture_time=time.time(),
+                              meta={"from": "live map", "flag": res.flagged or "operator",
+                                    "camera_mount": mount})
         store.set_flag(iid, True)
         return iid
 

@@ -244,11 +244,12 @@ def plot_matrix(matrix: np.ndarray, names: Sequence[str], title: str, cell: int 
     return img
 
 
-def frustum_scale(intrinsics_w: int, fx: float, depth: float = 0.6) -> float:
-    """Size of a viser camera frustum drawn `depth` metres deep."""
-    del intrinsics_w, fx
-    return depth
-
-
-def image_plane_size(width: int, height: int) -> tuple[float, float]:
-    return width * PX, height * PX
+def draw_stixels(image: np.ndarray, rows, stripe: int = 20,
+                 colour: tuple[int, int, int] = (255, 40, 40)) -> np.ndarray:
+    """Mark each stripe's obstacle row on a copy of the image (free stripes: nothing)."""
+    out = np.ascontiguousarray(image).copy()
+    for i, r in enumerate(rows or []):
+        if r is None or r < 0:
+            continue
+        cv2.line(out, (i * stripe + 1, int(r)), ((i + 1) * stripe - 2, int(r)), colour, 3)
+    return out

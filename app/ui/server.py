@@ -42,7 +42,7 @@ class HazardnavUI:
     def __init__(self, db_path: Path, options: UiOptions | None = None) -> None:
         self.options = options or UiOptions()
         self.state = AppState(stores=StoreHub(Path(db_path)))
-        self.state.store  # open (and migrate) now, so a bad path fails before serving
+        self.state.stores.get()  # open (and migrate) now: a bad path fails before serving
         self.server = viser.ViserServer(
             host=self.options.host, port=self.options.port, label="hazardnav", verbose=False
         )

@@ -277,9 +277,12 @@ def predict(
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
     gts, preds = [], []
     seconds = 0.0
+    device = next(model.parameters()).device
     for images, targets in loader:
         start = time.perf_counter()
-        out = model(images)
+        out = model([im.to(device) for im in images])
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
         seconds += time.perf_counter() - start
         for t, o in zip(targets, out, strict=True):
             gts.append({"boxes": t["boxes"], "labels": t["labels"], "occlusion": t["occlusion"]})

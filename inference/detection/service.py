@@ -212,6 +212,22 @@ def _load(store: Any, ref: int | str | None, **overrides: Any) -> tuple[dict | N
     return row, model, ckpt
 
 
+def load_model(store: Any, ref: int | str | None = None, *, fast: bool = False,
+               **options: Any) -> tuple[Any, list[str]]:
+    """The model a consumer (the live pipeline) runs: the active detector by default, checked
+    against the store's classes; ``fast`` applies the live preset (fewer proposals), options go
+    to ``set_inference_options`` (score_thresh, nms_thresh, proposals, detections)."""
+    from inference.detection.builders import FAST_DETECTIONS, FAST_PROPOSALS, set_inference_options
+
+    _, model, ckpt = _load(store, ref)
+    if fast:
+        set_inference_options(model, proposals=FAST_PROPOSALS[1], detections=FAST_DETECTIONS)
+        model.rpn._pre_nms_top_n["testing"] = FAST_PROPOSALS[0]
+    if options:
+        set_inference_options(model, **options)
+    return model, list(ckpt["classes"])
+
+
 def evaluate(
     store: Any, ref: int | str | None, *, split: str = "test", score_thresh: float = 0.5,
     batch_size: int = 2, limit: int | None = None, progress: ProgressFn | None = None,
@@ -256,7 +272,8 @@ def _finite(x: Any) -> Any:
 
 def detect(
     store: Any, ref: int | str | None, *, split: str | None = None,
-    image_ids: Sequence[int] | None = None, score_thresh: float = 0.5, nms_thresh: float = 0.5,
+    image_ids: Sequence[int] | None = None, source: str | None = None,
+    score_thresh: float = 0.5, nms_thresh: float = 0.5,
     batch_size: int = 4, progress: ProgressFn | None = None, job_id: int | None = None,
     proposals: int | None = None, threads: int | None = None,
 ) -> dict:
@@ -271,11 +288,12 @@ def detect(
                           proposals=proposals)
     classes = ckpt["classes"]
     check_classes(classes, store_class_names(store), "model")
-    ids = list(image_ids) if image_ids is not None else list(store.image_ids(split=split))
+    ids = (list(image_ids) if image_ids is not None
+           else list(store.image_ids(split=split, source=source)))
     if not ids:
-        raise DetectorError(f"no images to run on (split={split!r})")
+        raise DetectorError(f"no images to run on (split={split!r}, source={source!r})")
     run_id = store.add_run(row["id"] if row else None, "detect",
-                           params={"split": split, "images": len(ids),
+                           params={"split": split, "source": source, "images": len(ids),
                                    "score_thresh": score_thresh, "nms_thresh": nms_thresh},
                            job_id=job_id)
     total = 0

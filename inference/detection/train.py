@@ -82,6 +82,15 @@ def _rank() -> tuple[int, int]:
     return 0, 1
 
 
+def _device() -> torch.device:
+    """cuda:<local rank> when a GPU is there (nccl under torchrun), else the CPU (gloo)."""
+    if torch.cuda.is_available():
+        import os
+
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
+
+
 def _check_phases(phases: Sequence[int], arch: str) -> None:
     for p in phases:
         if p not in (1, 2, 3):
@@ -164,11 +173,11 @@ def _sync_buffers(module: nn.Module) -> None:
             dist.broadcast(b.data, src=0)
 
 
-def _agree(flag: bool) -> bool:
+def _agree(flag: bool, device: torch.device) -> bool:
     """All ranks take rank 0's decision (stop on time budget)."""
     if _rank()[1] == 1:
         return flag
-    t = torch.tensor([1.0 if flag else 0.0])
+    t = torch.tensor([1.0 if flag else 0.0], device=device)
     dist.broadcast(t, src=0)
     return bool(t.item())
 
@@ -204,25 +213,30 @@ def train(
     last_path, best_path = work_dir / "last.pt", work_dir / "best.pt"
     say = log if (log is not None and is_main) else (lambda _line: None)
     report = progress if progress is not None else (lambda _f, _m: None)
+    device = _device()
+    model.to(device)
     if not hasattr(model, "_hazardnav_frozen"):
         model._hazardnav_frozen = {n for n, p in model.named_parameters() if not p.requires_grad}
 
     state = {"phase_index": 0, "epoch": 0, "iteration": 0, "best_map50": -1.0, "history": [],
-             "elapsed_s": 0.0}
+             "elapsed_s": 0.0, "eval_s": 0.0}
     resume = None
     if last_path.is_file():
         resume = read_checkpoint(last_path)
         model.load_state_dict(resume["state_dict"])
         state.update(resume["train_state"])
-        say(f"resuming from {last_path}: phase {config.phases[state['phase_index']]}"
-            f" epoch {state['epoch']} done")
+        if state["phase_index"] >= len(config.phases):
+            say(f"{last_path}: training already finished; nothing to resume")
+        else:
+            say(f"resuming from {last_path}: phase {config.phases[state['phase_index']]},"
+                f" {state['epoch']} epoch(s) of it done")
 
     total_epochs = len(config.phases) * config.epochs
     started = time.monotonic() - state["elapsed_s"]
     stopped = False
     while state["phase_index"] < len(config.phases) and not stopped:
         phase = config.phases[state["phase_index"]]
-        module = _phase_module(model, phase, len(classes) + 1)
+        module = _phase_module(model, phase, len(classes) + 1).to(device)
         if phase == 2 and resume is not None and "phase2_module" in resume:
             module.load_state_dict(resume["phase2_module"])
         params = [p for p in module.parameters() if p.requires_grad]
@@ -230,7 +244,9 @@ def train(
                                     weight_decay=config.weight_decay)
         wrapped = module
         if world > 1:
-            wrapped = nn.parallel.DistributedDataParallel(module, find_unused_parameters=True)
+            wrapped = nn.parallel.DistributedDataParallel(
+                module, device_ids=[device.index] if device.type == "cuda" else None,
+                find_unused_parameters=True)
         sampler = (DistributedSampler(train_set, world, rank, shuffle=True, seed=config.seed)
                    if world > 1 else None)
         generator = torch.Generator().manual_seed(config.seed)
@@ -267,7 +283,8 @@ def train(
             for i, (images, targets) in enumerate(loader):
                 if i >= iters:
                     break
-                targets = [{k: v for k, v in t.items() if k in ("boxes", "labels")}
+                images = [im.to(device, non_blocking=True) for im in images]
+                targets = [{k: v.to(device) for k, v in t.items() if k in ("boxes", "labels")}
                            for t in targets]
                 loss_dict = wrapped(images, targets)
                 loss = sum(loss_dict.values())
@@ -291,8 +308,11 @@ def train(
                 done = (state["phase_index"] * config.epochs + epoch + (i + 1) / iters)
                 report(min(done / total_epochs, 0.999),
                        f"phase {phase} epoch {epoch + 1}/{config.epochs} loss {loss.item():.3f}")
-                over = deadline is not None and time.monotonic() - started > deadline
-                if _agree(over):
+                # The budget counts training time only: validation is not charged to it, so arms
+                # with more phases (more validations) get the same optimisation time.
+                trained_s = time.monotonic() - started - state["eval_s"]
+                over = deadline is not None and trained_s > deadline
+                if _agree(over, device):
                     if state["phase_index"] == len(config.phases) - 1 or \
                             deadline >= (config.time_budget_s or math.inf):
                         stopped = True
@@ -308,12 +328,14 @@ def train(
                                       "lr": scheduler.get_last_lr()[0]}
             if val_set is not None and is_main and (
                     (epoch + 1) % config.eval_every == 0 or stopped or epoch + 1 == config.epochs):
+                eval_start = time.monotonic()
                 gts, preds, ips = predict(model, val_set, batch_size=config.batch_size)
                 val = compute_metrics(gts, preds, classes, score_thresh=config.val_score_thresh,
                                       by_occlusion=False)
                 record.update(val_map50=val["map50"], val_map=val["map"],
                               val_recall=val["recall"], val_precision=val["precision"],
                               val_images_per_s=ips)
+                state["eval_s"] += time.monotonic() - eval_start
             state["history"].append(record)
             state["elapsed_s"] = time.monotonic() - started
             epoch_done = state["epoch"] >= config.epochs or phase_over

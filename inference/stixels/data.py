@@ -78,6 +78,23 @@ class StixelData:
         return ii, ss, tops
 
 
+def sample_free(data: StixelData, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n random (image, stripe, band top) whose band holds no obstacle foot: free stripes at
+    any height, and labelled stripes with the band placed below the foot (floor only)."""
+    cfg = data.config
+    h = cfg.band_height
+    ii = rng.integers(0, len(data), n)
+    ss = rng.integers(0, cfg.n_stripes, n)
+    y = data.labels[ii, ss]
+    lo = np.where(np.isfinite(y), np.floor(np.nan_to_num(y)) + 1, 0)
+    hi = np.full(n, cfg.image_height - h, float)
+    lo2 = np.ceil(lo / 2)
+    hi2 = np.floor(hi / 2)
+    ok = lo2 <= hi2  # a band below the foot must still fit in the image
+    tops = (2 * (lo2 + np.floor(rng.random(n) * (hi2 - lo2 + 1)))).astype(np.int64)
+    return ii[ok], ss[ok], tops[ok]
+
+
 def load_stixel_data(
     store,
     image_ids: Sequence[int],

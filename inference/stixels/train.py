@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from inference.stixels.data import StixelData
+from inference.stixels.data import StixelData, sample_free
 from inference.stixels.evaluate import evaluate_model
 from inference.stixels.loss import pl_loss
 from inference.stixels.model import StixelConfig, StixelError, StixelNet
@@ -40,6 +40,12 @@ class TrainSettings:
     checkpoint_every: int = 250
     seed: int = 0
     threads: int = 0  # torch threads; 0 = leave torch's default
+    # Optional, beyond seed 002: the PL-loss only sees stripes with an obstacle, so nothing
+    # teaches the network to say "free". With free_weight > 0, free_fraction of each batch are
+    # floor-only bands (band-shifted below the foot, or free stripes) trained towards a flat
+    # softmax (cross-entropy to uniform), so their best bin stays under the threshold.
+    free_weight: float = 0.0
+    free_fraction: float = 0.25
 
 
 @dataclass
@@ -159,10 +165,16 @@ def train_stixelnet(
     running = float("nan")
     for it in range(start, s.iterations):
         set_lr(it)
-        ii, ss, tops = train.sample_shifted(s.batch_size, rng)
-        x = train.batch(ii, ss, tops)
+        n_free = int(round(s.batch_size * s.free_fraction)) if s.free_weight > 0 else 0
+        ii, ss, tops = train.sample_shifted(s.batch_size - n_free, rng)
         y = train.targets(ii, ss, tops)
-        loss = pl_loss(model(x), y, centres)
+        if n_free:
+            fi, fs, ft = sample_free(train, n_free, rng)
+            ii, ss, tops = np.concatenate([ii, fi]), np.concatenate([ss, fs]), np.concatenate([tops, ft])
+        logits = model(train.batch(ii, ss, tops))
+        loss = pl_loss(logits[: len(y)], y, centres)
+        if n_free and len(ii) > len(y):
+            loss = loss - s.free_weight * torch.log_softmax(logits[len(y):], dim=1).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

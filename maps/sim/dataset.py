@@ -2,7 +2,7 @@
 
 Views are planned so every class shows up at every occlusion level: frame i picks a target
 class (cycling through all eight) and a wanted occlusion level (drawn from `occlusion_mix`),
-stands the robot on a free cell 1.5-6 m from a target of that class with a clear line of
+stands the robot on a free cell 2-7 m from a target of that class with a clear line of
 sight in the occupancy grid, faces it (with jitter), and for medium/high levels places people
 or furniture between camera and target, re-trying placements until the measured occlusion
 level matches (or the tries run out: the labels are exact either way, only the balance
@@ -34,7 +34,7 @@ class DatasetOptions:
 
     occlusion_mix: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
-    distance: tuple[float, float] = (1.5, 6.0)
+    distance: tuple[float, float] = (2.0, 7.0)
     height: tuple[float, float] = (0.5, 0.7)
     pitch_deg: tuple[float, float] = (6.0, 16.0)
     min_visible_px: int = 40  # smaller objects are drawn but get no box
@@ -111,14 +111,14 @@ class ViewPlanner:
         cam = np.array([pose.x, pose.y])
         v = target - cam
         dist = float(np.linalg.norm(v))
-        if dist < 1.6 or n <= 0:
+        if dist < 2.0 or n <= 0:
             return []
         u = v / dist
         perp = np.array([-u[1], u[0]])
         side = float(rng.choice([-1.0, 1.0]))
         out: list[ob.SceneObject] = []
         for k in range(n):
-            along = max(0.9, rng.uniform(0.3, 0.6) * dist)
+            along = max(1.3, rng.uniform(0.3, 0.6) * dist)
             # the occluder's offset at its own distance, scaled to the target's angular size
             spread = (half_width + 0.25) * along / dist
             lat = side * lateral * spread + (k - (n - 1) / 2) * 0.45

@@ -323,6 +323,9 @@ def build_world(seed: int, *, n_people: int | None = None) -> World:
         order = rng.permutation(len(sides))
         for k in order:
             side, yaw = sides[k]
+            span = region.h if side in ("w", "e") else region.w
+            if span < 2.6:
+                continue
             for _ in range(15):
                 if side in ("w", "e"):
                     y = float(rng.uniform(region.y0 + 1.2, region.y1 - 1.2))
@@ -342,12 +345,23 @@ def build_world(seed: int, *, n_people: int | None = None) -> World:
                     gp.paint(reserved, p)
                 objects.append(obj)
                 next_id[0] += 1
-                return
+                return True
+        return False
 
     hall_inner = lay.room("hall")[0].rect.shrink(WALL_T / 2)
-    place_elevator(hall_inner)
+    placed = place_elevator(hall_inner)
     if rng.random() < 0.6:
-        place_elevator(hall_inner)
+        placed = place_elevator(hall_inner) or placed
+    # every class at least once: fall back to the corridor and the rooms
+    for room in lay.room("corridor") + lay.room("room"):
+        if placed:
+            break
+        placed = place_elevator(room.rect.shrink(WALL_T / 2))
+    if not any(o.cls == "moving_walkway" for o in objects):
+        for region, margin in [(hall, 0.6)] + [(r.rect.shrink(WALL_T / 2 + 0.05), 0.5)
+                                                for r in lay.room("room")]:
+            if try_place(ob.moving_walkway, region, margin, right) is not None:
+                break
     corridor = lay.room("corridor")[0].rect
     for _ in range(int(rng.integers(1, 4))):
         try_place(ob.clutter, corridor.shrink(WALL_T / 2 + 0.05), 0.3, reserve_margin=0.9)

@@ -62,17 +62,26 @@ def _fast_fps(size: int, reps: int) -> float:
 
 
 def run(full: bool) -> dict:
-    rows = [_pair("mobilenet_v3", 320, 150, reps=15 if not full else 30)]
-    if full:
-        rows.append(_pair("resnet50", 480, 1000, reps=7))
-    fast = _fast_fps(320, reps=15)
+    threads = torch.get_num_threads()
+    # The ratio is measured on one thread: on a shared CPU, multi-threaded timings swing by
+    # several x from one run to the next (OpenMP threads wait on each other).
+    torch.set_num_threads(1)
+    try:
+        rows = [_pair("mobilenet_v3", 320, 150, reps=15 if not full else 30)]
+        if full:
+            rows.append(_pair("resnet50", 480, 1000, reps=7))
+        fast_1 = _fast_fps(320, reps=10)
+    finally:
+        torch.set_num_threads(threads)
+    fast = _fast_fps(320, reps=10)
     print(f"{'backbone':<14}{'px':>5}{'props':>7}{'base img/s':>12}{'ctx img/s':>11}{'ratio':>8}")
     for r in rows:
         print(
             f"{r['backbone']:<14}{r['size']:>5}{r['proposals']:>7}"
             f"{r['baseline_ips']:>12.2f}{r['context_ips']:>11.2f}{r['ratio']:>8.3f}"
         )
-    print(f"fast preset (context, mobilenet_v3, 320 px): {fast:.1f} frames/s (goal >= 10)")
+    print(f"fast preset (context, mobilenet_v3, 320 px): {fast:.1f} frames/s on {threads}"
+          f" threads, {fast_1:.1f} on 1 thread (goal >= 10)")
     result = {
         "baseline": "baseline faster r-cnn, same backbone/input/proposals",
         "ratio": rows[0]["ratio"],
@@ -80,7 +89,9 @@ def run(full: bool) -> dict:
         "mobilenet_baseline_ips": rows[0]["baseline_ips"],
         "mobilenet_context_ips": rows[0]["context_ips"],
         "fast_fps": fast,
-        "threads": torch.get_num_threads(),
+        "fast_fps_1thread": fast_1,
+        "fast_threads": threads,
+        "ratio_threads": 1,
     }
     if full:
         result.update(

@@ -13,7 +13,7 @@ Params:
   train_split, val_split, limit, threads, plus build settings (rpn_post_nms_top_n_test, ...).
 - evaluate: model (id or checkpoint path; default the active one), split ("test"),
   score_thresh (0.5), limit.
-- detect: model, split or image_ids, score_thresh (0.5), nms_thresh (0.5), batch_size,
+- detect: model, split / source ("bag": a bag's frames) or image_ids, score_thresh (0.5), nms_thresh (0.5), batch_size,
   proposals.
 """
 
@@ -72,7 +72,7 @@ def detect_job(ctx: JobContext, params: dict) -> dict:
     ids = params.get("image_ids")
     return service.detect(
         ctx.store, params.get("model"), split=params.get("split"),
-        image_ids=[int(i) for i in ids] if ids else None,
+        image_ids=[int(i) for i in ids] if ids else None, source=params.get("source"),
         score_thresh=float(params.get("score_thresh", 0.5)),
         nms_thresh=float(params.get("nms_thresh", 0.5)),
         batch_size=int(params.get("batch_size", 4)), proposals=params.get("proposals"),

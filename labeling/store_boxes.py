@@ -1,0 +1,245 @@
+"""Boxes in the store: add, read, versioned update/delete, review, bulk inserts.
+Composed into `Store` (labeling/store.py).
+
+Every box carries an integer `version`; update_box / delete_box name the version they saw and
+raise VersionConflict (changing nothing) when someone else changed the box meanwhile. The
+images' n_boxes / n_pending counters are kept by a trigger, or, for bulk inserts, once per
+image by `_insert_box_tuples`.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labeling.errors import NotFound, ValidationError, VersionConflict
+from labeling.records import OCCLUSION_LEVELS
+from labeling.validate import (
+    REVIEW_STATES,
+    _box_coords,
+    _check_box_source,
+    _check_choice,
+    _check_fraction,
+    _check_score,
+    _now,
+)
+
+_CHUNK = 500  # max SQL parameters per IN (...) query chunk
+_BOX_FIELDS = (
+    "class_name", "class_id", "x1", "y1", "x2", "y2", "source", "score", "occlusion",
+    "occlusion_fraction", "review", "author",
+)
+_BOX_SELECT = (
+    "SELECT b.id, b.image_id, b.class_id, c.name AS class_name, b.x1, b.y1, b.x2, b.y2, "
+    "b.source, b.score, b.occlusion, b.occlusion_fraction, b.review, b.author, b.created, "
+    "b.updated, b.version FROM boxes b JOIN classes c ON c.id = b.class_id"
+)
+
+
+
+class BoxesMixin:
+    """Methods on the `boxes` table."""
+
+    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
+    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
+    # sibling mixins are reached through `self` as well (they are all composed into Store).
+    db: Any
+    media: Any
+    media_dir: Path
+    _conn: sqlite3.Connection
+    _lock: Any
+    atomic: Any
+
+    def add_box_rows(self, rows: Sequence[dict]) -> int:
+        """Bulk insert of already-validated box rows (image_id, class_id, x1..y2; optional
+        source, score, occlusion, occlusion_fraction, review, author). One transaction."""
+        with self.atomic():
+            return self._insert_box_rows(rows)
+
+    def _insert_box_rows(self, rows: Sequence[dict]) -> int:
+        now = _now()
+        tuples = [(r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
+                   r.get("source", "human"), r.get("score"), r.get("occlusion", "unknown"),
+                   r.get("occlusion_fraction"), r.get("review", "unreviewed"), r.get("author"),
+                   now, now) for r in rows]
+        return self._insert_box_tuples(tuples)
+
+    def _insert_box_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None,
+                           now: float | None = None) -> int:
+        """executemany insert of (image_id, class_id, x1, y1, x2, y2, source, score,
+        occlusion, occlusion_fraction, review, author, created, updated) -- or, when `now` is
+        given, of the first nine, the rest being NULL, 'unreviewed', NULL, now, now (a third
+        fewer parameters to bind: imports are that much faster).
+
+        The images' box counters are updated once per image here instead of by the per-row
+        trigger, which is dropped and re-created inside this transaction, so no other
+        connection ever sees it missing. `counted`: images inserted just now with their
+        counters already set."""
+        if not tuples:
+            return 0
+        short = now is not None
+        delta: dict[int, list[int]] = {}
+        for t in tuples:
+            if counted and t[0] in counted:
+                continue
+            d = delta.setdefault(t[0], [0, 0])
+            d[0] += 1
+            d[1] += (short or t[10] == "unreviewed") and t[6].startswith("model:")
+        if short:
+            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
+                   f"VALUES (?,?,?,?,?,?,?,?,?,NULL,'unreviewed',NULL,{now!r},{now!r},1)")
+        else:
+            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
+                   "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)")
+        with self.atomic():
+            trigger = self._scalar(
+                "SELECT sql FROM sqlite_master WHERE type = 'trigger' AND name = 'boxes_ai'")
+            if trigger:
+                self._conn.execute("DROP TRIGGER boxes_ai")
+            try:
+                self._conn.executemany(sql, tuples)
+            finally:
+                # After an error that already ended the transaction, ROLLBACK restored it.
+                if trigger and self._conn.in_transaction:
+                    self._conn.execute(trigger)
+            self._conn.executemany(
+                "UPDATE images SET n_boxes = n_boxes + ?, n_pending = n_pending + ? "
+                "WHERE id = ?", [(n, k, i) for i, (n, k) in delta.items()])
+        return len(tuples)
+
+    # ------------------------------------------------------------------ boxes
+    def add_box(self, image_id: int, class_name: str | int, x1: float, y1: float, x2: float,
+                y2: float, *, source: str = "human", score: float | None = None,
+                occlusion: str = "unknown", occlusion_fraction: float | None = None,
+                review: str = "unreviewed", author: str | None = None) -> int:
+        """Add a validated box (pixels, inside the image; class by name, or by id if int)."""
+        with self.atomic():
+            img = self._row("SELECT width, height FROM images WHERE id = ?", (image_id,))
+            if img is None:
+                raise NotFound(f"no image with id {image_id}")
+            where = f"box on image {image_id}"
+            cid = self._resolve_class(class_name)
+            c = _box_coords(x1, y1, x2, y2, img["width"], img["height"], where)
+            _check_box_source(source)
+            _check_choice(occlusion, OCCLUSION_LEVELS, "occlusion level")
+            _check_choice(review, REVIEW_STATES, "review state")
+            frac = _check_fraction(occlusion_fraction, where)
+            sc = _check_score(score, where)
+            now = _now()
+            return int(self._exec(
+                "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                "occlusion, occlusion_fraction, review, author, created, updated, version) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)",
+                (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now),
+            ).lastrowid)
+
+    def _resolve_class(self, cls: str | int) -> int:
+        if isinstance(cls, (int, np.integer)) and not isinstance(cls, bool):
+            if self._scalar("SELECT 1 FROM classes WHERE id = ?", (int(cls),)) is None:
+                raise ValidationError(f"unknown class id {cls}")
+            return int(cls)
+        return self.class_id(cls)
+
+    def boxes(self, image_id: int, source: str | None = None) -> list[dict]:
+        """Boxes of an image in id order, with class_name and version. source: 'human',
+        'model:<id>', or 'model' for any model."""
+        sql, params = _BOX_SELECT + " WHERE b.image_id = ?", [image_id]
+        if source == "model":
+            sql += " AND b.source LIKE 'model:%'"
+        elif source is not None:
+            sql += " AND b.source = ?"
+            params.append(source)
+        return self._rows(sql + " ORDER BY b.id", params)
+
+    def boxes_for_images(self, image_ids: Sequence[int], source: str | None = None
+                         ) -> dict[int, list[dict]]:
+        """Boxes of many images at once (training loaders, exports): {image_id: [box, ...]}."""
+        out: dict[int, list[dict]] = {int(i): [] for i in image_ids}
+        ids = list(out)
+        for k in range(0, len(ids), _CHUNK):
+            chunk = ids[k:k + _CHUNK]
+            sql = _BOX_SELECT + f" WHERE b.image_id IN ({','.join('?' * len(chunk))})"
+            params: list[Any] = list(chunk)
+            if source == "model":
+                sql += " AND b.source LIKE 'model:%'"
+            elif source is not None:
+                sql += " AND b.source = ?"
+                params.append(source)
+            for r in self._rows(sql + " ORDER BY b.id", params):
+                out[r["image_id"]].append(r)
+        return out
+
+    def box(self, box_id: int) -> dict:
+        row = self._row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
+        if row is None:
+            raise NotFound(f"no box with id {box_id}")
+        return row
+
+    def _check_version(self, box_id: int, expected_version: int) -> dict:
+        cur = self._row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
+        if cur is None:
+            raise NotFound(f"no box with id {box_id} (deleted by someone else?)")
+        if cur["version"] != expected_version:
+            raise VersionConflict(
+                f"box {box_id} is at version {cur['version']}, not {expected_version}: "
+                f"someone else changed it; reload and retry"
+            )
+        return cur
+
+    def update_box(self, box_id: int, expected_version: int, **changes: Any) -> dict:
+        """Apply changes if the box is still at expected_version; returns the new row
+        (version + 1). Stale version -> VersionConflict, nothing changed."""
+        bad = set(changes) - set(_BOX_FIELDS)
+        if bad:
+            raise ValidationError(f"cannot change box field(s) {', '.join(sorted(bad))}")
+        with self.atomic():
+            cur = self._check_version(box_id, expected_version)
+            img = self._row("SELECT width, height FROM images WHERE id = ?", (cur["image_id"],))
+            assert img is not None
+            new = {**cur, **changes}
+            where = f"box {box_id}"
+            if "class_name" in changes:
+                new["class_id"] = self._resolve_class(changes["class_name"])
+            elif "class_id" in changes:
+                new["class_id"] = self._resolve_class(int(changes["class_id"]))
+            c = _box_coords(new["x1"], new["y1"], new["x2"], new["y2"],
+                            img["width"], img["height"], where)
+            _check_box_source(new["source"])
+            _check_choice(new["occlusion"], OCCLUSION_LEVELS, "occlusion level")
+            _check_choice(new["review"], REVIEW_STATES, "review state")
+            frac = _check_fraction(new["occlusion_fraction"], where)
+            sc = _check_score(new["score"], where)
+            n = self._exec(
+                "UPDATE boxes SET class_id = ?, x1 = ?, y1 = ?, x2 = ?, y2 = ?, source = ?, "
+                "score = ?, occlusion = ?, occlusion_fraction = ?, review = ?, author = ?, "
+                "updated = ?, version = version + 1 WHERE id = ? AND version = ?",
+                (new["class_id"], *c, new["source"], sc, new["occlusion"], frac,
+                 new["review"], new["author"], _now(), box_id, expected_version),
+            ).rowcount
+            if n != 1:  # cannot happen under BEGIN IMMEDIATE; refuse rather than guess
+                raise VersionConflict(f"box {box_id} changed while it was being updated")
+            return self.box(box_id)
+
+    def delete_box(self, box_id: int, expected_version: int) -> None:
+        """Delete if still at expected_version, else VersionConflict."""
+        with self.atomic():
+            self._check_version(box_id, expected_version)
+            self._exec("DELETE FROM boxes WHERE id = ? AND version = ?",
+                       (box_id, expected_version))
+
+    def set_review(self, box_ids: Iterable[int], review: str) -> int:
+        """Set the review state of many boxes at once (bulk accept/reject in the Review tab);
+        bumps versions. Returns how many changed."""
+        _check_choice(review, REVIEW_STATES, "review state")
+        now = _now()
+        with self.atomic():
+            return self._conn.executemany(
+                "UPDATE boxes SET review = ?, updated = ?, version = version + 1 WHERE id = ?",
+                [(review, now, int(b)) for b in box_ids],
+            ).rowcount

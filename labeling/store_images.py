@@ -1,0 +1,389 @@
+"""Images in the store: rows, their media (RGB and aligned depth), and filtered reads.
+Composed into `Store` (labeling/store.py).
+
+Images are content-addressed (sha256 of the RGB bytes), so adding the same bytes twice returns
+the existing id. The filtered reads (list_images / image_ids / count_images / next_image /
+prev_image) share one filter set: split, class_name, unlabeled, needs_review, source.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labeling import media
+from labeling.errors import NotFound, StoreError, ValidationError
+from labeling.records import SPLITS
+from labeling.validate import (
+    IMAGE_SOURCES,
+    _check_choice,
+    _check_depth_scale,
+    _depth_bytes,
+    _dumps,
+    _intrinsics_dict,
+    _loads,
+    _now,
+    _pose_tuple,
+    _rgb_bytes,
+)
+
+
+class ImagesMixin:
+    """Methods on the `images` table and the media files it points to."""
+
+    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
+    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
+    # sibling mixins are reached through `self` as well (they are all composed into Store).
+    db: Any
+    media: Any
+    media_dir: Path
+    _conn: sqlite3.Connection
+    _lock: Any
+    atomic: Any
+
+    def add_image(
+        self,
+        rgb: np.ndarray | bytes | Path | str,
+        *,
+        split: str = "train",
+        source: str = "import",
+        name: str | None = None,
+        depth: np.ndarray | bytes | Path | str | None = None,
+        depth_scale: float = 1000.0,
+        intrinsics: Any = None,
+        capture_time: float | None = None,
+        pose: Any = None,
+        meta: dict | None = None,
+    ) -> int:
+        """Store an image (and its aligned depth) and return its id.
+
+        Content-addressed: when the same RGB bytes are already stored, the EXISTING id is
+        returned and nothing is changed (re-importing a bag or a folder is therefore
+        idempotent). An ndarray is stored as lossless PNG; encoded bytes / files (JPEG, PNG)
+        are kept byte for byte. Depth: uint16 array (units of 1/depth_scale m), float array in
+        metres (converted with depth_scale; NaN/<=0 become 0 = no return), 16-bit PNG bytes or
+        a path; it must have the image's height and width.
+        """
+        what = name or (str(rgb) if isinstance(rgb, (str, Path)) else "image")
+        data, ext, (w, h) = _rgb_bytes(rgb, what)
+        if name is None and isinstance(rgb, (str, Path)):
+            name = Path(rgb).name
+        digest = media.sha256(data)
+        existing = self._scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
+        if existing is not None:
+            return int(existing)
+        _check_choice(split, SPLITS, "split")
+        _check_choice(source, IMAGE_SOURCES, "image source")
+        depth_bytes = None
+        if depth is not None:
+            depth_scale = _check_depth_scale(depth_scale, what)
+            depth_bytes = _depth_bytes(depth, depth_scale, (w, h), what)
+        intr = _intrinsics_dict(intrinsics)
+        px, py, pyaw = _pose_tuple(pose)
+        with self.atomic():
+            existing = self._scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
+            if existing is not None:
+                return int(existing)
+            rel = self._created_media(*self.media.put(data, ext, digest))
+            depth_rel = None
+            if depth_bytes is not None:
+                depth_rel = self._created_media(*self.media.put(depth_bytes, ".png"))
+            return int(self._exec(
+                "INSERT INTO images (sha256, file, name, width, height, depth_file, "
+                "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
+                "pose_yaw, meta, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                (digest, rel, name, w, h, depth_rel,
+                 depth_scale if depth_rel else None, _dumps(intr), split, source,
+                 capture_time, px, py, pyaw, _dumps(meta), _now()),
+            ).lastrowid)
+
+    def image(self, image_id: int) -> dict:
+        """The image row: JSON fields parsed, `pose` as (x, y, yaw) or None, plus `path`."""
+        row = self._row("SELECT * FROM images WHERE id = ?", (image_id,))
+        if row is None:
+            raise NotFound(f"no image with id {image_id}")
+        return self._image_dict(row)
+
+    def image_by_sha(self, sha256: str) -> dict | None:
+        row = self._row("SELECT * FROM images WHERE sha256 = ?", (sha256,))
+        return None if row is None else self._image_dict(row)
+
+    def _image_dict(self, row: dict) -> dict:
+        _loads(row, ("intrinsics", "meta"))
+        row["pose"] = (None if row["pose_x"] is None
+                       else (row["pose_x"], row["pose_y"], row["pose_yaw"]))
+        row["path"] = str(self.media.path(row["file"]))
+        row["depth_path"] = str(self.media.path(row["depth_file"])) if row["depth_file"] else None
+        row["flagged"] = bool(row["flagged"])
+        return row
+
+    def image_path(self, image_id: int) -> Path:
+        return Path(self.image(image_id)["path"])
+
+    def load_rgb(self, image_id: int) -> np.ndarray:
+        """HxWx3 uint8 RGB."""
+        img = self.image(image_id)
+        return media.decode_rgb(self._read_media(img["file"]), img["path"])
+
+    def load_depth(self, image_id: int) -> np.ndarray | None:
+        """HxW uint16 as stored (divide by image(id)['depth_scale'] for metres); None if the
+        image has no depth."""
+        img = self.image(image_id)
+        if not img["depth_file"]:
+            return None
+        return media.decode_depth(self._read_media(img["depth_file"]), img["depth_path"])
+
+    def load_depth_m(self, image_id: int) -> np.ndarray | None:
+        """HxW float32 metres; pixels without a return (stored 0) are NaN, so means and
+        medians over a box never mistake "no data" for "touching the lens"."""
+        img = self.image(image_id)
+        d = self.load_depth(image_id)
+        if d is None:
+            return None
+        m = d.astype(np.float32) / np.float32(img["depth_scale"] or 1000.0)
+        m[d == 0] = np.nan
+        return m
+
+    def _read_media(self, rel: str) -> bytes:
+        try:
+            return self.media.read(rel)
+        except FileNotFoundError:
+            raise StoreError(f"media file {self.media.path(rel)} is missing") from None
+
+    def set_split(self, image_id: int, split: str) -> None:
+        _check_choice(split, SPLITS, "split")
+        if not self._exec("UPDATE images SET split = ? WHERE id = ?", (split, image_id)).rowcount:
+            raise NotFound(f"no image with id {image_id}")
+
+    def set_splits(self, image_ids: Iterable[int], split: str) -> int:
+        """Move many images to one split in one transaction; returns how many changed."""
+        _check_choice(split, SPLITS, "split")
+        with self.atomic():
+            cur = self._conn.executemany(
+                "UPDATE images SET split = ? WHERE id = ?", [(split, i) for i in image_ids]
+            )
+            return cur.rowcount
+
+    def set_flag(self, image_id: int, flagged: bool = True) -> None:
+        """Flag an image for review (shows up under needs_review)."""
+        if not self._exec("UPDATE images SET flagged = ? WHERE id = ?",
+                          (int(bool(flagged)), image_id)).rowcount:
+            raise NotFound(f"no image with id {image_id}")
+
+    def update_image(self, image_id: int, **fields: Any) -> None:
+        """Change metadata: split, source, name, intrinsics, capture_time, pose, meta,
+        depth_scale."""
+        allowed = {"split", "source", "name", "intrinsics", "capture_time", "pose", "meta",
+                   "depth_scale"}
+        bad = set(fields) - allowed
+        if bad:
+            raise ValidationError(f"cannot update image field(s) {', '.join(sorted(bad))}")
+        sets: dict[str, Any] = {}
+        for k, v in fields.items():
+            if k == "split":
+                sets[k] = _check_choice(v, SPLITS, "split")
+            elif k == "source":
+                sets[k] = _check_choice(v, IMAGE_SOURCES, "image source")
+            elif k == "intrinsics":
+                sets[k] = _dumps(_intrinsics_dict(v))
+            elif k == "meta":
+                sets[k] = _dumps(v)
+            elif k == "pose":
+                sets["pose_x"], sets["pose_y"], sets["pose_yaw"] = _pose_tuple(v)
+            elif k == "depth_scale":
+                sets[k] = _check_depth_scale(v, f"image {image_id}")
+            else:
+                sets[k] = v
+        if not sets:
+            return
+        cols = ", ".join(f"{k} = ?" for k in sets)
+        if not self._exec(f"UPDATE images SET {cols} WHERE id = ?",
+                          (*sets.values(), image_id)).rowcount:
+            raise NotFound(f"no image with id {image_id}")
+
+    def delete_image(self, image_id: int) -> None:
+        """Delete an image row with its boxes, stixels and detections (media files are shared
+        by content, so they stay; see `gc_media`)."""
+        if not self._exec("DELETE FROM images WHERE id = ?", (image_id,)).rowcount:
+            raise NotFound(f"no image with id {image_id}")
+
+    def gc_media(self) -> int:
+        """Delete content-addressed media files no image refers to (after deletions or a
+        crashed import); returns how many."""
+        with self._lock:
+            used = {r[0] for r in self._conn.execute(
+                "SELECT file FROM images UNION SELECT depth_file FROM images "
+                "WHERE depth_file IS NOT NULL")}
+        n = 0
+        for p in self.media_dir.glob("??/*"):
+            rel = p.relative_to(self.media_dir).as_posix()
+            digest = p.parent.name + p.name.split(".", 1)[0]
+            # Only content-addressed files: models/, jobs/ and other folders are never touched.
+            if (p.is_file() and rel not in used and len(digest) == 64
+                    and all(c in "0123456789abcdef" for c in digest)):
+                p.unlink()
+                n += 1
+        return n
+
+    # ---- filtered reads (the UI's next/previous) ---------------------------------
+    def _filters(self, split: str | None, class_name: str | None, unlabeled: bool | None,
+                 needs_review: bool | None, source: str | None,
+                 with_class: bool = True) -> tuple[list[str], list[Any], int | None]:
+        where: list[str] = []
+        params: list[Any] = []
+        if split is not None:
+            _check_choice(split, SPLITS, "split")
+            where.append("i.split = ?")
+            params.append(split)
+        if source is not None:
+            where.append("i.source = ?")
+            params.append(source)
+        if unlabeled is True:
+            where.append("i.n_boxes = 0")
+        elif unlabeled is False:
+            where.append("i.n_boxes > 0")
+        if needs_review is True:
+            where.append("(i.n_pending > 0 OR i.flagged = 1)")
+        elif needs_review is False:
+            where.append("i.n_pending = 0 AND i.flagged = 0")
+        cid = None
+        if class_name is not None:
+            cid = self.class_id(class_name)
+            if with_class:
+                where.append(
+                    "EXISTS (SELECT 1 FROM boxes b WHERE b.image_id = i.id AND b.class_id = ?)"
+                )
+                params.append(cid)
+        return where, params, cid
+
+    def _select(self, columns: str, split: str | None, class_name: str | None,
+                unlabeled: bool | None, needs_review: bool | None, source: str | None
+                ) -> tuple[str, list[Any], str]:
+        """(SELECT ... FROM ... WHERE ..., params, ordering column) for the filters.
+
+        A class filter drives the query from the (class_id, image_id) index, DISTINCT in index
+        order, so its cost follows the boxes of that class rather than the number of images.
+        """
+        where, params, cid = self._filters(split, class_name, unlabeled, needs_review, source,
+                                           with_class=False)
+        cond = (" WHERE " + " AND ".join(where)) if where else ""
+        if cid is None:
+            return f"SELECT {columns} FROM images i{cond}", params, "i.id"
+        params.insert(0, cid)
+        if columns.startswith("COUNT"):
+            return (f"SELECT {columns} FROM (SELECT DISTINCT image_id FROM boxes "
+                    f"WHERE class_id = ?) c CROSS JOIN images i ON i.id = c.image_id{cond}",
+                    params, "i.id")
+        # GROUP BY in index order streams, so LIMIT stops early (DISTINCT would sort).
+        cond = " AND ".join(["b.class_id = ?", *where])
+        return (f"SELECT {columns} FROM boxes b CROSS JOIN images i ON i.id = b.image_id "
+                f"WHERE {cond} GROUP BY b.image_id", params, "b.image_id")
+
+    def list_images(self, split: str | None = None, class_name: str | None = None,
+                    unlabeled: bool | None = None, needs_review: bool | None = None,
+                    source: str | None = None, limit: int | None = None,
+                    offset: int = 0) -> list[dict]:
+        """Images matching every filter given, in id order. needs_review = has unreviewed
+        boxes from a model, or flagged; unlabeled = has no boxes at all."""
+        sql, params, order = self._select("i.*", split, class_name, unlabeled, needs_review,
+                                          source)
+        sql += f" ORDER BY {order} LIMIT ? OFFSET ?"
+        params += [-1 if limit is None else int(limit), int(offset)]
+        return [self._image_dict(r) for r in self._rows(sql, params)]
+
+    def image_ids(self, split: str | None = None, class_name: str | None = None,
+                  unlabeled: bool | None = None, needs_review: bool | None = None,
+                  source: str | None = None) -> list[int]:
+        """Just the ids (cheap for training sets of thousands of images)."""
+        sql, params, order = self._select("i.id", split, class_name, unlabeled, needs_review,
+                                          source)
+        with self._lock:
+            return [r[0] for r in self._conn.execute(f"{sql} ORDER BY {order}", params)]
+
+    def count_images(self, split: str | None = None, class_name: str | None = None,
+                     unlabeled: bool | None = None, needs_review: bool | None = None,
+                     source: str | None = None) -> int:
+        sql, params, _ = self._select("COUNT(*)", split, class_name, unlabeled, needs_review,
+                                      source)
+        return int(self._scalar(sql, params))
+
+    def _neighbour(self, ref_id: int | None, forward: bool, filters: dict) -> dict | None:
+        bad = set(filters) - {"split", "class_name", "unlabeled", "needs_review", "source"}
+        if bad:
+            raise ValidationError(f"unknown image filter(s): {', '.join(sorted(bad))}")
+        where, params, cid = self._filters(
+            filters.get("split"), filters.get("class_name"), filters.get("unlabeled"),
+            filters.get("needs_review"), filters.get("source"), with_class=False,
+        )
+        op, order = (">", "ASC") if forward else ("<", "DESC")
+        if cid is None:
+            if ref_id is not None:
+                where.insert(0, f"i.id {op} ?")
+                params.insert(0, ref_id)
+            sql = "SELECT i.* FROM images i"
+            if where:
+                sql += " WHERE " + " AND ".join(where)
+            sql += f" ORDER BY i.id {order} LIMIT 1"
+        else:
+            # Driven by the (class_id, image_id) index: O(log n) however rare the class is.
+            where.insert(0, "b.class_id = ?")
+            params.insert(0, cid)
+            if ref_id is not None:
+                where.insert(1, f"b.image_id {op} ?")
+                params.insert(1, ref_id)
+            sql = ("SELECT i.* FROM boxes b CROSS JOIN images i ON i.id = b.image_id WHERE "
+                   + " AND ".join(where) + f" ORDER BY b.image_id {order} LIMIT 1")
+        row = self._row(sql, params)
+        return None if row is None else self._image_dict(row)
+
+    def next_image(self, after_id: int | None = None, **filters: Any) -> dict | None:
+        """The first image with id > after_id matching the filters (after_id None: the
+        first one); None at the end. Filters as in list_images."""
+        return self._neighbour(after_id, True, filters)
+
+    def prev_image(self, before_id: int | None = None, **filters: Any) -> dict | None:
+        """The last image with id < before_id matching the filters (None: the last one)."""
+        return self._neighbour(before_id, False, filters)
+
+    def add_image_rows(self, rows: Sequence[dict]) -> list[int]:
+        """Bulk insert of image rows whose media files are already in place (generators,
+        benchmarks). Keys: sha256, file, width, height; optional name, split, source,
+        depth_file, depth_scale, intrinsics (dict), capture_time, pose_x/y/yaw, meta (dict).
+        One transaction; returns the new ids in order. Duplicate sha256 raise ValidationError."""
+        rows = [{k: v for k, v in r.items() if k not in ("n_boxes", "n_pending")} for r in rows]
+        with self.atomic():
+            return self._insert_image_rows(rows)
+
+    def _insert_image_rows(self, rows: Sequence[dict]) -> list[int]:
+        if not rows:
+            return []
+        first = int(self._scalar("SELECT COALESCE(MAX(id), 0) FROM images")) + 1
+        now = _now()
+        tuples = []
+        for k, r in enumerate(rows):
+            _check_choice(r.get("split", "train"), SPLITS, "split")
+            _check_choice(r.get("source", "import"), IMAGE_SOURCES, "image source")
+            intr = r.get("intrinsics")
+            meta = r.get("meta")
+            tuples.append((
+                first + k, r["sha256"], r["file"], r.get("name"), int(r["width"]),
+                int(r["height"]), r.get("depth_file"), r.get("depth_scale"),
+                intr if isinstance(intr, str) or intr is None else _dumps(intr),
+                r.get("split", "train"), r.get("source", "import"), r.get("capture_time"),
+                r.get("pose_x"), r.get("pose_y"), r.get("pose_yaw"),
+                meta if isinstance(meta, str) or meta is None else _dumps(meta), now,
+                int(r.get("n_boxes", 0)), int(r.get("n_pending", 0)),
+            ))
+        try:
+            self._conn.executemany(
+                "INSERT INTO images (id, sha256, file, name, width, height, depth_file, "
+                "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
+                "pose_yaw, meta, created, n_boxes, n_pending) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", tuples)
+        except sqlite3.IntegrityError as e:
+            raise ValidationError(f"cannot insert images: {e}") from None
+        return list(range(first, first + len(rows)))

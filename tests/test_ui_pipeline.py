@@ -1,0 +1,70 @@
+"""The live frame pipeline on the simulated robot: frames flow through detection (ground truth
+until a model is active, and labelled so), distance, tracking, planning and zones, and the
+robot moves along a planned, zone-coloured path. Plus the pure drawing helpers' geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.pipeline import GROUND_TRUTH, FramePipeline
+from app.ui import scene as sn
+from app.ui.render import box_segments, depth_colormap, path_segments, zone_colours
+
+
+def test_sim_robot_drives_a_coloured_path():
+    from app.ui.livemap import SimDrive
+
+    drive = SimDrive(seed=0, fps=10.0, camera=True)
+    start = np.array(drive.pose[:2])
+    results = [drive.step() for _ in range(12)]
+    last = results[-1]
+    assert not last.errors, last.errors
+    assert last.detection_source == GROUND_TRUTH
+    assert len(last.path) >= 2 and len(last.segments) == len(last.path) - 1
+    assert set(np.unique(last.segment_zones)) <= {0, 1, 2}
+    assert last.zone in ("green", "yellow", "red")
+    assert len(last.hazards) >= len(drive.world.hazards)
+    assert last.frame.rgb is not None and last.frame.rgb.shape == (480, 640, 3)
+    seen = [d for r in results for d in r.detections]
+    assert all(d["box"] is not None for d in seen)
+    moved = np.hypot(*(np.array(drive.pose[:2]) - start))
+    assert moved > 0.05, "the planner never moved the robot"
+
+
+def test_a_failing_stage_is_recorded_and_the_rest_still_run():
+    ran = []
+
+    def broken(_res):
+        raise ValueError("no depth")
+
+    pipe = FramePipeline([("a", broken), ("b", lambda r: ran.append("b"))])
+    from app.pipeline import Frame
+
+    res = pipe(Frame(t=0.0, pose=(0.0, 0.0, 0.0)))
+    assert res.errors == {"a": "ValueError: no depth"} and ran == ["b"]
+    assert set(res.timings_ms) == {"a", "b"}
+
+
+def test_box_segments_land_on_the_pixels():
+    segs, cols = box_segments(sn.ANNOTATE_ORIGIN, 640, 480, [[10, 20, 110, 220]], [(1, 2, 3)])
+    assert segs.shape == (4, 2, 3) and (cols == [1, 2, 3]).all()
+    corners = {sn.world_to_pixel(sn.ANNOTATE_ORIGIN, 640, 480, p) for p in segs[:, 0]}
+    assert {(round(u), round(v)) for u, v in corners} == {(10, 20), (110, 20), (110, 220),
+                                                          (10, 220)}
+
+
+def test_click_ray_maps_back_to_the_pixel():
+    target = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 123.0, 456.0)
+    pos, _, _ = sn.plane_camera(sn.ANNOTATE_ORIGIN, 640, 480)
+    d = target - pos
+    u, v = sn.ray_to_pixel(sn.ANNOTATE_ORIGIN, 640, 480, pos, d / np.linalg.norm(d))
+    assert abs(u - 123.0) < 1e-6 and abs(v - 456.0) < 1e-6
+
+
+def test_path_and_depth_colours():
+    segs, cols = path_segments(np.array([[0, 0], [1, 0], [2, 0]]), ["green", "red"])
+    assert segs.shape == (2, 2, 3)
+    assert (cols[0, 0] == zone_colours([0])[0]).all() and (cols[1, 0] == zone_colours([2])[0]).all()
+    d = np.array([[0, 1000], [3000, 6000]], np.uint16)
+    rgb = depth_colormap(d)
+    assert (rgb[0, 0] == 0).all() and rgb[1, 1].any()  # no return is black
