@@ -308,3 +308,24 @@ def sim_hazards(world: Any, t: float, person_radius: float = 0.25) -> list[Hazar
     for o in world.hazards:
         out.append(Hazard(o.cls, float(o.pose[0]), float(o.pose[1]), 0.5 * float(min(o.extents[0], o.extents[1]))))
     return out
+
+
+def sim_crossing(world: Any, options: NavOptions | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """A start and goal 1.5-3 m either side of the first of a sim world's walking routes (by
+    walker id) whose two ends are free of walls, hazard margins and people at t = 0: a drive
+    that must cross where a person walks. None if the world has no such place."""
+    o = options or NavOptions()
+    nav = Navigator(world.grid, (0.0, 0.0), o)
+    hazards = sim_hazards(world, 0.0)
+    costs = nav.layer.update(hazards)
+    for walker in sorted(world.walkers, key=lambda w: w.id):
+        p0, p1 = np.asarray(walker.waypoints[0], float), np.asarray(walker.waypoints[1], float)
+        d = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
+        n, mid = np.array([-d[1], d[0]]), (p0 + p1) / 2
+        for off in (1.5, 2.0, 2.5, 3.0):
+            ends = [mid - off * n, mid + off * n]
+            cells = [world.grid.world_to_cell(*e) for e in ends]
+            if all(world.grid.inside(*c) and costs[c] < INSCRIBED for c in cells) and \
+                    (point_clearance(np.array(ends), hazards, o.robot_radius) > 0.2).all():
+                return ends[0], ends[1]
+    return None

@@ -58,3 +58,10 @@ def test_missing_image_is_one_line_error(tmp_path, capsys):
     assert main(["map", "info", str(gt)]) == 1
     err = capsys.readouterr().err
     assert "gt.pgm" in err and "Traceback" not in err
+
+
+def test_every_map_command_has_help(capsys):
+    for cmd in ("info", "compare", "plan", "drive"):
+        assert main(["map", cmd, "--help"]) == 0
+        out = capsys.readouterr().out
+        assert "Usage:" in out and len(out.splitlines()) > 3

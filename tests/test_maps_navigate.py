@@ -79,29 +79,6 @@ def test_start_inside_a_wall_is_reported_as_a_collision():
     assert r.collided and not r.reached and r.frames[0].obstacle_clearance < 0
 
 
-def _crossing(world, nav_options):
-    """Start and goal 1.5-3 m either side of the first of the world's walking routes whose two
-    ends are free of walls, hazard margins and people at t = 0 (the world is procedural)."""
-    from maps.costmap import INSCRIBED
-    from maps.navigate import Navigator, sim_hazards
-    from maps.zones import point_clearance
-
-    nav = Navigator(world.grid, (0.0, 0.0), nav_options)
-    hazards = sim_hazards(world, 0.0)
-    costs = nav.layer.update(hazards)
-    for walker in sorted(world.walkers, key=lambda w: w.id):
-        p0, p1 = walker.waypoints[:2]
-        d = (p1 - p0) / np.linalg.norm(p1 - p0)
-        n, mid = np.array([-d[1], d[0]]), (p0 + p1) / 2
-        for off in (1.5, 2.0, 2.5, 3.0):
-            ends = [mid - off * n, mid + off * n]
-            cells = [world.grid.world_to_cell(*e) for e in ends]
-            if all(world.grid.inside(*c) and costs[c] < INSCRIBED for c in cells) and \
-                    (point_clearance(np.array(ends), hazards, nav_options.robot_radius) > 0.2).all():
-                return ends
-    return None
-
-
 def test_drive_through_the_simulated_world_past_a_walking_person():
     """[sim]'s procedural building (seed 0): cross a corridor one of its people walks along,
     with the world's hazard objects as keep-out discs. People there do not avoid the robot, so
@@ -111,13 +88,13 @@ def test_drive_through_the_simulated_world_past_a_walking_person():
     if not HAVE_NUMBA:  # the pure-Python A* fallback takes seconds per replan on this map
         pytest.skip("numba not installed: frame-rate replanning on the sim world needs the compiled A*")
     from maps.costmap import InflationOptions
-    from maps.navigate import sim_hazards
+    from maps.navigate import sim_crossing, sim_hazards
     from maps.sim.world import build_world
 
     world = build_world(0)
     opts = NavOptions(robot_radius=0.3, inflation=InflationOptions(robot_radius=0.3, inflation_radius=0.7),
                       max_time=60)
-    ends = _crossing(world, opts)
+    ends = sim_crossing(world, opts)
     if ends is None:
         pytest.skip("this sim world has no walking route with free ground on both sides")
     start, goal = ends

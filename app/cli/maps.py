@@ -137,22 +137,20 @@ def register(cli: click.Group) -> None:
     def drive(world_seed: int, start: str | None, goal: str | None, max_time: float, out_json: Path | None) -> None:
         """Simulated drive start -> goal through a procedural world with hazards and people."""
         from maps.costmap import InflationOptions
-        from maps.navigate import NavOptions, navigate, sim_hazards
+        from maps.navigate import NavOptions, navigate, sim_crossing, sim_hazards
         from maps.sim.world import ROBOT_RADIUS, build_world
 
         world = build_world(world_seed)
-        if start is None or goal is None:
-            walker = max(world.walkers, key=lambda w: w.speed) if world.walkers else None
-            if walker is None:
-                raise click.ClickException("this world has no people: give --start and --goal")
-            p0, p1 = walker.waypoints[0], walker.waypoints[1]
-            d = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
-            n, mid = np.array([-d[1], d[0]]), (p0 + p1) / 2
-            s_xy, g_xy = tuple(mid - 1.5 * n), tuple(mid + 1.5 * n)
-        else:
-            s_xy, g_xy = _point(start), _point(goal)
         opts = NavOptions(robot_radius=ROBOT_RADIUS, max_time=max_time,
                           inflation=InflationOptions(robot_radius=ROBOT_RADIUS, inflation_radius=ROBOT_RADIUS + 0.4))
+        if start is None or goal is None:
+            ends = sim_crossing(world, opts)
+            if ends is None:
+                raise click.ClickException(f"world {world_seed} has no free crossing of a walking route: "
+                                           "give --start and --goal")
+            s_xy, g_xy = (float(ends[0][0]), float(ends[0][1])), (float(ends[1][0]), float(ends[1][1]))
+        else:
+            s_xy, g_xy = _point(start), _point(goal)
         r = navigate(world.grid, (s_xy[0], s_xy[1], 0.0), g_xy, lambda t: sim_hazards(world, t), opts)
         s = r.summary()
         click.echo(_table([
