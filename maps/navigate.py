@@ -203,9 +203,11 @@ class Navigator:
             self.last_error = str(e)
             return None
 
-    def frame(self, t: float, state: RobotState, hazards: list[Hazard], goal: tuple[float, float] | None = None) -> tuple[float, float, NavFrame]:
-        """One control period: returns the command (v, w) and the frame record."""
+    def frame(self, t: float, state: RobotState, hazards: Iterable[Any], goal: tuple[float, float] | None = None) -> tuple[float, float, NavFrame]:
+        """One control period: returns the command (v, w) and the frame record. `hazards`: this
+        frame's hazards as Hazard, (class, x, y[, radius]) tuples or track objects."""
         o = self.o
+        hazards = as_hazards(hazards)
         if goal is not None:
             self.goal = (float(goal[0]), float(goal[1]))
         self.hazards = hazards

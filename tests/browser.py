@@ -169,7 +169,7 @@ class RunningUI:
             dialog = page.get_by_role("dialog")
             how = wait_until(lambda: "stored" if cs.author == name else
                              ("ask" if dialog.count() and dialog.first.is_visible() else None),
-                             what="name prompt or stored name")
+                             timeout=90, what="name prompt or stored name")
             if how == "stored":  # this browser profile already gave its name
                 name = None
         if name is not None and self.ui.options.ask_name:

@@ -94,8 +94,8 @@ def test_cli_model_commands_eval_and_detect(store, tmp_path, capsys) -> None:
 
     _fill(store)
     db = ["--db", str(store.path)]
-    assert main([*db, "train", "--arch", "baseline", "--epochs", "1", "--warmup-iters", "1",
-                 "--min-size", "64", "--proposals", "30", "--no-promote",
+    assert main([*db, "train", "--arch", "ssdlite", "--epochs", "1", "--warmup-iters", "1",
+                 "--min-size", "64", "--no-promote", "--threads", "1",
                  "--work-dir", str(tmp_path / "w")]) == 0
     model_id = store.models("detector")[-1]["id"]
     assert store.active_model("detector") is None  # --no-promote
@@ -114,7 +114,7 @@ def test_cli_model_commands_eval_and_detect(store, tmp_path, capsys) -> None:
     assert main([*db, "model", "export", str(model_id), str(out)]) == 0
     assert torch.load(out, weights_only=False)["classes"] == store.class_names()
     assert main([*db, "model", "show", str(model_id)]) == 0
-    assert '"arch": "baseline"' in capsys.readouterr().out
+    assert '"arch": "ssdlite"' in capsys.readouterr().out
     assert main([*db, "eval", "--model", "9999"]) == 1  # a clear error, not a traceback
     assert "9999" in capsys.readouterr().err
 

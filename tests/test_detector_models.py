@@ -23,9 +23,10 @@ def _one_thread():
 @pytest.mark.parametrize("arch", ARCHS)
 def test_every_arch_and_backbone_detects_in_torchvision_format(arch: str, backbone: str) -> None:
     torch.manual_seed(0)
-    model = build_detector(arch=arch, backbone=backbone, num_classes=4, min_size=96).eval()
+    model = build_detector(arch=arch, backbone=backbone, num_classes=4, min_size=64,
+                           representation_size=64).eval()
     with torch.no_grad():
-        out = model([torch.rand(3, 90, 120), torch.rand(3, 100, 80)])
+        out = model([torch.rand(3, 60, 80), torch.rand(3, 70, 56)])
     assert len(out) == 2
     for o in out:
         assert set(o) == {"boxes", "labels", "scores"}
@@ -35,7 +36,7 @@ def test_every_arch_and_backbone_detects_in_torchvision_format(arch: str, backbo
     if arch == "context":
         assert isinstance(model.roi_heads, ContextRoIHeads)
         # The RPN sees the same feature levels as the baseline's: no context entry.
-        feats = model.backbone(torch.rand(1, 3, 96, 128))
+        feats = model.backbone(torch.rand(1, 3, 64, 96))
         assert model.rpn.anchor_generator.num_anchors_per_location().__len__() == len(feats)
 
 

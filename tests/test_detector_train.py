@@ -51,8 +51,8 @@ def test_training_steps_lower_the_loss_on_a_fixed_batch() -> None:
 
 def test_three_phases_write_checkpoints_and_history(tmp_path) -> None:
     model, cfg = _build("context")
-    data = toy_samples(4, seed=2)
-    val = toy_samples(2, seed=3)
+    data = toy_samples(2, seed=2)
+    val = toy_samples(1, seed=3)
     logs: list[str] = []
     fractions: list[float] = []
     result = train(

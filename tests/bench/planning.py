@@ -246,6 +246,13 @@ def run(full: bool = False) -> dict:
     print(f"  ours, octile sqrt2 {out['astar_ours_octile_s'] * 1000:8.1f} ms")
     out.update(bench_hazard_layer(frames=50))
     print(f"  hazard layer: 20 hazards restamped on 1000x1000 costs {out['hazard_layer_ms_per_frame']:.2f} ms/frame")
+    try:
+        import ompl  # noqa: F401 - the RRT baseline
+    except ImportError:
+        print("\nRRT-Connect: OMPL (pip ompl 2.x) not installed: no baseline, comparison skipped")
+        out["ratio"] = out["astar_ratio"]
+        out["baseline"] = "pyastar2d (A*)"
+        return out
     rrt = bench_rrt(seeds=20 if full else 6)
     print("\nRRT-Connect, safety radius 0.2 m, 8 x 8 m area: ours (+shortcuts) vs OMPL RRTConnect (+simplify)")
     hdr = f"  {'map':<26}{'runs':>5}  {'succ ours/ompl':>15}  {'length m ours/ompl':>19}  {'time ms ours/ompl':>18}  invalid"
