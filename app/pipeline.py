@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 GROUND_TRUTH = "ground truth"
+NO_MODEL = "none (no trained model active, and this source has no ground truth)"
 
 
 @dataclass
@@ -85,7 +86,7 @@ class TruthDetections:
     """Boxes from the simulator's ground truth, labelled as such (no model active yet)."""
 
     def __call__(self, res: FrameResult) -> None:
-        res.detection_source = GROUND_TRUTH
+        res.detection_source = GROUND_TRUTH if res.frame.truth else NO_MODEL
         res.detections = [dict(o, score=1.0) for o in res.frame.truth if o.get("box") is not None]
 
 

@@ -255,7 +255,7 @@ def _nearest_layer(samples: np.ndarray, fraction: float, tol_m: float, tol_rel: 
     finite samples; and the column of the sample returned. Vectorised: rows are offset so one
     searchsorted over the flattened array finds every window's end."""
     s = np.where(np.isfinite(samples), samples, np.inf)
-    order = np.argsort(s, axis=1, kind="stable")
+    order = np.argsort(s, axis=1)
     s = np.take_along_axis(s, order, axis=1)
     n_rows, m = s.shape
     n = np.isfinite(s).sum(axis=1)
@@ -280,9 +280,8 @@ def _nearest_layer(samples: np.ndarray, fraction: float, tol_m: float, tol_rel: 
 def _robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """As robust_depth, plus per row the column of the sample at (the lower side of) the
     percentile, so the caller knows which pixel the distance came from."""
-    s = np.where(np.isfinite(samples), samples, np.inf)
-    order = np.argsort(s, axis=1, kind="stable")
-    s = np.take_along_axis(s, order, axis=1)
+    raw = np.where(np.isfinite(samples), samples, np.inf)
+    s = np.sort(raw, axis=1)  # a sort and one comparison: cheaper than argsort + gather
     n = np.isfinite(s).sum(axis=1)
     pos = (q / 100.0) * np.maximum(n - 1, 0)
     lo = np.floor(pos).astype(np.intp)
@@ -292,7 +291,8 @@ def _robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.nd
     with np.errstate(invalid="ignore"):
         val = s[rows, lo] * (1 - frac) + np.where(frac > 0, s[rows, hi] * frac, 0.0)
     val = np.where(n > 0, val, np.nan)
-    return val, n, order[rows, lo] if len(s) else np.zeros(0, np.intp)
+    pick = np.argmax(raw == s[rows, lo][:, None], axis=1) if len(s) else np.zeros(0, np.intp)
+    return val, n, pick
 
 
 def estimate_distances(

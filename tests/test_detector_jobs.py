@@ -117,6 +117,12 @@ def test_cli_model_commands_eval_and_detect(store, tmp_path, capsys) -> None:
     assert '"arch": "ssdlite"' in capsys.readouterr().out
     assert main([*db, "eval", "--model", "9999"]) == 1  # a clear error, not a traceback
     assert "9999" in capsys.readouterr().err
+    # Fine-tune from our own checkpoint: the new model records its parent.
+    assert main([*db, "train", "--arch", "ssdlite", "--epochs", "1", "--warmup-iters", "1",
+                 "--min-size", "64", "--no-promote", "--threads", "1", "--weights",
+                 str(model_id), "--work-dir", str(tmp_path / "w2")]) == 0
+    child = store.models("detector")[-1]
+    assert child["id"] != model_id and child["parent_id"] == model_id
 
 
 def test_checkpoint_with_other_classes_is_refused(store, tmp_path) -> None:

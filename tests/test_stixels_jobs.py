@@ -84,5 +84,7 @@ def test_cli_train_eval_predict(store, capsys) -> None:
     assert main(["--db", str(path), "stixels", "eval", "--split", "test"]) == 0
     text = capsys.readouterr().out
     assert "within +-4 px" in text and json.loads(text.strip().splitlines()[-1])["n"] > 0
+    assert main(["--db", str(path), "stixels", "eval", "--split", "test", "--threshold", "0.99", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["missed"] == 1.0  # all free
     assert main(["--db", str(path), "stixels", "predict", "--split", "val"]) == 0
     assert main(["--db", str(path), "stixels", "eval", "--split", "nosuch"]) == 1

@@ -83,6 +83,34 @@ def test_two_clicks_make_exactly_that_box(ui, tab):
     assert b["class_name"] == store.class_names()[0]
 
 
+def _drag_pixels(ui, page, cid, a, b, steps: int = 10):
+    w = sn.pixel_to_world
+    x0, y0 = screen_point(ui.client(cid), w(sn.ANNOTATE_ORIGIN, 640, 480, *a))
+    x1, y1 = screen_point(ui.client(cid), w(sn.ANNOTATE_ORIGIN, 640, 480, *b))
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(x0 + (x1 - x0) * k / steps, y0 + (y1 - y0) * k / steps)
+        page.wait_for_timeout(30)
+    page.mouse.up()
+
+
+def test_select_then_drag_a_corner_moves_it(ui, tab):
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    target = next(b for b in store.boxes(1) if b["author"] == "alice")
+    page.get_by_role("button", name="Select").click()
+    _click_pixel(ui, page, cid, (target["x1"] + target["x2"]) / 2, target["y1"] + 10)
+    wait_until(lambda: cs.annotate.selected == target["id"], what="box selected by click")
+    _drag_pixels(ui, page, cid, (target["x2"], target["y2"]), (target["x2"] + 25, target["y2"] + 30))
+    moved = wait_until(lambda: (lambda b: b if b["version"] > target["version"] else None)(
+        store.box(target["id"])), what="corner moved")
+    assert abs(moved["x2"] - (target["x2"] + 25)) <= 2 and abs(moved["y2"] - (target["y2"] + 30)) <= 2
+    assert (moved["x1"], moved["y1"]) == (target["x1"], target["y1"])
+    page.get_by_role("button", name="Draw").click()
+    wait_until(lambda: cs.pages["annotate"].gui["tool"].value == "Draw", what="draw tool")
+
+
 def test_drag_makes_a_box_and_undo_removes_it(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store

@@ -20,7 +20,10 @@ def ui(tmp_path_factory):
 
     db = tmp_path_factory.mktemp("ui_jobs") / "ui.db"
     s = Store.open(db)
-    s.add_image(np.zeros((48, 64, 3), np.uint8), split="train", source="synthetic")
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        s.add_image(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), split="val",
+                    source="synthetic")
     s.close()
     r = RunningUI(db, live=False, refresh_s=0.2)
     worker = WorkerProcess(db, ["--poll", "0.2"])
@@ -97,4 +100,49 @@ def test_a_bad_form_value_becomes_a_notification_not_a_crash(ui, browser):
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("extra params are not JSON").first.wait_for(timeout=20_000)
     assert len(store.jobs(limit=1000)) == n  # nothing queued
+    jobs.extra.value = ""
+
+
+def _tiny_detector(store) -> int:
+    """A real (randomly initialised) context detector checkpoint registered in the store."""
+    from pathlib import Path
+
+    import torch
+
+    from inference.detection.builders import build_detector
+    from inference.detection.checkpoint import save_checkpoint
+
+    torch.set_num_threads(1)
+    names = store.class_names()
+    config = {"arch": "context", "backbone": "mobilenet_v3", "num_classes": len(names) + 1,
+              "min_size": 160, "max_size": 200, "box_score_thresh": 0.0}
+    path = save_checkpoint(Path(store.media_dir) / "models" / "tiny.pt", build_detector(**config),
+                           classes=names, config=config)
+    return store.add_model("detector", "context", "mobilenet_v3", names, str(path), name="tiny")
+
+
+def test_detect_job_from_the_form_and_its_run_opens_in_review(ui, browser):
+    page, cid, cs = ui.connect(browser, name="carol")
+    page.get_by_role("tab", name="Jobs").click()
+    store = ui.ui.state.store
+    mid = _tiny_detector(store)
+    jobs = cs.pages["jobs"]
+    jobs.kind.value = "detect"
+    wait_until(lambda: jobs.folders["detect"].visible, what="detect form shown")
+    jobs.forms["detect"]["model"].value = mid
+    jobs.forms["detect"]["score_thresh"].value = 0.0
+    jobs.extra.value = '{"batch_size": 1, "threads": 1}'
+    page.get_by_role("button", name="Start job").click()
+    job = wait_until(lambda: store.jobs()[0]["kind"] == "detect" and store.jobs()[0],
+                     what="detect job queued")
+    done = wait_until(lambda: store.job(job["id"])["state"] in ("done", "failed") and
+                      store.job(job["id"]), timeout=150, what="detect job finished")
+    assert done["state"] == "done", done.get("error")
+    seen = jobs.seen_progress.get(job["id"], [])
+    assert any(0.0 < p < 1.0 for p in seen), f"progress never moved: {seen}"
+    run_id = done["result"]["run_id"]
+    wait_until(lambda: jobs.rows[0].job_id == job["id"] and jobs.rows[0].shown[1] == "done",
+               what="row shows done")
+    page.get_by_role("button", name="Result").first.click()
+    wait_until(lambda: cs.review.run_id == run_id, what="run opened in Review")
     jobs.extra.value = ""

@@ -63,9 +63,9 @@ def test_robot_runs_and_pause_stops_it(ui, browser):
     store = ui.ui.state.store
     before = store.count_images()
     page.get_by_role("button", name="Send frame to dataset").click(no_wait_after=True)
-    wait_until(lambda: store.count_images() == before + 1, what="frame sent to the dataset")
-    sent = store.list_images()[-1]
-    assert sent["flagged"] and sent["depth_file"] and sent["pose"] is not None
+    sent = wait_until(lambda: store.count_images() == before + 1 and store.list_images()[-1]["flagged"]
+                      and store.list_images()[-1], what="frame sent to the dataset, flagged")
+    assert sent["depth_file"] and sent["pose"] is not None and sent["source"] == "synthetic"
     assert store.count_images(needs_review=True) >= 1
 
 

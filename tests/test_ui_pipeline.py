@@ -4,11 +4,15 @@ robot moves along a planned, zone-coloured path. Plus the pure drawing helpers' 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from app.pipeline import GROUND_TRUTH, FramePipeline
 from app.ui import scene as sn
 from app.ui.render import box_segments, depth_colormap, path_segments, zone_colours
+from tests.conftest import REALDATA, needs_shared
 
 
 def test_sim_robot_drives_a_coloured_path():
@@ -68,3 +72,50 @@ def test_path_and_depth_colours():
     d = np.array([[0, 1000], [3000, 6000]], np.uint16)
     rgb = depth_colormap(d)
     assert (rgb[0, 0] == 0).all() and rgb[1, 1].any()  # no return is black
+
+
+@needs_shared
+def test_bag_replay_feeds_the_pipeline():
+    """A real recorded bag (fiducials, colour + camera info) as the Live map's source."""
+    from app.ui.livemap import BagReplay
+
+    bag = REALDATA / "bags" / "fiducials" / "aruco_images.bag"
+    if not bag.is_file():
+        pytest.skip(f"{bag} not present")
+    replay = BagReplay(str(bag), fps=5.0)
+    results = [replay.step() for _ in range(3)]
+    assert replay.frames_read == 3
+    for r in results:
+        assert r.frame.rgb is not None and r.frame.intrinsics is not None
+        assert not r.errors, r.errors
+        assert r.detection_source.startswith("none")  # no model, no ground truth: said so
+
+
+def test_pipeline_switches_to_the_active_model(store):
+    """Once a detector is activated (as the demo's fine-tune does), the pipeline runs it and
+    says so; before, it falls back to ground truth."""
+    import torch
+
+    from app.pipeline import ModelDetections, store_detector_loader
+    from app.ui.livemap import SimDrive
+    from inference.detection.builders import build_detector
+    from inference.detection.checkpoint import save_checkpoint
+
+    torch.set_num_threads(1)
+    names = store.class_names()
+    config = {"arch": "context", "backbone": "mobilenet_v3", "num_classes": len(names) + 1,
+              "min_size": 240, "max_size": 320, "box_score_thresh": 0.0}
+    model = build_detector(**config)
+    ckpt = save_checkpoint(Path(store.media_dir) / "models" / "t.pt", model, classes=names,
+                           config=config)
+    detect = ModelDetections(active=lambda: store.active_model("detector"),
+                             load=store_detector_loader(store), score_threshold=0.0,
+                             check_every_s=0.0)
+    drive = SimDrive(seed=1, fps=10.0, detect_stage=detect)
+    assert drive.step().detection_source == GROUND_TRUTH
+    mid = store.add_model("detector", "context", "mobilenet_v3", names, str(ckpt), name="tiny")
+    store.activate_model(mid)
+    res = drive.step()
+    assert not res.errors, res.errors
+    assert res.detection_source == "model tiny"
+    assert all(d["class_name"] in names and len(d["box"]) == 4 for d in res.detections)

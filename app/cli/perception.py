@@ -128,9 +128,11 @@ def register(cli: click.Group) -> None:
     @click.option("--model", "model_id", type=int, default=None, help="Stixels model (default: active).")
     @click.option("--split", default="test", show_default=True)
     @click.option("--source", default="human", show_default=True, help="Label source to compare with.")
+    @click.option("--threshold", type=float, default=None, help="Free below this probability (default: the model's).")
     @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON only.")
     @pass_ctx
-    def eval_cmd(ctx: CliContext, model_id: int | None, split: str, source: str, as_json: bool) -> None:
+    def eval_cmd(ctx: CliContext, model_id: int | None, split: str, source: str, threshold: float | None,
+                 as_json: bool) -> None:
         """Seed 002's metrics: per zone within +-4 px and MSE px^2, on SPLIT's labels."""
         from app.jobs.kinds.perception import stixel_model_for
         from inference.stixels.data import load_stixel_data
@@ -139,6 +141,10 @@ def register(cli: click.Group) -> None:
         store = ctx.open_store(create=False)
         try:
             row, net = stixel_model_for(store, model_id)
+            if threshold is not None:
+                from dataclasses import replace
+
+                net.config = replace(net.config, threshold=threshold)
             ids = store.stixel_image_ids(source=source, split=split)
             if not ids:
                 raise click.ClickException(f"no images in split '{split}' have stixel labels from '{source}'")

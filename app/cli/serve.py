@@ -42,16 +42,24 @@ class WorkerProcess:
             self.proc.wait(timeout=5.0)
 
 
-def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True) -> None:
+def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
+           bag: Path | None = None, map_yaml: Path | None = None) -> None:
     """Serve until Ctrl+C; restart the worker if it dies."""
     from app.ui.server import HazardnavUI, UiOptions
 
-    ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live))
+    ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live,
+                                        bag=str(bag) if bag else None,
+                                        map_yaml=str(map_yaml) if map_yaml else None))
     worker = WorkerProcess(db_path) if with_worker else None
     if host not in ("127.0.0.1", "localhost", "::1"):
         click.echo(f"warning: listening on {host}: viser has no login, anyone who can reach "
                    "this port can edit the dataset", err=True)
     click.echo(f"hazardnav UI: {ui.url}  (Ctrl+C to stop)")
+
+    def _terminate(_sig, _frame) -> None:  # SIGTERM stops as cleanly as Ctrl+C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         while True:
             time.sleep(1.0)
@@ -74,11 +82,16 @@ def register(cli: click.Group) -> None:
     @click.option("--port", default=8080, show_default=True, type=int,
                   help="Port (the next free one is used if it is taken; the URL says which).")
     @click.option("--with-worker", is_flag=True, help="Also run a job worker subprocess.")
-    @click.option("--no-live", is_flag=True, help="Do not run the simulated robot on Live map.")
+    @click.option("--no-live", is_flag=True, help="Do not run a live source on the Live map.")
+    @click.option("--bag", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  default=None, help="Replay this ROS bag on the Live map (instead of the sim).")
+    @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  default=None, help="map_server YAML drawn under a bag replay.")
     @pass_ctx
-    def serve(ctx: CliContext, host: str, port: int, with_worker: bool, no_live: bool) -> None:
+    def serve(ctx: CliContext, host: str, port: int, with_worker: bool, no_live: bool,
+              bag: Path | None, map_yaml: Path | None) -> None:
         """Open the operator UI (Annotate, Review, Jobs, Live map) in a browser."""
-        run_ui(ctx.db_path, host, port, with_worker, live=not no_live)
+        run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml)
 
     @cli.command("demo")
     @click.option("--host", default="127.0.0.1", show_default=True)

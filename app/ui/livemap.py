@@ -305,6 +305,71 @@ class SimDrive:
         return res
 
 
+class BagReplay:
+    """A recorded ROS bag replayed as the live source (looping): its frames go through the
+    same pipeline; there is no ground truth, so detections need an active model. Without a
+    map (--map) the ground plane is an empty grid around the recorded poses."""
+
+    def __init__(self, bag: str, map_yaml: str | None = None, fps: float = 10.0,
+                 detect_stage: Any = None) -> None:
+        from app.pipeline import Distances, FramePipeline, Hazards, Track, TruthDetections, Zones
+        from maps.grid import OccupancyGrid
+
+        self.bag = bag
+        self.fps = fps
+        self.dt = 1.0 / fps
+        if map_yaml:
+            from maps.mapserver import load_map
+
+            self.grid = load_map(map_yaml)
+        else:
+            self.grid = OccupancyGrid(data=np.zeros((400, 400), np.int8), resolution=0.05,
+                                      origin=(-10.0, -10.0, 0.0))
+        self.pose = (0.0, 0.0, 0.0)
+        self.goal = None
+        self.t = 0.0
+        self.frames_read = 0
+        self.colours = _class_colours(None)
+        self._it = None
+        self.pipeline = FramePipeline([
+            ("detect", detect_stage or TruthDetections()),
+            ("distance", Distances()),
+            ("track", Track()),
+            ("hazards", Hazards(include_truth=False)),
+            ("zones", Zones()),
+        ])
+
+    def set_goal(self, x: float, y: float) -> None:
+        self.goal = (float(x), float(y))  # shown; a replay cannot drive towards it
+
+    def _next(self):
+        from app.ros.frames import iter_frames
+
+        for _ in range(2):
+            if self._it is None:
+                self._it = iter_frames(self.bag)
+            try:
+                return next(self._it)
+            except StopIteration:
+                self._it = None  # loop the recording
+        raise RuntimeError(f"{self.bag}: no frames to replay")
+
+    def frame(self):
+        from app.pipeline import Frame
+        from inference.camera import CameraMount
+
+        bf = self._next()
+        self.frames_read += 1
+        if bf.pose is not None:
+            self.pose = tuple(float(v) for v in bf.pose)
+        self.t = bf.time
+        return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
+                     intrinsics=bf.intrinsics, mount=CameraMount())
+
+    def step(self):
+        return self.pipeline(self.frame())
+
+
 def camera_pose(pose: tuple[float, float, float], mount: Any):
     """(wxyz, position) of the optical frame in the map: what the frustum node needs."""
     x, y, yaw = pose
@@ -329,8 +394,9 @@ class LiveMap:
     """Runs the simulated robot in a thread and draws each frame into the shared scene."""
 
     def __init__(self, server: viser.ViserServer, app: AppState, fps: float = 10.0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, bag: str | None = None, map_yaml: str | None = None) -> None:
         self.server, self.app = server, app
+        self.bag, self.map_yaml = bag, map_yaml
         self.fps = fps
         self.seed = seed
         self.scene = LiveScene(server.scene)
@@ -365,7 +431,10 @@ class LiveMap:
             store = self.app.store
             detect = ModelDetections(active=lambda: store.active_model("detector"),
                                      load=store_detector_loader(store))
-            self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect)
+            if self.bag:
+                self.drive = BagReplay(self.bag, self.map_yaml, fps=self.fps, detect_stage=detect)
+            else:
+                self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect)
             self.scene.set_map(self.drive.grid)
         except Exception as e:  # noqa: BLE001 - show why instead of a blank map
             log.exception("live map could not start")
@@ -433,10 +502,11 @@ class LiveMap:
         src = res.detection_source
         truth_note = " (no trained model active yet: showing the simulator's ground truth)" \
             if src == "ground truth" else ""
+        origin = f"source: ROS bag {self.bag}" if self.bag else "source: simulated robot"
         err = "" if not res.errors else "  \nerrors: " + "; ".join(
             f"{k}: {v}" for k, v in res.errors.items())
         return (f"**Zone: {res.zone.upper()}** · {self.update_fps:.1f} updates/s · "
-                f"{len(res.hazards)} hazards  \ndetections: {src}{truth_note}"
+                f"{len(res.hazards)} hazards  \n{origin}  \ndetections: {src}{truth_note}"
                 + (f"  \nreplanned: {res.replan}" if res.replan else "")
                 + (f"  \nflagged: {res.flagged}" if res.flagged else "") + err)
 

@@ -34,6 +34,8 @@ class UiOptions:
     live_fps: float = 10.0
     ask_name: bool = True
     refresh_s: float = 0.5  # how often the Jobs list polls the store
+    bag: str | None = None  # replay this ROS bag on the Live map instead of the simulator
+    map_yaml: str | None = None  # map_server YAML for the bag replay's ground plane
 
 
 class HazardnavUI:
@@ -56,7 +58,8 @@ class HazardnavUI:
         self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.server.scene.configure_environment_map(hdri=None)
         self._stop = threading.Event()
-        self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps)
+        self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps,
+                                    bag=self.options.bag, map_yaml=self.options.map_yaml)
         self.state.live = self.live
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)

@@ -70,7 +70,8 @@ def run(full: bool = False) -> dict:
     base_med, base_min = _time(lambda: naive(boxes, depth), reps)
     # agreement of the sampled grid with the exact median over every inner pixel (both on
     # horizontal range, so only the sampling differs)
-    med = estimate_distances(boxes, classes, depth, intr, mount, DistanceSettings(statistic="median")).range_m
+    same = DistanceSettings(statistic="median", bottom_classes=())  # the naive loop reads the inner region
+    med = estimate_distances(boxes, classes, depth, intr, mount, same).range_m
     exact = naive(boxes, depth * range_factor(intr, mount))
     ok = np.isfinite(med) & np.isfinite(exact)
     rel = np.abs(med[ok] - exact[ok]) / exact[ok]
