@@ -313,12 +313,14 @@ class Tracker:
         pos = g.kf.positions()
         cov = g.kf.innovation_cov()
         s_inv = _inv2(cov)
-        diff = z[None, :, :] - pos[:, None, :]  # (T, D, 2)
-        m2 = np.einsum("tdi,tij,tdj->td", diff, s_inv, diff)
+        dx = z[None, :, 0] - pos[:, 0, None]  # (T, D)
+        dy = z[None, :, 1] - pos[:, 1, None]
+        a, bc, d = s_inv[:, 0, 0, None], (s_inv[:, 0, 1] + s_inv[:, 1, 0])[:, None], s_inv[:, 1, 1, None]
+        m2 = a * dx * dx + bc * dx * dy + d * dy * dy  # squared Mahalanobis, written out
         # Cost is the negative log-likelihood, not m2 alone: an uncertain track (long occluded)
         # would otherwise steal a certain track's detection just because its gate is wide.
         logdet = np.log(cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0])
-        e2 = np.einsum("tdi,tdi->td", diff, diff)
+        e2 = dx * dx + dy * dy
         ok = (m2 <= s.gate_chi2) & (e2 <= s.max_gate_m**2) & (g.cls[:, None] == zc[None, :])
         t_out, d_out = [], []
         for c in np.unique(zc):
