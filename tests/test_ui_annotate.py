@@ -176,3 +176,25 @@ def test_review_shows_the_run_and_accept_adds_a_human_box(ui, tab):
     page.wait_for_timeout(800)
     screenshot(page, "review")
     page.get_by_role("tab", name="Annotate").click()
+
+
+def test_stixel_mode_click_sets_a_stripe_row_and_shift_click_frees_it(ui, tab):
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    ann = cs.pages["annotate"]
+    page.get_by_role("button", name="Show image").click()  # the Review test looked elsewhere
+    wait_until(lambda: np.linalg.norm(np.asarray(ui.client(cid).camera.look_at)
+                                      - sn.ANNOTATE_ORIGIN) < 20, what="camera on the image")
+    page.wait_for_timeout(500)
+    ann.gui["mode"].value = "Stixels"
+    wait_until(lambda: ann.gui["mode"].value == "Stixels", what="stixel mode")
+    _click_pixel(ui, page, cid, 50, 300)  # stripe 2 (pixels 40..59)
+    rows = wait_until(lambda: store.stixels(1), what="stixel saved")
+    assert rows[2] is not None and abs(rows[2] - 300) <= 2
+    assert store.stixel_rows(1)[0]["author"] == "alice"
+    x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 50, 200))
+    page.keyboard.down("Shift")
+    page.mouse.click(x, y)
+    page.keyboard.up("Shift")
+    wait_until(lambda: store.stixels(1)[2] is None, what="stripe marked free")
+    ann.gui["mode"].value = "Boxes"

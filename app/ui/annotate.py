@@ -22,7 +22,13 @@ import viser
 
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
-from app.ui.render import box_segments, depth_colormap, hex_to_rgb, stixel_segments, stripe_guides
+from app.ui.render import (
+    box_segments,
+    depth_colormap,
+    draw_stixels,
+    hex_to_rgb,
+    stripe_overlay,
+)
 from app.ui.state import AppState, ClientState, Edit
 
 PLANE_FOV = sn.PLANE_FOV
@@ -112,6 +118,8 @@ class AnnotatePage:
     key_of: dict[int, int] = field(default_factory=dict)  # box id -> edit key
     last_timing: dict = field(default_factory=dict)
     stixel_versions: dict[int, int] = field(default_factory=dict)
+    rgb: Any = None  # the current picture, unmodified
+    _stixel_view: bool = False
     model_stixels: list = field(default_factory=list)
 
     # -- loading ------------------------------------------------------------------------
@@ -153,6 +161,8 @@ class AnnotatePage:
         meta = as_dict(store.image(image_id))
         rgb = store.load_rgb(image_id)
         h, w = rgb.shape[:2]
+        self.rgb = rgb
+        self._stixel_view = False
         ann = self.ann
         ann.image_id, ann.width, ann.height = image_id, w, h
         ann.selected, ann.first_corner, ann.drag = None, None, None
@@ -293,24 +303,22 @@ class AnnotatePage:
         self._draw_stixels()
 
     def _draw_stixels(self) -> None:
+        """Stixel mode draws guides and rows INTO the picture: scene lines over the plane
+        would catch the clicks that set the rows."""
         ann = self.ann
-        scene = self.client.scene
+        if self.image is None or self.rgb is None:
+            return
         on = self.gui["mode"].value == "Stixels" and ann.width > 0
         if not on:
-            for name in (sn.ANNOTATE_STIXEL_GUIDES, sn.ANNOTATE_STIXELS, sn.ANNOTATE_MODEL_STIXELS):
-                _hide_lines(scene, name)
+            if self._stixel_view:
+                self.image.image = self.rgb
+                self._stixel_view = False
             return
-        g, gc = stripe_guides(sn.ANNOTATE_ORIGIN, ann.width, ann.height, STRIPE)
-        scene.add_line_segments(sn.ANNOTATE_STIXEL_GUIDES, g, gc, thickness=1.0, thickness_units="screen")
-        for name, rows, colour in (
-            (sn.ANNOTATE_STIXELS, ann.stixels, (255, 40, 40)),
-            (sn.ANNOTATE_MODEL_STIXELS, self.model_stixels, (40, 160, 255)),
-        ):
-            s, c = stixel_segments(sn.ANNOTATE_ORIGIN, ann.width, ann.height, rows, STRIPE, colour)
-            if len(s):
-                scene.add_line_segments(name, s, c, thickness=4.0, thickness_units="screen")
-            else:
-                _hide_lines(scene, name)
+        img = stripe_overlay(self.rgb, STRIPE)
+        img = draw_stixels(img, self.model_stixels, STRIPE, (40, 160, 255))
+        img = draw_stixels(img, ann.stixels, STRIPE, (255, 40, 40))
+        self.image.image = img
+        self._stixel_view = True
 
     def _model_stixels(self, n: int) -> list[int | None]:
         """Stixels a model predicted (source 'model:<id>'), shown in blue for correction."""

@@ -107,44 +107,6 @@ def _plane_points(origin, width, height, u, v, lift):
     return np.stack([x, y, z], axis=-1)
 
 
-def stripe_guides(
-    origin: np.ndarray, width: int, height: int, stripe: int = 20
-) -> tuple[np.ndarray, np.ndarray]:
-    """Vertical lines at every stripe border, for stixel labelling."""
-    us = np.arange(0, width + 1, stripe, dtype=float)
-    p0 = _plane_points(origin, width, height, us, np.zeros_like(us), 0.001)
-    p1 = _plane_points(origin, width, height, us, np.full_like(us, height), 0.001)
-    segs = np.stack([p0, p1], axis=1).astype(np.float32)
-    col = np.full((len(us), 2, 3), 90, np.uint8)
-    return segs, col
-
-
-def stixel_segments(
-    origin: np.ndarray,
-    width: int,
-    height: int,
-    rows: Sequence[int | None],
-    stripe: int = 20,
-    colour: tuple[int, int, int] = (255, 60, 60),
-) -> tuple[np.ndarray, np.ndarray]:
-    """A short horizontal bar per stripe at its obstacle row (free stripes: nothing)."""
-    u0, u1, v = [], [], []
-    for i, r in enumerate(rows):
-        if r is None or r < 0:
-            continue
-        u0.append(i * stripe + 1)
-        u1.append((i + 1) * stripe - 1)
-        v.append(r)
-    if not v:
-        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
-    va = np.asarray(v, float)
-    p0 = _plane_points(origin, width, height, np.asarray(u0, float), va, 0.003)
-    p1 = _plane_points(origin, width, height, np.asarray(u1, float), va, 0.003)
-    segs = np.stack([p0, p1], axis=1).astype(np.float32)
-    col = np.tile(np.asarray(colour, np.uint8), (len(v), 2, 1))
-    return segs, col
-
-
 def path_segments(
     points: np.ndarray, zones: Sequence[str] | np.ndarray, z: float = 0.03
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -252,4 +214,11 @@ def draw_stixels(image: np.ndarray, rows, stripe: int = 20,
         if r is None or r < 0:
             continue
         cv2.line(out, (i * stripe + 1, int(r)), ((i + 1) * stripe - 2, int(r)), colour, 3)
+    return out
+
+
+def stripe_overlay(image: np.ndarray, stripe: int = 20) -> np.ndarray:
+    """Faint vertical guides at every stripe border, drawn into a copy of the image."""
+    out = np.ascontiguousarray(image[..., :3]).copy()
+    out[:, ::stripe] = (out[:, ::stripe].astype(np.uint16) // 2 + 100).astype(np.uint8)
     return out

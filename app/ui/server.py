@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -162,7 +161,6 @@ class HazardnavUI:
                 livemap.refresh_status(self.state)
             except Exception:  # noqa: BLE001 - keep refreshing; log once per failure
                 log.exception("jobs refresh failed")
-            time.sleep(0)
 
 
 def serve(db_path: Path, options: UiOptions | None = None) -> HazardnavUI:
