@@ -136,3 +136,19 @@ def test_export_results_writes_mcap_markers_and_zones(tmp_path, store):
     assert '"zone": "red"' in msgs["/hazardnav/zone"].data
     with pytest.raises(BagError, match="already exists"):
         export_results(store, run, tmp_path / "out")
+
+
+def test_replay_drops_frames_when_behind_instead_of_queueing(tmp_path):
+    import time
+
+    from app.ui.livemap import BagReplay
+
+    bag = write_bag(tmp_path / "r.bag", BagSpec(frames=40, hz=30.0))
+    replay = BagReplay(str(bag))
+    first = replay.frame()
+    time.sleep(0.25)  # the pipeline "took" 0.25 s: ~7 recorded frames are already past
+    second = replay.frame()
+    assert second.t - first.t >= 0.25 - 1 / 30
+    assert replay.dropped >= 6
+    res = replay.step()  # the full pipeline runs on a replayed frame
+    assert res.frame.rgb.shape == (48, 64, 3)

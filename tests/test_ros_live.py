@@ -75,3 +75,34 @@ def test_subscribe_frames_publish_and_reconnect():
     finally:
         src.stop()
         server.close()
+
+
+def test_live_robot_source_feeds_the_pipeline_and_publishes_back():
+    from app.ui.livemap import LiveRobot
+
+    server = RosbridgeTestServer()
+    robot = LiveRobot(f"ws://127.0.0.1:{server.port}")
+    try:
+        t = robot.source.topics
+        assert server.wait_for(lambda: server.subscriptions.get(t.color))
+        server.publish(t.camera_info, {**_stamp(2.0), "width": 32, "height": 24,
+                                       "K": [50, 0, 16, 0, 50, 12, 0, 0, 1], "D": [0] * 5})
+        server.publish(t.odometry, {**_stamp(2.0), "pose": {"pose": {
+            "position": {"x": 0.5, "y": 0.25, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}}})
+        assert server.wait_for(lambda: robot.source._pose is not None
+                               and robot.source._intrinsics is not None)
+        ok, png = cv2.imencode(".png", np.zeros((24, 32, 3), np.uint8))
+        for k in range(3):  # three frames before the pipeline looks: only the newest is used
+            server.publish(t.color, {**_stamp(2.0 + 0.1 * k), "format": "png",
+                                     "data": base64.b64encode(png.tobytes()).decode()})
+        assert server.wait_for(lambda: robot.source._index == 3)
+        res = robot.step()
+        assert res.frame.t == pytest.approx(2.2) and robot.dropped == 2
+        assert robot.pose == pytest.approx((0.5, 0.25, 0.0))
+        assert server.wait_for(lambda: any(m.get("op") == "publish" and m["topic"] == t.zone_out
+                                           for m in server.received))
+        zone = [m for m in server.received if m.get("op") == "publish" and m["topic"] == t.zone_out][-1]
+        assert json.loads(zone["msg"]["data"])["zone"] == res.zone
+    finally:
+        robot.close()
+        server.close()

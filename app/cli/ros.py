@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 from tqdm import tqdm
@@ -97,3 +98,35 @@ def register(cli: click.Group) -> None:
             store.close()
         click.echo(f"wrote {counts['path']}: {counts['images']} images, "
                    f"{counts['detections']} detections, {counts['markers']} markers")
+
+    @bag.command("replay")
+    @click.argument("path", type=click.Path(exists=True, path_type=Path))
+    @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  default=None, help="map_server YAML drawn under the replay.")
+    @click.option("--host", default="127.0.0.1", show_default=True,
+                  help="Interface to bind (viser has no login).")
+    @click.option("--port", default=8080, show_default=True, type=int, help="Port to serve on.")
+    @pass_ctx
+    def replay(ctx: CliContext, path: Path, map_yaml: Path | None, host: str, port: int) -> None:
+        """Play BAG on the Live map through the perception pipeline (speed slider, pause).
+        Frames are shown at recorded speed; when the pipeline falls behind, frames are
+        dropped, not queued, and the achieved updates/s is shown."""
+        from app.cli.serve import run_ui
+
+        run_ui(ctx.db_path, host, port, with_worker=False, bag=path, map_yaml=map_yaml)
+
+    @cli.command("live")
+    @click.option("--rosbridge", required=True, help="rosbridge server, e.g. ws://robot:9090.")
+    @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  default=None, help="map_server YAML of the robot's map.")
+    @click.option("--host", default="127.0.0.1", show_default=True,
+                  help="Interface to bind (viser has no login).")
+    @click.option("--port", default=8080, show_default=True, type=int, help="Port to serve on.")
+    @pass_ctx
+    def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, host: str, port: int) -> None:
+        """Drive the Live map from a robot over rosbridge; publish hazards and zone back."""
+        from app.cli.serve import run_ui
+        from app.ros.live import parse_url
+
+        parse_url(rosbridge)  # a bad URL fails here, before the UI starts
+        run_ui(ctx.db_path, host, port, with_worker=False, rosbridge=rosbridge, map_yaml=map_yaml)

@@ -43,13 +43,16 @@ class WorkerProcess:
 
 
 def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
-           bag: Path | None = None, map_yaml: Path | None = None) -> None:
-    """Serve until Ctrl+C; restart the worker if it dies."""
+           bag: Path | None = None, map_yaml: Path | None = None,
+           rosbridge: str | None = None) -> None:
+    """Serve until Ctrl+C; restart the worker if it dies. The Live map's source is the
+    simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`)."""
     from app.ui.server import HazardnavUI, UiOptions
 
     ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live,
                                         bag=str(bag) if bag else None,
-                                        map_yaml=str(map_yaml) if map_yaml else None))
+                                        map_yaml=str(map_yaml) if map_yaml else None,
+                                        rosbridge=rosbridge))
     worker = WorkerProcess(db_path) if with_worker else None
     if host not in ("127.0.0.1", "localhost", "::1"):
         click.echo(f"warning: listening on {host}: viser has no login, anyone who can reach "

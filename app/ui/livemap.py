@@ -329,6 +329,10 @@ class BagReplay:
         self.goal = None
         self.t = 0.0
         self.frames_read = 0
+        self.dropped = 0
+        self.speed = 1.0  # set by LiveMap from its speed slider
+        self._clock: float | None = None  # playback time in the bag's clock
+        self._wall: float | None = None
         self.colours = _class_colours(None)
         self._it = None
         self.pipeline = FramePipeline([
@@ -355,10 +359,30 @@ class BagReplay:
         raise RuntimeError(f"{self.bag}: no frames to replay")
 
     def frame(self):
+        """The recorded frame due now. The playback clock runs at `speed` x wall time while
+        playing; frames whose time has already passed (the pipeline fell behind) are
+        dropped, never queued, and counted in `dropped`."""
         from app.pipeline import Frame
         from inference.camera import CameraMount
 
+        now = time.monotonic()
+        elapsed = 0.0 if self._wall is None else min(now - self._wall, 1.0) * self.speed
+        self._wall = now
         bf = self._next()
+        if self._clock is None or bf.time < self.t - 1e-9:  # first frame, or the loop restarted
+            self._clock = bf.time
+        else:
+            self._clock += elapsed
+            while bf.time < self._clock - 1e-6:
+                nxt = self._next()
+                if nxt.time < bf.time:  # wrapped around: play the first frame again
+                    bf, self._clock = nxt, nxt.time
+                    break
+                self.dropped += 1
+                bf = nxt
+        if self.frames_read and bf.time > self.t:
+            gap = bf.time - self.t
+            self.dt = float(np.clip(0.8 * self.dt + 0.2 * gap, 0.005, 1.0))
         self.frames_read += 1
         if bf.pose is not None:
             self.pose = tuple(float(v) for v in bf.pose)
@@ -368,6 +392,85 @@ class BagReplay:
 
     def step(self):
         return self.pipeline(self.frame())
+
+
+class LiveRobot:
+    """A robot streaming over rosbridge as the live source. Only the newest frame is kept
+    (a slow pipeline drops frames instead of queueing them); each result's zone and hazards
+    are published back to the robot. The map and tracks persist across reconnects."""
+
+    def __init__(self, url: str, map_yaml: str | None = None, fps: float = 10.0,
+                 detect_stage: Any = None, topics: Any = None) -> None:
+        from app.pipeline import Distances, FramePipeline, Hazards, Track, TruthDetections, Zones
+        from app.ros.live import RosbridgeSource
+        from maps.grid import OccupancyGrid
+
+        self.url = url
+        self.fps = fps
+        self.dt = 1.0 / fps
+        if map_yaml:
+            from maps.mapserver import load_map
+
+            self.grid = load_map(map_yaml)
+        else:
+            self.grid = OccupancyGrid(data=np.zeros((400, 400), np.int8), resolution=0.05,
+                                      origin=(-10.0, -10.0, 0.0))
+        self.pose = (0.0, 0.0, 0.0)
+        self.goal = None
+        self.t = 0.0
+        self.frames_read = 0
+        self.dropped = 0
+        self.speed = 1.0
+        self.colours = _class_colours(None)
+        self._latest = None
+        self._cond = threading.Condition()
+        self.pipeline = FramePipeline([
+            ("detect", detect_stage or TruthDetections()),
+            ("distance", Distances()),
+            ("track", Track()),
+            ("hazards", Hazards(include_truth=False)),
+            ("zones", Zones()),
+        ])
+        self.source = RosbridgeSource(url, self._on_frame, topics)
+        self.source.start()
+
+    def _on_frame(self, bf) -> None:
+        with self._cond:
+            if self._latest is not None:
+                self.dropped += 1
+            self._latest = bf
+            self._cond.notify_all()
+
+    def set_goal(self, x: float, y: float) -> None:
+        self.goal = (float(x), float(y))
+
+    def frame(self, timeout: float = 5.0):
+        from app.pipeline import Frame
+        from inference.camera import CameraMount
+
+        with self._cond:
+            if self._latest is None:
+                self._cond.wait(timeout)
+            bf, self._latest = self._latest, None
+        if bf is None:
+            raise RuntimeError(f"no camera frame from {self.url} in {timeout:.0f} s "
+                               f"(connected: {self.source.connected})")
+        self.frames_read += 1
+        if bf.pose is not None:
+            self.pose = tuple(float(v) for v in bf.pose)
+        self.t = bf.time
+        return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
+                     intrinsics=bf.intrinsics, mount=CameraMount())
+
+    def step(self):
+        res = self.pipeline(self.frame())
+        self.source.publish_zone(res.zone, {"hazards": len(res.hazards), "t": res.frame.t})
+        self.source.publish_hazards([{"x": h.x, "y": h.y, "label": h.class_name, "zone": None}
+                                     for h in res.hazards])
+        return res
+
+    def close(self) -> None:
+        self.source.stop()
 
 
 def camera_pose(pose: tuple[float, float, float], mount: Any):
@@ -394,9 +497,10 @@ class LiveMap:
     """Runs the simulated robot in a thread and draws each frame into the shared scene."""
 
     def __init__(self, server: viser.ViserServer, app: AppState, fps: float = 10.0,
-                 seed: int = 0, bag: str | None = None, map_yaml: str | None = None) -> None:
+                 seed: int = 0, bag: str | None = None, map_yaml: str | None = None,
+                 rosbridge: str | None = None) -> None:
         self.server, self.app = server, app
-        self.bag, self.map_yaml = bag, map_yaml
+        self.bag, self.map_yaml, self.rosbridge = bag, map_yaml, rosbridge
         self.fps = fps
         self.seed = seed
         self.scene = LiveScene(server.scene)
@@ -423,6 +527,9 @@ class LiveMap:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=3.0)
+        close = getattr(self.drive, "close", None)
+        if close is not None:
+            close()
 
     def _run(self) -> None:
         try:
@@ -431,7 +538,10 @@ class LiveMap:
             store = self.app.store
             detect = ModelDetections(active=lambda: store.active_model("detector"),
                                      load=store_detector_loader(store))
-            if self.bag:
+            if self.rosbridge:
+                self.drive = LiveRobot(self.rosbridge, self.map_yaml, fps=self.fps,
+                                       detect_stage=detect)
+            elif self.bag:
                 self.drive = BagReplay(self.bag, self.map_yaml, fps=self.fps, detect_stage=detect)
             else:
                 self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect)
@@ -448,7 +558,15 @@ class LiveMap:
                 self._stop.wait(0.1)
                 t_last = time.monotonic()
                 continue
-            res = self.drive.step()
+            if hasattr(self.drive, "speed"):
+                self.drive.speed = self.speed
+            try:
+                res = self.drive.step()
+            except Exception as e:  # noqa: BLE001 - a lost robot or bad frame: say so, retry
+                log.warning("live source: %s", e)
+                self.status = f"Live map source error: {e}"
+                self._stop.wait(1.0)
+                continue
             self.trail.append(self.drive.pose[:2])
             self.last = res
             with self.server.atomic():
@@ -502,7 +620,15 @@ class LiveMap:
         src = res.detection_source
         truth_note = " (no trained model active yet: showing the simulator's ground truth)" \
             if src == "ground truth" else ""
-        origin = f"source: ROS bag {self.bag}" if self.bag else "source: simulated robot"
+        if self.rosbridge:
+            origin = f"source: live robot {self.rosbridge}"
+        elif self.bag:
+            origin = f"source: ROS bag {self.bag}"
+        else:
+            origin = "source: simulated robot"
+        dropped = getattr(self.drive, "dropped", 0)
+        if dropped:
+            origin += f" ({dropped} frames dropped to keep up)"
         err = "" if not res.errors else "  \nerrors: " + "; ".join(
             f"{k}: {v}" for k, v in res.errors.items())
         return (f"**Zone: {res.zone.upper()}** · {self.update_fps:.1f} updates/s · "

@@ -35,6 +35,7 @@ class UiOptions:
     refresh_s: float = 0.5  # how often the Jobs list polls the store
     bag: str | None = None  # replay this ROS bag on the Live map instead of the simulator
     map_yaml: str | None = None  # map_server YAML for the bag replay's ground plane
+    rosbridge: str | None = None  # ws://HOST:9090 of a live robot (instead of the simulator)
 
 
 class HazardnavUI:
@@ -58,7 +59,8 @@ class HazardnavUI:
         self.server.scene.configure_environment_map(hdri=None)
         self._stop = threading.Event()
         self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps,
-                                    bag=self.options.bag, map_yaml=self.options.map_yaml)
+                                    bag=self.options.bag, map_yaml=self.options.map_yaml,
+                                    rosbridge=self.options.rosbridge)
         self.state.live = self.live
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
