@@ -186,7 +186,9 @@ class StoreCore:
         if self.path is None:
             raise StoreError("an in-memory store cannot be sent to another process; "
                              "use Store.open(path)")
-        return (type(self).open, (self.path, False))
+        # A plain function, not the bound classmethod: libraries such as twisted register
+        # their own pickler for bound methods, which cannot rebuild a classmethod.
+        return (_reopen, (type(self), self.path))
 
     @property
     def schema_version(self) -> int:
@@ -326,3 +328,8 @@ def _configure(conn: sqlite3.Connection, wal: bool) -> None:
     conn.execute("PRAGMA foreign_keys = ON")
     conn.execute("PRAGMA busy_timeout = 30000")
     conn.execute("PRAGMA cache_size = -32000")  # 32 MB: bulk imports touch big indexes
+
+
+def _reopen(cls: type, path: Path) -> Store:
+    """Unpickling target of Store (see Store.__reduce__)."""
+    return cls.open(path, False)
