@@ -369,13 +369,13 @@ class BagReplay:
         elapsed = 0.0 if self._wall is None else min(now - self._wall, 1.0) * self.speed
         self._wall = now
         bf = self._next()
-        if self._clock is None or bf.time < self.t - 1e-9:  # first frame, or the loop restarted
+        if self._clock is None or bf.time <= self.t:  # first frame, or the loop restarted
             self._clock = bf.time
         else:
             self._clock += elapsed
             while bf.time < self._clock - 1e-6:
                 nxt = self._next()
-                if nxt.time < bf.time:  # wrapped around: play the first frame again
+                if nxt.time <= bf.time:  # wrapped around (or a 1-frame bag): start over
                     bf, self._clock = nxt, nxt.time
                     break
                 self.dropped += 1
