@@ -152,3 +152,39 @@ def test_replay_drops_frames_when_behind_instead_of_queueing(tmp_path):
     assert replay.dropped >= 6
     res = replay.step()  # the full pipeline runs on a replayed frame
     assert res.frame.rgb.shape == (48, 64, 3)
+
+
+def test_replay_draws_the_bags_own_occupancy_grid(tmp_path):
+    from app.ros.frames import read_map
+    from app.ui.livemap import BagReplay
+
+    bag = write_bag(tmp_path / "m.bag", BagSpec(frames=2, grid=True))
+    grid = read_map(bag)
+    assert (grid.width, grid.height) == (4, 3) and grid.resolution == pytest.approx(0.05)
+    assert grid.origin[:2] == (-1.0, -2.0)
+    assert grid.data[0].tolist() == [0, 0, 100, -1]  # row 0 = the origin side, as in the msg
+    assert BagReplay(str(bag)).grid.data.shape == (3, 4)
+    assert read_map(write_bag(tmp_path / "n.bag", BagSpec(frames=1))) is None
+
+
+def test_colour_only_bag_without_camera_info_or_pose(tmp_path):
+    """Only a colour topic: frames still come out, with no intrinsics, depth or pose."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    path = tmp_path / "colour_only.bag"
+    with Writer(path) as w:
+        c = w.add_connection("/cam/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        for i in range(3):
+            stamp = T["builtin_interfaces/msg/Time"](sec=10 + i, nanosec=0)
+            msg = T["sensor_msgs/msg/Image"](
+                header=T["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id="cam"), height=4,
+                width=5, encoding="bgr8", is_bigendian=0, step=15,
+                data=np.full(60, i, np.uint8))
+            w.write(c, (10 + i) * 10**9, ts.serialize_ros1(msg, c.msgtype))
+    frames = list(iter_frames(path))
+    assert [f.index for f in frames] == [0, 1, 2]
+    assert all(f.intrinsics is None and f.depth_mm is None and f.pose is None for f in frames)
+    assert frames[2].rgb.shape == (4, 5, 3) and int(frames[2].rgb[0, 0, 0]) == 2

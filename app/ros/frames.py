@@ -216,6 +216,8 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
 
         def msgs(topic_names: list[str]):
             sel = [conns[t] for t in topic_names if t in conns]
+            if not sel:  # an empty selection would mean "every connection" to rosbags
+                return
             for c, bag_t, raw in reader.messages(connections=sel):
                 try:
                     msg = reader.deserialize(raw, c.msgtype)
@@ -324,3 +326,24 @@ def _pose_at(odom_t: list[float], odom_p: list, tf: _TfBuffer, t: float, tol: fl
     if j is not None:
         return odom_p[j]
     return tf.lookup(t)
+
+
+def read_map(path: str | Path, topic: str | None = None):
+    """The bag's last nav_msgs/OccupancyGrid (the map the robot navigated with), or None.
+
+    Returned as a maps.grid.OccupancyGrid so a replay can draw it under the robot.
+    """
+    import dataclasses
+
+    from maps.mapserver import from_occupancy_grid_msg
+
+    with open_bag(path) as reader:
+        conns = [c for c in reader.connections if c.msgtype == GRID and (topic in (None, c.topic))]
+        if not conns:  # (an empty selection would mean "every connection" to rosbags)
+            return None
+        last = None
+        for c, _t, raw in reader.messages(connections=conns):
+            last = reader.deserialize(raw, c.msgtype)
+        if last is None:
+            return None
+        return from_occupancy_grid_msg(dataclasses.asdict(last))

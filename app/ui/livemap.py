@@ -318,13 +318,15 @@ class BagReplay:
         self.bag = bag
         self.fps = fps
         self.dt = 1.0 / fps
+        from app.ros.frames import read_map
+
         if map_yaml:
             from maps.mapserver import load_map
 
             self.grid = load_map(map_yaml)
-        else:
-            self.grid = OccupancyGrid(data=np.zeros((400, 400), np.int8), resolution=0.05,
-                                      origin=(-10.0, -10.0, 0.0))
+        else:  # the bag's own nav_msgs/OccupancyGrid, else an empty floor
+            self.grid = read_map(bag) or OccupancyGrid(
+                data=np.zeros((400, 400), np.int8), resolution=0.05, origin=(-10.0, -10.0, 0.0))
         self.pose = (0.0, 0.0, 0.0)
         self.goal = None
         self.t = 0.0
