@@ -7,30 +7,13 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import click
 
 from app.cli.main import CliContext, pass_ctx
-
-
-@contextmanager
-def _bar(desc: str):
-    from tqdm import tqdm
-
-    fmt = "{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}"
-    with tqdm(total=1000, desc=desc, file=sys.stderr, bar_format=fmt) as bar:
-
-        def progress(frac: float, msg: str = "") -> None:
-            bar.n = int(1000 * max(0.0, min(1.0, frac)))
-            if msg:
-                bar.set_postfix_str(msg, refresh=False)
-            bar.refresh()
-
-        yield progress, (lambda line: bar.write(line, file=sys.stderr))
+from app.cli.progress import fraction_bar
 
 
 def _group(cli: click.Group, name: str, help_text: str) -> click.Group:
@@ -105,7 +88,7 @@ def register(cli: click.Group) -> None:
         store = ctx.open_store(create=False)
         params = _params(kw)
         work = kw["work_dir"] or Path(store.media_dir) / "train" / time.strftime("%Y%m%d-%H%M%S")
-        with _bar("train") as (progress, log):
+        with fraction_bar("train") as (progress, log):
             result = service.finetune(store, params, work, progress=progress, log=log)
         click.echo(f"model {result['model_id']}: val mAP@0.5 {result['val_map50']}"
                    f"{' (active)' if result['promoted'] else ''}  checkpoint {result['checkpoint']}")
@@ -123,7 +106,7 @@ def register(cli: click.Group) -> None:
         from inference.detection.evaluate import format_table
 
         store = ctx.open_store(create=False)
-        with _bar("eval") as (progress, _log):
+        with fraction_bar("eval") as (progress, _log):
             m = service.evaluate(store, model_ref, split=split, score_thresh=score_thresh,
                                  limit=limit, progress=progress)
         click.echo(json.dumps(m, default=float) if as_json else format_table(m))
@@ -144,7 +127,7 @@ def register(cli: click.Group) -> None:
         from inference.detection import service
 
         store = ctx.open_store(create=False)
-        with _bar("detect") as (progress, _log):
+        with fraction_bar("detect") as (progress, _log):
             r = service.detect(store, model_ref, split=split, image_ids=list(image_ids) or None,
                                source=source,
                                score_thresh=score_thresh, nms_thresh=nms_thresh,
@@ -242,7 +225,7 @@ def register(cli: click.Group) -> None:
         if store.count_images() == 0:
             from maps.sim.dataset import generate_dataset
 
-            with _bar("generate") as (progress, _log):
+            with fraction_bar("generate") as (progress, _log):
                 gen = generate_dataset(store, n_images, seed, progress=progress)
             click.echo(f"generated {n_images} synthetic images: {json.dumps(gen, default=str)[:300]}")
         rows = {}
@@ -263,9 +246,9 @@ def register(cli: click.Group) -> None:
             if arch == "context":
                 params["epochs"] = max(1, epochs)
                 params["budget_split"] = [0.7, 0.1, 0.2]
-            with _bar(f"train {arch}") as (progress, log):
+            with fraction_bar(f"train {arch}") as (progress, log):
                 res = service.finetune(store, params, work, progress=progress, log=log)
-            with _bar(f"eval {arch}") as (progress, _log):
+            with fraction_bar(f"eval {arch}") as (progress, _log):
                 m = service.evaluate(store, res["model_id"], split="test", limit=eval_limit,
                                      progress=progress, threads=threads)
             rows[arch] = {"model_id": res["model_id"], "val_map50": res["val_map50"],

@@ -6,27 +6,12 @@ function the job kind runs (app/jobs/kinds/perception.py), with a tqdm bar for p
 from __future__ import annotations
 
 import json
-import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import click
 
 from app.cli.main import CliContext, pass_ctx
-
-
-@contextmanager
-def _bar(desc: str):
-    from tqdm import tqdm
-
-    with tqdm(total=1000, desc=desc, file=sys.stderr, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}") as bar:
-        def progress(frac: float, msg: str = "") -> None:
-            bar.n = int(1000 * max(0.0, min(1.0, frac)))
-            if msg:
-                bar.set_postfix_str(msg, refresh=False)
-            bar.refresh()
-
-        yield progress, (lambda line: bar.write(line, file=sys.stderr))
+from app.cli.progress import fraction_bar
 
 
 def _zone_table(m: dict) -> str:
@@ -81,7 +66,7 @@ def register(cli: click.Group) -> None:
 
         store = ctx.open_store(create=False)
         try:
-            with _bar(f"distance run {run_id}") as (progress, log):
+            with fraction_bar(f"distance run {run_id}") as (progress, log):
                 res = run_distance(store, run_id, {k: v for k, v in opts.items() if v is not None}, progress, log)
         finally:
             store.close()
@@ -118,7 +103,7 @@ def register(cli: click.Group) -> None:
             wd = work_dir or Path(store.media_dir) / "stixel_train_cli"
             params = {k: v for k, v in opts.items() if v is not None}
             params["promote"] = not no_promote
-            with _bar("stixels train") as (progress, log):
+            with fraction_bar("stixels train") as (progress, log):
                 res = run_stixel_training(store, params, wd, progress, log)
         finally:
             store.close()
@@ -167,7 +152,7 @@ def register(cli: click.Group) -> None:
 
         store = ctx.open_store(create=False)
         try:
-            with _bar("stixels predict") as (progress, log):
+            with fraction_bar("stixels predict") as (progress, log):
                 res = run_stixels(store, {"model_id": model_id, "split": split, "threshold": threshold}, progress, log)
         finally:
             store.close()
@@ -219,7 +204,7 @@ def _ensure_synthetic(store, images: int, seed: int) -> int:
         return have
     from maps.sim.dataset import generate_dataset
 
-    with _bar(f"generating {images} synthetic frames") as (progress, _log):
+    with fraction_bar(f"generating {images} synthetic frames") as (progress, _log):
         generate_dataset(store, images, seed, progress=progress)
     return images
 
@@ -237,7 +222,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         wd = Path(store.media_dir) / f"experiment_stixels_{iterations}_{free_weight:g}"
         params = {"iterations": iterations, "threads": threads, "seed": seed, "free_weight": free_weight,
                   "name": "stixelnet-experiment"}
-        with _bar("training StixelNet") as (progress, log):
+        with fraction_bar("training StixelNet") as (progress, log):
             res = run_stixel_training(store, params, wd, progress, log)
         row, net = stixel_model_for(store, res["model_id"])
         ids = store.stixel_image_ids(source="human", split="test")
@@ -413,7 +398,7 @@ def tracking_experiment(frames: int, seed: int, fps: float) -> dict:
     switches = 0
     person_err: list[float] = []
     n_det = n_frames = 0
-    with _bar(f"robot run, {frames} frames") as (progress, _log):
+    with fraction_bar(f"robot run, {frames} frames") as (progress, _log):
         for k, f in enumerate(run):
             n_frames += 1
             objs = [o for o in f.objects if o.visible_px >= 40]

@@ -305,38 +305,31 @@ class SimDrive:
         return res
 
 
-class BagReplay:
-    """A recorded ROS bag replayed as the live source (looping): its frames go through the
-    same pipeline; there is no ground truth, so detections need an active model. Without a
-    map (--map) the ground plane is an empty grid around the recorded poses."""
+class _CameraSource:
+    """What a bag replay and a live robot share: a ground grid (a map_server YAML, else the
+    source's own map, else an empty floor), the pipeline without simulator ground truth
+    (detections need an active model), and BagFrame -> pipeline Frame."""
 
-    def __init__(self, bag: str, map_yaml: str | None = None, fps: float = 10.0,
-                 detect_stage: Any = None) -> None:
+    def _setup(self, map_yaml: str | None, own_grid: Any, fps: float, detect_stage: Any) -> None:
         from app.pipeline import Distances, FramePipeline, Hazards, Track, TruthDetections, Zones
         from maps.grid import OccupancyGrid
 
-        self.bag = bag
         self.fps = fps
         self.dt = 1.0 / fps
-        from app.ros.frames import read_map
-
         if map_yaml:
             from maps.mapserver import load_map
 
             self.grid = load_map(map_yaml)
-        else:  # the bag's own nav_msgs/OccupancyGrid, else an empty floor
-            self.grid = read_map(bag) or OccupancyGrid(
-                data=np.zeros((400, 400), np.int8), resolution=0.05, origin=(-10.0, -10.0, 0.0))
+        else:
+            self.grid = own_grid or OccupancyGrid(data=np.zeros((400, 400), np.int8),
+                                                  resolution=0.05, origin=(-10.0, -10.0, 0.0))
         self.pose = (0.0, 0.0, 0.0)
         self.goal = None
         self.t = 0.0
         self.frames_read = 0
         self.dropped = 0
         self.speed = 1.0  # set by LiveMap from its speed slider
-        self._clock: float | None = None  # playback time in the bag's clock
-        self._wall: float | None = None
         self.colours = _class_colours(None)
-        self._it = None
         self.pipeline = FramePipeline([
             ("detect", detect_stage or TruthDetections()),
             ("distance", Distances()),
@@ -346,7 +339,33 @@ class BagReplay:
         ])
 
     def set_goal(self, x: float, y: float) -> None:
-        self.goal = (float(x), float(y))  # shown; a replay cannot drive towards it
+        self.goal = (float(x), float(y))  # shown; the source drives itself
+
+    def _to_frame(self, bf: Any):
+        from app.pipeline import Frame
+        from inference.camera import CameraMount
+
+        self.frames_read += 1
+        if bf.pose is not None:
+            self.pose = tuple(float(v) for v in bf.pose)
+        self.t = bf.time
+        return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
+                     intrinsics=bf.intrinsics, mount=CameraMount())
+
+
+class BagReplay(_CameraSource):
+    """A recorded ROS bag replayed as the live source (looping) through the same pipeline.
+    Without --map the ground plane is the bag's own OccupancyGrid, else an empty floor."""
+
+    def __init__(self, bag: str, map_yaml: str | None = None, fps: float = 10.0,
+                 detect_stage: Any = None) -> None:
+        from app.ros.frames import read_map
+
+        self.bag = bag
+        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage)
+        self._clock: float | None = None  # playback time in the bag's clock
+        self._wall: float | None = None
+        self._it = None
 
     def _next(self):
         from app.ros.frames import iter_frames
@@ -364,9 +383,6 @@ class BagReplay:
         """The recorded frame due now. The playback clock runs at `speed` x wall time while
         playing; frames whose time has already passed (the pipeline fell behind) are
         dropped, never queued, and counted in `dropped`."""
-        from app.pipeline import Frame
-        from inference.camera import CameraMount
-
         now = time.monotonic()
         elapsed = 0.0 if self._wall is None else min(now - self._wall, 1.0) * self.speed
         self._wall = now
@@ -385,54 +401,25 @@ class BagReplay:
         if self.frames_read and bf.time > self.t:
             gap = bf.time - self.t
             self.dt = float(np.clip(0.8 * self.dt + 0.2 * gap, 0.005, 1.0))
-        self.frames_read += 1
-        if bf.pose is not None:
-            self.pose = tuple(float(v) for v in bf.pose)
-        self.t = bf.time
-        return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
-                     intrinsics=bf.intrinsics, mount=CameraMount())
+        return self._to_frame(bf)
 
     def step(self):
         return self.pipeline(self.frame())
 
 
-class LiveRobot:
+class LiveRobot(_CameraSource):
     """A robot streaming over rosbridge as the live source. Only the newest frame is kept
     (a slow pipeline drops frames instead of queueing them); each result's zone and hazards
     are published back to the robot. The map and tracks persist across reconnects."""
 
     def __init__(self, url: str, map_yaml: str | None = None, fps: float = 10.0,
                  detect_stage: Any = None, topics: Any = None) -> None:
-        from app.pipeline import Distances, FramePipeline, Hazards, Track, TruthDetections, Zones
         from app.ros.live import RosbridgeSource
-        from maps.grid import OccupancyGrid
 
         self.url = url
-        self.fps = fps
-        self.dt = 1.0 / fps
-        if map_yaml:
-            from maps.mapserver import load_map
-
-            self.grid = load_map(map_yaml)
-        else:
-            self.grid = OccupancyGrid(data=np.zeros((400, 400), np.int8), resolution=0.05,
-                                      origin=(-10.0, -10.0, 0.0))
-        self.pose = (0.0, 0.0, 0.0)
-        self.goal = None
-        self.t = 0.0
-        self.frames_read = 0
-        self.dropped = 0
-        self.speed = 1.0
-        self.colours = _class_colours(None)
+        self._setup(map_yaml, None, fps, detect_stage)
         self._latest = None
         self._cond = threading.Condition()
-        self.pipeline = FramePipeline([
-            ("detect", detect_stage or TruthDetections()),
-            ("distance", Distances()),
-            ("track", Track()),
-            ("hazards", Hazards(include_truth=False)),
-            ("zones", Zones()),
-        ])
         self.source = RosbridgeSource(url, self._on_frame, topics)
         self.source.start()
 
@@ -443,13 +430,7 @@ class LiveRobot:
             self._latest = bf
             self._cond.notify_all()
 
-    def set_goal(self, x: float, y: float) -> None:
-        self.goal = (float(x), float(y))
-
     def frame(self, timeout: float = 5.0):
-        from app.pipeline import Frame
-        from inference.camera import CameraMount
-
         with self._cond:
             if self._latest is None:
                 self._cond.wait(timeout)
@@ -457,12 +438,7 @@ class LiveRobot:
         if bf is None:
             raise RuntimeError(f"no camera frame from {self.url} in {timeout:.0f} s "
                                f"(connected: {self.source.connected})")
-        self.frames_read += 1
-        if bf.pose is not None:
-            self.pose = tuple(float(v) for v in bf.pose)
-        self.t = bf.time
-        return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
-                     intrinsics=bf.intrinsics, mount=CameraMount())
+        return self._to_frame(bf)
 
     def step(self):
         res = self.pipeline(self.frame())
