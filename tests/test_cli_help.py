@@ -21,6 +21,16 @@ def test_every_command_has_help_text():
     assert not missing, f"commands without help text: {missing}"
 
 
+def test_every_option_has_help_text():
+    missing = []
+    for path, cmd in _walk(cli):
+        for p in cmd.params:
+            if isinstance(p, click.Option) and not p.hidden and not (p.help or "").strip() \
+                    and p.name != "help":
+                missing.append(f"{' '.join(path)} {p.opts[0]}")
+    assert not missing, f"options without help text: {missing}"
+
+
 def test_top_level_commands_present():
     names = set(cli.list_commands(click.Context(cli)))
     for expected in ("init", "info", "import", "export", "jobs", "worker", "bench", "synth",

@@ -159,7 +159,8 @@ def register(cli: click.Group) -> None:
                   default="auto", show_default=True, help="How depth values are encoded.")
     @click.option("--max-dt", type=float, default=0.02, show_default=True,
                   help="TUM: largest colour/depth timestamp gap to pair (s).")
-    @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None)
+    @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
+                  help="Put every frame in this split (default: train).")
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @pass_ctx
     def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,

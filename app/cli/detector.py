@@ -32,18 +32,25 @@ def _group(cli: click.Group, name: str, help_text: str) -> click.Group:
 def _train_options(fn):
     opts = [
         click.option("--arch", type=click.Choice(["baseline", "context", "retinanet", "ssdlite",
-                                                  "fcos"]), default="context", show_default=True),
+                                                  "fcos"]), default="context", show_default=True,
+                     help="Detector: Faster R-CNN (baseline), context Faster R-CNN (phases "
+                          "1-3), RetinaNet, SSDlite or FCOS."),
         click.option("--backbone", type=click.Choice(["resnet50", "resnet18", "mobilenet_v3"]),
-                     default="mobilenet_v3", show_default=True),
+                     default="mobilenet_v3", show_default=True,
+                     help="Backbone network (ImageNet weights via --backbone-weights)."),
         click.option("--phases", default=None,
                      help="e.g. '1,2,3' (default: 1,2,3 for context, 1 otherwise)."),
         click.option("--epochs", type=int, default=12, show_default=True, help="Per phase."),
-        click.option("--lr", type=float, default=0.004, show_default=True),
-        click.option("--batch-size", type=int, default=2, show_default=True),
-        click.option("--warmup-iters", type=int, default=100, show_default=True),
+        click.option("--lr", type=float, default=0.004, show_default=True,
+                     help="SGD base learning rate."),
+        click.option("--batch-size", type=int, default=2, show_default=True,
+                     help="Images per training step (per process)."),
+        click.option("--warmup-iters", type=int, default=100, show_default=True,
+                     help="Iterations of linear lr warm-up at the start of each phase."),
         click.option("--lr-steps", default="8,11", show_default=True,
                      help="Epochs (per phase) where lr is multiplied by --gamma."),
-        click.option("--gamma", type=float, default=0.1, show_default=True),
+        click.option("--gamma", type=float, default=0.1, show_default=True,
+                     help="Factor lr is multiplied by at each --lr-steps epoch."),
         click.option("--min-size", type=int, default=None,
                      help="Input short side (default 480 for ResNets, 320 for MobileNet)."),
         click.option("--proposals", type=int, default=None, help="RPN proposals at test time."),
@@ -54,7 +61,8 @@ def _train_options(fn):
         click.option("--weights", default=None, help="Start from our checkpoint (path or model id)."),
         click.option("--nproc", type=int, default=1, show_default=True,
                      help="Training processes (torchrun + DistributedDataParallel)."),
-        click.option("--name", default=None),
+        click.option("--name", default=None,
+                     help="Model name in the store (default: ARCH-BACKBONE)."),
         click.option("--no-promote", is_flag=True, help="Never make the result active."),
         click.option("--limit", type=int, default=None, help="Use only the first N train images."),
         click.option("--threads", type=int, default=None,
@@ -95,9 +103,12 @@ def register(cli: click.Group) -> None:
 
     @cli.command("eval")
     @click.option("--model", "model_ref", default=None, help="Model id or checkpoint (default: active).")
-    @click.option("--split", default="test", show_default=True)
-    @click.option("--score-thresh", type=float, default=0.5, show_default=True)
-    @click.option("--limit", type=int, default=None)
+    @click.option("--split", default="test", show_default=True,
+                  help="Store split to evaluate on (train, val or test).")
+    @click.option("--score-thresh", type=float, default=0.5, show_default=True,
+                  help="Minimum detection score (0-1) counted for P/R/F1/accuracy.")
+    @click.option("--limit", type=int, default=None,
+                  help="Evaluate only the first N images of the split.")
     @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
     @pass_ctx
     def eval_cmd(ctx: CliContext, model_ref, split, score_thresh, limit, as_json) -> None:
@@ -116,10 +127,14 @@ def register(cli: click.Group) -> None:
     @click.option("--split", default=None, help="Only this split (default: every image).")
     @click.option("--image", "image_ids", type=int, multiple=True, help="Image id (repeatable).")
     @click.option("--source", default=None, help="Only images of this source (e.g. bag).")
-    @click.option("--score-thresh", type=float, default=0.5, show_default=True)
-    @click.option("--nms-thresh", type=float, default=0.5, show_default=True)
-    @click.option("--batch-size", type=int, default=4, show_default=True)
-    @click.option("--proposals", type=int, default=None)
+    @click.option("--score-thresh", type=float, default=0.5, show_default=True,
+                  help="Keep detections scoring at least this (0-1).")
+    @click.option("--nms-thresh", type=float, default=0.5, show_default=True,
+                  help="IoU (0-1) above which overlapping boxes of a class are suppressed.")
+    @click.option("--batch-size", type=int, default=4, show_default=True,
+                  help="Images per forward pass.")
+    @click.option("--proposals", type=int, default=None,
+                  help="RPN proposals kept per image (Faster R-CNN; default: the model's).")
     @pass_ctx
     def detect_cmd(ctx: CliContext, model_ref, split, image_ids, source, score_thresh,
                    nms_thresh, batch_size, proposals) -> None:
@@ -204,9 +219,12 @@ def register(cli: click.Group) -> None:
                   help="Training wall time per arm.")
     @click.option("--images", "n_images", type=int, default=1500, show_default=True,
                   help="Synthetic images to generate when the store has none.")
-    @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--backbone", default="mobilenet_v3", show_default=True)
-    @click.option("--min-size", type=int, default=320, show_default=True)
+    @click.option("--seed", type=int, default=0, show_default=True,
+                  help="Seed for the synthetic dataset and training.")
+    @click.option("--backbone", default="mobilenet_v3", show_default=True,
+                  help="Backbone for every arm (resnet50, resnet18, mobilenet_v3).")
+    @click.option("--min-size", type=int, default=320, show_default=True,
+                  help="Input short side in px.")
     @click.option("--epochs", type=int, default=100, show_default=True,
                   help="Upper bound; the budget normally ends training first.")
     @click.option("--eval-limit", type=int, default=None, help="Evaluate on the first N test images.")

@@ -93,11 +93,13 @@ def register(cli: click.Group) -> None:
     @click.argument("yaml_path", type=click.Path(dir_okay=False, path_type=Path))
     @click.option("--start", required=True, help="x,y in metres (map frame).")
     @click.option("--goal", required=True, help="x,y in metres (map frame).")
-    @click.option("--planner", type=click.Choice(["astar", "rrt"]), default="astar", show_default=True)
+    @click.option("--planner", type=click.Choice(["astar", "rrt"]), default="astar", show_default=True,
+                  help="A* on the inflated grid, or RRT-Connect.")
     @click.option("--robot-radius", default=0.2, show_default=True, help="Metres (A* inflation).")
     @click.option("--safety-radius", default=0.2, show_default=True, help="Metres (RRT-Connect).")
     @click.option("--area", default=8.0, show_default=True, help="RRT sampling square side in metres.")
-    @click.option("--seed", default=0, show_default=True)
+    @click.option("--seed", default=0, show_default=True,
+                  help="RRT sampling seed (same seed, same path).")
     @click.option("--unknown-free", is_flag=True, help="Plan through unknown cells.")
     def plan(yaml_path: Path, start: str, goal: str, planner: str, robot_radius: float, safety_radius: float,
              area: float, seed: int, unknown_free: bool) -> None:

@@ -80,9 +80,12 @@ def register(cli: click.Group) -> None:
 
     @stixels.command("train")
     @click.option("--source", default="human", show_default=True, help="Stixel label source to train on.")
-    @click.option("--iterations", type=int, default=3000, show_default=True)
-    @click.option("--batch-size", type=int, default=64, show_default=True)
-    @click.option("--lr", type=float, default=1e-3, show_default=True)
+    @click.option("--iterations", type=int, default=3000, show_default=True,
+                  help="Training iterations (one batch each).")
+    @click.option("--batch-size", type=int, default=64, show_default=True,
+                  help="Image stripes (columns) per iteration.")
+    @click.option("--lr", type=float, default=1e-3, show_default=True,
+                  help="Adam learning rate (divided by 10 after 70% of the iterations).")
     @click.option("--parent", "parent_id", type=int, default=None, help="Fine-tune from this stixels model.")
     @click.option("--h-min", type=int, default=None, help="Floor band top row (default 280).")
     @click.option("--h-max", type=int, default=None, help="Floor band bottom row (default 480).")
@@ -111,7 +114,8 @@ def register(cli: click.Group) -> None:
 
     @stixels.command("eval")
     @click.option("--model", "model_id", type=int, default=None, help="Stixels model (default: active).")
-    @click.option("--split", default="test", show_default=True)
+    @click.option("--split", default="test", show_default=True,
+                  help="Store split whose stixel labels are scored (train, val or test).")
     @click.option("--source", default="human", show_default=True, help="Label source to compare with.")
     @click.option("--threshold", type=float, default=None, help="Free below this probability (default: the model's).")
     @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON only.")
@@ -162,9 +166,11 @@ def register(cli: click.Group) -> None:
 
     @experiment.command("stixels")
     @click.option("--images", type=int, default=600, show_default=True, help="Synthetic frames to generate.")
-    @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--iterations", type=int, default=4000, show_default=True)
-    @click.option("--threads", type=int, default=0)
+    @click.option("--seed", type=int, default=0, show_default=True,
+                  help="Seed for the synthetic frames and training.")
+    @click.option("--iterations", type=int, default=4000, show_default=True,
+                  help="StixelNet training iterations.")
+    @click.option("--threads", type=int, default=0, help="torch threads (0 = default).")
     @click.option("--free-weight", type=float, default=0.0, show_default=True,
                   help="Optional floor-only term (0 = the PL-loss alone, as seed 002).")
     @pass_ctx
@@ -175,8 +181,10 @@ def register(cli: click.Group) -> None:
 
     @experiment.command("tracking")
     @click.option("--frames", type=int, default=200, show_default=True, help="Frames of the robot run.")
-    @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--fps", type=float, default=10.0, show_default=True)
+    @click.option("--seed", type=int, default=0, show_default=True,
+                  help="World and route seed of the simulated run.")
+    @click.option("--fps", type=float, default=10.0, show_default=True,
+                  help="Camera frames per second (sets the tracker's time step).")
     def experiment_tracking(frames: int, seed: int, fps: float) -> None:
         """Reference: track hazards and walking people over a simulated robot run (true
         boxes -> distance -> map points -> tracker); identity switches and position error."""
@@ -184,9 +192,12 @@ def register(cli: click.Group) -> None:
 
     @experiment.command("distance")
     @click.option("--images", type=int, default=200, show_default=True, help="Synthetic frames to generate.")
-    @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--statistic", type=click.Choice(["percentile", "median", "layer"]), default="percentile", show_default=True)
-    @click.option("--percentile", type=float, default=20.0, show_default=True)
+    @click.option("--seed", type=int, default=0, show_default=True,
+                  help="Seed for the synthetic frames.")
+    @click.option("--statistic", type=click.Choice(["percentile", "median", "layer"]), default="percentile", show_default=True,
+                  help="Robust statistic of the valid depth in a box's inner region.")
+    @click.option("--percentile", type=float, default=20.0, show_default=True,
+                  help="Which depth percentile, with --statistic percentile.")
     @pass_ctx
     def experiment_distance(ctx: CliContext, images: int, seed: int, statistic: str, percentile: float) -> None:
         """Reference: distance/3D position of ground-truth boxes vs the simulator's objects."""

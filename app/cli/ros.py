@@ -54,7 +54,8 @@ def register(cli: click.Group) -> None:
     @click.option("--hz", type=float, default=None, help="Keep at most F frames per second.")
     @click.option("--start", type=float, default=None, help="Seconds from the bag's start.")
     @click.option("--end", type=float, default=None, help="Seconds from the bag's start.")
-    @click.option("--split", default="train", show_default=True)
+    @click.option("--split", default="train", show_default=True,
+                  help="Store split the imported frames go into (train, val or test).")
     @_topic_options
     @pass_ctx
     def import_(ctx: CliContext, path: str, every: int, hz: float | None, start: float | None,

@@ -97,8 +97,11 @@ def register(cli: click.Group) -> None:
         run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml)
 
     @cli.command("demo")
-    @click.option("--host", default="127.0.0.1", show_default=True)
-    @click.option("--port", default=8080, show_default=True, type=int)
+    @click.option("--host", default="127.0.0.1", show_default=True,
+                  help="Interface to bind. viser has no login: keep 127.0.0.1 unless you trust "
+                       "the network.")
+    @click.option("--port", default=8080, show_default=True, type=int,
+                  help="Port (the next free one is used if it is taken; the URL says which).")
     @click.option("--rebuild", is_flag=True, help="Build the demo store again from scratch.")
     @click.option("--images", default=60, show_default=True, type=click.IntRange(min=4),
                   help="Synthetic frames in a new demo store.")

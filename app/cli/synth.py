@@ -66,7 +66,7 @@ def register(cli: click.Group) -> None:
         click.echo(json.dumps(result))
 
     @synth.command("world")
-    @click.option("--seed", type=int, default=0, show_default=True)
+    @click.option("--seed", type=int, default=0, show_default=True, help="World seed.")
     @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
                   required=True, help="Folder for map.yaml, map.pgm, hazards.json.")
     def world(seed: int, out_dir: Path) -> None:
@@ -77,10 +77,11 @@ def register(cli: click.Group) -> None:
         click.echo(" ".join(str(p) for p in paths.values()))
 
     @synth.command("preview")
-    @click.option("--seed", type=int, default=0, show_default=True)
+    @click.option("--seed", type=int, default=0, show_default=True, help="World seed.")
     @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
                   required=True, help="PNG to write.")
-    @click.option("--frames", type=click.IntRange(min=1, max=64), default=16, show_default=True)
+    @click.option("--frames", type=click.IntRange(min=1, max=64), default=16, show_default=True,
+                  help="Tiles on the sheet (1-64).")
     @click.option("--depth", is_flag=True, help="Show each frame's depth beside it.")
     def preview(seed: int, out_path: Path, frames: int, depth: bool) -> None:
         """Contact sheet of sample frames with boxes and stixels, every class."""
@@ -89,9 +90,12 @@ def register(cli: click.Group) -> None:
         click.echo(str(write_contact_sheet(seed, out_path, frames, with_depth=depth)))
 
     @synth.command("run")
-    @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--frames", type=click.IntRange(min=1), default=50, show_default=True)
-    @click.option("--fps", type=float, default=10.0, show_default=True)
+    @click.option("--seed", type=int, default=0, show_default=True,
+                  help="World and route seed.")
+    @click.option("--frames", type=click.IntRange(min=1), default=50, show_default=True,
+                  help="Frames to render.")
+    @click.option("--fps", type=float, default=10.0, show_default=True,
+                  help="Camera frames per second of simulated time.")
     @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
                   default=None, help="Write frames as PNG (rgb, depth) plus frames.jsonl.")
     def run(seed: int, frames: int, fps: float, out_dir: Path | None) -> None:
