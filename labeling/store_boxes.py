@@ -73,7 +73,8 @@ class BoxesMixin:
         """executemany insert of (image_id, class_id, x1, y1, x2, y2, source, score,
         occlusion, occlusion_fraction, review, author, created, updated) -- or, when `now` is
         given, of the first nine, the rest being NULL, 'unreviewed', NULL, now, now (a third
-        fewer parameters to bind: imports are that much faster).
+        fewer parameters to bind: imports are that much faster), or of the first six when
+        every tuple has six (source 'human', score NULL, occlusion 'unknown' for all).
 
         The images' box counters are updated once per image here instead of by the per-row
         trigger, which is dropped and re-created inside this transaction, so no other
@@ -88,8 +89,14 @@ class BoxesMixin:
                 continue
             d = delta.setdefault(t[0], [0, 0])
             d[0] += 1
-            d[1] += (short or t[10] == "unreviewed") and t[6].startswith("model:")
-        if short:
+            if len(t) > 6:
+                d[1] += (short or t[10] == "unreviewed") and t[6].startswith("model:")
+        if short and len(tuples[0]) == 6:  # every box human, no score, occlusion unknown
+            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
+                   "VALUES (?,?,?,?,?,?,'human',NULL,'unknown',NULL,'unreviewed',NULL,"
+                   f"{now!r},{now!r},1)")
+        elif short:
             sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
                    "occlusion, occlusion_fraction, review, author, created, updated, version) "
                    f"VALUES (?,?,?,?,?,?,?,?,?,NULL,'unreviewed',NULL,{now!r},{now!r},1)")

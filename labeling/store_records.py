@@ -9,7 +9,9 @@ same data is a no-op. export_records gives records whose files point into the me
 from __future__ import annotations
 
 import functools
+import itertools
 import math
+import operator
 import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
@@ -126,31 +128,41 @@ class RecordsMixin:
     def _import_rows(self, prepared: list[dict], new_prepared: list[dict],
                      existing: dict[str, int], known: dict[str, int], counts: dict) -> None:
         """The row half of import_records (inside its transaction)."""
+        have: dict[int, set] = {}
+        old_ids = [p["image_id"] for p in prepared if p["sha256"] in existing]
+        if old_ids:
+            for iid, bxs in self.boxes_for_images(old_ids).items():
+                have[iid] = {_box_key(b["class_id"], b) for b in bxs}
+        # The common case: no image already has boxes, and every box is human, unscored,
+        # occlusion unknown -- six parameters a row instead of nine (the rest are SQL
+        # constants). Checked with C-level iteration (map/itemgetter) over all boxes.
+        plain = not have and all(map(_PLAIN.__eq__, map(_BOX_TAIL, itertools.chain.from_iterable(
+            p["boxes"] for p in prepared))))
         new_rows = []
+        rel_path = self.media.rel_path
         for p in new_prepared:
             depth = p.pop("depth")
+            boxes = p["boxes"]
             p["row"].update(
-                file=self.media.rel_path(p["sha256"], p["ext"]),
-                depth_file=(None if depth is None
-                            else self.media.rel_path(p["depth_sha"], ".png")),
-                n_boxes=len(p["boxes"]),
-                n_pending=sum(b[5] != "human" for b in p["boxes"]))
+                file=rel_path(p["sha256"], p["ext"]),
+                depth_file=(None if depth is None else rel_path(p["depth_sha"], ".png")),
+                n_boxes=len(boxes),
+                n_pending=0 if plain else sum(map("human".__ne__, map(_BOX_SOURCE, boxes))))
             new_rows.append(p["row"])
         for p, iid in zip(new_prepared, self._insert_image_rows(new_rows), strict=True):
             p["image_id"] = iid
         counts["images"] = len(new_prepared)
         counts["images_existing"] = len(prepared) - len(new_prepared)
 
-        have: dict[int, set] = {}
-        old_ids = [p["image_id"] for p in prepared if p["sha256"] in existing]
-        if old_ids:
-            for iid, bxs in self.boxes_for_images(old_ids).items():
-                have[iid] = {_box_key(b["class_id"], b) for b in bxs}
         tuples: list[tuple] = []
         now = _now()
         for p in prepared:
             iid = p["image_id"]
             seen = have.get(iid)
+            if plain:
+                tuples += [(iid, known[n], x1, y1, x2, y2)
+                           for n, x1, y1, x2, y2, _s, _c, _o in p["boxes"]]
+                continue
             if seen is None:  # a new image: every box goes in (the common, fast case)
                 tuples += [(iid, known[n], x1, y1, x2, y2, src, sc, occ)
                            for n, x1, y1, x2, y2, src, sc, occ in p["boxes"]]
@@ -221,6 +233,13 @@ class RecordsMixin:
         return out
 
 
+_PLAIN = ("human", None, "unknown")  # (source, score, occlusion) of most imported boxes
+_BOX_TAIL = operator.itemgetter(5, 6, 7)  # of a prepared box tuple
+_BOX_SOURCE = operator.itemgetter(5)
+_BOX_FIELDS = operator.attrgetter("class_name", "x1", "y1", "x2", "y2", "source", "score",
+                                  "occlusion")
+
+
 def _box_key(class_id: int, b: dict) -> tuple:
     return (class_id, round(b["x1"], 3), round(b["y1"], 3), round(b["x2"], 3),
             round(b["y2"], 3), b["source"])
@@ -247,8 +266,16 @@ def _prepare_record(rec: ImageRecord, index: int, keep: bool = True) -> dict:
     _check_choice(rec.source, IMAGE_SOURCES, f"image source for {what}:")
     boxes = []
     lo_w, hi_w, lo_h, hi_h = -_EDGE_TOL, w + _EDGE_TOL, -_EDGE_TOL, h + _EDGE_TOL
-    for j, b in enumerate(rec.boxes):
-        x1, y1, x2, y2, score = b.x1, b.y1, b.x2, b.y2, b.score
+    fw, fh = float(w), float(h)
+    for j, (b, t) in enumerate(zip(rec.boxes, map(_BOX_FIELDS, rec.boxes), strict=True)):
+        _n, x1, y1, x2, y2, src, score, occ = t
+        # Fastest path: float coordinates already inside the image, a human box without a
+        # score -- the tuple is stored as it is (what the other two paths would make of it).
+        if (type(x1) is float and type(y1) is float and type(x2) is float
+                and type(y2) is float and 0.0 <= x1 < x2 <= fw and 0.0 <= y1 < y2 <= fh
+                and src == "human" and score is None and occ in OCCLUSION_LEVELS):
+            boxes.append(t)
+            continue
         # Fast path for the common, valid box (bounded comparisons also reject NaN/inf);
         # anything else goes through the checks that explain what is wrong.
         if not (type(x1) in _NUM and type(y1) in _NUM and type(x2) in _NUM

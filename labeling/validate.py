@@ -196,8 +196,8 @@ def _check_depth_scale(scale: Any, what: str) -> float:
 
 def _read_path(p: str | Path, what: str) -> bytes:
     try:
-        with open(p, "rb") as f:
-            return f.read()
+        with open(p, "rb", buffering=0) as f:  # unbuffered: one read, no buffer object
+            return f.readall()
     except FileNotFoundError:
         raise ValidationError(f"{what}: file {p} does not exist") from None
     except OSError as e:

@@ -135,10 +135,10 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
             if rel in ("", "..", "."):
                 raise ImportFormatError(path, f"{fld}.file_name", f"'{name}' names no file")
         file = None
-        for d in ([hit_dir] if hit_dir else []) + search_dirs:
+        for d in ([hit_dir] if hit_dir else []) + search_dirs:  # last hit's folder first
             f = os.path.join(d, rel)
             if os.path.isfile(f):
-                file, hit_dir = Path(f), d
+                file, hit_dir = Path(f), os.fspath(d)
                 break
         if file is None:
             file = find_image([Path(d) / Path(rel).name for d in search_dirs])
@@ -156,24 +156,32 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
 
     anns = get_list(doc, "annotations", path, "annotations", required=False)
     slop = BOX_SLOP_PX
+    # Per image: (width, height, width + slop, height + slop, append to its boxes), so the
+    # loop below looks each image up once and reads no attributes.
+    fast = {iid: (float(r.width), float(r.height), r.width + slop, r.height + slop,
+                  r.boxes.append) for iid, r in recs.items()}
+    fast_get, cat_get, num, id_types = fast.get, cat_names.get, _NUM, _ID_TYPES
     for i, a in enumerate(anns):
         # Fast path for the common well-formed annotation (50,000 of them must load in well
         # under a second); anything unusual goes through _read_ann, which names the problem.
         if type(a) is dict and "score" not in a and "attributes" not in a:
             iid, cid, bbox = a.get("image_id"), a.get("category_id"), a.get("bbox")
-            if (type(iid) in _ID_TYPES and type(cid) in _ID_TYPES and type(bbox) is list
+            if (type(iid) in id_types and type(cid) in id_types and type(bbox) is list
                     and len(bbox) == 4):
                 x, y, w, h = bbox
-                rec, cls = recs.get(iid), cat_names.get(cid)
-                if (rec is not None and cls is not None and type(x) in _NUM and type(y) in _NUM
-                        and type(w) in _NUM and type(h) in _NUM and w > 0 and h > 0
-                        and x >= -slop and y >= -slop and x + w <= rec.width + slop
-                        and y + h <= rec.height + slop):
-                    x1, y1 = (float(x) if x > 0 else 0.0), (float(y) if y > 0 else 0.0)
-                    x2, y2 = min(float(rec.width), float(x + w)), min(float(rec.height), float(y + h))
-                    if x1 < x2 and y1 < y2:
-                        rec.boxes.append(BoxRecord(cls, x1, y1, x2, y2))
-                        continue
+                im, cls = fast_get(iid), cat_get(cid)
+                if (im is not None and cls is not None and type(x) in num and type(y) in num
+                        and type(w) in num and type(h) in num and w > 0 and h > 0
+                        and x >= -slop and y >= -slop):
+                    fw, fh, lim_w, lim_h, add = im
+                    x2, y2 = x + w, y + h
+                    if x2 <= lim_w and y2 <= lim_h:
+                        x1, y1 = (float(x) if x > 0 else 0.0), (float(y) if y > 0 else 0.0)
+                        x2 = float(x2) if x2 < fw else fw
+                        y2 = float(y2) if y2 < fh else fh
+                        if x1 < x2 and y1 < y2:
+                            add(BoxRecord(cls, x1, y1, x2, y2))
+                            continue
         box, rec = _read_ann(a, i, path, recs, cat_names)
         rec.boxes.append(box)
     report(progress, 1.0)
