@@ -402,6 +402,88 @@ def setup_faces(faces: FaceArrays, keep: np.ndarray, vc: np.ndarray, nc: np.ndar
     return Setup(keep[ok], box[ok], bl[ok], cl[ok], bh[ok], ch[ok], plane[ok], near_invz[ok])
 
 
+def all_rows(b: np.ndarray) -> np.ndarray:
+    """b.all(1) for a (F, 8) bool array, read as one uint64 per row (all bytes 1) where the
+    layout allows: numpy reduces a short last axis slowly."""
+    if b.ndim == 2 and b.shape[1] == 8 and b.flags.c_contiguous and b.dtype == np.bool_:
+        return b.view(np.uint64)[:, 0] == np.uint64(0x0101010101010101)
+    return b.all(1)
+
+
+def compact_edges(b: np.ndarray, c: np.ndarray, sentinel: float) -> tuple:
+    """Drop the inert (0, sentinel) edge entries (padding, edges bounding the other side) that
+    `setup_faces` leaves in its PAD columns: each face keeps its real entries first, refilled
+    with the sentinel up to the largest count. max/min over a row's values is unchanged (the
+    sentinel, when it could win, is still there, or loses to the clip in `span_table`)."""
+    act = (b != 0.0) | (c != sentinel)
+    cnt = act.sum(1)
+    e = max(int(cnt.max()), 1)
+    if e == b.shape[1]:
+        return b, c
+    order = np.argsort(~act, axis=1, kind="stable")[:, :e]
+    b = np.take_along_axis(b, order, 1)
+    c = np.take_along_axis(c, order, 1)
+    pad = np.arange(e)[None, :] >= cnt[:, None]
+    b[pad] = 0.0
+    c[pad] = sentinel
+    return b, c
+
+
+def edge_fold(rows: np.ndarray, owner: np.ndarray, b: np.ndarray, c: np.ndarray, fold) -> np.ndarray:
+    """fold over edges e of rows * b[owner, e] + c[owner, e]."""
+    bt, ct = b.T.copy(), c.T.copy()
+    out = rows * bt[0][owner] + ct[0][owner]
+    for e in range(1, bt.shape[0]):
+        fold(out, rows * bt[e][owner] + ct[e][owner], out=out)
+    return out
+
+
+BAND_ROWS = 16  # large faces are drawn as row bands hugging their spans, merged while it pays
+BAND_MIN_AREA = 12000  # bbox pixels below which a face is drawn as one rectangle
+BAND_COST_PX = 2500  # per-rectangle call overhead, in pixels' worth of per-pixel work
+
+
+def bands(lo16: np.ndarray, span: np.ndarray, r0: int, c0: int, c1: int) -> list:
+    """Rectangles (ra, rb, ca, cb), inclusive, covering every pixel of a face whose per-row
+    spans (from `Renderer.span_table`) start at row r0 inside columns c0..c1. Small faces get
+    their bbox; large ones row bands trimmed to the spans they hold (empty bands dropped),
+    adjacent bands merged when one rectangle costs less than two."""
+    n = lo16.shape[0]
+    if n * (c1 - c0 + 1) < BAND_MIN_AREA or n < 2 * BAND_ROWS:
+        return [(r0, r0 + n - 1, c0, c1)]
+    lo = lo16[:, 0].astype(np.int32)
+    sp = span[:, 0].astype(np.int32)
+    empty = lo == 32767
+    hi = np.where(empty, -1, lo + sp)
+    lo = np.where(empty, 32767, lo)
+    starts = np.arange(0, n, BAND_ROWS)
+    blo = np.maximum(np.minimum.reduceat(lo, starts), c0).tolist()
+    bhi = np.minimum(np.maximum.reduceat(hi, starts), c1).tolist()
+    out: list = []
+    cur = None
+    for s, a, b in zip(starts.tolist(), blo, bhi, strict=True):
+        e = min(s + BAND_ROWS, n) - 1
+        if b < a:  # no pixel in these rows
+            if cur is not None:
+                out.append(cur)
+                cur = None
+            continue
+        if cur is None:
+            cur = [s, e, a, b]
+            continue
+        ma, mb = min(cur[2], a), max(cur[3], b)
+        merged = (e - cur[0] + 1) * (mb - ma + 1)
+        apart = (cur[1] - cur[0] + 1) * (cur[3] - cur[2] + 1) + (e - s + 1) * (b - a + 1)
+        if merged <= apart + BAND_COST_PX:
+            cur = [cur[0], e, ma, mb]
+        else:
+            out.append(cur)
+            cur = [s, e, a, b]
+    if cur is not None:
+        out.append(cur)
+    return [(r0 + s, r0 + e, a, b) for s, e, a, b in out]
+
+
 class Renderer:
     """Draws a world's faces for any camera pose. Textures/noise banks are built once."""
 
@@ -434,17 +516,19 @@ class Renderer:
     def cull(self, faces: FaceArrays, r: np.ndarray, t: np.ndarray):
         """Faces that may cover a pixel: front-facing (or two-sided), not wholly outside one
         frustum plane. Returns (kept indices, optical-frame vertices, optical normals)."""
-        vc = faces.verts @ r.T + t  # (F, 8, 3)
+        # one 2-D product over all F*8 vertices (same values as the stacked (F, 8, 3) @ (3, 3),
+        # which pays numpy's per-face batch loop)
+        vc = (faces.verts.reshape(-1, 3) @ r.T).reshape(faces.verts.shape) + t  # (F, 8, 3)
         nc = faces.normal @ r.T
         front = faces.two_sided | (np.einsum("fk,fk->f", nc, vc[:, 0]) < 0)
         intr = self.intr
         x, y, z = vc[..., 0], vc[..., 1], vc[..., 2]
         h, w = intr.height, intr.width
-        out = ((z < NEAR).all(1)
-               | ((intr.fx * x + (intr.cx + 0.5) * z) < 0).all(1)
-               | ((intr.fx * x + (intr.cx - w + 0.5) * z) > 0).all(1)
-               | ((intr.fy * y + (intr.cy + 0.5) * z) < 0).all(1)
-               | ((intr.fy * y + (intr.cy - h + 0.5) * z) > 0).all(1))
+        out = (all_rows(z < NEAR)
+               | all_rows((intr.fx * x + (intr.cx + 0.5) * z) < 0)
+               | all_rows((intr.fx * x + (intr.cx - w + 0.5) * z) > 0)
+               | all_rows((intr.fy * y + (intr.cy + 0.5) * z) < 0)
+               | all_rows((intr.fy * y + (intr.cy - h + 0.5) * z) > 0))
         keep = np.nonzero(front & ~out)[0]
         return keep, vc, nc
 
@@ -460,9 +544,12 @@ class Renderer:
         starts = np.concatenate([[0], np.cumsum(heights)[:-1]])
         owner = np.repeat(np.arange(len(sel)), heights)
         rows = (box[owner, 0] + np.arange(int(heights.sum())) - starts[owner]).astype(float)
-        f = sel[owner]
-        lo = (rows[:, None] * st.bl[f] + st.cl[f]).max(1)
-        hi = (rows[:, None] * st.bh[f] + st.ch[f]).min(1)
+        bl, cl = compact_edges(st.bl[sel], st.cl[sel], -1e9)
+        bh, ch = compact_edges(st.bh[sel], st.ch[sel], 1e9)
+        # per edge column, folded with maximum/minimum: the same values as one (n, E) array
+        # reduced along its short axis, which numpy does slowly row by row
+        lo = edge_fold(rows, owner, bl, cl, np.maximum)
+        hi = edge_fold(rows, owner, bh, ch, np.minimum)
         lo = np.ceil(lo).clip(-1, 32000)
         hi = np.floor(hi).clip(-1, 32000)
         empty = hi < lo
@@ -506,16 +593,29 @@ class Renderer:
         glass = faces.glass[st.idx]
         structure = np.nonzero(~glass & (inst <= STRUCTURE_MAX_ID))[0]
 
+        cols16, cols32, rows32 = self._cols16, self._cols32, self._rows32
+        box_l, idx_l = st.box.tolist(), st.idx.tolist()
+        plane32 = st.plane.astype(np.float32)  # the float32 coefficients _invz uses
+
         def draw(j: int, table: dict) -> None:
-            m, r0, r1, c0, c1 = self._cover(st, j, table)
-            k = int(st.idx[j])
+            r0, r1, c0, c1 = box_l[j]
+            k = idx_l[j]
             boxes[k] = (r0, r1, c0, c1)
-            iz = self._invz(st, j, r0, r1, c0, c1)
-            zs = zbuf[r0:r1 + 1, c0:c1 + 1]
-            upd = np.zeros(m.shape, bool)
-            np.greater(iz, zs, out=upd, where=m)
-            np.copyto(zs, iz, where=upd)
-            np.copyto(fbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
+            lo16, span = table[j]
+            a, b, c = plane32[j]
+            for ra, rb, ca, cb in bands(lo16, span, r0, c0, c1):
+                # every pixel outside the band rectangles is outside the face (per-row spans),
+                # so drawing the rectangles alone changes no pixel; values are elementwise
+                sl = slice(ra - r0, rb - r0 + 1)
+                m = np.subtract(cols16[ca:cb + 1], lo16[sl]).view(np.uint16) <= span[sl]
+                iz = cols32[ca:cb + 1] * a + (rows32[ra:rb + 1] * b + c)
+                zs = zbuf[ra:rb + 1, ca:cb + 1]
+                # OpenCV writes these views in place (same size and type); its masked
+                # compare/copy beat numpy's where= loops
+                upd = cv2.compare(iz, zs, cv2.CMP_GT)
+                cv2.bitwise_and(upd, m.view(np.uint8), dst=upd)
+                cv2.copyTo(iz, upd, zs)
+                np.copyto(fbuf[ra:rb + 1, ca:cb + 1], k, where=upd.view(bool))
 
         table = self.span_table(st, structure)
         for j in structure:
@@ -523,10 +623,7 @@ class Renderer:
         # occlusion culling per object: skip objects wholly behind what is already drawn
         rest = np.nonzero(~glass & (inst > STRUCTURE_MAX_ID))[0]
         if len(rest):
-            th, tw = (h + TILE - 1) // TILE, (w + TILE - 1) // TILE
-            pad = np.zeros((th * TILE, tw * TILE), np.float32)
-            pad[:h, :w] = zbuf
-            tmin = pad.reshape(th, TILE, tw, TILE).min(axis=(1, 3))
+            tmin = tile_min(zbuf)
             order = np.argsort(inst[rest], kind="stable")
             rest = rest[order]
             ids = inst[rest]
@@ -562,11 +659,12 @@ class Renderer:
             boxes[k] = (r0, r1, c0, c1)
             gs = gz[r0:r1 + 1, c0:c1 + 1]
             upd = front & (iz > gs)
-            np.copyto(gs, iz, where=upd)
+            cv2.copyTo(iz, upd.view(np.uint8), gs)  # in place into the gz view
             np.copyto(gbuf[r0:r1 + 1, c0:c1 + 1], k, where=upd)
             glass_draws.append((k, r0, r1, c0, c1, front))
         # one gather beats a per-face id write over every face's bbox
-        ibuf = np.take(np.append(faces.inst, np.int32(ID_NONE)), fbuf)
+        # (mode="wrap": -1 still takes the last entry, minus the bounds check's cost)
+        ibuf = np.take(np.append(faces.inst, np.int32(ID_NONE)), fbuf, mode="wrap")
         return zbuf, fbuf, ibuf, gbuf, boxes, glass_draws, (r, t), st
 
     def coverage(self, faces: FaceArrays, face_idx: np.ndarray, pose: Pose2D,
@@ -644,11 +742,11 @@ class Renderer:
         lut[:faces.n, :3] = np.clip(faces.colour * (gain * wb * 255.0), 0, 255).astype(np.uint8)
         lut[faces.n, :3] = (20, 20, 24)
         packed = lut.view(np.uint32).ravel()
-        rgba = np.take(packed, fbuf).view(np.uint8).reshape(fbuf.shape + (4,))
+        rgba = np.take(packed, fbuf, mode="wrap").view(np.uint8).reshape(fbuf.shape + (4,))
         rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)  # -1 (no surface) took the last row
         if opt.textures:
             tex = self._texture(faces, fbuf, boxes, rt)  # vignette included
-            rgb = cv2.multiply(rgb, cv2.merge([tex, tex, tex]), scale=1.0 / 128.0)
+            rgb = cv2.multiply(rgb, cv2.cvtColor(tex, cv2.COLOR_GRAY2RGB), scale=1.0 / 128.0)
         else:
             rgb = cv2.multiply(rgb, cv2.merge([self.vignette] * 3), scale=1.0 / 255.0)
         for k, r0, r1, c0, c1, front in glass_draws:
@@ -660,7 +758,7 @@ class Renderer:
                                     0.0))
             ro, co = (k * 37) % 200, (k * 53) % 200
             mixed = cv2.add(mixed, self.reflection[ro + r0:ro + r1 + 1, co + c0:co + c1 + 1])
-            np.copyto(sl, mixed, where=front[..., None])
+            cv2.copyTo(mixed, front.view(np.uint8), sl)  # in place into the rgb view
         if opt.rgb_noise:
             j = frame_key % self.noise.n
             rgb = cv2.add(rgb, self.noise.rgb_pos[j])
@@ -706,6 +804,24 @@ class Renderer:
             instances[g] = faces.inst[gbuf[g]]
         return RawFrame(rgb, depth, zbuf, instances, ibuf, fbuf, gbuf, pose, mount,
                         self.intr, faces, np.array(sorted(boxes), int), boxes)
+
+
+def tile_min(zbuf: np.ndarray) -> np.ndarray:
+    """Minimum of each TILE x TILE tile (edge tiles padded with 0), by strided np.minimum:
+    a few dozen small calls beat one min over two non-contiguous axes several times."""
+    h, w = zbuf.shape
+    th, tw = (h + TILE - 1) // TILE, (w + TILE - 1) // TILE
+    if h % TILE or w % TILE:
+        pad = np.zeros((th * TILE, tw * TILE), np.float32)
+        pad[:h, :w] = zbuf
+        zbuf = pad
+    m = zbuf[:, 0::TILE].copy()
+    for i in range(1, TILE):
+        np.minimum(m, zbuf[:, i::TILE], out=m)
+    out = m[0::TILE].copy()
+    for i in range(1, TILE):
+        np.minimum(out, m[i::TILE], out=out)
+    return out
 
 
 def glass_present(gbuf: np.ndarray) -> bool:
