@@ -9,6 +9,7 @@ import click
 from tqdm import tqdm
 
 from app.cli.main import CliContext, pass_ctx
+from app.cli.serve import ui_address
 
 
 def _topic_options(f):
@@ -104,9 +105,7 @@ def register(cli: click.Group) -> None:
     @click.argument("path", type=click.Path(exists=True, path_type=Path))
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML drawn under the replay.")
-    @click.option("--host", default="127.0.0.1", show_default=True,
-                  help="Interface to bind (viser has no login).")
-    @click.option("--port", default=8080, show_default=True, type=int, help="Port to serve on.")
+    @ui_address
     @pass_ctx
     def replay(ctx: CliContext, path: Path, map_yaml: Path | None, host: str, port: int) -> None:
         """Play BAG on the Live map through the perception pipeline (speed slider, pause).
@@ -120,9 +119,7 @@ def register(cli: click.Group) -> None:
     @click.option("--rosbridge", required=True, help="rosbridge server, e.g. ws://robot:9090.")
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML of the robot's map.")
-    @click.option("--host", default="127.0.0.1", show_default=True,
-                  help="Interface to bind (viser has no login).")
-    @click.option("--port", default=8080, show_default=True, type=int, help="Port to serve on.")
+    @ui_address
     @pass_ctx
     def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, host: str, port: int) -> None:
         """Drive the Live map from a robot over rosbridge; publish hazards and zone back."""

@@ -77,13 +77,18 @@ def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = 
         ui.stop()
 
 
+def ui_address(f):
+    """The --host / --port options of every command that serves the UI."""
+    f = click.option("--port", default=8080, show_default=True, type=int,
+                     help="Port (the next free one is used if it is taken; the URL says which).")(f)
+    return click.option("--host", default="127.0.0.1", show_default=True,
+                        help="Interface to bind. viser has no login: keep 127.0.0.1 unless you "
+                             "trust the network.")(f)
+
+
 def register(cli: click.Group) -> None:
     @cli.command("serve")
-    @click.option("--host", default="127.0.0.1", show_default=True,
-                  help="Interface to bind. viser has no login: keep 127.0.0.1 unless you trust "
-                       "the network.")
-    @click.option("--port", default=8080, show_default=True, type=int,
-                  help="Port (the next free one is used if it is taken; the URL says which).")
+    @ui_address
     @click.option("--with-worker", is_flag=True, help="Also run a job worker subprocess.")
     @click.option("--no-live", is_flag=True, help="Do not run a live source on the Live map.")
     @click.option("--bag", type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -97,11 +102,7 @@ def register(cli: click.Group) -> None:
         run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml)
 
     @cli.command("demo")
-    @click.option("--host", default="127.0.0.1", show_default=True,
-                  help="Interface to bind. viser has no login: keep 127.0.0.1 unless you trust "
-                       "the network.")
-    @click.option("--port", default=8080, show_default=True, type=int,
-                  help="Port (the next free one is used if it is taken; the URL says which).")
+    @ui_address
     @click.option("--rebuild", is_flag=True, help="Build the demo store again from scratch.")
     @click.option("--images", default=60, show_default=True, type=click.IntRange(min=4),
                   help="Synthetic frames in a new demo store.")
