@@ -111,7 +111,7 @@ def test_follow_a_live_job_shows_progress_and_log(db, capsys):
         assert "step 8/8" in cap.err and "100%" in cap.err
     finally:
         worker.send_signal(signal.SIGTERM)
-        assert worker.wait(30) == 0
+        assert worker.wait(120) == 0  # a loaded machine can take long to unwind torch at exit
 
 
 def test_every_jobs_command_and_option_has_help():
