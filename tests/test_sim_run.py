@@ -51,3 +51,18 @@ def test_run_reaches_the_end_and_writes(world, tmp_path):
 def test_bad_route_is_refused(world):
     with pytest.raises(ValueError, match="two waypoints"):
         RobotRun(world, [(1.0, 1.0)])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_scripted_route_has_long_collision_free_legs_for_every_world(seed):
+    """Seed 2 once started in a closet and gave a one-waypoint route (unusable for a run)."""
+    w = build_world(seed)
+    route = np.asarray(scripted_route(w, seed))
+    assert len(route) >= 4
+    legs = np.linalg.norm(np.diff(route, axis=0), axis=1)
+    assert (legs > 2.0).all()
+    free = w.free_mask(0.40)  # 0.45 asked, less one grid cell for the 5 cm segment sampling
+    for a, b in zip(route, route[1:], strict=False):
+        pts = a + np.linspace(0, 1, 400)[:, None] * (b - a)
+        r, c = w.grid.world_to_cell(pts[:, 0], pts[:, 1])
+        assert free[r, c].all()

@@ -27,7 +27,7 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.ssd import SSD
 from torchvision.models.detection.ssdlite import SSDLiteHead
 from torchvision.models.detection.ssdlite import _mobilenet_extractor as _ssdlite_extractor
-from torchvision.ops import FrozenBatchNorm2d
+from torchvision.ops import FrozenBatchNorm2d, MultiScaleRoIAlign
 from torchvision.ops.feature_pyramid_network import LastLevelP6P7
 
 from inference.detection.context import ContextEncoder, ContextRoIHeads, ContextTwoMLPHead
@@ -146,6 +146,7 @@ def build_detector(
     rpn_batch_size_per_image: int = 256,
     box_batch_size_per_image: int = 512,
     representation_size: int = 1024,
+    roi_sampling_ratio: int = 2,
     context_level: str = "pool",
     context_dilations: tuple[int, int] = (1, 2),
     fast: bool = False,
@@ -153,6 +154,8 @@ def build_detector(
     """One detector, randomly initialised unless ``backbone_weights`` is given.
 
     ``fast`` is the live-pipeline preset: fewer proposals and detections.
+    ``roi_sampling_ratio`` is RoIAlign's samples per bin side (torchvision's 2): on a CPU its
+    backward pass is the single largest cost of a training step, and 1 quarters it.
     """
     if arch not in ARCHS:
         raise DetectorError(f"unknown arch '{arch}'; choose one of {', '.join(ARCHS)}")
@@ -186,6 +189,8 @@ def build_detector(
             box_head=TwoMLPHead(fpn.out_channels * resolution**2, representation_size),
             box_predictor=FastRCNNPredictor(representation_size, num_classes),
             rpn_anchor_generator=anchors,
+            # torchvision's default pool (levels that exist are used), with our sampling ratio.
+            box_roi_pool=MultiScaleRoIAlign(["0", "1", "2", "3"], 7, roi_sampling_ratio),
             rpn_pre_nms_top_n_test=pre,
             rpn_post_nms_top_n_test=post,
             rpn_pre_nms_top_n_train=rpn_pre_nms_top_n_train,
@@ -273,7 +278,7 @@ BUILD_KEYS = (
     "box_detections_per_img", "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
     "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
     "rpn_batch_size_per_image", "box_batch_size_per_image", "representation_size",
-    "context_level", "context_dilations", "fast",
+    "roi_sampling_ratio", "context_level", "context_dilations", "fast",
 )
 
 

@@ -39,7 +39,7 @@ BUILD_KEYS = ("min_size", "max_size", "trainable_backbone_layers", "box_detectio
               "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
               "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
               "rpn_batch_size_per_image", "box_batch_size_per_image", "representation_size",
-              "context_level", "context_dilations", "fast")
+              "roi_sampling_ratio", "context_level", "context_dilations", "fast")
 
 
 def _quiet(_a: Any = None, _b: Any = None) -> None:

@@ -32,20 +32,34 @@ def _clear(world: World, clear: np.ndarray, a: np.ndarray, b: np.ndarray) -> boo
 def scripted_route(world: World, seed: int = 0, n: int = 8, clearance: float = 0.45
                    ) -> list[tuple[float, float]]:
     """Waypoints joined by straight collision-free segments (a random walk on free space,
-    preferring long legs), deterministic for the seed."""
+    preferring long legs), deterministic for the seed.
+
+    The walk starts in the largest connected free region: a start in a closet (or a room whose
+    doorway is narrower than the clearance) would give a route of one waypoint.
+    """
+    from scipy import ndimage
+
     rng = np.random.default_rng([seed, 77])
     clear = world.free_mask(clearance)
+    labels, count = ndimage.label(clear)
+    if count > 1:
+        sizes = np.bincount(labels.ravel())
+        sizes[0] = 0
+        clear = labels == int(np.argmax(sizes))
     rr, cc = np.nonzero(clear)
     xy = np.column_stack(world.grid.cell_to_world(rr, cc))
     cur = xy[int(rng.integers(len(xy)))]
     route = [cur]
     for _ in range(n - 1):
         best = None
-        for j in rng.integers(len(xy), size=60):
-            p = xy[j]
-            d = float(np.linalg.norm(p - cur))
-            if d > 2.0 and (best is None or d > best[0]) and _clear(world, clear, cur, p):
-                best = (d, p)
+        for tries in (60, 600):
+            for j in rng.integers(len(xy), size=tries):
+                p = xy[j]
+                d = float(np.linalg.norm(p - cur))
+                if d > 2.0 and (best is None or d > best[0]) and _clear(world, clear, cur, p):
+                    best = (d, p)
+            if best is not None:
+                break
         if best is None:
             break
         cur = best[1]
