@@ -227,18 +227,23 @@ def register(cli: click.Group) -> None:
                   help="Input short side in px.")
     @click.option("--epochs", type=int, default=100, show_default=True,
                   help="Upper bound; the budget normally ends training first.")
+    @click.option("--lr", type=float, default=EXPERIMENT_RECIPE["lr"], show_default=True,
+                  help="SGD learning rate of every arm (random init wants more than the "
+                       "paper's 0.004 for fine-tuning).")
     @click.option("--eval-limit", type=int, default=None, help="Evaluate on the first N test images.")
     @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
                   help="Also write the results as JSON here.")
     @click.option("--arches", default="baseline,context", show_default=True,
                   help="Detectors to compare, e.g. baseline,context,retinanet,ssdlite,fcos.")
     @click.option("--threads", type=int, default=None, help="torch threads per run.")
+    @click.option("--parallel", is_flag=True,
+                  help="Train the arms at once, one process each, sharing the CPU cores "
+                       "(wall time: one budget instead of one per arm).")
     @pass_ctx
     def experiment_detector(ctx: CliContext, budget_minutes, n_images, seed, backbone,
-                            min_size, epochs, eval_limit, out, arches, threads) -> None:
+                            min_size, epochs, lr, eval_limit, out, arches, threads,
+                            parallel) -> None:
         """Baseline vs context Faster R-CNN on the synthetic benchmark, same budget, by occlusion."""
-        from inference.detection import service
-
         store = ctx.open_store(create=True)
         if store.count_images() == 0:
             from maps.sim.dataset import generate_dataset
@@ -246,34 +251,101 @@ def register(cli: click.Group) -> None:
             with fraction_bar("generate") as (progress, _log):
                 gen = generate_dataset(store, n_images, seed, progress=progress)
             click.echo(f"generated {n_images} synthetic images: {json.dumps(gen, default=str)[:300]}")
-        rows = {}
-        for arch in [a.strip() for a in arches.split(",") if a.strip()]:
-            # Same command, same folder: an interrupted experiment resumes (a finished arm is
-            # reused); any other setting trains afresh.
-            key = f"{arch}-{backbone}-{min_size}px-{budget_minutes:g}min-{epochs}ep-seed{seed}"
-            work = Path(store.media_dir) / "experiment" / key
-            params = {
-                "arch": arch, "backbone": backbone, "min_size": min_size, "epochs": epochs,
-                "budget_minutes": budget_minutes, "seed": seed, "promote": False,
-                "name": f"experiment-{arch}", "lr_steps": [epochs * 2 // 3, epochs * 8 // 9],
-                "box_batch_size_per_image": 128, "eval_every": 1,
-                # Same budget for both arms; the context arm spends it over its three phases.
-                "phases": [1, 2, 3] if arch == "context" else [1],
-                "threads": threads,
-            }
-            if arch == "context":
-                params["epochs"] = max(1, epochs)
-                params["budget_split"] = [0.7, 0.1, 0.2]
-            with fraction_bar(f"train {arch}") as (progress, log):
-                res = service.finetune(store, params, work, progress=progress, log=log)
-            with fraction_bar(f"eval {arch}") as (progress, _log):
-                m = service.evaluate(store, res["model_id"], split="test", limit=eval_limit,
-                                     progress=progress, threads=threads)
-            rows[arch] = {"model_id": res["model_id"], "val_map50": res["val_map50"],
-                          "iterations": res["iterations"], "metrics": m}
+        arms = [a.strip() for a in arches.split(",") if a.strip()]
+        settings = {"budget_minutes": budget_minutes, "seed": seed, "backbone": backbone,
+                    "min_size": min_size, "epochs": epochs, "lr": lr, "eval_limit": eval_limit}
+        if parallel and len(arms) > 1:
+            import os
+
+            per = threads or max(1, (os.cpu_count() or 2) // len(arms))
+            rows = _parallel_arms(ctx.db_path, arms, settings, per,
+                                  Path(store.media_dir) / "experiment")
+        else:
+            rows = {arch: _experiment_arm(store, arch, settings, threads) for arch in arms}
         click.echo(_experiment_table(rows, budget_minutes, backbone, min_size))
         if out:
             out.write_text(json.dumps(rows, default=float, indent=1))
+
+
+# Settings of the reference experiment that are not the paper's fine-tuning defaults, and why:
+# from random init the backbone needs a larger step; on a CPU, RoIAlign's backward pass and the
+# proposal count dominate a training step, so fewer sampled RoIs and proposals (and one RoIAlign
+# sample per bin side) buy ~1.6x more iterations in the same budget.
+EXPERIMENT_RECIPE = {
+    "lr": 0.02, "box_batch_size_per_image": 64, "roi_sampling_ratio": 1,
+    "rpn_pre_nms_top_n_train": 1000, "rpn_post_nms_top_n_train": 600,
+}
+
+
+def _experiment_arm(store, arch: str, settings: dict, threads: int | None) -> dict:
+    """Train one arm for the budget and evaluate it on the test split."""
+    from inference.detection import service
+
+    epochs = settings["epochs"]
+    key = (f"{arch}-{settings['backbone']}-{settings['min_size']}px-"
+           f"{settings['budget_minutes']:g}min-{epochs}ep-lr{settings['lr']:g}-seed{settings['seed']}")
+    # Same command, same folder: an interrupted experiment resumes (a finished arm is
+    # reused); any other setting trains afresh.
+    work = Path(store.media_dir) / "experiment" / key
+    params = {
+        **EXPERIMENT_RECIPE,
+        "arch": arch, "backbone": settings["backbone"], "min_size": settings["min_size"],
+        "epochs": epochs, "lr": settings["lr"], "budget_minutes": settings["budget_minutes"],
+        "seed": settings["seed"], "promote": False, "name": f"experiment-{arch}",
+        "lr_steps": [epochs * 2 // 3, epochs * 8 // 9], "eval_every": 1,
+        # Same budget for both arms; the context arm spends it over its three phases, most of
+        # it on phase 1 (the whole detector), as the paper's schedule does.
+        "phases": [1, 2, 3] if arch == "context" else [1], "threads": threads,
+    }
+    if arch == "context":
+        params["budget_split"] = [0.8, 0.05, 0.15]
+    with fraction_bar(f"train {arch}") as (progress, log):
+        res = service.finetune(store, params, work, progress=progress, log=log)
+    with fraction_bar(f"eval {arch}") as (progress, _log):
+        m = service.evaluate(store, res["model_id"], split="test", limit=settings["eval_limit"],
+                             progress=progress, threads=threads)
+    return {"model_id": res["model_id"], "val_map50": res["val_map50"],
+            "iterations": res["iterations"], "metrics": m}
+
+
+def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, folder: Path) -> dict:
+    """One `experiment detector --arches ARM` process per arm, all at once; their JSON merged.
+    Each child's output goes to a log file beside its result, and the bar shows elapsed time
+    against the budget."""
+    import subprocess
+    import sys
+
+    folder.mkdir(parents=True, exist_ok=True)
+    procs = {}
+    for arch in arms:
+        args = [sys.executable, "-m", "app.cli.main", "--db", str(db), "experiment", "detector",
+                "--arches", arch, "--threads", str(threads), "--out", str(folder / f"{arch}.json"),
+                "--budget-minutes", str(settings["budget_minutes"]), "--seed", str(settings["seed"]),
+                "--backbone", settings["backbone"], "--min-size", str(settings["min_size"]),
+                "--epochs", str(settings["epochs"]), "--lr", str(settings["lr"])]
+        if settings["eval_limit"]:
+            args += ["--eval-limit", str(settings["eval_limit"])]
+        logf = open(folder / f"{arch}.log", "w")  # noqa: SIM115 - closed below
+        procs[arch] = (subprocess.Popen(args, stdout=logf, stderr=subprocess.STDOUT), logf)
+    budget = 60.0 * settings["budget_minutes"]
+    start = time.monotonic()
+    try:
+        with fraction_bar(f"train {'+'.join(arms)} in parallel") as (progress, _log):
+            while any(p.poll() is None for p, _ in procs.values()):
+                left = [a for a, (p, _) in procs.items() if p.poll() is None]
+                progress((time.monotonic() - start) / (budget * 1.1), f"running: {', '.join(left)}")
+                time.sleep(2.0)
+    finally:
+        for p, logf in procs.values():
+            if p.poll() is None:
+                p.terminate()
+            logf.close()
+    rows = {}
+    for arch, (p, _) in procs.items():
+        if p.returncode != 0:
+            raise click.ClickException(f"arm {arch} failed (exit {p.returncode}); see {folder / (arch + '.log')}")
+        rows.update(json.loads((folder / f"{arch}.json").read_text()))
+    return rows
 
 
 def _experiment_table(rows: dict, budget: float, backbone: str, size: int) -> str:
