@@ -198,3 +198,66 @@ def test_stixel_mode_click_sets_a_stripe_row_and_shift_click_frees_it(ui, tab):
     page.keyboard.up("Shift")
     wait_until(lambda: store.stixels(1)[2] is None, what="stripe marked free")
     ann.gui["mode"].value = "Boxes"
+
+
+def test_hotkeys_move_through_images_pick_a_class_and_undo(ui, tab):
+    """Keys reach viser's command palette hotkeys from the page, not only the buttons."""
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    ann = cs.pages["annotate"]
+    ann.show_image(1)
+    wait_until(lambda: ann.ann.image_id == 1, what="image 1")
+    page.get_by_role("tab", name="Annotate").click()  # focus on the page, not in a text field
+    page.keyboard.press("d")
+    wait_until(lambda: ann.ann.image_id == 2, what="D: next image")
+    page.keyboard.press("d")
+    wait_until(lambda: ann.ann.image_id == 3, what="D: next image again")
+    page.keyboard.press("a")
+    wait_until(lambda: ann.ann.image_id == 2, what="A: previous image")
+    names = store.class_names()
+    page.keyboard.press("3")
+    wait_until(lambda: ann.gui["class"].value == names[2], what="3: third class")
+    n = len(store.boxes(2))
+    ann.gui["tool"].value = "Draw"
+    _click_pixel(ui, page, cid, 30, 330)
+    wait_until(lambda: ann.ann.first_corner is not None, what="first corner")
+    _click_pixel(ui, page, cid, 90, 420)
+    new = wait_until(lambda: [b for b in store.boxes(2)][n:] or None, what="box drawn")
+    assert new[0]["class_name"] == names[2]
+    page.keyboard.press("Control+z")
+    wait_until(lambda: len(store.boxes(2)) == n, what="Ctrl+Z undid the box")
+    page.keyboard.press("Control+y")
+    wait_until(lambda: len(store.boxes(2)) == n + 1, what="Ctrl+Y redid it")
+
+
+def _patch(ui, page, cid, u, v):
+    """Mean RGB of the page's pixels around image pixel (u, v), as the browser drew them."""
+    import io
+
+    from PIL import Image
+
+    x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, u, v))
+    png = page.screenshot(clip={"x": x - 4, "y": y - 4, "width": 8, "height": 8})
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float).reshape(-1, 3).mean(0)
+
+
+def test_depth_overlay_shows_the_frames_depth_and_hides_again(ui, tab):
+    page, cid, cs = tab
+    ann = cs.pages["annotate"]
+    ann.show_image(2)
+    wait_until(lambda: ann.ann.image_id == 2, what="image 2")
+    page.get_by_role("button", name="Show image").click()
+    page.wait_for_timeout(1500)
+    before = _patch(ui, page, cid, 520, 420)  # plain grey, outside the noise patch
+    page.get_by_text("Depth overlay").first.click()
+    wait_until(lambda: ann.gui["depth_on"].value and ann.depth is not None and ann.depth.visible,
+               what="depth overlay shown")
+    on = wait_until(lambda: (lambda c: [c] if np.abs(c - before).max() > 12 else None)(
+        _patch(ui, page, cid, 520, 420)), what="overlay drawn over the frame")[0]
+    assert np.abs(on - before).max() > 12
+    screenshot(page, "annotate_depth")
+    page.get_by_text("Depth overlay").first.click()
+    wait_until(lambda: not ann.gui["depth_on"].value and not ann.depth.visible,
+               what="depth overlay hidden")
+    wait_until(lambda: np.abs(_patch(ui, page, cid, 520, 420) - before).max() < 6,
+               what="frame drawn without the overlay again")

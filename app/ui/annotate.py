@@ -713,7 +713,9 @@ def _hide_lines(scene, name: str) -> None:
 
 
 def _hotkeys(page: AnnotatePage) -> None:
-    """Number keys pick a class; arrows/A-D move through images; Delete; Ctrl+Z / Ctrl+Y."""
+    """Number keys pick a class; A/D move through images; Delete; Ctrl+Z / Ctrl+Y. Not the
+    arrow keys: viser's camera controls take them before the page's hotkeys see them (a
+    browser test found that). Ctrl+K opens the palette listing every command."""
     gui = page.client.gui
     client = page.client
 
@@ -726,8 +728,6 @@ def _hotkeys(page: AnnotatePage) -> None:
 
     for i, name in enumerate(page.class_names[:9]):
         command(f"Class: {name}", str(i + 1), lambda i=i: page.set_class_hotkey(i))
-    command("Next image", "arrowright", lambda: page.go(+1))
-    command("Previous image", "arrowleft", lambda: page.go(-1))
     command("Next image (D)", "D", lambda: page.go(+1))
     command("Previous image (A)", "A", lambda: page.go(-1))
     command("Delete selected box", "delete", page.delete_selected)
