@@ -261,3 +261,23 @@ def test_depth_overlay_shows_the_frames_depth_and_hides_again(ui, tab):
                what="depth overlay hidden")
     wait_until(lambda: np.abs(_patch(ui, page, cid, 520, 420) - before).max() < 6,
                what="frame drawn without the overlay again")
+
+
+def test_review_error_type_filter_picked_in_the_page_narrows_the_items(ui, tab):
+    page, _, cs = tab
+    page.get_by_role("tab", name="Review").click()
+    review = cs.pages["review"]
+    wait_until(lambda: review.rv.run_id is not None and review.rv.image_id == 2, what="run open")
+    every = wait_until(lambda: sorted(m["kind"] for m in review.items), what="items listed")
+    assert "tp" in every  # the Review test above turned its false positive into a truth
+    if not page.get_by_label("Error type").is_visible():
+        page.get_by_text("Filters", exact=True).first.click()  # the folder starts collapsed
+    page.get_by_label("Error type").click()
+    page.get_by_role("option", name="fp", exact=True).click()
+    wait_until(lambda: review.gui["error"].value == "fp", what="filter set in the page")
+    wait_until(lambda: sorted(m["kind"] for m in review.items) == [k for k in every if k == "fp"],
+               what="only false positives listed")
+    page.get_by_label("Error type").click()
+    page.get_by_role("option", name="all", exact=True).click()
+    wait_until(lambda: sorted(m["kind"] for m in review.items) == every, what="filter off")
+    page.get_by_role("tab", name="Annotate").click()
