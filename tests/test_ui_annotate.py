@@ -268,6 +268,7 @@ def test_review_error_type_filter_picked_in_the_page_narrows_the_items(ui, tab):
     page.get_by_role("tab", name="Review").click()
     review = cs.pages["review"]
     wait_until(lambda: review.rv.run_id is not None and review.rv.image_id == 2, what="run open")
+    review.show_image(2)  # reread: the hotkey test drew a box here since the page last looked
     every = wait_until(lambda: sorted(m["kind"] for m in review.items), what="items listed")
     assert "tp" in every  # the Review test above turned its false positive into a truth
     if not page.get_by_label("Error type").is_visible():
@@ -279,5 +280,6 @@ def test_review_error_type_filter_picked_in_the_page_narrows_the_items(ui, tab):
                what="only false positives listed")
     page.get_by_label("Error type").click()
     page.get_by_role("option", name="all", exact=True).click()
-    wait_until(lambda: sorted(m["kind"] for m in review.items) == every, what="filter off")
+    wait_until(lambda: sorted(m["kind"] for m in review.items) == every,
+               what=f"filter off: {every}, now {review.rv.image_id} {[m['kind'] for m in review.items]}")
     page.get_by_role("tab", name="Annotate").click()
