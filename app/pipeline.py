@@ -170,7 +170,10 @@ class Track:
     def __call__(self, res: FrameResult) -> None:
         placed = [d for d in res.detections if d.get("x") is not None]
         pos = np.array([[d["x"], d["y"]] for d in placed], float).reshape(-1, 2)
-        self.tracker.step(pos, [d["class_name"] for d in placed])
+        # Ranges let the tracker widen a far detection's noise and gate (one track, not many).
+        ranges = np.array([np.nan if d.get("distance_m") is None else d["distance_m"]
+                           for d in placed], float)
+        self.tracker.step(pos, [d["class_name"] for d in placed], ranges)
         res.tracks = list(self.tracker.tracks())
 
 

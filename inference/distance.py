@@ -1,11 +1,18 @@
 """Safe distance of detected hazards from the aligned depth image (seed 000's safe-distance
 function), with a floor-plane fallback for glass.
 
-Per box: depth is read on a fixed grid of samples inside the box's inner region (edges of a box
-are background), invalid returns dropped, each sample turned into its horizontal range from the
-camera, and a low percentile (or the median) taken; the pixel that percentile came from, at
-that range, gives the 3D position (the near part of the hazard) and the bearing. Fewer valid pixels than a
-minimum gives no distance and says why; a number is never made up.
+Per box (default statistic "contact"): depth is read on a fixed grid of samples over the box,
+each sample turned into its horizontal range from the camera and its height above the floor;
+floor-height samples are dropped (floor seen between legs or beside a thin object is not the
+object). The bottom edge's floor contact bounds the object: an object standing on the floor is
+nowhere beyond the point where the ray through its lowest pixel meets the floor, so farther
+samples are background. The rest is split into depth layers; the object is the FARTHEST layer
+holding a good share of the samples (an occluder or clutter in the box is in front of the
+object, never behind it), and a low percentile inside that layer is its near part. The pixel
+it came from, at that range, gives the 3D position and the bearing. Boxes cut by the image's
+bottom border have no contact to check: the nearest large layer is taken. The older
+statistics ("percentile", "median", "layer") read only the box's centred inner region.
+Fewer valid pixels than a minimum gives no distance and says why; a number is never made up.
 
 Glass (glass doors, display cabinets) is transparent to active depth sensors: the depth inside
 the box is the room behind it. When the box's bottom edge touches the floor, the floor plane
@@ -66,7 +73,10 @@ class DistanceSettings:
 
     inner_fraction: central fraction of the box's width and height that is read (0.5 = the
         middle half each way), because box edges hold background.
-    statistic: "percentile" (the near surface; robust to background leaking in), "median", or
+    statistic: "contact" (default; see the module docstring: floor-contact bound, farthest
+        large depth layer, contact_q-th percentile inside it, over contact_region of the box:
+        (width, height) fractions, centred horizontally, from the bottom edge up),
+        "percentile" (the near surface; robust to background leaking in), "median", or
         "layer": the nearest depth layer (samples within layer_tol of each other) that holds at
         least layer_fraction of the valid samples, read at that layer's median; small nearer
         things inside the box (clutter, a passing arm) then do not set the distance.
@@ -77,14 +87,31 @@ class DistanceSettings:
     bottom_classes / bottom_fraction: classes read in the bottom `bottom_fraction` of the box
         height (full inner width) instead of the centred inner region: a staircase or an
         escalator runs away from the camera, its centre is metres beyond where it begins.
+    contact_tol_rel / contact_tol_m: slack of the floor-contact bound (depth noise, box jitter).
+    contact_layer_fraction: share of the samples a layer needs to be the object when a floor
+        contact bounds the box (layer_fraction otherwise): behind an occluder, within the
+        bound, a small layer is still the object's visible part.
+    floor_height_m / floor_height_rel: samples this close to the floor plane (plus a share of
+        their range, for noise) are floor, not the object.
     glass_ratio, glass_margin_m: depth reads "through the glass" when it exceeds
-        floor_contact_depth * glass_ratio + glass_margin_m.
+        floor_contact_depth * glass_ratio + glass_margin_m (contact statistic: when every
+        sample lies beyond the contact bound), and is an occluder in front of the glass when it
+        is nearer than floor_contact / glass_ratio - glass_margin_m.
     min_bottom_margin_px: a box whose bottom edge is within this many pixels of the image's
         bottom is cut off there, so its bottom edge is not the floor contact.
+    depth_max_m: the depth sensor's reach (inference.depth's default range). A box whose
+        bottom edge meets the floor beyond it shows an object depth cannot see: whatever depth
+        the box holds is something nearer, so the floor contact is used where it is a
+        measurement (floor_max_m_per_px), and no distance is given where it is not. Only when
+        most of the box has no return, as the object's own pixels then have none: a box full
+        of depth is an object whose base something else hides.
+    floor_max_m_per_px: the floor fallback is used only where one pixel of bottom-edge error
+        moves the contact by at most this much (about 12 m ahead for a 0.6 m high camera):
+        nearer the horizon the contact is not a measurement (a box 3 px off reads 100 m).
     """
 
     inner_fraction: float = 0.5
-    statistic: str = "percentile"
+    statistic: str = "contact"
     percentile: float = 20.0
     layer_fraction: float = 0.2
     layer_tol_m: float = 0.15
@@ -95,16 +122,26 @@ class DistanceSettings:
     transparent_classes: tuple[str, ...] = TRANSPARENT_CLASSES
     bottom_classes: tuple[str, ...] = FLOOR_EXTENDED_CLASSES
     bottom_fraction: float = 0.25
+    contact_region: tuple[float, float] = (1.0, 1.0)
+    contact_tol_rel: float = 0.05
+    contact_tol_m: float = 0.1
+    contact_q: float = 5.0
+    contact_layer_fraction: float = 0.1
+    floor_height_m: float = 0.03
+    floor_height_rel: float = 0.01
     glass_ratio: float = 1.25
     glass_margin_m: float = 0.25
     min_bottom_margin_px: float = 2.0
+    floor_max_m_per_px: float = 0.5
+    depth_max_m: float = 10.0
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
         if not (0 < self.inner_fraction <= 1):
             raise DistanceError(f"inner_fraction must be in (0, 1], got {self.inner_fraction}")
-        if self.statistic not in ("percentile", "median", "layer"):
-            raise DistanceError(f"statistic must be 'percentile', 'median' or 'layer', got {self.statistic!r}")
+        if self.statistic not in ("contact", "percentile", "median", "layer"):
+            raise DistanceError(
+                f"statistic must be 'contact', 'percentile', 'median' or 'layer', got {self.statistic!r}")
         if not (0 <= self.percentile <= 100):
             raise DistanceError(f"percentile must be in [0, 100], got {self.percentile}")
         if self.grid < 1:
@@ -204,6 +241,15 @@ def range_factor(intr: Intrinsics, mount: CameraMount) -> np.ndarray:
     return np.hypot(rb[..., 0], rb[..., 1]).astype(np.float32)
 
 
+@lru_cache(maxsize=8)
+def rise_factor(intr: Intrinsics, mount: CameraMount) -> np.ndarray:
+    """Per pixel, height change (base z) per metre of horizontal range along its ray (H, W)
+    float32, so a sample's height above the floor is camera height + range * factor."""
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width]
+    rb = pixel_rays(intr, u, v) @ mount.rotation_base_optical().T
+    return (rb[..., 2] / np.maximum(np.hypot(rb[..., 0], rb[..., 1]), 1e-9)).astype(np.float32)
+
+
 def sample_box_ranges(
     depth_m: np.ndarray,
     boxes: np.ndarray,
@@ -277,6 +323,58 @@ def _nearest_layer(samples: np.ndarray, fraction: float, tol_m: float, tol_rel: 
     return val, n, order[rows, mid]
 
 
+def _object_layer(samples: np.ndarray, bound: np.ndarray, farthest_rows: np.ndarray, fraction: float,
+                  tol_m: float, tol_rel: float, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The depth layer that belongs to the boxed object, per row; its q-th percentile (the
+    object's near part), the count of samples considered, and the column of the sample
+    returned.
+
+    A row's samples (NaN = none) are split into depth layers: sorted runs whose consecutive
+    gaps stay within tol_m + tol_rel * range, so a receding surface stays one layer and an
+    occluder in front of it is another. Samples farther than `bound` (the floor contact of the
+    box's bottom edge, inf when unknown) cannot be the object: an object standing on the floor
+    is nowhere beyond the point where the ray through its lowest pixel meets the floor, so
+    what lies beyond is floor or background seen past it. Of the layers that remain, each
+    holding at least `fraction` of them: in `farthest_rows` the FARTHEST (an occluder or
+    clutter inside the box is in front of the object, never behind it), elsewhere the nearest
+    (the robot's safe side). No layer that large: the largest.
+
+    Vectorised without per-layer tables: after one sort, each sample's layer start comes from
+    a running maximum of the gap positions, so the count into its layer is known elementwise;
+    a layer is large when that count reaches the threshold somewhere in it."""
+    s = np.sort(np.where(samples <= bound[:, None], samples, np.inf), axis=1)
+    rows_n, m = s.shape
+    fin = np.isfinite(s)
+    n = fin.sum(axis=1)
+    if rows_n == 0 or m == 0:
+        return np.zeros(rows_n), n, np.zeros(rows_n, np.intp)
+    pos = np.arange(m, dtype=np.int32)  # small dtypes: temporaries stay cache-sized
+    with np.errstate(invalid="ignore"):
+        brk = np.diff(s, axis=1) > tol_m + tol_rel * s[:, :-1]  # a new layer starts after i
+    starts = np.ones(s.shape, bool)
+    starts[:, 1:] = brk | ~fin[:, 1:]
+    first = np.maximum.accumulate(np.where(starts, pos, 0), axis=1)
+    run = pos - first + 1  # samples so far in this sample's layer
+    need = np.maximum(2, np.ceil(fraction * n))
+    big = (run >= need[:, None]) & fin
+    any_big = big.any(axis=1)
+    rows = np.arange(rows_n)
+    far_i = m - 1 - np.argmax(big[:, ::-1], axis=1)
+    near_i = np.argmax(big, axis=1)
+    i = np.where(farthest_rows, far_i, near_i)
+    # no layer that large: the largest one (its last sample has the largest run)
+    i = np.where(any_big, i, np.argmax(np.where(fin, run, 0), axis=1))
+    f0 = first[rows, i]
+    after = starts & (pos > f0[:, None])
+    end = np.where(after.any(axis=1), np.argmax(after, axis=1), m)
+    end = np.minimum(end, np.maximum(n, f0 + 1))
+    c = end - f0
+    j = np.minimum(f0 + np.floor(q / 100.0 * np.maximum(c - 1, 0)).astype(np.intp), m - 1)
+    val = np.where(n > 0, s[rows, j], np.nan)
+    col = np.argmax(samples == val[:, None], axis=1)
+    return val, n, col
+
+
 def _robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """As robust_depth, plus per row the column of the sample at (the lower side of) the
     percentile, so the caller knows which pixel the distance came from."""
@@ -321,45 +419,119 @@ def estimate_distances(
     cls = np.asarray(list(classes), dtype=object)
 
     inside = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])  # empty once clipped: outside the image
-    bottom = np.isin(cls, list(s.bottom_classes))
-    samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid, bottom, s.bottom_fraction)
-    if s.statistic == "layer":
-        r_depth, n_valid, pick = _nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
+
+    # Floor contact of the bottom edge's centre: only meaningful for boxes not cut by the border.
+    # (and of its two ends, for the contact statistic's bound below)
+    u_c = 0.5 * (b[:, 0] + b[:, 2])
+    # (a fourth set one pixel higher: how much the contact moves per pixel of box error)
+    p3 = floor_points(intr, mount, np.concatenate([u_c, b[:, 0], b[:, 2], u_c]),
+                      np.concatenate([b[:, 3], b[:, 3], b[:, 3], b[:, 3] - 1]))
+    p_floor = p3[:n]
+    on_floor = np.isfinite(p_floor[:, 2]) & (b[:, 3] < intr.height - s.min_bottom_margin_px) & inside
+    cam = mount.translation()
+    fb3 = mount.optical_to_base(p3)
+    r3 = np.hypot(fb3[:, 0] - cam[0], fb3[:, 1] - cam[1]).reshape(4, n)
+    with np.errstate(invalid="ignore"):
+        # near the horizon one pixel is metres of floor: such a contact is no measurement
+        contact_ok = on_floor & (np.abs(r3[3] - r3[0]) <= s.floor_max_m_per_px)
+    fb = fb3[:n]
+    r_floor = np.where(on_floor, r3[0], np.nan)
+    transparent = np.isin(cls, list(s.transparent_classes))
+
+    beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
+    if s.statistic == "contact":
+        fx, fy = s.contact_region
+        w_, h_ = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
+        region = np.column_stack([b[:, 0] + 0.5 * (1 - fx) * w_, b[:, 3] - fy * h_,
+                                  b[:, 2] - 0.5 * (1 - fx) * w_, b[:, 3]])
+        samples, area, flat = sample_box_ranges(d, region, intr, mount, 1.0, s.grid)
+        # floor seen inside the box (between legs, beside a thin object, through glass) is
+        # not the object; its height above the floor plane gives it away
+        height = mount.height + samples * rise_factor(intr, mount).ravel().take(flat)
+        with np.errstate(invalid="ignore"):
+            floor_like = np.abs(height) < s.floor_height_m + s.floor_height_rel * samples
+        obj_samples = np.where(floor_like, np.nan, samples)
+        # the object's lowest pixel is somewhere on the bottom edge: bound by the farther
+        # of the edge's end points' floor contacts (a wide box's ends reach farther floor)
+        r_edge = np.where(on_floor, np.fmax(r_floor, np.fmax(r3[1], r3[2])), np.nan)
+        bound = np.where(on_floor, r_edge * (1 + s.contact_tol_rel) + s.contact_tol_m, np.inf)
+        n_valid = np.isfinite(samples).sum(axis=1)
+        with np.errstate(invalid="ignore"):
+            n_in = (obj_samples <= bound[:, None]).sum(axis=1)
+        beyond = on_floor & (n_valid > 0) & (n_in < np.minimum(s.min_valid_pixels, n_valid))
+        # nothing at or before the contact: what the depth says, unbounded (the nearest layer)
+        bound[beyond] = np.inf
+        # Farthest layer where the object's base is hidden: behind the floor-contact bound, or
+        # where the bottom edge is above the horizon (something nearer hides the object's
+        # foot, so a nearer layer in the box is more likely that than the object). Nearest
+        # layer (the safe side) where the box is cut by the image's bottom border.
+        above = ~np.isfinite(p_floor[:, 2]) & inside
+        far_rows = (on_floor | above) & ~beyond
+        # against a floor contact a smaller layer may be the object: nothing nearer than the
+        # contact bound but behind an occluder can be anything else
+        frac = np.where(on_floor & ~beyond, s.contact_layer_fraction, s.layer_fraction)
+        r_depth, _, pick = _object_layer(obj_samples, bound, far_rows, frac,
+                                         s.layer_tol_m, s.layer_tol_rel, s.contact_q)
     else:
-        r_depth, n_valid, pick = _robust_with_index(samples, s.q)
+        bottom = np.isin(cls, list(s.bottom_classes))
+        samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid, bottom, s.bottom_fraction)
+        if s.statistic == "layer":
+            r_depth, n_valid, pick = _nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
+        else:
+            r_depth, n_valid, pick = _robust_with_index(samples, s.q)
     g2 = s.grid * s.grid
     valid_px = n_valid / g2 * np.minimum(area, g2)  # distinct valid pixels, estimated
     min_px = np.maximum(s.min_valid_pixels, s.min_valid_fraction * np.minimum(area, g2))
-    enough = (valid_px >= min_px) & inside
+    enough = (valid_px >= min_px) & inside & np.isfinite(r_depth)
 
-    # Floor contact of the bottom edge's centre: only meaningful for boxes not cut by the border.
-    u_c = 0.5 * (b[:, 0] + b[:, 2])
-    p_floor = floor_points(intr, mount, u_c, b[:, 3])
-    on_floor = np.isfinite(p_floor[:, 2]) & (b[:, 3] < intr.height - s.min_bottom_margin_px) & inside
-    cam = mount.translation()
-    fb = mount.optical_to_base(p_floor)
-    r_floor = np.where(on_floor, np.hypot(fb[:, 0] - cam[0], fb[:, 1] - cam[1]), np.nan)
-
-    transparent = np.isin(cls, list(s.transparent_classes))
     with np.errstate(invalid="ignore"):
-        through = enough & on_floor & (r_depth > r_floor * s.glass_ratio + s.glass_margin_m)
-    use_floor = transparent & on_floor & (through | ~enough)
-    use_depth = enough & ~use_floor
+        if s.statistic == "contact":
+            through = enough & beyond
+            # glass with something nearer in front of it: the pane itself gave no depth
+            before = enough & on_floor & ~beyond & (r_depth < r_floor / s.glass_ratio - s.glass_margin_m)
+        else:
+            through = enough & on_floor & (r_depth > r_floor * s.glass_ratio + s.glass_margin_m)
+            before = np.zeros(n, bool)
+    with np.errstate(invalid="ignore"):
+        # beyond the reach, the object's own pixels have no return: most of the box is empty
+        # (a box with plenty of depth is an object seen above something hiding its base)
+        out_of_reach = (on_floor & (n_valid < 0.5 * g2)
+                        & (r_floor > s.depth_max_m * (1 + s.contact_tol_rel) + s.contact_tol_m))
+    need_floor = (transparent & on_floor & (through | before | ~enough)) | out_of_reach
+    use_floor = need_floor & contact_ok
+    # depth known not to be the object (glass, or beyond the sensor's reach), and no usable
+    # contact: no number
+    unusable = need_floor & ~contact_ok
+    use_depth = enough & ~use_floor & ~unusable
 
     method = np.full(n, METHOD_NONE, dtype=object)
     method[use_depth] = METHOD_DEPTH
     method[use_floor] = METHOD_FLOOR
     reason = np.full(n, "", dtype=object)
     reason[use_floor & through] = "depth reads through glass: farther than the floor contact"
-    reason[use_floor & ~through] = "too few valid depth pixels; floor contact used"
+    reason[use_floor & before] = "depth in the box is an occluder in front of the glass; floor contact used"
+    reason[use_floor & ~through & ~before] = "too few valid depth pixels; floor contact used"
+    reason[use_floor & out_of_reach] = (
+        f"the object stands beyond the depth sensor's {s.depth_max_m:g} m reach; floor contact used")
     none = ~(use_depth | use_floor)
     if np.any(none):
         why = np.array(
             [f"too few valid depth pixels ({v:.0f} < {m:.0f})" for v, m in zip(valid_px[none], min_px[none], strict=True)],
             dtype=object,
         )
+        why[(valid_px >= min_px)[none] & ~np.isfinite(r_depth)[none]] = (
+            "only floor-level depth in the box: no surface of the object above the floor"
+        )
         why[transparent[none] & ~on_floor[none]] = (
             "too few valid depth pixels, and the box's bottom edge is not on the floor"
+        )
+        why[unusable[none]] = (
+            "depth in the box is not the glass, and its floor contact is too far to measure "
+            f"(one pixel moves it more than {s.floor_max_m_per_px} m)"
+        )
+        why[(unusable & out_of_reach)[none]] = (
+            f"the object stands beyond the depth sensor's {s.depth_max_m:g} m reach, and its "
+            f"floor contact is too far to measure (one pixel moves it more than {s.floor_max_m_per_px} m)"
         )
         why[~inside[none]] = "box lies outside the image"
         reason[none] = why

@@ -111,18 +111,20 @@ class BatchKalman:
     def positions(self) -> np.ndarray:
         return self.x @ self.model.H.T
 
-    def update(self, idx: np.ndarray, z: np.ndarray) -> None:
-        """Update filters `idx` with measurements z (len(idx), 2)."""
+    def update(self, idx: np.ndarray, z: np.ndarray, r: np.ndarray | None = None) -> None:
+        """Update filters `idx` with measurements z (len(idx), 2); `r` (len(idx), 2, 2) is each
+        measurement's own noise covariance (default: the model's R)."""
         if len(idx) == 0:
             return
         m = self.model
+        r = m.R if r is None else r
         x, p = self.x[idx], self.P[idx]
         y = np.asarray(z, float) - x @ m.H.T
-        s = m.H @ p @ m.H.T + m.R
+        s = m.H @ p @ m.H.T + r
         k = p @ m.H.T @ _inv2(s)
         self.x[idx] = x + np.einsum("nij,nj->ni", k, y)
         ikh = np.eye(m.dim) - k @ m.H
-        self.P[idx] = ikh @ p @ np.swapaxes(ikh, 1, 2) + k @ m.R @ np.swapaxes(k, 1, 2)
+        self.P[idx] = ikh @ p @ np.swapaxes(ikh, 1, 2) + k @ r @ np.swapaxes(k, 1, 2)
 
 
 def _inv2(s: np.ndarray) -> np.ndarray:
@@ -148,6 +150,10 @@ class TrackerSettings:
     meas_std: position noise of a person detection (depth noise, box jitter).
     static_meas_std: position noise of a static hazard's detection: larger, because the part of
         a big object (escalator, staircase) nearest the camera moves as the robot moves.
+    range_noise_rel: with detection ranges given to `step`, each detection's noise grows by this
+        share of its range (see `measurement_std`), and so do its gate and max_gate_m; ranges
+        count up to range_noise_cap_m (a depth camera's reach: a far floor-plane estimate must
+        not open a gate over half the map).
     """
 
     dt_s: float = 1.0 / 15.0
@@ -162,6 +168,19 @@ class TrackerSettings:
     meas_std: float = 0.1
     static_meas_std: float = 0.35
     init_vel_std: float = 1.5
+    range_noise_rel: float = 0.08
+    range_noise_cap_m: float = 10.0
+
+    def measurement_std(self, moving: np.ndarray, ranges: np.ndarray | None) -> np.ndarray:
+        """Per detection position noise (metres, 1 sigma): the class's base noise plus
+        range_noise_rel of its range from the camera, because depth noise, box jitter and the
+        choice of depth layer all grow with distance. Unknown range (None / NaN): base only."""
+        base = np.where(moving, self.meas_std, self.static_meas_std)
+        if ranges is None:
+            return base
+        r = np.asarray(ranges, float).reshape(-1)
+        r = np.clip(np.where(np.isfinite(r), r, 0.0), 0.0, self.range_noise_cap_m)
+        return base + self.range_noise_rel * r
 
     def models(self) -> tuple[MotionModel, MotionModel]:
         """(moving, static) motion models."""
@@ -250,14 +269,22 @@ class Tracker:
             out[i] = j
         return out
 
-    def step(self, positions: np.ndarray, classes: Sequence[str]) -> StepResult:
-        """Advance one frame with detections `positions` (M, 2) of `classes` (M names)."""
+    def step(self, positions: np.ndarray, classes: Sequence[str], ranges: np.ndarray | None = None) -> StepResult:
+        """Advance one frame with detections `positions` (M, 2) of `classes` (M names).
+
+        `ranges` (M,), optional: each detection's distance from the camera (metres; NaN =
+        unknown). A far detection is noisier; with ranges its measurement noise and gate grow
+        with distance (TrackerSettings.measurement_std), so a far hazard's wandering estimate
+        stays one track instead of fragmenting. Without ranges every detection has its
+        class's fixed noise (the textbook filter, as filterpy computes it)."""
         s = self.settings
         z = np.asarray(positions, float).reshape(-1, 2) if np.size(positions) else np.zeros((0, 2))
         if len(classes) != len(z):
             raise TrackingError(f"{len(z)} detection positions but {len(classes)} class names")
         if not np.all(np.isfinite(z)):
             raise TrackingError("detection positions contain NaN or infinite values")
+        if ranges is not None and np.size(ranges) != len(z):
+            raise TrackingError(f"{len(z)} detection positions but {np.size(ranges)} ranges")
         self.frame += 1
         det_cls = self._cls_ids(classes)
         moving_cls = {self._class_index[c] for c in s.moving_classes if c in self._class_index}
@@ -265,6 +292,10 @@ class Tracker:
 
         for g in self._groups:
             g.kf.predict()
+        std = gate_m = None
+        if ranges is not None:
+            std = s.measurement_std(det_moving, ranges)
+            gate_m = s.max_gate_m + 3 * (std - s.measurement_std(det_moving, None))
 
         det_track = np.zeros(len(z), np.int64)
         det_done = np.zeros(len(z), bool)
@@ -276,9 +307,11 @@ class Tracker:
             didx = np.flatnonzero(want)
             t_hit = np.zeros(len(g), bool)
             if len(didx):
-                ti, dj = self._associate(g, z[didx], det_cls[didx])
+                ti, dj = self._associate(g, z[didx], det_cls[didx], None if std is None else std[didx],
+                                         None if gate_m is None else gate_m[didx])
                 dj = didx[dj]
-                g.kf.update(ti, z[dj])
+                r = None if std is None else std[dj, None, None] ** 2 * np.eye(2)
+                g.kf.update(ti, z[dj], r)
                 t_hit[ti] = True
                 det_track[dj] = g.ids[ti]
                 det_done[dj] = True
@@ -307,21 +340,35 @@ class Tracker:
                     g.add(ids[sel], det_cls[new][sel], z[new][sel], confirmed)
         return StepResult(det_track, matched, len(new), dropped)
 
-    def _associate(self, g: _Group, z: np.ndarray, zc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gated Hungarian assignment of detections z (classes zc) to group g's tracks, per class."""
+    def _associate(self, g: _Group, z: np.ndarray, zc: np.ndarray, std: np.ndarray | None = None,
+                   gate_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Gated Hungarian assignment of detections z (classes zc; optional per-detection noise
+        std and distance gate gate_m) to group g's tracks, per class."""
         s = self.settings
         pos = g.kf.positions()
-        cov = g.kf.innovation_cov()
-        s_inv = _inv2(cov)
         dx = z[None, :, 0] - pos[:, 0, None]  # (T, D)
         dy = z[None, :, 1] - pos[:, 1, None]
-        a, bc, d = s_inv[:, 0, 0, None], (s_inv[:, 0, 1] + s_inv[:, 1, 0])[:, None], s_inv[:, 1, 1, None]
-        m2 = a * dx * dx + bc * dx * dy + d * dy * dy  # squared Mahalanobis, written out
+        max_gate2 = s.max_gate_m**2
+        if std is None:
+            cov = g.kf.innovation_cov()
+            s_inv = _inv2(cov)
+            a, bc, d = s_inv[:, 0, 0, None], (s_inv[:, 0, 1] + s_inv[:, 1, 0])[:, None], s_inv[:, 1, 1, None]
+            m2 = a * dx * dx + bc * dx * dy + d * dy * dy  # squared Mahalanobis, written out
+            logdet = np.log(cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0])[:, None]
+        else:
+            # S = H P H' + R_d differs per (track, detection) pair: closed-form 2x2 inverse
+            hph = g.kf.innovation_cov() - g.kf.model.R
+            r2 = (std**2)[None, :]
+            a_, d_ = hph[:, 0, 0, None] + r2, hph[:, 1, 1, None] + r2
+            b_ = 0.5 * (hph[:, 0, 1] + hph[:, 1, 0])[:, None]
+            det = a_ * d_ - b_ * b_
+            m2 = (d_ * dx * dx - 2 * b_ * dx * dy + a_ * dy * dy) / det
+            logdet = np.log(det)
+            max_gate2 = (np.asarray(gate_m, float) ** 2)[None, :]
         # Cost is the negative log-likelihood, not m2 alone: an uncertain track (long occluded)
         # would otherwise steal a certain track's detection just because its gate is wide.
-        logdet = np.log(cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0])
         e2 = dx * dx + dy * dy
-        ok = (m2 <= s.gate_chi2) & (e2 <= s.max_gate_m**2) & (g.cls[:, None] == zc[None, :])
+        ok = (m2 <= s.gate_chi2) & (e2 <= max_gate2) & (g.cls[:, None] == zc[None, :])
         t_out, d_out = [], []
         for c in np.unique(zc):
             ti = np.flatnonzero(g.cls == c)
@@ -335,7 +382,8 @@ class Tracker:
             rows = np.flatnonzero(sub_ok.any(axis=1))
             cols = np.flatnonzero(sub_ok.any(axis=0))
             ti, di, sub_ok = ti[rows], di[cols], sub_ok[np.ix_(rows, cols)]
-            cost = np.where(sub_ok, m2[np.ix_(ti, di)] + logdet[ti][:, None], 1e9)
+            lg = logdet[ti] if logdet.shape[1] == 1 else logdet[np.ix_(ti, di)]
+            cost = np.where(sub_ok, m2[np.ix_(ti, di)] + lg, 1e9)
             r, k = linear_sum_assignment(cost)
             good = sub_ok[r, k]
             t_out.append(ti[r[good]])

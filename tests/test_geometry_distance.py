@@ -167,7 +167,10 @@ def test_layer_statistic_ignores_small_nearer_things() -> None:
     hw, hh = (x2 - x1) // 4, (y2 - y1) // 4  # the inner region
     clutter[cy - hh : cy + hh, cx - hw : cx - hw + (2 * hw) // 7] = 1.2  # ~14 % of it: a bin in front
     lay = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT, DistanceSettings(statistic="layer"))
-    pct = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT, DistanceSettings(percentile=10))
+    pct = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT,
+                             DistanceSettings(statistic="percentile", percentile=10))
+    contact = estimate_distances(box[None], ["furniture"], clutter, INTR, MOUNT)  # the default
+    assert contact.point_base[0, 0] == pytest.approx(3.15, abs=0.05)
     assert lay.point_base[0, 0] == pytest.approx(3.15, abs=0.05)
     assert pct.point_base[0, 0] < 1.5  # the low percentile is what the bin sets
 
@@ -178,7 +181,135 @@ def test_floor_extended_classes_are_read_where_they_start() -> None:
     depth = render_depth(INTR, MOUNT, risers)
     boxes = np.stack([panel_box(INTR, MOUNT, p) for p in risers])
     box = np.array([boxes[:, 0].min(), boxes[:, 1].min(), boxes[:, 2].max(), boxes[:, 3].max()])
-    stairs = estimate_distances(box[None], ["staircase"], depth, INTR, MOUNT)
-    as_furniture = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT)
+    pct = DistanceSettings(statistic="percentile")
+    stairs = estimate_distances(box[None], ["staircase"], depth, INTR, MOUNT, pct)
+    as_furniture = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT, pct)
     assert stairs.distance_m[0] == pytest.approx(2.0, abs=0.1)
     assert as_furniture.distance_m[0] > stairs.distance_m[0] + 0.2  # the centre is up the flight
+    # the default reads the whole box against its floor contact: right for any class
+    for cls in ("staircase", "furniture"):
+        r = estimate_distances(box[None], [cls], depth, INTR, MOUNT)
+        assert r.distance_m[0] == pytest.approx(2.0, abs=0.05)
+
+
+# --- occluders and partly seen objects (the default "contact" statistic) -----------------------
+
+
+def _occluded_scene(occ_y: tuple[float, float], occ_x: float = 1.65):
+    """A 1.2 m wide cabinet front 3.0 m ahead of the camera with a person-sized panel nearer,
+    standing on the floor in front of part of it; the box is the cabinet's (its visible
+    extent, as a labeller or detector draws it)."""
+    far = Panel(x=3.15, y0=-0.6, y1=0.6, top=1.0)
+    occ = Panel(x=occ_x, y0=occ_y[0], y1=occ_y[1], top=1.7)
+    return render_depth(INTR, MOUNT, [far, occ]), panel_box(INTR, MOUNT, far)
+
+
+@pytest.mark.parametrize("occ_y", [(-0.15, 0.15), (-0.2, 0.2), (0.0, 0.4), (-0.6, -0.2)])
+def test_occluder_inside_the_box_does_not_set_the_distance(occ_y) -> None:
+    # a person 1.5 m away covers a third to two thirds of the cabinet's box
+    depth, box = _occluded_scene(occ_y)
+    r = estimate_distances(box[None], ["display_cabinet"], depth, INTR, MOUNT)
+    assert r.method[0] == METHOD_DEPTH
+    assert r.distance_m[0] == pytest.approx(3.0, abs=0.05)  # the cabinet, not the person
+    assert r.point_base[0, 0] == pytest.approx(3.15, abs=0.05)
+    assert -0.65 <= r.point_base[0, 1] <= 0.65  # a point on the cabinet's front
+    if occ_y[0] < 0 < occ_y[1]:  # what the old low percentile of the inner region said
+        pct = estimate_distances(box[None], ["display_cabinet"], depth, INTR, MOUNT,
+                                 DistanceSettings(statistic="percentile"))
+        assert pct.distance_m[0] < 2.0
+
+
+def test_occluder_wider_than_half_the_box_and_noise() -> None:
+    depth, box = _occluded_scene((-0.2, 0.2), occ_x=1.9)  # ~57 % of the box's width is the occluder
+    rng = np.random.default_rng(7)
+    noisy = depth + rng.normal(0, 0.0025, depth.shape).astype(np.float32) * depth**2
+    noisy[rng.random(depth.shape) < 0.2] = np.nan
+    r = estimate_distances(box[None], ["furniture"], noisy, INTR, MOUNT)
+    assert r.distance_m[0] == pytest.approx(3.0, abs=0.08)
+
+
+def test_floor_and_background_inside_the_box_are_not_the_object() -> None:
+    # a narrow post on the floor, its box widened by 40 % (a loose detector box): the floor
+    # and the wall behind fill most of it, and the wall's range is well inside the box
+    post = Panel(x=2.15, y0=-0.1, y1=0.1, top=1.2)
+    wall = Panel(x=4.15, y0=-3, y1=3, top=3.0)
+    depth = render_depth(INTR, MOUNT, [post, wall])
+    box = panel_box(INTR, MOUNT, post)
+    w = box[2] - box[0]
+    loose = box + np.array([-0.2 * w, -10, 0.2 * w, 0])
+    r = estimate_distances(np.stack([box, loose]), ["furniture", "furniture"], depth, INTR, MOUNT)
+    assert np.allclose(r.distance_m, 2.0, atol=0.05)
+
+
+def test_box_cut_by_the_image_border_takes_the_nearest_layer() -> None:
+    # bottom edge at the image border: no floor contact to check against; the nearest
+    # substantial layer (the safe side) is taken
+    near = Panel(x=0.95, y0=-0.4, y1=0.4, top=1.0)
+    depth = render_depth(INTR, MOUNT, [near, Panel(x=3.15, y0=-2, y1=2, top=2.0)])
+    box = panel_box(INTR, MOUNT, near)
+    box[3] = INTR.height
+    box[[0, 2]] = np.clip(box[[0, 2]], 0, INTR.width)
+    r = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT)
+    assert np.isnan(r.floor_range_m[0]) and r.method[0] == METHOD_DEPTH
+    assert r.distance_m[0] == pytest.approx(0.8, abs=0.05)
+
+
+def test_glass_with_a_person_in_front_uses_the_floor_contact() -> None:
+    glass = Panel(x=3.15, y0=-0.6, y1=0.6, top=2.0, glass=True)
+    person = Panel(x=1.65, y0=-0.2, y1=0.2, top=1.7)
+    depth = render_depth(INTR, MOUNT, [glass, person, Panel(x=7.0, y0=-5, y1=5, top=3.0)])
+    box = panel_box(INTR, MOUNT, glass)
+    box[[1, 3]] = np.clip(box[[1, 3]], 0, INTR.height)
+    r = estimate_distances(box[None], ["glass_door"], depth, INTR, MOUNT)
+    assert r.method[0] == METHOD_FLOOR and "occluder in front of the glass" in r.reason[0]
+    assert r.distance_m[0] == pytest.approx(3.0, abs=0.05)
+
+
+def test_box_above_the_horizon_takes_the_farthest_layer() -> None:
+    # a wall 6 m away seen only above a 0.6 m partition 1.5 m away: the wall's box ends above
+    # the horizon (its foot is hidden), and a pole 3 m away stands in front of part of it
+    wall = Panel(x=6.15, y0=-1.0, y1=1.0, top=3.0)
+    partition = Panel(x=1.65, y0=-3.0, y1=3.0, top=0.6)
+    pole = Panel(x=3.15, y0=-0.15, y1=0.15, top=3.0)
+    depth = render_depth(INTR, MOUNT, [wall, partition, pole], floor=True)
+    from inference.distance import range_factor
+
+    on_wall = np.abs(depth * range_factor(INTR, MOUNT) - 6.0) < 0.05
+    v, u = np.nonzero(on_wall)
+    box = np.array([u.min(), v.min(), u.max() + 1, v.max() + 1], float)
+    r = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT)
+    assert np.isnan(r.floor_range_m[0])  # the bottom edge's ray never meets the floor
+    assert r.method[0] == METHOD_DEPTH and r.distance_m[0] == pytest.approx(6.0, abs=0.08)
+
+
+def test_glass_near_the_horizon_gives_no_made_up_floor_distance() -> None:
+    # a glass door 20 m ahead: depth reads the wall behind it, and its floor contact is a few
+    # pixels below the horizon, where one pixel is over a metre of floor: no distance, a reason
+    glass = Panel(x=20.15, y0=-1.0, y1=1.0, top=2.2, glass=True)
+    depth = render_depth(INTR, MOUNT, [glass, Panel(x=26.0, y0=-9, y1=9, top=4.0)])
+    box = panel_box(INTR, MOUNT, glass)
+    near = Panel(x=4.15, y0=-1.0, y1=1.0, top=2.2, glass=True)
+    box_near = panel_box(INTR, MOUNT, near)
+    depth_near = render_depth(INTR, MOUNT, [near, Panel(x=8.0, y0=-9, y1=9, top=4.0)])
+    r = estimate_distances(box[None], ["glass_door"], depth, INTR, MOUNT)
+    assert r.method[0] == METHOD_NONE and "too far to measure" in r.reason[0]
+    assert np.isnan(r.distance_m[0])
+    r = estimate_distances(box_near[None], ["glass_door"], depth_near, INTR, MOUNT)
+    assert r.method[0] == METHOD_FLOOR and r.distance_m[0] == pytest.approx(4.0, abs=0.05)
+
+
+def test_object_beyond_the_depth_reach_is_read_on_the_floor_not_at_its_occluder() -> None:
+    # an elevator front 11 m ahead, past the sensor's 10 m reach (no return from it), with a
+    # person 3 m away covering a fifth of its box: the depth in the box is the person only
+    far = Panel(x=11.15, y0=-0.9, y1=0.9, top=2.2)
+    person = Panel(x=3.15, y0=-0.05, y1=0.05, top=1.7)
+    depth = render_depth(INTR, MOUNT, [far, person], floor=True)
+    depth[depth > 10.0] = np.nan  # the sensor's reach
+    box = panel_box(INTR, MOUNT, far)
+    r = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT)
+    assert r.method[0] == METHOD_FLOOR and "beyond the depth sensor" in r.reason[0]
+    assert r.distance_m[0] == pytest.approx(11.0, abs=0.4)
+    # the same box without the rule reads the person
+    old = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT,
+                             DistanceSettings(depth_max_m=1e9))
+    assert old.distance_m[0] < 5.0

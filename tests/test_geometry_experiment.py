@@ -1,5 +1,6 @@
-"""`hazardnav experiment distance` on a few simulated frames: the geometry agrees with the
-simulator's ground truth for unoccluded objects, and the report is produced."""
+"""`hazardnav experiment distance` on a few simulated frames: the frames are re-rendered
+exactly for the ground truth, the geometry agrees with it for unoccluded objects, and the
+report (per class, occlusion, method, range; worst cases) is produced."""
 
 from __future__ import annotations
 
@@ -18,9 +19,48 @@ def test_experiment_distance_on_sim_frames(store, capsys) -> None:
     assert main(["--db", str(path), "experiment", "distance"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     per = res["per_class"]
-    assert sum(v["n"] for k, v in per.items() if not k.startswith("occlusion")) > 0
-    # the typical unoccluded object is measured to within a few decimetres
+    assert res["not_reproducible"] == 0  # every stored frame re-rendered to the same labels
+    assert sum(v["n"] for k, v in per.items() if not k.startswith("occlusion")) == res["boxes"] > 0
+    # the typical unoccluded object is measured to within centimetres of its nearest visible
+    # point (seven boxes here, one of them beyond the depth reach and read on the floor plane)
     low = per.get("occlusion low")
-    if low and low["median_abs_err_m"] is not None:
-        assert low["median_abs_err_m"] < 0.5
-    assert np.isfinite(res["median_abs_err_m"])
+    assert low and low["n"] >= 5 and low["median_abs_err_m"] is not None
+    assert low["median_abs_err_m"] < 0.2
+    assert np.isfinite(res["median_abs_err_m"]) and np.isfinite(res["position_mse_m2"])
+    assert res["position_mse_without_worst5pct_m2"] <= res["position_mse_m2"]
+    assert sum(v["n"] for v in res["per_method"].values()) == res["boxes"]
+    assert res["worst"] and res["worst"][0]["sq_m2"] >= res["worst"][-1]["sq_m2"]
+
+
+def test_ground_truth_is_the_nearest_visible_point(store) -> None:
+    """The re-rendered frame's nearest pixel of an object, back-projected, lies on the object
+    (within its footprint, seen from above) and no pixel of the object is nearer."""
+    from app.cli.experiments_geometry import _footprint_distance, _nearest_visible_point, _rerender
+    from app.jobs.kinds.perception import _pose_for
+    from inference.distance import range_factor
+    from maps.sim.dataset import generate_dataset
+    from maps.sim.world import build_world
+
+    generate_dataset(store, 2, seed=5)
+    checked = 0
+    for iid in store.image_ids(source="synthetic"):
+        img = store.image(iid)
+        meta = img["meta"]
+        frame = _rerender(meta, {})
+        assert frame is not None
+        world = build_world(int(meta["world_seed"]))
+        rf = range_factor(frame.intrinsics, frame.mount)
+        pose = _pose_for(img)
+        for o in meta["objects"]:
+            try:
+                so = world.object(int(o["id"]))
+            except KeyError:
+                continue
+            if so.has_glass or not so.footprints:
+                continue
+            xy, r = _nearest_visible_point(frame, int(o["id"]), so.footprints, pose, rf)
+            mask = frame.surface_ids == o["id"]
+            assert r == float((frame.depth_m * rf)[mask].min())
+            assert _footprint_distance(xy, so.footprints) < 0.05
+            checked += 1
+    assert checked > 0

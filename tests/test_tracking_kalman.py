@@ -55,3 +55,24 @@ def test_model_matrices_are_constant_velocity() -> None:
 
     q1 = Q_discrete_white_noise(dim=2, dt=0.1, var=1.0)
     np.testing.assert_allclose(m.Q[np.ix_([0, 2], [0, 2])], q1)
+
+
+def test_per_measurement_noise_matches_filterpy() -> None:
+    # each detection carries its own R (noise growing with its range): filterpy's update(z, R)
+    model = constant_velocity_model(dt=0.1, accel_std=2.0, meas_std=0.1, init_pos_std=0.1, init_vel_std=1.5)
+    rng = np.random.default_rng(3)
+    z0 = rng.normal(size=(2, 2))
+    ours = BatchKalman(model)
+    ours.add(z0)
+    refs = [_reference(model, z0[i]) for i in range(2)]
+    for t in range(30):
+        ours.predict()
+        for r in refs:
+            r.predict()
+        z = rng.normal(size=(2, 2)) + t * 0.1
+        std = rng.uniform(0.1, 0.8, 2)
+        ours.update(np.arange(2), z, std[:, None, None] ** 2 * np.eye(2))
+        for i, r in enumerate(refs):
+            r.update(z[i].reshape(2, 1), R=np.eye(2) * std[i] ** 2)
+            np.testing.assert_allclose(ours.x[i], r.x[:, 0], rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(ours.P[i], r.P, rtol=1e-9, atol=1e-12)

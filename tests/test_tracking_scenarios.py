@@ -96,3 +96,33 @@ def test_far_detection_starts_a_new_track() -> None:
     assert r1.det_track_ids[0] != r2.det_track_ids[0]
     with pytest.raises(TrackingError, match="2 detection positions but 1 class"):
         tr.step(np.zeros((2, 2)), ["person"])
+
+
+def test_far_static_hazard_with_range_noise_stays_one_track() -> None:
+    """A staircase 8 m away whose estimate wanders as the robot moves (its nearest part
+    slides by +-0.5 m, depth noise 0.2 m, and one frame in three the estimate lands on another
+    depth layer 1.3 m nearer, as seen in the simulated runs), and a near one 1.5 m away with
+    0.05 m noise. Given the ranges, each stays one track; without them the far one fragments
+    (the fixed gate is tuned for near detections)."""
+    rng = np.random.default_rng(11)
+    far, near = np.array([8.0, 1.0]), np.array([1.5, -0.5])
+    runs = {}
+    for with_ranges in (True, False):
+        tr = Tracker(TrackerSettings(dt_s=0.1))
+        ids: dict[str, set] = {"far": set(), "near": set()}
+        for k in range(120):
+            slide = 0.5 * np.sin(k / 15.0) * np.array([0.3, 1.0])
+            flip = np.array([-1.3, 0.0]) if rng.random() < 1 / 3 else np.zeros(2)
+            z = np.stack([far + slide + flip + rng.normal(0, 0.2, 2), near + rng.normal(0, 0.05, 2)])
+            ranges = np.array([8.0, 1.5]) if with_ranges else None
+            res = tr.step(z, ["staircase", "staircase"], ranges)
+            ids["far"].add(int(res.det_track_ids[0]))
+            ids["near"].add(int(res.det_track_ids[1]))
+        runs[with_ranges] = ids
+        if with_ranges:
+            t_far = min((t for t in tr.tracks() if t.id in ids["far"]), key=lambda t: t.id)
+            assert np.hypot(t_far.x - far[0], t_far.y - far[1]) < 1.0
+    assert len(runs[True]["far"]) == 1 and len(runs[True]["near"]) == 1
+    assert len(runs[False]["far"]) > 1  # what the range-blind gate does
+    with pytest.raises(TrackingError, match="ranges"):
+        Tracker().step(np.zeros((2, 2)), ["a", "b"], np.ones(3))

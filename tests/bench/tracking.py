@@ -94,29 +94,39 @@ def run(full: bool = False) -> dict:
     warm = 5
     settings = TrackerSettings()
     out = {}
-    for name, make in (("ours", lambda: Tracker(settings)), ("baseline", lambda: NaiveTracker(settings))):
+    arms = (("ours", lambda: Tracker(settings)), ("ours_ranges", lambda: Tracker(settings)),
+            ("baseline", lambda: NaiveTracker(settings)))
+    for name, make in arms:
         rng = np.random.default_rng(0)
         pos, vel, classes = _scene(rng, n)
+        ranges = np.random.default_rng(1).uniform(0.5, 10.0, n)  # a depth camera's reach
         tr = make()
         times = []
         for f in range(frames + warm):
             pos = pos + vel * settings.dt_s
             z = pos + rng.normal(0, 0.05, pos.shape)
             t0 = time.perf_counter()
-            tr.step(z, classes)
+            if name == "ours_ranges":  # per-detection noise from range: pairwise innovation covariances
+                tr.step(z, classes, ranges)
+            else:
+                tr.step(z, classes)
             if f >= warm:
                 times.append(time.perf_counter() - t0)
-        n_tracks = len(tr) if name == "ours" else len(tr.tracks)
+        n_tracks = len(tr) if name != "baseline" else len(tr.tracks)
         out[name] = (float(np.median(times)) * 1e3, float(np.min(times)) * 1e3, n_tracks)
     ours, base = out["ours"], out["baseline"]
     print(f"tracking benchmark: {n} tracks x {n} detections per frame, {frames} frames")
     print(f"{'arm':48s} {'median ms':>10s} {'min ms':>8s} {'tracks':>7s}")
     print(f"{'ours: batched Kalman + vectorised gating':48s} {ours[0]:10.3f} {ours[1]:8.3f} {ours[2]:7d}")
+    rg = out["ours_ranges"]
+    print(f"{'ours, with detection ranges (noise per distance)':48s} {rg[0]:10.3f} {rg[1]:8.3f} {rg[2]:7d}")
     print(f"{'baseline: per-track filters, Python-loop costs':48s} {base[0]:10.3f} {base[1]:8.3f} {base[2]:7d}")
-    print(f"ratio ours/baseline: {ours[0] / base[0]:.3f}; target ours <= 5 ms: {'met' if ours[0] <= 5 else 'NOT met'}")
+    worst = max(ours[0], rg[0])
+    print(f"ratio ours/baseline: {ours[0] / base[0]:.3f}; target ours <= 5 ms: {'met' if worst <= 5 else 'NOT met'}")
     return {
         "tracks": n, "detections": n, "frames": frames,
         "ours_ms": ours[0], "ours_min_ms": ours[1], "ours_tracks_end": ours[2],
+        "ours_ranges_ms": rg[0], "ours_ranges_tracks_end": rg[2],
         "baseline": "per-track filters with Python-loop association",
         "baseline_ms": base[0], "baseline_tracks_end": base[2],
         "ratio": ours[0] / base[0], "target_ms": 5.0,
