@@ -1,8 +1,11 @@
 """Content-addressed media files beside the database.
 
 A file is stored under its sha256 (`ab/cdef....png`), so one image imported twice is stored
-once and a dataset folder can be copied as a whole. Writes go to a temporary file in the same
-folder and are renamed into place, so a reader (or a crash) never sees half a file.
+once and a dataset folder can be copied as a whole. A new file is written in place (the store
+does it inside its write transaction, before committing the rows that name it, so no reader
+looks at it half-written); a file already in place is kept only if it holds the expected bytes
+(a crash can leave a truncated one behind) and is otherwise replaced through a temporary file
+renamed into place, so a file a row names is never seen half-written.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import hashlib
 import os
 import struct
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -140,12 +143,62 @@ def metres_to_depth(depth_m: np.ndarray, scale: float) -> np.ndarray:
     return d.astype(np.uint16)
 
 
+_CREATE_NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+
+
+def _open(path: str, flags: int) -> int:
+    """os.open, creating the folder when it is missing (first file in it, or removed since)."""
+    try:
+        return os.open(path, flags, 0o644)
+    except FileNotFoundError:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        return os.open(path, flags, 0o644)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """Write every byte (os.write may take fewer than it is given), then close."""
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+    finally:
+        os.close(fd)
+
+
+def _write_error(target: str, e: OSError) -> StoreError:
+    return StoreError(f"cannot write media file {target}: {e.strerror or e}")
+
+
+@contextlib.contextmanager
+def _removed_on_error(written: str, target: str) -> Iterator[None]:
+    """Delete `written` when the block fails, so no partial file stays behind; an OSError
+    becomes a StoreError naming `target`."""
+    try:
+        yield
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.unlink(written)
+        if isinstance(e, OSError):
+            raise _write_error(target, e) from e
+        raise
+
+
+def _holds(path: str, data: bytes) -> bool:
+    """Whether the file at `path` holds exactly `data` (size first: a cheap stat decides most)."""
+    try:
+        if os.stat(path).st_size != len(data):
+            return False
+        with open(path, "rb", buffering=0) as f:
+            return f.readall() == data
+    except OSError:
+        return False
+
+
 class MediaStore:
     """A folder of content-addressed files. Paths returned are relative to `root`."""
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
-        self._dirs: set[str] = set()
 
     def rel_path(self, digest: str, ext: str) -> str:
         return f"{digest[:2]}/{digest[2:]}{ext}"
@@ -160,31 +213,51 @@ class MediaStore:
         """Store bytes; returns (relative path, True when this call created the file)."""
         digest = digest or sha256(data)
         rel = self.rel_path(digest, ext)
-        target = self.root / rel
-        if target.is_file():
-            return rel, False
-        self._write(data, rel)
-        return rel, True
+        return rel, self._put(data, rel)
 
     def put_many(self, items: Sequence[tuple[bytes | Callable[[], bytes], str, str]]
                  ) -> list[tuple[str, bool]]:
         """put() for many (data or a function returning it, ext, digest), all or nothing: when
         one fails, the files this call created are removed again. (Sequential on purpose:
-        threads made it slower on a loaded 2-core box.)"""
+        threads made it slower on a loaded 2-core box, and on ext4 file creation serialises
+        in the kernel anyway.)"""
         results: list[tuple[str, bool]] = []
+        rel_path, put = self.rel_path, self._put
         try:
-            root = os.fspath(self.root)
             for data, ext, digest in items:
-                rel = self.rel_path(digest, ext)
-                if os.path.isfile(os.path.join(root, rel)):
-                    results.append((rel, False))
-                else:
-                    self._write(data() if callable(data) else data, rel)
-                    results.append((rel, True))
+                rel = rel_path(digest, ext)
+                results.append((rel, put(data, rel)))
         except BaseException:
             self._undo(results)
             raise
         return results
+
+    def _put(self, data: bytes | Callable[[], bytes], rel: str) -> bool:
+        """Create the file `rel` holding `data`; True when this call created it.
+
+        Fast path (a new file): one exclusive create, write, close -- no existence check, no
+        temporary name, no rename. Creating files is what bounds a large import, and on ext4
+        a rename costs about as much as a create. This is safe because a new content address
+        is named by no committed row: the store writes files inside its write transaction and
+        commits the rows that name them afterwards, so no reader opens a file still being
+        written. A crash mid-write can leave a truncated file that no row names; hence a file
+        found already in place is kept only when it holds exactly these bytes, and is
+        otherwise replaced atomically (temporary name + rename), since a row may name it.
+        """
+        if callable(data):
+            data = data()
+        target = os.path.join(self.root, rel)
+        try:
+            fd = _open(target, _CREATE_NEW)
+        except FileExistsError:
+            if not _holds(target, data):
+                self._write(data, rel)
+            return False
+        except OSError as e:
+            raise _write_error(target, e) from e
+        with _removed_on_error(target, target):
+            _write_all(fd, data)
+        return True
 
     def _undo(self, results: Sequence[tuple[str, bool]]) -> None:
         for rel, new in results:
@@ -194,33 +267,11 @@ class MediaStore:
     def _write(self, data: bytes, rel: str) -> None:
         """Write to a temporary name in the target folder, then rename into place."""
         target = os.path.join(self.root, rel)
-        parent = os.path.dirname(target)
-        tmp = os.path.join(parent, f".tmp-{os.getpid()}-{threading.get_ident()}-"
-                                   f"{os.path.basename(target)}")
-        try:
-            if parent not in self._dirs:
-                os.makedirs(parent, exist_ok=True)
-                self._dirs.add(parent)
-            flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
-            try:
-                fd = os.open(tmp, flags, 0o644)
-            except FileNotFoundError:  # folder removed meanwhile (another Store's undo)
-                os.makedirs(parent, exist_ok=True)
-                fd = os.open(tmp, flags, 0o644)
-            try:
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(fd, view):]
-            finally:
-                os.close(fd)
+        tmp = os.path.join(os.path.dirname(target), f".tmp-{os.getpid()}-"
+                           f"{threading.get_ident()}-{os.path.basename(target)}")
+        with _removed_on_error(tmp, target):
+            _write_all(_open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), data)
             os.replace(tmp, target)
-        except BaseException as e:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            if isinstance(e, OSError):
-                raise StoreError(f"cannot write media file {target}: "
-                                 f"{e.strerror or e}") from e
-            raise
 
     def read(self, rel: str) -> bytes:
         return (self.root / rel).read_bytes()
@@ -229,8 +280,5 @@ class MediaStore:
         """Delete a file we created (used to undo a failed import); empty folders go too."""
         p = self.root / rel
         p.unlink(missing_ok=True)
-        try:
+        with contextlib.suppress(OSError):  # not empty: other files live there
             p.parent.rmdir()
-            self._dirs.discard(os.fspath(p.parent))
-        except OSError:
-            pass

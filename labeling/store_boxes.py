@@ -29,6 +29,7 @@ from labeling.validate import (
 )
 
 _CHUNK = 500  # max SQL parameters per IN (...) query chunk
+_REBUILD_MIN = 5000  # bulk inserts of at least this many boxes may rebuild the box indexes
 _BOX_FIELDS = (
     "class_name", "class_id", "x1", "y1", "x2", "y2", "source", "score", "occlusion",
     "occlusion_fraction", "review", "author",
@@ -78,15 +79,15 @@ class BoxesMixin:
 
         The images' box counters are updated once per image here instead of by the per-row
         trigger, which is dropped and re-created inside this transaction, so no other
-        connection ever sees it missing. `counted`: images inserted just now with their
+        connection ever sees it missing; a big insert into a small table rebuilds the box
+        indexes the same way (see below). `counted`: images inserted just now with their
         counters already set."""
         if not tuples:
             return 0
         short = now is not None
         delta: dict[int, list[int]] = {}
-        for t in tuples:
-            if counted and t[0] in counted:
-                continue
+        rest = tuples if not counted else [t for t in tuples if t[0] not in counted]
+        for t in rest:
             d = delta.setdefault(t[0], [0, 0])
             d[0] += 1
             if len(t) > 6:
@@ -105,17 +106,34 @@ class BoxesMixin:
                    "occlusion, occlusion_fraction, review, author, created, updated, version) "
                    "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)")
         with self.atomic():
+            conn = self._conn
             trigger = self._scalar(
                 "SELECT sql FROM sqlite_master WHERE type = 'trigger' AND name = 'boxes_ai'")
+            # Into a (nearly) empty table, building the indexes once afterwards (a sort) is
+            # faster than updating them row by row: drop and re-create them inside this
+            # transaction, so, like the trigger, no other connection ever sees them missing.
+            # Into a big table, rebuilding would cost more than it saves: keep them.
+            indexes: list[tuple[str, str]] = []
+            if len(tuples) >= _REBUILD_MIN and self._scalar(
+                    "SELECT COUNT(*) FROM (SELECT 1 FROM boxes LIMIT ?)",
+                    (len(tuples),)) < len(tuples):
+                indexes = conn.execute(
+                    "SELECT name, sql FROM sqlite_master WHERE type = 'index' AND "
+                    "tbl_name = 'boxes' AND sql IS NOT NULL ORDER BY name").fetchall()
             if trigger:
-                self._conn.execute("DROP TRIGGER boxes_ai")
+                conn.execute("DROP TRIGGER boxes_ai")
+            for name, _ in indexes:
+                conn.execute(f'DROP INDEX "{name}"')
             try:
-                self._conn.executemany(sql, tuples)
+                conn.executemany(sql, tuples)
             finally:
-                # After an error that already ended the transaction, ROLLBACK restored it.
-                if trigger and self._conn.in_transaction:
-                    self._conn.execute(trigger)
-            self._conn.executemany(
+                # After an error that already ended the transaction, ROLLBACK restored them.
+                if conn.in_transaction:
+                    for _, index_sql in indexes:
+                        conn.execute(index_sql)
+                    if trigger:
+                        conn.execute(trigger)
+            conn.executemany(
                 "UPDATE images SET n_boxes = n_boxes + ?, n_pending = n_pending + ? "
                 "WHERE id = ?", [(n, k, i) for i, (n, k) in delta.items()])
         return len(tuples)

@@ -213,20 +213,26 @@ class ImagesMixin:
 
     def gc_media(self) -> int:
         """Delete content-addressed media files no image refers to (after deletions or a
-        crashed import); returns how many."""
-        with self._lock:
+        crashed import); returns how many.
+
+        Runs inside a write transaction: every writer puts its files in place inside its own
+        write transaction, before committing the rows that name them, so holding the write
+        lock is what keeps this from deleting files of an import still in progress (in this
+        or another process). Writers wait meanwhile (busy timeout), readers do not."""
+        n = 0
+        with self.atomic():
             used = {r[0] for r in self._conn.execute(
                 "SELECT file FROM images UNION SELECT depth_file FROM images "
                 "WHERE depth_file IS NOT NULL")}
-        n = 0
-        for p in self.media_dir.glob("??/*"):
-            rel = p.relative_to(self.media_dir).as_posix()
-            digest = p.parent.name + p.name.split(".", 1)[0]
-            # Only content-addressed files: models/, jobs/ and other folders are never touched.
-            if (p.is_file() and rel not in used and len(digest) == 64
-                    and all(c in "0123456789abcdef" for c in digest)):
-                p.unlink()
-                n += 1
+            for p in self.media_dir.glob("??/*"):
+                rel = p.relative_to(self.media_dir).as_posix()
+                digest = p.parent.name + p.name.split(".", 1)[0]
+                # Only content-addressed files: models/, jobs/ and other folders are never
+                # touched.
+                if (p.is_file() and rel not in used and len(digest) == 64
+                        and all(c in "0123456789abcdef" for c in digest)):
+                    p.unlink()
+                    n += 1
         return n
 
     # ---- filtered reads (the UI's next/previous) ---------------------------------

@@ -108,6 +108,49 @@ def test_fuzz_coco(text: str) -> None:
         only_format_errors(read_coco, d / "ann.json")
 
 
+def _outcome(path: Path):
+    """read_coco's result in comparable form: the records as tuples, or the error text."""
+    try:
+        recs = read_coco(path)
+    except ImportFormatError as e:
+        return ("error", str(e))
+    return ("ok", recs.classes, [
+        (im.name, im.width, im.height, str(im.file), im.split,
+         [(b.class_name, float(b.x1), float(b.y1), float(b.x2), float(b.y2), b.occlusion,
+           b.score, b.source) for b in im.boxes]) for im in recs.images])
+
+
+@FUZZ
+@given(text=mutated_json(COCO_BASE))
+def test_coco_typed_decode_agrees_with_plain_json(text: str) -> None:
+    """The msgspec fast path and the json.loads path give the same records, or the same
+    error, for any input (the fast path hands whatever it does not take to the plain one)."""
+    import labeling.formats.coco as coco
+
+    assert coco._DECODER is not None  # installed with viser; else this test compares nothing
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        png(d / "a.png")
+        png(d / "b.png", 7, 9)
+        (d / "ann.json").write_text(text)
+        fast = _outcome(d / "ann.json")
+        saved, coco._DECODER = coco._DECODER, None
+        try:
+            plain = _outcome(d / "ann.json")
+        finally:
+            coco._DECODER = saved
+    assert fast == plain
+
+
+def test_coco_typed_decode_takes_the_common_file() -> None:
+    """The base document goes through the typed decode (not only through the fallback)."""
+    import labeling.formats.coco as coco
+
+    doc = coco._DECODER.decode(json.dumps(COCO_BASE).encode())
+    assert [a.bbox for a in doc.annotations] == [(1.0, 1.0, 5.0, 5.0), (0.5, 2.0, 3.0, 4.0)]
+    assert doc.annotations[1].score == 0.5 and doc.annotations[0].score is coco.msgspec.UNSET
+
+
 LABELME_BASE = {"version": "5.4.1", "flags": {}, "imagePath": "a.png", "imageData": None,
                 "imageWidth": 20, "imageHeight": 10,
                 "shapes": [{"label": "person", "points": [[1, 1], [5, 6]], "shape_type": "rectangle"},

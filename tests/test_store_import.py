@@ -209,3 +209,57 @@ def test_media_write_failure_leaves_nothing(store: Store) -> None:
     assert _snapshot(store) == before
     blocker.unlink()
     assert store.import_records(recs)["images"] == 12
+
+
+def _schema(store: Store) -> list:
+    return store.db.execute("SELECT type, name, sql FROM sqlite_master ORDER BY name").fetchall()
+
+
+def test_big_import_rebuilds_box_indexes_inside_its_transaction(store: Store) -> None:
+    """Bulk box inserts into an almost empty table drop and re-create the box indexes: after
+    a good import and after one that fails midway the schema is exactly as before."""
+    schema = _schema(store)
+    recs = _records(240, boxes=25)  # 6,000 boxes: above the rebuild threshold
+    store.import_records(recs)
+    assert _schema(store) == schema
+    assert store.info()["tables"]["boxes"] == 6000
+    plan = store.db.execute("EXPLAIN QUERY PLAN SELECT id FROM boxes WHERE class_id = 1 "
+                            "AND image_id > 5").fetchall()
+    assert "idx_boxes_class" in str(plan)
+
+    fresh = Store.memory()
+    try:
+        before = _snapshot(fresh)
+        schema = _schema(fresh)
+        fresh.db.execute("CREATE TRIGGER no_more BEFORE INSERT ON boxes "
+                         "WHEN NEW.image_id = 200 BEGIN SELECT RAISE(ABORT, 'refused'); END")
+        with pytest.raises(Exception, match="refused"):
+            fresh.import_records(recs)
+        fresh.db.execute("DROP TRIGGER no_more")
+        assert _snapshot(fresh) == before and _schema(fresh) == schema
+    finally:
+        fresh.close()
+
+
+def test_truncated_leftover_media_file_is_replaced(store: Store) -> None:
+    """A file left at an image's content address by a crash mid-write (truncated, no row
+    names it) is not trusted: the import writes the right bytes. A complete file already in
+    place is kept, and a failed import does not remove it (it was there before)."""
+    import hashlib
+
+    recs = _records(6)
+    data = [im.data for im in recs.images]
+    addr = [store.media.rel_path(hashlib.sha256(d).hexdigest(), ".png") for d in data]
+    (store.media_dir / addr[2]).parent.mkdir(parents=True, exist_ok=True)
+    (store.media_dir / addr[2]).write_bytes(data[2][: len(data[2]) // 2])  # crash leftover
+    (store.media_dir / addr[4]).parent.mkdir(parents=True, exist_ok=True)
+    (store.media_dir / addr[4]).write_bytes(data[4])  # complete, unreferenced
+    with pytest.raises(ValidationError):
+        store.import_records(_records(6, bad_at=5))
+    assert (store.media_dir / addr[4]).read_bytes() == data[4]
+    assert not (store.media_dir / addr[0]).exists()
+    store.import_records(recs)
+    for k, d in enumerate(data):
+        iid = store.image_by_sha(hashlib.sha256(d).hexdigest())["id"]
+        assert Path(store.image(iid)["path"]).read_bytes() == d, k
+    assert not list(store.media_dir.rglob(".tmp-*"))

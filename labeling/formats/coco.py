@@ -17,10 +17,17 @@ import json
 import os
 import re
 from pathlib import Path
+from typing import Any
+
+try:
+    import msgspec
+except ImportError:  # pragma: no cover - installed with viser; json alone still works
+    msgspec = None
 
 from labeling.errors import ImportFormatError
 from labeling.formats.common import (
     BOX_SLOP_PX,
+    MAX_IMAGE_SIZE,
     Progress,
     all_classes,
     as_number,
@@ -33,6 +40,7 @@ from labeling.formats.common import (
     get_str,
     image_size,
     load_json,
+    read_bytes,
     report,
     split_alias,
     type_name,
@@ -84,7 +92,31 @@ def read_coco(path: Path, images: Path | None = None, *, split: str | None = Non
 
 
 def _read_one(path: Path, images: Path | None, split: str | None, progress: Progress) -> DatasetRecords:
-    doc = get_dict(load_json(path), path, "(top level)")
+    """One COCO JSON file. Tries the typed decode first (msgspec checks the 50,000 annotations'
+    types in C, several times faster than json.loads + Python checks); any file it does not
+    take, or any problem found on the way, sends the file through the plain path, which alone
+    words the errors -- so both paths give the same records, and errors are always the plain
+    path's."""
+    raw = read_bytes(path)
+    if _DECODER is not None:
+        try:
+            doc = _DECODER.decode(raw)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            doc = None  # malformed, or valid but unusual (BOM, 640.0 as a width...): plain path
+        if doc is not None:
+            top = {k: v for k, v in (("categories", doc.categories), ("images", doc.images))
+                   if v is not msgspec.UNSET}
+            try:
+                return _read_doc(path, top, doc.annotations, images, split, progress, typed=True)
+            except _Plain:
+                pass
+    doc = get_dict(load_json(path, raw), path, "(top level)")
+    return _read_doc(path, doc, None, images, split, progress, typed=False)
+
+
+def _read_doc(path: Path, doc: dict, anns: list | None, images: Path | None, split: str | None,
+              progress: Progress, typed: bool) -> DatasetRecords:
+    """Categories, images, then annotations (`anns` None: the plain path takes them from doc)."""
     word = _split_word(path)
     if split is not None:
         the_split = check_split(split)
@@ -145,7 +177,10 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
         if file is None:
             raise ImportFormatError(path, f"{fld}.file_name", f"image file '{name}' not found "
                                     f"(looked in {', '.join(str(d) for d in dict.fromkeys(search_dirs))})")
-        if "width" in im or "height" in im:
+        w, h = im.get("width"), im.get("height")
+        if type(w) is int and type(h) is int and 0 < w <= MAX_IMAGE_SIZE and 0 < h <= MAX_IMAGE_SIZE:
+            pass  # what as_size would return; it words the problem in every other case
+        elif "width" in im or "height" in im:
             w = as_size(im.get("width"), path, f"{fld}.width")
             h = as_size(im.get("height"), path, f"{fld}.height")
         else:
@@ -154,16 +189,27 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
         if i % 500 == 0:
             report(progress, i / n_total)
 
-    anns = get_list(doc, "annotations", path, "annotations", required=False)
+    if anns is None:
+        anns = get_list(doc, "annotations", path, "annotations", required=False)
+    (_add_typed if typed else _add_plain)(anns, path, recs, cat_names)
+    report(progress, 1.0)
+    return DatasetRecords(classes=classes, images=list(recs.values()))
+
+
+def _fast_images(recs: dict) -> dict:
+    """Per image: (width, height, width + slop, height + slop, append to its boxes), so the
+    annotation loops look each image up once and read no attributes."""
     slop = BOX_SLOP_PX
-    # Per image: (width, height, width + slop, height + slop, append to its boxes), so the
-    # loop below looks each image up once and reads no attributes.
-    fast = {iid: (float(r.width), float(r.height), r.width + slop, r.height + slop,
+    return {iid: (float(r.width), float(r.height), r.width + slop, r.height + slop,
                   r.boxes.append) for iid, r in recs.items()}
-    fast_get, cat_get, num, id_types = fast.get, cat_names.get, _NUM, _ID_TYPES
+
+
+def _add_plain(anns: list, path: Path, recs: dict, cat_names: dict) -> None:
+    """Annotations as json.loads gave them (any types): the fast path takes the common
+    well-formed annotation; anything unusual goes through _read_ann, which names the problem."""
+    slop = BOX_SLOP_PX
+    fast_get, cat_get, num, id_types = _fast_images(recs).get, cat_names.get, _NUM, _ID_TYPES
     for i, a in enumerate(anns):
-        # Fast path for the common well-formed annotation (50,000 of them must load in well
-        # under a second); anything unusual goes through _read_ann, which names the problem.
         if type(a) is dict and "score" not in a and "attributes" not in a:
             iid, cid, bbox = a.get("image_id"), a.get("category_id"), a.get("bbox")
             if (type(iid) in id_types and type(cid) in id_types and type(bbox) is list
@@ -184,8 +230,67 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
                             continue
         box, rec = _read_ann(a, i, path, recs, cat_names)
         rec.boxes.append(box)
-    report(progress, 1.0)
-    return DatasetRecords(classes=classes, images=list(recs.values()))
+
+
+def _add_typed(anns: list, path: Path, recs: dict, cat_names: dict) -> None:
+    """Annotations from the typed decode (ids int | str, bbox four floats): the same fast
+    path as _add_plain without the type checks; anything else goes through _read_ann, and
+    if that finds a problem the whole file is read again by the plain path (raise _Plain),
+    whose error message is the one users see."""
+    slop, unset = BOX_SLOP_PX, msgspec.UNSET
+    fast_get, cat_get = _fast_images(recs).get, cat_names.get
+    for i, a in enumerate(anns):
+        score, attrs = a.score, a.attributes
+        if score is unset and attrs is unset:
+            im, cls = fast_get(a.image_id), cat_get(a.category_id)
+            x, y, w, h = a.bbox
+            if (im is not None and cls is not None and w > 0 and h > 0
+                    and x >= -slop and y >= -slop):
+                fw, fh, lim_w, lim_h, add = im
+                x2, y2 = x + w, y + h
+                if x2 <= lim_w and y2 <= lim_h:
+                    x1, y1 = (x if x > 0 else 0.0), (y if y > 0 else 0.0)
+                    if x2 > fw:
+                        x2 = fw
+                    if y2 > fh:
+                        y2 = fh
+                    if x1 < x2 and y1 < y2:
+                        add(BoxRecord(cls, x1, y1, x2, y2))
+                        continue
+        d = {"image_id": a.image_id, "category_id": a.category_id, "bbox": list(a.bbox)}
+        if score is not unset:
+            d["score"] = score
+        if attrs is not unset:
+            d["attributes"] = attrs
+        try:
+            box, rec = _read_ann(d, i, path, recs, cat_names)
+        except ImportFormatError:
+            raise _Plain from None
+        rec.boxes.append(box)
+
+
+class _Plain(Exception):
+    """The typed path met something only the plain path may word: read the file again."""
+
+
+if msgspec is not None:
+    class _Ann(msgspec.Struct):
+        """The annotation fields we read (others are skipped without being built)."""
+
+        image_id: int | str
+        category_id: int | str
+        bbox: tuple[float, float, float, float]
+        score: Any = msgspec.UNSET
+        attributes: Any = msgspec.UNSET
+
+    class _Doc(msgspec.Struct):
+        categories: Any = msgspec.UNSET
+        images: Any = msgspec.UNSET
+        annotations: list[_Ann] = []  # noqa: RUF012 (msgspec copies mutable defaults)
+
+    _DECODER = msgspec.json.Decoder(_Doc)
+else:  # pragma: no cover - viser depends on msgspec, so it is installed with hazardnav
+    _DECODER = None
 
 
 _ID_TYPES = (int, str)

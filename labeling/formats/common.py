@@ -25,6 +25,7 @@ from labeling.errors import ImportFormatError
 from labeling.records import SPLITS, BoxRecord, DatasetRecords, ImageRecord
 
 BOX_SLOP_PX = 1.0
+MAX_IMAGE_SIZE = 1_000_000  # px: a larger width or height is a corrupt file, not an image
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".gif")
 
 Progress = Callable[[float], None] | None
@@ -54,16 +55,21 @@ def report(progress: Progress, fraction: float) -> None:
         progress(min(1.0, max(0.0, fraction)))
 
 
+def read_bytes(path: Path) -> bytes:
+    """A file's bytes; a file that cannot be read is an ImportFormatError naming it."""
+    try:
+        return Path(path).read_bytes()
+    except OSError as e:
+        raise ImportFormatError(path, None, f"cannot read file: {e.strerror or e}") from None
+
+
 def load_json(path: Path, data: bytes | None = None) -> Any:
     """Parse a JSON file strictly (NaN/Infinity are refused: they are not JSON)."""
 
     def bad_constant(name: str) -> Any:
         raise ValueError(f"{name} is not valid JSON")
 
-    try:
-        raw = data if data is not None else Path(path).read_bytes()
-    except OSError as e:
-        raise ImportFormatError(path, None, f"cannot read file: {e.strerror or e}") from None
+    raw = data if data is not None else read_bytes(path)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -147,7 +153,7 @@ def as_size(v: Any, file: Path, field: str) -> int:
     f = as_number(v, file, field)
     if f != int(f) or f <= 0:
         raise ImportFormatError(file, field, f"expected a positive integer, got {v!r}")
-    if f > 1_000_000:
+    if f > MAX_IMAGE_SIZE:
         raise ImportFormatError(file, field, f"implausible image size {v!r}")
     return int(f)
 
@@ -187,6 +193,34 @@ def image_size(path: Path | None = None, data: bytes | None = None, *, label: ob
     if w <= 0 or h <= 0:
         raise ImportFormatError(where, None, f"image has size {w}x{h}")
     return int(w), int(h)
+
+
+def folder_split(rel: Path) -> str | None:
+    """The split a folder on a file's way names (`valid/x.json` -> 'val'), or None."""
+    return next((s for s in map(split_alias, rel.parts[:-1]) if s), None)
+
+
+def read_per_file(files: list[Path], root: Path, classes: list[str],
+                  split_for: Callable[[Path], str], read_one: Callable[[Path, str], ImageRecord],
+                  progress: Progress = None) -> DatasetRecords:
+    """Records of a format with one annotation file per image (labelme, VOC).
+
+    `split_for(path relative to root)` picks each file's split, `read_one(file, split)` reads
+    it; `classes` (say, from a labels.txt) come first, then every other class the boxes name,
+    in the order first seen, so the class list is stable from one import to the next."""
+    classes = list(classes)
+    out = DatasetRecords()
+    for i, f in enumerate(files):
+        rec = read_one(f, split_for(f.relative_to(root)))
+        for b in rec.boxes:
+            if b.class_name not in classes:
+                classes.append(b.class_name)
+        out.images.append(rec)
+        if i % 100 == 0:
+            report(progress, i / len(files))
+    out.classes = classes
+    report(progress, 1.0)
+    return out
 
 
 def walk_files(root: Path):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import math
 from pathlib import Path
 
 from labeling.errors import ImportFormatError
@@ -25,14 +26,15 @@ from labeling.formats.common import (
     as_size,
     check_box,
     check_split,
+    folder_split,
     get_dict,
     get_list,
     get_str,
     image_size,
     load_json,
+    read_per_file,
     read_text,
     report,
-    split_alias,
     type_name,
     unique_names,
     walk_files,
@@ -60,20 +62,9 @@ def read_labelme(path: Path, images: Path | None = None, *, split: str | None = 
     if labels.is_file():
         classes = [c.strip() for c in read_text(labels).splitlines()
                    if c.strip() and not c.strip().startswith("__") and c.strip() != "_background_"]
-    out = DatasetRecords()
-    for i, f in enumerate(files):
-        rel = f.relative_to(root)
-        sp = forced or next((split_alias(p) for p in rel.parts[:-1] if split_alias(p)), None) or "train"
-        rec = _read_one(f, images, sp)
-        for b in rec.boxes:
-            if b.class_name not in classes:
-                classes.append(b.class_name)
-        out.images.append(rec)
-        if i % 100 == 0:
-            report(progress, i / len(files))
-    out.classes = classes
-    report(progress, 1.0)
-    return out
+    return read_per_file(files, root, classes,
+                         lambda rel: forced or folder_split(rel) or "train",
+                         lambda f, sp: _read_one(f, images, sp), progress)
 
 
 def _read_one(f: Path, images: Path | None, split: str) -> ImageRecord:
@@ -136,7 +127,7 @@ def _read_one(f: Path, images: Path | None, split: str) -> ImageRecord:
             raise ImportFormatError(f, f"{fld}.points", f"a polygon needs >= 3 points, got {len(xy)}")
         if kind == "circle":
             (cx, cy), (ex, ey) = xy
-            r = ((ex - cx) ** 2 + (ey - cy) ** 2) ** 0.5
+            r = math.hypot(ex - cx, ey - cy)  # inf, not OverflowError, for huge points
             x1, y1, x2, y2 = cx - r, cy - r, cx + r, cy + r
         else:
             xs, ys = [p[0] for p in xy], [p[1] for p in xy]

@@ -28,11 +28,12 @@ from labeling.formats.common import (
     check_split,
     find_image,
     fmt_num,
+    folder_split,
     image_size,
     parse_number,
+    read_per_file,
     read_text,
     report,
-    split_alias,
     unique_names,
     walk_files,
     write_image,
@@ -93,21 +94,9 @@ def read_voc(path: Path, images: Path | None = None, *, split: str | None = None
     if labels.is_file():
         classes = [ln.strip() for ln in read_text(labels).splitlines() if ln.strip()]
 
-    out = DatasetRecords()
-    for i, x in enumerate(xmls):
-        rel = x.relative_to(root)
-        sp = forced or split_of.get(x.stem) or next(
-            (split_alias(p) for p in rel.parts[:-1] if split_alias(p)), None) or "train"
-        rec = _read_one(x, root, images, sp)
-        for b in rec.boxes:
-            if b.class_name not in classes:
-                classes.append(b.class_name)
-        out.images.append(rec)
-        if i % 100 == 0:
-            report(progress, i / len(xmls))
-    out.classes = classes
-    report(progress, 1.0)
-    return out
+    return read_per_file(xmls, root, classes,
+                         lambda rel: forced or split_of.get(rel.stem) or folder_split(rel) or "train",
+                         lambda x, sp: _read_one(x, root, images, sp), progress)
 
 
 def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageRecord:
