@@ -101,10 +101,11 @@ class DistanceSettings:
         bottom is cut off there, so its bottom edge is not the floor contact.
     depth_max_m: the depth sensor's reach (inference.depth's default range). A box whose
         bottom edge meets the floor beyond it shows an object depth cannot see: whatever depth
-        the box holds is something nearer, so the floor contact is used where it is a
-        measurement (floor_max_m_per_px), and no distance is given where it is not. Only when
-        most of the box has no return, as the object's own pixels then have none: a box full
-        of depth is an object whose base something else hides.
+        the box holds is something nearer, and no distance is given, with that reason. (Its
+        floor contact would be a number, but one pixel of box error is ~0.4 m of floor out
+        there: in the tracking experiment such far positions tripled the identity switches.)
+        Only when most of the box has no return, as the object's own pixels then have none: a
+        box full of depth is an object whose base something else hides.
     floor_max_m_per_px: the floor fallback is used only where one pixel of bottom-edge error
         moves the contact by at most this much (about 12 m ahead for a 0.6 m high camera):
         nearer the horizon the contact is not a measurement (a box 3 px off reads 100 m).
@@ -497,11 +498,11 @@ def estimate_distances(
         # (a box with plenty of depth is an object seen above something hiding its base)
         out_of_reach = (on_floor & (n_valid < 0.5 * g2)
                         & (r_floor > s.depth_max_m * (1 + s.contact_tol_rel) + s.contact_tol_m))
-    need_floor = (transparent & on_floor & (through | before | ~enough)) | out_of_reach
+    need_floor = transparent & on_floor & (through | before | ~enough) & ~out_of_reach
     use_floor = need_floor & contact_ok
-    # depth known not to be the object (glass, or beyond the sensor's reach), and no usable
-    # contact: no number
-    unusable = need_floor & ~contact_ok
+    # depth known not to be the object (glass without a usable contact, or an object beyond
+    # the sensor's reach): no number
+    unusable = (need_floor & ~contact_ok) | out_of_reach
     use_depth = enough & ~use_floor & ~unusable
 
     method = np.full(n, METHOD_NONE, dtype=object)
@@ -511,8 +512,6 @@ def estimate_distances(
     reason[use_floor & through] = "depth reads through glass: farther than the floor contact"
     reason[use_floor & before] = "depth in the box is an occluder in front of the glass; floor contact used"
     reason[use_floor & ~through & ~before] = "too few valid depth pixels; floor contact used"
-    reason[use_floor & out_of_reach] = (
-        f"the object stands beyond the depth sensor's {s.depth_max_m:g} m reach; floor contact used")
     none = ~(use_depth | use_floor)
     if np.any(none):
         why = np.array(
@@ -529,9 +528,9 @@ def estimate_distances(
             "depth in the box is not the glass, and its floor contact is too far to measure "
             f"(one pixel moves it more than {s.floor_max_m_per_px} m)"
         )
-        why[(unusable & out_of_reach)[none]] = (
-            f"the object stands beyond the depth sensor's {s.depth_max_m:g} m reach, and its "
-            f"floor contact is too far to measure (one pixel moves it more than {s.floor_max_m_per_px} m)"
+        why[out_of_reach[none]] = (
+            f"the box's floor contact is beyond the depth sensor's {s.depth_max_m:g} m reach: "
+            "the depth in it is something nearer than the object"
         )
         why[~inside[none]] = "box lies outside the image"
         reason[none] = why

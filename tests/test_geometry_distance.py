@@ -298,7 +298,7 @@ def test_glass_near_the_horizon_gives_no_made_up_floor_distance() -> None:
     assert r.method[0] == METHOD_FLOOR and r.distance_m[0] == pytest.approx(4.0, abs=0.05)
 
 
-def test_object_beyond_the_depth_reach_is_read_on_the_floor_not_at_its_occluder() -> None:
+def test_object_beyond_the_depth_reach_gets_no_distance_not_its_occluders() -> None:
     # an elevator front 11 m ahead, past the sensor's 10 m reach (no return from it), with a
     # person 3 m away covering a fifth of its box: the depth in the box is the person only
     far = Panel(x=11.15, y0=-0.9, y1=0.9, top=2.2)
@@ -307,8 +307,9 @@ def test_object_beyond_the_depth_reach_is_read_on_the_floor_not_at_its_occluder(
     depth[depth > 10.0] = np.nan  # the sensor's reach
     box = panel_box(INTR, MOUNT, far)
     r = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT)
-    assert r.method[0] == METHOD_FLOOR and "beyond the depth sensor" in r.reason[0]
-    assert r.distance_m[0] == pytest.approx(11.0, abs=0.4)
+    assert r.method[0] == METHOD_NONE and "beyond the depth sensor's 10 m reach" in r.reason[0]
+    assert np.isnan(r.distance_m[0])
+    assert r.floor_range_m[0] == pytest.approx(11.0, abs=0.4)  # where its contact says it is
     # the same box without the rule reads the person
     old = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT,
                              DistanceSettings(depth_max_m=1e9))
