@@ -88,3 +88,29 @@ def test_cli_train_eval_predict(store, capsys) -> None:
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["missed"] == 1.0  # all free
     assert main(["--db", str(path), "stixels", "predict", "--split", "val"]) == 0
     assert main(["--db", str(path), "stixels", "eval", "--split", "nosuch"]) == 1
+
+
+def test_cli_train_sizes_readout_and_val_threshold(store, capsys) -> None:
+    from app.cli.main import main
+    from app.jobs.kinds.perception import stixel_model_for
+
+    _fill(store)
+    path = store.path
+    store.close()
+    torch.set_num_threads(1)
+    assert main(["--db", str(path), "stixels", "train", "--iterations", "20", "--batch-size", "16", "--threads", "1",
+                 "--filters", "8,12", "--fc", "24,16", "--readout", "pl", "--tune-threshold"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    from labeling.store import Store
+
+    s = Store.open(path, create=False)
+    try:
+        row, net = stixel_model_for(s, out["model_id"])
+    finally:
+        s.close()
+    assert net.config.conv == ((8, 3), (12, 3)) and net.config.fc == (24, 16) and net.config.readout == "pl"
+    # the threshold chosen on val is stored with the model, so eval and predict use it
+    assert net.config.threshold == out["threshold"] == row["metrics"]["threshold"]
+    assert 0.05 <= out["threshold"] <= 0.95
+    assert main(["--db", str(path), "stixels", "train", "--iterations", "5", "--filters", "8"]) == 2
+    assert "--filters" in capsys.readouterr().err

@@ -69,3 +69,19 @@ def test_predict_rows_one_batch_per_frame_list() -> None:
     assert m.training  # predict does not leave the model in eval mode
     with pytest.raises(StixelError, match="expects 640x480"):
         predict_rows(m, np.zeros((240, 320, 3), np.uint8))
+
+
+def test_pl_readout_is_the_sub_bin_row_between_the_two_best_adjacent_bins() -> None:
+    cfg = StixelConfig(readout="pl")
+    p = np.full((3, 50), 0.0)
+    p[0, 10], p[0, 11] = 0.6, 0.4  # row 320 + 4 * 0.4 = 321.6 (bin readout: 320)
+    p[1, 20], p[1, 19], p[1, 21] = 0.5, 0.3, 0.2  # neighbour above is the more probable one
+    p[2, 49], p[2, 48] = 0.9, 0.1  # last bin: its only neighbour is 48
+    pred = decode(p, cfg)
+    np.testing.assert_allclose(pred.rows, [321.6, 360.0 - 4 * 0.3 / 0.8, 476.0 - 4 * 0.1], atol=1e-9)
+    assert decode(p, cfg, readout="bin").rows.tolist() == [320.0, 360.0, 476.0]
+    # the free decision does not depend on the readout
+    for how in ("bin", "pl"):
+        assert np.isnan(decode(p, cfg, threshold=0.55, readout=how).rows).tolist() == [False, True, False]
+    with pytest.raises(StixelError, match="readout"):
+        StixelConfig(readout="mean")

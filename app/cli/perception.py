@@ -13,6 +13,11 @@ import click
 from app.cli.main import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
 
+# defaults of `hazardnav experiment stixels` (the README table): measured on the shared 2-core
+# machine, see the README's "Reference experiments"
+EXPERIMENT = {"images": 2000, "iterations": 10000, "lr": 1e-3, "free_weight": 0.1, "filters": "32,64",
+              "fc": "512,256", "readout": "bin"}
+
 
 def _zone_table(m: dict) -> str:
     lines = [f"{'zone':>4s} {'rows':>9s} {'n':>6s} {'within4':>8s} {'mse px2':>9s}"]
@@ -35,6 +40,34 @@ def _summary(m: dict) -> str:
             f"false alarms {pct(m.get('false_alarm'))}")
 
 
+def _int_list(text: str | None, n: int, what: str) -> list[int] | None:
+    """'32,64' -> [32, 64]; a clear error naming the option otherwise."""
+    if text is None:
+        return None
+    try:
+        vals = [int(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n or min(vals) < 1:
+        raise click.BadParameter(f"{what} needs {n} positive integers separated by commas, got {text!r}")
+    return vals
+
+
+def _size_params(filters: str | None, kernels: str | None, fc: str | None) -> dict:
+    """Network sizes from the CLI as job params (conv = ((f1, k1), (f2, k2)), fc = (h1, h2))."""
+    out: dict = {}
+    f = _int_list(filters, 2, "--filters")
+    k = _int_list(kernels, 2, "--kernels")
+    if f or k:
+        f = f or [16, 32]
+        k = k or [3, 3]
+        out["conv"] = [[f[0], k[0]], [f[1], k[1]]]
+    h = _int_list(fc, 2, "--fc")
+    if h:
+        out["fc"] = h
+    return out
+
+
 def _experiment_group(cli: click.Group) -> click.Group:
     """`hazardnav experiment`, shared with other areas' experiments (get or create)."""
     grp = cli.commands.get("experiment")
@@ -51,8 +84,9 @@ def _experiment_group(cli: click.Group) -> click.Group:
 def register(cli: click.Group) -> None:
     @cli.command("distance")
     @click.argument("run_id", type=int)
-    @click.option("--statistic", type=click.Choice(["percentile", "median", "layer"]), default=None,
-                  help="Robust statistic of the valid depth in a box's inner region.")
+    @click.option("--statistic", type=click.Choice(["contact", "percentile", "median", "layer"]),
+                  default=None, help="How depth in a box becomes one distance (default contact: "
+                  "the object's layer, bounded by the box's floor contact).")
     @click.option("--percentile", type=float, default=None, help="Which percentile (default 20).")
     @click.option("--inner", "inner_fraction", type=float, default=None,
                   help="Central fraction of the box read (default 0.5).")
@@ -93,18 +127,28 @@ def register(cli: click.Group) -> None:
     @click.option("--threads", type=int, default=0, help="torch threads (0 = default).")
     @click.option("--free-weight", type=float, default=None,
                   help="Weight of the optional floor-only term (0 = PL-loss alone, seed 002).")
+    @click.option("--filters", default=None, help="Filters of the two conv layers, e.g. 32,64 (default 16,32).")
+    @click.option("--kernels", default=None, help="Kernel sizes of the two conv layers (default 3,3).")
+    @click.option("--fc", default=None, help="Widths of the two hidden FC layers, e.g. 512,256 (default 256,128).")
+    @click.option("--readout", type=click.Choice(["bin", "pl"]), default=None,
+                  help="Row readout: best bin (issue's formula) or PL sub-bin row (default bin).")
+    @click.option("--tune-threshold", is_flag=True, help="Pick the free threshold on the val split.")
     @click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Checkpoint folder; an existing last.pt there is resumed.")
     @click.option("--no-promote", is_flag=True, help="Do not activate the new model.")
     @pass_ctx
-    def train(ctx: CliContext, work_dir: Path | None, no_promote: bool, **opts) -> None:
+    def train(ctx: CliContext, work_dir: Path | None, no_promote: bool, filters: str | None, kernels: str | None,
+              fc: str | None, tune_threshold: bool, **opts) -> None:
         """Train StixelNet on the train split's labels, validate on val; records the model."""
         from app.jobs.kinds.perception import run_stixel_training
 
+        sizes = _size_params(filters, kernels, fc)
         store = ctx.open_store(create=False)
         try:
             wd = work_dir or Path(store.media_dir) / "stixel_train_cli"
             params = {k: v for k, v in opts.items() if v is not None}
+            params.update(sizes)
+            params["tune_threshold"] = tune_threshold
             params["promote"] = not no_promote
             with fraction_bar("stixels train") as (progress, log):
                 res = run_stixel_training(store, params, wd, progress, log)
@@ -118,10 +162,12 @@ def register(cli: click.Group) -> None:
                   help="Store split whose stixel labels are scored (train, val or test).")
     @click.option("--source", default="human", show_default=True, help="Label source to compare with.")
     @click.option("--threshold", type=float, default=None, help="Free below this probability (default: the model's).")
+    @click.option("--readout", type=click.Choice(["bin", "pl"]), default=None,
+                  help="Row readout (default: the model's).")
     @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON only.")
     @pass_ctx
     def eval_cmd(ctx: CliContext, model_id: int | None, split: str, source: str, threshold: float | None,
-                 as_json: bool) -> None:
+                 readout: str | None, as_json: bool) -> None:
         """Seed 002's metrics: per zone within +-4 px and MSE px^2, on SPLIT's labels."""
         from app.jobs.kinds.perception import stixel_model_for
         from inference.stixels.data import load_stixel_data
@@ -130,10 +176,11 @@ def register(cli: click.Group) -> None:
         store = ctx.open_store(create=False)
         try:
             row, net = stixel_model_for(store, model_id)
-            if threshold is not None:
+            if threshold is not None or readout is not None:
                 from dataclasses import replace
 
-                net.config = replace(net.config, threshold=threshold)
+                net.config = replace(net.config, threshold=net.config.threshold if threshold is None else threshold,
+                                     readout=readout or net.config.readout)
             ids = store.stixel_image_ids(source=source, split=split)
             if not ids:
                 raise click.ClickException(f"no images in split '{split}' have stixel labels from '{source}'")
@@ -165,19 +212,29 @@ def register(cli: click.Group) -> None:
     experiment = _experiment_group(cli)
 
     @experiment.command("stixels")
-    @click.option("--images", type=int, default=600, show_default=True, help="Synthetic frames to generate.")
+    @click.option("--images", type=int, default=EXPERIMENT["images"], show_default=True,
+                  help="Synthetic frames to generate (80/10/10 train/val/test).")
     @click.option("--seed", type=int, default=0, show_default=True,
                   help="Seed for the synthetic frames and training.")
-    @click.option("--iterations", type=int, default=4000, show_default=True,
+    @click.option("--iterations", type=int, default=EXPERIMENT["iterations"], show_default=True,
                   help="StixelNet training iterations.")
+    @click.option("--lr", type=float, default=EXPERIMENT["lr"], show_default=True,
+                  help="Adam learning rate (divided by 10 after 70% of the iterations).")
     @click.option("--threads", type=int, default=0, help="torch threads (0 = default).")
-    @click.option("--free-weight", type=float, default=0.0, show_default=True,
+    @click.option("--free-weight", type=float, default=EXPERIMENT["free_weight"], show_default=True,
                   help="Optional floor-only term (0 = the PL-loss alone, as seed 002).")
+    @click.option("--filters", default=EXPERIMENT["filters"], show_default=True, help="Filters of the two conv layers.")
+    @click.option("--fc", default=EXPERIMENT["fc"], show_default=True, help="Widths of the two hidden FC layers.")
+    @click.option("--readout", type=click.Choice(["bin", "pl"]), default=EXPERIMENT["readout"], show_default=True,
+                  help="Row readout of the table: best bin (issue's formula) or PL sub-bin row.")
+    @click.option("--threshold", type=float, default=None,
+                  help="Fixed free threshold (default: chosen on the val split).")
     @pass_ctx
-    def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, threads: int,
-                           free_weight: float) -> None:
+    def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, lr: float, threads: int,
+                           free_weight: float, filters: str, fc: str, readout: str, threshold: float | None) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
-        stixels_experiment(ctx, images, seed, iterations, threads, free_weight)
+        stixels_experiment(ctx, images, seed, iterations, threads, free_weight, lr=lr,
+                           sizes=_size_params(filters, None, fc), readout=readout, threshold=threshold)
 
 
 # ---------------------------------------------------------------------------------- experiments
@@ -197,30 +254,56 @@ def _ensure_synthetic(store, images: int, seed: int) -> int:
 
 
 def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int, threads: int,
-                       free_weight: float = 0.0) -> dict:
-    """Generate (or reuse) sim frames, train StixelNet on train/val, evaluate on test."""
+                       free_weight: float = 0.0, *, lr: float | None = None, sizes: dict | None = None,
+                       readout: str = "bin", threshold: float | None = None) -> dict:
+    """Generate (or reuse) sim frames, train StixelNet on train/val (free threshold chosen on
+    val unless given), evaluate on test; the table uses `readout`, the other readout's summary
+    is printed beside it."""
+    from dataclasses import replace
+
     from app.jobs.kinds.perception import run_stixel_training, stixel_model_for
     from inference.stixels.data import load_stixel_data
     from inference.stixels.evaluate import evaluate_model
 
+    sizes = sizes or {}
+    params = {"iterations": iterations, "threads": threads, "seed": seed, "free_weight": free_weight,
+              "name": "stixelnet-experiment", "readout": readout, **sizes}
+    if lr is not None:
+        params["lr"] = lr
+    if threshold is None:
+        params["tune_threshold"] = True
+    else:
+        params["threshold"] = threshold
     store = ctx.open_store()
     try:
         _ensure_synthetic(store, images, seed)
-        wd = Path(store.media_dir) / f"experiment_stixels_{iterations}_{free_weight:g}"
-        params = {"iterations": iterations, "threads": threads, "seed": seed, "free_weight": free_weight,
-                  "name": "stixelnet-experiment"}
+        # one folder per setting: resuming a last.pt of other sizes would fail
+        key = "_".join(f"{k}={params[k]}" for k in sorted(params) if k not in ("name", "threads"))
+        key = "".join(c if c.isalnum() or c in "=._-" else "-" for c in key)
+        wd = Path(store.media_dir) / f"experiment_stixels_{key}"
         with fraction_bar("training StixelNet") as (progress, log):
             res = run_stixel_training(store, params, wd, progress, log)
         row, net = stixel_model_for(store, res["model_id"])
         ids = store.stixel_image_ids(source="human", split="test")
-        m = evaluate_model(net, load_stixel_data(store, ids, net.config, "human"))
+        data = load_stixel_data(store, ids, net.config, "human")
+        m = evaluate_model(net, data)
+        other = "bin" if net.config.readout == "pl" else "pl"
+        net.config = replace(net.config, readout=other)
+        m_other = evaluate_model(net, data)
     finally:
         store.close()
-    click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}), "
+    cfg = net.config
+    click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}, conv {list(cfg.conv)}, "
+               f"fc {list(cfg.fc)}, threshold {cfg.threshold:g} chosen on {'val' if threshold is None else 'the command line'}), "
                f"test split, {len(ids)} images")
-    click.echo(_summary(m))
-    click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (seed 002: 85%, 41.51 px^2)")
+    click.echo(f"readout {readout}: {_summary(m)}")
+    click.echo(f"readout {other}: {_summary(m_other)}")
+    click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (seed 002: 85%, 41.51 px^2); MSE is over the "
+               "stripes the model did not call free, 'missed' counts the rest (they also fail within)")
+    click.echo(f"per zone, readout {readout}:")
     click.echo(_zone_table(m))
-    out = {"model_id": row["id"], "test_images": len(ids), **{k: v for k, v in m.items() if k != "zones"}}
+    out = {"model_id": row["id"], "test_images": len(ids), "readout": readout, "threshold": cfg.threshold,
+           **{k: v for k, v in m.items() if k != "zones"},
+           f"{other}_readout": {k: m_other.get(k) for k in ("within", "mse_px2", "missed", "false_alarm")}}
     click.echo(json.dumps(out))
     return out

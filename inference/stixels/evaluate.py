@@ -2,6 +2,15 @@
 the fraction of stripes whose predicted row is within +-4 px of the label, and the mean squared
 error in px^2; plus how often the model said "free" where there was an obstacle (missed) and
 an obstacle where the band holds none (false alarms), which the paper's table leaves out.
+
+Definitions (seed 002, section VI.A): a stripe counts when its label lies in the band
+[h_min, h_max). "within" is over all those stripes; a "free" answer on one of them is a miss
+and fails within. The MSE is "between real and detected positions": over the stripes the
+model did not call free, gross errors included. (It cannot be over the within-tolerance
+stripes only: those have MSE <= 16 px^2, and the paper reports 41.51.) Because a high
+threshold could buy a low MSE by calling hard stripes free, "missed" is always reported beside
+it, and the threshold is chosen on the validation split by `correct` (every stripe, obstacle or
+empty, answered right), never by MSE or on test.
 """
 
 from __future__ import annotations
@@ -52,31 +61,78 @@ def evaluate_rows(pred: np.ndarray, label: np.ndarray, config: StixelConfig, tol
 
 
 @torch.no_grad()
-def predict_canonical(model: StixelNet, data: StixelData, batch_frames: int = 16) -> np.ndarray:
-    """Predicted rows (n_images, n_stripes), NaN = free, for the default band of every image."""
+def canonical_probs(model: StixelNet, data: StixelData, batch_frames: int = 16) -> np.ndarray:
+    """Softmax outputs (n_images, n_stripes, n_bins) for the default band of every image."""
     cfg = model.config
     s = cfg.n_stripes
     model.eval()
     model.to(memory_format=torch.channels_last)
-    out = np.full((len(data), s), np.nan)
+    out = np.zeros((len(data), s, cfg.n_bins), np.float32)
     for a in range(0, len(data), batch_frames):
         idx = np.arange(a, min(a + batch_frames, len(data)))
         ii = np.repeat(idx, s)
         ss = np.tile(np.arange(s), len(idx))
         x = data.batch(ii, ss, np.full(len(ii), cfg.h_min))
-        probs = torch.softmax(model(x), dim=1).numpy()
-        out[idx] = decode(probs, cfg).rows.reshape(len(idx), s)
+        out[idx] = torch.softmax(model(x), dim=1).numpy().reshape(len(idx), s, -1)
     return out
+
+
+def rows_from_probs(probs: np.ndarray, config: StixelConfig, threshold: float | None = None,
+                    readout: str | None = None) -> np.ndarray:
+    """Decoded rows (n_images, n_stripes), NaN = free, from `canonical_probs` output."""
+    n, s, k = probs.shape
+    return decode(probs.reshape(n * s, k), config, threshold, readout).rows.reshape(n, s)
+
+
+def predict_canonical(model: StixelNet, data: StixelData, batch_frames: int = 16) -> np.ndarray:
+    """Predicted rows (n_images, n_stripes), NaN = free, for the default band of every image."""
+    return rows_from_probs(canonical_probs(model, data, batch_frames), model.config)
+
+
+def empty_mask(labels: np.ndarray, config: StixelConfig) -> np.ndarray:
+    """Stripes with no obstacle foot in the default band (label free, or the foot above it)."""
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(labels) | (labels < config.h_min)
+
+
+def metrics_from_rows(pred: np.ndarray, labels: np.ndarray, config: StixelConfig, tol_px: float = 4.0) -> dict:
+    """`evaluate_rows` plus false alarms on empty stripes and `correct`: the fraction of all
+    stripes answered right (obstacle in band: row within tol; no obstacle in band: free)."""
+    m = evaluate_rows(pred, labels, config, tol_px)
+    empty = empty_mask(labels, config)
+    m["false_alarm"] = float(np.isfinite(pred[empty]).mean()) if empty.any() else None
+    m["n_empty"] = int(empty.sum())
+    total = m["n"] + m["n_empty"]
+    if total:
+        m["correct"] = ((m["within"] or 0.0) * m["n"] + (1.0 - (m["false_alarm"] or 0.0)) * m["n_empty"]) / total
+    else:
+        m["correct"] = None
+    return m
 
 
 def evaluate_model(model: StixelNet, data: StixelData, tol_px: float = 4.0) -> dict:
     """Seed 002's metrics on `data`'s default band, plus false alarms on stripes with no
     obstacle in the band (label free, or the obstacle's foot above the band)."""
-    cfg = model.config
-    pred = predict_canonical(model, data)
-    m = evaluate_rows(pred, data.labels, cfg, tol_px)
-    with np.errstate(invalid="ignore"):
-        empty = ~np.isfinite(data.labels) | (data.labels < cfg.h_min)
-    m["false_alarm"] = float(np.isfinite(pred[empty]).mean()) if empty.any() else None
-    m["n_empty"] = int(empty.sum())
-    return m
+    return metrics_from_rows(predict_canonical(model, data), data.labels, model.config, tol_px)
+
+
+def sweep_thresholds(probs: np.ndarray, labels: np.ndarray, config: StixelConfig,
+                     candidates: np.ndarray | None = None, tol_px: float = 4.0) -> tuple[float, list[dict]]:
+    """The free/obstacle threshold that maximises `correct` for softmax outputs `probs`
+    (n_images, n_stripes, n_bins) of a validation split (never the test split): the
+    within-4-px fraction alone rewards never saying "free", false alarms alone reward always
+    saying it, so the choice weighs every stripe once. Ties go to the higher threshold (fewer
+    false alarms). Returns it and the sweep."""
+    cand = np.round(np.arange(0.05, 0.96, 0.05), 2) if candidates is None else np.asarray(candidates, float)
+    sweep = []
+    for t in cand:
+        m = metrics_from_rows(rows_from_probs(probs, config, float(t)), labels, config, tol_px)
+        sweep.append({"threshold": float(t), **{k: m[k] for k in ("correct", "within", "mse_px2", "missed", "false_alarm")}})
+    best = max(sweep, key=lambda r: (-1.0 if r["correct"] is None else r["correct"], r["threshold"]))
+    return best["threshold"], sweep
+
+
+def choose_threshold(model: StixelNet, data: StixelData, candidates: np.ndarray | None = None,
+                     tol_px: float = 4.0) -> tuple[float, list[dict]]:
+    """`sweep_thresholds` on the model's outputs for `data` (the val split)."""
+    return sweep_thresholds(canonical_probs(model, data), data.labels, model.config, candidates, tol_px)

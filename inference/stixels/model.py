@@ -23,6 +23,9 @@ class StixelError(HazardnavError):
     """Bad stixel settings, input frames or labels."""
 
 
+READOUTS = ("bin", "pl")
+
+
 @dataclass(frozen=True)
 class StixelConfig:
     """Geometry of the input and sizes of the network (all settings, seed 002's defaults).
@@ -30,6 +33,11 @@ class StixelConfig:
     h_min, h_max: floor band rows at full resolution; stripe_width: full-resolution px per
     stripe; n_bins: output row bins; threshold: minimum probability of the best bin for an
     obstacle (seed 002 used P(k) > 0.30), else the stripe is free.
+    readout: how a row is read from the softmax. "bin" is the issue's v = (h_max - h_min) / N k
+    + h_min of the best bin k; "pl" is the natural inverse of the PL-loss: the loss models the
+    row as lying between two adjacent bin centres with weights proportional to their
+    probabilities, so the row is the probability-weighted mean of the best bin and its more
+    probable neighbour (sub-bin rows). The free/obstacle decision is the same for both.
     conv: (filters, kernel) of the two conv layers; fc: widths of the two hidden FC layers.
     """
 
@@ -40,6 +48,7 @@ class StixelConfig:
     stripe_width: int = 20
     n_bins: int = 50
     threshold: float = 0.3
+    readout: str = "bin"
     conv: tuple[tuple[int, int], tuple[int, int]] = ((16, 3), (32, 3))
     fc: tuple[int, int] = (256, 128)
     dropout: float = 0.5
@@ -55,6 +64,8 @@ class StixelConfig:
             raise StixelError(f"image width {self.image_width} is not a multiple of stripe width {self.stripe_width}")
         if self.n_bins < 2:
             raise StixelError(f"n_bins must be >= 2, got {self.n_bins}")
+        if self.readout not in READOUTS:
+            raise StixelError(f"readout must be one of {', '.join(READOUTS)}, got {self.readout!r}")
 
     @property
     def band_height(self) -> int:
@@ -174,14 +185,29 @@ class StixelPrediction:
         return [None if not np.isfinite(r) else int(round(r)) for r in self.rows]
 
 
-def decode(probs: np.ndarray, config: StixelConfig, threshold: float | None = None) -> StixelPrediction:
-    """Softmax outputs (S, N) of one frame -> rows of the most probable bin where its
-    probability exceeds the threshold, else free (NaN)."""
+def decode(probs: np.ndarray, config: StixelConfig, threshold: float | None = None,
+           readout: str | None = None) -> StixelPrediction:
+    """Softmax outputs (S, N) of one frame -> rows where the best bin's probability exceeds the
+    threshold, else free (NaN). The row is the best bin's (readout "bin") or the PL-loss's
+    sub-bin row between the best bin and its more probable neighbour (readout "pl")."""
     p = np.asarray(probs, dtype=np.float64)
     thr = config.threshold if threshold is None else threshold
+    how = config.readout if readout is None else readout
+    if how not in READOUTS:
+        raise StixelError(f"readout must be one of {', '.join(READOUTS)}, got {how!r}")
+    centres = config.bin_rows()
+    n = p.shape[1]
+    idx = np.arange(len(p))
     k = p.argmax(axis=1)
-    conf = p[np.arange(len(p)), k]
-    rows = np.where(conf > thr, config.bin_rows()[k], np.nan)
+    conf = p[idx, k]
+    row = centres[k]
+    if how == "pl" and n > 1:
+        up = p[idx, np.maximum(k - 1, 0)]
+        down = p[idx, np.minimum(k + 1, n - 1)]
+        j = np.where(k == 0, 1, np.where(k == n - 1, n - 2, np.where(down >= up, k + 1, k - 1)))
+        pj = p[idx, j]
+        row = (conf * centres[k] + pj * centres[j]) / np.maximum(conf + pj, 1e-12)
+    rows = np.where(conf > thr, row, np.nan)
     return StixelPrediction(rows, config.stripe_centres()[: len(p)], conf, k, p)
 
 

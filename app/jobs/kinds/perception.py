@@ -66,14 +66,19 @@ def _pose_for(image: dict):
 
 
 def distance_settings_from(params: dict):
-    """DistanceSettings from job params (statistic, percentile, inner_fraction, grid,
-    min_valid_pixels, glass_ratio, glass_margin_m, red_m, yellow_m, footprint_radius_m)."""
+    """DistanceSettings from job params (statistic: contact (default), percentile, median or
+    layer; percentile, inner_fraction, grid, min_valid_pixels, glass_ratio, glass_margin_m,
+    contact_q, layer_fraction, contact_layer_fraction, contact_tol_rel, contact_tol_m,
+    floor_max_m_per_px, depth_max_m; zones: red_m, yellow_m, footprint_radius_m)."""
     from inference.distance import DistanceError, DistanceSettings, ZoneSettings
 
     z = {k: float(params[k]) for k in ("red_m", "yellow_m", "footprint_radius_m") if params.get(k) is not None}
     kw: dict[str, Any] = {}
     for k, cast in (("statistic", str), ("percentile", float), ("inner_fraction", float), ("grid", int),
-                    ("min_valid_pixels", int), ("glass_ratio", float), ("glass_margin_m", float)):
+                    ("min_valid_pixels", int), ("glass_ratio", float), ("glass_margin_m", float),
+                    ("contact_q", float), ("layer_fraction", float), ("contact_layer_fraction", float),
+                    ("contact_tol_rel", float), ("contact_tol_m", float),
+                    ("floor_max_m_per_px", float), ("depth_max_m", float)):
         if params.get(k) is not None:
             kw[k] = cast(params[k])
     if params.get("transparent_classes") is not None:
@@ -260,7 +265,8 @@ def _config_from(params: dict, base=None):
     from inference.stixels.model import StixelConfig, StixelError
 
     d = base.to_dict() if base is not None else {}
-    for k in ("h_min", "h_max", "stripe_width", "n_bins", "threshold", "dropout", "image_width", "image_height"):
+    for k in ("h_min", "h_max", "stripe_width", "n_bins", "threshold", "readout", "dropout", "image_width",
+              "image_height"):
         if params.get(k) is not None:
             d[k] = params[k]
     for k in ("conv", "fc"):
@@ -277,15 +283,21 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     """Train (or fine-tune from `parent_id`) on the store's stixel labels; resumable from
     work_dir; records the model, and activates it when `promote` and it beats the active one."""
     from inference.stixels.data import load_stixel_data
-    from inference.stixels.evaluate import evaluate_model
-    from inference.stixels.train import TrainSettings, train_stixelnet
+    from inference.stixels.evaluate import choose_threshold, evaluate_model
+    from inference.stixels.model import StixelConfig
+    from inference.stixels.train import (
+        TrainSettings,
+        load_checkpoint,
+        save_checkpoint,
+        train_stixelnet,
+    )
 
     source = params.get("source", "human")
     parent = None
     init_state = None
     if params.get("parent_id") is not None:
         parent, pnet = stixel_model_for(store, int(params["parent_id"]))
-        cfg = _config_from({k: params.get(k) for k in ("threshold",)}, pnet.config)
+        cfg = _config_from({k: params.get(k) for k in ("threshold", "readout")}, pnet.config)
         init_state = pnet.state_dict()
     else:
         cfg = _config_from(params)
@@ -312,8 +324,22 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     dest = Path(store.media_dir) / rel
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(res.best_path, dest)
-    metrics = {k: v for k, v in res.metrics.items() if k != "zones"}
-    metrics["zones"] = res.metrics.get("zones")
+    res_metrics = res.metrics
+    if params.get("tune_threshold") and val is not None and len(val):
+        # the free/obstacle threshold is a setting of the trained model: pick it on val (never
+        # test) and store it in the checkpoint's config, so eval/predict use it
+        best_net, ck = load_checkpoint(dest)
+        thr, sweep = choose_threshold(best_net, val)
+        ck["config"] = {**ck["config"], "threshold": thr}
+        ck["threshold_sweep"] = sweep
+        save_checkpoint(dest, ck)
+        cfg = StixelConfig.from_dict(ck["config"])
+        best_net.config = cfg
+        res_metrics = evaluate_model(best_net, val)
+        log(f"threshold {thr:g} chosen on val ({len(val)} images)")
+    metrics = {k: v for k, v in res_metrics.items() if k != "zones"}
+    metrics["zones"] = res_metrics.get("zones")
+    metrics["threshold"] = cfg.threshold
     model_id = store.add_model("stixels", "stixelnet", None, [], str(rel),
                                name=params.get("name") or ("stixelnet-finetune" if parent else "stixelnet"),
                                metrics=metrics, config={"model": cfg.to_dict(), "train": ts_kw, "source": source},
@@ -335,7 +361,7 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     progress(1.0, "done")
     out = {"model_id": model_id, "promoted": promoted, "resumed_from": res.resumed_from,
            "iterations": res.iterations, "checkpoint": str(rel),
-           **{k: metrics.get(k) for k in ("within", "mse_px2", "missed", "false_alarm", "n")}}
+           **{k: metrics.get(k) for k in ("within", "mse_px2", "missed", "false_alarm", "n", "threshold")}}
     log(f"stixel training: {out}")
     return out
 
@@ -344,6 +370,7 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
 def stixel_finetune_job(ctx: JobContext, params: dict) -> dict:
     """Params: source (label source, default 'human'), train_split/val_split, parent_id
     (fine-tune from that model; else a fresh network with h_min, h_max, n_bins, conv, fc ...),
-    iterations, batch_size, lr, eval_every, checkpoint_every, seed, promote (default true),
-    name. Resumes from the job folder's last.pt after a re-queue."""
+    iterations, batch_size, lr, eval_every, checkpoint_every, seed, free_weight, free_fraction,
+    readout ("bin" or "pl"), tune_threshold (pick the free threshold on val), promote (default
+    true), name. Resumes from the job folder's last.pt after a re-queue."""
     return run_stixel_training(ctx.store, params, ctx.work_dir, ctx.progress, ctx.log, ctx.job_id)
