@@ -270,7 +270,7 @@ def register(cli: click.Group) -> None:
 # Settings of the reference experiment that are not the paper's fine-tuning defaults, and why:
 # from random init the backbone needs a larger step; on a CPU, RoIAlign's backward pass and the
 # proposal count dominate a training step, so fewer sampled RoIs and proposals (and one RoIAlign
-# sample per bin side) buy ~1.6x more iterations in the same budget.
+# sample per bin side) made a training step ~1.5x faster in one measurement here.
 EXPERIMENT_RECIPE = {
     "lr": 0.02, "box_batch_size_per_image": 64, "roi_sampling_ratio": 1,
     "rpn_pre_nms_top_n_train": 1000, "rpn_post_nms_top_n_train": 600,
