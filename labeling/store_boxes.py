@@ -9,15 +9,14 @@ image by `_insert_box_tuples`.
 
 from __future__ import annotations
 
-import sqlite3
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from labeling.errors import NotFound, ValidationError, VersionConflict
 from labeling.records import OCCLUSION_LEVELS
+from labeling.store_part import StorePart
 from labeling.validate import (
     REVIEW_STATES,
     _box_coords,
@@ -41,19 +40,8 @@ _BOX_SELECT = (
 )
 
 
-
-class BoxesMixin:
+class BoxesMixin(StorePart):
     """Methods on the `boxes` table."""
-
-    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
-    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
-    # sibling mixins are reached through `self` as well (they are all composed into Store).
-    db: Any
-    media: Any
-    media_dir: Path
-    _conn: sqlite3.Connection
-    _lock: Any
-    atomic: Any
 
     def add_box_rows(self, rows: Sequence[dict]) -> int:
         """Bulk insert of already-validated box rows (image_id, class_id, x1..y2; optional

@@ -7,12 +7,9 @@ version of every box they touch, so editors holding those boxes notice.
 
 from __future__ import annotations
 
-import sqlite3
-from pathlib import Path
-from typing import Any
-
 from labeling import media
 from labeling.errors import ValidationError
+from labeling.store_part import StorePart
 from labeling.validate import _check_class_name, _check_colour, _now
 
 _PALETTE = (
@@ -26,18 +23,8 @@ def _hash_colour(name: str) -> str:
     return f"#{h:06x}"
 
 
-class ClassesMixin:
+class ClassesMixin(StorePart):
     """Methods on the `classes` table."""
-
-    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
-    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
-    # sibling mixins are reached through `self` as well (they are all composed into Store).
-    db: Any
-    media: Any
-    media_dir: Path
-    _conn: sqlite3.Connection
-    _lock: Any
-    atomic: Any
 
     def classes(self) -> list[dict]:
         """All classes in id order; detector label k (1-based) is classes()[k - 1]."""

@@ -18,6 +18,7 @@ import numpy as np
 from labeling import media
 from labeling.errors import NotFound, StoreError, ValidationError
 from labeling.records import SPLITS
+from labeling.store_part import StorePart
 from labeling.validate import (
     IMAGE_SOURCES,
     _check_choice,
@@ -32,18 +33,8 @@ from labeling.validate import (
 )
 
 
-class ImagesMixin:
+class ImagesMixin(StorePart):
     """Methods on the `images` table and the media files it points to."""
-
-    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
-    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
-    # sibling mixins are reached through `self` as well (they are all composed into Store).
-    db: Any
-    media: Any
-    media_dir: Path
-    _conn: sqlite3.Connection
-    _lock: Any
-    atomic: Any
 
     def add_image(
         self,

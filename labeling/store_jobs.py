@@ -21,6 +21,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from labeling.errors import NotFound, StoreError
+from labeling.store_part import StorePart
 
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 TERMINAL_STATES = ("done", "failed", "cancelled")
@@ -51,17 +52,8 @@ def _row_dict(cursor: sqlite3.Cursor, row: tuple) -> dict[str, Any]:
     return job
 
 
-class JobsMixin:
+class JobsMixin(StorePart):
     """Methods on the `jobs` table; `self.db` is the store's sqlite_utils.Database."""
-
-    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, and
-    # atomic() = BEGIN IMMEDIATE ... COMMIT (a savepoint when already in a transaction).
-    db: Any
-    _conn: sqlite3.Connection
-    _lock: Any
-    atomic: Any
-
-    # -- plumbing ------------------------------------------------------------------------------
 
     def _jobs_write(self, sql: str, params: Iterable[Any] = ()) -> list[dict[str, Any]]:
         """Run ONE writing statement and return the rows of its RETURNING clause.

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from labeling.errors import NotFound, ValidationError
+from labeling.store_part import StorePart
 
 MODEL_TASKS = ("detector", "stixels")
 ZONES = ("red", "yellow", "green")
@@ -57,7 +58,7 @@ def _finite_or_none(v: Any, what: str) -> float | None:
     return f if math.isfinite(f) else None
 
 
-class ModelsMixin:
+class ModelsMixin(StorePart):
     """Methods on `models`, `runs` and `detections` (uses the core's _rows/_exec/atomic)."""
 
     # -------------------------------------------------------------- models

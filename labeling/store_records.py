@@ -12,7 +12,6 @@ import functools
 import itertools
 import math
 import operator
-import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from labeling import media
 from labeling.errors import UnknownClasses, ValidationError
 from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
 from labeling.store_boxes import _CHUNK
+from labeling.store_part import StorePart
 from labeling.validate import (
     _EDGE_TOL,
     _NUM,
@@ -43,18 +43,8 @@ from labeling.validate import (
 _KEEP_BYTES = 512 * 2**20  # import_records keeps this much image data in memory between passes
 
 
-class RecordsMixin:
+class RecordsMixin(StorePart):
     """import_records / export_records."""
-
-    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
-    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
-    # sibling mixins are reached through `self` as well (they are all composed into Store).
-    db: Any
-    media: Any
-    media_dir: Path
-    _conn: sqlite3.Connection
-    _lock: Any
-    atomic: Any
 
     def import_records(self, records: DatasetRecords, *, add_classes: bool = False,
                        progress: Any = None) -> dict:

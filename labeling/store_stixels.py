@@ -7,28 +7,17 @@ when the stripe changed meanwhile, and set_stixels bumps only the stripes it cha
 
 from __future__ import annotations
 
-import sqlite3
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from labeling.errors import NotFound, ValidationError, VersionConflict
 from labeling.records import SPLITS
+from labeling.store_part import StorePart
 from labeling.validate import _check_choice, _check_stixel_row, _now
 
 
-class StixelsMixin:
+class StixelsMixin(StorePart):
     """Methods on the `stixels` table."""
-
-    # Provided by StoreCore (labeling/store.py): the connection, its re-entrant lock, the
-    # media store, atomic() and the SQL helpers _rows/_row/_scalar/_exec. Methods of the
-    # sibling mixins are reached through `self` as well (they are all composed into Store).
-    db: Any
-    media: Any
-    media_dir: Path
-    _conn: sqlite3.Connection
-    _lock: Any
-    atomic: Any
 
     def _image_size(self, image_id: int) -> tuple[int, int]:
         img = self._row("SELECT width, height FROM images WHERE id = ?", (image_id,))
