@@ -32,3 +32,15 @@ def mem_store():
     s = Store.memory()
     yield s
     s.close()
+
+
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread for the test (detector tests are faster so on 2 shared cores), then
+    the previous setting back."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

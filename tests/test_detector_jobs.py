@@ -44,12 +44,7 @@ def _run(store, kind: str, params: dict) -> dict:
     return job
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_finetune_detect_evaluate_jobs(store) -> None:

@@ -10,13 +10,7 @@ from inference.detection.builders import ARCHS, BACKBONES, build_detector
 from inference.detection.context import ContextEncoder, ContextRoIHeads, ContextTwoMLPHead
 from inference.detection.errors import BadWeights, DetectorError
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("backbone", BACKBONES)

@@ -14,12 +14,7 @@ from inference.detection.train import TrainConfig, train
 CLASSES = ["stairs", "glass_door"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _build(arch: str) -> tuple[torch.nn.Module, dict]:
