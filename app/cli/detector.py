@@ -14,19 +14,7 @@ import click
 
 from app.cli.main import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
-
-
-def _group(cli: click.Group, name: str, help_text: str) -> click.Group:
-    """A group shared with other areas' modules (get or create)."""
-    grp = cli.commands.get(name)
-    if isinstance(grp, click.Group):
-        return grp
-
-    @cli.group(name, help=help_text)
-    def _g() -> None:
-        pass
-
-    return _g
+from app.cli.shared import EXPERIMENT_HELP, shared_group
 
 
 def _train_options(fn):
@@ -150,7 +138,7 @@ def register(cli: click.Group) -> None:
         click.echo(f"run {r['run_id']}: {r['detections']} detections on {r['images']} images"
                    f" ({r['images_per_s']:.2f} images/s)")
 
-    model = _group(cli, "model", "Trained models: list, show, activate, export.")
+    model = shared_group(cli, "model", "Trained models: list, show, activate, export.")
 
     @model.command("list")
     @click.option("--task", default=None, help="detector or stixels (default: all).")
@@ -212,7 +200,7 @@ def register(cli: click.Group) -> None:
         shutil.copy2(src, dest)
         click.echo(f"exported model {model_id} to {dest}")
 
-    experiment = _group(cli, "experiment", "Reference experiments (one command each).")
+    experiment = shared_group(cli, "experiment", EXPERIMENT_HELP)
 
     @experiment.command("detector")
     @click.option("--budget-minutes", type=float, default=30.0, show_default=True,

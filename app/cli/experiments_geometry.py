@@ -11,15 +11,15 @@ from typing import TYPE_CHECKING
 import click
 
 from app.cli.main import CliContext, pass_ctx
-from app.cli.perception import _ensure_synthetic, _experiment_group
 from app.cli.progress import fraction_bar
+from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 
 if TYPE_CHECKING:
     import numpy as np
 
 
 def register(cli: click.Group) -> None:
-    experiment = _experiment_group(cli)
+    experiment = shared_group(cli, "experiment", EXPERIMENT_HELP)
 
     @experiment.command("tracking")
     @click.option("--frames", type=int, default=300, show_default=True, help="Frames of the robot run.")
@@ -156,7 +156,7 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
     recs: list[dict] = []
     skipped = mismatched = 0
     try:
-        _ensure_synthetic(store, images, seed)
+        ensure_synthetic(store, images, seed)
         ids = store.image_ids(source="synthetic")
         with fraction_bar(f"re-rendering {len(ids)} frames for ground truth") as (progress, _log):
             for n_done, iid in enumerate(ids):

@@ -12,6 +12,7 @@ import click
 
 from app.cli.main import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
+from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 
 # defaults of `hazardnav experiment stixels` (the README table): measured on the shared 2-core
 # machine, see the README's "Reference experiments"
@@ -68,17 +69,6 @@ def _size_params(filters: str | None, kernels: str | None, fc: str | None) -> di
     return out
 
 
-def _experiment_group(cli: click.Group) -> click.Group:
-    """`hazardnav experiment`, shared with other areas' experiments (get or create)."""
-    grp = cli.commands.get("experiment")
-    if isinstance(grp, click.Group):
-        return grp
-
-    @cli.group("experiment")
-    def experiment() -> None:
-        """Reference experiments: generate data, train, evaluate, print the table."""
-
-    return experiment
 
 
 def register(cli: click.Group) -> None:
@@ -209,7 +199,7 @@ def register(cli: click.Group) -> None:
             store.close()
         click.echo(json.dumps(res))
 
-    experiment = _experiment_group(cli)
+    experiment = shared_group(cli, "experiment", EXPERIMENT_HELP)
 
     @experiment.command("stixels")
     @click.option("--images", type=int, default=EXPERIMENT["images"], show_default=True,
@@ -240,17 +230,6 @@ def register(cli: click.Group) -> None:
 # ---------------------------------------------------------------------------------- experiments
 
 
-def _ensure_synthetic(store, images: int, seed: int) -> int:
-    """Generate the synthetic benchmark into an empty store; reuse it when already there."""
-    have = len(store.image_ids(source="synthetic"))
-    if have:
-        click.echo(f"reusing {have} synthetic images already in {store.path}", err=True)
-        return have
-    from maps.sim.dataset import generate_dataset
-
-    with fraction_bar(f"generating {images} synthetic frames") as (progress, _log):
-        generate_dataset(store, images, seed, progress=progress)
-    return images
 
 
 def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int, threads: int,
@@ -276,7 +255,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         params["threshold"] = threshold
     store = ctx.open_store()
     try:
-        _ensure_synthetic(store, images, seed)
+        ensure_synthetic(store, images, seed)
         # one folder per setting: resuming a last.pt of other sizes would fail
         key = "_".join(f"{k}={params[k]}" for k in sorted(params) if k not in ("name", "threads"))
         key = "".join(c if c.isalnum() or c in "=._-" else "-" for c in key)

@@ -1,0 +1,42 @@
+"""Pieces several CLI modules use: a command group any module may add to, and the synthetic
+benchmark the reference experiments generate or reuse. (No `register`: not a command module.)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+from app.cli.progress import fraction_bar
+
+
+def shared_group(cli: click.Group, name: str, help_text: str) -> click.Group:
+    """The group `name`, created by whichever module registers first (modules register in name
+    order, so the first one's help text is shown)."""
+    grp = cli.commands.get(name)
+    if isinstance(grp, click.Group):
+        return grp
+
+    @cli.group(name, help=help_text)
+    def _g() -> None:
+        pass
+
+    return _g
+
+
+EXPERIMENT_HELP = "Reference experiments (one command each)."
+
+
+def ensure_synthetic(store: Any, images: int, seed: int) -> int:
+    """Generate the synthetic benchmark into a store without synthetic frames; reuse it when
+    already there (an interrupted experiment resumes on the same data)."""
+    have = len(store.image_ids(source="synthetic"))
+    if have:
+        click.echo(f"reusing {have} synthetic images already in {store.path}", err=True)
+        return have
+    from maps.sim.dataset import generate_dataset
+
+    with fraction_bar(f"generating {images} synthetic frames") as (progress, _log):
+        generate_dataset(store, images, seed, progress=progress)
+    return images
