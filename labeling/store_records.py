@@ -8,15 +8,17 @@ same data is a no-op. export_records gives records whose files point into the me
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import itertools
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from labeling import media
+from labeling.bulk import gc_paused
 from labeling.errors import UnknownClasses, ValidationError
 from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
 from labeling.store_boxes import _CHUNK
@@ -56,19 +58,12 @@ class RecordsMixin(StorePart):
         boxes identical to ones they already have are skipped, so re-importing is a no-op.
         `progress`, if given, is called as progress(done, total) while reading images.
         """
-        known = {c["name"]: c["id"] for c in self.classes()}
-        wanted: list[str] = []
-        for n in list(records.classes) + [b.class_name for im in records.images
-                                          for b in im.boxes]:
-            if n not in known and n not in wanted:
-                wanted.append(n)
-        if wanted and not add_classes:
-            raise UnknownClasses(
-                f"unknown classes: {', '.join(map(repr, wanted))} (add them with --add-classes "
-                f"or rename them to one of {', '.join(known)})"
-            )
-        for n in wanted:
-            _check_class_name(n)
+        with gc_paused():  # ~10^5 row tuples and prepared records (labeling/bulk.py)
+            return self._import_records(records, add_classes, progress)
+
+    def _import_records(self, records: DatasetRecords, add_classes: bool, progress: Any) -> dict:
+        used = _class_names_used(records)
+        _classes_to_add(used, self.class_names(), add_classes)  # fail before reading files
 
         # Pass 1: read, hash and validate everything (no writes).
         prepared: list[dict] = []
@@ -88,11 +83,34 @@ class RecordsMixin(StorePart):
             if progress is not None:
                 progress(k + 1, total)
 
-        counts = {"images": 0, "images_existing": 0, "boxes": 0, "boxes_skipped": 0,
-                  "stixels": 0, "classes_added": list(wanted)}
+        with self._lock, self._foreign_keys_off():
+            return self._write_import(used, prepared, add_classes)
+
+    @contextlib.contextmanager
+    def _foreign_keys_off(self) -> Iterator[None]:
+        """SQLite's foreign-key checks off for one bulk write (a fifth of the time of 50,000
+        box inserts): import_records takes every image and class id it writes from rows
+        it reads inside its own transaction, so a check could only confirm them. (The pragma
+        is a no-op inside a transaction, so an enclosing one keeps the checks on.)"""
+        conn = self._conn
+        if conn.in_transaction:
+            yield
+            return
+        conn.execute("PRAGMA foreign_keys = OFF")
+        try:
+            yield
+        finally:
+            conn.execute("PRAGMA foreign_keys = ON")
+
+    def _write_import(self, used: list[str], prepared: list[dict], add_classes: bool) -> dict:
+        """Pass 2 of import_records: media files and rows, in one transaction."""
         with self.atomic():
+            known = {c["name"]: c["id"] for c in self.classes()}  # as of this transaction
+            wanted = _classes_to_add(used, list(known), add_classes)
             for n in wanted:
                 known[n] = self.add_class(n)
+            counts = {"images": 0, "images_existing": 0, "boxes": 0, "boxes_skipped": 0,
+                      "stixels": 0, "classes_added": list(wanted)}
             existing = self._ids_by_sha([p["sha256"] for p in prepared])
             new_prepared = [p for p in prepared if p["sha256"] not in existing]
             for p in prepared:
@@ -107,9 +125,10 @@ class RecordsMixin(StorePart):
                 if p["depth"] is not None:
                     p["depth_sha"] = media.sha256(p["depth"])
                     items.append((p["depth"], ".png", p["depth_sha"]))
-            # Files first (recorded, so a rollback removes them), then the rows. (A helper
-            # thread writing files during the inserts was tried: GIL hand-offs after every
-            # system call made it several times slower.)
+            # Files first (recorded, so a rollback removes them), then the rows. (Tried and
+            # dropped: a helper thread for the files -- GIL hand-offs after every system call
+            # made it several times slower; a forked writer process -- copy-on-write faults on
+            # the records both processes touch ate the overlap.)
             for rel, new in self.media.put_many(items):
                 self._created_media(rel, new)
             self._import_rows(prepared, new_prepared, existing, known, counts)
@@ -228,6 +247,27 @@ _BOX_TAIL = operator.itemgetter(5, 6, 7)  # of a prepared box tuple
 _BOX_SOURCE = operator.itemgetter(5)
 _BOX_FIELDS = operator.attrgetter("class_name", "x1", "y1", "x2", "y2", "source", "score",
                                   "occlusion")
+
+
+def _class_names_used(records: DatasetRecords) -> list[str]:
+    """Every class name the records name (their class list, then their boxes'), once each."""
+    return list(dict.fromkeys(itertools.chain(
+        records.classes, (b.class_name for im in records.images for b in im.boxes))))
+
+
+def _classes_to_add(used: list[str], known: list[str], add_classes: bool) -> list[str]:
+    """The names in `used` the store lacks (`known`: its class names); raises
+    UnknownClasses (listing them) unless add_classes."""
+    have = set(known)
+    wanted = [n for n in used if n not in have]
+    if wanted and not add_classes:
+        raise UnknownClasses(
+            f"unknown classes: {', '.join(map(repr, wanted))} (add them with --add-classes "
+            f"or rename them to one of {', '.join(known)})"
+        )
+    for n in wanted:
+        _check_class_name(n)
+    return wanted
 
 
 def _box_key(class_id: int, b: dict) -> tuple:

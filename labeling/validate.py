@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import time
 from collections.abc import Iterable, Sequence
@@ -195,9 +196,20 @@ def _check_depth_scale(scale: Any, what: str) -> float:
 
 
 def _read_path(p: str | Path, what: str) -> bytes:
+    # os-level calls: no file object per image (an import reads thousands of small files)
     try:
-        with open(p, "rb", buffering=0) as f:  # unbuffered: one read, no buffer object
-            return f.readall()
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0))
+        try:
+            n = os.fstat(fd).st_size
+            data = os.read(fd, n + 1) if n else b""
+            if not n or len(data) != n:  # not a plain file, grown, or a short read: to the end
+                parts = [data]
+                while chunk := os.read(fd, 1 << 20):
+                    parts.append(chunk)
+                data = b"".join(parts)
+        finally:
+            os.close(fd)
+        return data
     except FileNotFoundError:
         raise ValidationError(f"{what}: file {p} does not exist") from None
     except OSError as e:

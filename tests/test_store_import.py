@@ -263,3 +263,35 @@ def test_truncated_leftover_media_file_is_replaced(store: Store) -> None:
         iid = store.image_by_sha(hashlib.sha256(d).hexdigest())["id"]
         assert Path(store.image(iid)["path"]).read_bytes() == d, k
     assert not list(store.media_dir.rglob(".tmp-*"))
+
+
+def _foreign_keys_enforced(store: Store) -> bool:
+    import sqlite3
+
+    try:
+        with store.atomic():
+            store._conn.execute("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, created, "
+                                "updated) VALUES (999999, 1, 0, 0, 1, 1, 0, 0)")
+            raise AssertionError("rolled back below")
+    except sqlite3.IntegrityError:
+        return True
+    except AssertionError:
+        return False
+
+
+def test_foreign_keys_are_back_on_after_an_import_or_a_failed_one(store: Store) -> None:
+    """import_records turns SQLite's foreign-key checks off for its own bulk write only."""
+    assert _foreign_keys_enforced(store)
+    store.import_records(_records(5))
+    assert _foreign_keys_enforced(store)
+    with pytest.raises(ValidationError):
+        store.import_records(_records(5, bad_at=2))
+    assert _foreign_keys_enforced(store)
+    with pytest.raises(UnknownClasses):
+        store.import_records(DatasetRecords(classes=["zebra"], images=[]))
+    assert _foreign_keys_enforced(store)
+    store.db.execute("CREATE TRIGGER no_more BEFORE INSERT ON boxes "
+                     "WHEN NEW.x1 = 3 BEGIN SELECT RAISE(ABORT, 'refused'); END")
+    with pytest.raises(Exception, match="refused"):  # fails inside the write itself
+        store.import_records(_records(6))
+    assert _foreign_keys_enforced(store)

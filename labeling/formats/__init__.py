@@ -13,6 +13,7 @@ import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
+from labeling.bulk import gc_paused
 from labeling.errors import ImportFormatError
 from labeling.records import DatasetRecords
 
@@ -87,7 +88,8 @@ def _message_of(e: ImportFormatError) -> str:
 
 def _guarded(reader, path: Path, images: Path | None, progress, opts: dict) -> DatasetRecords:
     try:
-        return reader(path, images, progress=progress, **opts)
+        with gc_paused():  # a big dataset is ~10^5 new objects (labeling/bulk.py)
+            return reader(path, images, progress=progress, **opts)
     except ImportFormatError:
         raise
     except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError,
