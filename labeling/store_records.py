@@ -215,6 +215,10 @@ class RecordsMixin(StorePart):
         """The dataset (or one split) as records whose files point into the media folder.
         human_only: export only human boxes (what a labelled dataset means); False adds
         model boxes (with their source and score)."""
+        with gc_paused():  # one record per image and box (labeling/bulk.py)
+            return self._export_records(split, human_only)
+
+    def _export_records(self, split: str | None, human_only: bool) -> DatasetRecords:
         images = self.list_images(split=split)
         boxes = self.boxes_for_images([i["id"] for i in images],
                                       source="human" if human_only else None)

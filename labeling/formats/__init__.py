@@ -120,4 +120,5 @@ def write_dataset(fmt: str, records: DatasetRecords, out_dir: Path, *,
         raise ImportFormatError(fmt, None, f"cannot export this format (known: {', '.join(WRITE_FORMATS)})")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    f(records, out_dir, progress=progress)
+    with gc_paused():  # labeling/bulk.py
+        f(records, out_dir, progress=progress)
