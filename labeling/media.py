@@ -255,8 +255,14 @@ class MediaStore:
             return False
         except OSError as e:
             raise _write_error(target, e) from e
-        with _removed_on_error(target, target):
+        try:  # what _removed_on_error does, inline: this runs once per imported image
             _write_all(fd, data)
+        except BaseException as e:
+            with contextlib.suppress(OSError):
+                os.unlink(target)
+            if isinstance(e, OSError):
+                raise _write_error(target, e) from e
+            raise
         return True
 
     def _undo(self, results: Sequence[tuple[str, bool]]) -> None:
