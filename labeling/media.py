@@ -15,7 +15,7 @@ import hashlib
 import os
 import struct
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
@@ -169,18 +169,12 @@ def _write_error(target: str, e: OSError) -> StoreError:
     return StoreError(f"cannot write media file {target}: {e.strerror or e}")
 
 
-@contextlib.contextmanager
-def _removed_on_error(written: str, target: str) -> Iterator[None]:
-    """Delete `written` when the block fails, so no partial file stays behind; an OSError
-    becomes a StoreError naming `target`."""
-    try:
-        yield
-    except BaseException as e:
-        with contextlib.suppress(OSError):
-            os.unlink(written)
-        if isinstance(e, OSError):
-            raise _write_error(target, e) from e
-        raise
+def _failed_write(e: BaseException, written: str, target: str) -> BaseException:
+    """After a write to `written` failed with `e`: delete it, so no partial file stays behind,
+    and return what to raise (an OSError becomes a StoreError naming `target`)."""
+    with contextlib.suppress(OSError):
+        os.unlink(written)
+    return _write_error(target, e) if isinstance(e, OSError) else e
 
 
 def _holds(path: str, data: bytes) -> bool:
@@ -255,14 +249,13 @@ class MediaStore:
             return False
         except OSError as e:
             raise _write_error(target, e) from e
-        try:  # what _removed_on_error does, inline: this runs once per imported image
+        try:
             _write_all(fd, data)
         except BaseException as e:
-            with contextlib.suppress(OSError):
-                os.unlink(target)
-            if isinstance(e, OSError):
-                raise _write_error(target, e) from e
-            raise
+            err = _failed_write(e, target, target)
+            if err is e:
+                raise
+            raise err from e
         return True
 
     def _undo(self, results: Sequence[tuple[str, bool]]) -> None:
@@ -275,9 +268,14 @@ class MediaStore:
         target = os.path.join(self.root, rel)
         tmp = os.path.join(os.path.dirname(target), f".tmp-{os.getpid()}-"
                            f"{threading.get_ident()}-{os.path.basename(target)}")
-        with _removed_on_error(tmp, target):
+        try:
             _write_all(_open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), data)
             os.replace(tmp, target)
+        except BaseException as e:
+            err = _failed_write(e, tmp, target)
+            if err is e:
+                raise
+            raise err from e
 
     def read(self, rel: str) -> bytes:
         return (self.root / rel).read_bytes()
