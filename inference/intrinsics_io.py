@@ -31,24 +31,21 @@ def _field(src: Any, *names: str) -> Any:
     return None
 
 
-def _positive(value: Any, field: str, where: str) -> float:
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise IntrinsicsError(f"{where}: field '{field}' is {value!r}, not a number") from None
-    if not np.isfinite(f) or f <= 0:
-        raise IntrinsicsError(f"{where}: field '{field}' must be > 0, got {f}")
-    return f
-
-
-def _finite(value: Any, field: str, where: str) -> float:
+def _finite(value: Any, field: str, where: str, positive: bool = False) -> float:
+    """`value` as a finite float (and > 0 when `positive`); the error names the field."""
     try:
         f = float(value)
     except (TypeError, ValueError):
         raise IntrinsicsError(f"{where}: field '{field}' is {value!r}, not a number") from None
     if not np.isfinite(f):
         raise IntrinsicsError(f"{where}: field '{field}' is not finite")
+    if positive and f <= 0:
+        raise IntrinsicsError(f"{where}: field '{field}' must be > 0, got {f}")
     return f
+
+
+def _positive(value: Any, field: str, where: str) -> float:
+    return _finite(value, field, where, positive=True)
 
 
 def from_store(d: Mapping | str | None, where: str = "image intrinsics") -> Intrinsics:
