@@ -21,7 +21,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from labeling.errors import NotFound, StoreError
-from labeling.store_part import StorePart
+from labeling.store_part import StorePart, where_equal
 
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 TERMINAL_STATES = ("done", "failed", "cancelled")
@@ -129,20 +129,14 @@ class JobsMixin(StorePart):
         """
         if state is not None and state not in JOB_STATES:
             raise StoreError(f"unknown job state '{state}'; one of {', '.join(JOB_STATES)}")
-        where, args = [], []
-        if state is not None:
-            where.append("state = ?")
-            args.append(state)
-        if kind is not None:
-            where.append("kind = ?")
-            args.append(kind)
+        where, args = where_equal(state=state, kind=kind)
         cols, col_args = "*", []
         if log_chars is not None:
             names = [r["name"] for r in self._jobs_read("PRAGMA table_info(jobs)")]
             cols = ", ".join(n if n != "log" else "substr(COALESCE(log, ''), ?) AS log"
                              for n in names)
             col_args = [-max(1, int(log_chars))]
-        sql = f"SELECT {cols} FROM jobs" + (" WHERE " + " AND ".join(where) if where else "")
+        sql = f"SELECT {cols} FROM jobs" + where
         return self._jobs_read(sql + " ORDER BY id DESC LIMIT ?", (*col_args, *args, int(limit)))
 
     def job_counts(self) -> dict[str, int]:

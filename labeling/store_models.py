@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from labeling.errors import NotFound, ValidationError
-from labeling.store_part import StorePart
+from labeling.store_part import StorePart, where_equal
 
 MODEL_TASKS = ("detector", "stixels")
 ZONES = ("red", "yellow", "green")
@@ -142,14 +142,8 @@ class ModelsMixin(StorePart):
         return _parse(row, _RUN_JSON)  # type: ignore[return-value]
 
     def runs(self, kind: str | None = None, model_id: int | None = None) -> list[dict]:
-        where, params = [], []
-        if kind is not None:
-            where.append("kind = ?")
-            params.append(kind)
-        if model_id is not None:
-            where.append("model_id = ?")
-            params.append(model_id)
-        sql = "SELECT * FROM runs" + (" WHERE " + " AND ".join(where) if where else "")
+        where, params = where_equal(kind=kind, model_id=model_id)
+        sql = "SELECT * FROM runs" + where
         return [_parse(r, _RUN_JSON) for r in  # type: ignore[misc]
                 self._rows(sql + " ORDER BY id", params)]  # type: ignore[attr-defined]
 

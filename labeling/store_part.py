@@ -21,3 +21,12 @@ class StorePart:
     _conn: sqlite3.Connection
     _lock: Any
     atomic: Any
+
+
+def where_equal(**columns: Any) -> tuple[str, list[Any]]:
+    """(" WHERE a = ? AND b = ?", [a, b]) for the columns whose value is not None ("" and []
+    when none is): the optional equality filters of the list methods."""
+    used = {k: v for k, v in columns.items() if v is not None}
+    if not used:
+        return "", []
+    return " WHERE " + " AND ".join(f"{k} = ?" for k in used), list(used.values())
