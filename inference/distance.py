@@ -8,8 +8,17 @@ object). The bottom edge's floor contact bounds the object: an object standing o
 nowhere beyond the point where the ray through its lowest pixel meets the floor, so farther
 samples are background. The rest is split into depth layers; the object is the FARTHEST layer
 holding a good share of the samples (an occluder or clutter in the box is in front of the
-object, never behind it), and a low percentile inside that layer is its near part. The pixel
-it came from, at that range, gives the 3D position and the bearing. Boxes cut by the image's
+object, never behind it), and a low percentile inside that layer, after averaging each of its
+samples with its same-layer grid neighbours (sensor noise grows with z^2), is its near part.
+The pixel it came from, at that range, gives the 3D position and the bearing (not the box
+centre: for a wide object seen obliquely that can be a metre off its near part). The floor
+contact is taken at the box's lower edge (v = y2 - 0.5 for pixel rows y1 .. y2 - 1).
+
+An object beyond the depth sensor's reach returns nothing; what depth its box holds is
+something nearer. No distance is given, with that reason, when the box's floor contact is
+past the reach and the box mostly without return, when the contact is at the reach, the box
+mostly without return and its depth well in front of the contact (an occluder), or when the
+box lies above the horizon and hardly any of it has a return. Boxes cut by the image's
 bottom border have no contact to check: the nearest large layer is taken. The older
 statistics ("percentile", "median", "layer") read only the box's centred inner region.
 Fewer valid pixels than a minimum gives no distance and says why; a number is never made up.
@@ -35,6 +44,12 @@ from functools import lru_cache
 import numpy as np
 
 from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, pixel_rays
+from inference.depth_layers import (
+    layer_near_part,
+    nearest_layer,
+    object_layer,
+    robust_with_index,
+)
 from labeling.errors import HazardnavError
 
 TRANSPARENT_CLASSES: tuple[str, ...] = ("glass_door", "display_cabinet")
@@ -89,8 +104,17 @@ class DistanceSettings:
         escalator runs away from the camera, its centre is metres beyond where it begins.
     contact_tol_rel / contact_tol_m: slack of the floor-contact bound (depth noise, box jitter).
     contact_layer_fraction: share of the samples a layer needs to be the object when a floor
-        contact bounds the box (layer_fraction otherwise): behind an occluder, within the
-        bound, a small layer is still the object's visible part.
+        contact bounds the box, and for the nearest layer of a box cut by the image's bottom
+        border (layer_fraction otherwise): behind an occluder, within the bound, a small
+        layer is still the object's visible part.
+    beyond_layer_fraction: the same where no sample lies within the bound (the nearest layer
+        holding this share is taken): the object's opaque near part then lies just past the
+        contact (glass railings and panes reach lower than the opaque parts and set the box's
+        bottom), and is often a small part of a box full of background.
+    smooth_q: with the contact statistic, the distance is this percentile of the chosen
+        layer's samples after averaging each with its same-layer 3 x 3 grid neighbours (see
+        `layer_near_part`: the near part read through the sensor noise); None: contact_q of
+        the raw samples.
     floor_height_m / floor_height_rel: samples this close to the floor plane (plus a share of
         their range, for noise) are floor, not the object.
     glass_ratio, glass_margin_m: depth reads "through the glass" when it exceeds
@@ -106,6 +130,28 @@ class DistanceSettings:
         there: in the tracking experiment such far positions tripled the identity switches.)
         Only when most of the box has no return, as the object's own pixels then have none: a
         box full of depth is an object whose base something else hides.
+    reach_empty_fraction / overhead_classes: also no distance ("beyond reach") when the
+        floor contact's optical depth is at the reach, less than this share of the box has
+        a return, and the depth there is well in front of the contact (nearer than
+        floor_contact / glass_ratio - glass_margin_m): for an object standing on the floor
+        that depth is an occluder in front of it. Not for overhead_classes, whose near part
+        can be above a far floor contact (an escalator's underside).
+    above_empty_fraction: a box whose bottom edge is above the horizon (no floor contact) and
+        of which less than this share has a return gives no distance (non-glass classes): the
+        box outlines the object's own pixels, and those gave no return, so the depth there is
+        something else (in the simulated frames: occluders in front of objects 11-18 m away).
+    spill_fraction / spill_rows_px: contact statistic, boxes on the floor or above the
+        horizon (not glass): a row of grid samples `spill_rows_px` below the box's lower edge
+        is read; when more than spill_fraction of it is non-floor depth within the chosen
+        layer's range, that layer continues past the box, so it is something in front of the
+        object (the box outlines the object; below an object standing on the floor there is
+        floor), and the next layer is taken.
+    floor_contact_classes: hazards whose near part IS their floor contact (an elevator's
+        doors stand flush on the floor, a moving walkway's belt lies on it): depth in the box
+        well in front of the contact (as for glass: nearer than floor_contact / glass_ratio -
+        glass_margin_m) is an occluder, and the floor contact is used, method "floor_plane".
+        (Furniture overhangs, people reach out, staircases' railings and escalators rise
+        above a far contact, so for them nearer depth can be their own.)
     floor_max_m_per_px: the floor fallback is used only where one pixel of bottom-edge error
         moves the contact by at most this much (about 12 m ahead for a 0.6 m high camera):
         nearer the horizon the contact is not a measurement (a box 3 px off reads 100 m).
@@ -127,7 +173,9 @@ class DistanceSettings:
     contact_tol_rel: float = 0.05
     contact_tol_m: float = 0.1
     contact_q: float = 5.0
+    smooth_q: float | None = 2.0
     contact_layer_fraction: float = 0.1
+    beyond_layer_fraction: float = 0.05
     floor_height_m: float = 0.03
     floor_height_rel: float = 0.01
     glass_ratio: float = 1.25
@@ -135,6 +183,12 @@ class DistanceSettings:
     min_bottom_margin_px: float = 2.0
     floor_max_m_per_px: float = 0.5
     depth_max_m: float = 10.0
+    reach_empty_fraction: float = 0.6
+    floor_contact_classes: tuple[str, ...] = ("elevator", "moving_walkway")
+    above_empty_fraction: float = 0.3
+    spill_fraction: float = 0.3
+    spill_rows_px: float = 2.0
+    overhead_classes: tuple[str, ...] = ("escalator",)
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
@@ -147,6 +201,13 @@ class DistanceSettings:
             raise DistanceError(f"percentile must be in [0, 100], got {self.percentile}")
         if self.grid < 1:
             raise DistanceError(f"grid must be >= 1, got {self.grid}")
+        if self.spill_rows_px < 0:
+            raise DistanceError(f"spill_rows_px must be >= 0, got {self.spill_rows_px}")
+        for name in ("reach_empty_fraction", "above_empty_fraction", "beyond_layer_fraction", "spill_fraction"):
+            if not (0 <= getattr(self, name) <= 1):
+                raise DistanceError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.smooth_q is not None and not (0 <= self.smooth_q <= 100):
+            raise DistanceError(f"smooth_q must be in [0, 100] or None, got {self.smooth_q}")
 
     @property
     def q(self) -> float:
@@ -220,6 +281,13 @@ def zones_for(clearance_m: np.ndarray, settings: ZoneSettings | None = None) -> 
     return out
 
 
+def _member(cls: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """Which class names are in `names` (bool per box): a set lookup per box is a few
+    microseconds where np.isin on object arrays costs tens."""
+    wanted = set(names)
+    return np.fromiter((c in wanted for c in cls), bool, len(cls))
+
+
 def _check_boxes(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) if np.size(boxes) else np.zeros((0, 4))
     if not np.all(np.isfinite(b)):
@@ -288,110 +356,20 @@ def sample_box_ranges(
     return rng.reshape(len(boxes), grid * grid), area, flat.reshape(len(boxes), grid * grid)
 
 
-def robust_depth(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
-    """Row-wise q-th percentile of the finite samples (numpy's linear interpolation), and the
-    number of finite samples per row. Rows without any finite sample give NaN."""
-    val, n, _ = _robust_with_index(samples, q)
-    return val, n
-
-
-def _nearest_layer(samples: np.ndarray, fraction: float, tol_m: float, tol_rel: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per row: the median of the nearest run of sorted samples spanning at most
-    tol_m + tol_rel * range and holding >= fraction of the row's finite samples; the count of
-    finite samples; and the column of the sample returned. Vectorised: rows are offset so one
-    searchsorted over the flattened array finds every window's end."""
-    s = np.where(np.isfinite(samples), samples, np.inf)
-    order = np.argsort(s, axis=1)
-    s = np.take_along_axis(s, order, axis=1)
-    n_rows, m = s.shape
-    n = np.isfinite(s).sum(axis=1)
-    if n_rows == 0:
-        return np.zeros(0), n, np.zeros(0, np.intp)
-    big = 1e6
-    off = (np.arange(n_rows) * big)[:, None]
-    fin = np.where(np.isfinite(s), s, big / 2)  # invalid samples sort last within their row
-    flat = (fin + off).ravel()
-    ends = np.searchsorted(flat, (fin + tol_m + tol_rel * fin + off).ravel(), side="right").reshape(n_rows, m)
-    count = ends - (np.arange(n_rows)[:, None] * m + np.arange(m)[None, :])
-    count = np.minimum(count, n[:, None] - np.arange(m)[None, :])  # never past the finite ones
-    need = np.maximum(1, np.ceil(fraction * n))[:, None]
-    ok = (count >= need) & (np.arange(m)[None, :] < n[:, None])
-    start = np.argmax(ok, axis=1)
-    rows = np.arange(n_rows)
-    mid = np.minimum(start + count[rows, start] // 2, np.maximum(n - 1, 0))
-    val = np.where((n > 0) & ok.any(axis=1), s[rows, mid], np.nan)
-    return val, n, order[rows, mid]
-
-
-def _object_layer(samples: np.ndarray, bound: np.ndarray, farthest_rows: np.ndarray, fraction: float,
-                  tol_m: float, tol_rel: float, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The depth layer that belongs to the boxed object, per row; its q-th percentile (the
-    object's near part), the count of samples considered, and the column of the sample
-    returned.
-
-    A row's samples (NaN = none) are split into depth layers: sorted runs whose consecutive
-    gaps stay within tol_m + tol_rel * range, so a receding surface stays one layer and an
-    occluder in front of it is another. Samples farther than `bound` (the floor contact of the
-    box's bottom edge, inf when unknown) cannot be the object: an object standing on the floor
-    is nowhere beyond the point where the ray through its lowest pixel meets the floor, so
-    what lies beyond is floor or background seen past it. Of the layers that remain, each
-    holding at least `fraction` of them: in `farthest_rows` the FARTHEST (an occluder or
-    clutter inside the box is in front of the object, never behind it), elsewhere the nearest
-    (the robot's safe side). No layer that large: the largest.
-
-    Vectorised without per-layer tables: after one sort, each sample's layer start comes from
-    a running maximum of the gap positions, so the count into its layer is known elementwise;
-    a layer is large when that count reaches the threshold somewhere in it."""
-    s = np.sort(np.where(samples <= bound[:, None], samples, np.inf), axis=1)
-    rows_n, m = s.shape
-    fin = np.isfinite(s)
-    n = fin.sum(axis=1)
-    if rows_n == 0 or m == 0:
-        return np.zeros(rows_n), n, np.zeros(rows_n, np.intp)
-    pos = np.arange(m, dtype=np.int32)  # small dtypes: temporaries stay cache-sized
+def _below_edge_ranges(depth_m: np.ndarray, boxes: np.ndarray, intr: Intrinsics, mount: CameraMount,
+                       s: DistanceSettings) -> np.ndarray:
+    """Horizontal ranges of a row of `s.grid` samples across each box's width,
+    `s.spill_rows_px` below its lower edge (N, grid); NaN where there is no return or the
+    sample is floor (an object standing on the floor has floor below it)."""
+    h, w = depth_m.shape
+    t = (np.arange(s.grid) + 0.5) / s.grid
+    us = np.clip((boxes[:, :1] + (boxes[:, 2:3] - boxes[:, :1]) * t).astype(np.intp), 0, w - 1)
+    vs = np.clip((boxes[:, 3] + s.spill_rows_px).astype(np.intp), 0, h - 1)
+    flat = vs[:, None] * w + us
+    r = depth_m.ravel().take(flat) * range_factor(intr, mount).ravel().take(flat)
+    z = mount.height + r * rise_factor(intr, mount).ravel().take(flat)
     with np.errstate(invalid="ignore"):
-        brk = np.diff(s, axis=1) > tol_m + tol_rel * s[:, :-1]  # a new layer starts after i
-    starts = np.ones(s.shape, bool)
-    starts[:, 1:] = brk | ~fin[:, 1:]
-    first = np.maximum.accumulate(np.where(starts, pos, 0), axis=1)
-    run = pos - first + 1  # samples so far in this sample's layer
-    need = np.maximum(2, np.ceil(fraction * n))
-    big = (run >= need[:, None]) & fin
-    any_big = big.any(axis=1)
-    rows = np.arange(rows_n)
-    far_i = m - 1 - np.argmax(big[:, ::-1], axis=1)
-    near_i = np.argmax(big, axis=1)
-    i = np.where(farthest_rows, far_i, near_i)
-    # no layer that large: the largest one (its last sample has the largest run)
-    i = np.where(any_big, i, np.argmax(np.where(fin, run, 0), axis=1))
-    f0 = first[rows, i]
-    after = starts & (pos > f0[:, None])
-    end = np.where(after.any(axis=1), np.argmax(after, axis=1), m)
-    end = np.minimum(end, np.maximum(n, f0 + 1))
-    c = end - f0
-    j = np.minimum(f0 + np.floor(q / 100.0 * np.maximum(c - 1, 0)).astype(np.intp), m - 1)
-    val = np.where(n > 0, s[rows, j], np.nan)
-    col = np.argmax(samples == val[:, None], axis=1)
-    return val, n, col
-
-
-def _robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """As robust_depth, plus per row the column of the sample at (the lower side of) the
-    percentile, so the caller knows which pixel the distance came from."""
-    raw = np.where(np.isfinite(samples), samples, np.inf)
-    s = np.sort(raw, axis=1)  # a sort and one comparison: cheaper than argsort + gather
-    n = np.isfinite(s).sum(axis=1)
-    pos = (q / 100.0) * np.maximum(n - 1, 0)
-    lo = np.floor(pos).astype(np.intp)
-    hi = np.minimum(lo + 1, np.maximum(n - 1, 0))
-    rows = np.arange(len(s))
-    frac = pos - lo
-    with np.errstate(invalid="ignore"):
-        val = s[rows, lo] * (1 - frac) + np.where(frac > 0, s[rows, hi] * frac, 0.0)
-    val = np.where(n > 0, val, np.nan)
-    pick = np.argmax(raw == s[rows, lo][:, None], axis=1) if len(s) else np.zeros(0, np.intp)
-    return val, n, pick
+        return np.where(np.abs(z) >= s.floor_height_m + s.floor_height_rel * r, r, np.nan)
 
 
 def estimate_distances(
@@ -423,10 +401,15 @@ def estimate_distances(
 
     # Floor contact of the bottom edge's centre: only meaningful for boxes not cut by the border.
     # (and of its two ends, for the contact statistic's bound below)
-    u_c = 0.5 * (b[:, 0] + b[:, 2])
+    # Pixel (u, v) samples the ray through image point (u, v), its centre, so a box over pixel
+    # rows y1 .. y2 - 1 ends at v = y2 - 0.5: the object's lower edge lies within its last
+    # row, at that row's lower half in expectation (v = y2 took the floor one pixel nearer:
+    # 0.3 m too near at 10 m). Its side edges likewise lie at x1 - 0.5 and x2 - 0.5.
+    u_c = 0.5 * (b[:, 0] + b[:, 2]) - 0.5
+    v_e = b[:, 3] - 0.5
     # (a fourth set one pixel higher: how much the contact moves per pixel of box error)
-    p3 = floor_points(intr, mount, np.concatenate([u_c, b[:, 0], b[:, 2], u_c]),
-                      np.concatenate([b[:, 3], b[:, 3], b[:, 3], b[:, 3] - 1]))
+    p3 = floor_points(intr, mount, np.concatenate([u_c, b[:, 0] - 0.5, b[:, 2] - 0.5, u_c]),
+                      np.concatenate([v_e, v_e, v_e, v_e - 1]))
     p_floor = p3[:n]
     on_floor = np.isfinite(p_floor[:, 2]) & (b[:, 3] < intr.height - s.min_bottom_margin_px) & inside
     cam = mount.translation()
@@ -437,9 +420,10 @@ def estimate_distances(
         contact_ok = on_floor & (np.abs(r3[3] - r3[0]) <= s.floor_max_m_per_px)
     fb = fb3[:n]
     r_floor = np.where(on_floor, r3[0], np.nan)
-    transparent = np.isin(cls, list(s.transparent_classes))
+    transparent = _member(cls, s.transparent_classes)
 
     beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
+    hidden = np.zeros(n, bool)  # contact statistic: only occluders crossing the box's lower edge
     if s.statistic == "contact":
         fx, fy = s.contact_region
         w_, h_ = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
@@ -470,16 +454,36 @@ def estimate_distances(
         far_rows = (on_floor | above) & ~beyond
         # against a floor contact a smaller layer may be the object: nothing nearer than the
         # contact bound but behind an occluder can be anything else
-        frac = np.where(on_floor & ~beyond, s.contact_layer_fraction, s.layer_fraction)
-        r_depth, _, pick = _object_layer(obj_samples, bound, far_rows, frac,
-                                         s.layer_tol_m, s.layer_tol_rel, s.contact_q)
+        # nothing within the contact bound: the object's near part lies just past it (a glass
+        # railing's lower edge, a pane's, set the box's bottom a few pixels low), so again a
+        # small layer, the nearest one, can be the object
+        frac = np.where(on_floor & ~beyond, s.contact_layer_fraction,
+                        np.where(beyond, s.beyond_layer_fraction, s.layer_fraction))
+        # a box cut by the image's bottom border is near and large: its nearest layer (the
+        # safe side) needs no more than a tenth of it either to be a surface of the object
+        cut = inside & np.isfinite(p_floor[:, 2]) & ~on_floor
+        frac = np.where(cut, s.contact_layer_fraction, frac)
+        # The box outlines the object's own pixels, so its surface ends at the box's lower
+        # edge (below an object on the floor is floor). A layer that continues below the box
+        # belongs to something standing in front of it: the next layer is taken; none left:
+        # the object is hidden (no distance).
+        below = _below_edge_ranges(d, b, intr, mount, s)
+        check = far_rows & ~transparent & (b[:, 3] + s.spill_rows_px < intr.height)
+        r_depth, _, pick, lo, hi, hidden = object_layer(
+            obj_samples, bound, far_rows, frac, s.layer_tol_m, s.layer_tol_rel, s.contact_q,
+            below, check, s.spill_fraction * s.grid)
+        if s.smooth_q is not None:
+            r_sm, pick_sm = layer_near_part(obj_samples, lo, hi, s.grid, s.smooth_q)
+            use = np.isfinite(r_sm) & np.isfinite(r_depth)
+            r_depth = np.where(use, r_sm, r_depth)
+            pick = np.where(use, pick_sm, pick)
     else:
-        bottom = np.isin(cls, list(s.bottom_classes))
+        bottom = _member(cls, s.bottom_classes)
         samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid, bottom, s.bottom_fraction)
         if s.statistic == "layer":
-            r_depth, n_valid, pick = _nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
+            r_depth, n_valid, pick = nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
         else:
-            r_depth, n_valid, pick = _robust_with_index(samples, s.q)
+            r_depth, n_valid, pick = robust_with_index(samples, s.q)
     g2 = s.grid * s.grid
     valid_px = n_valid / g2 * np.minimum(area, g2)  # distinct valid pixels, estimated
     min_px = np.maximum(s.min_valid_pixels, s.min_valid_fraction * np.minimum(area, g2))
@@ -496,9 +500,32 @@ def estimate_distances(
     with np.errstate(invalid="ignore"):
         # beyond the reach, the object's own pixels have no return: most of the box is empty
         # (a box with plenty of depth is an object seen above something hiding its base)
-        out_of_reach = (on_floor & (n_valid < 0.5 * g2)
-                        & (r_floor > s.depth_max_m * (1 + s.contact_tol_rel) + s.contact_tol_m))
-    need_floor = transparent & on_floor & (through | before | ~enough) & ~out_of_reach
+        past_reach = (on_floor & (n_valid < 0.5 * g2)
+                      & (r_floor > s.depth_max_m * (1 + s.contact_tol_rel) + s.contact_tol_m))
+        # An occluder in front of an object beyond the reach: the box is mostly without
+        # return (the object's own pixels), its floor contact is at or past the reach, and
+        # the depth it does hold lies well in front of that contact. An object standing
+        # on the floor has its near part at its floor contact, so that depth is something
+        # else; only an object whose near part can be overhead (an escalator's underside)
+        # may show it.
+        occluded_far = (on_floor & (n_valid < s.reach_empty_fraction * g2)
+                        & (p_floor[:, 2] >= s.depth_max_m * (1 - s.contact_tol_rel))
+                        & (r_depth < r_floor / s.glass_ratio - s.glass_margin_m)
+                        & ~_member(cls, s.overhead_classes) & ~past_reach
+                        & (s.statistic == "contact"))
+        # Above the horizon there is no floor contact to check against, but the box is still
+        # the outline of the object's own pixels: when most of it has no return (and the
+        # object is not glass) those pixels gave none, and the depth there is something
+        # else, an occluder in front of an object beyond the reach (or a far one's sliver).
+        unseen_above = (~np.isfinite(p_floor[:, 2]) & inside & ~transparent
+                        & (n_valid < s.above_empty_fraction * g2) & (s.statistic == "contact"))
+    out_of_reach = past_reach | occluded_far | unseen_above | hidden
+    # an elevator's doors stand flush on the floor, a walkway's belt lies on it: their near
+    # part is their floor contact, so depth well in front of it is an occluder there too (in a
+    # box mostly with return: a box mostly without is the reach rules' case above)
+    contact_near = _member(cls, s.floor_contact_classes)
+    need_floor = ((transparent & on_floor & (through | before | ~enough))
+                  | (contact_near & before & (n_valid >= s.reach_empty_fraction * g2))) & ~out_of_reach
     use_floor = need_floor & contact_ok
     # depth known not to be the object (glass without a usable contact, or an object beyond
     # the sensor's reach): no number
@@ -510,7 +537,10 @@ def estimate_distances(
     method[use_floor] = METHOD_FLOOR
     reason = np.full(n, "", dtype=object)
     reason[use_floor & through] = "depth reads through glass: farther than the floor contact"
-    reason[use_floor & before] = "depth in the box is an occluder in front of the glass; floor contact used"
+    reason[use_floor & before & transparent] = (
+        "depth in the box is an occluder in front of the glass; floor contact used")
+    reason[use_floor & before & ~transparent] = (
+        "depth in the box is an occluder well in front of the object's floor contact; floor contact used")
     reason[use_floor & ~through & ~before] = "too few valid depth pixels; floor contact used"
     none = ~(use_depth | use_floor)
     if np.any(none):
@@ -531,6 +561,20 @@ def estimate_distances(
         why[out_of_reach[none]] = (
             f"the box's floor contact is beyond the depth sensor's {s.depth_max_m:g} m reach: "
             "the depth in it is something nearer than the object"
+        )
+        why[occluded_far[none]] = (
+            f"the box's floor contact is at the depth sensor's {s.depth_max_m:g} m reach and most "
+            "of the box has no return: the depth in it, well in front of the contact, is an "
+            "occluder; the object is beyond reach"
+        )
+        why[unseen_above[none]] = (
+            f"the box is above the horizon (no floor contact) and less than {100 * s.above_empty_fraction:.0f} % "
+            "of it has a return: the object's own pixels gave none (beyond reach), the depth in it is "
+            "something else"
+        )
+        why[hidden[none]] = (
+            "the depth in the box is an occluder (its surface continues below the box's lower edge) "
+            "and nothing else in the box has a return"
         )
         why[~inside[none]] = "box lies outside the image"
         reason[none] = why

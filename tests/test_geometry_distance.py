@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from inference.camera import CameraMount, Intrinsics
+from inference.depth_layers import robust_depth
 from inference.distance import (
     METHOD_DEPTH,
     METHOD_FLOOR,
@@ -15,7 +16,6 @@ from inference.distance import (
     DistanceSettings,
     ZoneSettings,
     estimate_distances,
-    robust_depth,
     zones_for,
 )
 from tests.test_geometry_scene import Panel, panel_box, render_depth

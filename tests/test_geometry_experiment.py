@@ -36,7 +36,7 @@ def test_ground_truth_is_the_nearest_visible_point(store) -> None:
     """The re-rendered frame's nearest pixel of an object, back-projected, lies on the object
     (within its footprint, seen from above) and no pixel of the object is nearer."""
     from app.cli.experiments_geometry import _footprint_distance, _nearest_visible_point, _rerender
-    from app.jobs.kinds.perception import _pose_for
+    from app.jobs.kinds.perception import pose_for
     from inference.distance import range_factor
     from maps.sim.dataset import generate_dataset
     from maps.sim.world import build_world
@@ -50,7 +50,7 @@ def test_ground_truth_is_the_nearest_visible_point(store) -> None:
         assert frame is not None
         world = build_world(int(meta["world_seed"]))
         rf = range_factor(frame.intrinsics, frame.mount)
-        pose = _pose_for(img)
+        pose = pose_for(img)
         for o in meta["objects"]:
             try:
                 so = world.object(int(o["id"]))

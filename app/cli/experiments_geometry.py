@@ -48,229 +48,77 @@ def register(cli: click.Group) -> None:
 
 
 def _rerender(meta: dict, cache: dict):
-    """Re-render a stored synthetic frame from its generator record (world seed, dataset
-    seed, index, planned target): the generator is deterministic, so this reproduces the
-    frame, with the renderer's exact depth and per-pixel object ids. None when the render's
-    labels differ from the stored ones (other generator options), so a ground truth is never
-    taken from a different scene."""
-    import numpy as np
+    """See app.experiments.distance.rerender_frame (kept under this name for callers)."""
+    from app.experiments.distance import rerender_frame
 
-    from maps.sim.dataset import LEVELS, DatasetOptions, ViewPlanner, _pick, plan_frame
-    from maps.sim.sim import Simulator
-    from maps.sim.world import build_world
-
-    try:
-        ws, seed, i = int(meta["world_seed"]), int(meta["seed"]), int(meta["index"])
-        target_class = str(meta["plan"]["target_class"])
-    except (KeyError, TypeError, ValueError):
-        return None
-    if ws not in cache:
-        w = build_world(ws)
-        cache[ws] = (Simulator(w), ViewPlanner(w))
-    sim, planner = cache[ws]
-    opts = DatasetOptions()
-    rng = np.random.default_rng([seed, i])
-    level = _pick(rng, LEVELS, opts.occlusion_mix)  # the generator's draws, in its order
-    _pick(rng, ("train", "val", "test"), opts.split_fractions)
-    frame, _plan = plan_frame(sim, planner, rng, target_class, level, opts, i)
-    if [o.to_json() for o in frame.objects] != meta.get("objects"):
-        return None
-    return frame
+    return rerender_frame(meta, cache)
 
 
 def _nearest_visible_point(frame, obj_id: int, footprints, pose, rfac: np.ndarray):
-    """Ground truth for one boxed object: the point of the object the camera sees (its
-    pixels in the renderer's surface-id image, at the exact noiseless depth) nearest the
-    camera in horizontal range, as map (x, y), and that range. For a transparent object the
-    pane returns no depth, so its visible floor line (footprint boundary points whose pixel
-    shows the pane) is a candidate too. None when nothing of it is measurable."""
-    import numpy as np
+    """See app.experiments.distance.nearest_visible_point (kept under this name for callers)."""
+    from app.experiments.distance import nearest_visible_point
 
-    from inference.camera import backproject, project
-
-    intr, mount = frame.intrinsics, frame.mount
-    cands = []
-    v, u = np.nonzero(frame.surface_ids == obj_id)
-    if len(v):
-        z = frame.depth_m[v, u]
-        r = z * rfac[v, u]
-        k = int(np.argmin(r))
-        p = mount.optical_to_base(backproject(intr, np.array([u[k]]), np.array([v[k]]), np.array([z[k]])))
-        cands.append((float(r[k]), pose.base_to_map(p)[0, :2]))
-    pane = (frame.instances == obj_id) & (frame.surface_ids != obj_id)
-    if pane.any() and footprints:
-        pts = []
-        for poly in footprints:
-            q = np.asarray(poly, float)
-            for a, b in zip(q, np.roll(q, -1, axis=0), strict=True):
-                t = np.linspace(0, 1, max(2, int(np.ceil(np.hypot(*(b - a)) / 0.02))), endpoint=False)[:, None]
-                pts.append(a + (b - a) * t)
-        xy = np.concatenate(pts)
-        base = pose.map_to_base(np.column_stack([xy, np.zeros(len(xy))]))
-        pu, pv, pz = project(intr, mount.base_to_optical(base))
-        ok = (pz > 0.05) & (pu >= 0) & (pu < intr.width - 0.5) & (pv >= 0) & (pv < intr.height - 0.5)
-        iu, iv = np.round(pu[ok]).astype(int), np.round(pv[ok]).astype(int)
-        # visible: the pane owns that pixel or its neighbour above (the line is its lower edge)
-        seen = pane[iv, iu] | pane[np.maximum(iv - 1, 0), iu]
-        if seen.any():
-            cam = mount.translation()
-            d = np.hypot(base[ok, 0] - cam[0], base[ok, 1] - cam[1])[seen]
-            k = int(np.argmin(d))
-            cands.append((float(d[k]), xy[ok][seen][k]))
-    if not cands:
-        return None
-    r, xy = min(cands, key=lambda c: c[0])
-    return np.asarray(xy, float), r
-
-
-def _bin_of(d: float) -> str:
-    """True-range bin; 10 m is the simulated depth camera's reach (no returns beyond)."""
-    for lo, hi in ((0, 2), (2, 4), (4, 6), (6, 10)):
-        if d < hi:
-            return f"range {lo}-{hi} m"
-    return "range 10+ m"
+    return nearest_visible_point(frame, obj_id, footprints, pose, rfac)
 
 
 def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict | None = None) -> dict:
-    """Distance and 3D position of every ground-truth box vs the simulated scene.
-
-    Ground truth per object: its nearest visible point (see `_nearest_visible_point`), from
-    the frame re-rendered exactly (`_rerender`): the quantity a depth camera can measure and
-    a safety distance is about. (The footprint-only truth used before counted footprint
-    points hidden behind occluders or inside the object, and had none for the people and
-    occluders the generator places, a third of the boxes.) Estimated: estimate_distances on
-    the stored noisy depth and the true box, in the map frame. Reported per class, occlusion
-    level, method and true range; the headline is the plain MSE over all boxes, the worst
-    cases are listed, a trimmed MSE is given only beside it.
-    """
-    import numpy as np
-
-    from app.jobs.kinds.perception import _pose_for, camera_mount_for, distance_settings_from
-    from inference.depth import to_metres
-    from inference.distance import estimate_distances, range_factor
-    from inference.intrinsics_io import from_store
+    """Distance and 3D position of every ground-truth box vs the simulated scene (the logic is
+    app.experiments.distance; this generates or reuses the frames, shows progress and prints
+    the table and the JSON line)."""
+    from app.experiments.distance import collect_records, summarise
+    from app.jobs.kinds.perception import distance_settings_from
 
     dset = distance_settings_from(settings or {})
     store = ctx.open_store()
-    cache: dict[int, tuple] = {}
-    recs: list[dict] = []
-    skipped = mismatched = 0
     try:
         ensure_synthetic(store, images, seed)
-        ids = store.image_ids(source="synthetic")
-        with fraction_bar(f"re-rendering {len(ids)} frames for ground truth") as (progress, _log):
-            for n_done, iid in enumerate(ids):
-                progress((n_done + 1) / len(ids), f"image {iid}")
-                img = store.image(iid)
-                meta = img.get("meta") or {}
-                objs = [o for o in meta.get("objects", []) if o.get("visible_px", 0) >= 40]
-                if not objs or meta.get("world_seed") is None:
-                    continue
-                frame = _rerender(meta, cache)
-                if frame is None:
-                    mismatched += 1
-                    continue
-                world = cache[int(meta["world_seed"])][0].world
-                intr = from_store(img["intrinsics"])
-                mount = camera_mount_for(img)
-                pose = _pose_for(img)
-                depth = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
-                boxes = np.array([o["box"] for o in objs], float)
-                boxes[:, 2:] += 1  # the sim's boxes are inclusive pixel bounds
-                res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, dset)
-                est_xy = pose.base_to_map(res.point_base)[:, :2]
-                rfac = range_factor(intr, mount)
-                for j, o in enumerate(objs):
-                    try:
-                        fps = world.object(int(o["id"])).footprints
-                    except KeyError:
-                        fps = []
-                    gt = _nearest_visible_point(frame, int(o["id"]), fps, pose, rfac)
-                    if gt is None:
-                        skipped += 1
-                        continue
-                    ok = res.method[j] != "none"
-                    recs.append({"image": iid, "id": int(o["id"]), "class": o["class"],
-                                 "level": o.get("level", "?"), "method": str(res.method[j]),
-                                 "true_m": gt[1], "est_m": float(res.distance_m[j]) if ok else None,
-                                 "err_m": float(res.distance_m[j] - gt[1]) if ok else None,
-                                 "sq_m2": float(np.sum((est_xy[j] - gt[0]) ** 2)) if ok else None,
-                                 "box": [int(x) for x in o["box"]]})
+        n = len(store.image_ids(source="synthetic"))
+        with fraction_bar(f"re-rendering {n} frames for ground truth") as (progress, _log):
+            recs, n_images, skipped, mismatched = collect_records(store, dset, progress)
     finally:
         store.close()
-    return _distance_report(recs, len(ids), skipped, mismatched, settings or {})
+    figures, groups, worst = summarise(recs, skipped, mismatched, settings or {})
+    _print_distance_table(figures, groups, worst, n_images)
+    click.echo(json.dumps(figures))
+    return figures
 
 
-def _distance_report(recs: list[dict], n_images: int, skipped: int, mismatched: int, settings: dict) -> dict:
-    """Tables (per class, occlusion level, method, true range) and the JSON line."""
-    import numpy as np
+def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[dict], n_images: int) -> None:
+    """The readable part of the report: one row per group, the headline, the worst boxes."""
+    nan = float("nan")
 
-    def stats(rs: list[dict]) -> dict:
-        got = [r for r in rs if r["sq_m2"] is not None]
-        sq = np.array([r["sq_m2"] for r in got])
-        err = np.array([r["err_m"] for r in got])
-        return {"n": len(rs), "no_distance": len(rs) - len(got),
-                "floor_plane": sum(r["method"] == "floor_plane" for r in rs),
-                "mean_err_m": float(err.mean()) if len(err) else None,
-                "median_abs_err_m": float(np.median(np.abs(err))) if len(err) else None,
-                "p95_abs_err_m": float(np.percentile(np.abs(err), 95)) if len(err) else None,
-                "position_mse_m2": float(sq.mean()) if len(sq) else None}
+    def f(x: float | None) -> float:
+        return nan if x is None else x
 
     click.echo(f"distance experiment: true boxes of {n_images} synthetic frames vs the re-rendered scene "
-               f"(nearest visible point of each object); {skipped} objects with nothing measurable, "
-               f"{mismatched} frames not reproducible, skipped")
-    groups: dict[str, dict[str, list]] = {"class": {}, "occlusion": {}, "method": {}, "range": {}}
-    for r in recs:
-        groups["class"].setdefault(r["class"], []).append(r)
-        groups["occlusion"].setdefault(f"occlusion {r['level']}", []).append(r)
-        groups["method"].setdefault(f"method {r['method']}", []).append(r)
-        groups["range"].setdefault(_bin_of(r["true_m"]), []).append(r)
-        if r["true_m"] < 10:
-            groups["range"].setdefault("range <10 m (reach)", []).append(r)
+               f"(nearest visible point of each object); {figures['skipped']} objects with nothing measurable, "
+               f"{figures['not_reproducible']} frames not reproducible, skipped")
     click.echo(f"{'group':18s} {'n':>5s} {'no dist':>7s} {'floor':>6s} {'mean err m':>10s} "
                f"{'median |err|':>12s} {'p95 |err|':>9s} {'pos MSE m2':>10s}")
-    out: dict[str, dict] = {}
-    nan = float("nan")
-    for g in groups.values():
-        for k in sorted(g):
-            st = stats(g[k])
-            out[k] = st
-            click.echo(f"{k:18s} {st['n']:5d} {st['no_distance']:7d} {st['floor_plane']:6d} "
-                       f"{st['mean_err_m'] if st['mean_err_m'] is not None else nan:10.3f} "
-                       f"{st['median_abs_err_m'] if st['median_abs_err_m'] is not None else nan:12.3f} "
-                       f"{st['p95_abs_err_m'] if st['p95_abs_err_m'] is not None else nan:9.3f} "
-                       f"{st['position_mse_m2'] if st['position_mse_m2'] is not None else nan:10.4f}")
-    got = [r for r in recs if r["sq_m2"] is not None]
-    sq = np.sort([r["sq_m2"] for r in got])
-    overall = float(sq.mean()) if len(sq) else None
-    keep = int(np.floor(0.95 * len(sq)))
-    trimmed = float(sq[:keep].mean()) if keep else None
-    err = np.abs([r["err_m"] for r in got])
-    med = float(np.median(err)) if len(err) else None
-    within = float(np.mean(err <= 0.25)) if len(err) else None
-    click.echo(f"overall 3D (floor-plane) position MSE, all {len(sq)} boxes with a distance: "
-               f"{overall if overall is None else round(overall, 4)} m^2 (goal <= 0.02; seed 002: 0.084 with stereo)")
-    click.echo(f"  without the worst 5% ({len(sq) - keep} boxes): {trimmed if trimmed is None else round(trimmed, 4)} m^2; "
-               f"median position sq. error {float(np.median(sq)) if len(sq) else nan:.4f} m^2")
-    if med is not None:
-        click.echo(f"median |distance error| {med:.3f} m; within 0.25 m: {100 * within:.1f}%")
-    worst = sorted(got, key=lambda r: -r["sq_m2"])[: max(5, len(sq) - keep)]
+    for k, st in groups.items():
+        click.echo(f"{k:18s} {st['n']:5d} {st['no_distance']:7d} {st['floor_plane']:6d} "
+                   f"{f(st['mean_err_m']):10.3f} {f(st['median_abs_err_m']):12.3f} "
+                   f"{f(st['p95_abs_err_m']):9.3f} {f(st['position_mse_m2']):10.4f}")
+    overall, trimmed = figures["position_mse_m2"], figures["position_mse_without_worst5pct_m2"]
+    n_got = figures["boxes"] - figures["no_distance"]
+    click.echo(f"overall 3D (floor-plane) position MSE, all {n_got} boxes with a distance: "
+               f"{overall if overall is None else round(overall, 4)} m^2, "
+               f"{figures['no_distance']} boxes without one (goal <= 0.02; seed 002: 0.084 with stereo)")
+    click.echo(f"  without the worst 5% ({len(worst)} boxes): {trimmed if trimmed is None else round(trimmed, 4)} m^2; "
+               f"median position sq. error {f(figures['median_position_sq_m2']):.4f} m^2")
+    for why, c in figures["no_distance_reasons"].items():
+        click.echo(f"  no distance, {c['n']:3d} boxes ({c['within_reach']} truly within reach): {why}")
+    if figures["median_abs_err_m"] is not None:
+        click.echo(f"median |distance error| {figures['median_abs_err_m']:.3f} m; "
+                   f"within 0.25 m: {100 * figures['within_25cm']:.1f}%")
     click.echo("worst boxes (image, class, occlusion, method, true m, estimated m, sq. error m^2):")
     for r in worst[:10]:
         click.echo(f"  {r['image']:5d} {r['class']:16s} {r['level']:6s} {r['method']:11s} "
                    f"{r['true_m']:6.2f} {r['est_m']:6.2f} {r['sq_m2']:8.3f}")
-    per_class = {k: v for k, v in out.items() if not k.startswith(("occlusion", "method", "range"))}
-    result = {"per_class": {**per_class, **{k: v for k, v in out.items() if k.startswith("occlusion")}},
-              "per_method": {k: v for k, v in out.items() if k.startswith("method")},
-              "per_range": {k: v for k, v in out.items() if k.startswith("range")},
-              "position_mse_m2": overall, "position_mse_without_worst5pct_m2": trimmed,
-              "median_abs_err_m": med, "within_25cm": within, "boxes": len(recs),
-              "no_distance": len(recs) - len(got), "skipped": skipped, "not_reproducible": mismatched,
-              "worst": [{k: r[k] for k in ("image", "class", "level", "method", "true_m", "est_m", "sq_m2")}
-                        for r in worst[:5]],
-              "settings": settings}
-    click.echo(json.dumps(result))
-    return result
+    click.echo("worst boxes within the depth reach (true range < 10 m):")
+    for r in figures["worst_within_reach"]:
+        click.echo(f"  {r['image']:5d} {r['class']:16s} {r['level']:6s} {r['method']:11s} "
+                   f"{r['true_m']:6.2f} {r['est_m']:6.2f} {r['sq_m2']:8.3f}")
 
 
 def _footprint_distance(p: np.ndarray, polygons) -> float:

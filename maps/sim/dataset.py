@@ -214,6 +214,22 @@ def _pick(rng: np.random.Generator, names: tuple[str, ...], weights) -> str:
     return names[int(rng.choice(len(names), p=w / w.sum()))]
 
 
+SPLIT_NAMES = ("train", "val", "test")
+
+
+def dataset_frame(sim: Simulator, planner: ViewPlanner, seed: int, index: int, target_class: str,
+                  opts: DatasetOptions) -> tuple[SimFrame, dict, str]:
+    """Frame `index` of the dataset with `seed`: (frame, plan, split). The generator and
+    anyone reproducing one of its frames exactly (the distance experiment re-renders frames
+    for their noise-free ground truth) call this one function, so the random draws cannot
+    drift apart."""
+    rng = np.random.default_rng([seed, index])
+    level = _pick(rng, LEVELS, opts.occlusion_mix)
+    split = _pick(rng, SPLIT_NAMES, opts.split_fractions)
+    frame, plan = plan_frame(sim, planner, rng, target_class, level, opts, index)
+    return frame, plan, split
+
+
 def write_frame(store, frame: SimFrame, *, split: str, name: str, meta: dict,
                 min_visible_px: int = 40) -> tuple[int, int]:
     """One frame (image, depth, boxes, stixels) in one transaction; returns (image id, boxes)."""
@@ -252,17 +268,13 @@ def generate_dataset(store, n_images: int, seed: int, *,
         w = build_world(seed * 7919 + k)
         sims.append(Simulator(w))
         planners.append(ViewPlanner(w))
-    split_names = ("train", "val", "test")
     counts: dict[str, dict[str, int]] = {c: dict.fromkeys(LEVELS, 0) for c in ob.CLASSES}
     n_boxes = 0
     ids = []
     for i in range(n_images):
-        rng = np.random.default_rng([seed, i])
         k = i % n_worlds
         cls = ob.CLASSES[(i // n_worlds) % len(ob.CLASSES)]
-        level = _pick(rng, LEVELS, opts.occlusion_mix)
-        split = _pick(rng, split_names, opts.split_fractions)
-        frame, plan = plan_frame(sims[k], planners[k], rng, cls, level, opts, i)
+        frame, plan, split = dataset_frame(sims[k], planners[k], seed, i, cls, opts)
         meta = {"generator": "hazardnav.sim", "seed": seed, "index": i,
                 "world_seed": sims[k].world.seed,
                 "mount": {"height": frame.mount.height, "pitch": frame.mount.pitch,

@@ -58,7 +58,8 @@ def camera_mount_for(image: dict, override: dict | None = None):
         raise JobFailed(f"image {image.get('id')}: camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
 
 
-def _pose_for(image: dict):
+def pose_for(image: dict):
+    """The image's robot pose (map frame) as a Pose2D, None when the store has none."""
     from inference.camera import Pose2D
 
     p = image.get("pose")
@@ -68,8 +69,10 @@ def _pose_for(image: dict):
 def distance_settings_from(params: dict):
     """DistanceSettings from job params (statistic: contact (default), percentile, median or
     layer; percentile, inner_fraction, grid, min_valid_pixels, glass_ratio, glass_margin_m,
-    contact_q, layer_fraction, contact_layer_fraction, contact_tol_rel, contact_tol_m,
-    floor_max_m_per_px, depth_max_m; zones: red_m, yellow_m, footprint_radius_m)."""
+    contact_q, smooth_q, layer_fraction, contact_layer_fraction, beyond_layer_fraction,
+    contact_tol_rel, contact_tol_m, floor_max_m_per_px, depth_max_m, reach_empty_fraction,
+    above_empty_fraction, spill_fraction, spill_rows_px; class lists transparent_classes, overhead_classes,
+    floor_contact_classes; zones: red_m, yellow_m, footprint_radius_m)."""
     from inference.distance import DistanceError, DistanceSettings, ZoneSettings
 
     z = {k: float(params[k]) for k in ("red_m", "yellow_m", "footprint_radius_m") if params.get(k) is not None}
@@ -77,12 +80,16 @@ def distance_settings_from(params: dict):
     for k, cast in (("statistic", str), ("percentile", float), ("inner_fraction", float), ("grid", int),
                     ("min_valid_pixels", int), ("glass_ratio", float), ("glass_margin_m", float),
                     ("contact_q", float), ("layer_fraction", float), ("contact_layer_fraction", float),
+                    ("beyond_layer_fraction", float), ("smooth_q", float),
                     ("contact_tol_rel", float), ("contact_tol_m", float),
-                    ("floor_max_m_per_px", float), ("depth_max_m", float)):
+                    ("floor_max_m_per_px", float), ("depth_max_m", float),
+                    ("reach_empty_fraction", float), ("above_empty_fraction", float),
+                    ("spill_fraction", float), ("spill_rows_px", float)):
         if params.get(k) is not None:
             kw[k] = cast(params[k])
-    if params.get("transparent_classes") is not None:
-        kw["transparent_classes"] = tuple(params["transparent_classes"])
+    for k in ("transparent_classes", "overhead_classes", "floor_contact_classes"):
+        if params.get(k) is not None:
+            kw[k] = tuple(params[k])
     try:
         return DistanceSettings(zones=ZoneSettings(**z), **kw)
     except DistanceError as e:
@@ -136,7 +143,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
             intr = intr.scaled(raw.shape[1] / intr.width, raw.shape[0] / intr.height)
         depth = to_metres(raw, scale=float(img.get("depth_scale") or 1000.0), valid=rng)
         mount = camera_mount_for(img, params.get("mount"))
-        pose = _pose_for(img)
+        pose = pose_for(img)
         boxes = np.array([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in rows], float)
         classes = [d.get("class_name") or "" for d in rows]
         res = estimate_distances(boxes, classes, depth, intr, mount, settings)

@@ -1,0 +1,242 @@
+"""The safe-distance reference experiment: every ground-truth box of the stored synthetic
+frames through `estimate_distances`, scored against the simulated scene itself.
+
+Ground truth per object: its nearest visible point (`nearest_visible_point`), from the frame
+re-rendered exactly (`rerender_frame`): the quantity a depth camera can measure and a safety
+distance is about. (The footprint-only truth used before counted footprint points hidden
+behind occluders or inside the object, and had none for the people and occluders the
+generator places, a third of the boxes.) Estimated: `estimate_distances` on the stored noisy
+depth and the true box, in the map frame. `summarise` groups the records per class,
+occlusion level, method and true range; the headline is the plain MSE over all boxes with a
+distance, printed beside the count of boxes without one; a trimmed MSE is given only beside it.
+
+No click here: `app/cli/experiments_geometry.py` is the command and prints what this returns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from inference.distance import DistanceSettings
+
+REACH_M = 10.0  # the simulated depth camera's reach (maps.sim.render.DEPTH_MAX)
+MIN_VISIBLE_PX = 40  # objects the generator labels with fewer visible pixels are not scored
+
+
+def _image_pose(image: dict) -> Any:
+    """The image's robot pose (map frame), as the distance job reads it."""
+    from app.jobs.kinds.perception import pose_for
+
+    return pose_for(image)
+
+
+def rerender_frame(meta: dict, cache: dict) -> Any | None:
+    """Re-render a stored synthetic frame from its generator record (world seed, dataset
+    seed, index, planned target): the generator is deterministic, so this reproduces the
+    frame, with the renderer's exact depth and per-pixel object ids. None when the render's
+    labels differ from the stored ones (other generator options), so a ground truth is never
+    taken from a different scene. `cache` keeps one simulator per world between calls."""
+    from maps.sim.dataset import DatasetOptions, ViewPlanner, dataset_frame
+    from maps.sim.sim import Simulator
+    from maps.sim.world import build_world
+
+    try:
+        ws, seed, i = int(meta["world_seed"]), int(meta["seed"]), int(meta["index"])
+        target_class = str(meta["plan"]["target_class"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if ws not in cache:
+        w = build_world(ws)
+        cache[ws] = (Simulator(w), ViewPlanner(w))
+    sim, planner = cache[ws]
+    frame, _plan, _split = dataset_frame(sim, planner, seed, i, target_class, DatasetOptions())
+    if [o.to_json() for o in frame.objects] != meta.get("objects"):
+        return None
+    return frame
+
+
+def nearest_visible_point(frame: Any, obj_id: int, footprints: list, pose: Any,
+                          rfac: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Ground truth for one boxed object: the point of the object the camera sees (its
+    pixels in the renderer's surface-id image, at the exact noiseless depth) nearest the
+    camera in horizontal range, as map (x, y), and that range. For a transparent object the
+    pane returns no depth, so its visible floor line (footprint boundary points whose pixel
+    shows the pane) is a candidate too. None when nothing of it is measurable."""
+    from inference.camera import backproject, project
+
+    intr, mount = frame.intrinsics, frame.mount
+    cands = []
+    v, u = np.nonzero(frame.surface_ids == obj_id)
+    if len(v):
+        z = frame.depth_m[v, u]
+        r = z * rfac[v, u]
+        k = int(np.argmin(r))
+        p = mount.optical_to_base(backproject(intr, np.array([u[k]]), np.array([v[k]]), np.array([z[k]])))
+        cands.append((float(r[k]), pose.base_to_map(p)[0, :2]))
+    pane = (frame.instances == obj_id) & (frame.surface_ids != obj_id)
+    if pane.any() and footprints:
+        pts = []
+        for poly in footprints:
+            q = np.asarray(poly, float)
+            for a, b in zip(q, np.roll(q, -1, axis=0), strict=True):
+                t = np.linspace(0, 1, max(2, int(np.ceil(np.hypot(*(b - a)) / 0.02))), endpoint=False)[:, None]
+                pts.append(a + (b - a) * t)
+        xy = np.concatenate(pts)
+        base = pose.map_to_base(np.column_stack([xy, np.zeros(len(xy))]))
+        pu, pv, pz = project(intr, mount.base_to_optical(base))
+        ok = (pz > 0.05) & (pu >= 0) & (pu < intr.width - 0.5) & (pv >= 0) & (pv < intr.height - 0.5)
+        iu, iv = np.round(pu[ok]).astype(int), np.round(pv[ok]).astype(int)
+        # visible: the pane owns that pixel or its neighbour above (the line is its lower edge)
+        seen = pane[iv, iu] | pane[np.maximum(iv - 1, 0), iu]
+        if seen.any():
+            cam = mount.translation()
+            d = np.hypot(base[ok, 0] - cam[0], base[ok, 1] - cam[1])[seen]
+            k = int(np.argmin(d))
+            cands.append((float(d[k]), xy[ok][seen][k]))
+    if not cands:
+        return None
+    r, xy = min(cands, key=lambda c: c[0])
+    return np.asarray(xy, float), r
+
+
+def range_bin(d: float) -> str:
+    """True-range bin; 10 m is the simulated depth camera's reach (no returns beyond)."""
+    for lo, hi in ((0, 2), (2, 4), (4, 6), (6, REACH_M)):
+        if d < hi:
+            return f"range {lo}-{hi:g} m"
+    return f"range {REACH_M:g}+ m"
+
+
+def collect_records(store: Any, settings: DistanceSettings,
+                    progress: Callable[[float, str], None] | None = None) -> tuple[list[dict], int, int, int]:
+    """One record per scored box of the store's synthetic frames: image, object id, class,
+    occlusion level, method, true and estimated range, signed range error and squared map
+    position error (None without a distance), the no-distance reason, box. Also returns the number of frames, the
+    objects with nothing measurable and the frames that did not re-render to their labels."""
+    from app.jobs.kinds.perception import camera_mount_for
+    from inference.depth import to_metres
+    from inference.distance import estimate_distances, range_factor
+    from inference.intrinsics_io import from_store
+
+    cache: dict[int, tuple] = {}
+    recs: list[dict] = []
+    skipped = mismatched = 0
+    ids = store.image_ids(source="synthetic")
+    for n_done, iid in enumerate(ids):
+        if progress is not None:
+            progress((n_done + 1) / len(ids), f"image {iid}")
+        img = store.image(iid)
+        meta = img.get("meta") or {}
+        objs = [o for o in meta.get("objects", []) if o.get("visible_px", 0) >= MIN_VISIBLE_PX]
+        if not objs or meta.get("world_seed") is None:
+            continue
+        frame = rerender_frame(meta, cache)
+        if frame is None:
+            mismatched += 1
+            continue
+        world = cache[int(meta["world_seed"])][0].world
+        intr = from_store(img["intrinsics"])
+        mount = camera_mount_for(img)
+        pose = _image_pose(img)
+        depth = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
+        boxes = np.array([o["box"] for o in objs], float)
+        boxes[:, 2:] += 1  # the sim's boxes are inclusive pixel bounds
+        res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, settings)
+        est_xy = pose.base_to_map(res.point_base)[:, :2]
+        rfac = range_factor(intr, mount)
+        for j, o in enumerate(objs):
+            try:
+                fps = world.object(int(o["id"])).footprints
+            except KeyError:
+                fps = []
+            gt = nearest_visible_point(frame, int(o["id"]), fps, pose, rfac)
+            if gt is None:
+                skipped += 1
+                continue
+            ok = res.method[j] != "none"
+            recs.append({"image": iid, "id": int(o["id"]), "class": o["class"],
+                         "level": o.get("level", "?"), "method": str(res.method[j]),
+                         "true_m": gt[1], "est_m": float(res.distance_m[j]) if ok else None,
+                         "err_m": float(res.distance_m[j] - gt[1]) if ok else None,
+                         "sq_m2": float(np.sum((est_xy[j] - gt[0]) ** 2)) if ok else None,
+                         "reason": None if ok else str(res.reason[j]),
+                         "box": [int(x) for x in o["box"]]})
+    return recs, len(ids), skipped, mismatched
+
+
+def group_stats(rs: list[dict]) -> dict:
+    """Counts and error figures of a group of records (None where it has no distance)."""
+    got = [r for r in rs if r["sq_m2"] is not None]
+    sq = np.array([r["sq_m2"] for r in got])
+    err = np.array([r["err_m"] for r in got])
+    return {"n": len(rs), "no_distance": len(rs) - len(got),
+            "floor_plane": sum(r["method"] == "floor_plane" for r in rs),
+            "mean_err_m": float(err.mean()) if len(err) else None,
+            "median_abs_err_m": float(np.median(np.abs(err))) if len(err) else None,
+            "p95_abs_err_m": float(np.percentile(np.abs(err), 95)) if len(err) else None,
+            "position_mse_m2": float(sq.mean()) if len(sq) else None}
+
+
+def _reason_counts(recs: list[dict]) -> dict[str, dict[str, int]]:
+    out: dict[str, dict[str, int]] = {}
+    for r in recs:
+        key = (r.get("reason") or "?").split(":")[0].split(" (")[0]
+        c = out.setdefault(key, {"n": 0, "within_reach": 0})
+        c["n"] += 1
+        c["within_reach"] += int(r["true_m"] < REACH_M)
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]["n"]))
+
+
+def summarise(recs: list[dict], skipped: int, mismatched: int, settings: dict
+              ) -> tuple[dict, dict[str, dict], list[dict]]:
+    """The experiment's figures (its JSON line): per group (class, occlusion, method, true
+    range, with "range <10 m (reach)" over all boxes within the reach) and overall: MSE over
+    the boxes with a distance, beside the no-distance count; trimmed MSE (without the worst
+    5 %), the median squared error, the five worst boxes and the 20 worst within the reach.
+    Also every group's stats in
+    table order, and the worst records (at least the worst 5 %), for the CLI's table."""
+    keyed: dict[str, dict[str, list]] = {"class": {}, "occlusion": {}, "method": {}, "range": {}}
+    for r in recs:
+        keyed["class"].setdefault(r["class"], []).append(r)
+        keyed["occlusion"].setdefault(f"occlusion {r['level']}", []).append(r)
+        keyed["method"].setdefault(f"method {r['method']}", []).append(r)
+        keyed["range"].setdefault(range_bin(r["true_m"]), []).append(r)
+        if r["true_m"] < REACH_M:
+            keyed["range"].setdefault(f"range <{REACH_M:g} m (reach)", []).append(r)
+    out: dict[str, dict] = {}
+    for g in keyed.values():
+        for k in sorted(g):
+            out[k] = group_stats(g[k])
+    got = [r for r in recs if r["sq_m2"] is not None]
+    sq = np.sort([r["sq_m2"] for r in got])
+    overall = float(sq.mean()) if len(sq) else None
+    keep = int(np.floor(0.95 * len(sq)))
+    trimmed = float(sq[:keep].mean()) if keep else None
+    err = np.abs([r["err_m"] for r in got])
+    ranked = sorted(got, key=lambda r: -r["sq_m2"])
+    worst = ranked[: max(5, len(sq) - keep)]
+    fields = ("image", "class", "level", "method", "true_m", "est_m", "sq_m2")
+    per_class = {k: v for k, v in out.items() if not k.startswith(("occlusion", "method", "range"))}
+    figures = {
+        "per_class": {**per_class, **{k: v for k, v in out.items() if k.startswith("occlusion")}},
+        "per_method": {k: v for k, v in out.items() if k.startswith("method")},
+        "per_range": {k: v for k, v in out.items() if k.startswith("range")},
+        "position_mse_m2": overall, "position_mse_without_worst5pct_m2": trimmed,
+        "median_position_sq_m2": float(np.median(sq)) if len(sq) else None,
+        "median_abs_err_m": float(np.median(err)) if len(err) else None,
+        "within_25cm": float(np.mean(err <= 0.25)) if len(err) else None,
+        "boxes": len(recs), "no_distance": len(recs) - len(got),
+        # why, by the reason's first clause (e.g. "the box's floor contact is beyond ... reach"),
+        # with how many of those boxes truly lie within the reach
+        "no_distance_reasons": _reason_counts([r for r in recs if r["sq_m2"] is None]),
+        "skipped": skipped,
+        "not_reproducible": mismatched,
+        "worst": [{k: r[k] for k in fields} for r in worst[:5]],
+        # what is left once the beyond-reach boxes are set aside: the estimator's own errors
+        "worst_within_reach": [{k: r[k] for k in fields} for r in ranked if r["true_m"] < REACH_M][:20],
+        "settings": settings,
+    }
+    return figures, out, worst
