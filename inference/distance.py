@@ -10,9 +10,12 @@ samples are background. The rest is split into depth layers; the object is the F
 holding a good share of the samples (an occluder or clutter in the box is in front of the
 object, never behind it), and a low percentile inside that layer, after averaging each of its
 samples with its same-layer grid neighbours (sensor noise grows with z^2), is its near part.
-The pixel it came from, at that range, gives the 3D position and the bearing (not the box
-centre: for a wide object seen obliquely that can be a metre off its near part). The floor
-contact is taken at the box's lower edge (v = y2 - 0.5 for pixel rows y1 .. y2 - 1).
+A layer that continues below the box's lower edge is something standing in front of the
+object (the box outlines the object's pixels; below an object on the floor is floor): it is
+set aside, and so is each layer taken instead that does the same; when all of them do, the
+object is hidden and gets no distance. The pixel the near part came from, at that range,
+gives the 3D position and the bearing (not the box centre: for a wide object seen obliquely
+that can be a metre off its near part). The floor contact is taken at the box's lower edge (v = y2 - 0.5 for pixel rows y1 .. y2 - 1).
 
 An object beyond the depth sensor's reach returns nothing; what depth its box holds is
 something nearer. No distance is given, with that reason, when the box's floor contact is
@@ -145,7 +148,12 @@ class DistanceSettings:
         is read; when more than spill_fraction of it is non-floor depth within the chosen
         layer's range, that layer continues past the box, so it is something in front of the
         object (the box outlines the object; below an object standing on the floor there is
-        floor), and the next layer is taken.
+        floor), and the next layer is taken. A narrow occluder (a pole, a person's legs)
+        crosses only a small share of a wide box's lower edge: more than 2 of 16 samples.
+    spill_rounds: how many more times the layer taken instead is tested the same way (a
+        second occluder standing in front, e.g. a person before a pillar, is set aside too);
+        when every layer continues below the box the object is hidden: no distance. (Without
+        it a second occluder's depth was the distance of escalators 12 m away, read at 3-4 m.)
     floor_contact_classes: hazards whose near part IS their floor contact (an elevator's
         doors stand flush on the floor, a moving walkway's belt lies on it): depth in the box
         well in front of the contact (as for glass: nearer than floor_contact / glass_ratio -
@@ -186,8 +194,9 @@ class DistanceSettings:
     reach_empty_fraction: float = 0.6
     floor_contact_classes: tuple[str, ...] = ("elevator", "moving_walkway")
     above_empty_fraction: float = 0.3
-    spill_fraction: float = 0.3
+    spill_fraction: float = 0.15
     spill_rows_px: float = 2.0
+    spill_rounds: int = 3
     overhead_classes: tuple[str, ...] = ("escalator",)
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
@@ -201,6 +210,8 @@ class DistanceSettings:
             raise DistanceError(f"percentile must be in [0, 100], got {self.percentile}")
         if self.grid < 1:
             raise DistanceError(f"grid must be >= 1, got {self.grid}")
+        if self.spill_rounds < 0:
+            raise DistanceError(f"spill_rounds must be >= 0, got {self.spill_rounds}")
         if self.spill_rows_px < 0:
             raise DistanceError(f"spill_rows_px must be >= 0, got {self.spill_rows_px}")
         for name in ("reach_empty_fraction", "above_empty_fraction", "beyond_layer_fraction", "spill_fraction"):
@@ -472,6 +483,26 @@ def estimate_distances(
         r_depth, _, pick, lo, hi, hidden = object_layer(
             obj_samples, bound, far_rows, frac, s.layer_tol_m, s.layer_tol_rel, s.contact_q,
             below, check, s.spill_fraction * s.grid)
+        # The kernel sets aside one layer that continues below the box; the layer it takes
+        # instead can be a second occluder standing in front (a person before a pillar, two
+        # people), which the same reasoning rules out: set aside again, up to spill_rounds
+        # times; nothing left that ends at the box's lower edge: hidden (no distance).
+        for _ in range(s.spill_rounds):
+            tol = s.layer_tol_m + s.layer_tol_rel * hi
+            with np.errstate(invalid="ignore"):
+                same = (below >= (lo - tol)[:, None]) & (below <= (hi + tol)[:, None])
+            k = np.flatnonzero(check & ~hidden & np.isfinite(r_depth)
+                               & (same.sum(axis=1) > s.spill_fraction * s.grid))
+            if not len(k):
+                break
+            # only what lies in front of the occluder's layer is left to choose from
+            bound_k = lo[k] - (s.layer_tol_m + s.layer_tol_rel * lo[k])
+            r2, _, p2, lo2, hi2, hid2 = object_layer(
+                obj_samples[k], bound_k, far_rows[k], frac[k], s.layer_tol_m, s.layer_tol_rel,
+                s.contact_q, below[k], check[k], s.spill_fraction * s.grid)
+            gone = ~np.isfinite(r2) | hid2
+            r_depth[k], hidden[k] = np.where(gone, np.nan, r2), gone
+            pick[k], lo[k], hi[k] = p2, lo2, hi2
         if s.smooth_q is not None:
             r_sm, pick_sm = layer_near_part(obj_samples, lo, hi, s.grid, s.smooth_q)
             use = np.isfinite(r_sm) & np.isfinite(r_depth)
@@ -562,6 +593,11 @@ def estimate_distances(
             f"the box's floor contact is beyond the depth sensor's {s.depth_max_m:g} m reach: "
             "the depth in it is something nearer than the object"
         )
+        # (a reach rule's reason, where one applies too, says more)
+        why[(hidden & ~past_reach)[none]] = (
+            "the depth in the box is an occluder (its surface continues below the box's lower edge) "
+            "and nothing else in the box has a return"
+        )
         why[occluded_far[none]] = (
             f"the box's floor contact is at the depth sensor's {s.depth_max_m:g} m reach and most "
             "of the box has no return: the depth in it, well in front of the contact, is an "
@@ -571,10 +607,6 @@ def estimate_distances(
             f"the box is above the horizon (no floor contact) and less than {100 * s.above_empty_fraction:.0f} % "
             "of it has a return: the object's own pixels gave none (beyond reach), the depth in it is "
             "something else"
-        )
-        why[hidden[none]] = (
-            "the depth in the box is an occluder (its surface continues below the box's lower edge) "
-            "and nothing else in the box has a return"
         )
         why[~inside[none]] = "box lies outside the image"
         reason[none] = why

@@ -179,6 +179,43 @@ def test_bad_reach_settings_are_named() -> None:
     from app.jobs.context import JobFailed
 
     for bad, name in (({"reach_empty_fraction": 1.5}, "reach_empty_fraction"), ({"smooth_q": -1}, "smooth_q"),
-                      ({"spill_fraction": 2}, "spill_fraction"), ({"spill_rows_px": -1}, "spill_rows_px")):
+                      ({"spill_fraction": 2}, "spill_fraction"), ({"spill_rows_px": -1}, "spill_rows_px"),
+                      ({"spill_rounds": -1}, "spill_rounds")):
         with pytest.raises(JobFailed, match=name):
             distance_settings_from(bad)
+
+
+def _two_occluder_scene(x: float = 12.15):
+    """A cabinet front 12 m ahead (beyond the 10 m reach: its own pixels have no return)
+    seen past two things standing on the floor in front of it: a pillar 3 m ahead over 45 %
+    of its box's width and a pole 2 m ahead over 22 % of it. Two thirds of the box has a
+    return, so neither reach rule (box mostly without return) applies."""
+    far = Panel(x=x, y0=-1.0, y1=1.0, top=1.8)
+    h3, h2 = 3.0 / (x - 0.15), 2.0 / (x - 0.15)  # the box's half-width at 3 m and at 2 m
+    pillar = Panel(x=3.15, y0=-h3, y1=-h3 + 0.45 * 2 * h3, top=2.5)
+    pole = Panel(x=2.15, y0=h2 - 0.22 * 2 * h2, y1=h2, top=3.0)
+    depth = render_depth(INTR, MOUNT, [far, pillar, pole])
+    depth[depth > 10.0] = np.nan
+    return depth, _pixel_box(far, [])
+
+
+def test_every_occluder_crossing_the_lower_edge_is_set_aside() -> None:
+    # Both the pillar and the narrow pole continue below the box (the box outlines the
+    # cabinet's own pixels, below which is floor), so neither is the cabinet: no layer is
+    # left, and the cabinet is hidden (no distance) instead of read at the pole's 2 m.
+    depth, box = _two_occluder_scene()
+    r = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT)
+    assert r.method[0] == METHOD_NONE and "occluder" in r.reason[0]
+    assert np.isnan(r.distance_m[0])
+    # one round only (the layer taken instead of the pillar is not tested again): the pole
+    one = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT, DistanceSettings(spill_rounds=0))
+    assert one.method[0] == METHOD_DEPTH and one.distance_m[0] == pytest.approx(2.0, abs=0.1)
+    # a narrow occluder crosses only a small share of the lower edge: at 30 % it is kept
+    wide = distance_settings_from({"spill_fraction": 0.3})
+    assert estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT, wide).distance_m[0] == \
+        pytest.approx(2.0, abs=0.1)
+    # the same occluders before a cabinet within the reach: its own surface ends at the box's
+    # lower edge, so it is read
+    depth, box = _two_occluder_scene(6.15)
+    r = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT)
+    assert r.method[0] == METHOD_DEPTH and r.distance_m[0] == pytest.approx(6.0, abs=0.1)

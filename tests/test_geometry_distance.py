@@ -310,7 +310,10 @@ def test_object_beyond_the_depth_reach_gets_no_distance_not_its_occluders() -> N
     assert r.method[0] == METHOD_NONE and "beyond the depth sensor's 10 m reach" in r.reason[0]
     assert np.isnan(r.distance_m[0])
     assert r.floor_range_m[0] == pytest.approx(11.0, abs=0.4)  # where its contact says it is
-    # the same box without the rule reads the person
+    # the same box without the rule (and without the lower-edge crossing test, which also
+    # sees the person stand in front: tests/test_distance_reach.py) reads the person
     old = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT,
-                             DistanceSettings(depth_max_m=1e9))
+                             DistanceSettings(depth_max_m=1e9, spill_fraction=1.0))
     assert old.distance_m[0] < 5.0
+    crossing = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT, DistanceSettings(depth_max_m=1e9))
+    assert crossing.method[0] == METHOD_NONE and "occluder" in crossing.reason[0]

@@ -71,7 +71,7 @@ def distance_settings_from(params: dict):
     layer; percentile, inner_fraction, grid, min_valid_pixels, glass_ratio, glass_margin_m,
     contact_q, smooth_q, layer_fraction, contact_layer_fraction, beyond_layer_fraction,
     contact_tol_rel, contact_tol_m, floor_max_m_per_px, depth_max_m, reach_empty_fraction,
-    above_empty_fraction, spill_fraction, spill_rows_px; class lists transparent_classes, overhead_classes,
+    above_empty_fraction, spill_fraction, spill_rows_px, spill_rounds; class lists transparent_classes, overhead_classes,
     floor_contact_classes; zones: red_m, yellow_m, footprint_radius_m)."""
     from inference.distance import DistanceError, DistanceSettings, ZoneSettings
 
@@ -84,7 +84,7 @@ def distance_settings_from(params: dict):
                     ("contact_tol_rel", float), ("contact_tol_m", float),
                     ("floor_max_m_per_px", float), ("depth_max_m", float),
                     ("reach_empty_fraction", float), ("above_empty_fraction", float),
-                    ("spill_fraction", float), ("spill_rows_px", float)):
+                    ("spill_fraction", float), ("spill_rows_px", float), ("spill_rounds", int)):
         if params.get(k) is not None:
             kw[k] = cast(params[k])
     for k in ("transparent_classes", "overhead_classes", "floor_contact_classes"):
