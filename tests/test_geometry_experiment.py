@@ -32,10 +32,11 @@ def test_experiment_distance_on_sim_frames(store, capsys) -> None:
     assert res["worst"] and res["worst"][0]["sq_m2"] >= res["worst"][-1]["sq_m2"]
 
 
-def test_ground_truth_is_the_nearest_visible_point(store) -> None:
+def test_ground_truth_is_thenearest_visible_point(store) -> None:
     """The re-rendered frame's nearest pixel of an object, back-projected, lies on the object
     (within its footprint, seen from above) and no pixel of the object is nearer."""
-    from app.cli.experiments_geometry import _footprint_distance, _nearest_visible_point, _rerender
+    from app.experiments.distance import nearest_visible_point, rerender_frame
+    from app.experiments.tracking import footprint_distance
     from app.jobs.kinds.perception import pose_for
     from inference.distance import range_factor
     from maps.sim.dataset import generate_dataset
@@ -46,7 +47,7 @@ def test_ground_truth_is_the_nearest_visible_point(store) -> None:
     for iid in store.image_ids(source="synthetic"):
         img = store.image(iid)
         meta = img["meta"]
-        frame = _rerender(meta, {})
+        frame = rerender_frame(meta, {})
         assert frame is not None
         world = build_world(int(meta["world_seed"]))
         rf = range_factor(frame.intrinsics, frame.mount)
@@ -58,9 +59,25 @@ def test_ground_truth_is_the_nearest_visible_point(store) -> None:
                 continue
             if so.has_glass or not so.footprints:
                 continue
-            xy, r = _nearest_visible_point(frame, int(o["id"]), so.footprints, pose, rf)
+            xy, r = nearest_visible_point(frame, int(o["id"]), so.footprints, pose, rf)
             mask = frame.surface_ids == o["id"]
             assert r == float((frame.depth_m * rf)[mask].min())
-            assert _footprint_distance(xy, so.footprints) < 0.05
+            assert footprint_distance(xy, so.footprints) < 0.05
             checked += 1
     assert checked > 0
+
+
+def test_experiment_tracking_on_a_short_run(capsys) -> None:
+    """`hazardnav experiment tracking` on 40 frames of world 3 (its route meets the walkers):
+    people are seen and tracked, static hazards mostly keep one track, and a confirmed
+    person track sits within a metre of the walker's true centre."""
+    from app.cli.main import main
+
+    assert main(["experiment", "tracking", "--frames", "40"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["frames"] == 40 and out["people_seen"] >= 2 and out["person_detections"] > 20
+    assert out["person_id_switches"] <= out["people_seen"]
+    assert out["static_tracks_per_object"] is not None and out["static_tracks_per_object"] <= 1.5
+    assert out["person_position_err_median_m"] < 1.0
+    assert out["static_footprint_dist_median_m"] < 0.2
+
