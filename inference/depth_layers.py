@@ -273,6 +273,18 @@ if HAVE_NUMBA:
 if HAVE_NUMBA:
 
     @numba.njit(cache=True, nogil=True)
+    def _layer_end(starts, f0, n):  # pragma: no cover - compiled
+        """One past the last sample of the layer starting at f0 (sorted samples; `starts`
+        marks where layers begin), never past the n finite ones."""
+        m = starts.shape[0]
+        end = m
+        for k in range(f0 + 1, m):
+            if starts[k]:
+                end = k
+                break
+        return min(end, max(n, f0 + 1))
+
+    @numba.njit(cache=True, nogil=True)
     def _object_layer_nb(samples, s, farthest_rows, fraction, tol_m, tol_rel, q, below, check,
                          spill_count):  # pragma: no cover - compiled
         """`object_layer` after its sort (s), row by row: the same layers, choice, crossing
@@ -325,12 +337,7 @@ if HAVE_NUMBA:
             else:
                 i = maxrun_i
             f0 = first[i]
-            end = m
-            for k in range(f0 + 1, m):
-                if starts[k]:
-                    end = k
-                    break
-            end = min(end, max(n, f0 + 1))
+            end = _layer_end(starts, f0, n)
             hid = False
             if check[r] and n > 0:
                 lo0 = s[r, f0]
@@ -358,12 +365,7 @@ if HAVE_NUMBA:
                     i2 = best_big if best_big >= 0 else best_run_i
                     hid = not anyother
                     f0 = first[i2]
-                    e2 = m
-                    for k in range(f0 + 1, m):
-                        if starts[k]:
-                            e2 = k
-                            break
-                    end = min(e2, max(n, f0 + 1))
+                    end = _layer_end(starts, f0, n)
             hidden[r] = hid
             c = end - f0
             j = min(f0 + int(np.floor(q / 100.0 * max(c - 1, 0))), m - 1)
