@@ -112,5 +112,45 @@ def test_cli_train_sizes_readout_and_val_threshold(store, capsys) -> None:
     # the threshold chosen on val is stored with the model, so eval and predict use it
     assert net.config.threshold == out["threshold"] == row["metrics"]["threshold"]
     assert 0.05 <= out["threshold"] <= 0.95
+    assert net.config.context_cols == 2  # the default input window: stripe + 2 px a side
     assert main(["--db", str(path), "stixels", "train", "--iterations", "5", "--filters", "8"]) == 2
     assert "--filters" in capsys.readouterr().err
+    assert main(["--db", str(path), "stixels", "train", "--iterations", "5", "--context-cols", "3"]) == 2
+    assert "--context-cols" in capsys.readouterr().err
+
+
+def test_cli_context_cols_reaches_the_model(store, capsys) -> None:
+    """A non-default --context-cols is trained into the model the job stores (a bad one is a
+    usage error: test_cli_train_sizes_readout_and_val_threshold)."""
+    from app.cli.main import main
+    from app.jobs.kinds.perception import stixel_model_for
+    from labeling.store import Store
+
+    _fill(store)
+    path = store.path
+    store.close()
+    torch.set_num_threads(1)
+    args = ["--db", str(path), "stixels", "train", "--iterations", "4", "--batch-size", "8", "--threads", "1",
+            "--filters", "4,8", "--fc", "16,8"]
+    assert main([*args, "--context-cols", "0"]) == 0
+    out = capsys.readouterr()
+    s = Store.open(path, create=False)
+    try:
+        _, net = stixel_model_for(s, json.loads(out.out.strip().splitlines()[-1])["model_id"])
+    finally:
+        s.close()
+    assert net.config.context_cols == 0 and net.config.input_size == (100, 10)
+
+
+def test_experiment_command_reports_context_and_val_selection(tmp_path, capsys) -> None:
+    """`hazardnav experiment stixels` end to end on a few sim frames: the model has the default
+    context window and its checkpoint was chosen on val by the MSE-aware rule."""
+    from app.cli.main import main
+
+    torch.set_num_threads(1)
+    db = tmp_path / "x.db"
+    assert main(["--db", str(db), "experiment", "stixels", "--images", "20", "--iterations", "12", "--threads", "1",
+                 "--filters", "4,8", "--fc", "16,8"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["context_cols"] == 2 and out["select"] == "mse_near_best" and out["iteration"] == 12
+    assert out["test_images"] >= 1 and 0.05 <= out["threshold"] <= 0.95

@@ -18,7 +18,7 @@ from inference.stixels.model import (
 
 
 def test_stripes_are_the_halved_band_cut_in_columns() -> None:
-    cfg = StixelConfig()
+    cfg = StixelConfig(context_cols=0)  # the stripe alone (the default's context: test_stixels_context)
     rng = np.random.default_rng(0)
     f = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
     x = frame_to_stripes(f, cfg)
@@ -34,8 +34,9 @@ def test_stripes_are_the_halved_band_cut_in_columns() -> None:
 def test_forward_shapes_default_and_custom_sizes() -> None:
     torch.manual_seed(0)
     m = StixelNet().eval()
-    assert tuple(m(torch.zeros(32, 3, 100, 10)).shape) == (32, 50)
-    cfg = StixelConfig(h_min=240, h_max=480, n_bins=30, stripe_width=16, conv=((8, 3), (12, 3)), fc=(64, 32))
+    assert tuple(m(torch.zeros(32, 3, 100, 12)).shape) == (32, 50)
+    cfg = StixelConfig(h_min=240, h_max=480, n_bins=30, stripe_width=16, conv=((8, 3), (12, 3)), fc=(64, 32),
+                       context_cols=0)
     m2 = StixelNet(cfg).eval()
     assert cfg.n_stripes == 40 and cfg.input_size == (120, 8)
     assert tuple(m2(torch.zeros(5, 3, 120, 8)).shape) == (5, 30)

@@ -8,7 +8,7 @@ import torch
 
 from inference.stixels.data import data_from_arrays
 from inference.stixels.loss import pl_loss
-from inference.stixels.model import StixelConfig, StixelNet
+from inference.stixels.model import StixelConfig, StixelError, StixelNet
 from inference.stixels.train import TrainSettings, load_checkpoint, train_stixelnet
 from tests.test_stixels_data import synthetic_frames
 
@@ -70,6 +70,8 @@ def test_killed_run_resumes_to_identical_weights(data, tmp_path) -> None:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
     model, ck = load_checkpoint(resumed.best_path)
     assert ck["arch"] == "stixelnet" and ck["config"]["conv"] == ((8, 3), (16, 3))
+    # the val-chosen checkpoint is the same whether or not the run was killed on the way
+    assert ck["iteration"] == load_checkpoint(straight.best_path)[1]["iteration"]
     assert "within" in resumed.metrics and len(resumed.history) == 2
 
 
@@ -89,3 +91,37 @@ def test_free_term_teaches_free_bands(data, tmp_path) -> None:
         with torch.no_grad():
             peak.append(float(torch.softmax(model(data.batch(fi, fs, ft)), 1).max(1).values.mean()))
     assert peak[1] < 0.7 * peak[0], peak
+
+
+def test_pick_near_best_takes_lowest_mse_within_margin_of_best_within() -> None:
+    from inference.stixels.train import pick_near_best
+
+    hist = [{"iteration": 100, "within": 0.80, "mse_px2": 5.0},
+            {"iteration": 200, "within": 0.895, "mse_px2": 90.0},
+            {"iteration": 300, "within": 0.90, "mse_px2": 120.0},
+            {"iteration": 400, "within": 0.892, "mse_px2": 60.0},
+            {"iteration": 500, "within": 0.85, "mse_px2": 1.0},
+            {"iteration": 600, "within": 0.899, "mse_px2": None}]  # all free: no MSE
+    top, pick = pick_near_best(hist, 0.01)
+    assert top == 0.90 and pick["iteration"] == 400
+    assert pick_near_best(hist, 0.0)[1]["iteration"] == 300  # margin 0: the best within alone
+    hist.append({"iteration": 700, "within": 0.892, "mse_px2": 60.0})
+    assert pick_near_best(hist, 0.01)[1]["iteration"] == 700  # ties go to the later
+
+
+def test_selection_rule_picks_best_pt_and_cleans_candidates(data, tmp_path) -> None:
+    from inference.stixels.train import pick_near_best
+
+    s = TrainSettings(iterations=24, batch_size=16, eval_every=4, checkpoint_every=4, seed=3)
+    assert s.select == "mse_near_best"
+    res = train_stixelnet(data, data, tmp_path / "m", s, SMALL)
+    _, ck = load_checkpoint(res.best_path)
+    _, pick = pick_near_best(res.history, s.select_margin)
+    assert ck["iteration"] == pick["iteration"] and ck["best"]["select"] == "mse_near_best"
+    assert not list((tmp_path / "m").glob("cand_*.pt"))
+    old = train_stixelnet(data, data, tmp_path / "w", TrainSettings(**{**s.__dict__, "select": "within"}), SMALL)
+    _, ck_old = load_checkpoint(old.best_path)
+    best_within = max(h["within"] for h in old.history)
+    assert ck_old["iteration"] == max(h["iteration"] for h in old.history if h["within"] == best_within)
+    with pytest.raises(StixelError, match="select"):
+        TrainSettings(select="loss")

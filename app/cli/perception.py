@@ -17,7 +17,16 @@ from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 # defaults of `hazardnav experiment stixels` (the README table): measured on the shared 2-core
 # machine, see the README's "Reference experiments"
 EXPERIMENT = {"images": 2000, "iterations": 10000, "lr": 1e-3, "free_weight": 0.1, "filters": "32,64",
-              "fc": "512,256", "readout": "bin"}
+              "fc": "512,256", "readout": "bin", "context_cols": 2}
+
+
+def _context_param(cols: int | None) -> dict:
+    """`context_cols` as a job param, checked here so a bad value is a usage error."""
+    if cols is None:
+        return {}
+    if cols < 0 or cols % 2:
+        raise click.BadParameter(f"--context-cols must be even and >= 0, got {cols}")
+    return {"context_cols": cols}
 
 
 def _zone_table(m: dict) -> str:
@@ -122,17 +131,19 @@ def register(cli: click.Group) -> None:
     @click.option("--fc", default=None, help="Widths of the two hidden FC layers, e.g. 512,256 (default 256,128).")
     @click.option("--readout", type=click.Choice(["bin", "pl"]), default=None,
                   help="Row readout: best bin (issue's formula) or PL sub-bin row (default bin).")
+    @click.option("--context-cols", type=int, default=None,
+                  help="Full-resolution columns of context each side of a stripe's input (default 2).")
     @click.option("--tune-threshold", is_flag=True, help="Pick the free threshold on the val split.")
     @click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Checkpoint folder; an existing last.pt there is resumed.")
     @click.option("--no-promote", is_flag=True, help="Do not activate the new model.")
     @pass_ctx
     def train(ctx: CliContext, work_dir: Path | None, no_promote: bool, filters: str | None, kernels: str | None,
-              fc: str | None, tune_threshold: bool, **opts) -> None:
+              fc: str | None, tune_threshold: bool, context_cols: int | None, **opts) -> None:
         """Train StixelNet on the train split's labels, validate on val; records the model."""
         from app.jobs.kinds.perception import run_stixel_training
 
-        sizes = _size_params(filters, kernels, fc)
+        sizes = {**_size_params(filters, kernels, fc), **_context_param(context_cols)}
         store = ctx.open_store(create=False)
         try:
             wd = work_dir or Path(store.media_dir) / "stixel_train_cli"
@@ -217,14 +228,18 @@ def register(cli: click.Group) -> None:
     @click.option("--fc", default=EXPERIMENT["fc"], show_default=True, help="Widths of the two hidden FC layers.")
     @click.option("--readout", type=click.Choice(["bin", "pl"]), default=EXPERIMENT["readout"], show_default=True,
                   help="Row readout of the table: best bin (issue's formula) or PL sub-bin row.")
+    @click.option("--context-cols", type=int, default=EXPERIMENT["context_cols"], show_default=True,
+                  help="Full-resolution columns of context each side of a stripe's input window.")
     @click.option("--threshold", type=float, default=None,
                   help="Fixed free threshold (default: chosen on the val split).")
     @pass_ctx
     def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, lr: float, threads: int,
-                           free_weight: float, filters: str, fc: str, readout: str, threshold: float | None) -> None:
+                           free_weight: float, filters: str, fc: str, readout: str, context_cols: int,
+                           threshold: float | None) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
         stixels_experiment(ctx, images, seed, iterations, threads, free_weight, lr=lr,
-                           sizes=_size_params(filters, None, fc), readout=readout, threshold=threshold)
+                           sizes={**_size_params(filters, None, fc), **_context_param(context_cols)},
+                           readout=readout, threshold=threshold)
 
 
 # ---------------------------------------------------------------------------------- experiments
@@ -240,7 +255,9 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     is printed beside it."""
     from dataclasses import replace
 
-    from app.jobs.kinds.perception import run_stixel_training, stixel_model_for
+    import torch
+
+    from app.jobs.kinds.perception import checkpoint_path, run_stixel_training, stixel_model_for
     from inference.stixels.data import load_stixel_data
     from inference.stixels.evaluate import evaluate_model
 
@@ -263,6 +280,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         with fraction_bar("training StixelNet") as (progress, log):
             res = run_stixel_training(store, params, wd, progress, log)
         row, net = stixel_model_for(store, res["model_id"])
+        ck_best = torch.load(checkpoint_path(store, row), map_location="cpu", weights_only=False)
         ids = store.stixel_image_ids(source="human", split="test")
         data = load_stixel_data(store, ids, net.config, "human")
         m = evaluate_model(net, data)
@@ -272,9 +290,11 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     finally:
         store.close()
     cfg = net.config
+    sel = {"iteration": ck_best.get("iteration"), "select": (ck_best.get("train_settings") or {}).get("select", "within")}
     click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}, conv {list(cfg.conv)}, "
-               f"fc {list(cfg.fc)}, threshold {cfg.threshold:g} chosen on {'val' if threshold is None else 'the command line'}), "
-               f"test split, {len(ids)} images")
+               f"fc {list(cfg.fc)}, context {cfg.context_cols} px a side, threshold {cfg.threshold:g} chosen on "
+               f"{'val' if threshold is None else 'the command line'}), checkpoint of iteration {sel.get('iteration')} "
+               f"chosen on val by {sel.get('select', 'within')}, test split, {len(ids)} images")
     click.echo(f"readout {readout}: {_summary(m)}")
     click.echo(f"readout {other}: {_summary(m_other)}")
     click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (seed 002: 85%, 41.51 px^2); MSE is over the "
@@ -282,6 +302,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     click.echo(f"per zone, readout {readout}:")
     click.echo(_zone_table(m))
     out = {"model_id": row["id"], "test_images": len(ids), "readout": readout, "threshold": cfg.threshold,
+           "context_cols": cfg.context_cols, "iteration": sel.get("iteration"), "select": sel.get("select", "within"),
            **{k: v for k, v in m.items() if k != "zones"},
            f"{other}_readout": {k: m_other.get(k) for k in ("within", "mse_px2", "missed", "false_alarm")}}
     click.echo(json.dumps(out))

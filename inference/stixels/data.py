@@ -43,11 +43,14 @@ class StixelData:
         return np.nonzero(ok)
 
     def batch(self, img_idx: np.ndarray, stripe_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:
-        """Stripes (B, 3, rows, cols) for bands starting at full-res rows `tops` (even)."""
+        """Stripes (B, 3, rows, cols) for bands starting at full-res rows `tops` (even); cols
+        is the stripe plus the config's context on each side (as `frame_to_stripes`)."""
         cfg = self.config
         rows, cols = cfg.input_size
+        step, ctx = cfg.stripe_width // 2, cfg.context_cols // 2
         r = (np.asarray(tops) // 2)[:, None] + np.arange(rows)[None, :]  # (B, rows)
-        c = (np.asarray(stripe_idx) * cols)[:, None] + np.arange(cols)[None, :]  # (B, cols)
+        c = (np.asarray(stripe_idx) * step - ctx)[:, None] + np.arange(cols)[None, :]  # (B, cols)
+        c = np.clip(c, 0, self.images.shape[2] - 1)  # the context window repeats the image edge
         x = self.images[np.asarray(img_idx)[:, None, None], r[:, :, None], c[:, None, :]]  # (B, rows, cols, 3)
         t = torch.from_numpy(x).permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5)
         return t.contiguous(memory_format=torch.channels_last)

@@ -39,6 +39,14 @@ class StixelConfig:
     probabilities, so the row is the probability-weighted mean of the best bin and its more
     probable neighbour (sub-bin rows). The free/obstacle decision is the same for both.
     conv: (filters, kernel) of the two conv layers; fc: widths of the two hidden FC layers.
+    context_cols: full-resolution columns of image the network also sees on each side of its
+    stripe (Levi et al.'s overlapping columns: the input window is wider than the output
+    stride); the image edge is repeated where the window leaves the frame. Must be even (the
+    input is halved). 0 = the stripe alone (seed 002, and every checkpoint saved before this
+    setting existed: `load_checkpoint` reads a missing key as 0). The default 2 makes the
+    halved window 12 columns, a multiple of the two 2x2 poolings: a 10-column window pools to
+    2 columns and the stripe's last 2 halved columns (4 px at full resolution, where a narrow
+    obstacle sets the stripe's row) reach the classifier only through a conv tap's edge.
     """
 
     image_width: int = 640
@@ -52,6 +60,7 @@ class StixelConfig:
     conv: tuple[tuple[int, int], tuple[int, int]] = ((16, 3), (32, 3))
     fc: tuple[int, int] = (256, 128)
     dropout: float = 0.5
+    context_cols: int = 2
 
     def __post_init__(self) -> None:
         if not (0 <= self.h_min < self.h_max <= self.image_height):
@@ -64,6 +73,8 @@ class StixelConfig:
             raise StixelError(f"image width {self.image_width} is not a multiple of stripe width {self.stripe_width}")
         if self.n_bins < 2:
             raise StixelError(f"n_bins must be >= 2, got {self.n_bins}")
+        if self.context_cols < 0 or self.context_cols % 2:
+            raise StixelError(f"context_cols must be even and >= 0 (the input is halved), got {self.context_cols}")
         if self.readout not in READOUTS:
             raise StixelError(f"readout must be one of {', '.join(READOUTS)}, got {self.readout!r}")
 
@@ -77,8 +88,9 @@ class StixelConfig:
 
     @property
     def input_size(self) -> tuple[int, int]:
-        """(rows, cols) of one stripe as the network sees it (halved)."""
-        return self.band_height // 2, self.stripe_width // 2
+        """(rows, cols) of one stripe's input window as the network sees it (halved): the
+        stripe plus `context_cols` on each side."""
+        return self.band_height // 2, (self.stripe_width + 2 * self.context_cols) // 2
 
     @property
     def bin_step(self) -> float:
@@ -146,12 +158,20 @@ def halve(rgb_band: np.ndarray) -> np.ndarray:
     return cv2.resize(b, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
 
 
-def band_to_stripes(half_band: np.ndarray, stripe_cols: int) -> torch.Tensor:
-    """Halved band (h, W, 3) uint8 -> stripes (W / stripe_cols, 3, h, stripe_cols) in [-0.5, 0.5]."""
+def band_to_stripes(half_band: np.ndarray, stripe_cols: int, context: int = 0) -> torch.Tensor:
+    """Halved band (h, W, 3) uint8 -> stripes (W / stripe_cols, 3, h, stripe_cols + 2 context)
+    in [-0.5, 0.5]: stripe s's window is columns [s stripe_cols - context, (s + 1) stripe_cols
+    + context), the edge column repeated outside the band."""
     h, w, _ = half_band.shape
     s = w // stripe_cols
-    t = torch.from_numpy(np.ascontiguousarray(half_band[:, : s * stripe_cols]))
-    t = t.view(h, s, stripe_cols, 3).permute(1, 3, 0, 2)
+    b = np.ascontiguousarray(half_band[:, : s * stripe_cols])
+    if context:
+        b = np.pad(b, ((0, 0), (context, context), (0, 0)), mode="edge")
+    t = torch.from_numpy(b)
+    if context:
+        t = t.unfold(1, stripe_cols + 2 * context, stripe_cols).permute(1, 2, 0, 3)  # (s, 3, h, win)
+    else:
+        t = t.view(h, s, stripe_cols, 3).permute(1, 3, 0, 2)
     return t.float().div_(255.0).sub_(0.5).contiguous()
 
 
@@ -167,7 +187,7 @@ def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = 
         )
     top = cfg.h_min if h_min is None else int(h_min)
     band = rgb[top : top + cfg.band_height]
-    return band_to_stripes(halve(band), cfg.stripe_width // 2)
+    return band_to_stripes(halve(band), cfg.stripe_width // 2, cfg.context_cols // 2)
 
 
 @dataclass

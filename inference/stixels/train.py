@@ -4,12 +4,14 @@ checkpoints that let a killed job resume where it stopped.
 Checkpoints are plain `torch.save` dicts (like the detector's): state_dict, config, arch,
 task, optimizer state, iteration, the sampler's RNG state, best metric and history. `last.pt`
 in the work folder is rewritten atomically every `checkpoint_every` iterations; `best.pt` holds
-the weights with the best validation within-4px fraction.
+the weights chosen on the validation split (`TrainSettings.select`: by default the lowest val
+MSE among checkpoints within 1 point of the best val within-4px fraction).
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -24,6 +26,7 @@ from inference.stixels.loss import pl_loss
 from inference.stixels.model import StixelConfig, StixelError, StixelNet
 
 ARCH = "stixelnet"
+SELECTIONS = ("within", "mse_near_best")
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,20 @@ class TrainSettings:
     # softmax (cross-entropy to uniform), so their best bin stays under the threshold.
     free_weight: float = 0.0
     free_fraction: float = 0.25
+    # keep every validated model as snap_<iteration>.pt in the work folder (for studying how
+    # the metrics move between checkpoints; best.pt and last.pt are written either way)
+    keep_snapshots: bool = False
+    # how best.pt is chosen on the val split. "within": the highest within-4-px fraction (ties
+    # to the later). "mse_near_best": the lowest val MSE among the checkpoints whose within is
+    # at most `select_margin` below the best within of the run: the goal has two numbers, and
+    # between checkpoints that are about as often right, the one whose misses are smaller is
+    # better (gross misses dominate the MSE; within alone does not see how far off a miss is).
+    select: str = "mse_near_best"
+    select_margin: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.select not in SELECTIONS:
+            raise StixelError(f"select must be one of {', '.join(SELECTIONS)}, got {self.select!r}")
 
 
 @dataclass
@@ -56,6 +73,26 @@ class TrainResult:
     history: list[dict] = field(default_factory=list)
     iterations: int = 0
     resumed_from: int = 0
+
+
+def near_best(history: list[dict], margin: float) -> list[dict]:
+    """Validation entries whose within is at most `margin` below the best within of them."""
+    done = [h for h in history if h.get("within") is not None]
+    if not done:
+        return []
+    top = max(h["within"] for h in done)
+    return [h for h in done if h["within"] >= top - margin - 1e-12]
+
+
+def pick_near_best(history: list[dict], margin: float, cap: bool = True) -> tuple[float, dict]:
+    """(best within, chosen entry) of the "mse_near_best" rule: among `near_best` entries the
+    lowest val MSE (an entry with no MSE, all called free, counts as infinite), ties to the
+    later iteration. cap=False: `history` is already the candidates."""
+    cands = near_best(history, margin) if cap else [h for h in history if h.get("within") is not None]
+    if not cands:
+        raise StixelError("no validated checkpoint to choose from")
+    pick = min(cands, key=lambda h: (np.inf if h.get("mse_px2") is None else h["mse_px2"], -h["iteration"]))
+    return max(h["within"] for h in cands), pick
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
@@ -76,7 +113,8 @@ def load_checkpoint(path: str | Path) -> tuple[StixelNet, dict]:
         raise StixelError(f"{p}: not a readable torch checkpoint ({e})") from None
     if not isinstance(ckpt, dict) or ckpt.get("arch") != ARCH or "state_dict" not in ckpt:
         raise StixelError(f"{p}: not a StixelNet checkpoint (arch {ckpt.get('arch') if isinstance(ckpt, dict) else '?'})")
-    model = StixelNet(StixelConfig.from_dict(ckpt["config"]))
+    # checkpoints from before `context_cols` existed saw the stripe alone
+    model = StixelNet(StixelConfig.from_dict({"context_cols": 0, **ckpt["config"]}))
     model.load_state_dict(ckpt["state_dict"])
     model.eval()
     return model, ckpt
@@ -146,6 +184,31 @@ def train_stixelnet(
         for g in opt.param_groups:
             g["lr"] = s.lr * (0.1 if it >= drop_at else 1.0)
 
+    def _select_near_best(it: int, m: dict) -> None:
+        """Keep every checkpoint within `select_margin` of the best val within so far (as
+        cand_<it>.pt; a later, better one can push it out) and make best.pt the pick of
+        `pick_near_best` among them. The pick depends on the history alone, so a killed and
+        resumed run agrees with a straight one."""
+        keep = {h["iteration"] for h in near_best(history, s.select_margin)}
+        have = {it} & keep
+        for f in wd.glob("cand_*.pt"):
+            k = int(f.stem.split("_")[1])
+            if k in keep:
+                have.add(k)
+            elif k != it:
+                f.unlink()
+        if not have:  # only after resuming a run begun under the other rule: keep its best.pt
+            return
+        _, pick = pick_near_best([h for h in history if h["iteration"] in have], s.select_margin, cap=False)
+        top = max(h["within"] for h in history if h.get("within") is not None)
+        changed = best.get("iteration") != pick["iteration"] or not best_path.is_file()
+        best.update(within=top, iteration=pick["iteration"], mse_px2=pick.get("mse_px2"),
+                    select=s.select, margin=s.select_margin)
+        if it in keep:
+            save_checkpoint(wd / f"cand_{it}.pt", _payload(model, opt, it, rng, best, history, s, m))
+        if changed:
+            shutil.copyfile(wd / f"cand_{pick['iteration']}.pt", best_path)
+
     def validate(it: int) -> dict:
         m = evaluate_model(model, val) if val is not None and len(val) else {}
         model.train()
@@ -154,7 +217,11 @@ def train_stixelnet(
         score = m.get("within")
         if score is None:
             score = -running  # no validation set: keep the latest (lowest-loss) weights
-        if score >= best["within"]:
+        if s.keep_snapshots:
+            save_checkpoint(wd / f"snap_{it}.pt", _payload(model, opt, it, rng, best, history, s, m))
+        if s.select == "mse_near_best" and m.get("within") is not None:
+            _select_near_best(it, m)
+        elif score >= best["within"]:
             best.update(within=score, iteration=it)
             save_checkpoint(best_path, _payload(model, opt, it, rng, best, history, s, m))
         if log:
@@ -187,6 +254,8 @@ def train_stixelnet(
             save_checkpoint(last_path, _payload(model, opt, done, rng, best, history, s, None))
         if progress and (done % 10 == 0 or done == s.iterations):
             progress(done / s.iterations, f"iteration {done}/{s.iterations} loss {running:.3f}")
+    for f in wd.glob("cand_*.pt"):  # best.pt holds the pick
+        f.unlink()
     if not best_path.is_file():  # resumed after the end: nothing new was saved
         save_checkpoint(best_path, _payload(model, opt, s.iterations, rng, best, history, s, None))
     best_model, ck = load_checkpoint(best_path)

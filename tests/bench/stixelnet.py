@@ -1,6 +1,7 @@
 """StixelNet inference benchmark: all 32 stripes of a 640x480 frame in one batch.
 
-Measures ms per frame (crop, halve, cut, forward, softmax, decode) single-threaded and with
+Measures ms per frame (crop, halve, cut with each stripe's context columns, forward, softmax,
+decode) single-threaded and with
 torch's default threads, for the network sizes of `hazardnav experiment stixels` (the README
 table's model, what the target is about) and for the config defaults, and prints frames/s.
 Target: <= 10 ms per frame on this CPU. Baseline in the same run: the default network fed
@@ -34,7 +35,7 @@ def experiment_config() -> StixelConfig:
 
     f = [int(v) for v in EXPERIMENT["filters"].split(",")]
     return StixelConfig(conv=((f[0], 3), (f[1], 3)), fc=tuple(int(v) for v in EXPERIMENT["fc"].split(",")),
-                        readout=EXPERIMENT["readout"])
+                        readout=EXPERIMENT["readout"], context_cols=EXPERIMENT["context_cols"])
 
 
 def run(full: bool = False) -> dict:
@@ -44,7 +45,7 @@ def run(full: bool = False) -> dict:
     default_threads = torch.get_num_threads()
     arms = {"experiment": StixelNet(experiment_config()).eval(), "default": StixelNet(StixelConfig()).eval()}
     rows = []
-    out: dict = {"stripes": StixelConfig().n_stripes, "input": list(StixelConfig().input_size)}
+    out: dict = {"stripes": StixelConfig().n_stripes, "input": list(experiment_config().input_size)}
     for name, model in arms.items():
         cfg = model.config
         out[f"params_{name}"] = sum(p.numel() for p in model.parameters())

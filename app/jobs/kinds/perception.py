@@ -273,7 +273,7 @@ def _config_from(params: dict, base=None):
 
     d = base.to_dict() if base is not None else {}
     for k in ("h_min", "h_max", "stripe_width", "n_bins", "threshold", "readout", "dropout", "image_width",
-              "image_height"):
+              "image_height", "context_cols"):
         if params.get(k) is not None:
             d[k] = params[k]
     for k in ("conv", "fc"):
@@ -291,7 +291,7 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     work_dir; records the model, and activates it when `promote` and it beats the active one."""
     from inference.stixels.data import load_stixel_data
     from inference.stixels.evaluate import choose_threshold, evaluate_model
-    from inference.stixels.model import StixelConfig
+    from inference.stixels.model import StixelConfig, StixelError
     from inference.stixels.train import (
         TrainSettings,
         load_checkpoint,
@@ -316,11 +316,12 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     train = load_stixel_data(store, train_ids, cfg, source)
     val = load_stixel_data(store, val_ids, cfg, source) if val_ids else None
     ts_kw = {k: params[k] for k in ("iterations", "batch_size", "lr", "weight_decay", "eval_every",
-                                     "checkpoint_every", "seed", "threads", "free_weight", "free_fraction")
+                                     "checkpoint_every", "seed", "threads", "free_weight", "free_fraction",
+                                     "select", "select_margin")
              if params.get(k) is not None}
     try:
         ts = TrainSettings(**ts_kw)
-    except TypeError as e:
+    except (TypeError, StixelError) as e:
         raise JobFailed(f"training settings: {e}") from None
     log(f"training StixelNet on {len(train)} images ({int(np.isfinite(train.labels).sum())} labelled stripes), "
         f"val {0 if val is None else len(val)}; {ts}")
