@@ -20,6 +20,7 @@ from typing import Any
 from labeling import media
 from labeling.bulk import gc_paused
 from labeling.errors import UnknownClasses, ValidationError
+from labeling.media_copier import MediaCopier, worth_it
 from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
 from labeling.store_boxes import _CHUNK
 from labeling.store_part import StorePart
@@ -116,22 +117,32 @@ class RecordsMixin(StorePart):
             for p in prepared:
                 if p["sha256"] in existing:
                     p["image_id"] = existing[p["sha256"]]
-            items: list[tuple[Any, str, str]] = []
+            # (bytes or None: read again from the source path; path; ext; sha256; for errors)
+            items: list[tuple[bytes | None, Any, str, str, str]] = []
             for p in new_prepared:
-                data = p.pop("data")
-                if data is None:
-                    data = functools.partial(_read_path, p["file"], p["what"])
-                items.append((data, p["ext"], p["sha256"]))
+                items.append((p.pop("data"), p["file"], p["ext"], p["sha256"], p["what"]))
                 if p["depth"] is not None:
                     p["depth_sha"] = media.sha256(p["depth"])
-                    items.append((p["depth"], ".png", p["depth_sha"]))
-            # Files first (recorded, so a rollback removes them), then the rows. (Tried and
-            # dropped: a helper thread for the files -- GIL hand-offs after every system call
-            # made it several times slower; a forked writer process -- copy-on-write faults on
-            # the records both processes touch ate the overlap.)
-            for rel, new in self.media.put_many(items):
+                    items.append((p["depth"], None, ".png", p["depth_sha"], f"{p['what']} depth"))
+            if not worth_it(len(items)):
+                # files first (recorded, so a rollback removes them), then the rows
+                for rel, new in self.media.put_many(
+                        [(functools.partial(_read_again, src, what, sha) if data is None else data, ext, sha)
+                         for data, src, ext, sha, what in items]):
+                    self._created_media(rel, new)
+                self._import_rows(prepared, new_prepared, existing, known, counts)
+                return counts
+            # many files: a helper process writes them while the rows go in (see
+            # labeling/media_copier.py); the commit waits for its report
+            copier = MediaCopier(self.media)
+            copier.send(items)
+            try:
+                self._import_rows(prepared, new_prepared, existing, known, counts)
+            except BaseException:
+                copier.abandon()
+                raise
+            for rel, new in copier.result():
                 self._created_media(rel, new)
-            self._import_rows(prepared, new_prepared, existing, known, counts)
         return counts
 
     def _import_rows(self, prepared: list[dict], new_prepared: list[dict],
@@ -251,6 +262,15 @@ _BOX_TAIL = operator.itemgetter(5, 6, 7)  # of a prepared box tuple
 _BOX_SOURCE = operator.itemgetter(5)
 _BOX_FIELDS = operator.attrgetter("class_name", "x1", "y1", "x2", "y2", "source", "score",
                                   "occlusion")
+
+
+def _read_again(path: Any, what: str, digest: str) -> bytes:
+    """A source file read again at write time (past the memory budget), refused when its bytes
+    are no longer the ones checked and hashed: a media file must hold what its name says."""
+    data = _read_path(path, what)
+    if media.sha256(data) != digest:
+        raise ValidationError(f"{what}: file {path} changed during the import")
+    return data
 
 
 def _class_names_used(records: DatasetRecords) -> list[str]:

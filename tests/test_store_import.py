@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -295,3 +296,69 @@ def test_foreign_keys_are_back_on_after_an_import_or_a_failed_one(store: Store) 
     with pytest.raises(Exception, match="refused"):  # fails inside the write itself
         store.import_records(_records(6))
     assert _foreign_keys_enforced(store)
+
+
+def _file_records(folder: Path, n: int) -> DatasetRecords:
+    """n distinct small PNG files on disk, two boxes each (records that point at files)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    imgs = []
+    for k in range(n):
+        f = folder / f"im{k:04d}.png"
+        f.write_bytes(_png(k, 16, 12))
+        imgs.append(ImageRecord(name=f.name, width=16, height=12, file=f,
+                                boxes=[BoxRecord("person", 1, 1, 8, 9), BoxRecord("staircase", 2, 3, 15, 11)]))
+    return DatasetRecords(classes=["person", "staircase"], images=imgs)
+
+
+def test_many_media_files_written_by_the_helper_process(store: Store, tmp_path: Path) -> None:
+    """From MIN_ITEMS files on, a helper process writes the media files while the rows go in:
+    every stored file holds its source's bytes under its sha256, and importing again is a no-op."""
+    import hashlib
+
+    from labeling.media_copier import MIN_ITEMS, worth_it
+
+    recs = _file_records(tmp_path / "src", MIN_ITEMS)
+    assert worth_it(MIN_ITEMS) or (os.cpu_count() or 1) == 1
+    counts = store.import_records(recs)
+    assert counts["images"] == MIN_ITEMS and counts["boxes"] == 2 * MIN_ITEMS
+    for im in store.list_images():
+        data = Path(im["path"]).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == im["sha256"]
+        assert data == (tmp_path / "src" / im["name"]).read_bytes()
+    before = _snapshot(store)
+    again = store.import_records(recs)
+    assert again["images"] == 0 and again["images_existing"] == MIN_ITEMS
+    assert _snapshot(store) == before
+
+
+def test_helper_written_files_are_removed_when_the_rows_fail(store: Store, tmp_path: Path) -> None:
+    from labeling.media_copier import MIN_ITEMS
+
+    recs = _file_records(tmp_path / "src", MIN_ITEMS)
+    before = _snapshot(store)
+    store.db.execute("CREATE TRIGGER no_more BEFORE INSERT ON boxes "
+                     "WHEN NEW.image_id = 900 BEGIN SELECT RAISE(ABORT, 'refused'); END")
+    with pytest.raises(Exception, match="refused"):
+        store.import_records(recs)
+    assert _snapshot(store) == before
+
+
+def test_a_source_changed_during_the_import_is_refused(store: Store, tmp_path: Path,
+                                                        monkeypatch) -> None:
+    """Past the memory budget the helper reads sources again; one whose bytes changed since
+    they were checked is refused by name, and nothing is left behind."""
+    import labeling.store_records as store_records
+    from labeling.media_copier import MIN_ITEMS
+
+    monkeypatch.setattr(store_records, "_KEEP_BYTES", 0)  # keep no bytes: re-read every file
+    recs = _file_records(tmp_path / "src", MIN_ITEMS)
+    victim = tmp_path / "src" / "im0500.png"
+    before = _snapshot(store)
+
+    def progress(done: int, total: int) -> None:
+        if done == total:  # after every file was read and checked, before any is written
+            victim.write_bytes(_png(99_999, 16, 12))
+
+    with pytest.raises(ValidationError, match=r"im0500\.png.*changed during the import"):
+        store.import_records(recs, progress=progress)
+    assert _snapshot(store) == before

@@ -11,8 +11,9 @@ Baseline: `pycocotools.coco.COCO(path)` (json load + index). Ours, in two timed 
 The two arms alternate in one process (modules imported and pycocotools run once, untimed,
 first), so a swing in machine load hits both; `ratio` is the median over rounds of (full import
 / pycocotools) of the same round (target <= 3), `ratio_of_medians` the ratio of the two medians.
-The CPU figures are this process's user + system seconds: other work on the machine distorts
-them less than wall time, and creating 5,000 files is kernel (system) time, so they count.
+The CPU figures are this process's user + system seconds, its media-writer child's included:
+other work on the machine distorts them less than wall time, and creating 5,000 files is
+kernel (system) time, so they count.
 
 For context, each round also times the file-system floor of the store write: creating 5,000
 files of the same sizes in a fresh folder tree (open, write, close; nothing else). On ext4 that
@@ -68,8 +69,10 @@ def make_dataset(root: Path, n_images: int, boxes_per_image: int, seed: int = 0)
 
 
 def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the import's media writer,
+    labeling/media_copier.py, is one)."""
     t = os.times()
-    return t.user + t.system
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def _time_coco(ann: Path) -> tuple[float, float]:
