@@ -7,13 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inference.camera import CameraMount, Intrinsics
 from inference.depth_layers import HAVE_NUMBA, layer_near_part, object_layer
 from inference.distance import METHOD_DEPTH, DistanceSettings, estimate_distances
-from tests.test_geometry_scene import Panel, panel_box, render_depth
-
-INTR = Intrinsics.d435i()
-MOUNT = CameraMount(height=0.5, pitch=np.deg2rad(10), forward=0.15)
+from tests.test_geometry_scene import INTR, MOUNT, Panel, panel_box, render_depth
 
 
 def _noisy_wall(x: float, seed: int) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.jobs.kinds.perception import distance_settings_from
-from inference.camera import CameraMount, Intrinsics, floor_points
+from inference.camera import floor_points
 from inference.distance import (
     METHOD_DEPTH,
     METHOD_FLOOR,
@@ -16,10 +16,8 @@ from inference.distance import (
     DistanceSettings,
     estimate_distances,
 )
-from tests.test_geometry_scene import Panel, render_depth
+from tests.test_geometry_scene import INTR, MOUNT, Panel, render_depth
 
-INTR = Intrinsics.d435i()
-MOUNT = CameraMount(height=0.5, pitch=np.deg2rad(10), forward=0.15)
 NO_SPILL = DistanceSettings(spill_fraction=1.0)  # the lower-edge crossing test off
 
 

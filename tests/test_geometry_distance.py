@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inference.camera import CameraMount, Intrinsics
+from inference.camera import CameraMount
 from inference.depth_layers import robust_depth
 from inference.distance import (
     METHOD_DEPTH,
@@ -18,10 +18,7 @@ from inference.distance import (
     estimate_distances,
     zones_for,
 )
-from tests.test_geometry_scene import Panel, panel_box, render_depth
-
-INTR = Intrinsics.d435i()
-MOUNT = CameraMount(height=0.5, pitch=np.deg2rad(10), forward=0.15)
+from tests.test_geometry_scene import INTR, MOUNT, Panel, panel_box, render_depth
 
 
 def test_robust_depth_equals_numpy_percentile_of_valid_samples() -> None:

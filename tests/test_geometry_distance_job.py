@@ -6,12 +6,10 @@ from __future__ import annotations
 import numpy as np
 
 from app.jobs.worker import Worker
-from inference.camera import CameraMount, Intrinsics, Pose2D
+from inference.camera import Pose2D
 from inference.depth import from_metres
-from tests.test_geometry_scene import Panel, panel_box, render_depth
+from tests.test_geometry_scene import INTR, MOUNT, Panel, panel_box, render_depth
 
-INTR = Intrinsics.d435i()
-MOUNT = CameraMount(height=0.5, pitch=np.deg2rad(10), forward=0.15)
 POSE = Pose2D(1.0, 2.0, np.pi / 2)
 
 

@@ -11,6 +11,10 @@ import numpy as np
 
 from inference.camera import CameraMount, Intrinsics, floor_points, pixel_rays
 
+# the camera of the distance tests' scenes: a D435i 0.5 m up, pitched 10 degrees down
+INTR = Intrinsics.d435i()
+MOUNT = CameraMount(height=0.5, pitch=np.deg2rad(10), forward=0.15)
+
 
 @dataclass(frozen=True)
 class Panel:
