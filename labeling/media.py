@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-import struct
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -22,59 +21,17 @@ import cv2
 import numpy as np
 
 from labeling.errors import StoreError, ValidationError
-
-_MAGIC: tuple[tuple[bytes, str], ...] = (
-    (b"\x89PNG\r\n\x1a\n", ".png"),
-    (b"\xff\xd8\xff", ".jpg"),
-    (b"BM", ".bmp"),
-    (b"II*\x00", ".tif"),
-    (b"MM\x00*", ".tif"),
+from labeling.media_worker import (  # noqa: F401  (sniff_ext, header_size: public here too)
+    header_size,
+    holds,
+    open_new,
+    sniff_ext,
+    write_all,
 )
 
 
 def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
-
-
-def sniff_ext(data: bytes) -> str | None:
-    """File extension from the first bytes (None when not an image format we know)."""
-    for magic, ext in _MAGIC:
-        if data.startswith(magic):
-            return ext
-    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
-        return ".webp"
-    return None
-
-
-def header_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) read from a PNG or JPEG header without decoding pixels; None if unknown.
-
-    Imports of thousands of images check sizes this way: decoding each would dominate.
-    """
-    if data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) >= 24 and data[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", data[16:24])
-        return int(w), int(h)
-    if data.startswith(b"\xff\xd8"):
-        i, n = 2, len(data)
-        while i + 4 <= n:
-            if data[i] != 0xFF:
-                return None
-            marker = data[i + 1]
-            if marker == 0xFF:  # fill byte
-                i += 1
-                continue
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            seg_len = struct.unpack(">H", data[i + 2 : i + 4])[0]
-            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
-                          0xCE, 0xCF):
-                if i + 9 > n:
-                    return None
-                h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-                return int(w), int(h)
-            i += 2 + seg_len
-    return None
 
 
 # zlib level 1: still lossless, ~3x faster to write than OpenCV's default level 3 for camera
@@ -143,28 +100,6 @@ def metres_to_depth(depth_m: np.ndarray, scale: float) -> np.ndarray:
     return d.astype(np.uint16)
 
 
-_CREATE_NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
-
-
-def _open(path: str, flags: int) -> int:
-    """os.open, creating the folder when it is missing (first file in it, or removed since)."""
-    try:
-        return os.open(path, flags, 0o644)
-    except FileNotFoundError:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        return os.open(path, flags, 0o644)
-
-
-def _write_all(fd: int, data: bytes) -> None:
-    """Write every byte (os.write may take fewer than it is given), then close."""
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-    finally:
-        os.close(fd)
-
-
 def _write_error(target: str, e: OSError) -> StoreError:
     return StoreError(f"cannot write media file {target}: {e.strerror or e}")
 
@@ -175,17 +110,6 @@ def _failed_write(e: BaseException, written: str, target: str) -> BaseException:
     with contextlib.suppress(OSError):
         os.unlink(written)
     return _write_error(target, e) if isinstance(e, OSError) else e
-
-
-def _holds(path: str, data: bytes) -> bool:
-    """Whether the file at `path` holds exactly `data` (size first: a cheap stat decides most)."""
-    try:
-        if os.stat(path).st_size != len(data):
-            return False
-        with open(path, "rb", buffering=0) as f:
-            return f.readall() == data
-    except OSError:
-        return False
 
 
 class MediaStore:
@@ -242,15 +166,15 @@ class MediaStore:
             data = data()
         target = os.path.join(self.root, rel)
         try:
-            fd = _open(target, _CREATE_NEW)
+            fd = open_new(target)
         except FileExistsError:
-            if not _holds(target, data):
+            if not holds(target, data):
                 self._write(data, rel)
             return False
         except OSError as e:
             raise _write_error(target, e) from e
         try:
-            _write_all(fd, data)
+            write_all(fd, data)
         except BaseException as e:
             err = _failed_write(e, target, target)
             if err is e:
@@ -269,7 +193,7 @@ class MediaStore:
         tmp = os.path.join(os.path.dirname(target), f".tmp-{os.getpid()}-"
                            f"{threading.get_ident()}-{os.path.basename(target)}")
         try:
-            _write_all(_open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), data)
+            write_all(open_new(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), data)
             os.replace(tmp, target)
         except BaseException as e:
             err = _failed_write(e, tmp, target)

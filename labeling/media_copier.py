@@ -1,23 +1,27 @@
-"""Writing a large import's media files in a helper process while the store writes the rows.
+"""A helper process that writes a large import's media files while the store writes the rows.
 
-An import of thousands of images spends about as long creating media files (kernel time:
-inode allocation, directory updates) as inserting the rows, and neither needs the other: the
-rows name files by content address, known before any file exists. So, on a machine with a
-second core, a small helper process (a fresh interpreter running only `_worker` below, no
-project imports) creates the files while this process writes the rows, and the store commits
-only after the helper reported every file in place.
+An import of thousands of images spends about as long reading, hashing and creating media
+files (kernel time: inode allocation, directory updates) as validating and inserting the rows,
+and the two halves barely need each other. So, on a machine with a second core, a small helper
+process (a fresh interpreter running `labeling/media_worker.py`: standard library only, no
+project imports, started in milliseconds) does the file half while this process does the row
+half, and the store commits only after the helper reported every file in place.
+
+Two requests (the protocol is in media_worker's docstring):
+- `MediaCopier.write(media, items)`: write files whose bytes or digests the store already has
+  (read and checked in this process);
+- `MediaCopier.scan(media, sources)`: read, sniff, hash and write source files the store has
+  not read at all; `result()` then gives each one's (sha256, ext, header size, created), from
+  which the store checks the images and writes their rows.
 
 Why a process that is sent paths: a thread would hand the GIL back and forth at every system
 call of both sides (several times slower, measured), and a forked child shares the import's
 memory, so both processes touching the records pay copy-on-write faults that ate the overlap
-(measured). The helper gets (source path or bytes, content digest, target) per file, reads
-each source again (from the page cache), checks its sha256 against the digest the import
-validated, and writes it as `MediaStore._put` does: one exclusive create; a file already there
-is kept only when it holds exactly these bytes, else replaced through a temporary file.
+(measured).
 
 All or nothing, as `MediaStore.put_many`: a helper that fails removes the files it created
 and reports the error (naming the file), which the store raises; when the rows fail first, the
-store waits for the helper and removes what it created.
+store waits for the helper and removes what it created (`abandon`).
 """
 
 from __future__ import annotations
@@ -26,9 +30,11 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from typing import Any
 
+from labeling import media_worker
 from labeling.errors import StoreError, ValidationError
 from labeling.media import MediaStore
 
@@ -40,153 +46,107 @@ def worth_it(n_items: int) -> bool:
     return n_items >= MIN_ITEMS and (os.cpu_count() or 1) > 1
 
 
-class MediaCopier:
-    """A started helper process; `send` gives it the files, `result` waits for its report."""
+def _feed(pipe: Any, data: bytes) -> None:
+    try:
+        pipe.write(data)
+        pipe.close()
+    except OSError:
+        pass  # the helper died: its report (none) says so
 
-    def __init__(self, media: MediaStore) -> None:
+
+class HelperError(Exception):
+    """The helper's error, the index of the job it failed on (-1: not one job's), and the
+    results of the jobs before it."""
+
+    def __init__(self, error: StoreError | ValidationError, index: int, before: list) -> None:
+        super().__init__(str(error))
+        self.error, self.index, self.before = error, index, before
+
+
+class MediaCopier:
+    """A started helper process; `result` waits for its report."""
+
+    def __init__(self, media: MediaStore, request: tuple, rels: list[str] | None) -> None:
         self.media = media
-        self._rels: list[str] = []
-        self._done: list[tuple[str, bool]] | None = None
+        self._rels = rels
+        self._done: list[Any] | None = None
+        self._error: HelperError | None = None
         # -I -S: no site packages, no user paths: the helper imports only the standard library
         # (stderr joins stdout: a crash's traceback replaces the report, and is shown)
-        self._proc = subprocess.Popen([sys.executable, "-I", "-S", "-c", _WORKER],
+        self._proc = subprocess.Popen([sys.executable, "-I", "-S", media_worker.__file__],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=subprocess.STDOUT)
+        # The request is larger than a pipe's buffer, and the helper reads it only once its
+        # interpreter is up (tens of milliseconds): a thread feeds it, so the store goes on.
+        self._feeder = threading.Thread(
+            target=_feed, args=(self._proc.stdin, pickle.dumps(request, pickle.HIGHEST_PROTOCOL)),
+            name="media-copier-feed", daemon=True)
+        self._feeder.start()
 
-    def send(self, items: Sequence[tuple[bytes | None, str | None, str, str, str]]) -> None:
+    @classmethod
+    def write(cls, media: MediaStore,
+              items: Sequence[tuple[bytes | None, Any, str, str, str]]) -> MediaCopier:
         """items: (bytes, or None to read them from the source path; source path; ext; sha256;
         what an error message calls it)."""
-        jobs = []
+        rels, jobs = [], []
         for data, src, ext, digest, what in items:
-            rel = self.media.rel_path(digest, ext)
-            self._rels.append(rel)
+            rel = media.rel_path(digest, ext)
+            rels.append(rel)
             jobs.append((None if data is not None else os.fspath(src), data, digest,
-                         os.path.join(self.media.root, rel), what))
-        try:
-            pickle.dump(jobs, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self._proc.stdin.close()
-        except OSError:
-            pass  # the helper died: result() reports it
+                         os.path.join(media.root, rel), what))
+        return cls(media, ("write", jobs), rels)
+
+    @classmethod
+    def scan(cls, media: MediaStore, sources: Sequence[tuple[Any, str]]) -> MediaCopier:
+        """sources: (path, what an error message calls it)."""
+        return cls(media, ("scan", os.fspath(media.root),
+                           [(os.fspath(p), what) for p, what in sources]), None)
 
     def _report(self) -> tuple[str, Any]:
         out = self._proc.stdout.read()
+        self._feeder.join()
         self._proc.stdout.close()
         self._proc.wait()
         try:
             return pickle.loads(out)
         except Exception:  # noqa: BLE001 - no readable report: the process died
             why = out.decode(errors="replace").strip().splitlines()[-1:] or [f"exit {self._proc.returncode}"]
-            return "error", ("store", f"the media writer process failed: {why[0]}")
+            return "error", ("store", f"the media writer process failed: {why[0]}", -1, [])
 
-    def result(self) -> list[tuple[str, bool]]:
-        """(relative path, created by this import) per item, as put_many; raises its error."""
-        if self._done is None:
+    def outcome(self) -> list[Any]:
+        """The report's per-job results; raises HelperError (its error and job index)."""
+        if self._done is None and self._error is None:
             kind, payload = self._report()
-            if kind != "ok":
-                which, message = payload
-                raise (ValidationError if which == "source" else StoreError)(message)
-            self._done = list(zip(self._rels, payload, strict=True))
+            if kind == "ok":
+                self._done = payload
+            else:
+                which, message, index, before = payload
+                err = (ValidationError if which == "source" else StoreError)(message)
+                self._error = HelperError(err, index, before)
+        if self._error is not None:
+            raise self._error
         return self._done
+
+    def result(self) -> list[Any]:
+        """write: (relative path, created by this import) per item, as put_many;
+        scan: (sha256, ext, (w, h) or None, created) per source. Raises the helper's error."""
+        try:
+            done = self.outcome()
+        except HelperError as e:
+            raise e.error from None
+        return done if self._rels is None else list(zip(self._rels, done, strict=True))
+
+    def created(self) -> list[tuple[str, bool]]:
+        """(relative path, created by this import) per job of a finished helper."""
+        done = self.result()
+        if self._rels is not None:
+            return done
+        return [(self.media.rel_path(sha, ext), new) for sha, ext, _size, new in done]
 
     def abandon(self) -> None:
         """Wait for the helper, then remove the files it created (the import failed)."""
         try:
-            done = self.result()
+            done = self.created()
         except (StoreError, ValidationError):
             return  # the helper removed its own files before reporting
         self.media._undo(done)
-
-
-# The helper's whole program (standard library only; run as `python -I -S -c`).
-_WORKER = r'''
-import hashlib, os, pickle, sys
-
-NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
-
-def read(path):
-    with open(path, "rb", buffering=0) as f:
-        return f.readall()
-
-def write_all(fd, data):
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-    finally:
-        os.close(fd)
-
-def create(target):
-    try:
-        return os.open(target, NEW, 0o644)
-    except FileNotFoundError:
-        os.makedirs(os.path.dirname(target), exist_ok=True)
-        return os.open(target, NEW, 0o644)
-
-def holds(target, data):
-    try:
-        return os.stat(target).st_size == len(data) and read(target) == data
-    except OSError:
-        return False
-
-def replace(target, data):
-    tmp = os.path.join(os.path.dirname(target), ".tmp-%d-%s" % (os.getpid(), os.path.basename(target)))
-    try:
-        write_all(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), data)
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-def main():
-    jobs = pickle.load(sys.stdin.buffer)
-    created, made = [], []
-    try:
-        for src, data, digest, target, what in jobs:
-            if data is None:
-                try:
-                    data = read(src)
-                except FileNotFoundError:
-                    raise Failed("source", "%s: file %s does not exist" % (what, src))
-                except OSError as e:
-                    raise Failed("source", "%s: cannot read %s: %s" % (what, src, e.strerror))
-                if hashlib.sha256(data).hexdigest() != digest:
-                    raise Failed("source", "%s: file %s changed during the import" % (what, src))
-            try:
-                fd = create(target)
-            except FileExistsError:
-                if not holds(target, data):
-                    replace(target, data)
-                created.append(False)
-                continue
-            made.append(target)
-            try:
-                write_all(fd, data)
-            except OSError as e:
-                raise Failed("store", "cannot write media file %s: %s" % (target, e.strerror or e))
-            created.append(True)
-    except BaseException as e:
-        for t in made:
-            try:
-                os.unlink(t)
-            except OSError:
-                pass
-        if isinstance(e, Failed):
-            report = ("error", (e.which, e.message))
-        elif isinstance(e, OSError):
-            report = ("error", ("store", "cannot write media file %s: %s" % (target, e.strerror or e)))
-        else:
-            report = ("error", ("store", "the media writer failed: %r" % (e,)))
-        pickle.dump(report, sys.stdout.buffer)
-        return
-    pickle.dump(("ok", created), sys.stdout.buffer)
-
-class Failed(Exception):
-    def __init__(self, which, message):
-        super().__init__(message)
-        self.which, self.message = which, message
-
-main()
-'''

@@ -356,9 +356,7 @@ class ImagesMixin(StorePart):
             return self._insert_image_rows(rows)
 
     def _insert_image_rows(self, rows: Sequence[dict]) -> list[int]:
-        if not rows:
-            return []
-        first = int(self._scalar("SELECT COALESCE(MAX(id), 0) FROM images")) + 1
+        first = self._next_image_id()
         now = _now()
         tuples = []
         for k, r in enumerate(rows):
@@ -375,6 +373,18 @@ class ImagesMixin(StorePart):
                 meta if isinstance(meta, str) or meta is None else _dumps(meta), now,
                 int(r.get("n_boxes", 0)), int(r.get("n_pending", 0)),
             ))
+        self._insert_image_tuples(tuples)
+        return list(range(first, first + len(rows)))
+
+    def _next_image_id(self) -> int:
+        """The id the next inserted image gets: ids are given explicitly, consecutive from
+        the largest + 1, so a bulk insert knows them in advance."""
+        return int(self._scalar("SELECT COALESCE(MAX(id), 0) FROM images")) + 1
+
+    def _insert_image_tuples(self, tuples: Sequence[tuple]) -> None:
+        """Insert checked image rows, each (id, sha256, file, name, width, height, depth_file,
+        depth_scale, intrinsics JSON, split, source, capture_time, pose_x, pose_y, pose_yaw,
+        meta JSON, created, n_boxes, n_pending)."""
         try:
             self._conn.executemany(
                 "INSERT INTO images (id, sha256, file, name, width, height, depth_file, "
@@ -383,4 +393,3 @@ class ImagesMixin(StorePart):
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", tuples)
         except sqlite3.IntegrityError as e:
             raise ValidationError(f"cannot insert images: {e}") from None
-        return list(range(first, first + len(rows)))

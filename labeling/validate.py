@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import time
 from collections.abc import Iterable, Sequence
@@ -22,6 +21,7 @@ import numpy as np
 
 from labeling import media
 from labeling.errors import ValidationError
+from labeling.media_worker import NOT_AN_IMAGE, read_file
 
 IMAGE_SOURCES = ("import", "synthetic", "bag", "upload")
 REVIEW_STATES = ("unreviewed", "accepted", "rejected", "corrected")
@@ -196,20 +196,8 @@ def _check_depth_scale(scale: Any, what: str) -> float:
 
 
 def _read_path(p: str | Path, what: str) -> bytes:
-    # os-level calls: no file object per image (an import reads thousands of small files)
     try:
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0))
-        try:
-            n = os.fstat(fd).st_size
-            data = os.read(fd, n + 1) if n else b""
-            if not n or len(data) != n:  # not a plain file, grown, or a short read: to the end
-                parts = [data]
-                while chunk := os.read(fd, 1 << 20):
-                    parts.append(chunk)
-                data = b"".join(parts)
-        finally:
-            os.close(fd)
-        return data
+        return read_file(p)
     except FileNotFoundError:
         raise ValidationError(f"{what}: file {p} does not exist") from None
     except OSError as e:
@@ -237,7 +225,7 @@ def _rgb_bytes(rgb: Any, what: str) -> tuple[bytes, str, tuple[int, int]]:
                               f"got {type(rgb).__name__}")
     ext = media.sniff_ext(data)
     if ext is None:
-        raise ValidationError(f"{what}: not an image file (PNG, JPEG, BMP, TIFF or WebP)")
+        raise ValidationError(f"{what}: {NOT_AN_IMAGE}")
     size = media.header_size(data)
     if size is None:
         size = media.decode_rgb(data, what).shape[1::-1]

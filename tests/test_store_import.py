@@ -298,14 +298,17 @@ def test_foreign_keys_are_back_on_after_an_import_or_a_failed_one(store: Store) 
     assert _foreign_keys_enforced(store)
 
 
-def _file_records(folder: Path, n: int) -> DatasetRecords:
-    """n distinct small PNG files on disk, two boxes each (records that point at files)."""
+def _file_records(folder: Path, n: int, sized: bool = True) -> DatasetRecords:
+    """n distinct small PNG files on disk, two boxes each (records that point at files).
+    sized=False: the records do not give the images' sizes (as labelme or VOC files may not),
+    so the store reads every file before checking boxes (the in-process path)."""
     folder.mkdir(parents=True, exist_ok=True)
     imgs = []
     for k in range(n):
         f = folder / f"im{k:04d}.png"
         f.write_bytes(_png(k, 16, 12))
-        imgs.append(ImageRecord(name=f.name, width=16, height=12, file=f,
+        imgs.append(ImageRecord(name=f.name, width=16 if sized else 0,
+                                height=12 if sized else 0, file=f,
                                 boxes=[BoxRecord("person", 1, 1, 8, 9), BoxRecord("staircase", 2, 3, 15, 11)]))
     return DatasetRecords(classes=["person", "staircase"], images=imgs)
 
@@ -345,13 +348,13 @@ def test_helper_written_files_are_removed_when_the_rows_fail(store: Store, tmp_p
 
 def test_a_source_changed_during_the_import_is_refused(store: Store, tmp_path: Path,
                                                         monkeypatch) -> None:
-    """Past the memory budget the helper reads sources again; one whose bytes changed since
-    they were checked is refused by name, and nothing is left behind."""
+    """In-process path, past the memory budget: the helper reads sources again, and one whose
+    bytes changed since they were checked is refused by name, and nothing is left behind."""
     import labeling.store_records as store_records
     from labeling.media_copier import MIN_ITEMS
 
     monkeypatch.setattr(store_records, "_KEEP_BYTES", 0)  # keep no bytes: re-read every file
-    recs = _file_records(tmp_path / "src", MIN_ITEMS)
+    recs = _file_records(tmp_path / "src", MIN_ITEMS, sized=False)
     victim = tmp_path / "src" / "im0500.png"
     before = _snapshot(store)
 

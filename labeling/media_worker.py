@@ -1,0 +1,247 @@
+"""Media file primitives in the standard library only, and the media helper process's program.
+
+One file for two uses, so the code exists once:
+- `labeling.media` imports the primitives (header sniffing, exclusive create, full write) for
+  the store's in-process writes;
+- `labeling.media_copier` runs this file as a fresh interpreter (`python -I -S media_worker.py`)
+  that writes a large import's media files while the store writes the rows. It must start in
+  milliseconds, so nothing here imports numpy, OpenCV or the project.
+
+The helper reads one pickled request from stdin and writes one pickled report to stdout:
+- ("write", jobs): jobs are (source path or None, bytes or None, sha256, target, what). Bytes
+  given are written; else the source is read and must still hash to the digest that the
+  import checked ("changed during the import").
+- ("scan", root, jobs): jobs are (source path, what). Each source is read once, its format
+  sniffed, its size read from the header when PNG/JPEG, its sha256 computed, and it is written
+  to root/<content address>. The store then validates and writes the rows from this report, so
+  the file it stores is exactly the one it hashed.
+Report: ("ok", per job: created (write) or (sha256, ext, size or None, created) (scan)), or
+("error", (which, message, index, the results of the jobs before it)) where which is
+"source" (the input is wrong: a ValidationError) or "store" (the media folder: a StoreError).
+The earlier results let the store tell whether an earlier image has an error of its own (the
+first error in record order is the one an import reports). A failing helper first removes
+every file it created, so the import stays all or nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import struct
+import sys
+
+MAGIC: tuple[tuple[bytes, str], ...] = (
+    (b"\x89PNG\r\n\x1a\n", ".png"),
+    (b"\xff\xd8\xff", ".jpg"),
+    (b"BM", ".bmp"),
+    (b"II*\x00", ".tif"),
+    (b"MM\x00*", ".tif"),
+)
+NOT_AN_IMAGE = "not an image file (PNG, JPEG, BMP, TIFF or WebP)"
+CREATE_NEW = (os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+              | getattr(os, "O_BINARY", 0))
+_READ = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
+
+
+def sniff_ext(data: bytes) -> str | None:
+    """File extension from the first bytes (None when not an image format we know)."""
+    for magic, ext in MAGIC:
+        if data.startswith(magic):
+            return ext
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return ".webp"
+    return None
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) read from a PNG or JPEG header without decoding pixels; None if unknown.
+
+    Imports of thousands of images check sizes this way: decoding each would dominate.
+    """
+    if data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) >= 24 and data[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if data.startswith(b"\xff\xd8"):
+        i, n = 2, len(data)
+        while i + 4 <= n:
+            if data[i] != 0xFF:
+                return None
+            marker = data[i + 1]
+            if marker == 0xFF:  # fill byte
+                i += 1
+                continue
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            seg_len = struct.unpack(">H", data[i + 2 : i + 4])[0]
+            if marker in _SOF:
+                if i + 9 > n:
+                    return None
+                h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+                return int(w), int(h)
+            i += 2 + seg_len
+    return None
+
+
+def read_file(path: str) -> bytes:
+    """A whole file with os-level calls (no file object: imports read thousands of small
+    files). Raises OSError."""
+    fd = os.open(path, _READ)
+    try:
+        n = os.fstat(fd).st_size
+        data = os.read(fd, n + 1) if n else b""
+        if not n or len(data) != n:  # not a plain file, grown, or a short read: to the end
+            parts = [data]
+            while chunk := os.read(fd, 1 << 20):
+                parts.append(chunk)
+            data = b"".join(parts)
+    finally:
+        os.close(fd)
+    return data
+
+
+def open_new(path: str, flags: int = CREATE_NEW) -> int:
+    """os.open, creating the folder when it is missing (first file in it, or removed since)."""
+    try:
+        return os.open(path, flags, 0o644)
+    except FileNotFoundError:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        return os.open(path, flags, 0o644)
+
+
+def write_all(fd: int, data: bytes) -> None:
+    """Write every byte (os.write may take fewer than it is given), then close."""
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+    finally:
+        os.close(fd)
+
+
+def holds(path: str, data: bytes) -> bool:
+    """Whether the file at `path` holds exactly `data` (size first: a cheap stat decides most)."""
+    try:
+        return os.stat(path).st_size == len(data) and read_file(path) == data
+    except OSError:
+        return False
+
+
+def replace(target: str, data: bytes, tag: str) -> None:
+    """Write to a temporary name beside target, then rename into place (a file a row may
+    name is never seen half-written); the temporary file never outlives a failure."""
+    tmp = os.path.join(os.path.dirname(target), f".tmp-{tag}-{os.path.basename(target)}")
+    try:
+        write_all(open_new(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), data)
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def place(target: str, data: bytes) -> bool:
+    """Store `data` at `target` as the media store does; True when this call created it.
+    One exclusive create for a new file; a file already there is kept only when it holds
+    exactly these bytes (a crash can leave a truncated one), else replaced atomically.
+    Raises OSError; a partly written new file is removed first."""
+    try:
+        fd = open_new(target)
+    except FileExistsError:
+        if not holds(target, data):
+            replace(target, data, str(os.getpid()))
+        return False
+    try:
+        write_all(fd, data)
+    except BaseException:
+        try:
+            os.unlink(target)
+        except OSError:
+            pass
+        raise
+    return True
+
+
+class Failed(Exception):
+    """An error to report: which side is wrong ("source" or "store"), and the job's index."""
+
+    def __init__(self, which: str, message: str, index: int) -> None:
+        super().__init__(message)
+        self.which, self.message, self.index = which, message, index
+
+
+def _read_source(src: str, what: str, index: int) -> bytes:
+    try:
+        return read_file(src)
+    except FileNotFoundError:
+        raise Failed("source", f"{what}: file {src} does not exist", index) from None
+    except OSError as e:
+        raise Failed("source", f"{what}: cannot read {src}: {e.strerror}", index) from None
+
+
+def _store(target: str, data: bytes, index: int) -> bool:
+    try:
+        return place(target, data)
+    except OSError as e:
+        raise Failed("store", f"cannot write media file {target}: {e.strerror or e}",
+                     index) from None
+
+
+def _write_jobs(jobs: list, made: list[str], created: list) -> None:
+    for k, (src, data, digest, target, what) in enumerate(jobs):
+        if data is None:
+            data = _read_source(src, what, k)
+            if hashlib.sha256(data).hexdigest() != digest:
+                raise Failed("source", f"{what}: file {src} changed during the import", k)
+        new = _store(target, data, k)
+        if new:
+            made.append(target)
+        created.append(new)
+
+
+def _scan_jobs(root: str, jobs: list, made: list[str], out: list) -> None:
+    sha = hashlib.sha256
+    join = os.path.join
+    for k, (src, what) in enumerate(jobs):
+        data = _read_source(src, what, k)
+        ext = sniff_ext(data)
+        if ext is None:
+            raise Failed("source", f"{what}: {NOT_AN_IMAGE}", k)
+        digest = sha(data).hexdigest()
+        target = join(root, digest[:2], digest[2:] + ext)  # MediaStore.rel_path's layout
+        new = _store(target, data, k)
+        if new:
+            made.append(target)
+        out.append((digest, ext, header_size(data), new))
+
+
+def serve() -> None:
+    """The helper's main: one request in, one report out (see the module docstring)."""
+    request = pickle.load(sys.stdin.buffer)
+    made: list[str] = []
+    result: list = []
+    try:
+        if request[0] == "scan":
+            _scan_jobs(request[1], request[2], made, result)
+        else:
+            _write_jobs(request[1], made, result)
+        report = ("ok", result)
+    except BaseException as e:  # noqa: BLE001 - every failure is reported, files removed
+        for t in made:
+            try:
+                os.unlink(t)
+            except OSError:
+                pass
+        if isinstance(e, Failed):
+            report = ("error", (e.which, e.message, e.index, result))
+        else:
+            report = ("error", ("store", f"the media writer failed: {e!r}", -1, result))
+    pickle.dump(report, sys.stdout.buffer, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+if __name__ == "__main__":
+    serve()

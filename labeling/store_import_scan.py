@@ -1,0 +1,171 @@
+"""import_records for many image files: a helper process reads them while the rows go in.
+
+In an import of thousands of image files, reading, hashing and writing every file takes about
+as long as checking the boxes and writing the rows, and the two halves barely need each other.
+So a helper process (labeling/media_copier.py, `MediaCopier.scan`) does the whole file half
+from the start: it reads each source once, sniffs its format, reads its size from the header,
+hashes it and writes it under its content address. Meanwhile this process checks every record
+against the size its annotation gives and writes the box rows. Then the helper's report is
+checked against the records (format, size), and the image rows go in. The store ends exactly
+as with the in-process path (tested); only the order of the work differs. The media file
+stored is the one that was hashed: the helper reads each source once.
+
+Provisional ids: the box rows are written before the images' content addresses are known,
+under the ids the images get when no two of them hold the same bytes and none is already
+stored (the common case). When the report shows otherwise, the box rows are rolled back to a
+savepoint and the shared row code (RecordsMixin._import_rows) writes them, with duplicates
+merged and stored images reused.
+
+Errors: the one raised is the one the in-process path raises, the first in record order (for
+one record: its file, then its size, then its fields and boxes). A record check that fails
+waits for the helper's report to see whether an earlier file failed.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+from labeling import media
+from labeling.errors import ValidationError
+from labeling.import_prep import (
+    add_prepared,
+    all_plain,
+    box_tuples,
+    check_record,
+    check_size,
+    image_tuples,
+    record_what,
+)
+from labeling.media_copier import HelperError, MediaCopier, worth_it
+from labeling.records import DatasetRecords, ImageRecord
+from labeling.store_part import StorePart
+from labeling.validate import _now, _read_path
+
+
+def scannable(images: Sequence[ImageRecord]) -> bool:
+    """Whether this path applies: enough files for a helper to pay for itself (and a second
+    core), and every image a file on disk, without depth, whose record gives its integer
+    width and height (so its boxes can be checked before the file is read)."""
+    if not worth_it(len(images)):
+        return False
+    for rec in images:
+        if (rec.data is not None or rec.depth_file is not None or rec.depth_data is not None
+                or not isinstance(rec.file, (str, os.PathLike))
+                or type(rec.width) is not int or type(rec.height) is not int
+                or rec.width <= 0 or rec.height <= 0):
+            return False
+    return True
+
+
+class ScanImportMixin(StorePart):
+    """import_records' path for many image files (see the module docstring)."""
+
+    def _import_scanned(self, records: DatasetRecords, used: list[str], add_classes: bool,
+                        progress: Any) -> dict:
+        images = records.images
+        whats = [record_what(rec, k) for k, rec in enumerate(images)]
+        copier = MediaCopier.scan(self.media, [(rec.file, w) for rec, w in zip(images, whats,
+                                                                                 strict=True)])
+        try:
+            checked = []
+            total = len(images)
+            for k, (rec, what) in enumerate(zip(images, whats, strict=True)):
+                try:
+                    checked.append(check_record(rec, what, (rec.width, rec.height)))
+                except ValidationError as e:
+                    raise _first_error(copier, images, whats, k, e) from None
+                if progress is not None:
+                    progress(k + 1, total)
+            with self._lock, self._foreign_keys_off():
+                return self._write_scanned(used, images, whats, checked, copier, add_classes)
+        except BaseException:
+            copier.abandon()  # waits for the helper; removes what it created
+            raise
+
+    def _write_scanned(self, used: list[str], images: Sequence[ImageRecord], whats: list[str],
+                       checked: list[dict], copier: MediaCopier, add_classes: bool) -> dict:
+        """Rows in one transaction: box rows under provisional ids while the helper works,
+        then its report checked and the image rows (or the general row code, see above)."""
+        conn = self._conn
+        with self.atomic():
+            known, counts = self._import_classes(used, add_classes)
+            first = self._next_image_id()
+            for k, p in enumerate(checked):
+                p["image_id"] = first + k
+            plain = all_plain(checked, {})
+            conn.execute("SAVEPOINT scanned_boxes")
+            counts["boxes"] = self._insert_box_tuples(
+                box_tuples(checked, {}, plain, known, counts),
+                counted={p["image_id"] for p in checked}, now=_now())
+            try:
+                results = copier.outcome()
+            except HelperError as e:  # every record check passed: its error is the first
+                raise e.error from None
+            for rel, new in copier.created():  # a rollback from here on removes them
+                self._created_media(rel, new)
+            for p, r, rec, what in zip(checked, results, images, whats, strict=True):
+                sha, ext, size, _new = r
+                if size is None or size != (rec.width, rec.height):
+                    check_size(rec, what, _file_size(size, self.media.path(
+                        self.media.rel_path(sha, ext)), what))
+                p["sha256"] = p["row"]["sha256"] = sha
+                p["ext"] = ext
+            shas = [p["sha256"] for p in checked]
+            if len(set(shas)) == len(shas) and (first == 1 or not self._ids_by_sha(shas)):
+                conn.execute("RELEASE scanned_boxes")
+                self._insert_image_tuples(image_tuples(checked, plain, self.media.rel_path,
+                                                       first, _now()))
+                counts["images"] = len(checked)
+                self._insert_import_stixels(checked, {}, counts)
+                return counts
+            # same bytes twice, or images already stored: the general row code
+            conn.execute("ROLLBACK TO scanned_boxes")
+            conn.execute("RELEASE scanned_boxes")
+            counts["boxes"] = counts["boxes_skipped"] = 0
+            prepared: list[dict] = []
+            by_sha: dict[str, dict] = {}
+            for p in checked:
+                add_prepared(p, by_sha, prepared)
+            existing = self._ids_by_sha([p["sha256"] for p in prepared])
+            for p in prepared:
+                if p["sha256"] in existing:
+                    p["image_id"] = existing[p["sha256"]]
+            new_prepared = [p for p in prepared if p["sha256"] not in existing]
+            self._import_rows(prepared, new_prepared, existing, known, counts)
+            return counts
+
+
+def _file_size(size: tuple[int, int] | None, path: Any, what: str) -> tuple[int, int]:
+    """The size the helper read from the file's header, else (BMP, TIFF, WebP, an unusual
+    JPEG) from decoding the file; one without pixels is refused as in the in-process path."""
+    if size is None:
+        size = media.decode_rgb(_read_path(path, what), what).shape[1::-1]
+    if size[0] <= 0 or size[1] <= 0:
+        raise ValidationError(f"{what}: image has no pixels ({size[0]}x{size[1]})")
+    return int(size[0]), int(size[1])
+
+
+def _first_error(copier: MediaCopier, images: Sequence[ImageRecord], whats: list[str],
+                 index: int, found: ValidationError) -> BaseException:
+    """The error the in-process path would raise, given that record `index`'s own check
+    raised `found`: the earliest in record order, and for one record a file's error first,
+    then its size check. Waits for the helper."""
+    try:
+        results = copier.outcome()
+        failed: tuple[int, BaseException] | None = None
+    except HelperError as e:
+        results, failed = e.before, (e.index, e.error)
+        if e.index < index:  # includes -1: the helper failed as a whole
+            return e.error
+    for k, (rec, what, r) in enumerate(zip(images[:index + 1], whats, results, strict=False)):
+        if failed is not None and k == failed[0]:
+            return failed[1]
+        try:  # the helper removed its files when it failed: sizes come from the sources
+            check_size(rec, what, _file_size(r[2], rec.file, what))
+        except ValidationError as e:
+            return e
+    if failed is not None and failed[0] == index:
+        return failed[1]
+    return found
