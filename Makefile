@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint install browser clean-demo
+.PHONY: demo test lint install browser clean-demo screenshots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -33,6 +33,12 @@ lint: $(STAMP)
 test: $(STAMP) browser
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest tests
+
+# The README's pictures: the browser tests, writing their screenshots into docs/screenshots
+# (a plain test run writes them to a temporary folder).
+screenshots: $(STAMP) browser
+	HAZARDNAV_SCREENSHOTS=docs/screenshots $(BIN)/python -m pytest tests/test_ui_annotate.py \
+		tests/test_ui_jobs.py tests/test_ui_livemap.py
 
 demo: $(STAMP)
 	$(BIN)/hazardnav --db demo/hazardnav.db demo

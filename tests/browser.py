@@ -28,7 +28,10 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-SCREENSHOTS = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
+# Where screenshots go: a temporary folder, so a test run leaves the tree as it was;
+# `make screenshots` points this at docs/screenshots (the README's pictures) to refresh them.
+SCREENSHOTS = Path(os.environ.get("HAZARDNAV_SCREENSHOTS")
+                   or Path(tempfile.gettempdir()) / "hazardnav-screenshots")
 VIEWPORT = {"width": 1280, "height": 800}
 
 
@@ -132,7 +135,7 @@ def canvas_box(page) -> dict:
 
 
 def screenshot(page, name: str) -> Path:
-    """Write docs/screenshots/NAME.png (used by the README)."""
+    """Write SCREENSHOTS/NAME.png (docs/screenshots under `make screenshots`: the README's)."""
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     path = SCREENSHOTS / f"{name}.png"
     page.screenshot(path=str(path))
