@@ -85,6 +85,37 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def spread_subfolders(folder: str) -> bool:
+    """Ask the file system to place `folder`'s subfolders in block groups of their own
+    (ext4's "top directory" flag, `chattr +T`: the Orlov allocator then spreads them as it
+    does folders at the root). The media folder's 256 fan-out folders are such a tree. Why: a
+    new file's inode is allocated in its folder's group, and ext4 skips inodes freed in the last
+    minutes there, rescanning them on every create; in a group where a test suite or an old
+    dataset was just deleted, creating 5,000 files took 2 s instead of 0.1-0.3 s (measured).
+    Best effort: False where the flag is not supported (other file systems, other systems)."""
+    try:
+        import array
+        import fcntl
+    except ImportError:  # not a Unix
+        return False
+    get_flags, set_flags, topdir = 0x80086601, 0x40086602, 0x00020000  # linux/fs.h
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return False
+    try:
+        flags = array.array("l", [0])
+        fcntl.ioctl(fd, get_flags, flags, True)
+        if not flags[0] & topdir:
+            flags[0] |= topdir
+            fcntl.ioctl(fd, set_flags, flags, True)
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
 def read_file(path: str) -> bytes:
     """A whole file with os-level calls (no file object: imports read thousands of small
     files). Raises OSError."""

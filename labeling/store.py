@@ -30,6 +30,7 @@ Times (created, updated, ...) are Unix seconds (float, UTC).
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import sqlite3
 import tempfile
@@ -49,6 +50,7 @@ from labeling.errors import (  # noqa: F401
     ValidationError,
     VersionConflict,
 )
+from labeling.media_worker import spread_subfolders
 from labeling.records import (  # noqa: F401
     OCCLUSION_LEVELS,
     SPLITS,
@@ -148,6 +150,7 @@ class StoreCore:
         path = path.resolve()
         media_dir = path.parent / f"{path.stem}_media"
         media_dir.mkdir(parents=True, exist_ok=True)
+        spread_subfolders(os.fspath(media_dir))  # its 256 fan-out folders (see media_worker)
         return cls(conn, path, media_dir)  # type: ignore[return-value]
 
     @classmethod

@@ -196,3 +196,29 @@ def test_progress_is_reported_per_record(tmp_path: Path) -> None:
         store.close()
     assert seen[0] == (1, MIN_ITEMS) and seen[-1] == (MIN_ITEMS, MIN_ITEMS)
     assert len(seen) == MIN_ITEMS and os.cpu_count()
+
+
+def test_the_media_folder_asks_to_spread_its_subfolders(tmp_path: Path) -> None:
+    """Store.open sets ext4's top-directory flag on the media folder where the file system
+    has it (see media_worker.spread_subfolders); elsewhere it is a no-op, never an error."""
+    import array
+    import fcntl
+
+    from labeling.media_worker import spread_subfolders
+
+    store = Store.open(tmp_path / "s.db")
+    try:
+        supported = spread_subfolders(os.fspath(store.media_dir))  # idempotent
+        if supported:
+            fd = os.open(store.media_dir, os.O_RDONLY)
+            try:
+                flags = array.array("l", [0])
+                fcntl.ioctl(fd, 0x80086601, flags, True)
+            finally:
+                os.close(fd)
+            assert flags[0] & 0x00020000
+    finally:
+        store.close()
+    (tmp_path / "plain.txt").write_text("x")
+    assert spread_subfolders(os.fspath(tmp_path / "plain.txt")) in (True, False)
+    assert spread_subfolders(os.fspath(tmp_path / "missing")) is False

@@ -16,10 +16,13 @@ other work on the machine distorts them less than wall time, and creating 5,000 
 kernel (system) time, so they count.
 
 For context, each round also times the file-system floor of the store write: creating 5,000
-files of the same sizes in a fresh folder tree (open, write, close; nothing else). On ext4 that
-floor swings by 20x with what else the machine does: inode allocation skips inodes freed in
-the last 1-5 minutes (`recently_deleted` in ext4's find_inode_bit), so right after other work
-deleted many files (test suites, this benchmark's own clean-up) every create pays for them.
+files of the same sizes in a fresh folder tree laid out as the media folder (open, write,
+close; nothing else). On ext4 that floor swings by 20x with what else the machine does: inode
+allocation skips inodes freed in the last 1-5 minutes (`recently_deleted` in ext4's
+find_inode_bit), so right after other work deleted many files (test suites, this benchmark's
+own clean-up) every create in the same block group pays for them. The media folder asks ext4
+to spread its fan-out folders over block groups (labeling/media_worker.py, spread_subfolders),
+which mostly avoids that; the floor's tree does the same.
 """
 
 from __future__ import annotations
@@ -102,8 +105,12 @@ def _time_ours(ann: Path, images: Path, db: Path, expect: tuple[int, int]) -> tu
 
 
 def _time_floor(sizes: list[int], root: Path) -> float:
-    """Wall seconds to create one file per size under root/<2 hex digits>/ (the media layout)."""
+    """Wall seconds to create one file per size under root/<2 hex digits>/ (the media layout,
+    with the same file-system hint as a store's media folder: media_worker.spread_subfolders)."""
+    from labeling.media_worker import spread_subfolders
+
     root.mkdir()
+    spread_subfolders(str(root))
     t0 = time.perf_counter()
     for k, n in enumerate(sizes):
         folder = root / f"{k % 256:02x}"
