@@ -25,6 +25,7 @@ from labeling.media_worker import (  # noqa: F401  (sniff_ext, header_size: publ
     header_size,
     holds,
     open_new,
+    rel_path,
     sniff_ext,
     write_all,
 )
@@ -119,7 +120,7 @@ class MediaStore:
         self.root = Path(root)
 
     def rel_path(self, digest: str, ext: str) -> str:
-        return f"{digest[:2]}/{digest[2:]}{ext}"
+        return rel_path(digest, ext)
 
     def path(self, rel: str) -> Path:
         return self.root / rel

@@ -85,6 +85,12 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def rel_path(digest: str, ext: str) -> str:
+    """A media file's path under the media folder: 256 fan-out folders by the digest's first
+    two hex digits (so no folder grows to hundreds of thousands of entries)."""
+    return f"{digest[:2]}/{digest[2:]}{ext}"
+
+
 def spread_subfolders(folder: str) -> bool:
     """Ask the file system to place `folder`'s subfolders in block groups of their own
     (ext4's "top directory" flag, `chattr +T`: the Orlov allocator then spreads them as it
@@ -243,7 +249,7 @@ def _scan_jobs(root: str, jobs: list, made: list[str], out: list) -> None:
         if ext is None:
             raise Failed("source", f"{what}: {NOT_AN_IMAGE}", k)
         digest = sha(data).hexdigest()
-        target = join(root, digest[:2], digest[2:] + ext)  # MediaStore.rel_path's layout
+        target = join(root, rel_path(digest, ext))
         new = _store(target, data, k)
         if new:
             made.append(target)
