@@ -381,6 +381,266 @@ if HAVE_NUMBA:
         return val, nn, col, lo, hi, hidden
 
 
+def contact_samples(depth_m: np.ndarray, rfac: np.ndarray, rise: np.ndarray, height: float, us: np.ndarray,
+                    vs: np.ndarray, floor_m: float, floor_rel: float, bound: np.ndarray, backend: str = "auto",
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The contact statistic's grid read in one pass: for the grid pixels (rows vs x columns
+    us, each (N, G)) the horizontal range (depth * rfac, float32, NaN = no return), the same
+    with floor-height samples (|height + range * rise| < floor_m + floor_rel * range) set to
+    NaN, the flat pixel indices (N, G * G), the count of samples with a return and of
+    non-floor samples within `bound` (N,). One pass instead of a dozen (N, G * G) array
+    passes: at 100 boxes it pays for the dense near-part re-read (`refine_near_part`).
+    backend: "auto" (numba when installed), "numba" or "numpy"; the same numbers (tests)."""
+    if backend not in ("auto", "numba", "numpy"):
+        raise DepthLayerError(f"contact samples: backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+        if not HAVE_NUMBA:
+            raise DepthLayerError("contact samples: backend 'numba' asked for but numba is not installed")
+        return _contact_nb(np.ascontiguousarray(depth_m, np.float32), np.ascontiguousarray(rfac, np.float32),
+                           np.ascontiguousarray(rise, np.float32), np.float32(height),
+                           np.ascontiguousarray(us, np.int64), np.ascontiguousarray(vs, np.int64),
+                           np.float32(floor_m), np.float32(floor_rel), np.asarray(bound, np.float64))
+    n, g = us.shape
+    w = depth_m.shape[1]
+    flat = ((vs * w)[:, :, None] + us[:, None, :]).reshape(n, g * g)
+    samples = depth_m.ravel().take(flat) * rfac.ravel().take(flat)
+    z = np.float32(height) + samples * rise.ravel().take(flat)
+    with np.errstate(invalid="ignore"):
+        floor_like = np.abs(z) < np.float32(floor_m) + np.float32(floor_rel) * samples
+        obj = np.where(floor_like, np.nan, samples).astype(np.float32)
+        n_in = (obj <= bound[:, None]).sum(axis=1)
+    return samples, obj, flat, np.isfinite(samples).sum(axis=1), n_in
+
+
+if HAVE_NUMBA:
+
+    @numba.njit(cache=True, nogil=True)
+    def _contact_nb(depth, rfac, rise, height, us, vs, floor_m, floor_rel, bound):  # pragma: no cover
+        """`contact_samples` sample by sample, in float32 as numpy computes it."""
+        n, g = us.shape
+        w = depth.shape[1]
+        samples = np.empty((n, g * g), np.float32)
+        obj = np.empty((n, g * g), np.float32)
+        flat = np.empty((n, g * g), np.int64)
+        n_valid = np.zeros(n, np.int64)
+        n_in = np.zeros(n, np.int64)
+        for i in range(n):
+            for a in range(g):
+                v = vs[i, a]
+                for c in range(g):
+                    u = us[i, c]
+                    k = a * g + c
+                    f = v * w + u
+                    flat[i, k] = f
+                    r = depth[v, u] * rfac[v, u]
+                    samples[i, k] = r
+                    if r == r:
+                        n_valid[i] += 1
+                        z = height + r * rise[v, u]
+                        if abs(z) < floor_m + floor_rel * r:
+                            obj[i, k] = np.nan
+                        else:
+                            obj[i, k] = r
+                            if r <= bound[i]:
+                                n_in[i] += 1
+                    else:
+                        obj[i, k] = np.nan
+        return samples, obj, flat, n_valid, n_in
+
+
+def window_stats(samples: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, backend: str = "auto",
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For the given rows of `samples` (N, M; NaN = none), the samples within [lo, hi] (per
+    given row): their count, the column of the nearest, the nearest and the farthest value
+    (inf / -inf where none). One pass per row: the floor-contact layer test of
+    `estimate_distances` without (k, M) temporaries. backend: "auto", "numba", "numpy"."""
+    if backend not in ("auto", "numba", "numpy"):
+        raise DepthLayerError(f"window stats: backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    rows = np.asarray(rows, np.int64)
+    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+        if not HAVE_NUMBA:
+            raise DepthLayerError("window stats: backend 'numba' asked for but numba is not installed")
+        return _window_stats_nb(samples, rows, np.asarray(lo, np.float64), np.asarray(hi, np.float64))
+    x = samples[rows].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        inw = (x >= np.asarray(lo)[:, None]) & (x <= np.asarray(hi)[:, None])
+    near = np.where(inw, x, np.inf)
+    col = np.argmin(near, axis=1) if len(rows) else np.zeros(0, np.intp)
+    return (inw.sum(axis=1), col.astype(np.int64), near.min(axis=1, initial=np.inf),
+            np.where(inw, x, -np.inf).max(axis=1, initial=-np.inf))
+
+
+if HAVE_NUMBA:
+
+    @numba.njit(cache=True, nogil=True)
+    def _window_stats_nb(samples, rows, lo, hi):  # pragma: no cover - compiled
+        """`window_stats` row by row (float64 comparisons, as numpy's)."""
+        k = rows.shape[0]
+        m = samples.shape[1]
+        cnt = np.zeros(k, np.int64)
+        col = np.zeros(k, np.int64)
+        vmin = np.full(k, np.inf)
+        vmax = np.full(k, -np.inf)
+        for i in range(k):
+            r = rows[i]
+            for j in range(m):
+                x = np.float64(samples[r, j])
+                if x >= lo[i] and x <= hi[i]:
+                    cnt[i] += 1
+                    if x < vmin[i]:
+                        vmin[i] = x
+                        col[i] = j
+                    if x > vmax[i]:
+                        vmax[i] = x
+        return cnt, col, vmin, vmax
+
+
+def refine_near_part(depth_m: np.ndarray, rfac: np.ndarray, rise: np.ndarray, height: float,
+                     pix: np.ndarray, lo: np.ndarray, hi: np.ndarray, rows: np.ndarray, boxes: np.ndarray,
+                     radius_u: np.ndarray, radius_v: np.ndarray, half: int, tol_m: float, tol_rel: float,
+                     floor_m: float, floor_rel: float, backend: str = "auto",
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The near part of a chosen layer re-read on every pixel around the grid's pick: the
+    grid samples a large box only every few pixels, so its nearest sample can miss the
+    object's nearest pixels, and it averages noise over neighbours a grid cell apart (on a
+    receding surface that is a bias). Around pixel `pix` (flat index), within
+    radius_u x radius_v pixels and the box (xyxy, integer pixel bounds), the pixels whose
+    horizontal range (depth * rfac) lies in the layer [lo, hi] widened by the layer
+    tolerance and that are not floor (|height + range * rise| below floor_m + floor_rel *
+    range) are each averaged with their same-layer neighbours in a (2 half + 1)^2 window;
+    the nearest of those averages and its pixel are returned (rows not in `rows`, or with
+    no such pixel: NaN and `pix`). backend: "auto" (numba when installed), "numba", "numpy"."""
+    if backend not in ("auto", "numba", "numpy"):
+        raise DepthLayerError(f"near-part refinement: backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    n = len(pix)
+    args = (np.ascontiguousarray(depth_m, np.float32), np.ascontiguousarray(rfac, np.float32),
+            np.ascontiguousarray(rise, np.float32), float(height), np.asarray(pix, np.int64),
+            np.asarray(lo, np.float64), np.asarray(hi, np.float64), np.asarray(rows, np.bool_),
+            np.ascontiguousarray(boxes, np.int64), np.asarray(radius_u, np.int64),
+            np.asarray(radius_v, np.int64), int(half), float(tol_m), float(tol_rel), float(floor_m),
+            float(floor_rel))
+    if n == 0:
+        return np.zeros(0), np.zeros(0, np.int64)
+    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+        if not HAVE_NUMBA:
+            raise DepthLayerError("near-part refinement: backend 'numba' asked for but numba is not installed")
+        return _refine_nb(*args)
+    return _refine_np(*args)
+
+
+def _refine_window(depth, rfac, rise, height, p, lo, hi, box, ru, rv, tol_m, tol_rel, floor_m, floor_rel):
+    """Window bounds and the layer's members in it (numpy; shared by the reference path)."""
+    h, w = depth.shape
+    u0, v0 = p % w, p // w
+    x0, x1 = max(u0 - ru, box[0], 0), min(u0 + ru + 1, box[2], w)
+    y0, y1 = max(v0 - rv, box[1], 0), min(v0 + rv + 1, box[3], h)
+    r = depth[y0:y1, x0:x1].astype(np.float64) * rfac[y0:y1, x0:x1]
+    with np.errstate(invalid="ignore"):
+        mem = ((r >= lo - (tol_m + tol_rel * lo)) & (r <= hi + (tol_m + tol_rel * hi))
+               & (np.abs(height + r * rise[y0:y1, x0:x1]) >= floor_m + floor_rel * r))
+    return x0, y0, r, mem
+
+
+def _refine_np(depth, rfac, rise, height, pix, lo, hi, rows, boxes, radius_u, radius_v, half, tol_m,
+               tol_rel, floor_m, floor_rel):
+    """`refine_near_part` box by box in numpy (the reference the numba kernel is checked on)."""
+    n, w = len(pix), depth.shape[1]
+    val, col = np.full(n, np.nan), pix.astype(np.int64).copy()
+    for i in np.flatnonzero(rows):
+        x0, y0, r, mem = _refine_window(depth, rfac, rise, height, int(pix[i]), lo[i], hi[i], boxes[i],
+                                        int(radius_u[i]), int(radius_v[i]), tol_m, tol_rel, floor_m, floor_rel)
+        if not mem.any():
+            continue
+        v = np.pad(np.where(mem, r, 0.0), half)
+        c = np.pad(mem.astype(np.float64), half)
+        k = 2 * half + 1
+        sv = np.lib.stride_tricks.sliding_window_view(v, (k, k)).sum(axis=(2, 3))
+        sc = np.lib.stride_tricks.sliding_window_view(c, (k, k)).sum(axis=(2, 3))
+        m = np.where(mem, sv / np.maximum(sc, 1.0), np.inf)
+        j = int(np.argmin(m))
+        jy, jx = divmod(j, m.shape[1])
+        val[i], col[i] = m.flat[j], (y0 + jy) * w + x0 + jx
+    return val, col
+
+
+if HAVE_NUMBA:
+
+    @numba.njit(cache=True, nogil=True)
+    def _refine_nb(depth, rfac, rise, height, pix, lo, hi, rows, boxes, radius_u, radius_v, half, tol_m,
+                   tol_rel, floor_m, floor_rel):  # pragma: no cover - compiled
+        """`refine_near_part` row by row: members, then a summed-area table of the window for
+        the (2 half + 1)^2 same-layer means; the same numbers as `_refine_np`. Buffers are
+        allocated once, for the largest window."""
+        n = pix.shape[0]
+        h, w = depth.shape
+        val = np.full(n, np.nan)
+        col = pix.copy()
+        mu = 1
+        mv = 1
+        for i in range(n):
+            mu = max(mu, 2 * radius_u[i] + 1)
+            mv = max(mv, 2 * radius_v[i] + 1)
+        sv = np.zeros((mv + 1, mu + 1))
+        sc = np.zeros((mv + 1, mu + 1), np.int32)
+        mem = np.zeros((mv, mu), np.bool_)
+        for i in range(n):
+            if not rows[i]:
+                continue
+            u0, v0 = pix[i] % w, pix[i] // w
+            x0 = max(u0 - radius_u[i], boxes[i, 0], 0)
+            x1 = min(u0 + radius_u[i] + 1, boxes[i, 2], w)
+            y0 = max(v0 - radius_v[i], boxes[i, 1], 0)
+            y1 = min(v0 + radius_v[i] + 1, boxes[i, 3], h)
+            ww, hh = x1 - x0, y1 - y0
+            if ww <= 0 or hh <= 0:
+                continue
+            lo_t = lo[i] - (tol_m + tol_rel * lo[i])
+            hi_t = hi[i] + (tol_m + tol_rel * hi[i])
+            anym = False
+            for x in range(ww + 1):
+                sv[0, x] = 0.0
+                sc[0, x] = 0
+            for y in range(hh):
+                rowv = 0.0
+                rowc = 0
+                sv[y + 1, 0] = 0.0
+                sc[y + 1, 0] = 0
+                yy = y0 + y
+                for x in range(ww):
+                    d = depth[yy, x0 + x]
+                    m = False
+                    if d == d:
+                        r = d * np.float64(rfac[yy, x0 + x])
+                        if (r >= lo_t and r <= hi_t
+                                and abs(height + r * rise[yy, x0 + x]) >= floor_m + floor_rel * r):
+                            m = True
+                            rowv += r
+                            rowc += 1
+                            anym = True
+                    mem[y, x] = m
+                    sv[y + 1, x + 1] = sv[y, x + 1] + rowv
+                    sc[y + 1, x + 1] = sc[y, x + 1] + rowc
+            if not anym:
+                continue
+            best = np.inf
+            bj = 0
+            for y in range(hh):
+                ya, yb = max(y - half, 0), min(y + half + 1, hh)
+                for x in range(ww):
+                    if not mem[y, x]:
+                        continue
+                    xa, xb = max(x - half, 0), min(x + half + 1, ww)
+                    t = sv[yb, xb] - sv[ya, xb] - sv[yb, xa] + sv[ya, xa]
+                    c = sc[yb, xb] - sc[ya, xb] - sc[yb, xa] + sc[ya, xa]
+                    m2 = t / c
+                    if m2 < best:
+                        best = m2
+                        bj = (y0 + y) * w + x0 + x
+            val[i] = best
+            col[i] = bj
+        return val, col
+
+
 def robust_with_index(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """As robust_depth, plus per row the column of the sample at (the lower side of) the
     percentile, so the caller knows which pixel the distance came from."""

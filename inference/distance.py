@@ -16,6 +16,11 @@ set aside, and so is each layer taken instead that does the same; when all of th
 object is hidden and gets no distance. The pixel the near part came from, at that range,
 gives the 3D position and the bearing (not the box centre: for a wide object seen obliquely
 that can be a metre off its near part). The floor contact is taken at the box's lower edge (v = y2 - 0.5 for pixel rows y1 .. y2 - 1).
+Where the layer taken lies far in front of the floor contact and the box holds a surface at
+the contact itself, that surface (the object's base, seen below an occluder that does not
+reach the floor) is taken instead. The near part is then re-read densely around its pixel
+(every pixel of that sample's grid cell in the layer, each averaged with its same-layer 5 x 5
+neighbours, the nearest taken): the grid alone misses a large box's nearest pixels.
 
 An object beyond the depth sensor's reach returns nothing; what depth its box holds is
 something nearer. No distance is given, with that reason, when the box's floor contact is
@@ -48,10 +53,13 @@ import numpy as np
 
 from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, pixel_rays
 from inference.depth_layers import (
+    contact_samples,
     layer_near_part,
     nearest_layer,
     object_layer,
+    refine_near_part,
     robust_with_index,
+    window_stats,
 )
 from labeling.errors import HazardnavError
 
@@ -163,6 +171,23 @@ class DistanceSettings:
     floor_max_m_per_px: the floor fallback is used only where one pixel of bottom-edge error
         moves the contact by at most this much (about 12 m ahead for a 0.6 m high camera):
         nearer the horizon the contact is not a measurement (a box 3 px off reads 100 m).
+    contact_min_samples: contact statistic, boxes on the floor (not glass, not overhead_classes):
+        when the layer taken lies well in front of the floor contact (nearer than floor_contact
+        / glass_ratio - glass_margin_m) and at least this many non-floor samples lie AT the
+        contact (from the nearest of the bottom edge's contacts, less the contact tolerance,
+        to the bound), those are the object's base and the layer they form is taken: an
+        object standing on the floor is at its floor contact, and what hangs far in front of
+        it without reaching the floor (a sign, a table top, a railing) is an occluder. (Such a
+        base seen below an occluder is often under contact_layer_fraction of the box.) 0: off.
+    refine_cells / refine_half_px / refine_max_px: contact statistic: the chosen layer's near
+        part is re-read on every pixel of the grid sample it came from (a window of
+        refine_cells grid cells each way, at most refine_max_px pixels): each pixel of the layer
+        averaged with its same-layer neighbours in a (2 refine_half_px + 1)^2 window, the
+        nearest average taken (`refine_near_part`). The 16 x 16 grid samples a 300 px box every
+        19 px, so the object's nearest pixels fall between samples, and its 3 x 3 smoothing
+        spans two cells of a receding surface; the 5 x 5 dense mean is the reader that came
+        closest to the truth with the object's own pixels known (`experiment distance`'s
+        oracle: 0.005 m^2 within the reach vs 0.048 for the grid's). 0: off.
     """
 
     inner_fraction: float = 0.5
@@ -198,6 +223,10 @@ class DistanceSettings:
     spill_rows_px: float = 2.0
     spill_rounds: int = 3
     overhead_classes: tuple[str, ...] = ("escalator",)
+    contact_min_samples: int = 5
+    refine_cells: float = 0.5
+    refine_half_px: int = 2
+    refine_max_px: int = 6
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
@@ -217,6 +246,11 @@ class DistanceSettings:
         for name in ("reach_empty_fraction", "above_empty_fraction", "beyond_layer_fraction", "spill_fraction"):
             if not (0 <= getattr(self, name) <= 1):
                 raise DistanceError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.contact_min_samples < 0:
+            raise DistanceError(f"contact_min_samples must be >= 0, got {self.contact_min_samples}")
+        if self.refine_cells < 0 or self.refine_half_px < 0 or self.refine_max_px < 0:
+            raise DistanceError("refine_cells, refine_half_px and refine_max_px must be >= 0, got "
+                                f"{self.refine_cells}, {self.refine_half_px}, {self.refine_max_px}")
         if self.smooth_q is not None and not (0 <= self.smooth_q <= 100):
             raise DistanceError(f"smooth_q must be in [0, 100] or None, got {self.smooth_q}")
 
@@ -236,8 +270,9 @@ class DistanceResult:
     floor_range_m: horizontal range of the bottom-edge floor contact, NaN when the edge is not
         on the floor (above the horizon, or cut by the image border).
     point_optical / point_base: the hazard point (N, 3) in the optical and robot base frames:
-        for the depth method the pixel whose range is the chosen percentile (the hazard's near
-        part), for the floor method the bottom edge's centre on the floor.
+        for the depth method the pixel the near part was read at (the hazard's near part: the
+        chosen percentile, re-read densely with the contact statistic), for the floor method
+        the bottom edge's centre on the floor.
     bearing: angle of the hazard point in the base frame, radians CCW from straight ahead.
     method: "depth", "floor_plane" or "none"; reason: why (empty when the depth method worked).
     zone: "red", "yellow", "green" or "unknown".
@@ -358,13 +393,20 @@ def sample_box_ranges(
         bh = 0.5 * bottom_fraction * (boxes[:, 3] - boxes[:, 1])
         cy = np.where(bottom, boxes[:, 3] - bh, cy)
         hh = np.where(bottom, bh, hh)
+    us, vs, area = _grid_pixels(cx, hw, cy, hh, grid, w, h)
+    flat = (vs * w)[:, :, None] + us[:, None, :]  # (N, G rows, G cols) flat pixel indices
+    rng = depth_m.ravel().take(flat) * range_factor(intr, mount).ravel().take(flat)
+    return rng.reshape(len(boxes), grid * grid), area, flat.reshape(len(boxes), grid * grid)
+
+
+def _grid_pixels(cx: np.ndarray, hw: np.ndarray, cy: np.ndarray, hh: np.ndarray, grid: int, w: int, h: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Columns (N, grid) and rows (N, grid) of the sample grid centred at (cx, cy) with half
+    sizes (hw, hh), clipped to the image, and each region's area in pixels."""
     t = (np.arange(grid) + 0.5) / grid  # cell centres in [0, 1]
     us = np.clip(((cx - hw)[:, None] + (2 * hw)[:, None] * t).astype(np.intp), 0, w - 1)
     vs = np.clip(((cy - hh)[:, None] + (2 * hh)[:, None] * t).astype(np.intp), 0, h - 1)
-    flat = (vs * w)[:, :, None] + us[:, None, :]  # (N, G rows, G cols) flat pixel indices
-    rng = depth_m.ravel().take(flat) * range_factor(intr, mount).ravel().take(flat)
-    area = np.maximum(2 * hw, 1.0) * np.maximum(2 * hh, 1.0)
-    return rng.reshape(len(boxes), grid * grid), area, flat.reshape(len(boxes), grid * grid)
+    return us, vs, np.maximum(2 * hw, 1.0) * np.maximum(2 * hh, 1.0)
 
 
 def _below_edge_ranges(depth_m: np.ndarray, boxes: np.ndarray, intr: Intrinsics, mount: CameraMount,
@@ -433,6 +475,7 @@ def estimate_distances(
     r_floor = np.where(on_floor, r3[0], np.nan)
     transparent = _member(cls, s.transparent_classes)
 
+    refined_px: np.ndarray | None = None  # contact statistic: the near part's pixel, re-read densely
     beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
     hidden = np.zeros(n, bool)  # contact statistic: only occluders crossing the box's lower edge
     if s.statistic == "contact":
@@ -440,20 +483,19 @@ def estimate_distances(
         w_, h_ = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
         region = np.column_stack([b[:, 0] + 0.5 * (1 - fx) * w_, b[:, 3] - fy * h_,
                                   b[:, 2] - 0.5 * (1 - fx) * w_, b[:, 3]])
-        samples, area, flat = sample_box_ranges(d, region, intr, mount, 1.0, s.grid)
-        # floor seen inside the box (between legs, beside a thin object, through glass) is
-        # not the object; its height above the floor plane gives it away
-        height = mount.height + samples * rise_factor(intr, mount).ravel().take(flat)
-        with np.errstate(invalid="ignore"):
-            floor_like = np.abs(height) < s.floor_height_m + s.floor_height_rel * samples
-        obj_samples = np.where(floor_like, np.nan, samples)
         # the object's lowest pixel is somewhere on the bottom edge: bound by the farther
         # of the edge's end points' floor contacts (a wide box's ends reach farther floor)
         r_edge = np.where(on_floor, np.fmax(r_floor, np.fmax(r3[1], r3[2])), np.nan)
         bound = np.where(on_floor, r_edge * (1 + s.contact_tol_rel) + s.contact_tol_m, np.inf)
-        n_valid = np.isfinite(samples).sum(axis=1)
-        with np.errstate(invalid="ignore"):
-            n_in = (obj_samples <= bound[:, None]).sum(axis=1)
+        # the grid over the region (what `sample_box_ranges` reads), in one pass; floor seen
+        # inside the box (between legs, beside a thin object, through glass) is not the
+        # object: its height above the floor plane gives it away (NaN in obj_samples)
+        us, vs, area = _grid_pixels(0.5 * (region[:, 0] + region[:, 2]), 0.5 * (region[:, 2] - region[:, 0]),
+                                    0.5 * (region[:, 1] + region[:, 3]), 0.5 * (region[:, 3] - region[:, 1]),
+                                    s.grid, intr.width, intr.height)
+        samples, obj_samples, flat, n_valid, n_in = contact_samples(
+            d, range_factor(intr, mount), rise_factor(intr, mount), mount.height, us, vs,
+            s.floor_height_m, s.floor_height_rel, bound)
         beyond = on_floor & (n_valid > 0) & (n_in < np.minimum(s.min_valid_pixels, n_valid))
         # nothing at or before the contact: what the depth says, unbounded (the nearest layer)
         bound[beyond] = np.inf
@@ -503,11 +545,45 @@ def estimate_distances(
             gone = ~np.isfinite(r2) | hid2
             r_depth[k], hidden[k] = np.where(gone, np.nan, r2), gone
             pick[k], lo[k], hi[k] = p2, lo2, hi2
+        if s.contact_min_samples > 0:
+            # The layer taken lies far in front of the floor contact, and the box holds a
+            # surface AT the contact: an object standing on the floor is at its contact, so
+            # that surface is its base and what hangs in front without reaching the floor (a
+            # sign, a table top, a railing) an occluder. Not for overhead classes (an
+            # escalator's underside rises toward the camera above a far contact).
+            with np.errstate(invalid="ignore"):
+                far_in_front = hi < r_floor / s.glass_ratio - s.glass_margin_m
+            k = np.flatnonzero(on_floor & ~beyond & ~transparent & ~hidden & np.isfinite(r_depth)
+                               & far_in_front)
+            k = k[~_member(cls[k], s.overhead_classes)]
+            if len(k):
+                # the samples from the nearest of the bottom edge's contacts (less the
+                # tolerance) to the bound are the base; they are the layer (the window is the
+                # contact's tolerance wide), its near part read below like any layer's
+                lo_c = np.fmin(r_floor[k], np.fmin(r3[1, k], r3[2, k])) * (1 - s.contact_tol_rel) - s.contact_tol_m
+                cnt, col, vmin, vmax = window_stats(obj_samples, k, lo_c, bound[k])
+                keep = cnt >= s.contact_min_samples
+                k = k[keep]
+                pick[k], lo[k], hi[k], r_depth[k] = col[keep], vmin[keep], vmax[keep], vmin[keep]
         if s.smooth_q is not None:
             r_sm, pick_sm = layer_near_part(obj_samples, lo, hi, s.grid, s.smooth_q)
             use = np.isfinite(r_sm) & np.isfinite(r_depth)
             r_depth = np.where(use, r_sm, r_depth)
             pick = np.where(use, pick_sm, pick)
+        if s.refine_cells > 0 and n:
+            px_pick = flat[np.arange(n), pick]
+            cell_u = (b[:, 2] - b[:, 0]) / s.grid
+            cell_v = (b[:, 3] - b[:, 1]) / s.grid
+            ru = np.minimum(np.ceil(s.refine_cells * cell_u), s.refine_max_px).astype(np.int64)
+            rv = np.minimum(np.ceil(s.refine_cells * cell_v), s.refine_max_px).astype(np.int64)
+            bi = np.column_stack([np.floor(b[:, 0]), np.floor(b[:, 1]), np.ceil(b[:, 2]), np.ceil(b[:, 3])])
+            r_ref, px_ref = refine_near_part(
+                d, range_factor(intr, mount), rise_factor(intr, mount), mount.height, px_pick, lo, hi,
+                np.isfinite(r_depth), bi, ru, rv, s.refine_half_px, s.layer_tol_m, s.layer_tol_rel,
+                s.floor_height_m, s.floor_height_rel)
+            good = np.isfinite(r_ref) & np.isfinite(r_depth)
+            r_depth = np.where(good, r_ref, r_depth)
+            refined_px = np.where(good, px_ref, px_pick)
     else:
         bottom = _member(cls, s.bottom_classes)
         samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid, bottom, s.bottom_fraction)
@@ -614,6 +690,8 @@ def estimate_distances(
     # Depth method: the point at the robust range on the ray of the pixel it came from, i.e.
     # the near part of the hazard (what clearance is about), not the box centre.
     px = flat[np.arange(n), pick] if n else np.zeros(0, np.intp)
+    if refined_px is not None:
+        px = refined_px
     rc = pixel_rays(intr, px % intr.width, px // intr.width) @ mount.rotation_base_optical().T
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(use_depth, r_depth, np.nan) / np.hypot(rc[:, 0], rc[:, 1])

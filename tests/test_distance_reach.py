@@ -4,6 +4,8 @@ the reach hidden behind nearer occluders."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -18,7 +20,9 @@ from inference.distance import (
 )
 from tests.test_geometry_scene import INTR, MOUNT, Panel, render_depth
 
-NO_SPILL = DistanceSettings(spill_fraction=1.0)  # the lower-edge crossing test off
+# the lower-edge crossing test off (and the floor-contact layer rule, which sets aside the
+# same occluders when the object's base shows beside them: tests/test_distance_contact.py)
+NO_SPILL = DistanceSettings(spill_fraction=1.0, contact_min_samples=0)
 
 
 def _pixel_box(panel: Panel, others: list[Panel]) -> np.ndarray:
@@ -127,6 +131,7 @@ def test_flush_class_behind_an_occluder_uses_its_floor_contact() -> None:
     assert r.distance_m[0] == pytest.approx(5.0, abs=0.05)
     assert r.method[1] == METHOD_DEPTH and r.distance_m[1] < 2.0
     s = distance_settings_from({"floor_contact_classes": [], "spill_fraction": 1.0})
+    s = dataclasses.replace(s, contact_min_samples=0)
     assert estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT, s).method[0] == METHOD_DEPTH
 
 
@@ -217,3 +222,20 @@ def test_every_occluder_crossing_the_lower_edge_is_set_aside() -> None:
     depth, box = _two_occluder_scene(6.15)
     r = estimate_distances(box[None], ["furniture"], depth, INTR, MOUNT)
     assert r.method[0] == METHOD_DEPTH and r.distance_m[0] == pytest.approx(6.0, abs=0.1)
+
+
+def test_every_distance_setting_is_settable_from_a_job() -> None:
+    """A job's params reach every DistanceSettings field, cast to the field's type; a value
+    that is not one is refused naming the setting."""
+    from app.jobs.context import JobFailed
+    from inference.distance import DistanceSettings
+
+    s = distance_settings_from({"refine_max_px": "4", "contact_min_samples": 7.0,
+                                "contact_region": [0.8, 1.0], "statistic": "contact"})
+    assert (s.refine_max_px, s.contact_min_samples, s.contact_region) == (4, 7, (0.8, 1.0))
+    names = {f.name for f in dataclasses.fields(DistanceSettings)} - {"zones"}
+    defaults = DistanceSettings()
+    echo = distance_settings_from({n: getattr(defaults, n) for n in names})
+    assert all(getattr(echo, n) == getattr(defaults, n) for n in names)
+    with pytest.raises(JobFailed, match="refine_max_px"):
+        distance_settings_from({"refine_max_px": "many"})

@@ -81,3 +81,61 @@ def test_experiment_tracking_on_a_short_run(capsys) -> None:
     assert out["person_position_err_median_m"] < 1.0
     assert out["static_footprint_dist_median_m"] < 0.2
 
+
+
+def test_oracle_is_read_from_the_rerender(store) -> None:
+    """The perfect-layer-choice oracle reads the depth it is given at the re-rendered object's
+    own pixels: on the renderer's exact depth the truth's own pixel gives the truth (error 0),
+    on the stored noisy depth its error is the simulated sensor's (sigma = k z^2), and the
+    dense and grid readers' errors come from that same depth (not from a table)."""
+    from app.experiments.distance import (
+        MIN_VISIBLE_PX,
+        nearest_visible_point,
+        oracle_errors,
+        rerender_frame,
+    )
+    from app.jobs.kinds.perception import camera_mount_for, pose_for
+    from inference.depth import to_metres
+    from inference.distance import DistanceSettings, range_factor
+    from maps.sim.dataset import generate_dataset
+    from maps.sim.render import RenderOptions
+    from maps.sim.world import build_world
+
+    generate_dataset(store, 6, seed=5)
+    k = RenderOptions().depth_noise_k
+    ratios, exact_grid, noisy_grid = [], [], []
+    for iid in store.image_ids(source="synthetic"):
+        img = store.image(iid)
+        meta = img["meta"]
+        frame = rerender_frame(meta, {})
+        world = build_world(int(meta["world_seed"]))
+        pose, rf = pose_for(img), range_factor(frame.intrinsics, camera_mount_for(img))
+        exact = np.where(frame.depth_m > 0, frame.depth_m, np.nan).astype(np.float32)
+        noisy = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
+        for o in meta["objects"]:
+            if o.get("visible_px", 0) < MIN_VISIBLE_PX:
+                continue
+            try:
+                fps = world.object(int(o["id"])).footprints
+            except KeyError:
+                fps = []
+            gt = nearest_visible_point(frame, int(o["id"]), fps, pose, rf)
+            if gt is None:
+                continue
+            box = np.array(o["box"], float) + [0, 0, 1, 1]
+            a = oracle_errors(frame, int(o["id"]), box, exact, gt, pose, rf, DistanceSettings())
+            b = oracle_errors(frame, int(o["id"]), box, noisy, gt, pose, rf, DistanceSettings())
+            if a["true_pixel"] is not None:
+                assert a["true_pixel"] < 1e-8
+            if b["true_pixel"] is not None and gt[1] > 1.0:
+                ratios.append(b["true_pixel"] / (k * gt[1] ** 2) ** 2)
+            if a["object_grid"] is not None and b["object_grid"] is not None:
+                exact_grid.append(a["object_grid"])
+                noisy_grid.append(b["object_grid"])
+                assert b["object_reader"] is not None  # the dense re-read follows the grid's
+    assert len(ratios) >= 10, len(ratios)
+    # squared noise over its variance: mean 1 for the renderer's model (range ~ optical depth
+    # times a factor near 1 here; mm rounding is negligible)
+    assert 0.3 < float(np.mean(ratios)) < 3.0
+    # the grid reader on noisy depth is worse than on exact depth (it reads what it is given)
+    assert len(noisy_grid) >= 8 and np.mean(noisy_grid) > np.mean(exact_grid)

@@ -38,13 +38,18 @@ def register(cli: click.Group) -> None:
                   help="Robust statistic of the valid depth in a box's inner region.")
     @click.option("--percentile", type=float, default=20.0, show_default=True,
                   help="Which depth percentile, with --statistic percentile.")
+    @click.option("--oracle/--no-oracle", default=True, show_default=True,
+                  help="Also score estimators told each object's own pixels (a perfect layer choice) "
+                       "on the same noisy depth: the floor this sensor's noise sets, per range.")
     @pass_ctx
-    def experiment_distance(ctx: CliContext, images: int, seed: int, statistic: str, percentile: float) -> None:
+    def experiment_distance(ctx: CliContext, images: int, seed: int, statistic: str, percentile: float,
+                            oracle: bool) -> None:
         """Reference: distance/3D position of ground-truth boxes vs the simulator's objects."""
-        distance_experiment(ctx, images, seed, {"statistic": statistic, "percentile": percentile})
+        distance_experiment(ctx, images, seed, {"statistic": statistic, "percentile": percentile}, oracle)
 
 
-def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict | None = None) -> dict:
+def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict | None = None,
+                        oracle: bool = True) -> dict:
     """Distance and 3D position of every ground-truth box vs the simulated scene (the logic is
     app.experiments.distance; this generates or reuses the frames, shows progress and prints
     the table and the JSON line)."""
@@ -57,11 +62,13 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
         ensure_synthetic(store, images, seed)
         n = len(store.image_ids(source="synthetic"))
         with fraction_bar(f"re-rendering {n} frames for ground truth") as (progress, _log):
-            recs, n_images, skipped, mismatched = collect_records(store, dset, progress)
+            recs, n_images, skipped, mismatched = collect_records(store, dset, progress, oracle)
     finally:
         store.close()
     figures, groups, worst = summarise(recs, skipped, mismatched, settings or {})
     _print_distance_table(figures, groups, worst, n_images)
+    if "oracle" in figures:
+        _print_oracle_table(figures["oracle"])
     click.echo(json.dumps(figures))
     return figures
 
@@ -102,6 +109,31 @@ def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[di
     for r in figures["worst_within_reach"]:
         click.echo(f"  {r['image']:5d} {r['class']:16s} {r['level']:6s} {r['method']:11s} "
                    f"{r['true_m']:6.2f} {r['est_m']:6.2f} {r['sq_m2']:8.3f}")
+
+
+def _m(x: float | None) -> str:
+    return "    n/a" if x is None else f"{x:7.4f}"
+
+
+_ORACLE_NAMES = {
+    "true_pixel": "measured depth at the truth's own pixel (sensor noise alone)",
+    "object_5x5": "object's own pixels, 5x5 same-object mean, nearest (dense reader)",
+    "object_grid": "object's own grid samples, the estimator's grid reader alone",
+    "object_reader": "object's own grid samples, the estimator's reader (grid, then dense re-read)",
+}
+
+
+def _print_oracle_table(oracle: dict[str, dict[str, dict]]) -> None:
+    """Perfect layer choice (the object's pixels from the re-render) on the same noisy depth,
+    beside the estimator on the same boxes: the floor the sensor's noise sets, per range."""
+    click.echo("oracle: a perfect layer choice (the object's own pixels, from the re-render) on the same "
+               "noisy depth; MSE m^2 (boxes) vs the estimator on those boxes")
+    for name, rows in oracle.items():
+        click.echo(f"  {name}: {_ORACLE_NAMES.get(name, name)}")
+        for label, st in rows.items():
+            om, oe, em = st["oracle_mse_m2"], st["oracle_mse_on_estimated_m2"], st["estimator_mse_m2"]
+            click.echo(f"    {label:20s} oracle {_m(om)} ({st['n']:3d});  on the {st['n_estimated']:3d} "
+                       f"with an estimate: oracle {_m(oe)}, estimator {_m(em)}")
 
 
 def tracking_experiment(frames: int, seed: int, fps: float) -> dict:

@@ -102,6 +102,127 @@ def nearest_visible_point(frame: Any, obj_id: int, footprints: list, pose: Any,
     return np.asarray(xy, float), r
 
 
+ORACLE_BINS: tuple[tuple[float, float], ...] = ((0.0, 2.0), (2.0, 5.0), (5.0, REACH_M))
+ORACLE_WINDOW_PX = 5  # the dense oracle's smoothing window (5 x 5 same-object pixels)
+
+
+def _place(frame: Any, pose: Any, rfac: np.ndarray, u: int, v: int, r: float) -> np.ndarray:
+    """Map (x, y) of the point at horizontal range r on pixel (u, v)'s ray, as the estimator
+    places its own reading."""
+    from inference.camera import backproject
+
+    z = np.array([r / float(rfac[v, u])])
+    p = frame.mount.optical_to_base(backproject(frame.intrinsics, np.array([u]), np.array([v]), z))
+    return pose.base_to_map(p)[0, :2]
+
+
+def oracle_errors(frame: Any, obj_id: int, box: np.ndarray, depth_m: np.ndarray, gt: tuple[np.ndarray, float],
+                  pose: Any, rfac: np.ndarray, settings: DistanceSettings) -> dict[str, float | None]:
+    """Squared map-position errors (m^2) that estimators told the object's own pixels (the
+    re-render's surface ids: a PERFECT layer choice) reach on the measured depth `depth_m`
+    (float metres, NaN = no return), against the truth `gt` (map xy, range), per variant:
+
+    - "true_pixel": the measured range at the truth's own pixel, on its ray: the sensor's
+      noise alone (no lateral error; no return there: None);
+    - "object_5x5": each of the object's pixels with a return averaged with its same-object
+      neighbours in a 5 x 5 window, the nearest of those: what a dense reader reaches that
+      knows which pixels are the object (its lateral error is real: on a broad surface the
+      nearest point moves under noise);
+    - "object_grid": the estimator's grid reader (`sample_box_ranges` over the box, same-layer
+      3 x 3 smoothing, the smooth_q-th percentile, `layer_near_part`) on the grid samples
+      that fall on the object, without the dense re-read;
+    - "object_reader": the same followed by the estimator's dense re-read
+      (`refine_near_part`, with the object's samples' range as the layer): the floor of the
+      present reader with its layer chosen right (None when settings turn the re-read off).
+
+    None where the variant has nothing to read (no return on the object's pixels, or the
+    truth is a glass pane's floor line, which depth cannot see). The gap between these and
+    the estimator, box by box, is what its layer choice and its reader cost."""
+    import cv2
+
+    from inference.depth_layers import layer_near_part, refine_near_part
+    from inference.distance import rise_factor, sample_box_ranges
+
+    intr, mount = frame.intrinsics, frame.mount
+    out: dict[str, float | None] = {"true_pixel": None, "object_5x5": None, "object_grid": None,
+                                    "object_reader": None}
+    own = frame.surface_ids == obj_id
+    v, u = np.nonzero(own)
+    if not len(v):
+        return out
+    r_exact = frame.depth_m[v, u] * rfac[v, u]
+    k = int(np.argmin(r_exact))
+    meas = depth_m * rfac  # measured horizontal range, NaN = no return
+    if abs(float(r_exact[k]) - gt[1]) < 1e-6:  # the truth is this pixel (not a pane's floor line)
+        x = float(meas[v[k], u[k]])
+        if np.isfinite(x):
+            out["true_pixel"] = float(np.sum((_place(frame, pose, rfac, int(u[k]), int(v[k]), x) - gt[0]) ** 2))
+    ok = own & np.isfinite(meas)
+    if ok.any():
+        y0, y1, x0, x1 = v.min(), v.max() + 1, u.min(), u.max() + 1
+        okc = ok[y0:y1, x0:x1]
+        val = np.where(okc, meas[y0:y1, x0:x1], 0).astype(np.float64)
+        win = (ORACLE_WINDOW_PX, ORACLE_WINDOW_PX)
+        tot = cv2.boxFilter(val, -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        cnt = cv2.boxFilter(okc.astype(np.float64), -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sm = np.where(okc, tot / np.maximum(cnt, 1.0), np.inf)
+        i = int(np.argmin(sm))
+        iy, ix = divmod(i, sm.shape[1])
+        p = _place(frame, pose, rfac, int(x0 + ix), int(y0 + iy), float(sm.flat[i]))
+        out["object_5x5"] = float(np.sum((p - gt[0]) ** 2))
+    samples, _area, flat = sample_box_ranges(depth_m.astype(np.float32), np.asarray(box, float)[None],
+                                             intr, mount, 1.0, settings.grid)
+    mine = np.where(own.ravel()[flat[0]], samples[0], np.nan).astype(np.float32)
+    if np.isfinite(mine).any():
+        lo, hi = np.array([np.nanmin(mine)], np.float32), np.array([np.nanmax(mine)], np.float32)
+        q = settings.smooth_q if settings.smooth_q is not None else settings.contact_q
+        r, col = layer_near_part(mine[None], lo, hi, settings.grid, q)
+        if np.isfinite(r[0]):
+            px = int(flat[0, col[0]])
+            p = _place(frame, pose, rfac, px % intr.width, px // intr.width, float(r[0]))
+            out["object_grid"] = float(np.sum((p - gt[0]) ** 2))
+            if settings.refine_cells > 0:
+                b = np.asarray(box, float)
+                cu, cv = (b[2] - b[0]) / settings.grid, (b[3] - b[1]) / settings.grid
+                ru = np.array([min(np.ceil(settings.refine_cells * cu), settings.refine_max_px)], np.int64)
+                rv = np.array([min(np.ceil(settings.refine_cells * cv), settings.refine_max_px)], np.int64)
+                bi = np.array([[np.floor(b[0]), np.floor(b[1]), np.ceil(b[2]), np.ceil(b[3])]], np.int64)
+                r2, px2 = refine_near_part(depth_m.astype(np.float32), rfac, rise_factor(intr, mount), mount.height,
+                                           np.array([px]), lo, hi, np.array([True]), bi, ru, rv,
+                                           settings.refine_half_px, settings.layer_tol_m, settings.layer_tol_rel,
+                                           settings.floor_height_m, settings.floor_height_rel)
+                if np.isfinite(r2[0]):
+                    u2, v2 = int(px2[0]) % intr.width, int(px2[0]) // intr.width
+                    p = _place(frame, pose, rfac, u2, v2, float(r2[0]))
+                out["object_reader"] = float(np.sum((p - gt[0]) ** 2))
+    return out
+
+
+def oracle_summary(recs: list[dict]) -> dict[str, dict[str, dict]]:
+    """Per oracle variant and true-range bin (0-2, 2-5, 5-10 m, all within the reach, all):
+    boxes it reads, its MSE, and the estimator's MSE on those of them it gave a distance
+    (so the two are compared on the same boxes)."""
+    out: dict[str, dict[str, dict]] = {}
+    bins = [(f"range {lo:g}-{hi:g} m", lo, hi) for lo, hi in ORACLE_BINS]
+    bins += [(f"range <{REACH_M:g} m (reach)", 0.0, REACH_M), ("all", 0.0, np.inf)]
+    variants = list(dict.fromkeys(k for r in recs for k in (r.get("oracle") or {})))
+    for name in variants:
+        rows: dict[str, dict] = {}
+        for label, lo, hi in bins:
+            sel = [r for r in recs if lo <= r["true_m"] < hi and (r.get("oracle") or {}).get(name) is not None]
+            both = [r for r in sel if r["sq_m2"] is not None]
+            rows[label] = {
+                "n": len(sel),
+                "oracle_mse_m2": float(np.mean([r["oracle"][name] for r in sel])) if sel else None,
+                "n_estimated": len(both),
+                "oracle_mse_on_estimated_m2": (float(np.mean([r["oracle"][name] for r in both]))
+                                               if both else None),
+                "estimator_mse_m2": float(np.mean([r["sq_m2"] for r in both])) if both else None,
+            }
+        out[name] = rows
+    return out
+
+
 def range_bin(d: float) -> str:
     """True-range bin; 10 m is the simulated depth camera's reach (no returns beyond)."""
     for lo, hi in ((0, 2), (2, 4), (4, 6), (6, REACH_M)):
@@ -111,10 +232,12 @@ def range_bin(d: float) -> str:
 
 
 def collect_records(store: Any, settings: DistanceSettings,
-                    progress: Callable[[float, str], None] | None = None) -> tuple[list[dict], int, int, int]:
+                    progress: Callable[[float, str], None] | None = None,
+                    oracle: bool = True) -> tuple[list[dict], int, int, int]:
     """One record per scored box of the store's synthetic frames: image, object id, class,
     occlusion level, method, true and estimated range, signed range error and squared map
-    position error (None without a distance), the no-distance reason, box. Also returns the number of frames, the
+    position error (None without a distance), the no-distance reason, box, and (with
+    `oracle`) the perfect-layer-choice errors of `oracle_errors`. Also returns the number of frames, the
     objects with nothing measurable and the frames that did not re-render to their labels."""
     from app.jobs.kinds.perception import camera_mount_for
     from inference.depth import to_metres
@@ -157,13 +280,15 @@ def collect_records(store: Any, settings: DistanceSettings,
                 skipped += 1
                 continue
             ok = res.method[j] != "none"
+            orc = (oracle_errors(frame, int(o["id"]), boxes[j], depth, gt, pose, rfac, settings)
+                   if oracle else None)
             recs.append({"image": iid, "id": int(o["id"]), "class": o["class"],
                          "level": o.get("level", "?"), "method": str(res.method[j]),
                          "true_m": gt[1], "est_m": float(res.distance_m[j]) if ok else None,
                          "err_m": float(res.distance_m[j] - gt[1]) if ok else None,
                          "sq_m2": float(np.sum((est_xy[j] - gt[0]) ** 2)) if ok else None,
                          "reason": None if ok else str(res.reason[j]),
-                         "box": [int(x) for x in o["box"]]})
+                         "box": [int(x) for x in o["box"]], "oracle": orc})
     return recs, len(ids), skipped, mismatched
 
 
@@ -239,4 +364,7 @@ def summarise(recs: list[dict], skipped: int, mismatched: int, settings: dict
         "worst_within_reach": [{k: r[k] for k in fields} for r in ranked if r["true_m"] < REACH_M][:20],
         "settings": settings,
     }
+    if any(r.get("oracle") for r in recs):
+        # what a perfect layer choice reaches under this sensor's noise (see oracle_errors)
+        figures["oracle"] = oracle_summary(recs)
     return figures, out, worst

@@ -67,29 +67,31 @@ def pose_for(image: dict):
 
 
 def distance_settings_from(params: dict):
-    """DistanceSettings from job params (statistic: contact (default), percentile, median or
-    layer; percentile, inner_fraction, grid, min_valid_pixels, glass_ratio, glass_margin_m,
-    contact_q, smooth_q, layer_fraction, contact_layer_fraction, beyond_layer_fraction,
-    contact_tol_rel, contact_tol_m, floor_max_m_per_px, depth_max_m, reach_empty_fraction,
-    above_empty_fraction, spill_fraction, spill_rows_px, spill_rounds; class lists transparent_classes, overhead_classes,
-    floor_contact_classes; zones: red_m, yellow_m, footprint_radius_m)."""
+    """DistanceSettings from job params: any of its fields by name (inference/distance.py
+    documents each; lists for the class tuples), zones as red_m, yellow_m,
+    footprint_radius_m. Each value is cast to its field's type, taken from the default, so
+    a setting added to DistanceSettings is settable from a job without a change here."""
+    import dataclasses
+
     from inference.distance import DistanceError, DistanceSettings, ZoneSettings
 
     z = {k: float(params[k]) for k in ("red_m", "yellow_m", "footprint_radius_m") if params.get(k) is not None}
     kw: dict[str, Any] = {}
-    for k, cast in (("statistic", str), ("percentile", float), ("inner_fraction", float), ("grid", int),
-                    ("min_valid_pixels", int), ("glass_ratio", float), ("glass_margin_m", float),
-                    ("contact_q", float), ("layer_fraction", float), ("contact_layer_fraction", float),
-                    ("beyond_layer_fraction", float), ("smooth_q", float),
-                    ("contact_tol_rel", float), ("contact_tol_m", float),
-                    ("floor_max_m_per_px", float), ("depth_max_m", float),
-                    ("reach_empty_fraction", float), ("above_empty_fraction", float),
-                    ("spill_fraction", float), ("spill_rows_px", float), ("spill_rounds", int)):
-        if params.get(k) is not None:
-            kw[k] = cast(params[k])
-    for k in ("transparent_classes", "overhead_classes", "floor_contact_classes"):
-        if params.get(k) is not None:
-            kw[k] = tuple(params[k])
+    for f in dataclasses.fields(DistanceSettings):
+        value = params.get(f.name)
+        if f.name == "zones" or value is None:
+            continue
+        default = f.default
+        try:
+            if isinstance(default, tuple):
+                kw[f.name] = tuple(value)
+            elif isinstance(default, (bool, int, float, str)):
+                kw[f.name] = type(default)(value)
+            else:
+                kw[f.name] = value
+        except (TypeError, ValueError):
+            raise JobFailed(f"distance setting {f.name}: {value!r} is not a "
+                            f"{type(default).__name__}") from None
     try:
         return DistanceSettings(zones=ZoneSettings(**z), **kw)
     except DistanceError as e:
