@@ -83,3 +83,22 @@ def test_checkpoint_without_the_setting_loads_stripe_only(tmp_path) -> None:
     assert model.config.context_cols == 0 and model.config.input_size == (100, 10)
     frame = synthetic_frames(1, seed=7)[0][0]
     np.testing.assert_array_equal(predict_rows(model, frame)[0].probs, predict_rows(net, frame)[0].probs)
+
+
+def test_a_model_is_scored_on_its_own_windows_whatever_the_data_was_cut_for() -> None:
+    """The job's promotion check scores the active model on val data loaded for the new one;
+    with another context the windows must be re-cut for the model being scored (this used to
+    fail with a shape error once the reference experiment's context differed from the active
+    model's), and the result must equal scoring it on data loaded for itself."""
+    from inference.stixels.evaluate import canonical_probs, evaluate_model
+
+    frames, labels = synthetic_frames(3, seed=8)
+    torch.manual_seed(0)
+    narrow = StixelNet(StixelConfig(conv=((8, 3), (16, 3)), fc=(64, 32), context_cols=2)).eval()
+    wide_data = data_from_arrays(frames, labels, CTX)
+    own_data = data_from_arrays(frames, labels, narrow.config)
+    np.testing.assert_array_equal(canonical_probs(narrow, wide_data), canonical_probs(narrow, own_data))
+    a, b = evaluate_model(narrow, wide_data), evaluate_model(narrow, own_data)
+    assert a["within"] == b["within"] and a["missed"] == b["missed"]
+    with pytest.raises(StixelError, match="stripes"):
+        canonical_probs(narrow, data_from_arrays(frames, labels, StixelConfig(stripe_width=40)))

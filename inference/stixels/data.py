@@ -64,13 +64,23 @@ class StixelData:
             y = np.where((y >= cfg.h_min) & (y < cfg.h_max), y, np.nan)
         return torch.from_numpy(y.astype(np.float32))
 
-    def sample_shifted(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """n random (image, stripe, band top) with the label inside the shifted band."""
+    def sample_shifted(self, n: int, rng: np.random.Generator, bottom_weight: float = 1.0
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n random (image, stripe, band top) with the label inside the shifted band.
+
+        bottom_weight: relative sampling weight of stripes whose obstacle covers the image's
+        bottom row (label H - 1, the contact below the image). Such a stripe has one band
+        position only (the band must end at the image bottom), and its lower face can look
+        like floor, so it can be drawn more often; 1 = every labelled stripe alike."""
         cfg = self.config
         ii, ss = self.labelled_stripes()
         if len(ii) == 0:
             raise StixelError("no labelled obstacle stripes to train on")
-        pick = rng.integers(0, len(ii), n)
+        if bottom_weight != 1.0:
+            w = np.where(self.labels[ii, ss] >= cfg.image_height - 1, bottom_weight, 1.0)
+            pick = rng.choice(len(ii), n, p=w / w.sum())
+        else:
+            pick = rng.integers(0, len(ii), n)
         ii, ss = ii[pick], ss[pick]
         y = self.labels[ii, ss]
         h = cfg.band_height

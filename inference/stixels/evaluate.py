@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from inference.stixels.data import StixelData
-from inference.stixels.model import StixelConfig, StixelNet, decode
+from inference.stixels.model import StixelConfig, StixelError, StixelNet, decode
 
 
 def evaluate_rows(pred: np.ndarray, label: np.ndarray, config: StixelConfig, tol_px: float = 4.0) -> dict:
@@ -60,10 +60,26 @@ def evaluate_rows(pred: np.ndarray, label: np.ndarray, config: StixelConfig, tol
     }
 
 
+def data_for(model: StixelNet, data: StixelData) -> StixelData:
+    """`data` cut for `model`'s input: the stored halved frames and per-stripe labels do not
+    depend on the model, but the windows `StixelData.batch` cuts do (the context columns
+    each side). Comparing two models on one loaded split (the job's promotion check scores
+    the active model on the new model's val data) must give each its own windows. Frames
+    of another size or labels of another stripe width cannot be re-cut and are refused."""
+    cfg, have = model.config, data.config
+    if cfg == have:
+        return data
+    if (cfg.image_width, cfg.image_height, cfg.stripe_width) != (have.image_width, have.image_height, have.stripe_width):
+        raise StixelError(f"data are {have.image_width}x{have.image_height} frames with {have.stripe_width}-px stripes, "
+                          f"the model expects {cfg.image_width}x{cfg.image_height} with {cfg.stripe_width}-px stripes")
+    return StixelData(data.images, data.labels, data.image_ids, cfg)
+
+
 @torch.no_grad()
 def canonical_probs(model: StixelNet, data: StixelData, batch_frames: int = 16) -> np.ndarray:
     """Softmax outputs (n_images, n_stripes, n_bins) for the default band of every image."""
     cfg = model.config
+    data = data_for(model, data)
     s = cfg.n_stripes
     model.eval()
     model.to(memory_format=torch.channels_last)

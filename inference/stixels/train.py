@@ -59,6 +59,18 @@ class TrainSettings:
     # better (gross misses dominate the MSE; within alone does not see how far off a miss is).
     select: str = "mse_near_best"
     select_margin: float = 0.01
+    # Augmentation beyond the band shift, both physically valid for a stixel label:
+    # mirror: each sample's window is mirrored left-right with probability 1/2. A stripe's
+    # window is symmetric about the stripe (context on both sides) and its label is the
+    # largest contact row over its columns, which mirroring does not change, so the mirrored
+    # window is exactly the window of the mirrored scene with the same label.
+    # photometric: per-sample colour gain and offset (+-`photometric` of full scale) and a
+    # common gain, clipped to the pixel range: a contact row does not depend on lighting or
+    # surface colour, so the network must not key on the colours of the training worlds' floors.
+    mirror: bool = False
+    photometric: float = 0.0
+    # sampling weight of stripes whose obstacle covers the bottom row (`StixelData.sample_shifted`)
+    bottom_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.select not in SELECTIONS:
@@ -93,6 +105,23 @@ def pick_near_best(history: list[dict], margin: float, cap: bool = True) -> tupl
         raise StixelError("no validated checkpoint to choose from")
     pick = min(cands, key=lambda h: (np.inf if h.get("mse_px2") is None else h["mse_px2"], -h["iteration"]))
     return max(h["within"] for h in cands), pick
+
+
+def augment(x: torch.Tensor, rng: np.random.Generator, settings: TrainSettings) -> torch.Tensor:
+    """The `mirror` and `photometric` augmentations of `settings` on a batch (B, 3, rows,
+    cols) in [-0.5, 0.5]; the batch unchanged (and no random draw) when both are off, so
+    runs without them are the same as before they existed."""
+    n = x.shape[0]
+    if settings.mirror:
+        flip = torch.from_numpy(rng.random(n) < 0.5)
+        x = torch.where(flip[:, None, None, None], x.flip(3), x)
+    a = settings.photometric
+    if a > 0:
+        gain = 1.0 + a * torch.from_numpy(rng.uniform(-1, 1, (n, 1, 1, 1)).astype(np.float32))
+        cgain = 1.0 + 0.5 * a * torch.from_numpy(rng.uniform(-1, 1, (n, 3, 1, 1)).astype(np.float32))
+        off = 0.5 * a * torch.from_numpy(rng.uniform(-1, 1, (n, 3, 1, 1)).astype(np.float32))
+        x = ((x + 0.5) * gain * cgain + off - 0.5).clamp_(-0.5, 0.5)
+    return x.contiguous(memory_format=torch.channels_last)
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
@@ -233,12 +262,12 @@ def train_stixelnet(
     for it in range(start, s.iterations):
         set_lr(it)
         n_free = int(round(s.batch_size * s.free_fraction)) if s.free_weight > 0 else 0
-        ii, ss, tops = train.sample_shifted(s.batch_size - n_free, rng)
+        ii, ss, tops = train.sample_shifted(s.batch_size - n_free, rng, s.bottom_weight)
         y = train.targets(ii, ss, tops)
         if n_free:
             fi, fs, ft = sample_free(train, n_free, rng)
             ii, ss, tops = np.concatenate([ii, fi]), np.concatenate([ss, fs]), np.concatenate([tops, ft])
-        logits = model(train.batch(ii, ss, tops))
+        logits = model(augment(train.batch(ii, ss, tops), rng, s))
         loss = pl_loss(logits[: len(y)], y, centres)
         if n_free and len(ii) > len(y):
             loss = loss - s.free_weight * torch.log_softmax(logits[len(y):], dim=1).mean()

@@ -319,7 +319,7 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     val = load_stixel_data(store, val_ids, cfg, source) if val_ids else None
     ts_kw = {k: params[k] for k in ("iterations", "batch_size", "lr", "weight_decay", "eval_every",
                                      "checkpoint_every", "seed", "threads", "free_weight", "free_fraction",
-                                     "select", "select_margin")
+                                     "select", "select_margin", "mirror", "photometric", "bottom_weight")
              if params.get(k) is not None}
     try:
         ts = TrainSettings(**ts_kw)
