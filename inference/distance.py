@@ -327,23 +327,39 @@ def zones_for(clearance_m: np.ndarray, settings: ZoneSettings | None = None) -> 
     return out
 
 
-def _member(cls: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
-    """Which class names are in `names` (bool per box): a set lookup per box is a few
-    microseconds where np.isin on object arrays costs tens."""
-    wanted = set(names)
-    return np.fromiter((c in wanted for c in cls), bool, len(cls))
+class _Classes:
+    """The boxes' class names as small integer codes, made once per frame: a membership test
+    is then one table lookup per box (about 2 us for 100 boxes, against 11 us for a set
+    lookup per name and tens for np.isin on an object array)."""
+
+    def __init__(self, classes: Sequence[str]) -> None:
+        self.index: dict[str, int] = {}
+        put = self.index.setdefault
+        self.codes = np.array([put(c, len(self.index)) for c in classes], dtype=np.intp)
+
+    def member(self, names: tuple[str, ...], rows: np.ndarray | None = None) -> np.ndarray:
+        """Which boxes (or which of `rows`) have a class in `names`."""
+        table = np.zeros(len(self.index) + 1, bool)
+        for name in names:
+            k = self.index.get(name)
+            if k is not None:
+                table[k] = True
+        return table[self.codes if rows is None else self.codes[rows]]
 
 
 def _check_boxes(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
-    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) if np.size(boxes) else np.zeros((0, 4))
-    if not np.all(np.isfinite(b)):
+    """The boxes as an (N, 4) float array clipped to the image (a copy: the caller's array is
+    left as it was); NaN, infinite or empty boxes are refused."""
+    b = np.array(boxes, dtype=np.float64).reshape(-1, 4) if np.size(boxes) else np.zeros((0, 4))
+    if not np.isfinite(b).all():
         raise DistanceError("boxes contain NaN or infinite coordinates")
     bad = (b[:, 2] <= b[:, 0]) | (b[:, 3] <= b[:, 1])
-    if np.any(bad):
+    if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise DistanceError(f"box {i} {b[i].tolist()} is empty (need x1 < x2 and y1 < y2)")
-    b[:, [0, 2]] = np.clip(b[:, [0, 2]], 0, width)
-    b[:, [1, 3]] = np.clip(b[:, [1, 3]], 0, height)
+    xs, ys = b[:, 0::2], b[:, 1::2]  # views
+    np.clip(xs, 0, width, out=xs)
+    np.clip(ys, 0, height, out=ys)
     return b
 
 
@@ -448,7 +464,7 @@ def estimate_distances(
     n = len(b)
     if len(classes) != n:
         raise DistanceError(f"{n} boxes but {len(classes)} class names")
-    cls = np.asarray(list(classes), dtype=object)
+    cls = _Classes(classes)
 
     inside = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])  # empty once clipped: outside the image
 
@@ -473,7 +489,7 @@ def estimate_distances(
         contact_ok = on_floor & (np.abs(r3[3] - r3[0]) <= s.floor_max_m_per_px)
     fb = fb3[:n]
     r_floor = np.where(on_floor, r3[0], np.nan)
-    transparent = _member(cls, s.transparent_classes)
+    transparent = cls.member(s.transparent_classes)
 
     refined_px: np.ndarray | None = None  # contact statistic: the near part's pixel, re-read densely
     beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
@@ -555,7 +571,7 @@ def estimate_distances(
                 far_in_front = hi < r_floor / s.glass_ratio - s.glass_margin_m
             k = np.flatnonzero(on_floor & ~beyond & ~transparent & ~hidden & np.isfinite(r_depth)
                                & far_in_front)
-            k = k[~_member(cls[k], s.overhead_classes)]
+            k = k[~cls.member(s.overhead_classes, k)]
             if len(k):
                 # the samples from the nearest of the bottom edge's contacts (less the
                 # tolerance) to the bound are the base; they are the layer (the window is the
@@ -585,7 +601,7 @@ def estimate_distances(
             r_depth = np.where(good, r_ref, r_depth)
             refined_px = np.where(good, px_ref, px_pick)
     else:
-        bottom = _member(cls, s.bottom_classes)
+        bottom = cls.member(s.bottom_classes)
         samples, area, flat = sample_box_ranges(d, b, intr, mount, s.inner_fraction, s.grid, bottom, s.bottom_fraction)
         if s.statistic == "layer":
             r_depth, n_valid, pick = nearest_layer(samples, s.layer_fraction, s.layer_tol_m, s.layer_tol_rel)
@@ -618,7 +634,7 @@ def estimate_distances(
         occluded_far = (on_floor & (n_valid < s.reach_empty_fraction * g2)
                         & (p_floor[:, 2] >= s.depth_max_m * (1 - s.contact_tol_rel))
                         & (r_depth < r_floor / s.glass_ratio - s.glass_margin_m)
-                        & ~_member(cls, s.overhead_classes) & ~past_reach
+                        & ~cls.member(s.overhead_classes) & ~past_reach
                         & (s.statistic == "contact"))
         # Above the horizon there is no floor contact to check against, but the box is still
         # the outline of the object's own pixels: when most of it has no return (and the
@@ -630,7 +646,7 @@ def estimate_distances(
     # an elevator's doors stand flush on the floor, a walkway's belt lies on it: their near
     # part is their floor contact, so depth well in front of it is an occluder there too (in a
     # box mostly with return: a box mostly without is the reach rules' case above)
-    contact_near = _member(cls, s.floor_contact_classes)
+    contact_near = cls.member(s.floor_contact_classes)
     need_floor = ((transparent & on_floor & (through | before | ~enough))
                   | (contact_near & before & (n_valid >= s.reach_empty_fraction * g2))) & ~out_of_reach
     use_floor = need_floor & contact_ok

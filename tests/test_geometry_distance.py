@@ -314,3 +314,22 @@ def test_object_beyond_the_depth_reach_gets_no_distance_not_its_occluders() -> N
     assert old.distance_m[0] < 5.0
     crossing = estimate_distances(box[None], ["elevator"], depth, INTR, MOUNT, DistanceSettings(depth_max_m=1e9))
     assert crossing.method[0] == METHOD_NONE and "occluder" in crossing.reason[0]
+
+
+def test_boxes_are_clipped_on_a_copy_and_classes_matched_by_name() -> None:
+    """A box reaching past the image is clipped for the estimate, not in the caller's array;
+    class lists (glass, overhead, ...) match boxes by name, for all boxes or some rows."""
+    from inference.distance import _Classes
+
+    wall = Panel(x=2.15, y0=-0.4, y1=0.4, top=1.8)
+    depth = render_depth(INTR, MOUNT, [wall])
+    box = panel_box(INTR, MOUNT, wall)
+    boxes = np.array([[box[0] - 50.0, box[1], box[2], box[3] + 2000.0], box], np.float64)
+    given = boxes.copy()
+    r = estimate_distances(boxes, ["elevator", "elevator"], depth, INTR, MOUNT)
+    assert np.array_equal(boxes, given)
+    assert r.method[1] == METHOD_DEPTH
+    c = _Classes(["person", "glass_door", "person", "escalator"])
+    assert c.member(("glass_door", "display_cabinet")).tolist() == [False, True, False, False]
+    assert c.member(("person",), np.array([2, 3])).tolist() == [True, False]
+    assert c.member(()).tolist() == [False] * 4 and c.member(("nothing",)).sum() == 0
