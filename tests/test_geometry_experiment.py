@@ -82,6 +82,18 @@ def test_experiment_tracking_on_a_short_run(capsys) -> None:
     assert out["static_footprint_dist_median_m"] < 0.2
 
 
+def test_experiment_tracking_refuses_bad_settings_by_name(capsys) -> None:
+    """A rate or length that cannot make a run is one readable line naming the option (it
+    used to be reported as "no robot run in this world")."""
+    from app.cli.main import main
+
+    assert main(["experiment", "tracking", "--frames", "40", "--fps", "0"]) == 1
+    err = capsys.readouterr().err
+    assert "--fps must be > 0" in err and "Traceback" not in err and "route" not in err
+    assert main(["experiment", "tracking", "--frames", "0"]) == 1
+    assert "--frames must be >= 1" in capsys.readouterr().err
+
+
 
 def test_oracle_is_read_from_the_rerender(store) -> None:
     """The perfect-layer-choice oracle reads the depth it is given at the re-rendered object's

@@ -57,11 +57,16 @@ def run_tracking(frames: int, seed: int, fps: float,
     from maps.sim.run import RobotRun, scripted_route
     from maps.sim.world import build_world
 
+    if not fps > 0:
+        raise ExperimentError(f"--fps must be > 0, got {fps}")
+    if frames < 1:
+        raise ExperimentError(f"--frames must be >= 1, got {frames}")
     world = build_world(seed)
-    try:
-        run = RobotRun(world, scripted_route(world, seed), fps=fps, max_frames=frames, loop=True)
-    except ValueError as e:  # the simulator could not script a route in this world
-        raise ExperimentError(f"world {seed}: no robot run ({e}); try another --seed") from None
+    route = scripted_route(world, seed)
+    if len(route) < 2:  # the simulator found no collision-free leg in this world
+        raise ExperimentError(f"world {seed}: no robot route (the walk found no free leg); "
+                              "try another --seed")
+    run = RobotRun(world, route, fps=fps, max_frames=frames, loop=True)
     walkers = {w.id for w in world.walkers}
     footprints = {o.id: o.footprints for o in world.objects if o.footprints}
     tracker = Tracker(TrackerSettings(dt_s=1.0 / fps))
