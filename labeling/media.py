@@ -21,14 +21,9 @@ import cv2
 import numpy as np
 
 from labeling.errors import StoreError, ValidationError
-from labeling.media_worker import (  # noqa: F401  (sniff_ext, header_size: public here too)
-    header_size,
-    holds,
-    open_new,
-    rel_path,
-    sniff_ext,
-    write_all,
-)
+from labeling.media_worker import header_size, place, rel_path, sniff_ext  # noqa: F401
+
+# (header_size and sniff_ext are not used here: they are part of this module's API)
 
 
 def sha256(data: bytes) -> str:
@@ -101,18 +96,6 @@ def metres_to_depth(depth_m: np.ndarray, scale: float) -> np.ndarray:
     return d.astype(np.uint16)
 
 
-def _write_error(target: str, e: OSError) -> StoreError:
-    return StoreError(f"cannot write media file {target}: {e.strerror or e}")
-
-
-def _failed_write(e: BaseException, written: str, target: str) -> BaseException:
-    """After a write to `written` failed with `e`: delete it, so no partial file stays behind,
-    and return what to raise (an OSError becomes a StoreError naming `target`)."""
-    with contextlib.suppress(OSError):
-        os.unlink(written)
-    return _write_error(target, e) if isinstance(e, OSError) else e
-
-
 class MediaStore:
     """A folder of content-addressed files. Paths returned are relative to `root`."""
 
@@ -152,55 +135,21 @@ class MediaStore:
         return results
 
     def _put(self, data: bytes | Callable[[], bytes], rel: str) -> bool:
-        """Create the file `rel` holding `data`; True when this call created it.
-
-        Fast path (a new file): one exclusive create, write, close -- no existence check, no
-        temporary name, no rename. Creating files is what bounds a large import, and on ext4
-        a rename costs about as much as a create. This is safe because a new content address
-        is named by no committed row: the store writes files inside its write transaction and
-        commits the rows that name them afterwards, so no reader opens a file still being
-        written. A crash mid-write can leave a truncated file that no row names; hence a file
-        found already in place is kept only when it holds exactly these bytes, and is
-        otherwise replaced atomically (temporary name + rename), since a row may name it.
-        """
+        """Create the file `rel` holding `data`; True when this call created it
+        (`media_worker.place`: the write path and why it is safe). Errors are StoreErrors
+        naming the file."""
         if callable(data):
             data = data()
         target = os.path.join(self.root, rel)
         try:
-            fd = open_new(target)
-        except FileExistsError:
-            if not holds(target, data):
-                self._write(data, rel)
-            return False
+            return place(target, data, f"{os.getpid()}-{threading.get_ident()}")
         except OSError as e:
-            raise _write_error(target, e) from e
-        try:
-            write_all(fd, data)
-        except BaseException as e:
-            err = _failed_write(e, target, target)
-            if err is e:
-                raise
-            raise err from e
-        return True
+            raise StoreError(f"cannot write media file {target}: {e.strerror or e}") from e
 
     def _undo(self, results: Sequence[tuple[str, bool]]) -> None:
         for rel, new in results:
             if new:
                 self.remove(rel)
-
-    def _write(self, data: bytes, rel: str) -> None:
-        """Write to a temporary name in the target folder, then rename into place."""
-        target = os.path.join(self.root, rel)
-        tmp = os.path.join(os.path.dirname(target), f".tmp-{os.getpid()}-"
-                           f"{threading.get_ident()}-{os.path.basename(target)}")
-        try:
-            write_all(open_new(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), data)
-            os.replace(tmp, target)
-        except BaseException as e:
-            err = _failed_write(e, tmp, target)
-            if err is e:
-                raise
-            raise err from e
 
     def read(self, rel: str) -> bytes:
         return (self.root / rel).read_bytes()

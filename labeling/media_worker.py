@@ -181,16 +181,25 @@ def replace(target: str, data: bytes, tag: str) -> None:
         raise
 
 
-def place(target: str, data: bytes) -> bool:
-    """Store `data` at `target` as the media store does; True when this call created it.
-    One exclusive create for a new file; a file already there is kept only when it holds
-    exactly these bytes (a crash can leave a truncated one), else replaced atomically.
-    Raises OSError; a partly written new file is removed first."""
+def place(target: str, data: bytes, tag: str | None = None) -> bool:
+    """Store `data` at `target`; True when this call created it. The one write path of the
+    media folder (the store's, in process, and the helper's).
+
+    Fast path (a new file): one exclusive create, write, close -- no existence check, no
+    temporary name, no rename. Creating files is what bounds a large import, and on ext4 a
+    rename costs about as much as a create. This is safe because a new content address is
+    named by no committed row: the store writes files inside its write transaction and
+    commits the rows that name them afterwards, so no reader opens a file still being
+    written. A crash mid-write can leave a truncated file that no row names; hence a file
+    found already in place is kept only when it holds exactly these bytes, and is otherwise
+    replaced atomically (temporary name + rename, `tag` in the temporary name: default the
+    process id), since a row may name it. Raises OSError; a partly written new file is
+    removed first."""
     try:
         fd = open_new(target)
     except FileExistsError:
         if not holds(target, data):
-            replace(target, data, str(os.getpid()))
+            replace(target, data, tag or str(os.getpid()))
         return False
     try:
         write_all(fd, data)
