@@ -102,7 +102,7 @@ def test_oracle_is_read_from_the_rerender(store) -> None:
     dense and grid readers' errors come from that same depth (not from a table)."""
     from app.experiments.distance import (
         MIN_VISIBLE_PX,
-        nearest_visible_point,
+        object_truth,
         oracle_errors,
         rerender_frame,
     )
@@ -127,11 +127,7 @@ def test_oracle_is_read_from_the_rerender(store) -> None:
         for o in meta["objects"]:
             if o.get("visible_px", 0) < MIN_VISIBLE_PX:
                 continue
-            try:
-                fps = world.object(int(o["id"])).footprints
-            except KeyError:
-                fps = []
-            gt = nearest_visible_point(frame, int(o["id"]), fps, pose, rf)
+            gt = object_truth(frame, world, int(o["id"]), pose, rf)
             if gt is None:
                 continue
             box = np.array(o["box"], float) + [0, 0, 1, 1]

@@ -223,6 +223,17 @@ def oracle_summary(recs: list[dict]) -> dict[str, dict[str, dict]]:
     return out
 
 
+def object_truth(frame: Any, world: Any, obj_id: int, pose: Any,
+                 rfac: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """`nearest_visible_point` of a boxed object of the world (its footprints from the world;
+    a walker or other object without one has none)."""
+    try:
+        footprints = world.object(obj_id).footprints
+    except KeyError:
+        footprints = []
+    return nearest_visible_point(frame, obj_id, footprints, pose, rfac)
+
+
 def range_bin(d: float) -> str:
     """True-range bin; 10 m is the simulated depth camera's reach (no returns beyond)."""
     for lo, hi in ((0, 2), (2, 4), (4, 6), (6, REACH_M)):
@@ -271,11 +282,7 @@ def collect_records(store: Any, settings: DistanceSettings,
         est_xy = pose.base_to_map(res.point_base)[:, :2]
         rfac = range_factor(intr, mount)
         for j, o in enumerate(objs):
-            try:
-                fps = world.object(int(o["id"])).footprints
-            except KeyError:
-                fps = []
-            gt = nearest_visible_point(frame, int(o["id"]), fps, pose, rfac)
+            gt = object_truth(frame, world, int(o["id"]), pose, rfac)
             if gt is None:
                 skipped += 1
                 continue
