@@ -7,10 +7,14 @@ No click here: `app/cli/experiments_geometry.py` is the command and prints what 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from labeling.errors import HazardnavError
+
+if TYPE_CHECKING:
+    from maps.sim.world import World
 
 
 class ExperimentError(HazardnavError):
@@ -35,7 +39,7 @@ def footprint_distance(p: np.ndarray, polygons) -> float:
 
 
 def run_tracking(frames: int, seed: int, fps: float,
-                 progress: Callable[[float, str], None] | None = None) -> dict:
+                 progress: Callable[[float, str], None] | None = None, world: World | None = None) -> dict:
     """People and hazards tracked along a simulated robot run, scored against the simulator.
 
     Detections are the frames' true boxes (so this measures geometry + tracking, not the
@@ -49,7 +53,9 @@ def run_tracking(frames: int, seed: int, fps: float,
 
     World 3 is the default because its scripted route meets the walkers: in worlds 0-2 the
     route sees almost no one (a run where nobody walks by says nothing about people).
-    Raises ExperimentError when the simulator cannot script a route in the world.
+    `world` replaces the generated world `seed` (an edited or hand-built one); the route is
+    still scripted with `seed`. Raises ExperimentError when the simulator cannot script a
+    route in the world.
     """
     from inference.depth import to_metres
     from inference.distance import estimate_distances
@@ -61,10 +67,11 @@ def run_tracking(frames: int, seed: int, fps: float,
         raise ExperimentError(f"--fps must be > 0, got {fps}")
     if frames < 1:
         raise ExperimentError(f"--frames must be >= 1, got {frames}")
-    world = build_world(seed)
+    if world is None:
+        world = build_world(seed)
     route = scripted_route(world, seed)
     if len(route) < 2:  # the simulator found no collision-free leg in this world
-        raise ExperimentError(f"world {seed}: no robot route (the walk found no free leg); "
+        raise ExperimentError(f"world {world.seed}: no robot route (the walk found no free leg); "
                               "try another --seed")
     run = RobotRun(world, route, fps=fps, max_frames=frames, loop=True)
     walkers = {w.id for w in world.walkers}
