@@ -117,3 +117,23 @@ def test_local_backbone_weights_are_loaded(tmp_path) -> None:
     torch.save({"conv1.weight": torch.zeros(1)}, path)
     with pytest.raises(BadWeights, match="does not fit"):
         build_detector(arch="baseline", backbone="resnet18", num_classes=3, backbone_weights=path)
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_detect_time_settings_reach_the_part_that_applies_them(arch: str) -> None:
+    """Thresholds and counts set at detect time land where each family reads them (a
+    two-stage model's RoI heads and RPN, a one-stage model itself): the cap on detections
+    holds on a real forward pass with every score let through."""
+    from inference.detection.builders import set_inference_options
+
+    torch.manual_seed(0)
+    model = build_detector(arch=arch, backbone="mobilenet_v3", num_classes=4, min_size=64,
+                           representation_size=64).eval()
+    set_inference_options(model, score_thresh=0.0, nms_thresh=0.9, proposals=30, detections=3)
+    target = getattr(model, "roi_heads", model)
+    assert (target.score_thresh, target.nms_thresh, target.detections_per_img) == (0.0, 0.9, 3)
+    if hasattr(model, "rpn"):
+        assert model.rpn._pre_nms_top_n["testing"] == model.rpn._post_nms_top_n["testing"] == 30
+    with torch.no_grad():
+        out = model([torch.rand(3, 64, 80)])
+    assert len(out[0]["boxes"]) <= 3

@@ -300,22 +300,16 @@ def set_inference_options(
     proposals: int | None = None,
     detections: int | None = None,
 ) -> None:
-    """Change thresholds and proposal counts of a built model in place (detect-time settings)."""
+    """Change thresholds and proposal counts of a built model in place (detect-time settings).
+
+    A two-stage model keeps them on its RoI heads (and the proposal counts on its RPN); a
+    one-stage model (RetinaNet, FCOS) on itself, and has no proposals to count."""
     heads = getattr(model, "roi_heads", None)
-    if heads is not None:
-        if score_thresh is not None:
-            heads.score_thresh = score_thresh
-        if nms_thresh is not None:
-            heads.nms_thresh = nms_thresh
-        if detections is not None:
-            heads.detections_per_img = detections
-        if proposals is not None:
-            model.rpn._pre_nms_top_n["testing"] = max(proposals, 1)
-            model.rpn._post_nms_top_n["testing"] = max(proposals, 1)
-        return
-    if score_thresh is not None:
-        model.score_thresh = score_thresh
-    if nms_thresh is not None:
-        model.nms_thresh = nms_thresh
-    if detections is not None:
-        model.detections_per_img = detections
+    target = heads if heads is not None else model
+    for name, value in (("score_thresh", score_thresh), ("nms_thresh", nms_thresh),
+                        ("detections_per_img", detections)):
+        if value is not None:
+            setattr(target, name, value)
+    if heads is not None and proposals is not None:
+        model.rpn._pre_nms_top_n["testing"] = max(proposals, 1)
+        model.rpn._post_nms_top_n["testing"] = max(proposals, 1)
