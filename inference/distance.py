@@ -21,6 +21,13 @@ the contact itself, that surface (the object's base, seen below an occluder that
 reach the floor) is taken instead. The near part is then re-read densely around its pixel
 (every pixel of that sample's grid cell in the layer, each averaged with its same-layer 5 x 5
 neighbours, the nearest taken): the grid alone misses a large box's nearest pixels.
+Before that re-read, a learned scorer looks at every depth layer of the box once more (its
+share and place in the box, its range against the floor contact, whether it continues past
+the box's top, sides or bottom, whether the rules chose it; `score_layers`) and takes the
+best-scoring one where that is not the rules' choice: a heavily occluded box can hold a
+background layer within a far floor contact, or an occluder filling most of it, which no
+fixed rule told from the object. Its 31 weights (LAYER_SCORER_WEIGHTS) are fitted to the
+whole estimator's squared position error on ten seeds' synthetic frames.
 
 An object beyond the depth sensor's reach returns nothing; what depth its box holds is
 something nearer. No distance is given, with that reason, when the box's floor contact is
@@ -53,12 +60,14 @@ import numpy as np
 
 from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, pixel_rays
 from inference.depth_layers import (
+    LAYER_FEATURES,
     contact_samples,
     layer_near_part,
     nearest_layer,
     object_layer,
     refine_near_part,
     robust_with_index,
+    score_layers,
     window_stats,
 )
 from labeling.errors import HazardnavError
@@ -72,6 +81,16 @@ METHOD_FLOOR = "floor_plane"
 METHOD_NONE = "none"
 
 ZONE_RED, ZONE_YELLOW, ZONE_GREEN, ZONE_UNKNOWN = "red", "yellow", "green", "unknown"
+
+# The learned layer scorer's weights, one per inference.depth_layers.LAYER_FEATURES name, fitted
+# by app.experiments.distance.fit_layer_scorer on the synthetic frames of `experiment distance
+# --seed` 0, 1, 2, 4, 5, 6, 8, 9, 10 and 11 (seeds 3, 7 and 12 held out):
+# `hazardnav experiment distance-fit STORE0 STORE1 ... STORE11` prints them.
+LAYER_SCORER_WEIGHTS: tuple[float, ...] = (
+    2.2841, 3.1067, -4.2576, 0.4040, -6.2127, -1.2740, 2.2497, -0.2301, 3.4505, 0.5149, 2.3920, -0.2410,
+    -1.0623, -0.8551, 1.1987, -3.3692, -1.5293, -0.5396, 5.2328, 1.5889, -0.2754, -1.4012, -1.1852, -0.8495,
+    -3.1584, 2.0690, -2.3004, 2.2605, 2.5602, -2.6964, 2.2789,
+)
 
 
 class DistanceError(HazardnavError):
@@ -188,6 +207,19 @@ class DistanceSettings:
         spans two cells of a receding surface; the 5 x 5 dense mean is the reader that came
         closest to the truth with the object's own pixels known (`experiment distance`'s
         oracle: 0.005 m^2 within the reach vs 0.048 for the grid's). 0: off.
+    layer_weights / layer_candidates / ring_offset_px: contact statistic: after the rules
+        above have chosen a layer, every depth layer of the box (the layer_candidates largest)
+        is scored by a linear model over its features (`score_layers`: share of the box,
+        place in the box, range against the floor contact, whether it continues
+        ring_offset_px outside the box's top, left and right edges or below it, whether the
+        rules chose it); where the best-scoring layer is another, it is taken. The rules
+        alone misread heavily occluded boxes (a background layer within a far floor
+        contact, an occluder filling the box); the weights (LAYER_SCORER_WEIGHTS) were fitted
+        to the squared position error on ten seeds' synthetic frames
+        (`hazardnav experiment distance-fit`). None: the rules' choice.
+    force_layer / keep_layer_features: the fit's probes: take candidate layer k (range order)
+        wherever a box has it, instead of the best-scoring one; keep every box's candidate
+        features in the result (`DistanceResult.layer_features`).
     """
 
     inner_fraction: float = 0.5
@@ -227,6 +259,11 @@ class DistanceSettings:
     refine_cells: float = 0.5
     refine_half_px: int = 2
     refine_max_px: int = 6
+    layer_weights: tuple[float, ...] | None = LAYER_SCORER_WEIGHTS
+    layer_candidates: int = 10
+    ring_offset_px: float = 3.0
+    force_layer: int | None = None
+    keep_layer_features: bool = False
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
@@ -251,6 +288,11 @@ class DistanceSettings:
         if self.refine_cells < 0 or self.refine_half_px < 0 or self.refine_max_px < 0:
             raise DistanceError("refine_cells, refine_half_px and refine_max_px must be >= 0, got "
                                 f"{self.refine_cells}, {self.refine_half_px}, {self.refine_max_px}")
+        if self.layer_weights is not None and len(self.layer_weights) != len(LAYER_FEATURES):
+            raise DistanceError(f"layer_weights needs {len(LAYER_FEATURES)} numbers (one per feature: "
+                                f"{', '.join(LAYER_FEATURES)}), got {len(self.layer_weights)}")
+        if self.layer_candidates < 1:
+            raise DistanceError(f"layer_candidates must be >= 1, got {self.layer_candidates}")
         if self.smooth_q is not None and not (0 <= self.smooth_q <= 100):
             raise DistanceError(f"smooth_q must be in [0, 100] or None, got {self.smooth_q}")
 
@@ -277,6 +319,9 @@ class DistanceResult:
     method: "depth", "floor_plane" or "none"; reason: why (empty when the depth method worked).
     zone: "red", "yellow", "green" or "unknown".
     valid_pixels: distinct valid depth pixels estimated in the inner region.
+    layer_features / layer_count: with settings.keep_layer_features, each box's candidate
+        layers' features (N, layer_candidates, F) and how many the scorer chose among (0 where
+        it did not choose: fewer than two candidates, no depth, or an occluder only).
     """
 
     distance_m: np.ndarray
@@ -290,6 +335,8 @@ class DistanceResult:
     reason: np.ndarray
     zone: np.ndarray
     valid_pixels: np.ndarray
+    layer_features: np.ndarray | None = None
+    layer_count: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.distance_m)
@@ -491,6 +538,7 @@ def estimate_distances(
     r_floor = np.where(on_floor, r3[0], np.nan)
     transparent = cls.member(s.transparent_classes)
 
+    layer_features = layer_count = None  # settings.keep_layer_features: the scorer's inputs
     refined_px: np.ndarray | None = None  # contact statistic: the near part's pixel, re-read densely
     beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
     hidden = np.zeros(n, bool)  # contact statistic: only occluders crossing the box's lower edge
@@ -581,6 +629,24 @@ def estimate_distances(
                 keep = cnt >= s.contact_min_samples
                 k = k[keep]
                 pick[k], lo[k], hi[k], r_depth[k] = col[keep], vmin[keep], vmax[keep], vmin[keep]
+        if s.layer_weights is not None and n:
+            # the learned choice among the box's depth layers (see layer_weights)
+            flags = np.column_stack([on_floor, above, cut, transparent, cls.member(s.bottom_classes)])
+            new_lo, new_hi, n_cand, feats = score_layers(
+                obj_samples, below, d, range_factor(intr, mount), rise_factor(intr, mount), mount.height, b, lo, hi,
+                bound, r_floor, flags, np.asarray(s.layer_weights), s.grid, s.layer_tol_m, s.layer_tol_rel,
+                s.floor_height_m, s.floor_height_rel, s.ring_offset_px, s.layer_candidates, s.keep_layer_features,
+                s.force_layer, ~hidden & np.isfinite(r_depth))
+            chose = (n_cand >= 2) & ~hidden & np.isfinite(r_depth)
+            k = np.flatnonzero(chose & np.isfinite(new_lo))
+            if len(k):
+                lo[k], hi[k] = new_lo[k], new_hi[k]
+                r_depth[k] = lo[k]
+                with np.errstate(invalid="ignore"):
+                    inl = (obj_samples[k] >= lo[k, None]) & (obj_samples[k] <= hi[k, None])
+                pick[k] = np.argmin(np.where(inl, obj_samples[k], np.inf), axis=1)
+            if s.keep_layer_features:
+                layer_features, layer_count = feats, np.where(chose, n_cand, 0)
         if s.smooth_q is not None:
             r_sm, pick_sm = layer_near_part(obj_samples, lo, hi, s.grid, s.smooth_q)
             use = np.isfinite(r_sm) & np.isfinite(r_depth)
@@ -722,4 +788,5 @@ def estimate_distances(
         range_m=np.where(enough, r_depth, np.nan), floor_range_m=r_floor,
         point_optical=p_opt, point_base=p_base, bearing=bearing,
         method=method, reason=reason, zone=zones_for(clearance, s.zones), valid_pixels=valid_px,
+        layer_features=layer_features, layer_count=layer_count,
     )

@@ -32,9 +32,11 @@ def test_object_base_below_a_hanging_occluder_is_read_at_the_contact(cls: str) -
     obj = Panel(x=6.15, y0=-0.6, y1=0.6, top=1.6)
     d, box = _hanging_occluder(obj, 2.0, 22)
     got = estimate_distances(box[None], [cls], d, INTR, MOUNT)
-    old = estimate_distances(box[None], [cls], d, INTR, MOUNT, DistanceSettings(contact_min_samples=0))
+    old = estimate_distances(box[None], [cls], d, INTR, MOUNT,
+                             DistanceSettings(contact_min_samples=0, layer_weights=None))
     # 22 px of the base show below it: ~6 % of the grid, under the 10 % a layer needs to be
-    # "large", so without the rule the occluder (a large layer in front) is taken for it
+    # "large", so without the rule (nor the learned layer choice) the occluder (a large layer
+    # in front) is taken for it
     assert old.range_m[0] == pytest.approx(2.0, abs=0.05)
     assert got.method[0] == METHOD_DEPTH
     assert got.distance_m[0] == pytest.approx(6.0, abs=0.05)
@@ -55,8 +57,12 @@ def test_overhead_classes_keep_their_near_part() -> None:
     # front of the contact may be its own, so the rule leaves it alone
     obj = Panel(x=6.15, y0=-0.6, y1=0.6, top=1.6)
     d, box = _hanging_occluder(obj, 2.0, 22)
+    rules = estimate_distances(box[None], ["escalator"], d, INTR, MOUNT, DistanceSettings(layer_weights=None))
+    assert rules.range_m[0] == pytest.approx(2.0, abs=0.05)
+    # the learned layer choice sees the occluder continue past the box's top and sides (an
+    # escalator's underside does not: the box outlines it) and takes the base behind it
     got = estimate_distances(box[None], ["escalator"], d, INTR, MOUNT)
-    assert got.range_m[0] == pytest.approx(2.0, abs=0.05)
+    assert got.range_m[0] == pytest.approx(6.0, abs=0.05)
 
 
 def test_contact_min_samples_must_not_be_negative() -> None:

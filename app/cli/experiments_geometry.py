@@ -1,6 +1,7 @@
-"""`hazardnav experiment distance|tracking`: the geometry reference experiments. Each
-rebuilds the simulator's worlds for its frames, so the ground truth is the simulated scene
-itself, and prints a table plus one JSON line of figures. The experiments themselves are
+"""`hazardnav experiment distance|distance-fit|tracking`: the geometry reference experiments.
+Each rebuilds the simulator's worlds for its frames, so the ground truth is the simulated
+scene itself, and prints a table plus one JSON line of figures (`distance-fit` refits the
+distance estimator's learned layer scorer on such frames). The experiments themselves are
 app/experiments/distance.py and app/experiments/tracking.py; this is their command line.
 """
 
@@ -47,6 +48,15 @@ def register(cli: click.Group) -> None:
         """Reference: distance/3D position of ground-truth boxes vs the simulator's objects."""
         distance_experiment(ctx, images, seed, {"statistic": statistic, "percentile": percentile}, oracle)
 
+    @experiment.command("distance-fit")
+    @click.argument("stores", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+    @click.option("--lam", type=float, default=None, help="L2 penalty of the fit (default: the shipped one's).")
+    def experiment_distance_fit(stores: tuple[str, ...], lam: float | None) -> None:
+        """Refit the distance estimator's layer scorer on the synthetic frames of STORES (each
+        made by `hazardnav --db STORE experiment distance --seed N`) and print its weights, to
+        paste as LAYER_SCORER_WEIGHTS in inference/distance.py."""
+        distance_fit(list(stores), lam)
+
 
 def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict | None = None,
                         oracle: bool = True) -> dict:
@@ -71,6 +81,41 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
         _print_oracle_table(figures["oracle"])
     click.echo(json.dumps(figures))
     return figures
+
+
+def distance_fit(paths: list[str], lam: float | None = None) -> dict:
+    """Collect every store's candidate layers with what forcing each one costs, fit the
+    scorer, and print per store the squared error the rules' choice and the new weights'
+    choice give on its boxes (the fit's own data: a held-out check is `experiment distance`
+    on a store not in the list), then the weights and one JSON line."""
+    from app.experiments.distance import (
+        SCORER_LAMBDA,
+        fit_layer_scorer,
+        scorer_cost,
+        scorer_training_data,
+    )
+    from labeling.store import Store
+
+    data = []
+    for p in paths:
+        store = Store.open(p, create=False)
+        try:
+            with fraction_bar(f"forcing each candidate layer, {p}") as (progress, _log):
+                data.append(scorer_training_data(store, progress))
+        finally:
+            store.close()
+    w = fit_layer_scorer(data, SCORER_LAMBDA if lam is None else lam)
+    per_store = []
+    click.echo(f"{'store':40s} {'boxes':>6s} {'rules m2':>10s} {'scorer m2':>10s}")
+    for p, d in zip(paths, data, strict=True):
+        ours, rules = scorer_cost(w, d)
+        per_store.append({"store": p, "boxes": len(d[0]), "rules_sq_m2": rules, "scorer_sq_m2": ours})
+        click.echo(f"{p[-40:]:40s} {len(d[0]):6d} {rules:10.2f} {ours:10.2f}")
+    line = "LAYER_SCORER_WEIGHTS: tuple[float, ...] = (" + ", ".join(f"{x:.4f}" for x in w) + ")"
+    click.echo(line)
+    out = {"stores": per_store, "weights": [round(float(x), 4) for x in w]}
+    click.echo(json.dumps(out))
+    return out
 
 
 def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[dict], n_images: int) -> None:

@@ -375,3 +375,121 @@ def summarise(recs: list[dict], skipped: int, mismatched: int, settings: dict
         # what a perfect layer choice reaches under this sensor's noise (see oracle_errors)
         figures["oracle"] = oracle_summary(recs)
     return figures, out, worst
+
+
+# The learned layer choice's fit (inference.distance.LAYER_SCORER_WEIGHTS): each candidate
+# layer of each box is scored by what choosing it really costs, i.e. the squared map-position
+# error of the whole estimator with that layer forced (its later rules included), and a
+# linear softmax over a box's candidates is fitted to minimise the expected cost.
+SCORER_LAMBDA = 1.0  # L2 penalty (leave-one-seed-out: 0.3 did worse over six seeds, 3 over ten)
+SCORER_NONE_COST = 1.0  # m^2: the cost given to a forced choice that ends with no distance
+SCORER_START_CHOSEN = 5.0  # the fit starts from "keep the rules' layer"
+
+
+def scorer_training_data(store: Any, progress: Callable[[float, str], None] | None = None,
+                         settings: DistanceSettings | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per box where the scorer chooses (two or more candidate layers, a depth reading, a
+    ground truth) of the store's synthetic frames: its candidates' features (B, K, F), which
+    candidates exist (B, K) and each one's cost (B, K): the squared map-position error of
+    `estimate_distances` forced to take it (`force_layer`), SCORER_NONE_COST where that gives
+    no distance. The rules' layer costs what the rules give (forcing it changes nothing)."""
+    from dataclasses import replace
+
+    from app.jobs.kinds.perception import camera_mount_for
+    from inference.depth import to_metres
+    from inference.distance import estimate_distances, range_factor
+    from inference.intrinsics_io import from_store
+
+    base = replace(settings or DistanceSettings(), keep_layer_features=True, force_layer=None)
+    k_max = base.layer_candidates
+    cache: dict[int, tuple] = {}
+    feats, valid, costs = [], [], []
+    ids = store.image_ids(source="synthetic")
+    for n_done, iid in enumerate(ids):
+        if progress is not None:
+            progress((n_done + 1) / len(ids), f"image {iid}")
+        img = store.image(iid)
+        meta = img.get("meta") or {}
+        objs = [o for o in meta.get("objects", []) if o.get("visible_px", 0) >= MIN_VISIBLE_PX]
+        if not objs or meta.get("world_seed") is None:
+            continue
+        frame = rerender_frame(meta, cache)
+        if frame is None:
+            continue
+        world = cache[int(meta["world_seed"])][0].world
+        intr, mount, pose = from_store(img["intrinsics"]), camera_mount_for(img), _image_pose(img)
+        depth = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
+        boxes = np.array([o["box"] for o in objs], float)
+        boxes[:, 2:] += 1  # the sim's boxes are inclusive pixel bounds
+        classes = [o["class"] for o in objs]
+        rfac = range_factor(intr, mount)
+        gts = [object_truth(frame, world, int(o["id"]), pose, rfac) for o in objs]
+        res = estimate_distances(boxes, classes, depth, intr, mount, base)
+        rows = [j for j in range(len(objs)) if res.layer_count[j] >= 2 and gts[j] is not None]
+        if not rows:
+            continue
+        cost = np.zeros((len(objs), k_max))
+        for k in range(k_max):
+            forced = estimate_distances(boxes, classes, depth, intr, mount, replace(base, force_layer=k))
+            xy = pose.base_to_map(forced.point_base)[:, :2]
+            for j in rows:
+                if k < res.layer_count[j]:
+                    ok = forced.method[j] != "none"
+                    cost[j, k] = float(np.sum((xy[j] - gts[j][0]) ** 2)) if ok else SCORER_NONE_COST
+        for j in rows:
+            feats.append(res.layer_features[j])
+            valid.append(np.arange(k_max) < res.layer_count[j])
+            costs.append(cost[j])
+    n_f = len(base.layer_weights or ()) or 1
+    if not feats:
+        return np.zeros((0, k_max, n_f)), np.zeros((0, k_max), bool), np.zeros((0, k_max))
+    return np.array(feats), np.array(valid), np.array(costs)
+
+
+def _expected_cost(w: np.ndarray, feats: np.ndarray, valid: np.ndarray, costs: np.ndarray,
+                   lam: float) -> tuple[float, np.ndarray]:
+    """Sum over boxes of the softmax-expected cost of their candidates, plus lam |w|^2, and
+    its gradient."""
+    s = np.where(valid, feats @ w, -1e9)
+    e = np.exp(s - s.max(axis=1, keepdims=True)) * valid
+    p = e / e.sum(axis=1, keepdims=True)
+    expect = (p * costs).sum(axis=1)
+    grad = np.einsum("nk,nkf->f", p * (costs - expect[:, None]), feats)
+    return float(expect.sum() + lam * w @ w), grad + 2 * lam * w
+
+
+def fit_layer_scorer(data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], lam: float = SCORER_LAMBDA
+                     ) -> np.ndarray:
+    """The layer scorer's weights from `scorer_training_data` of one or more stores:
+    minimise the expected squared position error of the softmax over each box's candidates
+    (L-BFGS from "keep the rules' layer"; deterministic). Choosing by the argmax of these
+    weights is what `estimate_distances` does."""
+    from scipy.optimize import minimize
+
+    from inference.depth_layers import LAYER_FEATURES
+
+    feats, valid, costs = (np.concatenate([d[i] for d in data]) for i in range(3))
+    w0 = np.zeros(feats.shape[2])
+    w0[LAYER_FEATURES.index("chosen")] = SCORER_START_CHOSEN
+    if not len(feats):
+        return w0
+    costs = np.where(valid, costs, 0.0)
+    return minimize(_expected_cost, w0, args=(feats, valid, costs, lam), jac=True, method="L-BFGS-B").x
+
+
+def scorer_cost(w: np.ndarray, data: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[float, float]:
+    """Total squared error (m^2) over the boxes of `data` choosing by `w`'s argmax, and
+    keeping the rules' layer: what the fit buys, box for box."""
+    from inference.depth_layers import LAYER_FEATURES
+
+    feats, valid, costs = data
+    if not len(feats):
+        return 0.0, 0.0
+    rows = np.arange(len(feats))
+    pick = np.where(valid, feats @ w, -np.inf).argmax(axis=1)
+    chosen = feats[..., LAYER_FEATURES.index("chosen")] > 0
+    # the scorer keeps the rules' layer unless its best candidate is another one
+    cost = np.where(chosen[rows, pick], costs[rows, np.argmax(chosen & valid, axis=1)], costs[rows, pick])
+    keep = costs[rows, np.argmax(chosen & valid, axis=1)]
+    return float(cost.sum()), float(keep.sum())
