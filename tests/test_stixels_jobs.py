@@ -154,3 +154,37 @@ def test_experiment_command_reports_context_and_val_selection(tmp_path, capsys) 
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["context_cols"] == 2 and out["select"] == "mse_near_best" and out["iteration"] == 12
     assert out["test_images"] >= 1 and 0.05 <= out["threshold"] <= 0.95
+    assert out["synthetic_images"] == 20
+
+
+def test_experiment_warns_when_the_store_holds_another_frame_count(tmp_path, capsys) -> None:
+    """A store generated with --images 20 is reused by --images 30 (frames are not added): the
+    command must say so, and its JSON must carry the frame count the table is really over."""
+    from app.cli.main import main
+
+    torch.set_num_threads(1)
+    db = tmp_path / "x.db"
+    args = ["--db", str(db), "experiment", "stixels", "--iterations", "4", "--threads", "1",
+            "--filters", "4,8", "--fc", "16,8"]
+    assert main([*args, "--images", "20"]) == 0
+    assert "asked for" not in capsys.readouterr().err
+    assert main([*args, "--images", "30"]) == 0
+    cap = capsys.readouterr()
+    assert "holds 20 synthetic frames, not the 30 asked for" in cap.err
+    assert json.loads(cap.out.strip().splitlines()[-1])["synthetic_images"] == 20
+
+
+def test_experiment_bottom_weight_reaches_training(tmp_path, capsys) -> None:
+    """`--bottom-weight` is a training setting of the experiment: it must end up in the kept
+    checkpoint (the JSON reads it back from there), and a weight <= 0 is a usage error."""
+    from app.cli.main import main
+
+    torch.set_num_threads(1)
+    db = tmp_path / "x.db"
+    args = ["--db", str(db), "experiment", "stixels", "--images", "20", "--iterations", "4", "--threads", "1",
+            "--filters", "4,8", "--fc", "16,8"]
+    assert main([*args, "--bottom-weight", "3"]) == 0
+    out = capsys.readouterr().out
+    assert json.loads(out.strip().splitlines()[-1])["bottom_weight"] == 3.0
+    assert "bottom weight 3," in out.splitlines()[0]
+    assert main([*args, "--bottom-weight", "0"]) == 2

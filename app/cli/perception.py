@@ -17,7 +17,8 @@ from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 # defaults of `hazardnav experiment stixels` (the README table): measured on the shared 2-core
 # machine, see the README's "Reference experiments"
 EXPERIMENT = {"images": 2000, "iterations": 10000, "lr": 1e-3, "free_weight": 0.1, "filters": "32,64",
-              "fc": "512,256", "readout": "bin", "context_cols": 2}
+              "fc": "512,256", "readout": "bin", "context_cols": 2,
+              "bottom_weight": 1.0}
 
 
 def _context_param(cols: int | None) -> dict:
@@ -232,13 +233,20 @@ def register(cli: click.Group) -> None:
                   help="Full-resolution columns of context each side of a stripe's input window.")
     @click.option("--threshold", type=float, default=None,
                   help="Fixed free threshold (default: chosen on the val split).")
+    @click.option("--bottom-weight", type=float, default=EXPERIMENT["bottom_weight"], show_default=True,
+                  help="Sampling weight of stripes whose obstacle covers the image bottom (1 = like the rest).")
     @pass_ctx
     def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, lr: float, threads: int,
                            free_weight: float, filters: str, fc: str, readout: str, context_cols: int,
-                           threshold: float | None) -> None:
+                           threshold: float | None, bottom_weight: float) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
+        if bottom_weight <= 0:
+            raise click.BadParameter(f"--bottom-weight must be > 0, got {bottom_weight:g}")
+        # only a non-default weight enters the params: they name the work folder, and the
+        # default's folder (and its resumable last.pt) must stay the one it always was
+        extra = {} if bottom_weight == 1.0 else {"bottom_weight": bottom_weight}
         stixels_experiment(ctx, images, seed, iterations, threads, free_weight, lr=lr,
-                           sizes={**_size_params(filters, None, fc), **_context_param(context_cols)},
+                           sizes={**_size_params(filters, None, fc), **_context_param(context_cols), **extra},
                            readout=readout, threshold=threshold)
 
 
@@ -272,7 +280,12 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         params["threshold"] = threshold
     store = ctx.open_store()
     try:
-        ensure_synthetic(store, images, seed)
+        have = ensure_synthetic(store, images, seed)
+        if have != images:
+            # ensure_synthetic reuses whatever synthetic frames the store holds: say so, since a
+            # table over 2000 frames read as one over --images 6000 would mislead
+            click.echo(f"warning: the store holds {have} synthetic frames, not the {images} asked for; "
+                       "the experiment uses those (a new --db generates the size asked for)", err=True)
         # one folder per setting: resuming a last.pt of other sizes would fail
         key = "_".join(f"{k}={params[k]}" for k in sorted(params) if k not in ("name", "threads"))
         key = "".join(c if c.isalnum() or c in "=._-" else "-" for c in key)
@@ -290,9 +303,11 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     finally:
         store.close()
     cfg = net.config
+    bottom_weight = (ck_best.get("train_settings") or {}).get("bottom_weight", 1.0)
     sel = {"iteration": ck_best.get("iteration"), "select": (ck_best.get("train_settings") or {}).get("select", "within")}
     click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}, conv {list(cfg.conv)}, "
-               f"fc {list(cfg.fc)}, context {cfg.context_cols} px a side, threshold {cfg.threshold:g} chosen on "
+               f"fc {list(cfg.fc)}, context {cfg.context_cols} px a side, "
+               f"{'' if bottom_weight == 1.0 else f'bottom weight {bottom_weight:g}, '}threshold {cfg.threshold:g} chosen on "
                f"{'val' if threshold is None else 'the command line'}), checkpoint of iteration {sel.get('iteration')} "
                f"chosen on val by {sel.get('select', 'within')}, test split, {len(ids)} images")
     click.echo(f"readout {readout}: {_summary(m)}")
@@ -301,8 +316,10 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
                "stripes the model did not call free, 'missed' counts the rest (they also fail within)")
     click.echo(f"per zone, readout {readout}:")
     click.echo(_zone_table(m))
-    out = {"model_id": row["id"], "test_images": len(ids), "readout": readout, "threshold": cfg.threshold,
-           "context_cols": cfg.context_cols, "iteration": sel.get("iteration"), "select": sel.get("select", "within"),
+    out = {"model_id": row["id"], "synthetic_images": have, "test_images": len(ids), "readout": readout, "threshold": cfg.threshold,
+           "context_cols": cfg.context_cols,
+           "bottom_weight": bottom_weight,
+           "iteration": sel.get("iteration"), "select": sel.get("select", "within"),
            **{k: v for k, v in m.items() if k != "zones"},
            f"{other}_readout": {k: m_other.get(k) for k in ("within", "mse_px2", "missed", "false_alarm")}}
     click.echo(json.dumps(out))
