@@ -11,6 +11,7 @@ origin, pitched down by `pitch` radians (positive = looking at the floor).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -70,10 +71,14 @@ def backproject(intr: Intrinsics, u: np.ndarray, v: np.ndarray, z: np.ndarray) -
 
     [x, y, z] = z K^-1 [u, v, 1], vectorised; u, v, z broadcast together.
     """
-    u, v, z = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float), np.asarray(z, float))
-    x = (u - intr.cx) / intr.fx * z
-    y = (v - intr.cy) / intr.fy * z
-    return np.stack([x, y, z], axis=-1)
+    u, v, z = np.asarray(u, float), np.asarray(v, float), np.asarray(z, float)
+    # written into one array (no broadcast views and stack): the per-frame distance pass calls
+    # this on a few hundred pixels, where the wrappers cost more than the arithmetic
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape, z.shape) + (3,))
+    out[..., 0] = (u - intr.cx) / intr.fx * z
+    out[..., 1] = (v - intr.cy) / intr.fy * z
+    out[..., 2] = z
+    return out
 
 
 def project(intr: Intrinsics, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -154,6 +159,16 @@ def pixel_rays(intr: Intrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return backproject(intr, u, v, 1.0)
 
 
+@lru_cache(maxsize=8)
+def mount_frame(mount: CameraMount) -> tuple[np.ndarray, np.ndarray]:
+    """The mount's rotation R and translation t (p_base = R p_optical + t), made once per
+    mount and read-only (shared between callers): per frame, building them costs more than
+    transforming a few hundred points."""
+    r, t = mount.rotation_base_optical(), mount.translation()
+    r.flags.writeable = t.flags.writeable = False
+    return r, t
+
+
 def floor_points(
     intr: Intrinsics, mount: CameraMount, u: np.ndarray, v: np.ndarray
 ) -> np.ndarray:
@@ -164,7 +179,7 @@ def floor_points(
     never reach the floor; their rows are NaN.
     """
     rays = pixel_rays(intr, u, v)
-    r_base = rays @ mount.rotation_base_optical().T  # ray directions in the base frame
+    r_base = rays @ mount_frame(mount)[0].T  # ray directions in the base frame
     down = r_base[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(down < -1e-9, -mount.height / down, np.nan)

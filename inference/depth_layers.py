@@ -72,6 +72,7 @@ def nearest_layer(samples: np.ndarray, fraction: float, tol_m: float, tol_rel: f
 def object_layer(samples: np.ndarray, bound: np.ndarray, farthest_rows: np.ndarray, fraction: float,
                   tol_m: float, tol_rel: float, q: float, below: np.ndarray | None = None,
                   check: np.ndarray | None = None, spill_count: float = 0.0, backend: str = "auto",
+                  sorted_samples: np.ndarray | None = None,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The depth layer that belongs to the boxed object, per row; its q-th percentile (the
     object's near part), the count of samples considered, the column of the sample
@@ -99,22 +100,30 @@ def object_layer(samples: np.ndarray, bound: np.ndarray, farthest_rows: np.ndarr
     largest), and with none left the row is hidden (NaN).
 
     backend: "auto" (numba when installed: after numpy's sort, one pass per row instead of
-    some twenty array passes), "numba" or "numpy"; both give the same results (tests)."""
+    some twenty array passes), "numba" or "numpy"; both give the same results (tests).
+    sorted_samples: `np.sort(samples, axis=1)` (NaN last) when the caller has it (the
+    estimator sorts a frame's samples once for this and `score_layers`): the samples within
+    `bound` are then a prefix of each sorted row, so masking the rest to inf gives the sorted
+    bounded rows without a sort of their own (the same values)."""
     if backend not in ("auto", "numba", "numpy"):
         raise DepthLayerError(f"layer split: backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
-    s = np.sort(np.where(samples <= bound[:, None], samples, np.inf), axis=1)
+    # each row sorted (NaN last): the samples within the bound are a prefix of it
+    s = np.sort(samples, axis=1) if sorted_samples is None else sorted_samples
     rows_n, m = s.shape
     if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
         if not HAVE_NUMBA:
             raise DepthLayerError("layer split: backend 'numba' asked for but numba is not installed")
+        s = np.ascontiguousarray(s, np.result_type(samples))
         t = s.dtype.type
         no_below = below is None or check is None
         bl = np.zeros((rows_n, 0), s.dtype) if no_below else np.ascontiguousarray(below, s.dtype)
         ck = np.zeros(rows_n, bool) if no_below else np.asarray(check, bool)
-        fr = np.broadcast_to(np.asarray(fraction, np.float64), (rows_n,))
-        return _object_layer_nb(np.ascontiguousarray(samples, s.dtype), s, np.asarray(farthest_rows, bool),
-                                np.ascontiguousarray(fr), t(tol_m), t(tol_rel), float(q), bl, ck,
+        fr = np.asarray(fraction, np.float64)
+        fr = np.full(rows_n, fr) if fr.ndim == 0 else np.ascontiguousarray(np.broadcast_to(fr, (rows_n,)))
+        return _object_layer_nb(np.ascontiguousarray(samples, s.dtype), s, np.asarray(bound, np.float64),
+                                np.asarray(farthest_rows, bool), fr, t(tol_m), t(tol_rel), float(q), bl, ck,
                                 float(spill_count))
+    s = np.where(s <= bound[:, None], s, np.inf)  # the rest cannot be the object
     fin = np.isfinite(s)
     n = fin.sum(axis=1)
     if rows_n == 0 or m == 0:
@@ -229,16 +238,15 @@ if HAVE_NUMBA:
         wr = np.zeros((g2, grid))
         for r in range(n):
             c = 0
+            lo_r, hi_r = lo[r], hi[r]
             for i in range(grid):
                 for jj in range(grid):
+                    # without a branch on the sample (mispredicted ones cost more than the sums)
                     x = samples[r, i * grid + jj]
-                    if (x >= lo[r]) and (x <= hi[r]):  # NaN compares False
-                        vp[i + 1, jj + 1] = x
-                        wp[i + 1, jj + 1] = 1.0
-                        c += 1
-                    else:
-                        vp[i + 1, jj + 1] = 0.0
-                        wp[i + 1, jj + 1] = 0.0
+                    inl = (x >= lo_r) & (x <= hi_r)  # NaN compares False
+                    vp[i + 1, jj + 1] = x if inl else 0.0
+                    wp[i + 1, jj + 1] = 1.0 if inl else 0.0
+                    c += inl
             if c == 0:
                 continue
             for i in range(g2):  # separable 3 x 3 sums: along each row, then down the columns
@@ -247,11 +255,10 @@ if HAVE_NUMBA:
                     wr[i, jj] = wp[i, jj] + wp[i, jj + 1] + wp[i, jj + 2]
             for i in range(grid):
                 for jj in range(grid):
-                    if wp[i + 1, jj + 1] > 0.0:
-                        sm[i * grid + jj] = ((vr[i, jj] + vr[i + 1, jj] + vr[i + 2, jj])
-                                             / (wr[i, jj] + wr[i + 1, jj] + wr[i + 2, jj]))
-                    else:
-                        sm[i * grid + jj] = np.inf
+                    # (a member's count is >= 1; the max only keeps the others' division defined)
+                    mean = ((vr[i, jj] + vr[i + 1, jj] + vr[i + 2, jj])
+                            / max(wr[i, jj] + wr[i + 1, jj] + wr[i + 2, jj], 1.0))
+                    sm[i * grid + jj] = mean if wp[i + 1, jj + 1] > 0.0 else np.inf
             # the j-th smallest (a low percentile: j is small) by insertion into j + 1 slots
             j = int(np.floor(q / 100.0 * (c - 1)))
             best = np.full(j + 1, np.inf)
@@ -277,20 +284,20 @@ if HAVE_NUMBA:
     @numba.njit(cache=True, nogil=True)
     def _layer_end(starts, f0, n):  # pragma: no cover - compiled
         """One past the last sample of the layer starting at f0 (sorted samples; `starts`
-        marks where layers begin), never past the n finite ones."""
-        m = starts.shape[0]
-        end = m
-        for k in range(f0 + 1, m):
+        marks where layers begin, set for the n finite ones, which end a layer too), never
+        past them."""
+        for k in range(f0 + 1, n):
             if starts[k]:
-                end = k
-                break
-        return min(end, max(n, f0 + 1))
+                return k
+        return max(n, f0 + 1)
 
     @numba.njit(cache=True, nogil=True)
-    def _object_layer_nb(samples, s, farthest_rows, fraction, tol_m, tol_rel, q, below, check,
+    def _object_layer_nb(samples, s, bound, farthest_rows, fraction, tol_m, tol_rel, q, below, check,
                          spill_count):  # pragma: no cover - compiled
-        """`object_layer` after its sort (s), row by row: the same layers, choice, crossing
-        test, second choice, percentile, column and bounds."""
+        """`object_layer` after its sort (s, NaN last; not masked by `bound`), row by row: the
+        same layers, choice, crossing test, second choice, percentile, column and bounds. The
+        samples within the bound are the prefix of each sorted row, and only it is walked
+        (what numpy sees as inf past it starts a layer of its own and is never large)."""
         rows_n, m = s.shape
         val = np.full(rows_n, np.nan)
         nn = np.zeros(rows_n, np.int64)
@@ -306,32 +313,34 @@ if HAVE_NUMBA:
             if m == 0:
                 continue
             n = 0
-            for k in range(m):
-                if np.isfinite(s[r, k]):
-                    n += 1
+            bd = bound[r]
+            while n < m and s[r, n] <= bd and np.isfinite(s[r, n]):
+                n += 1
             nn[r] = n
+            if n == 0:  # nothing within the bound: numpy's row is all inf
+                lo[r] = hi[r] = np.inf
+                continue
             need = max(2.0, np.ceil(fraction[r] * n))
             fst = 0
             first_big = -1
             last_big = -1
             maxrun = 0
             maxrun_i = 0
-            for k in range(m):
-                fin = np.isfinite(s[r, k])
+            for k in range(n):
                 st = True
                 if k > 0:
-                    st = (not fin) or (s[r, k] - s[r, k - 1] > tol_m + tol_rel * s[r, k - 1])
+                    st = s[r, k] - s[r, k - 1] > tol_m + tol_rel * s[r, k - 1]
                 starts[k] = st
                 if st:
                     fst = k
                 first[k] = fst
                 run[k] = k - fst + 1
-                big[k] = fin and run[k] >= need
+                big[k] = run[k] >= need
                 if big[k]:
                     if first_big < 0:
                         first_big = k
                     last_big = k
-                if fin and run[k] > maxrun:
+                if run[k] > maxrun:
                     maxrun = run[k]
                     maxrun_i = k
             if first_big >= 0:
@@ -341,7 +350,7 @@ if HAVE_NUMBA:
             f0 = first[i]
             end = _layer_end(starts, f0, n)
             hid = False
-            if check[r] and n > 0:
+            if check[r]:
                 lo0 = s[r, f0]
                 hi0 = s[r, max(end - 1, f0)]
                 tol = tol_m + tol_rel * hi0
@@ -355,8 +364,8 @@ if HAVE_NUMBA:
                     best_run = 0
                     best_run_i = 0
                     anyother = False
-                    for k in range(m):
-                        if not np.isfinite(s[r, k]) or (k >= f0 and k < end):
+                    for k in range(n):
+                        if k >= f0 and k < end:
                             continue
                         anyother = True
                         if big[k]:
@@ -373,7 +382,7 @@ if HAVE_NUMBA:
             j = min(f0 + int(np.floor(q / 100.0 * max(c - 1, 0))), m - 1)
             lo[r] = s[r, f0]
             hi[r] = s[r, max(end - 1, f0)]
-            if n > 0 and not hid:
+            if not hid:
                 v = s[r, j]
                 val[r] = v
                 for k in range(m):
@@ -386,10 +395,11 @@ if HAVE_NUMBA:
 def contact_samples(depth_m: np.ndarray, rfac: np.ndarray, rise: np.ndarray, height: float, us: np.ndarray,
                     vs: np.ndarray, floor_m: float, floor_rel: float, bound: np.ndarray, backend: str = "auto",
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The contact statistic's grid read in one pass: for the grid pixels (rows vs x columns
-    us, each (N, G)) the horizontal range (depth * rfac, float32, NaN = no return), the same
-    with floor-height samples (|height + range * rise| < floor_m + floor_rel * range) set to
-    NaN, the flat pixel indices (N, G * G), the count of samples with a return and of
+    """The contact statistic's grid read in one pass: for the grid pixels (rows vs (N, Gv) x
+    columns us (N, G); Gv = G for the box grid, 1 for the row below the box) the horizontal
+    range (depth * rfac, float32, NaN = no return), the same with floor-height samples
+    (|height + range * rise| < floor_m + floor_rel * range) set to NaN, the flat pixel indices
+    (N, Gv * G), the count of samples with a return and of
     non-floor samples within `bound` (N,). One pass instead of a dozen (N, G * G) array
     passes: at 100 boxes it pays for the dense near-part re-read (`refine_near_part`).
     backend: "auto" (numba when installed), "numba" or "numpy"; the same numbers (tests)."""
@@ -404,7 +414,7 @@ def contact_samples(depth_m: np.ndarray, rfac: np.ndarray, rise: np.ndarray, hei
                            np.float32(floor_m), np.float32(floor_rel), np.asarray(bound, np.float64))
     n, g = us.shape
     w = depth_m.shape[1]
-    flat = ((vs * w)[:, :, None] + us[:, None, :]).reshape(n, g * g)
+    flat = ((vs * w)[:, :, None] + us[:, None, :]).reshape(n, vs.shape[1] * g)
     samples = depth_m.ravel().take(flat) * rfac.ravel().take(flat)
     z = np.float32(height) + samples * rise.ravel().take(flat)
     with np.errstate(invalid="ignore"):
@@ -420,14 +430,15 @@ if HAVE_NUMBA:
     def _contact_nb(depth, rfac, rise, height, us, vs, floor_m, floor_rel, bound):  # pragma: no cover
         """`contact_samples` sample by sample, in float32 as numpy computes it."""
         n, g = us.shape
+        gv = vs.shape[1]
         w = depth.shape[1]
-        samples = np.empty((n, g * g), np.float32)
-        obj = np.empty((n, g * g), np.float32)
-        flat = np.empty((n, g * g), np.int64)
+        samples = np.empty((n, gv * g), np.float32)
+        obj = np.empty((n, gv * g), np.float32)
+        flat = np.empty((n, gv * g), np.int64)
         n_valid = np.zeros(n, np.int64)
         n_in = np.zeros(n, np.int64)
         for i in range(n):
-            for a in range(g):
+            for a in range(gv):
                 v = vs[i, a]
                 for c in range(g):
                     u = us[i, c]
@@ -675,16 +686,15 @@ N_LAYER_FEATURES = len(LAYER_FEATURES)
 
 def _ring_value(depth, rfac, rise, height, floor_m, floor_rel, u, v):  # pragma: no cover - compiled
     """Horizontal range at pixel (u, v) outside a box: NaN when outside the image, without a
-    return, or at floor height (float32 arithmetic, as the grid read's)."""
+    return, or at floor height (float32 arithmetic, as the grid read's). Without a branch on
+    the depth read (the comparison is False for NaN): a mispredicted branch per pixel cost
+    eight times the reads."""
     h, w = depth.shape
     if u < 0 or u >= w or v < 0 or v >= h:
         return np.nan
     r = depth[v, u] * rfac[v, u]
-    if not (r == r):
-        return np.nan
-    if abs(height + r * rise[v, u]) >= floor_m + floor_rel * r:
-        return np.float64(r)
-    return np.nan
+    keep = abs(height + r * rise[v, u]) >= floor_m + floor_rel * r
+    return np.float64(r) if keep else np.nan
 
 
 def _score_layers_py(obj, srt, below, depth, rfac, rise, height, floor_m, floor_rel, boxes, offset, lo_c, hi_c,
@@ -700,7 +710,7 @@ def _score_layers_py(obj, srt, below, depth, rfac, rise, height, floor_m, floor_
     starts = np.empty(m + 1, np.int64)
     cnts = np.empty(m, np.int64)
     keep = np.zeros(m, np.bool_)
-    st = np.zeros((kmax, 10))
+    st = np.zeros((kmax + 1, 10))  # row kmax: where samples outside every candidate go
     f = np.zeros((kmax, nf))
     ring = np.empty((3, grid))
     fin3 = np.zeros(3)
@@ -757,13 +767,14 @@ def _score_layers_py(obj, srt, below, depth, rfac, rise, height, floor_m, floor_
             ja = -1
             for j in range(nc):
                 ja += st[j, 0] <= x  # False for NaN
-            if ja >= 0 and x <= st[ja, 1]:
-                rr, cc = k // grid, k % grid
-                st[ja, 4] = min(st[ja, 4], rr)
-                st[ja, 5] = max(st[ja, 5], rr)
-                st[ja, 6] += rr
-                st[ja, 7] = min(st[ja, 7], cc)
-                st[ja, 8] = max(st[ja, 8], cc)
+            # (no branch on the sample either: one outside every candidate updates row kmax)
+            ja = ja if ((ja >= 0) & (x <= st[max(ja, 0), 1])) else kmax
+            rr, cc = k // grid, k % grid
+            st[ja, 4] = min(st[ja, 4], rr)
+            st[ja, 5] = max(st[ja, 5], rr)
+            st[ja, 6] += rr
+            st[ja, 7] = min(st[ja, 7], cc)
+            st[ja, 8] = max(st[ja, 8], cc)
         for j in range(nc):
             st[j, 6] /= st[j, 3]
             tol = tol_m + tol_rel * st[j, 1]
@@ -865,6 +876,7 @@ def score_layers(obj_samples: np.ndarray, below: np.ndarray, depth_m: np.ndarray
                  tol_m: float, tol_rel: float, floor_m: float, floor_rel: float, ring_offset_px: float = 3.0,
                  kmax: int = 10, want_features: bool = False, force: int | None = None,
                  active: np.ndarray | None = None, backend: str = "auto",
+                 sorted_samples: np.ndarray | None = None,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """The learned layer choice: every depth layer of a box's non-floor grid samples
     (`obj_samples`, N x grid^2; the `kmax` largest of two or more samples) is a candidate,
@@ -886,7 +898,8 @@ def score_layers(obj_samples: np.ndarray, below: np.ndarray, depth_m: np.ndarray
     order) instead of the best-scoring one where a row has it (the fit's probe of what each
     candidate costs). active: the rows to score (None: all; the others get no candidates).
     backend: "auto" (numba when installed), "numba" or "python" (the same code uncompiled,
-    slow; the same numbers, tests)."""
+    slow; the same numbers, tests). sorted_samples: `np.sort(obj_samples, axis=1)` when the
+    caller has it (saves the sort)."""
     if backend not in ("auto", "numba", "python"):
         raise DepthLayerError(f"layer scoring: backend must be 'auto', 'numba' or 'python', got {backend!r}")
     n = len(obj_samples)
@@ -896,7 +909,8 @@ def score_layers(obj_samples: np.ndarray, below: np.ndarray, depth_m: np.ndarray
     feats = np.zeros((n if want_features else 0, kmax, N_LAYER_FEATURES))
     obj = np.ascontiguousarray(obj_samples)  # float32 as read: sorted faster, compared exactly
     act = np.ones(n, np.bool_) if active is None else np.ascontiguousarray(active, np.bool_)
-    args = (obj, np.sort(obj, axis=1), np.ascontiguousarray(below, np.float64),
+    srt = np.sort(obj, axis=1) if sorted_samples is None else np.ascontiguousarray(sorted_samples, obj.dtype)
+    args = (obj, srt, np.ascontiguousarray(below, np.float64),
             np.ascontiguousarray(depth_m, np.float32), np.ascontiguousarray(rfac, np.float32),
             np.ascontiguousarray(rise, np.float32), np.float32(height), np.float32(floor_m), np.float32(floor_rel),
             np.ascontiguousarray(boxes, np.float64), float(ring_offset_px), np.asarray(lo, np.float64),

@@ -58,7 +58,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, pixel_rays
+from inference.camera import CameraMount, Intrinsics, Pose2D, floor_points, mount_frame, pixel_rays
 from inference.depth_layers import (
     LAYER_FEATURES,
     contact_samples,
@@ -405,8 +405,9 @@ def _check_boxes(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
         i = int(np.flatnonzero(bad)[0])
         raise DistanceError(f"box {i} {b[i].tolist()} is empty (need x1 < x2 and y1 < y2)")
     xs, ys = b[:, 0::2], b[:, 1::2]  # views
-    np.clip(xs, 0, width, out=xs)
-    np.clip(ys, 0, height, out=ys)
+    # (np.minimum / np.maximum: np.clip's wrapper costs more than the work at 100 boxes)
+    np.minimum(np.maximum(xs, 0, out=xs), width, out=xs)
+    np.minimum(np.maximum(ys, 0, out=ys), height, out=ys)
     return b
 
 
@@ -467,8 +468,8 @@ def _grid_pixels(cx: np.ndarray, hw: np.ndarray, cy: np.ndarray, hh: np.ndarray,
     """Columns (N, grid) and rows (N, grid) of the sample grid centred at (cx, cy) with half
     sizes (hw, hh), clipped to the image, and each region's area in pixels."""
     t = (np.arange(grid) + 0.5) / grid  # cell centres in [0, 1]
-    us = np.clip(((cx - hw)[:, None] + (2 * hw)[:, None] * t).astype(np.intp), 0, w - 1)
-    vs = np.clip(((cy - hh)[:, None] + (2 * hh)[:, None] * t).astype(np.intp), 0, h - 1)
+    us = np.minimum(np.maximum(((cx - hw)[:, None] + (2 * hw)[:, None] * t).astype(np.intp), 0), w - 1)
+    vs = np.minimum(np.maximum(((cy - hh)[:, None] + (2 * hh)[:, None] * t).astype(np.intp), 0), h - 1)
     return us, vs, np.maximum(2 * hw, 1.0) * np.maximum(2 * hh, 1.0)
 
 
@@ -479,13 +480,12 @@ def _below_edge_ranges(depth_m: np.ndarray, boxes: np.ndarray, intr: Intrinsics,
     sample is floor (an object standing on the floor has floor below it)."""
     h, w = depth_m.shape
     t = (np.arange(s.grid) + 0.5) / s.grid
-    us = np.clip((boxes[:, :1] + (boxes[:, 2:3] - boxes[:, :1]) * t).astype(np.intp), 0, w - 1)
-    vs = np.clip((boxes[:, 3] + s.spill_rows_px).astype(np.intp), 0, h - 1)
-    flat = vs[:, None] * w + us
-    r = depth_m.ravel().take(flat) * range_factor(intr, mount).ravel().take(flat)
-    z = mount.height + r * rise_factor(intr, mount).ravel().take(flat)
-    with np.errstate(invalid="ignore"):
-        return np.where(np.abs(z) >= s.floor_height_m + s.floor_height_rel * r, r, np.nan)
+    us = np.minimum(np.maximum((boxes[:, :1] + (boxes[:, 2:3] - boxes[:, :1]) * t).astype(np.intp), 0), w - 1)
+    vs = np.minimum(np.maximum((boxes[:, 3] + s.spill_rows_px).astype(np.intp), 0), h - 1)
+    # the grid read's kernel on one row of samples: the same float32 range and floor test
+    _, obj, _, _, _ = contact_samples(depth_m, range_factor(intr, mount), rise_factor(intr, mount), mount.height,
+                                      us, vs[:, None], s.floor_height_m, s.floor_height_rel, np.full(len(us), np.inf))
+    return obj
 
 
 def estimate_distances(
@@ -528,8 +528,8 @@ def estimate_distances(
                       np.concatenate([v_e, v_e, v_e, v_e - 1]))
     p_floor = p3[:n]
     on_floor = np.isfinite(p_floor[:, 2]) & (b[:, 3] < intr.height - s.min_bottom_margin_px) & inside
-    cam = mount.translation()
-    fb3 = mount.optical_to_base(p3)
+    rot, cam = mount_frame(mount)
+    fb3 = p3 @ rot.T + cam  # mount.optical_to_base
     r3 = np.hypot(fb3[:, 0] - cam[0], fb3[:, 1] - cam[1]).reshape(4, n)
     with np.errstate(invalid="ignore"):
         # near the horizon one pixel is metres of floor: such a contact is no measurement
@@ -543,6 +543,7 @@ def estimate_distances(
     beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
     hidden = np.zeros(n, bool)  # contact statistic: only occluders crossing the box's lower edge
     if s.statistic == "contact":
+        rf, rz = range_factor(intr, mount), rise_factor(intr, mount)  # (cached per camera)
         fx, fy = s.contact_region
         w_, h_ = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
         region = np.column_stack([b[:, 0] + 0.5 * (1 - fx) * w_, b[:, 3] - fy * h_,
@@ -558,7 +559,7 @@ def estimate_distances(
                                     0.5 * (region[:, 1] + region[:, 3]), 0.5 * (region[:, 3] - region[:, 1]),
                                     s.grid, intr.width, intr.height)
         samples, obj_samples, flat, n_valid, n_in = contact_samples(
-            d, range_factor(intr, mount), rise_factor(intr, mount), mount.height, us, vs,
+            d, rf, rz, mount.height, us, vs,
             s.floor_height_m, s.floor_height_rel, bound)
         beyond = on_floor & (n_valid > 0) & (n_in < np.minimum(s.min_valid_pixels, n_valid))
         # nothing at or before the contact: what the depth says, unbounded (the nearest layer)
@@ -586,9 +587,11 @@ def estimate_distances(
         # the object is hidden (no distance).
         below = _below_edge_ranges(d, b, intr, mount, s)
         check = far_rows & ~transparent & (b[:, 3] + s.spill_rows_px < intr.height)
+        # one sort of the frame's samples serves every layer split and the scorer
+        obj_sorted = np.sort(obj_samples, axis=1)
         r_depth, _, pick, lo, hi, hidden = object_layer(
             obj_samples, bound, far_rows, frac, s.layer_tol_m, s.layer_tol_rel, s.contact_q,
-            below, check, s.spill_fraction * s.grid)
+            below, check, s.spill_fraction * s.grid, sorted_samples=obj_sorted)
         # The kernel sets aside one layer that continues below the box; the layer it takes
         # instead can be a second occluder standing in front (a person before a pillar, two
         # people), which the same reasoning rules out: set aside again, up to spill_rounds
@@ -605,7 +608,7 @@ def estimate_distances(
             bound_k = lo[k] - (s.layer_tol_m + s.layer_tol_rel * lo[k])
             r2, _, p2, lo2, hi2, hid2 = object_layer(
                 obj_samples[k], bound_k, far_rows[k], frac[k], s.layer_tol_m, s.layer_tol_rel,
-                s.contact_q, below[k], check[k], s.spill_fraction * s.grid)
+                s.contact_q, below[k], check[k], s.spill_fraction * s.grid, sorted_samples=obj_sorted[k])
             gone = ~np.isfinite(r2) | hid2
             r_depth[k], hidden[k] = np.where(gone, np.nan, r2), gone
             pick[k], lo[k], hi[k] = p2, lo2, hi2
@@ -633,10 +636,10 @@ def estimate_distances(
             # the learned choice among the box's depth layers (see layer_weights)
             flags = np.column_stack([on_floor, above, cut, transparent, cls.member(s.bottom_classes)])
             new_lo, new_hi, n_cand, feats = score_layers(
-                obj_samples, below, d, range_factor(intr, mount), rise_factor(intr, mount), mount.height, b, lo, hi,
+                obj_samples, below, d, rf, rz, mount.height, b, lo, hi,
                 bound, r_floor, flags, np.asarray(s.layer_weights), s.grid, s.layer_tol_m, s.layer_tol_rel,
                 s.floor_height_m, s.floor_height_rel, s.ring_offset_px, s.layer_candidates, s.keep_layer_features,
-                s.force_layer, ~hidden & np.isfinite(r_depth))
+                s.force_layer, ~hidden & np.isfinite(r_depth), sorted_samples=obj_sorted)
             chose = (n_cand >= 2) & ~hidden & np.isfinite(r_depth)
             k = np.flatnonzero(chose & np.isfinite(new_lo))
             if len(k):
@@ -660,7 +663,7 @@ def estimate_distances(
             rv = np.minimum(np.ceil(s.refine_cells * cell_v), s.refine_max_px).astype(np.int64)
             bi = np.column_stack([np.floor(b[:, 0]), np.floor(b[:, 1]), np.ceil(b[:, 2]), np.ceil(b[:, 3])])
             r_ref, px_ref = refine_near_part(
-                d, range_factor(intr, mount), rise_factor(intr, mount), mount.height, px_pick, lo, hi,
+                d, rf, rz, mount.height, px_pick, lo, hi,
                 np.isfinite(r_depth), bi, ru, rv, s.refine_half_px, s.layer_tol_m, s.layer_tol_rel,
                 s.floor_height_m, s.floor_height_rel)
             good = np.isfinite(r_ref) & np.isfinite(r_depth)
@@ -733,53 +736,63 @@ def estimate_distances(
     reason[use_floor & ~through & ~before] = "too few valid depth pixels; floor contact used"
     none = ~(use_depth | use_floor)
     if np.any(none):
-        why = np.array(
-            [f"too few valid depth pixels ({v:.0f} < {m:.0f})" for v, m in zip(valid_px[none], min_px[none], strict=True)],
+        # each rule's reason in turn (a later one, where it applies too, says more); the count
+        # message, formatted box by box, only where none of them applies (formatting every
+        # box's first cost more than the rest of this block)
+        rules = (
+            ((valid_px >= min_px) & ~np.isfinite(r_depth), (
+                "only floor-level depth in the box: no surface of the object above the floor"
+            )),
+            (transparent & ~on_floor, (
+                "too few valid depth pixels, and the box's bottom edge is not on the floor"
+            )),
+            (unusable, (
+                "depth in the box is not the glass, and its floor contact is too far to measure "
+                f"(one pixel moves it more than {s.floor_max_m_per_px} m)"
+            )),
+            (out_of_reach, (
+                f"the box's floor contact is beyond the depth sensor's {s.depth_max_m:g} m reach: "
+                "the depth in it is something nearer than the object"
+            )),
+            # (a reach rule's reason, where one applies too, says more)
+            (hidden & ~past_reach, (
+                "the depth in the box is an occluder (its surface continues below the box's lower edge) "
+                "and nothing else in the box has a return"
+            )),
+            (occluded_far, (
+                f"the box's floor contact is at the depth sensor's {s.depth_max_m:g} m reach and most "
+                "of the box has no return: the depth in it, well in front of the contact, is an "
+                "occluder; the object is beyond reach"
+            )),
+            (unseen_above, (
+                f"the box is above the horizon (no floor contact) and less than {100 * s.above_empty_fraction:.0f} % "
+                "of it has a return: the object's own pixels gave none (beyond reach), the depth in it is "
+                "something else"
+            )),
+            (~inside, "box lies outside the image"),
+        )
+        ruled = np.zeros(n, bool)
+        for mask, _ in rules:
+            ruled |= mask
+        few = np.flatnonzero(none & ~ruled)
+        reason[few] = np.array(
+            [f"too few valid depth pixels ({v:.0f} < {m:.0f})" for v, m in zip(valid_px[few], min_px[few], strict=True)],
             dtype=object,
         )
-        why[(valid_px >= min_px)[none] & ~np.isfinite(r_depth)[none]] = (
-            "only floor-level depth in the box: no surface of the object above the floor"
-        )
-        why[transparent[none] & ~on_floor[none]] = (
-            "too few valid depth pixels, and the box's bottom edge is not on the floor"
-        )
-        why[unusable[none]] = (
-            "depth in the box is not the glass, and its floor contact is too far to measure "
-            f"(one pixel moves it more than {s.floor_max_m_per_px} m)"
-        )
-        why[out_of_reach[none]] = (
-            f"the box's floor contact is beyond the depth sensor's {s.depth_max_m:g} m reach: "
-            "the depth in it is something nearer than the object"
-        )
-        # (a reach rule's reason, where one applies too, says more)
-        why[(hidden & ~past_reach)[none]] = (
-            "the depth in the box is an occluder (its surface continues below the box's lower edge) "
-            "and nothing else in the box has a return"
-        )
-        why[occluded_far[none]] = (
-            f"the box's floor contact is at the depth sensor's {s.depth_max_m:g} m reach and most "
-            "of the box has no return: the depth in it, well in front of the contact, is an "
-            "occluder; the object is beyond reach"
-        )
-        why[unseen_above[none]] = (
-            f"the box is above the horizon (no floor contact) and less than {100 * s.above_empty_fraction:.0f} % "
-            "of it has a return: the object's own pixels gave none (beyond reach), the depth in it is "
-            "something else"
-        )
-        why[~inside[none]] = "box lies outside the image"
-        reason[none] = why
+        for mask, text in rules:
+            reason[none & mask] = text
 
     # Depth method: the point at the robust range on the ray of the pixel it came from, i.e.
     # the near part of the hazard (what clearance is about), not the box centre.
     px = flat[np.arange(n), pick] if n else np.zeros(0, np.intp)
     if refined_px is not None:
         px = refined_px
-    rc = pixel_rays(intr, px % intr.width, px // intr.width) @ mount.rotation_base_optical().T
+    rc = pixel_rays(intr, px % intr.width, px // intr.width) @ rot.T
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(use_depth, r_depth, np.nan) / np.hypot(rc[:, 0], rc[:, 1])
     p_base = cam + rc * scale[:, None]
     p_base[use_floor] = fb[use_floor]
-    p_opt = mount.base_to_optical(p_base)
+    p_opt = (p_base - cam) @ rot  # mount.base_to_optical
     dist = np.hypot(p_base[:, 0] - cam[0], p_base[:, 1] - cam[1])
     clearance = np.hypot(p_base[:, 0], p_base[:, 1]) - s.zones.footprint_radius_m
     bearing = np.arctan2(p_base[:, 1], p_base[:, 0])
