@@ -15,8 +15,8 @@ No click here: `app/cli/experiments_geometry.py` is the command and prints what 
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -242,22 +242,30 @@ def range_bin(d: float) -> str:
     return f"range {REACH_M:g}+ m"
 
 
-def collect_records(store: Any, settings: DistanceSettings,
-                    progress: Callable[[float, str], None] | None = None,
-                    oracle: bool = True) -> tuple[list[dict], int, int, int]:
-    """One record per scored box of the store's synthetic frames: image, object id, class,
-    occlusion level, method, true and estimated range, signed range error and squared map
-    position error (None without a distance), the no-distance reason, box, and (with
-    `oracle`) the perfect-layer-choice errors of `oracle_errors`. Also returns the number of frames, the
-    objects with nothing measurable and the frames that did not re-render to their labels."""
+class ScoredFrame(NamedTuple):
+    """One stored synthetic frame as the distance experiment and the scorer's fit read it:
+    its scored objects (enough visible pixels), the exact re-render (None: it did not
+    reproduce its labels), and the estimator's inputs."""
+
+    image_id: int
+    objects: list[dict]
+    frame: Any | None
+    world: Any = None
+    intr: Any = None
+    mount: Any = None
+    pose: Any = None
+    depth: np.ndarray | None = None
+    boxes: np.ndarray | None = None
+
+
+def scored_frames(store: Any, progress: Callable[[float, str], None] | None = None) -> Iterator[ScoredFrame]:
+    """The store's synthetic frames with objects to score, each re-rendered for its ground
+    truth (one simulator per world, kept between frames), with progress per stored image."""
     from app.jobs.kinds.perception import camera_mount_for
     from inference.depth import to_metres
-    from inference.distance import estimate_distances, range_factor
     from inference.intrinsics_io import from_store
 
     cache: dict[int, tuple] = {}
-    recs: list[dict] = []
-    skipped = mismatched = 0
     ids = store.image_ids(source="synthetic")
     for n_done, iid in enumerate(ids):
         if progress is not None:
@@ -269,15 +277,32 @@ def collect_records(store: Any, settings: DistanceSettings,
             continue
         frame = rerender_frame(meta, cache)
         if frame is None:
-            mismatched += 1
+            yield ScoredFrame(iid, objs, None)
             continue
-        world = cache[int(meta["world_seed"])][0].world
-        intr = from_store(img["intrinsics"])
-        mount = camera_mount_for(img)
-        pose = _image_pose(img)
-        depth = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
         boxes = np.array([o["box"] for o in objs], float)
         boxes[:, 2:] += 1  # the sim's boxes are inclusive pixel bounds
+        yield ScoredFrame(iid, objs, frame, cache[int(meta["world_seed"])][0].world, from_store(img["intrinsics"]),
+                          camera_mount_for(img), _image_pose(img),
+                          to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0)), boxes)
+
+
+def collect_records(store: Any, settings: DistanceSettings,
+                    progress: Callable[[float, str], None] | None = None,
+                    oracle: bool = True) -> tuple[list[dict], int, int, int]:
+    """One record per scored box of the store's synthetic frames: image, object id, class,
+    occlusion level, method, true and estimated range, signed range error and squared map
+    position error (None without a distance), the no-distance reason, box, and (with
+    `oracle`) the perfect-layer-choice errors of `oracle_errors`. Also returns the number of frames, the
+    objects with nothing measurable and the frames that did not re-render to their labels."""
+    from inference.distance import estimate_distances, range_factor
+
+    recs: list[dict] = []
+    skipped = mismatched = 0
+    for sf in scored_frames(store, progress):
+        if sf.frame is None:
+            mismatched += 1
+            continue
+        iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
         res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, settings)
         est_xy = pose.base_to_map(res.point_base)[:, :2]
         rfac = range_factor(intr, mount)
@@ -296,7 +321,7 @@ def collect_records(store: Any, settings: DistanceSettings,
                          "sq_m2": float(np.sum((est_xy[j] - gt[0]) ** 2)) if ok else None,
                          "reason": None if ok else str(res.reason[j]),
                          "box": [int(x) for x in o["box"]], "oracle": orc})
-    return recs, len(ids), skipped, mismatched
+    return recs, len(store.image_ids(source="synthetic")), skipped, mismatched
 
 
 def group_stats(rs: list[dict]) -> dict:
@@ -396,32 +421,15 @@ def scorer_training_data(store: Any, progress: Callable[[float, str], None] | No
     no distance. The rules' layer costs what the rules give (forcing it changes nothing)."""
     from dataclasses import replace
 
-    from app.jobs.kinds.perception import camera_mount_for
-    from inference.depth import to_metres
     from inference.distance import estimate_distances, range_factor
-    from inference.intrinsics_io import from_store
 
     base = replace(settings or DistanceSettings(), keep_layer_features=True, force_layer=None)
     k_max = base.layer_candidates
-    cache: dict[int, tuple] = {}
     feats, valid, costs = [], [], []
-    ids = store.image_ids(source="synthetic")
-    for n_done, iid in enumerate(ids):
-        if progress is not None:
-            progress((n_done + 1) / len(ids), f"image {iid}")
-        img = store.image(iid)
-        meta = img.get("meta") or {}
-        objs = [o for o in meta.get("objects", []) if o.get("visible_px", 0) >= MIN_VISIBLE_PX]
-        if not objs or meta.get("world_seed") is None:
+    for sf in scored_frames(store, progress):
+        if sf.frame is None:
             continue
-        frame = rerender_frame(meta, cache)
-        if frame is None:
-            continue
-        world = cache[int(meta["world_seed"])][0].world
-        intr, mount, pose = from_store(img["intrinsics"]), camera_mount_for(img), _image_pose(img)
-        depth = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
-        boxes = np.array([o["box"] for o in objs], float)
-        boxes[:, 2:] += 1  # the sim's boxes are inclusive pixel bounds
+        _iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
         classes = [o["class"] for o in objs]
         rfac = range_factor(intr, mount)
         gts = [object_truth(frame, world, int(o["id"]), pose, rfac) for o in objs]
