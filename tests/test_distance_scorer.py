@@ -192,3 +192,16 @@ def test_distance_fit_command_prints_the_fit_of_its_stores(tmp_path, capsys) -> 
     ours, rules = scorer_cost(want, data)
     assert got["stores"] == [{"store": str(path), "boxes": len(data[0]), "rules_sq_m2": rules, "scorer_sq_m2": ours}]
     assert main(["experiment", "distance-fit", str(tmp_path / "none.db")]) != 0  # a missing store is refused
+
+
+def test_a_job_can_run_the_rules_alone() -> None:
+    """`layer_scorer: false` in a distance job's params (`hazardnav distance --no-layer-scorer`)
+    turns the scorer off; left out it is on; anything but a boolean is refused by name."""
+    from app.jobs.context import JobFailed
+    from app.jobs.kinds.perception import distance_settings_from
+
+    assert distance_settings_from({}).layer_weights == LAYER_SCORER_WEIGHTS
+    assert distance_settings_from({"layer_scorer": True}).layer_weights == LAYER_SCORER_WEIGHTS
+    assert distance_settings_from({"layer_scorer": False}).layer_weights is None
+    with pytest.raises(JobFailed, match="layer_scorer: 'no'"):
+        distance_settings_from({"layer_scorer": "no"})

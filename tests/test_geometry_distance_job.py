@@ -65,4 +65,5 @@ def test_distance_cli(store) -> None:
     path = store.path
     store.close()
     assert main(["--db", str(path), "distance", str(run), "--statistic", "median"]) == 0
+    assert main(["--db", str(path), "distance", str(run), "--no-layer-scorer"]) == 0  # the rules alone
     assert main(["--db", str(path), "distance", "999"]) == 1  # no such run: one line, exit 1

@@ -93,6 +93,8 @@ def register(cli: click.Group) -> None:
     @click.option("--red", "red_m", type=float, default=None, help="Red zone below this clearance (m).")
     @click.option("--yellow", "yellow_m", type=float, default=None, help="Yellow zone below this clearance (m).")
     @click.option("--footprint", "footprint_radius_m", type=float, default=None, help="Robot footprint radius (m).")
+    @click.option("--layer-scorer/--no-layer-scorer", default=None,
+                  help="Re-choose each box's depth layer with the learned scorer (default on); off: the rules alone.")
     @pass_ctx
     def distance(ctx: CliContext, run_id: int, **opts) -> None:
         """Safe distance, method, 3D position and zone for every detection of RUN_ID."""

@@ -69,8 +69,10 @@ def pose_for(image: dict):
 def distance_settings_from(params: dict):
     """DistanceSettings from job params: any of its fields by name (inference/distance.py
     documents each; lists for the class tuples), zones as red_m, yellow_m,
-    footprint_radius_m. Each value is cast to its field's type, taken from the default, so
-    a setting added to DistanceSettings is settable from a job without a change here."""
+    footprint_radius_m, and layer_scorer: false for the rules alone (a null value means
+    "the default" here, so layer_weights cannot be switched off by itself). Each value is
+    cast to its field's type, taken from the default, so a setting added to
+    DistanceSettings is settable from a job without a change here."""
     import dataclasses
 
     from inference.distance import DistanceError, DistanceSettings, ZoneSettings
@@ -92,6 +94,12 @@ def distance_settings_from(params: dict):
         except (TypeError, ValueError):
             raise JobFailed(f"distance setting {f.name}: {value!r} is not a "
                             f"{type(default).__name__}") from None
+    scorer = params.get("layer_scorer")
+    if scorer is not None:
+        if not isinstance(scorer, bool):
+            raise JobFailed(f"distance setting layer_scorer: {scorer!r} is not true or false")
+        if not scorer:
+            kw["layer_weights"] = None
     try:
         return DistanceSettings(zones=ZoneSettings(**z), **kw)
     except DistanceError as e:
