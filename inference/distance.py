@@ -640,7 +640,7 @@ def estimate_distances(
                 bound, r_floor, flags, np.asarray(s.layer_weights), s.grid, s.layer_tol_m, s.layer_tol_rel,
                 s.floor_height_m, s.floor_height_rel, s.ring_offset_px, s.layer_candidates, s.keep_layer_features,
                 s.force_layer, ~hidden & np.isfinite(r_depth), sorted_samples=obj_sorted)
-            chose = (n_cand >= 2) & ~hidden & np.isfinite(r_depth)
+            chose = n_cand >= 2  # (rows not scored, occluder-only or without depth, have no candidates)
             k = np.flatnonzero(chose & np.isfinite(new_lo))
             if len(k):
                 lo[k], hi[k] = new_lo[k], new_hi[k]
