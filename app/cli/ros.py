@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
+from app.cli.camera import camera_mount_options, mount_from_options
 from app.cli.main import CliContext, pass_ctx
 from app.cli.serve import ui_address
 
@@ -58,16 +59,18 @@ def register(cli: click.Group) -> None:
     @click.option("--split", default="train", show_default=True,
                   help="Store split the imported frames go into (train, val or test).")
     @_topic_options
+    @camera_mount_options
     @pass_ctx
     def import_(ctx: CliContext, path: str, every: int, hz: float | None, start: float | None,
                 end: float | None, split: str, color_topic, depth_topic, camera_info_topic,
-                odometry_topic) -> None:
+                odometry_topic, camera_height, camera_pitch, camera_forward) -> None:
         """Import a bag's camera frames (RGB, depth, intrinsics, pose) for annotation."""
         from app.ros.bag_import import import_bag
         from app.ros.frames import FrameOptions, TopicMap
 
         topics = TopicMap(color=color_topic, depth=depth_topic, camera_info=camera_info_topic,
                           odometry=odometry_topic)
+        mount = mount_from_options(camera_height, camera_pitch, camera_forward)
         store = ctx.open_store()
         bar = tqdm(desc="bag frames", unit="frame")
 
@@ -77,7 +80,8 @@ def register(cli: click.Group) -> None:
 
         try:
             counts = import_bag(store, path, topics=topics, split=split, progress=progress,
-                                options=FrameOptions(every=every, hz=hz, start=start, end=end))
+                                options=FrameOptions(every=every, hz=hz, start=start, end=end),
+                                mount=mount)
         finally:
             bar.close()
             store.close()
@@ -106,25 +110,32 @@ def register(cli: click.Group) -> None:
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML drawn under the replay.")
     @ui_address
+    @camera_mount_options
     @pass_ctx
-    def replay(ctx: CliContext, path: Path, map_yaml: Path | None, host: str, port: int) -> None:
+    def replay(ctx: CliContext, path: Path, map_yaml: Path | None, host: str, port: int,
+               camera_height, camera_pitch, camera_forward) -> None:
         """Play BAG on the Live map through the perception pipeline (speed slider, pause).
         Frames are shown at recorded speed; when the pipeline falls behind, frames are
         dropped, not queued, and the achieved updates/s is shown."""
         from app.cli.serve import run_ui
 
-        run_ui(ctx.db_path, host, port, with_worker=False, bag=path, map_yaml=map_yaml)
+        run_ui(ctx.db_path, host, port, with_worker=False, bag=path, map_yaml=map_yaml,
+               mount=mount_from_options(camera_height, camera_pitch, camera_forward))
 
     @cli.command("live")
     @click.option("--rosbridge", required=True, help="rosbridge server, e.g. ws://robot:9090.")
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML of the robot's map.")
     @ui_address
+    @camera_mount_options
     @pass_ctx
-    def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, host: str, port: int) -> None:
+    def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, host: str, port: int,
+             camera_height, camera_pitch, camera_forward) -> None:
         """Drive the Live map from a robot over rosbridge; publish hazards and zone back."""
         from app.cli.serve import run_ui
         from app.ros.live import parse_url
 
         parse_url(rosbridge)  # a bad URL fails here, before the UI starts
-        run_ui(ctx.db_path, host, port, with_worker=False, rosbridge=rosbridge, map_yaml=map_yaml)
+        mount = mount_from_options(camera_height, camera_pitch, camera_forward)
+        run_ui(ctx.db_path, host, port, with_worker=False, rosbridge=rosbridge, map_yaml=map_yaml,
+               mount=mount)

@@ -12,9 +12,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import click
 
+from app.cli.camera import camera_mount_options, mount_from_options
 from app.cli.main import CliContext, pass_ctx
 
 
@@ -44,15 +46,16 @@ class WorkerProcess:
 
 def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
            bag: Path | None = None, map_yaml: Path | None = None,
-           rosbridge: str | None = None) -> None:
+           rosbridge: str | None = None, mount: Any = None) -> None:
     """Serve until Ctrl+C; restart the worker if it dies. The Live map's source is the
-    simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`)."""
+    simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`);
+    `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None."""
     from app.ui.server import HazardnavUI, UiOptions
 
     ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live,
                                         bag=str(bag) if bag else None,
                                         map_yaml=str(map_yaml) if map_yaml else None,
-                                        rosbridge=rosbridge))
+                                        rosbridge=rosbridge, mount=mount))
     worker = WorkerProcess(db_path) if with_worker else None
     if host not in ("127.0.0.1", "localhost", "::1"):
         click.echo(f"warning: listening on {host}: viser has no login, anyone who can reach "
@@ -95,11 +98,13 @@ def register(cli: click.Group) -> None:
                   default=None, help="Replay this ROS bag on the Live map (instead of the sim).")
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML drawn under a bag replay.")
+    @camera_mount_options
     @pass_ctx
     def serve(ctx: CliContext, host: str, port: int, with_worker: bool, no_live: bool,
-              bag: Path | None, map_yaml: Path | None) -> None:
+              bag: Path | None, map_yaml: Path | None, camera_height, camera_pitch, camera_forward) -> None:
         """Open the operator UI (Annotate, Review, Jobs, Live map) in a browser."""
-        run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml)
+        run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml,
+               mount=mount_from_options(camera_height, camera_pitch, camera_forward))
 
     @cli.command("demo")
     @ui_address

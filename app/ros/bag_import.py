@@ -10,21 +10,26 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from app.ros.frames import FrameOptions, TopicMap, iter_frames
 
 
 def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
                options: FrameOptions | None = None, split: str = "train",
-               progress: Callable[[int, int], None] | None = None) -> dict:
+               progress: Callable[[int, int], None] | None = None, mount: Any = None) -> dict:
     """Import a bag's camera frames; returns counts {"frames", "new", "with_depth", ...}.
 
     `progress(done, total)` is called after each frame (tqdm in the CLI, job progress in a job).
+    `mount` (an inference.camera.CameraMount) is stored with every frame as its
+    `camera_mount`, which the distance job reads; without it the job uses the default mount.
     """
     total = {"n": 0}
     counts = {"frames": 0, "new": 0, "with_depth": 0, "with_pose": 0, "with_intrinsics": 0}
     before = store.count_images()
     name = Path(path).name
+    camera = {} if mount is None else {"camera_mount": {"height": mount.height, "pitch": mount.pitch,
+                                                        "forward": mount.forward}}
     try:
         with store.atomic():
             for frame in iter_frames(path, topics, options,
@@ -35,7 +40,7 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
                     depth=frame.depth_mm, depth_scale=1000.0,
                     intrinsics=frame.intrinsics.to_dict() if frame.intrinsics else None,
                     capture_time=frame.time, pose=frame.pose,
-                    meta={"bag": str(path), "frame_index": frame.index},
+                    meta={"bag": str(path), "frame_index": frame.index, **camera},
                 )
                 counts["frames"] += 1
                 counts["with_depth"] += frame.depth_mm is not None

@@ -310,9 +310,13 @@ class _CameraSource:
     source's own map, else an empty floor), the pipeline without simulator ground truth
     (detections need an active model), and BagFrame -> pipeline Frame."""
 
-    def _setup(self, map_yaml: str | None, own_grid: Any, fps: float, detect_stage: Any) -> None:
+    def _setup(self, map_yaml: str | None, own_grid: Any, fps: float, detect_stage: Any,
+               mount: Any = None) -> None:
         from app.pipeline import Distances, FramePipeline, Hazards, Track, TruthDetections, Zones
+        from inference.camera import CameraMount
         from maps.grid import OccupancyGrid
+
+        self.mount = mount or CameraMount()  # a bag or a robot does not say where its camera sits
 
         self.fps = fps
         self.dt = 1.0 / fps
@@ -343,14 +347,13 @@ class _CameraSource:
 
     def _to_frame(self, bf: Any):
         from app.pipeline import Frame
-        from inference.camera import CameraMount
 
         self.frames_read += 1
         if bf.pose is not None:
             self.pose = tuple(float(v) for v in bf.pose)
         self.t = bf.time
         return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
-                     intrinsics=bf.intrinsics, mount=CameraMount())
+                     intrinsics=bf.intrinsics, mount=self.mount)
 
 
 class BagReplay(_CameraSource):
@@ -358,11 +361,11 @@ class BagReplay(_CameraSource):
     Without --map the ground plane is the bag's own OccupancyGrid, else an empty floor."""
 
     def __init__(self, bag: str, map_yaml: str | None = None, fps: float = 10.0,
-                 detect_stage: Any = None) -> None:
+                 detect_stage: Any = None, mount: Any = None) -> None:
         from app.ros.frames import read_map
 
         self.bag = bag
-        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage)
+        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage, mount)
         self._clock: float | None = None  # playback time in the bag's clock
         self._wall: float | None = None
         self._it = None
@@ -413,11 +416,11 @@ class LiveRobot(_CameraSource):
     are published back to the robot. The map and tracks persist across reconnects."""
 
     def __init__(self, url: str, map_yaml: str | None = None, fps: float = 10.0,
-                 detect_stage: Any = None, topics: Any = None) -> None:
+                 detect_stage: Any = None, topics: Any = None, mount: Any = None) -> None:
         from app.ros.live import RosbridgeSource
 
         self.url = url
-        self._setup(map_yaml, None, fps, detect_stage)
+        self._setup(map_yaml, None, fps, detect_stage, mount)
         self._latest = None
         self._cond = threading.Condition()
         self.source = RosbridgeSource(url, self._on_frame, topics)
@@ -476,9 +479,10 @@ class LiveMap:
 
     def __init__(self, server: viser.ViserServer, app: AppState, fps: float = 10.0,
                  seed: int = 0, bag: str | None = None, map_yaml: str | None = None,
-                 rosbridge: str | None = None) -> None:
+                 rosbridge: str | None = None, mount: Any = None) -> None:
         self.server, self.app = server, app
         self.bag, self.map_yaml, self.rosbridge = bag, map_yaml, rosbridge
+        self.mount = mount  # the real camera's CameraMount for a bag or robot (None: the default)
         self.fps = fps
         self.seed = seed
         self.scene = LiveScene(server.scene)
@@ -518,9 +522,10 @@ class LiveMap:
                                      load=store_detector_loader(store))
             if self.rosbridge:
                 self.drive = LiveRobot(self.rosbridge, self.map_yaml, fps=self.fps,
-                                       detect_stage=detect)
+                                       detect_stage=detect, mount=self.mount)
             elif self.bag:
-                self.drive = BagReplay(self.bag, self.map_yaml, fps=self.fps, detect_stage=detect)
+                self.drive = BagReplay(self.bag, self.map_yaml, fps=self.fps, detect_stage=detect,
+                                       mount=self.mount)
             else:
                 self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect)
             self.scene.set_map(self.drive.grid)

@@ -11,6 +11,7 @@ import logging
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import viser
 
@@ -36,6 +37,7 @@ class UiOptions:
     bag: str | None = None  # replay this ROS bag on the Live map instead of the simulator
     map_yaml: str | None = None  # map_server YAML for the bag replay's ground plane
     rosbridge: str | None = None  # ws://HOST:9090 of a live robot (instead of the simulator)
+    mount: Any = None  # the bag's / robot's CameraMount (None: the default mount)
 
 
 class HazardnavUI:
@@ -60,7 +62,7 @@ class HazardnavUI:
         self._stop = threading.Event()
         self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps,
                                     bag=self.options.bag, map_yaml=self.options.map_yaml,
-                                    rosbridge=self.options.rosbridge)
+                                    rosbridge=self.options.rosbridge, mount=self.options.mount)
         self.state.live = self.live
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
