@@ -28,6 +28,9 @@ class BagSpec:
     tf: bool = False
     grid: bool = False
     t0: float = 1000.0
+    # /tf_static base_link -> camera_link -> camera_color_optical_frame: (height m, pitch deg down,
+    # forward m, yaw deg); None = no static transforms
+    camera_tf: tuple[float, float, float, float] | None = None
 
 
 def frame_rgb(i: int, w: int, h: int) -> np.ndarray:
@@ -93,6 +96,8 @@ def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
         c_tf = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts) if spec.tf else None
         c_grid = (writer.add_connection("/map", "nav_msgs/msg/OccupancyGrid", typestore=ts)
                   if spec.grid else None)
+        c_static = (writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+                    if spec.camera_tf else None)
 
         def write(conn, t: float, msg) -> None:
             writer.write(conn, int(round(t * 1e9)), ser(msg, conn.msgtype))
@@ -122,6 +127,23 @@ def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
                 header=header(spec.t0 - 0.5, "map"), info=info, data=data))
         if spec.camera_info_every == 0:
             write(c_info, spec.t0 - 0.2, info_msg(spec.t0 - 0.2))
+        if spec.camera_tf:
+            h, pitch_deg, fwd, yaw_deg = spec.camera_tf
+            p, yw = math.radians(pitch_deg) / 2, math.radians(yaw_deg) / 2
+            # yaw about z, then pitch about the new y (positive pitch looks down, as REP-103 has it)
+            q_link = (-math.sin(p) * math.sin(yw), math.sin(p) * math.cos(yw), math.cos(p) * math.sin(yw),
+                      math.cos(p) * math.cos(yw))
+
+            def tr(parent: str, child: str, xyz, q):
+                return T["geometry_msgs/msg/TransformStamped"](
+                    header=header(spec.t0 - 0.3, parent), child_frame_id=child,
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=T["geometry_msgs/msg/Vector3"](x=xyz[0], y=xyz[1], z=xyz[2]),
+                        rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+
+            write(c_static, spec.t0 - 0.3, T["tf2_msgs/msg/TFMessage"](transforms=[
+                tr("base_link", "camera_link", (fwd, 0.0, h), q_link),
+                tr("camera_link", "camera_color_optical_frame", (0.0, 0.015, 0.0), (-0.5, 0.5, -0.5, 0.5))]))
         for i in range(spec.frames):
             t = spec.t0 + i / spec.hz
             if spec.camera_info_every and i % spec.camera_info_every == 0:

@@ -69,3 +69,45 @@ def test_bag_replay_hands_the_mount_to_the_pipeline(tmp_path) -> None:
     res = BagReplay(str(bag), mount=mount).step()
     assert res.frame.mount == mount
     assert BagReplay(str(bag)).frame().mount == CameraMount()
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_the_mount_comes_from_the_bags_tf_static(tmp_path, ros2) -> None:
+    """A RealSense-style chain base_link -> camera_link -> camera_color_optical_frame on
+    /tf_static (the optical frame 1.5 cm to the side, as on a D435): its height, pitch and
+    forward offset become every frame's mount, and the import says where it came from."""
+    from app.ros.bag_import import import_bag
+    from app.ros.frames import iter_frames
+
+    bag = write_bag(tmp_path / ("s" if ros2 else "s.bag"), BagSpec(frames=2, camera_tf=(0.45, 12.0, 0.1, 0.0)),
+                    ros2=ros2)
+    frames = list(iter_frames(bag))
+    m = frames[0].mount
+    assert m.height == pytest.approx(0.45) and m.forward == pytest.approx(0.1)
+    assert m.pitch == pytest.approx(math.radians(12.0))
+    assert "camera_color_optical_frame" in frames[0].mount_note
+    store = Store.open(tmp_path / "s.db")
+    try:
+        counts = import_bag(store, bag)
+        assert "/tf_static" in counts["mount"]
+        assert camera_mount_for(store.image(store.list_images()[0]["id"])) == m
+    finally:
+        store.close()
+    # the user's options win over the bag's transforms
+    db = tmp_path / "o.db"
+    assert main(["--db", str(db), "bag", "import", str(bag), "--camera-height", "0.7"]) == 0
+    store = Store.open(db, create=False)
+    try:
+        assert camera_mount_for(store.image(store.list_images()[0]["id"])).height == 0.7
+    finally:
+        store.close()
+
+
+def test_a_camera_looking_sideways_is_not_taken_as_a_mount(tmp_path) -> None:
+    from app.ros.frames import iter_frames
+
+    bag = write_bag(tmp_path / "y.bag", BagSpec(frames=1, camera_tf=(0.45, 12.0, 0.1, 90.0)))
+    frame = next(iter(iter_frames(bag)))
+    assert frame.mount is None and "to the side" in frame.mount_note
+    plain = next(iter(iter_frames(write_bag(tmp_path / "p.bag", BagSpec(frames=1)))))
+    assert plain.mount is None and "no /tf_static chain" in plain.mount_note

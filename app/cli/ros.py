@@ -88,6 +88,8 @@ def register(cli: click.Group) -> None:
         click.echo(f"imported {counts['frames']} frames ({counts['new']} new; "
                    f"{counts['with_depth']} with depth, {counts['with_intrinsics']} with "
                    f"intrinsics, {counts['with_pose']} with pose)")
+        if counts.get("mount"):
+            click.echo(f"camera mount: {counts['mount']}")
 
     @bag.command("export-results")
     @click.argument("run_id", type=int)

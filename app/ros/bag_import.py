@@ -21,19 +21,23 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
     """Import a bag's camera frames; returns counts {"frames", "new", "with_depth", ...}.
 
     `progress(done, total)` is called after each frame (tqdm in the CLI, job progress in a job).
-    `mount` (an inference.camera.CameraMount) is stored with every frame as its
-    `camera_mount`, which the distance job reads; without it the job uses the default mount.
+    The camera mount stored with every frame (`camera_mount`, which the distance job reads) is
+    `mount` (an inference.camera.CameraMount) when given, else the bag's /tf_static one, else
+    none (the job then uses the default mount); counts["mount"] says which.
     """
     total = {"n": 0}
     counts = {"frames": 0, "new": 0, "with_depth": 0, "with_pose": 0, "with_intrinsics": 0}
     before = store.count_images()
     name = Path(path).name
-    camera = {} if mount is None else {"camera_mount": {"height": mount.height, "pitch": mount.pitch,
-                                                        "forward": mount.forward}}
     try:
         with store.atomic():
             for frame in iter_frames(path, topics, options,
                                      on_total=lambda n: total.__setitem__("n", n)):
+                m = mount or frame.mount
+                camera = {} if m is None else {"camera_mount": {"height": m.height, "pitch": m.pitch,
+                                                                "forward": m.forward}}
+                if "mount" not in counts:
+                    counts["mount"] = _mount_source(mount, frame)
                 store.add_image(
                     frame.encoded if frame.encoded is not None else frame.rgb,
                     split=split, source="bag", name=f"{name}#{frame.index:06d}",
@@ -53,3 +57,12 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
         raise
     counts["new"] = store.count_images() - before
     return counts
+
+
+def _mount_source(given: Any, frame: Any) -> str:
+    """Where the stored camera mount comes from, for the import's summary."""
+    if given is not None:
+        return "the --camera options"
+    if frame.mount is not None:
+        return frame.mount_note
+    return f"none stored, the distance job uses the default ({frame.mount_note})"

@@ -1,7 +1,7 @@
 """ROS messages (as rosbags deserialises them, or as rosbridge JSON dicts) to numpy and poses.
 
 Field names differ between ROS 1 and ROS 2 only in case (`K` vs `k`) and in stamp layout
-(`secs/nsecs` vs `sec/nanosec`); `_get` hides both so one decoder serves bags and rosbridge.
+(`secs/nsecs` vs `sec/nanosec`); `msg_field` hides both so one decoder serves bags and rosbridge.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "mono8", "yuv422", "uyvy", 
 DEPTH_ENCODINGS = {"16UC1", "mono16", "32FC1"}
 
 
-def _get(msg: Any, *names: str, default: Any = None) -> Any:
+def msg_field(msg: Any, *names: str, default: Any = None) -> Any:
+    """The first of `names` present on a message (rosbags object or rosbridge dict)."""
     for n in names:
         if isinstance(msg, dict):
             if n in msg:
@@ -31,12 +32,12 @@ def _get(msg: Any, *names: str, default: Any = None) -> Any:
 
 def stamp_seconds(msg: Any) -> float | None:
     """header.stamp in seconds, or None when the message has no (or a zero) stamp."""
-    header = _get(msg, "header")
-    stamp = _get(header, "stamp") if header is not None else None
+    header = msg_field(msg, "header")
+    stamp = msg_field(header, "stamp") if header is not None else None
     if stamp is None:
         return None
-    sec = _get(stamp, "sec", "secs", default=0)
-    nsec = _get(stamp, "nanosec", "nsecs", default=0)
+    sec = msg_field(stamp, "sec", "secs", default=0)
+    nsec = msg_field(stamp, "nanosec", "nsecs", default=0)
     t = float(sec) + float(nsec) * 1e-9
     return t if t > 0 else None
 
@@ -48,17 +49,17 @@ def _buffer(data: Any) -> bytes | np.ndarray:
 
 
 def image_encoding(msg: Any) -> str:
-    return str(_get(msg, "encoding", default="")).strip()
+    return str(msg_field(msg, "encoding", default="")).strip()
 
 
 def decode_image(msg: Any, where: str) -> np.ndarray:
     """sensor_msgs/Image to an RGB uint8 array (colour encodings) or a depth array
     (16UC1/mono16 -> uint16, 32FC1 -> float32 metres). Honours `step` padding and endianness."""
     enc = image_encoding(msg)
-    h, w = int(_get(msg, "height")), int(_get(msg, "width"))
-    step = int(_get(msg, "step", default=0))
-    big = bool(_get(msg, "is_bigendian", default=False))
-    buf = np.frombuffer(_buffer(_get(msg, "data")), dtype=np.uint8)
+    h, w = int(msg_field(msg, "height")), int(msg_field(msg, "width"))
+    step = int(msg_field(msg, "step", default=0))
+    big = bool(msg_field(msg, "is_bigendian", default=False))
+    buf = np.frombuffer(_buffer(msg_field(msg, "data")), dtype=np.uint8)
     if enc in ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8UC1", "8UC3"):
         ch = {"rgb8": 3, "bgr8": 3, "8UC3": 3, "rgba8": 4, "bgra8": 4}.get(enc, 1)
         rows = _rows(buf, h, w * ch, step, where)
@@ -98,24 +99,24 @@ def _rows(buf: np.ndarray, h: int, row_bytes: int, step: int, where: str) -> np.
 
 def decode_compressed(msg: Any, where: str) -> tuple[np.ndarray, bytes]:
     """sensor_msgs/CompressedImage to (RGB array, the original encoded bytes)."""
-    raw = bytes(_buffer(_get(msg, "data")))
+    raw = bytes(_buffer(msg_field(msg, "data")))
     img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
-        fmt = _get(msg, "format", default="?")
+        fmt = msg_field(msg, "format", default="?")
         raise BagError(f"{where}: compressed image (format '{fmt}') could not be decoded")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), raw
 
 
 def yaw_from_quaternion(q: Any) -> float:
-    x, y, z, w = (float(_get(q, k, default=0.0)) for k in ("x", "y", "z", "w"))
+    x, y, z, w = (float(msg_field(q, k, default=0.0)) for k in ("x", "y", "z", "w"))
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def odometry_pose(msg: Any) -> tuple[float, float, float]:
     """nav_msgs/Odometry to (x, y, yaw) in its header frame."""
-    pose = _get(_get(msg, "pose"), "pose")
-    pos, ori = _get(pose, "position"), _get(pose, "orientation")
-    return float(_get(pos, "x")), float(_get(pos, "y")), yaw_from_quaternion(ori)
+    pose = msg_field(msg_field(msg, "pose"), "pose")
+    pos, ori = msg_field(pose, "position"), msg_field(pose, "orientation")
+    return float(msg_field(pos, "x")), float(msg_field(pos, "y")), yaw_from_quaternion(ori)
 
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:

@@ -21,12 +21,14 @@ from typing import Any
 import numpy as np
 
 from app.ros.bagfile import BagError, open_bag
+from app.ros.camera_tf import StaticTransforms, camera_mount_from_tf
 from app.ros.decode import (
     DEPTH_ENCODINGS,
     decode_compressed,
     decode_image,
     depth_to_mm,
     image_encoding,
+    msg_field,
     odometry_pose,
     stamp_seconds,
     yaw_from_quaternion,
@@ -67,6 +69,8 @@ class BagFrame:
     depth_mm: np.ndarray | None  # HxW uint16 millimetres
     intrinsics: Intrinsics | None
     pose: tuple[float, float, float] | None  # (x, y, yaw)
+    mount: Any = None  # inference.camera.CameraMount from /tf_static, None when the bag has none
+    mount_note: str = ""  # where `mount` came from, or why there is none
 
 
 def _namespace(topic: str) -> str:
@@ -230,6 +234,7 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
         odom_t: list[float] = []
         odom_p: list[tuple[float, float, float]] = []
         tf = _TfBuffer()
+        static3d = StaticTransforms()
         small = [t for t in [tm.camera_info, tm.odometry, *tm.tf] if t]
         for c, bt, msg in msgs(small):
             t = stamp_seconds(msg) or bt
@@ -240,6 +245,8 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
                 odom_p.append(odometry_pose(msg))
             else:
                 tf.add(msg, is_static=c.topic.endswith("tf_static"), fallback_t=bt)
+                if c.topic.endswith("tf_static"):
+                    static3d.add(msg)
         infos.sort(key=lambda x: x[0])
         order = np.argsort(odom_t) if odom_t else []
         odom_t = [odom_t[i] for i in order]
@@ -256,7 +263,11 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
             depth_index.sort()
         depth_times = [d[0] for d in depth_index]
 
-        colour_times = [(stamp_seconds(m) or bt, bt) for _, bt, m in msgs([tm.color])]
+        colour_times, camera_frame = [], None
+        for _, bt, m in msgs([tm.color]):
+            colour_times.append((stamp_seconds(m) or bt, bt))
+            camera_frame = camera_frame or str(msg_field(msg_field(m, "header"), "frame_id", default="") or "")
+        mount, mount_note = camera_mount_from_tf(static3d, camera_frame)
         keep: list[int] = []
         last_t = -np.inf
         for i, (t, bt) in enumerate(colour_times):
@@ -310,7 +321,7 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
                 raise BagError(f"{where}: depth {depth.shape[1]}x{depth.shape[0]} is not aligned "
                                f"with colour {rgb.shape[1]}x{rgb.shape[0]}")
             yield BagFrame(t, i, rgb, encoded, depth, _intrinsics_at(infos, t), _pose_at(
-                odom_t, odom_p, tf, t, opt.pose_tolerance_s))
+                odom_t, odom_p, tf, t, opt.pose_tolerance_s), mount, mount_note)
 
 
 def _intrinsics_at(infos: list[tuple[float, Intrinsics]], t: float) -> Intrinsics | None:

@@ -316,7 +316,9 @@ class _CameraSource:
         from inference.camera import CameraMount
         from maps.grid import OccupancyGrid
 
-        self.mount = mount or CameraMount()  # a bag or a robot does not say where its camera sits
+        # the user's mount, else the bag's /tf_static one (per frame), else the default
+        self.mount_override = mount
+        self.default_mount = CameraMount()
 
         self.fps = fps
         self.dt = 1.0 / fps
@@ -353,7 +355,8 @@ class _CameraSource:
             self.pose = tuple(float(v) for v in bf.pose)
         self.t = bf.time
         return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
-                     intrinsics=bf.intrinsics, mount=self.mount)
+                     intrinsics=bf.intrinsics,
+                     mount=self.mount_override or getattr(bf, "mount", None) or self.default_mount)
 
 
 class BagReplay(_CameraSource):
