@@ -612,6 +612,9 @@ class LiveMap:
             origin = f"source: ROS bag {self.bag}"
         else:
             origin = "source: simulated robot"
+        m = res.frame.mount
+        if m is not None and (self.rosbridge or self.bag):
+            origin += f" · camera {m.height:.2f} m up, {np.degrees(m.pitch):.1f}° down"
         dropped = getattr(self.drive, "dropped", 0)
         if dropped:
             origin += f" ({dropped} frames dropped to keep up)"
