@@ -26,15 +26,14 @@ MAX_SIDEWAYS_M = 0.10
 
 
 def _matrix(tr: Any) -> np.ndarray:
+    """4x4 parent_T_child of a geometry_msgs/TransformStamped."""
+    from scipy.spatial.transform import Rotation
+
     t = msg_field(msg_field(tr, "transform"), "translation")
     q = msg_field(msg_field(tr, "transform"), "rotation")
-    x, y, z, w = (float(msg_field(q, k, default=0.0)) for k in ("x", "y", "z", "w"))
-    n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
-    x, y, z, w = x / n, y / n, z / n, w / n
+    xyzw = [float(msg_field(q, k, default=0.0)) for k in ("x", "y", "z", "w")]
     m = np.eye(4)
-    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    m[:3, :3] = Rotation.from_quat(xyzw if any(xyzw) else [0.0, 0.0, 0.0, 1.0]).as_matrix()
     m[:3, 3] = [float(msg_field(t, k, default=0.0)) for k in ("x", "y", "z")]
     return m
 
