@@ -29,6 +29,14 @@ background layer within a far floor contact, or an occluder filling most of it, 
 fixed rule told from the object. Its 31 weights (LAYER_SCORER_WEIGHTS) are fitted to the
 whole estimator's squared position error on ten seeds' synthetic frames.
 
+Optionally (`refuse_unreliable`, off by default) a reading the refusal predictor expects to
+be more than 1 m^2 off gets no distance, with the reason: a log-linear model of the squared
+error (REFUSAL_WEIGHTS, fitted on the same seeds) over what the estimator saw, i.e. the
+scorer's softmax over the candidate layers (probability of the layer read, margin, entropy,
+the candidates' spread in range), the valid share, the depth against the floor contact, the
+box's size and place and its class. On held-out seeds it catches half the gross misses, but
+three of four readings it refuses were fine, so it is not on by default (see the README).
+
 An object beyond the depth sensor's reach returns nothing; what depth its box holds is
 something nearer. No distance is given, with that reason, when the box's floor contact is
 past the reach and the box mostly without return, when the contact is at the reach, the box
@@ -69,6 +77,12 @@ from inference.depth_layers import (
     robust_with_index,
     score_layers,
     window_stats,
+)
+from inference.distance_refusal import (
+    REFUSAL_FEATURES,
+    REFUSAL_WEIGHTS,
+    predicted_sq_error,
+    refusal_features,
 )
 from labeling.errors import HazardnavError
 
@@ -219,7 +233,19 @@ class DistanceSettings:
         (`hazardnav experiment distance-fit`). None: the rules' choice.
     force_layer / keep_layer_features: the fit's probes: take candidate layer k (range order)
         wherever a box has it, instead of the best-scoring one; keep every box's candidate
-        features in the result (`DistanceResult.layer_features`).
+        features in the result (`DistanceResult.layer_features`), and each reading's refusal
+        features and predicted squared error (`refusal_features`, `predicted_sq_m2`).
+    refuse_unreliable / refusal_weights / refuse_sq_m2: contact statistic with the layer
+        scorer: each reading's squared position error is predicted by a log-linear model
+        (exp of `refusal_weights` . REFUSAL_FEATURES: the scorer's probability for the layer
+        it read, its margin, the candidates' spread in range, the valid share, the box's
+        geometry and class; fitted to the squared error on the scorer's training seeds by
+        `hazardnav experiment distance-refusal-fit`), and with refuse_unreliable a reading
+        predicted worse than refuse_sq_m2 (1 m^2: a metre of error cannot tell the zones
+        apart) gets no distance, with that reason ("ambiguous layers: ..."). Off by default:
+        on the 13 held-out seeds (3, 7, 12, 13-22) only 24 % of the readings it refuses are
+        really more than 1 m^2 off, and it takes a distance from 7.1 % of the boxes; it does
+        halve the gross misses (316 -> 157) and cut the MSE from 0.73 to 0.17 m^2 (README).
     """
 
     inner_fraction: float = 0.5
@@ -264,6 +290,9 @@ class DistanceSettings:
     ring_offset_px: float = 3.0
     force_layer: int | None = None
     keep_layer_features: bool = False
+    refuse_unreliable: bool = False
+    refusal_weights: tuple[float, ...] = REFUSAL_WEIGHTS
+    refuse_sq_m2: float = 1.0
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
@@ -293,6 +322,14 @@ class DistanceSettings:
                                 f"{', '.join(LAYER_FEATURES)}), got {len(self.layer_weights)}")
         if self.layer_candidates < 1:
             raise DistanceError(f"layer_candidates must be >= 1, got {self.layer_candidates}")
+        if len(self.refusal_weights) != len(REFUSAL_FEATURES):
+            raise DistanceError(f"refusal_weights needs {len(REFUSAL_FEATURES)} numbers (one per feature: "
+                                f"{', '.join(REFUSAL_FEATURES)}), got {len(self.refusal_weights)}")
+        if self.refuse_unreliable and (self.statistic != "contact" or self.layer_weights is None):
+            raise DistanceError("refuse_unreliable needs the contact statistic and the layer scorer "
+                                "(its predictor reads the scorer's candidates)")
+        if not self.refuse_sq_m2 > 0:
+            raise DistanceError(f"refuse_sq_m2 must be > 0, got {self.refuse_sq_m2}")
         if self.smooth_q is not None and not (0 <= self.smooth_q <= 100):
             raise DistanceError(f"smooth_q must be in [0, 100] or None, got {self.smooth_q}")
 
@@ -308,7 +345,8 @@ class DistanceResult:
     distance_m: horizontal distance (floor plane) from the camera to the hazard point.
     clearance_m: horizontal distance from the robot footprint edge to the hazard point.
     range_m: the robust horizontal range read from depth in the box, NaN when none was usable
-        (kept even when the floor method overrides it, to show what the depth said).
+        (kept even when the floor method overrides it or the reading is refused, to show what
+        the depth said).
     floor_range_m: horizontal range of the bottom-edge floor contact, NaN when the edge is not
         on the floor (above the horizon, or cut by the image border).
     point_optical / point_base: the hazard point (N, 3) in the optical and robot base frames:
@@ -322,6 +360,9 @@ class DistanceResult:
     layer_features / layer_count: with settings.keep_layer_features, each box's candidate
         layers' features (N, layer_candidates, F) and how many the scorer chose among (0 where
         it did not choose: fewer than two candidates, no depth, or an occluder only).
+    refusal_features / predicted_sq_m2: with keep_layer_features or refuse_unreliable, each
+        box's REFUSAL_FEATURES (N, F; with keep_layer_features) and its reading's predicted
+        squared position error (m^2; NaN where there was no reading to judge).
     """
 
     distance_m: np.ndarray
@@ -337,6 +378,8 @@ class DistanceResult:
     valid_pixels: np.ndarray
     layer_features: np.ndarray | None = None
     layer_count: np.ndarray | None = None
+    refusal_features: np.ndarray | None = None
+    predicted_sq_m2: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.distance_m)
@@ -539,6 +582,8 @@ def estimate_distances(
     transparent = cls.member(s.transparent_classes)
 
     layer_features = layer_count = None  # settings.keep_layer_features: the scorer's inputs
+    # (the refusal predictor, inference/distance_refusal.py, reads them too)
+    want_feats = s.keep_layer_features or (s.refuse_unreliable and s.statistic == "contact")
     refined_px: np.ndarray | None = None  # contact statistic: the near part's pixel, re-read densely
     beyond = np.zeros(n, bool)  # contact statistic: every valid sample lies past the floor contact
     hidden = np.zeros(n, bool)  # contact statistic: only occluders crossing the box's lower edge
@@ -638,7 +683,7 @@ def estimate_distances(
             new_lo, new_hi, n_cand, feats = score_layers(
                 obj_samples, below, d, rf, rz, mount.height, b, lo, hi,
                 bound, r_floor, flags, np.asarray(s.layer_weights), s.grid, s.layer_tol_m, s.layer_tol_rel,
-                s.floor_height_m, s.floor_height_rel, s.ring_offset_px, s.layer_candidates, s.keep_layer_features,
+                s.floor_height_m, s.floor_height_rel, s.ring_offset_px, s.layer_candidates, want_feats,
                 s.force_layer, ~hidden & np.isfinite(r_depth), sorted_samples=obj_sorted)
             chose = n_cand >= 2  # (rows not scored, occluder-only or without depth, have no candidates)
             k = np.flatnonzero(chose & np.isfinite(new_lo))
@@ -648,7 +693,7 @@ def estimate_distances(
                 with np.errstate(invalid="ignore"):
                     inl = (obj_samples[k] >= lo[k, None]) & (obj_samples[k] <= hi[k, None])
                 pick[k] = np.argmin(np.where(inl, obj_samples[k], np.inf), axis=1)
-            if s.keep_layer_features:
+            if want_feats:
                 layer_features, layer_count = feats, np.where(chose, n_cand, 0)
         if s.smooth_q is not None:
             r_sm, pick_sm = layer_near_part(obj_samples, lo, hi, s.grid, s.smooth_q)
@@ -794,6 +839,33 @@ def estimate_distances(
     p_base[use_floor] = fb[use_floor]
     p_opt = (p_base - cam) @ rot  # mount.base_to_optical
     dist = np.hypot(p_base[:, 0] - cam[0], p_base[:, 1] - cam[1])
+    refusal_x = pred_sq = None
+    if want_feats and layer_features is not None:
+        # the refusal predictor: each reading's squared position error, from what it saw
+        refusal_x = refusal_features(b, intr.width, intr.height, valid_px / np.maximum(np.minimum(area, g2), 1.0),
+                                     np.where(enough, r_depth, np.nan), r_floor, dist, use_floor, cls,
+                                     layer_features, layer_count, np.asarray(s.layer_weights))
+        read = use_depth | use_floor
+        pred_sq = np.where(read, predicted_sq_error(refusal_x, s.refusal_weights), np.nan)
+        if s.refuse_unreliable:
+            with np.errstate(invalid="ignore"):
+                refuse = np.flatnonzero(read & (pred_sq > s.refuse_sq_m2))
+            if len(refuse):
+                method[refuse] = METHOD_NONE
+                multi = refusal_x[refuse, REFUSAL_FEATURES.index("multi")] > 0
+                p_top = refusal_x[refuse, REFUSAL_FEATURES.index("p_top")]
+                k_c = layer_count[refuse]
+                reason[refuse] = np.array([
+                    (f"ambiguous layers: predicted squared position error {e:.2g} m^2 > {s.refuse_sq_m2:g} m^2 "
+                     f"(the layer read has probability {p:.2f} among {k} candidate layers)") if m else
+                    (f"unreliable reading: predicted squared position error {e:.2g} m^2 > {s.refuse_sq_m2:g} m^2 "
+                     "(no other depth layer in the box to weigh it against)")
+                    for e, p, k, m in zip(pred_sq[refuse], p_top, k_c, multi, strict=True)], dtype=object)
+                p_base[refuse] = np.nan
+                p_opt[refuse] = np.nan
+                dist[refuse] = np.nan
+    if not s.keep_layer_features:
+        layer_features = layer_count = refusal_x = None
     clearance = np.hypot(p_base[:, 0], p_base[:, 1]) - s.zones.footprint_radius_m
     bearing = np.arctan2(p_base[:, 1], p_base[:, 0])
     return DistanceResult(
@@ -802,4 +874,6 @@ def estimate_distances(
         point_optical=p_opt, point_base=p_base, bearing=bearing,
         method=method, reason=reason, zone=zones_for(clearance, s.zones), valid_pixels=valid_px,
         layer_features=layer_features, layer_count=layer_count,
+        refusal_features=refusal_x, predicted_sq_m2=pred_sq,
     )
+

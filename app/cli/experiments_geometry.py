@@ -42,11 +42,17 @@ def register(cli: click.Group) -> None:
     @click.option("--oracle/--no-oracle", default=True, show_default=True,
                   help="Also score estimators told each object's own pixels (a perfect layer choice) "
                        "on the same noisy depth: the floor this sensor's noise sets, per range.")
+    @click.option("--refuse-unreliable", is_flag=True, default=False,
+                  help="Refuse the readings the refusal predictor expects to be more than 1 m^2 off "
+                       "(DistanceSettings.refuse_unreliable; off by default).")
     @pass_ctx
     def experiment_distance(ctx: CliContext, images: int, seed: int, statistic: str, percentile: float,
-                            oracle: bool) -> None:
+                            oracle: bool, refuse_unreliable: bool) -> None:
         """Reference: distance/3D position of ground-truth boxes vs the simulator's objects."""
-        distance_experiment(ctx, images, seed, {"statistic": statistic, "percentile": percentile}, oracle)
+        settings: dict = {"statistic": statistic, "percentile": percentile}
+        if refuse_unreliable:
+            settings["refuse_unreliable"] = True
+        distance_experiment(ctx, images, seed, settings, oracle)
 
     @experiment.command("distance-fit")
     @click.argument("stores", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
@@ -56,6 +62,19 @@ def register(cli: click.Group) -> None:
         made by `hazardnav --db STORE experiment distance --seed N`) and print its weights, to
         paste as LAYER_SCORER_WEIGHTS in inference/distance.py."""
         distance_fit(list(stores), lam)
+
+    @experiment.command("distance-refusal-fit")
+    @click.argument("stores", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+    @click.option("--held-out", "held_out", multiple=True, type=click.Path(exists=True, dir_okay=False),
+                  help="A store not fitted on, judged with the new weights (repeatable).")
+    @click.option("--lam", type=float, default=None, help="L2 penalty of the fit (default: the shipped one's).")
+    def experiment_distance_refusal_fit(stores: tuple[str, ...], held_out: tuple[str, ...],
+                                        lam: float | None) -> None:
+        """Refit the distance estimator's refusal predictor (DistanceSettings.refuse_unreliable)
+        on the synthetic frames of STORES and print its weights, to paste as REFUSAL_WEIGHTS
+        in inference/distance_refusal.py; per store (and per --held-out store) what refusing above
+        refuse_sq_m2 does: readings refused, how many of them really were gross misses, MSE."""
+        distance_refusal_fit(list(stores), list(held_out), lam)
 
 
 def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict | None = None,
@@ -114,6 +133,59 @@ def distance_fit(paths: list[str], lam: float | None = None) -> dict:
     line = "LAYER_SCORER_WEIGHTS: tuple[float, ...] = (" + ", ".join(f"{x:.4f}" for x in w) + ")"
     click.echo(line)
     out = {"stores": per_store, "weights": [round(float(x), 4) for x in w]}
+    click.echo(json.dumps(out))
+    return out
+
+
+def distance_refusal_fit(paths: list[str], held_out: list[str] | None = None, lam: float | None = None) -> dict:
+    """Collect every store's readings (refusal features and squared position error), fit the
+    refusal predictor on `paths`, print per store (fitted on, then held out) what refusing
+    the readings it predicts worse than the default refuse_sq_m2 does, the totals of each
+    group, the weights and one JSON line."""
+    from app.experiments.distance import (
+        REFUSAL_LAMBDA,
+        fit_refusal,
+        refusal_figures,
+        refusal_training_data,
+    )
+    from inference.distance import DistanceSettings
+    from labeling.store import Store
+
+    def collect(ps: list[str]) -> list[tuple]:
+        out = []
+        for p in ps:
+            store = Store.open(p, create=False)
+            try:
+                with fraction_bar(f"readings and their errors, {p}") as (progress, _log):
+                    out.append(refusal_training_data(store, progress))
+            finally:
+                store.close()
+        return out
+
+    import numpy as np
+
+    data, held = collect(paths), collect(list(held_out or []))
+    w = fit_refusal(data, REFUSAL_LAMBDA if lam is None else lam)
+    thr = DistanceSettings().refuse_sq_m2
+    click.echo(f"refusing readings predicted worse than {thr:g} m^2 (a gross miss: really worse than that)")
+    click.echo(f"{'store':40s} {'readings':>8s} {'refused':>7s} {'of them gross':>13s} {'gross left':>10s} "
+               f"{'MSE m2':>8s} {'MSE kept':>8s}")
+    rows: dict[str, list] = {"fitted": [], "held_out": []}
+    for group, ps, ds in (("fitted", paths, data), ("held_out", list(held_out or []), held)):
+        for p, d in zip(ps, ds, strict=True):
+            fig = {"store": p, **refusal_figures(w, d, thr)}
+            rows[group].append(fig)
+            click.echo(f"{p[-40:]:40s} {fig['readings']:8d} {fig['refused']:7d} {fig['refused_gross']:13d} "
+                       f"{fig['gross_left']:3d} of {fig['gross']:3d} {_m(fig['mse_m2'])}  {_m(fig['mse_kept_m2'])}")
+        if ds:
+            tot = refusal_figures(w, (np.concatenate([d[0] for d in ds]), np.concatenate([d[1] for d in ds])), thr)
+            rows[f"{group}_total"] = tot
+            prec = "n/a" if tot["precision"] is None else f"{tot['precision']:.2f}"
+            click.echo(f"{group + ' total':40s} {tot['readings']:8d} {tot['refused']:7d} {tot['refused_gross']:13d} "
+                       f"{tot['gross_left']:3d} of {tot['gross']:3d} {_m(tot['mse_m2'])}  {_m(tot['mse_kept_m2'])}"
+                       f"  (precision {prec})")
+    click.echo("REFUSAL_WEIGHTS: tuple[float, ...] = (" + ", ".join(f"{x:.4f}" for x in w) + ")")
+    out = {**rows, "weights": [round(float(x), 4) for x in w]}
     click.echo(json.dumps(out))
     return out
 

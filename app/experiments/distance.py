@@ -501,3 +501,92 @@ def scorer_cost(w: np.ndarray, data: tuple[np.ndarray, np.ndarray, np.ndarray]) 
     cost = np.where(chosen[rows, pick], costs[rows, np.argmax(chosen & valid, axis=1)], costs[rows, pick])
     keep = costs[rows, np.argmax(chosen & valid, axis=1)]
     return float(cost.sum()), float(keep.sum())
+
+
+# The refusal predictor's fit (inference.distance_refusal.REFUSAL_WEIGHTS): each reading's squared
+# map-position error, from the estimator's own view of its box (`refusal_features`), by a
+# log-linear mean (quasi-Poisson deviance, so exp of the fit is an expected squared error,
+# not a median, and refusing above 1 m^2 is refusing an expected error above 1 m^2).
+REFUSAL_LAMBDA = 100.0  # L2 penalty on standardised features (leave-one-seed-out deviance: 0.3-100 alike)
+GROSS_SQ_M2 = 1.0  # a reading off by more than this is a gross miss: 1 m cannot tell the zones apart
+
+
+def refusal_training_data(store: Any, progress: Callable[[float, str], None] | None = None,
+                          settings: DistanceSettings | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per box of the store's synthetic frames with a reading (refusal off) and a ground
+    truth: its REFUSAL_FEATURES (B, F) and its squared map-position error (B,)."""
+    from dataclasses import replace
+
+    from inference.distance import estimate_distances, range_factor
+    from inference.distance_refusal import REFUSAL_FEATURES
+
+    base = replace(settings or DistanceSettings(), keep_layer_features=True, force_layer=None,
+                   refuse_unreliable=False)
+    xs, ys = [], []
+    for sf in scored_frames(store, progress):
+        if sf.frame is None:
+            continue
+        _iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
+        res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, base)
+        if res.refusal_features is None:
+            continue
+        xy = pose.base_to_map(res.point_base)[:, :2]
+        rfac = range_factor(intr, mount)
+        for j, o in enumerate(objs):
+            gt = object_truth(frame, world, int(o["id"]), pose, rfac)
+            if gt is None or res.method[j] == "none":
+                continue
+            xs.append(res.refusal_features[j])
+            ys.append(float(np.sum((xy[j] - gt[0]) ** 2)))
+    if not xs:
+        return np.zeros((0, len(REFUSAL_FEATURES))), np.zeros(0)
+    return np.array(xs), np.array(ys)
+
+
+def fit_refusal(data: list[tuple[np.ndarray, np.ndarray]], lam: float = REFUSAL_LAMBDA) -> np.ndarray:
+    """The refusal predictor's weights from `refusal_training_data` of one or more stores:
+    log E[squared error] linear in the features, by minimising the quasi-Poisson deviance
+    (sum exp(eta) - y eta) plus lam |w|^2 on standardised features (the bias unpenalised),
+    L-BFGS from the mean; returned in the raw features' units (`predicted_sq_error` takes
+    them as they are). Deterministic."""
+    from scipy.optimize import minimize
+
+    x = np.concatenate([d[0] for d in data])
+    y = np.concatenate([d[1] for d in data])
+    w = np.zeros(x.shape[1])
+    if not len(y):
+        return w
+    mu, sd = x.mean(axis=0), x.std(axis=0)
+    mu[0], sd[0] = 0.0, 1.0  # the bias column
+    sd[sd < 1e-9] = 1.0
+    z = (x - mu) / sd
+    pen = np.ones(len(w))
+    pen[0] = 0.0
+
+    def obj(v: np.ndarray) -> tuple[float, np.ndarray]:
+        eta = np.clip(z @ v, -30.0, 30.0)
+        e = np.exp(eta)
+        return float((e - y * eta).sum() + lam * (pen * v) @ v), z.T @ (e - y) + 2 * lam * pen * v
+
+    w[0] = np.log(max(float(y.mean()), 1e-9))
+    v = minimize(obj, w, jac=True, method="L-BFGS-B", options={"maxiter": 5000}).x
+    raw = v / sd
+    raw[0] -= float(mu @ raw)
+    return raw
+
+
+def refusal_figures(w: np.ndarray, data: tuple[np.ndarray, np.ndarray], threshold: float = 1.0) -> dict:
+    """What refusing the readings `w` predicts worse than `threshold` m^2 does on `data`:
+    readings before and after, refused, how many of those were really gross misses (over
+    GROSS_SQ_M2; the precision), gross misses before and left, MSE before and after."""
+    from inference.distance_refusal import predicted_sq_error
+
+    x, y = data
+    ref = predicted_sq_error(x, w) > threshold if len(y) else np.zeros(0, bool)
+    gross = y > GROSS_SQ_M2
+    return {"readings": len(y), "kept": int((~ref).sum()), "refused": int(ref.sum()),
+            "refused_gross": int((ref & gross).sum()),
+            "precision": float((ref & gross).sum() / ref.sum()) if ref.any() else None,
+            "gross": int(gross.sum()), "gross_left": int((gross & ~ref).sum()),
+            "mse_m2": float(y.mean()) if len(y) else None,
+            "mse_kept_m2": float(y[~ref].mean()) if (~ref).any() else None}
