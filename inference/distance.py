@@ -13,7 +13,11 @@ samples with its same-layer grid neighbours (sensor noise grows with z^2), is it
 A layer that continues below the box's lower edge is something standing in front of the
 object (the box outlines the object's pixels; below an object on the floor is floor): it is
 set aside, and so is each layer taken instead that does the same; when all of them do, the
-object is hidden and gets no distance. The pixel the near part came from, at that range,
+object is hidden and gets no distance. Unless what continues below is the top the object
+stands on (a desk, a table, a shelf): followed down the image, an occluder standing in front
+goes down toward the floor, while a top clearly above the floor stays at its height until
+its front edge (or its range falls as a horizontal surface's does), and the box holds
+something rising above it; such samples are not counted and the layers are chosen again. The pixel the near part came from, at that range,
 gives the 3D position and the bearing (not the box centre: for a wide object seen obliquely
 that can be a metre off its near part). The floor contact is taken at the box's lower edge (v = y2 - 0.5 for pixel rows y1 .. y2 - 1).
 Where the layer taken lies far in front of the floor contact and the box holds a surface at
@@ -76,6 +80,7 @@ from inference.depth_layers import (
     refine_near_part,
     robust_with_index,
     score_layers,
+    support_below,
     window_stats,
 )
 from inference.distance_refusal import (
@@ -212,6 +217,19 @@ class DistanceSettings:
         object standing on the floor is at its floor contact, and what hangs far in front of
         it without reaching the floor (a sign, a table top, a railing) is an occluder. (Such a
         base seen below an occluder is often under contact_layer_fraction of the box.) 0: off.
+    support_min_height_m / support_drop_m / support_rise_m / support_gap_px / support_max_px:
+        contact statistic, boxes the spill test leaves hidden whose lower edge is below the
+        horizon (a top is seen only from above it): the samples below the lower edge
+        that are the top the object stands on are not counted (`support_below`): at least
+        support_min_height_m above the floor, followed down the image (holes up to
+        support_gap_px skipped, at most support_max_px rows) they never go more than
+        support_drop_m lower before they end in a front edge (the range jumps farther) or
+        their range falls by more than their height did plus support_drop_m (a horizontal
+        top); an upright occluder standing in front goes down toward the floor. And the box
+        must hold two samples at the top's range more than support_rise_m above it (a box
+        showing only the top stays hidden). On a real Kinect frame a dice and a book on a desk
+        got no distance without it; it changes 3 of 2069 simulated boxes (seeds 0-2: from no
+        distance to within 0.42 m), whose objects stand on the floor. support_drop_m 0: off.
     refine_cells / refine_half_px / refine_max_px: contact statistic: the chosen layer's near
         part is re-read on every pixel of the grid sample it came from (a window of
         refine_cells grid cells each way, at most refine_max_px pixels): each pixel of the layer
@@ -282,6 +300,11 @@ class DistanceSettings:
     spill_rounds: int = 3
     overhead_classes: tuple[str, ...] = ("escalator",)
     contact_min_samples: int = 5
+    support_min_height_m: float = 0.15
+    support_drop_m: float = 0.1
+    support_rise_m: float = 0.05
+    support_gap_px: int = 2
+    support_max_px: int = 48
     refine_cells: float = 0.5
     refine_half_px: int = 2
     refine_max_px: int = 6
@@ -312,6 +335,10 @@ class DistanceSettings:
         for name in ("reach_empty_fraction", "above_empty_fraction", "beyond_layer_fraction", "spill_fraction"):
             if not (0 <= getattr(self, name) <= 1):
                 raise DistanceError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.support_drop_m < 0 or self.support_rise_m < 0 or self.support_gap_px < 0 or self.support_max_px < 1:
+            raise DistanceError("support_drop_m, support_rise_m and support_gap_px must be >= 0 and "
+                                f"support_max_px >= 1, got {self.support_drop_m}, {self.support_rise_m}, "
+                                f"{self.support_gap_px}, {self.support_max_px}")
         if self.contact_min_samples < 0:
             raise DistanceError(f"contact_min_samples must be >= 0, got {self.contact_min_samples}")
         if self.refine_cells < 0 or self.refine_half_px < 0 or self.refine_max_px < 0:
@@ -517,10 +544,11 @@ def _grid_pixels(cx: np.ndarray, hw: np.ndarray, cy: np.ndarray, hh: np.ndarray,
 
 
 def _below_edge_ranges(depth_m: np.ndarray, boxes: np.ndarray, intr: Intrinsics, mount: CameraMount,
-                       s: DistanceSettings) -> np.ndarray:
+                       s: DistanceSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Horizontal ranges of a row of `s.grid` samples across each box's width,
     `s.spill_rows_px` below its lower edge (N, grid); NaN where there is no return or the
-    sample is floor (an object standing on the floor has floor below it)."""
+    sample is floor (an object standing on the floor has floor below it). Also the samples'
+    columns (N, grid) and row (N,), where the support test follows them down."""
     h, w = depth_m.shape
     t = (np.arange(s.grid) + 0.5) / s.grid
     us = np.minimum(np.maximum((boxes[:, :1] + (boxes[:, 2:3] - boxes[:, :1]) * t).astype(np.intp), 0), w - 1)
@@ -528,7 +556,53 @@ def _below_edge_ranges(depth_m: np.ndarray, boxes: np.ndarray, intr: Intrinsics,
     # the grid read's kernel on one row of samples: the same float32 range and floor test
     _, obj, _, _, _ = contact_samples(depth_m, range_factor(intr, mount), rise_factor(intr, mount), mount.height,
                                       us, vs[:, None], s.floor_height_m, s.floor_height_rel, np.full(len(us), np.inf))
-    return obj
+    return obj, us, vs
+
+
+def _spill_layers(obj_samples: np.ndarray, obj_sorted: np.ndarray, bound: np.ndarray, far_rows: np.ndarray,
+                  frac: np.ndarray, below: np.ndarray, check: np.ndarray, s: DistanceSettings
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The contact statistic's layer choice with the spill test (`object_layer`, then up to
+    s.spill_rounds more rounds): each row's near-part range, its column, its layer's
+    [lo, hi], and which rows hold only occluders continuing below the box (hidden)."""
+    r_depth, _, pick, lo, hi, hidden = object_layer(
+        obj_samples, bound, far_rows, frac, s.layer_tol_m, s.layer_tol_rel, s.contact_q,
+        below, check, s.spill_fraction * s.grid, sorted_samples=obj_sorted)
+    # The kernel sets aside one layer that continues below the box; the layer it takes
+    # instead can be a second occluder standing in front (a person before a pillar, two
+    # people), which the same reasoning rules out: set aside again, up to spill_rounds
+    # times; nothing left that ends at the box's lower edge: hidden (no distance).
+    for _ in range(s.spill_rounds):
+        tol = s.layer_tol_m + s.layer_tol_rel * hi
+        with np.errstate(invalid="ignore"):
+            same = (below >= (lo - tol)[:, None]) & (below <= (hi + tol)[:, None])
+        k = np.flatnonzero(check & ~hidden & np.isfinite(r_depth)
+                           & (same.sum(axis=1) > s.spill_fraction * s.grid))
+        if not len(k):
+            break
+        # only what lies in front of the occluder's layer is left to choose from
+        bound_k = lo[k] - (s.layer_tol_m + s.layer_tol_rel * lo[k])
+        r2, _, p2, lo2, hi2, hid2 = object_layer(
+            obj_samples[k], bound_k, far_rows[k], frac[k], s.layer_tol_m, s.layer_tol_rel,
+            s.contact_q, below[k], check[k], s.spill_fraction * s.grid, sorted_samples=obj_sorted[k])
+        gone = ~np.isfinite(r2) | hid2
+        r_depth[k], hidden[k] = np.where(gone, np.nan, r2), gone
+        pick[k], lo[k], hi[k] = p2, lo2, hi2
+    return r_depth, pick, lo, hi, hidden
+
+
+def _drop_supports(below: np.ndarray, us: np.ndarray, vs: np.ndarray, rows: np.ndarray, d: np.ndarray,
+                   rf: np.ndarray, rz: np.ndarray, height: float, obj_samples: np.ndarray, flat: np.ndarray,
+                   s: DistanceSettings) -> np.ndarray:
+    """Which samples below each box (in the `rows` asked about) are the top the boxed object
+    stands on (N, grid bool): not counted, the spill test no longer takes the object for an
+    occluder, whose surface seemed to continue below the box only because the desk, table or
+    shelf top it stands on meets its lower edge at its own range (`support_below`: followed
+    down the image, such a top does not go down toward the floor as an upright occluder
+    standing in front does, and the box holds something rising above it)."""
+    return support_below(d, rf, rz, height, us, vs, rows, below, obj_samples, flat, s.floor_height_m,
+                         s.floor_height_rel, s.layer_tol_m, s.layer_tol_rel, s.support_min_height_m,
+                         s.support_drop_m, s.support_rise_m, s.support_gap_px, s.support_max_px)
 
 
 def estimate_distances(
@@ -630,33 +704,24 @@ def estimate_distances(
         # edge (below an object on the floor is floor). A layer that continues below the box
         # belongs to something standing in front of it: the next layer is taken; none left:
         # the object is hidden (no distance).
-        below = _below_edge_ranges(d, b, intr, mount, s)
+        below, below_u, below_v = _below_edge_ranges(d, b, intr, mount, s)
         check = far_rows & ~transparent & (b[:, 3] + s.spill_rows_px < intr.height)
         # one sort of the frame's samples serves every layer split and the scorer
         obj_sorted = np.sort(obj_samples, axis=1)
-        r_depth, _, pick, lo, hi, hidden = object_layer(
-            obj_samples, bound, far_rows, frac, s.layer_tol_m, s.layer_tol_rel, s.contact_q,
-            below, check, s.spill_fraction * s.grid, sorted_samples=obj_sorted)
-        # The kernel sets aside one layer that continues below the box; the layer it takes
-        # instead can be a second occluder standing in front (a person before a pillar, two
-        # people), which the same reasoning rules out: set aside again, up to spill_rounds
-        # times; nothing left that ends at the box's lower edge: hidden (no distance).
-        for _ in range(s.spill_rounds):
-            tol = s.layer_tol_m + s.layer_tol_rel * hi
-            with np.errstate(invalid="ignore"):
-                same = (below >= (lo - tol)[:, None]) & (below <= (hi + tol)[:, None])
-            k = np.flatnonzero(check & ~hidden & np.isfinite(r_depth)
-                               & (same.sum(axis=1) > s.spill_fraction * s.grid))
-            if not len(k):
-                break
-            # only what lies in front of the occluder's layer is left to choose from
-            bound_k = lo[k] - (s.layer_tol_m + s.layer_tol_rel * lo[k])
-            r2, _, p2, lo2, hi2, hid2 = object_layer(
-                obj_samples[k], bound_k, far_rows[k], frac[k], s.layer_tol_m, s.layer_tol_rel,
-                s.contact_q, below[k], check[k], s.spill_fraction * s.grid, sorted_samples=obj_sorted[k])
-            gone = ~np.isfinite(r2) | hid2
-            r_depth[k], hidden[k] = np.where(gone, np.nan, r2), gone
-            pick[k], lo[k], hi[k] = p2, lo2, hi2
+        r_depth, pick, lo, hi, hidden = _spill_layers(obj_samples, obj_sorted, bound, far_rows, frac, below,
+                                                      check, s)
+        seen_on = hidden & on_floor  # (a top is seen only from above it: below the horizon)
+        if s.support_drop_m > 0 and seen_on.any():
+            # Every layer of these boxes continues below the lower edge. For an object standing
+            # on a desk, a table or a shelf that is the top it stands on, met at its own range
+            # at its lower edge, not something in front of it (`_drop_supports`): without the
+            # top's samples below the box the layers are chosen again.
+            sup = _drop_supports(below, below_u, below_v, seen_on, d, rf, rz, mount.height, obj_samples, flat, s)
+            k = np.flatnonzero(sup.any(axis=1))
+            if len(k):
+                below[k] = np.where(sup[k], np.nan, below[k])  # (the scorer's spill features read it too)
+                r_depth[k], pick[k], lo[k], hi[k], hidden[k] = _spill_layers(
+                    obj_samples[k], obj_sorted[k], bound[k], far_rows[k], frac[k], below[k], check[k], s)
         if s.contact_min_samples > 0:
             # The layer taken lies far in front of the floor contact, and the box holds a
             # surface AT the contact: an object standing on the floor is at its contact, so
