@@ -18,7 +18,8 @@ from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 # machine, see the README's "Reference experiments"
 EXPERIMENT = {"images": 2000, "iterations": 10000, "lr": 1e-3, "free_weight": 0.1, "filters": "32,64",
               "fc": "512,256", "readout": "bin", "context_cols": 2,
-              "bottom_weight": 1.0}
+              "bottom_weight": 1.0, "frame_context": 0,
+              "frame_encoder": "band", "batch_size": 64}
 
 
 def _context_param(cols: int | None) -> dict:
@@ -28,6 +29,17 @@ def _context_param(cols: int | None) -> dict:
     if cols < 0 or cols % 2:
         raise click.BadParameter(f"--context-cols must be even and >= 0, got {cols}")
     return {"context_cols": cols}
+
+
+def _frame_param(width: int | None, encoder: str | None = None) -> dict:
+    """`frame_context` (and its `frame_encoder`) as job params (None or 0 = off: left out, so
+    the params, and the experiment's work folder named from them, are the ones from before
+    the setting existed)."""
+    if width is None or width == 0:
+        return {}
+    if width < 0:
+        raise click.BadParameter(f"--frame-context must be >= 0, got {width}")
+    return {"frame_context": width, **({} if encoder is None else {"frame_encoder": encoder})}
 
 
 def _zone_table(m: dict) -> str:
@@ -136,17 +148,24 @@ def register(cli: click.Group) -> None:
                   help="Row readout: best bin (issue's formula) or PL sub-bin row (default bin).")
     @click.option("--context-cols", type=int, default=None,
                   help="Full-resolution columns of context each side of a stripe's input (default 2).")
+    @click.option("--frame-context", type=int, default=None,
+                  help="Width of the frame context vector every stripe also sees (0 = off, the default).")
+    @click.option("--frame-encoder", type=click.Choice(["band", "stripes"]), default=None,
+                  help="Where the frame context comes from: a small conv over the whole band (band, the "
+                       "default) or the stripes' own conv maps (stripes; trains on whole-frame batches).")
     @click.option("--tune-threshold", is_flag=True, help="Pick the free threshold on the val split.")
     @click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Checkpoint folder; an existing last.pt there is resumed.")
     @click.option("--no-promote", is_flag=True, help="Do not activate the new model.")
     @pass_ctx
     def train(ctx: CliContext, work_dir: Path | None, no_promote: bool, filters: str | None, kernels: str | None,
-              fc: str | None, tune_threshold: bool, context_cols: int | None, **opts) -> None:
+              fc: str | None, tune_threshold: bool, context_cols: int | None, frame_context: int | None,
+              frame_encoder: str | None, **opts) -> None:
         """Train StixelNet on the train split's labels, validate on val; records the model."""
         from app.jobs.kinds.perception import run_stixel_training
 
-        sizes = {**_size_params(filters, kernels, fc), **_context_param(context_cols)}
+        sizes = {**_size_params(filters, kernels, fc), **_context_param(context_cols),
+                 **_frame_param(frame_context, frame_encoder)}
         store = ctx.open_store(create=False)
         try:
             wd = work_dir or Path(store.media_dir) / "stixel_train_cli"
@@ -237,18 +256,32 @@ def register(cli: click.Group) -> None:
                   help="Fixed free threshold (default: chosen on the val split).")
     @click.option("--bottom-weight", type=float, default=EXPERIMENT["bottom_weight"], show_default=True,
                   help="Sampling weight of stripes whose obstacle covers the image bottom (1 = like the rest).")
+    @click.option("--batch-size", type=int, default=EXPERIMENT["batch_size"], show_default=True,
+                  help="Stripes per iteration (with --frame-encoder stripes: batch-size // 32 whole frames).")
+    @click.option("--frame-context", type=int, default=EXPERIMENT["frame_context"], show_default=True,
+                  help="Width of the frame context vector every stripe also sees (0 = off).")
+    @click.option("--frame-encoder", type=click.Choice(["band", "stripes"]), default=EXPERIMENT["frame_encoder"],
+                  show_default=True,
+                  help="Frame context from a small conv over the whole band (band), or from the stripes' own "
+                       "conv maps (stripes: training batches are whole frames, one band shift per frame).")
     @pass_ctx
     def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, lr: float, threads: int,
                            free_weight: float, filters: str, fc: str, readout: str, context_cols: int,
-                           threshold: float | None, bottom_weight: float) -> None:
+                           threshold: float | None, bottom_weight: float, frame_context: int,
+                           frame_encoder: str, batch_size: int) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
         if bottom_weight <= 0:
             raise click.BadParameter(f"--bottom-weight must be > 0, got {bottom_weight:g}")
         # only a non-default weight enters the params: they name the work folder, and the
         # default's folder (and its resumable last.pt) must stay the one it always was
         extra = {} if bottom_weight == 1.0 else {"bottom_weight": bottom_weight}
+        if batch_size != EXPERIMENT["batch_size"]:
+            if batch_size < 1:
+                raise click.BadParameter(f"--batch-size must be >= 1, got {batch_size}")
+            extra["batch_size"] = batch_size
         stixels_experiment(ctx, images, seed, iterations, threads, free_weight, lr=lr,
-                           sizes={**_size_params(filters, None, fc), **_context_param(context_cols), **extra},
+                           sizes={**_size_params(filters, None, fc), **_context_param(context_cols), **extra,
+                                  **_frame_param(frame_context, frame_encoder)},
                            readout=readout, threshold=threshold)
 
 
@@ -309,6 +342,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     sel = {"iteration": ck_best.get("iteration"), "select": (ck_best.get("train_settings") or {}).get("select", "within")}
     click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}, conv {list(cfg.conv)}, "
                f"fc {list(cfg.fc)}, context {cfg.context_cols} px a side, "
+               f"{f'frame context {cfg.frame_context} ({cfg.frame_encoder}), ' if cfg.frame_context else ''}"
                f"{'' if bottom_weight == 1.0 else f'bottom weight {bottom_weight:g}, '}threshold {cfg.threshold:g} chosen on "
                f"{'val' if threshold is None else 'the command line'}), checkpoint of iteration {sel.get('iteration')} "
                f"chosen on val by {sel.get('select', 'within')}, test split, {len(ids)} images")
@@ -319,7 +353,8 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     click.echo(f"per zone, readout {readout}:")
     click.echo(_zone_table(m))
     out = {"model_id": row["id"], "synthetic_images": have, "test_images": len(ids), "readout": readout, "threshold": cfg.threshold,
-           "context_cols": cfg.context_cols,
+           "context_cols": cfg.context_cols, "frame_context": cfg.frame_context,
+           "frame_encoder": cfg.frame_encoder if cfg.frame_context else None,
            "bottom_weight": bottom_weight,
            "iteration": sel.get("iteration"), "select": sel.get("select", "within"),
            **{k: v for k, v in m.items() if k != "zones"},

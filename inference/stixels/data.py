@@ -55,6 +55,15 @@ class StixelData:
         t = torch.from_numpy(x).permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5)
         return t.contiguous(memory_format=torch.channels_last)
 
+    def bands(self, img_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:
+        """Whole halved bands (B, 3, rows, W/2) starting at full-res rows `tops` (even) of
+        images `img_idx`: the "band" frame encoder's input (as `band_tensor(half_band(...))`)."""
+        from inference.stixels.model import band_tensor
+
+        rows = self.config.input_size[0]
+        r = (np.asarray(tops) // 2)[:, None] + np.arange(rows)[None, :]
+        return band_tensor(self.images[np.asarray(img_idx)[:, None], r])
+
     def targets(self, img_idx: np.ndarray, stripe_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:
         """Target rows in canonical band coordinates (y - top + h_min); NaN where the label is
         free or outside the shifted band."""
@@ -89,6 +98,27 @@ class StixelData:
         hi = np.floor(np.clip(np.floor(y), 0, cfg.image_height - h) / 2)
         tops = (2 * (lo + np.floor(rng.random(n) * (hi - lo + 1)))).astype(np.int64)
         return ii, ss, tops
+
+
+def sample_frames(data: StixelData, n_frames: int, rng: np.random.Generator, bottom_weight: float = 1.0
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(image, stripe, band top) of every stripe of `n_frames` frames, frame by frame with the
+    stripes in order (the batch a `frame_context` model needs: its context vector summarises
+    one frame's band). Each frame's band is shifted once, for all its stripes: an anchor stripe
+    is drawn as `StixelData.sample_shifted` draws one (so frames come as often, and bands at the
+    heights, the per-stripe sampler gives) and the band is placed for it; the frame's other
+    stripes get targets where their label falls in that band (`StixelData.targets`)."""
+    s = data.config.n_stripes
+    ai, _, at = data.sample_shifted(n_frames, rng, bottom_weight)
+    return np.repeat(ai, s), np.tile(np.arange(s), n_frames), np.repeat(at, s)
+
+
+def floor_only(data: StixelData, img_idx: np.ndarray, stripe_idx: np.ndarray, tops: np.ndarray) -> np.ndarray:
+    """Which (image, stripe, band top) bands hold floor only (what `sample_free` draws): a free
+    stripe, or the band placed below the obstacle's foot."""
+    y = data.labels[img_idx, stripe_idx]
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(y) | (y < np.asarray(tops))
 
 
 def sample_free(data: StixelData, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -89,7 +89,8 @@ def canonical_probs(model: StixelNet, data: StixelData, batch_frames: int = 16) 
         ii = np.repeat(idx, s)
         ss = np.tile(np.arange(s), len(idx))
         x = data.batch(ii, ss, np.full(len(ii), cfg.h_min))
-        out[idx] = torch.softmax(model(x), dim=1).numpy().reshape(len(idx), s, -1)
+        band = data.bands(idx, np.full(len(idx), cfg.h_min)) if cfg.uses_band else None
+        out[idx] = torch.softmax(model(x, band), dim=1).numpy().reshape(len(idx), s, -1)
     return out
 
 

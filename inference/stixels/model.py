@@ -24,6 +24,9 @@ class StixelError(HazardnavError):
 
 
 READOUTS = ("bin", "pl")
+FRAME_ENCODERS = ("stripes", "band")
+BAND_POOL = 4  # the "band" frame encoder sees the halved band pooled this much (1/8 resolution)
+BAND_FILTERS = (16, 32)
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,22 @@ class StixelConfig:
     halved window 12 columns, a multiple of the two 2x2 poolings: a 10-column window pools to
     2 columns and the stripe's last 2 halved columns (4 px at full resolution, where a narrow
     obstacle sets the stripe's row) reach the classifier only through a conv tap's edge.
+    frame_context: width of an image-level context vector every stripe's classifier also sees
+    (0 = off: the per-stripe network above, exactly). A stripe sees 20 px of the frame, so it
+    cannot tell "the whole view is a stair face" (obstacle covering the bottom row) from
+    "floor with an edge"; the frame does. Each stripe's conv map is averaged over its columns
+    (a vertical profile: at which band heights it has edges), the profiles are averaged and
+    max-pooled over the frame's stripes, projected by a linear layer + ReLU to this width and
+    concatenated to every stripe's flattened conv features before FC1 (as a context-aware RoI
+    detector adds an image-level feature to each RoI). Where the vector comes from is
+    frame_encoder: "stripes" (the above: no extra convolution at inference, but a forward
+    batch must be whole frames, each `n_stripes` consecutive stripes in order, so training
+    batches are whole frames too) or "band" (a separate small conv net over the whole halved
+    band pooled 4x, profiled over columns the same way; the stripes keep their per-stripe
+    batches and every training sample gets the vector of its own frame at its own band shift).
+    "band" exists because whole-frame batches train the per-stripe path badly (batch-norm
+    statistics of two frames, 32 correlated samples each): see the README's stixels notes.
+    A checkpoint without the key has "stripes" (the first design's checkpoints).
     """
 
     image_width: int = 640
@@ -61,6 +80,8 @@ class StixelConfig:
     fc: tuple[int, int] = (256, 128)
     dropout: float = 0.5
     context_cols: int = 2
+    frame_context: int = 0
+    frame_encoder: str = "band"
 
     def __post_init__(self) -> None:
         if not (0 <= self.h_min < self.h_max <= self.image_height):
@@ -75,6 +96,10 @@ class StixelConfig:
             raise StixelError(f"n_bins must be >= 2, got {self.n_bins}")
         if self.context_cols < 0 or self.context_cols % 2:
             raise StixelError(f"context_cols must be even and >= 0 (the input is halved), got {self.context_cols}")
+        if self.frame_context < 0:
+            raise StixelError(f"frame_context must be >= 0 (0 = off), got {self.frame_context}")
+        if self.frame_encoder not in FRAME_ENCODERS:
+            raise StixelError(f"frame_encoder must be one of {', '.join(FRAME_ENCODERS)}, got {self.frame_encoder!r}")
         if self.readout not in READOUTS:
             raise StixelError(f"readout must be one of {', '.join(READOUTS)}, got {self.readout!r}")
 
@@ -91,6 +116,16 @@ class StixelConfig:
         """(rows, cols) of one stripe's input window as the network sees it (halved): the
         stripe plus `context_cols` on each side."""
         return self.band_height // 2, (self.stripe_width + 2 * self.context_cols) // 2
+
+    @property
+    def frames_in_batch(self) -> bool:
+        """Whether a forward batch must be whole frames (the "stripes" frame encoder)."""
+        return bool(self.frame_context) and self.frame_encoder == "stripes"
+
+    @property
+    def uses_band(self) -> bool:
+        """Whether the forward pass also takes the whole halved band (the "band" encoder)."""
+        return bool(self.frame_context) and self.frame_encoder == "band"
 
     @property
     def bin_step(self) -> float:
@@ -120,7 +155,8 @@ class StixelConfig:
 
 
 class StixelNet(nn.Module):
-    """Two conv blocks (conv -> ReLU -> max-pool -> batch norm) and three FC layers."""
+    """Two conv blocks (conv -> ReLU -> max-pool -> batch norm) and three FC layers; with
+    `frame_context` > 0, FC1 also gets the frame's context vector (`frame_vector`)."""
 
     def __init__(self, config: StixelConfig | None = None) -> None:
         super().__init__()
@@ -133,19 +169,71 @@ class StixelNet(nn.Module):
         rows, cols = cfg.input_size
         flat = f2 * (rows // 4) * (cols // 4)
         h1, h2 = cfg.fc
+        # off: no extra module, so the state_dict (and every output) is the per-stripe model's
+        self.frame_proj: nn.Module | None = None
+        self.band_encoder: nn.Module | None = None
+        if cfg.frames_in_batch:
+            self.frame_proj = nn.Sequential(nn.Linear(2 * f2 * (rows // 4), cfg.frame_context), nn.ReLU(inplace=True))
+        elif cfg.uses_band:
+            b1, b2 = BAND_FILTERS
+            self.band_encoder = nn.Sequential(
+                nn.AvgPool2d(BAND_POOL),
+                nn.Conv2d(3, b1, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
+                nn.Conv2d(b1, b2, 3, padding=1), nn.ReLU(inplace=True),
+            )
+            band_rows = rows // BAND_POOL // 2
+            self.frame_proj = nn.Sequential(nn.Linear(2 * b2 * band_rows, cfg.frame_context), nn.ReLU(inplace=True))
         self.classifier = nn.Sequential(
             nn.Flatten(),
-            nn.Linear(flat, h1), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
+            nn.Linear(flat + cfg.frame_context, h1), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
             nn.Linear(h1, h2), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
             nn.Linear(h2, cfg.n_bins),
         )
 
-    def forward(self, stripes: torch.Tensor) -> torch.Tensor:
-        """Stripes (B, 3, rows, cols) float -> logits (B, n_bins)."""
-        rows, cols = self.config.input_size
+    def forward(self, stripes: torch.Tensor, band: torch.Tensor | None = None) -> torch.Tensor:
+        """Stripes (B, 3, rows, cols) float -> logits (B, n_bins). With the "band" frame
+        encoder, `band` is the halved band (n, 3, rows, W/2) in the stripes' units: one per
+        stripe (n = B, training: each sample's own frame and shift) or one per frame (B = n
+        n_stripes, the frames' stripes in order)."""
+        cfg = self.config
+        rows, cols = cfg.input_size
         if stripes.ndim != 4 or tuple(stripes.shape[1:]) != (3, rows, cols):
             raise StixelError(f"stripes must be (B, 3, {rows}, {cols}), got {tuple(stripes.shape)}")
-        return self.classifier(self.features(stripes))
+        fmap = self.features(stripes)
+        if self.frame_proj is None:
+            return self.classifier(fmap)
+        b = stripes.shape[0]
+        if self.band_encoder is None:
+            v = self.frame_vector(fmap).repeat_interleave(cfg.n_stripes, dim=0)
+        else:
+            if band is None or band.ndim != 4 or tuple(band.shape[1:]) != (3, rows, cfg.image_width // 2):
+                got = None if band is None else tuple(band.shape)
+                raise StixelError(f"the band frame encoder needs the halved band (n, 3, {rows}, {cfg.image_width // 2}), got {got}")
+            v = self.band_vector(band)
+            if len(v) != b:
+                if len(v) * cfg.n_stripes != b:
+                    raise StixelError(f"{len(v)} bands for {b} stripes: give one per stripe or one per frame of {cfg.n_stripes}")
+                v = v.repeat_interleave(cfg.n_stripes, dim=0)
+        return self.classifier(torch.cat([fmap.flatten(1), v], dim=1))
+
+    def band_vector(self, band: torch.Tensor) -> torch.Tensor:
+        """Halved bands (n, 3, rows, W/2) -> context vectors (n, frame_context): the band
+        encoder's map, mean and max over its columns (a vertical profile), projected."""
+        m = self.band_encoder(band)
+        n, c, r, _ = m.shape
+        return self.frame_proj(torch.cat([m.mean(dim=3).reshape(n, c * r), m.amax(dim=3).reshape(n, c * r)], dim=1))
+
+    def frame_vector(self, fmap: torch.Tensor) -> torch.Tensor:
+        """Conv maps (F * S, C, r, c) of F whole frames -> context vectors (F, frame_context):
+        each stripe's map averaged over its columns (C x r vertical profile), mean and max of
+        those over the frame's S stripes, projected. Order-free over the stripes: it says what
+        the frame's band holds at each height, not where across."""
+        s = self.config.n_stripes
+        b, c, r, _ = fmap.shape
+        if b % s:
+            raise StixelError(f"with the stripes frame encoder, a batch must be whole frames of {s} stripes, got {b} stripes")
+        prof = fmap.mean(dim=3).reshape(b // s, s, c * r)
+        return self.frame_proj(torch.cat([prof.mean(dim=1), prof.amax(dim=1)], dim=1))
 
 
 def halve(rgb_band: np.ndarray) -> np.ndarray:
@@ -175,9 +263,9 @@ def band_to_stripes(half_band: np.ndarray, stripe_cols: int, context: int = 0) -
     return t.float().div_(255.0).sub_(0.5).contiguous()
 
 
-def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None) -> torch.Tensor:
-    """A full RGB frame (H, W, 3) uint8 -> its stripes for the band starting at `h_min`
-    (default the config's band)."""
+def half_band(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None) -> np.ndarray:
+    """A full RGB frame (H, W, 3) uint8 -> its halved band (rows, W/2, 3) uint8 starting at
+    full-resolution row `h_min` (default the config's band)."""
     cfg = config
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise StixelError(f"frame must be (H, W, 3) RGB, got shape {rgb.shape}")
@@ -186,8 +274,23 @@ def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = 
             f"frame is {rgb.shape[1]}x{rgb.shape[0]}, the stixel model expects {cfg.image_width}x{cfg.image_height}"
         )
     top = cfg.h_min if h_min is None else int(h_min)
-    band = rgb[top : top + cfg.band_height]
-    return band_to_stripes(halve(band), cfg.stripe_width // 2, cfg.context_cols // 2)
+    return halve(rgb[top : top + cfg.band_height])
+
+
+def band_tensor(half: np.ndarray) -> torch.Tensor:
+    """Halved band(s) (..., rows, W/2, 3) uint8 -> (n, 3, rows, W/2) float in the stripes'
+    units [-0.5, 0.5]: the "band" frame encoder's input."""
+    t = torch.from_numpy(np.ascontiguousarray(half))
+    if t.ndim == 3:
+        t = t[None]
+    return t.permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5).contiguous(memory_format=torch.channels_last)
+
+
+def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None) -> torch.Tensor:
+    """A full RGB frame (H, W, 3) uint8 -> its stripes for the band starting at `h_min`
+    (default the config's band)."""
+    cfg = config
+    return band_to_stripes(half_band(rgb, cfg, h_min), cfg.stripe_width // 2, cfg.context_cols // 2)
 
 
 @dataclass
@@ -241,11 +344,14 @@ def predict_rows(
     if isinstance(frames, np.ndarray) and frames.ndim == 3:
         frames = [frames]
     # channels-last: on CPU, NCHW max-pooling of these narrow stripes is several times slower
-    stripes = torch.cat([frame_to_stripes(f, cfg) for f in frames]).contiguous(memory_format=torch.channels_last)
+    halves = [half_band(f, cfg) for f in frames]
+    stripes = torch.cat([band_to_stripes(h, cfg.stripe_width // 2, cfg.context_cols // 2) for h in halves])
+    stripes = stripes.contiguous(memory_format=torch.channels_last)
+    band = band_tensor(np.stack(halves)) if cfg.uses_band else None
     model.to(memory_format=torch.channels_last)
     was_training = model.training
     model.eval()
-    probs = torch.softmax(model(stripes), dim=1).float().numpy()
+    probs = torch.softmax(model(stripes, band), dim=1).float().numpy()
     model.train(was_training)
     s = cfg.n_stripes
     return [decode(probs[i * s : (i + 1) * s], cfg, threshold) for i in range(len(frames))]

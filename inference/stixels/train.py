@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from inference.stixels.data import StixelData, sample_free
+from inference.stixels.data import StixelData, floor_only, sample_frames, sample_free
 from inference.stixels.evaluate import evaluate_model
 from inference.stixels.loss import pl_loss
 from inference.stixels.model import StixelConfig, StixelError, StixelNet
@@ -107,21 +107,47 @@ def pick_near_best(history: list[dict], margin: float, cap: bool = True) -> tupl
     return max(h["within"] for h in cands), pick
 
 
-def augment(x: torch.Tensor, rng: np.random.Generator, settings: TrainSettings) -> torch.Tensor:
-    """The `mirror` and `photometric` augmentations of `settings` on a batch (B, 3, rows,
-    cols) in [-0.5, 0.5]; the batch unchanged (and no random draw) when both are off, so
-    runs without them are the same as before they existed."""
-    n = x.shape[0]
+def _draws(n: int, rng: np.random.Generator, settings: TrainSettings) -> dict:
+    """The random draws of `augment` for n samples (none when both augmentations are off)."""
+    d: dict = {}
     if settings.mirror:
-        flip = torch.from_numpy(rng.random(n) < 0.5)
-        x = torch.where(flip[:, None, None, None], x.flip(3), x)
+        d["flip"] = torch.from_numpy(rng.random(n) < 0.5)
     a = settings.photometric
     if a > 0:
-        gain = 1.0 + a * torch.from_numpy(rng.uniform(-1, 1, (n, 1, 1, 1)).astype(np.float32))
-        cgain = 1.0 + 0.5 * a * torch.from_numpy(rng.uniform(-1, 1, (n, 3, 1, 1)).astype(np.float32))
-        off = 0.5 * a * torch.from_numpy(rng.uniform(-1, 1, (n, 3, 1, 1)).astype(np.float32))
-        x = ((x + 0.5) * gain * cgain + off - 0.5).clamp_(-0.5, 0.5)
+        d["gain"] = 1.0 + a * torch.from_numpy(rng.uniform(-1, 1, (n, 1, 1, 1)).astype(np.float32))
+        d["cgain"] = 1.0 + 0.5 * a * torch.from_numpy(rng.uniform(-1, 1, (n, 3, 1, 1)).astype(np.float32))
+        d["off"] = 0.5 * a * torch.from_numpy(rng.uniform(-1, 1, (n, 3, 1, 1)).astype(np.float32))
+    return d
+
+
+def _apply(x: torch.Tensor, d: dict, group: int = 1) -> torch.Tensor:
+    def per(t: torch.Tensor) -> torch.Tensor:
+        return t.repeat_interleave(group, dim=0) if group > 1 else t
+
+    if "flip" in d:
+        x = torch.where(per(d["flip"])[:, None, None, None], x.flip(3), x)
+    if "gain" in d:
+        x = ((x + 0.5) * per(d["gain"]) * per(d["cgain"]) + per(d["off"]) - 0.5).clamp_(-0.5, 0.5)
     return x.contiguous(memory_format=torch.channels_last)
+
+
+def augment(x: torch.Tensor, rng: np.random.Generator, settings: TrainSettings, group: int = 1) -> torch.Tensor:
+    """The `mirror` and `photometric` augmentations of `settings` on a batch (B, 3, rows,
+    cols) in [-0.5, 0.5]; the batch unchanged (and no random draw) when both are off, so
+    runs without them are the same as before they existed. group > 1: the batch is whole
+    frames of `group` stripes (frame-context training) and each draw is per frame, so a frame
+    stays one scene: mirrored as a whole (every stripe flipped; the frame vector does not
+    depend on the stripes' order, so this is the mirrored frame) and lit alike."""
+    return _apply(x, _draws(x.shape[0] // group, rng, settings), group)
+
+
+def augment_pair(x: torch.Tensor, band: torch.Tensor, rng: np.random.Generator, settings: TrainSettings
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """`augment` of a per-stripe batch and of each sample's whole band (the "band" frame
+    encoder's input) with the same draws: a mirrored sample's band is mirrored too, and both
+    are lit alike, so the pair still shows one scene."""
+    d = _draws(x.shape[0], rng, settings)
+    return _apply(x, d), _apply(band, d)
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
@@ -142,8 +168,10 @@ def load_checkpoint(path: str | Path) -> tuple[StixelNet, dict]:
         raise StixelError(f"{p}: not a readable torch checkpoint ({e})") from None
     if not isinstance(ckpt, dict) or ckpt.get("arch") != ARCH or "state_dict" not in ckpt:
         raise StixelError(f"{p}: not a StixelNet checkpoint (arch {ckpt.get('arch') if isinstance(ckpt, dict) else '?'})")
-    # checkpoints from before `context_cols` existed saw the stripe alone
-    model = StixelNet(StixelConfig.from_dict({"context_cols": 0, **ckpt["config"]}))
+    # checkpoints from before `context_cols` existed saw the stripe alone; those from before
+    # `frame_context` have no key and load with it off (its default 0), and those from before
+    # `frame_encoder` used the first design, the stripes' own conv maps
+    model = StixelNet(StixelConfig.from_dict({"context_cols": 0, "frame_encoder": "stripes", **ckpt["config"]}))
     model.load_state_dict(ckpt["state_dict"])
     model.eval()
     return model, ckpt
@@ -186,6 +214,22 @@ def train_stixelnet(
     cfg = config or train.config
     if s.threads:
         torch.set_num_threads(s.threads)
+    if cfg.frame_context:
+        # flush subnormal floats to zero: a few thousand iterations in, the frame-context
+        # network's backward pass runs ~10x slower on subnormals (CPU microcode assists);
+        # only with the setting on, so the off model trains bit for bit as before
+        torch.set_flush_denormal(True)
+        try:
+            return _train(train, val, work_dir, s, cfg, init_state, progress, log)
+        finally:
+            torch.set_flush_denormal(False)
+    return _train(train, val, work_dir, s, cfg, init_state, progress, log)
+
+
+def _train(train: StixelData, val: StixelData | None, work_dir: str | Path, s: TrainSettings, cfg: StixelConfig,
+           init_state: dict | None, progress: Callable[[float, str], None] | None,
+           log: Callable[[str], None] | None) -> TrainResult:
+    """`train_stixelnet`'s loop, with its settings resolved."""
     wd = Path(work_dir)
     wd.mkdir(parents=True, exist_ok=True)
     last_path, best_path = wd / "last.pt", wd / "best.pt"
@@ -257,20 +301,42 @@ def train_stixelnet(
             log(f"iter {it}: loss {running:.4f} val within4 {m.get('within')} mse {m.get('mse_px2')}")
         return m
 
+    def frame_loss() -> torch.Tensor:
+        """One batch of whole frames (frame_context on): batch_size // n_stripes frames (at
+        least one), one band shift per frame (`sample_frames`); PL-loss on the stripes whose
+        foot is in the band, the free term on those whose band is floor only."""
+        ii, ss, tops = sample_frames(train, max(1, s.batch_size // cfg.n_stripes), rng, s.bottom_weight)
+        y = train.targets(ii, ss, tops)
+        logits = model(augment(train.batch(ii, ss, tops), rng, s, group=cfg.n_stripes))
+        loss = pl_loss(logits, y, centres)
+        if s.free_weight > 0:
+            free = torch.from_numpy(floor_only(train, ii, ss, tops))
+            if bool(free.any()):
+                loss = loss - s.free_weight * torch.log_softmax(logits[free], dim=1).mean()
+        return loss
+
     model.train()
     running = float("nan")
     for it in range(start, s.iterations):
         set_lr(it)
-        n_free = int(round(s.batch_size * s.free_fraction)) if s.free_weight > 0 else 0
-        ii, ss, tops = train.sample_shifted(s.batch_size - n_free, rng, s.bottom_weight)
-        y = train.targets(ii, ss, tops)
-        if n_free:
-            fi, fs, ft = sample_free(train, n_free, rng)
-            ii, ss, tops = np.concatenate([ii, fi]), np.concatenate([ss, fs]), np.concatenate([tops, ft])
-        logits = model(augment(train.batch(ii, ss, tops), rng, s))
-        loss = pl_loss(logits[: len(y)], y, centres)
-        if n_free and len(ii) > len(y):
-            loss = loss - s.free_weight * torch.log_softmax(logits[len(y):], dim=1).mean()
+        if cfg.frames_in_batch:
+            loss = frame_loss()
+        else:
+            n_free = int(round(s.batch_size * s.free_fraction)) if s.free_weight > 0 else 0
+            ii, ss, tops = train.sample_shifted(s.batch_size - n_free, rng, s.bottom_weight)
+            y = train.targets(ii, ss, tops)
+            if n_free:
+                fi, fs, ft = sample_free(train, n_free, rng)
+                ii, ss, tops = np.concatenate([ii, fi]), np.concatenate([ss, fs]), np.concatenate([tops, ft])
+            x = train.batch(ii, ss, tops)
+            if cfg.uses_band:  # each sample's own frame at its own shift, augmented alike
+                x, band = augment_pair(x, train.bands(ii, tops), rng, s)
+                logits = model(x, band)
+            else:
+                logits = model(augment(x, rng, s))
+            loss = pl_loss(logits[: len(y)], y, centres)
+            if n_free and len(ii) > len(y):
+                loss = loss - s.free_weight * torch.log_softmax(logits[len(y):], dim=1).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -283,7 +283,7 @@ def _config_from(params: dict, base=None):
 
     d = base.to_dict() if base is not None else {}
     for k in ("h_min", "h_max", "stripe_width", "n_bins", "threshold", "readout", "dropout", "image_width",
-              "image_height", "context_cols"):
+              "image_height", "context_cols", "frame_context", "frame_encoder"):
         if params.get(k) is not None:
             d[k] = params[k]
     for k in ("conv", "fc"):
@@ -389,6 +389,7 @@ def stixel_finetune_job(ctx: JobContext, params: dict) -> dict:
     """Params: source (label source, default 'human'), train_split/val_split, parent_id
     (fine-tune from that model; else a fresh network with h_min, h_max, n_bins, conv, fc ...),
     iterations, batch_size, lr, eval_every, checkpoint_every, seed, free_weight, free_fraction,
-    readout ("bin" or "pl"), tune_threshold (pick the free threshold on val), promote (default
-    true), name. Resumes from the job folder's last.pt after a re-queue."""
+    readout ("bin" or "pl"), context_cols, frame_context (width of the frame context vector,
+    0 = off), frame_encoder ("band" or "stripes"), tune_threshold (pick the free threshold on
+    val), promote (default true), name. Resumes from the job folder's last.pt after a re-queue."""
     return run_stixel_training(ctx.store, params, ctx.work_dir, ctx.progress, ctx.log, ctx.job_id)
