@@ -67,3 +67,35 @@ def test_distance_cli(store) -> None:
     assert main(["--db", str(path), "distance", str(run), "--statistic", "median"]) == 0
     assert main(["--db", str(path), "distance", str(run), "--no-layer-scorer"]) == 0  # the rules alone
     assert main(["--db", str(path), "distance", "999"]) == 1  # no such run: one line, exit 1
+
+
+def test_distance_cli_camera_options_override_every_images_mount(store) -> None:
+    """The glass door's floor-plane distance is the camera's height and pitch at work: given
+    the image's own mount as options it is unchanged, a camera said to be twice as high
+    puts the door's foot about twice as far."""
+    from app.cli.main import main
+
+    run = _scene(store)
+    path = store.path
+    store.close()
+
+    def glass_y(*extra: str) -> float:
+        assert main(["--db", str(path), "distance", str(run), *extra]) == 0
+        from labeling.store import Store
+
+        st = Store.open(path, create=False)
+        try:
+            return next(d for d in st.detections(run) if d["class_name"] == "glass_door")["y"]
+        finally:
+            st.close()
+
+    own = glass_y()
+    assert abs(own - (2.0 + 1.05)) < 0.03
+    same = glass_y("--camera-height", str(MOUNT.height), "--camera-pitch", str(np.degrees(MOUNT.pitch)),
+                   "--camera-forward", str(MOUNT.forward))
+    assert abs(same - own) < 1e-6
+    high = glass_y("--camera-height", str(2 * MOUNT.height), "--camera-pitch", str(np.degrees(MOUNT.pitch)),
+                   "--camera-forward", str(MOUNT.forward))
+    assert high - 2.0 > 1.7 * (own - 2.0)
+    assert main(["--db", str(path), "distance", str(run), "--refuse-unreliable"]) == 0
+    assert main(["--db", str(path), "distance", str(run), "--camera-height", "0"]) == 2  # refused by name

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import click
 
+from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
 from app.cli.main import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
 from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
@@ -107,11 +108,23 @@ def register(cli: click.Group) -> None:
     @click.option("--footprint", "footprint_radius_m", type=float, default=None, help="Robot footprint radius (m).")
     @click.option("--layer-scorer/--no-layer-scorer", default=None,
                   help="Re-choose each box's depth layer with the learned scorer (default on); off: the rules alone.")
+    @click.option("--refuse-unreliable", is_flag=True, default=None,
+                  help="No distance (with the reason) where the refusal predictor expects more than 1 m^2 "
+                       "of squared position error (off by default: see the README).")
+    @camera_mount_options
     @pass_ctx
-    def distance(ctx: CliContext, run_id: int, **opts) -> None:
-        """Safe distance, method, 3D position and zone for every detection of RUN_ID."""
+    def distance(ctx: CliContext, run_id: int, camera_height: float | None, camera_pitch: float | None,
+                 camera_forward: float | None, **opts) -> None:
+        """Safe distance, method, 3D position and zone for every detection of RUN_ID.
+
+        The camera mount is each image's own (a bag's, or the --camera options of `bag
+        import`), else the default; --camera-height/--camera-pitch/--camera-forward here
+        override it for every image of the run."""
         from app.jobs.kinds.perception import run_distance
 
+        mount = mount_meta(mount_from_options(camera_height, camera_pitch, camera_forward))
+        if mount is not None:
+            opts["mount"] = mount
         store = ctx.open_store(create=False)
         try:
             with fraction_bar(f"distance run {run_id}") as (progress, log):
