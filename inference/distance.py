@@ -106,9 +106,10 @@ ZONE_RED, ZONE_YELLOW, ZONE_GREEN, ZONE_UNKNOWN = "red", "yellow", "green", "unk
 # --seed` 0, 1, 2, 4, 5, 6, 8, 9, 10 and 11 (seeds 3, 7 and 12 held out):
 # `hazardnav experiment distance-fit STORE0 STORE1 ... STORE11` prints them.
 LAYER_SCORER_WEIGHTS: tuple[float, ...] = (
-    2.2841, 3.1067, -4.2576, 0.4040, -6.2127, -1.2740, 2.2497, -0.2301, 3.4505, 0.5149, 2.3920, -0.2410,
-    -1.0623, -0.8551, 1.1987, -3.3692, -1.5293, -0.5396, 5.2328, 1.5889, -0.2754, -1.4012, -1.1852, -0.8495,
-    -3.1584, 2.0690, -2.3004, 2.2605, 2.5602, -2.6964, 2.2789,
+    2.2879, 3.1089, -4.2596, 0.4053, -6.2143, -1.2720, 2.2497, -0.2301, 3.4520, 0.5122,
+    2.3913, -0.2405, -1.0628, -0.8557, 1.1983, -3.3674, -1.5300, -0.5411, 5.2336, 1.5905,
+    -0.2766, -1.4031, -1.1853, -0.8501, -3.1599, 2.0681, -2.2997, 2.2626, 2.5624, -2.6986,
+    2.2785,
 )
 
 
@@ -263,7 +264,7 @@ class DistanceSettings:
         apart) gets no distance, with that reason ("ambiguous layers: ..."). Off by default:
         on the 13 held-out seeds (3, 7, 12, 13-22) only 24 % of the readings it refuses are
         really more than 1 m^2 off, and it takes a distance from 7.1 % of the boxes; it does
-        halve the gross misses (316 -> 157) and cut the MSE from 0.73 to 0.17 m^2 (README).
+        halve the gross misses (320 -> 160) and cut the MSE from 0.74 to 0.18 m^2 (README).
     """
 
     inner_fraction: float = 0.5
