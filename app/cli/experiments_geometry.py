@@ -8,6 +8,8 @@ app/experiments/distance.py and app/experiments/tracking.py; this is their comma
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from typing import Any
 
 import click
 
@@ -102,6 +104,21 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
     return figures
 
 
+def _collect(paths: list[str], what: str, read: Callable[..., Any]) -> list:
+    """`read(store, progress)` of each store at `paths`, opened read-only, with a progress bar each."""
+    from labeling.store import Store
+
+    out = []
+    for p in paths:
+        store = Store.open(p, create=False)
+        try:
+            with fraction_bar(f"{what}, {p}") as (progress, _log):
+                out.append(read(store, progress))
+        finally:
+            store.close()
+    return out
+
+
 def distance_fit(paths: list[str], lam: float | None = None) -> dict:
     """Collect every store's candidate layers with what forcing each one costs, fit the
     scorer, and print per store the squared error the rules' choice and the new weights'
@@ -113,16 +130,7 @@ def distance_fit(paths: list[str], lam: float | None = None) -> dict:
         scorer_cost,
         scorer_training_data,
     )
-    from labeling.store import Store
-
-    data = []
-    for p in paths:
-        store = Store.open(p, create=False)
-        try:
-            with fraction_bar(f"forcing each candidate layer, {p}") as (progress, _log):
-                data.append(scorer_training_data(store, progress))
-        finally:
-            store.close()
+    data = _collect(paths, "forcing each candidate layer", scorer_training_data)
     w = fit_layer_scorer(data, SCORER_LAMBDA if lam is None else lam)
     per_store = []
     click.echo(f"{'store':40s} {'boxes':>6s} {'rules m2':>10s} {'scorer m2':>10s}")
@@ -142,6 +150,8 @@ def distance_refusal_fit(paths: list[str], held_out: list[str] | None = None, la
     refusal predictor on `paths`, print per store (fitted on, then held out) what refusing
     the readings it predicts worse than the default refuse_sq_m2 does, the totals of each
     group, the weights and one JSON line."""
+    import numpy as np
+
     from app.experiments.distance import (
         REFUSAL_LAMBDA,
         fit_refusal,
@@ -149,22 +159,9 @@ def distance_refusal_fit(paths: list[str], held_out: list[str] | None = None, la
         refusal_training_data,
     )
     from inference.distance import DistanceSettings
-    from labeling.store import Store
 
-    def collect(ps: list[str]) -> list[tuple]:
-        out = []
-        for p in ps:
-            store = Store.open(p, create=False)
-            try:
-                with fraction_bar(f"readings and their errors, {p}") as (progress, _log):
-                    out.append(refusal_training_data(store, progress))
-            finally:
-                store.close()
-        return out
-
-    import numpy as np
-
-    data, held = collect(paths), collect(list(held_out or []))
+    what = "readings and their errors"
+    data, held = _collect(paths, what, refusal_training_data), _collect(list(held_out or []), what, refusal_training_data)
     w = fit_refusal(data, REFUSAL_LAMBDA if lam is None else lam)
     thr = DistanceSettings().refuse_sq_m2
     click.echo(f"refusing readings predicted worse than {thr:g} m^2 (a gross miss: really worse than that)")
