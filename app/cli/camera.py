@@ -7,6 +7,7 @@ and map positions are only as right as the mount."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -40,8 +41,6 @@ def mount_from_options(camera_height: float | None, camera_pitch: float | None,
                                  param_hint="--camera-height")
     if camera_pitch is not None and not -90.0 < camera_pitch < 90.0:
         raise click.BadParameter(f"{camera_pitch} is not a pitch in degrees (-90 to 90)", param_hint="--camera-pitch")
-    import math
-
     return CameraMount(height=d.height if camera_height is None else float(camera_height),
                        pitch=d.pitch if camera_pitch is None else math.radians(camera_pitch),
                        forward=d.forward if camera_forward is None else float(camera_forward))
