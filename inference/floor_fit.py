@@ -6,11 +6,15 @@ often does not, or its URDF is wrong by a few degrees. A depth frame that sees s
 both: the floor is a plane, and its normal and offset in the optical frame are the mount.
 
 Method: RANSAC over points back-projected from the lower half of the image (the floor is
-below the horizon whatever the pitch), keeping only planes that can be a floor seen from above
-(normal within 60 degrees of the optical "up", the camera above it), then a least-squares
-refit on the inliers. A desk top is a horizontal plane too, so among the horizontal planes
-with real support the lowest one wins. The mount model has no roll: the roll is reported so a
-user can see when the camera is tilted sideways and the fitted pitch means less.
+below the horizon for any usual pitch), each plane through three pixels near one another (a
+floor seen under a wall may hold a tenth of the returns: three random points are all floor
+once in a thousand draws, three neighbours as often as the first one is), keeping only planes
+that can be a floor seen from above (normal within 60 degrees of the optical "up", the camera
+above it, at most `max_height_m`). A desk top is a horizontal plane too, so a parallel plane
+at least 10 cm lower with a quarter of the support wins. Then a least-squares refit on a band
+of 3 robust sigmas, weighted as depth noise grows (with range squared): the RANSAC band takes
+in the foot of every wall, which would tilt the plane. The mount model has no roll: the roll is
+reported so a user can see when the camera is tilted sideways and the fitted pitch means less.
 """
 
 from __future__ import annotations
