@@ -109,6 +109,11 @@ class CameraMount:
     def translation(self) -> np.ndarray:
         return np.array([self.forward, 0.0, self.height])
 
+    def to_dict(self) -> dict:
+        """The form stored in an image's meta (`camera_mount`, metres and radians), which
+        the distance job reads back (app.jobs.kinds.perception.camera_mount_for)."""
+        return {"height": self.height, "pitch": self.pitch, "forward": self.forward}
+
     def optical_to_base(self, points: np.ndarray) -> np.ndarray:
         return np.asarray(points, float) @ self.rotation_base_optical().T + self.translation()
 

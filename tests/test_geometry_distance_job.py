@@ -19,7 +19,7 @@ def _scene(store):
     back = Panel(x=6.0, y0=-5, y1=5, top=3.0)
     depth = render_depth(INTR, MOUNT, [wall, glass, back])
     rgb = np.full((480, 640, 3), 128, np.uint8)
-    mount = {"height": MOUNT.height, "pitch": MOUNT.pitch, "forward": MOUNT.forward}
+    mount = MOUNT.to_dict()
     iid = store.add_image(rgb, split="test", source="synthetic", depth=from_metres(depth),
                           intrinsics=INTR, pose=(POSE.x, POSE.y, POSE.yaw), meta={"camera_mount": mount})
     bare = store.add_image(np.full((480, 640, 3), 7, np.uint8), split="test", intrinsics=INTR)

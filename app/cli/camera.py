@@ -50,7 +50,7 @@ def mount_meta(mount: Any) -> dict | None:
     """A mount as stored in an image's meta (`camera_mount`, radians), which the distance job reads."""
     if mount is None:
         return None
-    return {"height": mount.height, "pitch": mount.pitch, "forward": mount.forward}
+    return mount.to_dict()
 
 
 def register(cli: click.Group) -> None:

@@ -34,8 +34,7 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
             for frame in iter_frames(path, topics, options,
                                      on_total=lambda n: total.__setitem__("n", n)):
                 m = mount or frame.mount
-                camera = {} if m is None else {"camera_mount": {"height": m.height, "pitch": m.pitch,
-                                                                "forward": m.forward}}
+                camera = {} if m is None else {"camera_mount": m.to_dict()}
                 if "mount" not in counts:
                     counts["mount"] = _mount_source(mount, frame)
                 store.add_image(

@@ -356,7 +356,7 @@ class _CameraSource:
         self.t = bf.time
         return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
                      intrinsics=bf.intrinsics,
-                     mount=self.mount_override or getattr(bf, "mount", None) or self.default_mount)
+                     mount=self.mount_override or bf.mount or self.default_mount)
 
 
 class BagReplay(_CameraSource):
@@ -647,8 +647,7 @@ class LiveMap:
             return None
         f = res.frame
         store = self.app.store
-        mount = None if f.mount is None else {"height": f.mount.height, "pitch": f.mount.pitch,
-                                              "forward": f.mount.forward}
+        mount = None if f.mount is None else f.mount.to_dict()
         iid = store.add_image(f.rgb, split="train", source="synthetic", depth=f.depth,
                               intrinsics=f.intrinsics.to_dict() if f.intrinsics else None,
                               pose=f.pose, capture_time=time.time(),

@@ -277,8 +277,7 @@ def generate_dataset(store, n_images: int, seed: int, *,
         frame, plan, split = dataset_frame(sims[k], planners[k], seed, i, cls, opts)
         meta = {"generator": "hazardnav.sim", "seed": seed, "index": i,
                 "world_seed": sims[k].world.seed,
-                "mount": {"height": frame.mount.height, "pitch": frame.mount.pitch,
-                          "forward": frame.mount.forward},
+                "mount": frame.mount.to_dict(),
                 "plan": plan,
                 "objects": [o.to_json() for o in frame.objects],
                 "people": [{"x": p.get("x"), "y": p.get("y")} for p in frame.people]}
