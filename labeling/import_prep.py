@@ -28,6 +28,7 @@ from labeling.validate import (
     _check_choice,
     _check_class_name,
     _check_depth_scale,
+    _check_meta,
     _check_score,
     _check_stixel_row,
     _depth_bytes,
@@ -147,7 +148,7 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
            "split": rec.split, "source": rec.source,
            "depth_scale": float(rec.depth_scale) if depth is not None else None,
            "intrinsics": _intrinsics_dict(rec.intrinsics), "capture_time": rec.capture_time,
-           "pose_x": px, "pose_y": py, "pose_yaw": pyaw}
+           "pose_x": px, "pose_y": py, "pose_yaw": pyaw, "meta": _check_meta(rec.meta, what)}
     return {"sha256": None, "data": None, "file": rec.file, "what": what, "ext": None,
             "depth": depth, "row": row, "boxes": boxes, "stixels": stixels}
 
@@ -187,7 +188,7 @@ def image_tuples(new_prepared: list[dict], plain: bool, rel_path: Any, first: in
             first + k, p["sha256"], rel_path(p["sha256"], p["ext"]), r["name"], r["width"],
             r["height"], None if depth is None else rel_path(p["depth_sha"], ".png"),
             r["depth_scale"], None if intr is None else _dumps(intr), r["split"], r["source"],
-            r["capture_time"], r["pose_x"], r["pose_y"], r["pose_yaw"], None, now, len(boxes),
+            r["capture_time"], r["pose_x"], r["pose_y"], r["pose_yaw"], r["meta"], now, len(boxes),
             0 if plain else sum(map("human".__ne__, map(_BOX_SOURCE, boxes)))))
     return rows
 

@@ -52,6 +52,7 @@ class ImageRecord:
     capture_time: float | None = None
     pose: tuple[float, float, float] | None = None  # (x, y, yaw) in the map frame
     stixels: list[int | None] | None = None  # obstacle row per 20-px stripe, None = free
+    meta: dict | None = None  # stored as the image's meta: what a format has no field for (camera_mount)
 
 
 @dataclass

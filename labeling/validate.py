@@ -195,6 +195,19 @@ def _check_depth_scale(scale: Any, what: str) -> float:
     return s
 
 
+def _check_meta(meta: Any, what: str) -> str | None:
+    """An image's meta as the JSON the store keeps: a dict of JSON values, or None. Checked
+    before anything is written, so a bad value names its image and stores nothing."""
+    if meta is None:
+        return None
+    if not isinstance(meta, dict):
+        raise ValidationError(f"{what}: meta must be a dict, got {type(meta).__name__}")
+    try:
+        return json.dumps(meta, default=_json_default, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValidationError(f"{what}: meta is not JSON: {e}") from None
+
+
 def _read_path(p: str | Path, what: str) -> bytes:
     try:
         return read_file(p)

@@ -146,3 +146,68 @@ def test_intrinsics_file_in_the_folder_is_used(tmp_path: Path) -> None:
         {"width": 8, "height": 6, "intrinsic_matrix": [4, 0, 0, 0, 4, 0, 3.5, 2.5, 1]}))
     r = read_dataset("rgbd", tmp_path)
     assert r.images[0].intrinsics["fx"] == 4 and r.images[0].intrinsics["cy"] == 2.5
+
+
+def test_import_rgbd_stores_the_camera_mount_the_distance_job_reads(tmp_path: Path, capsys) -> None:
+    """`import rgbd --camera-height/--camera-pitch` stores the mount with every frame, as bag
+    import does (the distance job's floor-plane distances depend on it); a bad value is a
+    usage error naming the option, and nothing is imported."""
+    from app.cli.main import main
+    from app.jobs.kinds.perception import camera_mount_for
+    from inference.camera import CameraMount
+    from labeling.store import Store
+
+    for i in range(2):
+        _rgb(tmp_path / "d" / "color" / f"f{i}.png", i)
+        _depth(tmp_path / "d" / "depth" / f"f{i}.png", 900 + i)
+    db = tmp_path / "s.db"
+    assert main(["--db", str(db), "import", "rgbd", str(tmp_path / "d"), "--camera-height", "1.25",
+                 "--camera-pitch", "12.5"]) == 0
+    store = Store.open(db, create=False)
+    try:
+        imgs = store.list_images()
+        assert len(imgs) == 2
+        for img in imgs:
+            m = camera_mount_for(store.image(img["id"]))
+            assert m.height == pytest.approx(1.25) and np.degrees(m.pitch) == pytest.approx(12.5)
+            assert m.forward == 0.0
+    finally:
+        store.close()
+    db2 = tmp_path / "s2.db"
+    assert main(["--db", str(db2), "import", "rgbd", str(tmp_path / "d")]) == 0
+    store = Store.open(db2, create=False)
+    try:  # without options: no stored mount, the default applies
+        img = store.image(store.list_images()[0]["id"])
+        assert "camera_mount" not in (img.get("meta") or {}) and camera_mount_for(img) == CameraMount()
+    finally:
+        store.close()
+    db3 = tmp_path / "s3.db"
+    rc = main(["--db", str(db3), "import", "rgbd", str(tmp_path / "d"), "--camera-pitch", "95"])
+    assert rc == 2 and "--camera-pitch" in capsys.readouterr().err
+    if db3.exists():
+        store = Store.open(db3, create=False)
+        try:
+            assert store.list_images() == []
+        finally:
+            store.close()
+
+
+def test_a_record_meta_that_is_not_json_names_its_image_and_stores_nothing(tmp_path: Path, store) -> None:
+    from labeling.errors import ValidationError
+
+    _rgb(tmp_path / "color" / "a.png")
+    _rgb(tmp_path / "color" / "b.png", 5)
+    _depth(tmp_path / "depth" / "a.png", 7)
+    _depth(tmp_path / "depth" / "b.png", 8)
+    recs = read_dataset("rgbd", tmp_path)
+    recs.images[0].meta = {"camera_mount": {"height": 0.8, "pitch": 0.1, "forward": 0.0}}
+    recs.images[1].meta = {"camera_mount": {"height": float("nan")}}
+    with pytest.raises(ValidationError, match=r"b\.png.*meta is not JSON"):
+        store.import_records(recs)
+    assert store.list_images() == []
+    recs.images[1].meta = None
+    store.import_records(recs)
+    by_name = {i["name"]: store.image(i["id"]) for i in store.list_images()}
+    assert len(by_name) == 2, by_name.keys()
+    a, b = (by_name[k] for k in sorted(by_name))
+    assert a["meta"]["camera_mount"]["height"] == 0.8 and not b["meta"]

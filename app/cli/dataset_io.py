@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
+from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
 from app.cli.main import pass_ctx
 from labeling.errors import HazardnavError
 
@@ -50,7 +51,7 @@ def _near_names(records, known: list[str], explicit: dict[str, str]) -> dict[str
 
 
 def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: bool,
-                class_map: tuple[str, ...], as_json: bool, **opts) -> None:
+                class_map: tuple[str, ...], as_json: bool, meta: dict | None = None, **opts) -> None:
     from labeling.formats import read_dataset
 
     mapping = _class_map(class_map)
@@ -61,6 +62,9 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
             bar.update(int(100 * f) - bar.n)
 
         records = read_dataset(fmt, path, images, progress=progress, class_map=mapping, **opts)
+    if meta:
+        for rec in records.images:
+            rec.meta = {**(rec.meta or {}), **meta}
     n_boxes = sum(len(i.boxes) for i in records.images)
     store = ctx.open_store()
     try:
@@ -161,14 +165,21 @@ def register(cli: click.Group) -> None:
                   help="TUM: largest colour/depth timestamp gap to pair (s).")
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Put every frame in this split (default: train).")
+    @camera_mount_options
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @pass_ctx
     def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,
-                    depth_format: str, max_dt: float, split: str | None, as_json: bool) -> None:
+                    depth_format: str, max_dt: float, split: str | None, camera_height: float | None,
+                    camera_pitch: float | None, camera_forward: float | None, as_json: bool) -> None:
         """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match.
 
-        Example: hazardnav import rgbd tum_freiburg1_xyz/ --intrinsics fr1.json"""
-        _run_import(ctx, "rgbd", path, None, False, (), as_json, intrinsics=intrinsics,
+        The camera mount (--camera-*) is stored with every frame (`camera_mount`), as bag
+        import does: the distance job's floor-plane distances and map positions use it.
+
+        Example: hazardnav import rgbd tum_freiburg1_xyz/ --intrinsics fr1.json --camera-height 1.2"""
+        mount = mount_meta(mount_from_options(camera_height, camera_pitch, camera_forward))
+        _run_import(ctx, "rgbd", path, None, False, (), as_json,
+                    meta=None if mount is None else {"camera_mount": mount}, intrinsics=intrinsics,
                     depth_scale=depth_scale, depth_format=depth_format, split=split,
                     max_dt=max_dt)
 
