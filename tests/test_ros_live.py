@@ -106,3 +106,97 @@ def test_live_robot_source_feeds_the_pipeline_and_publishes_back():
     finally:
         robot.close()
         server.close()
+
+
+def _tf_static(height: float, pitch_deg: float, forward: float) -> dict:
+    """base_link -> camera_link (pitched down) -> cam (optical), as a RealSense launch has it."""
+    import math
+
+    p = math.radians(pitch_deg) / 2
+
+    def tr(parent: str, child: str, xyz, q) -> dict:
+        return {"header": {"frame_id": parent}, "child_frame_id": child, "transform": {
+            "translation": dict(zip("xyz", xyz, strict=True)), "rotation": dict(zip("xyzw", q, strict=True))}}
+
+    return {"transforms": [tr("base_link", "camera_link", (forward, 0.0, height), (0.0, math.sin(p), 0.0, math.cos(p))),
+                           tr("camera_link", "cam", (0.0, 0.015, 0.0), (-0.5, 0.5, -0.5, 0.5))]}
+
+
+def test_live_camera_mount_comes_from_tf_static_and_the_options_win():
+    """A live robot's frames carry the mount /tf_static gives (base_link -> the images'
+    frame_id), a note says when none arrived; the Live map's --camera-* mount wins over it."""
+    import math
+
+    from app.ui.livemap import LiveRobot
+    from inference.camera import CameraMount
+
+    server = RosbridgeTestServer()
+    robot = LiveRobot(f"ws://127.0.0.1:{server.port}")
+    ok, png = cv2.imencode(".png", np.zeros((24, 32, 3), np.uint8))
+    colour = {"format": "png", "data": base64.b64encode(png.tobytes()).decode()}
+    try:
+        t = robot.source.topics
+        assert server.wait_for(lambda: {t.color, t.tf_static} <= set(server.subscriptions))
+        server.publish(t.camera_info, {**_stamp(3.0), "width": 32, "height": 24,
+                                       "K": [50, 0, 16, 0, 50, 12, 0, 0, 1], "D": [0] * 5})
+        assert server.wait_for(lambda: robot.source._intrinsics is not None)
+        server.publish(t.color, {**_stamp(3.0), **colour})
+        assert server.wait_for(lambda: robot.source._index == 1)
+        res = robot.step()
+        assert res.frame.mount == CameraMount()  # the default until /tf_static arrives
+        server.publish(t.tf_static, _tf_static(0.83, 17.0, 0.12))
+        assert server.wait_for(lambda: robot.source._static.edges)
+        server.publish(t.color, {**_stamp(3.1), **colour})
+        assert server.wait_for(lambda: robot.source._index == 2)
+        res = robot.step()
+        m = res.frame.mount
+        assert m.height == pytest.approx(0.83) and m.forward == pytest.approx(0.12)
+        assert math.degrees(m.pitch) == pytest.approx(17.0, abs=1e-6)
+    finally:
+        robot.close()
+        server.close()
+    server = RosbridgeTestServer()
+    mine = CameraMount(height=1.1, pitch=math.radians(5.0))
+    robot = LiveRobot(f"ws://127.0.0.1:{server.port}", mount=mine)
+    try:
+        t = robot.source.topics
+        assert server.wait_for(lambda: {t.color, t.tf_static} <= set(server.subscriptions))
+        server.publish(t.tf_static, _tf_static(0.83, 17.0, 0.12))
+        assert server.wait_for(lambda: robot.source._static.edges)
+        server.publish(t.color, {**_stamp(4.0), **colour})
+        assert server.wait_for(lambda: robot.source._index == 1)
+        assert robot.step().frame.mount == mine
+    finally:
+        robot.close()
+        server.close()
+
+
+def test_source_frames_say_where_their_mount_came_from():
+    server = RosbridgeTestServer()
+    frames = []
+    src = RosbridgeSource(f"ws://127.0.0.1:{server.port}", frames.append)
+    ok, png = cv2.imencode(".png", np.zeros((24, 32, 3), np.uint8))
+    colour = {"format": "png", "data": base64.b64encode(png.tobytes()).decode()}
+    try:
+        src.start(timeout=10)
+        t = src.topics
+        assert server.wait_for(lambda: {t.color, t.tf_static} <= set(server.subscriptions))
+        server.publish(t.color, {**_stamp(1.0), **colour})
+        assert server.wait_for(lambda: len(frames) == 1)
+        assert frames[0].mount is None and "no /tf_static received" in frames[0].mount_note
+        tf = _tf_static(0.5, 10.0, 0.0)
+        tf["transforms"][0]["transform"]["rotation"] = {"x": 0.0, "y": 0.0, "z": 0.7071068, "w": 0.7071068}
+        server.publish(t.tf_static, tf)  # a camera looking 90 degrees to the side: refused, with why
+        assert server.wait_for(lambda: src._static.edges)
+        server.publish(t.color, {**_stamp(1.1), **colour})
+        assert server.wait_for(lambda: len(frames) == 2)
+        assert frames[1].mount is None and "to the side" in frames[1].mount_note
+        server.publish(t.tf_static, _tf_static(0.5, 10.0, 0.0))  # a new /tf_static replaces it
+        assert server.wait_for(lambda: src._static.edges["camera_link"][1][2, 3] == 0.5
+                               and src._static.edges["camera_link"][1][0, 1] == 0)
+        server.publish(t.color, {**_stamp(1.2), **colour})
+        assert server.wait_for(lambda: len(frames) == 3)
+        assert frames[2].mount.height == pytest.approx(0.5) and "/tf_static base_link -> cam" in frames[2].mount_note
+    finally:
+        src.stop()
+        server.close()

@@ -9,6 +9,12 @@ pose are kept across the gap, so the map and pipeline state survive it.
 
 Pairing on a live stream: each colour frame takes the latest depth message if it is within
 `depth_tolerance_s` (0.1 s) of the frame's stamp, the latest CameraInfo, the latest pose.
+
+The camera mount comes from /tf_static as for a bag (`app.ros.camera_tf`): the chain from the
+colour image's frame_id to base_link, composed again whenever a new /tf_static message
+arrives (robot_state_publisher latches it, so a late subscriber still gets it). A frame
+carries the mount and a note saying where it came from or why there is none; the user's
+--camera-* options win over it (`app.ui.livemap`).
 """
 
 from __future__ import annotations
@@ -20,10 +26,12 @@ from dataclasses import dataclass
 from urllib.parse import urlparse
 
 from app.ros.bagfile import BagError
+from app.ros.camera_tf import StaticTransforms, camera_mount_from_tf
 from app.ros.decode import (
     decode_compressed,
     decode_image,
     depth_to_mm,
+    msg_field,
     odometry_pose,
     stamp_seconds,
 )
@@ -40,6 +48,7 @@ class LiveTopics:
     depth: str | None = "/camera/aligned_depth_to_color/image_raw"
     camera_info: str = "/camera/color/camera_info"
     odometry: str | None = "/odom"
+    tf_static: str | None = "/tf_static"  # the camera mount (None: not subscribed)
     hazards_out: str = "/hazardnav/hazards"
     zone_out: str = "/hazardnav/zone"
 
@@ -64,6 +73,8 @@ class RosbridgeSource:
         self._intrinsics: Intrinsics | None = None
         self._depth: tuple[float, object] | None = None
         self._pose: tuple[float, float, float] | None = None
+        self._static = StaticTransforms()
+        self._mounts: dict[str, tuple] = {}  # frame_id -> (mount, note), until the next /tf_static
         self._index = 0
         self.connects = 0
         self.ros = None
@@ -79,6 +90,8 @@ class RosbridgeSource:
         self._sub(t.camera_info, "sensor_msgs/CameraInfo", self._on_info)
         if t.odometry:
             self._sub(t.odometry, "nav_msgs/Odometry", self._on_odom)
+        if t.tf_static:
+            self._sub(t.tf_static, "tf2_msgs/TFMessage", self._on_tf_static)
         if t.depth:
             self._sub(t.depth, "sensor_msgs/Image", self._on_depth)
         colour_type = "sensor_msgs/CompressedImage" if t.color.endswith("compressed") else "sensor_msgs/Image"
@@ -120,6 +133,20 @@ class RosbridgeSource:
         with self._lock:
             self._pose = pose
 
+    def _on_tf_static(self, msg: dict) -> None:
+        with self._lock:
+            self._static.add(msg)
+            self._mounts.clear()
+
+    def _mount_for(self, frame_id: str) -> tuple:
+        """(mount, note) of the optical frame `frame_id`; call with the lock held."""
+        if frame_id not in self._mounts:
+            if not self._static.edges:
+                self._mounts[frame_id] = (None, f"no {self.topics.tf_static or '/tf_static'} received")
+            else:
+                self._mounts[frame_id] = camera_mount_from_tf(self._static, frame_id)
+        return self._mounts[frame_id]
+
     def _on_depth(self, msg: dict) -> None:
         depth = depth_to_mm(decode_image(msg, f"rosbridge {self.topics.depth}"))
         with self._lock:
@@ -137,7 +164,9 @@ class RosbridgeSource:
             if self._depth and abs(self._depth[0] - t) <= self.depth_tolerance_s:
                 d = self._depth[1]
                 depth = d if d.shape == rgb.shape[:2] else None
-            frame = BagFrame(t, self._index, rgb, encoded, depth, self._intrinsics, self._pose)
+            frame_id = str(msg_field(msg_field(msg, "header", default={}), "frame_id", default="") or "")
+            mount, note = self._mount_for(frame_id)
+            frame = BagFrame(t, self._index, rgb, encoded, depth, self._intrinsics, self._pose, mount, note)
             self._index += 1
         self.on_frame(frame)
 
