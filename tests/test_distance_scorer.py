@@ -1,12 +1,16 @@
 """The learned layer choice (`score_layers`, DistanceSettings.layer_weights): background seen
 through a gap in the object, which the rules take (the farthest large layer), is set aside
 because it continues past the box's edges; the compiled kernel equals the plain Python one;
-and the weights' fit (`fit_layer_scorer`) lowers the squared error it is fitted to."""
+and the weights' fit (`fit_layer_scorer`) lowers the squared error it is fitted to; on a real
+SUN RGB-D frame each box reads its own object's near part."""
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
+from PIL import Image
 
 from inference.depth_layers import HAVE_NUMBA, LAYER_FEATURES, score_layers
 from inference.distance import (
@@ -18,7 +22,10 @@ from inference.distance import (
     range_factor,
     rise_factor,
 )
+from tests.conftest import REALDATA, needs_shared
 from tests.test_geometry_scene import INTR, MOUNT, Panel, panel_box, render_depth
+
+SUN = REALDATA / "rgbd/open3d_testdata/RGBD/other_formats"
 
 
 def _gap_scene() -> tuple[np.ndarray, np.ndarray]:
@@ -205,3 +212,39 @@ def test_a_job_can_run_the_rules_alone() -> None:
     assert distance_settings_from({"layer_scorer": False}).layer_weights is None
     with pytest.raises(JobFailed, match="layer_scorer: 'no'"):
         distance_settings_from({"layer_scorer": "no"})
+
+
+@needs_shared
+def test_real_sun_rgbd_corridor_reads_each_object_at_its_own_near_part(tmp_path) -> None:
+    """A real SUN RGB-D frame (an office corridor, registered depth): two filing cabinets,
+    one 2.8 m away and one 5.3 m down the corridor seen past it, and a partition beside the
+    camera. The two cabinets' boxes hold three candidate layers each (cabinet, floor-level
+    corridor, the far wall), so the scorer chooses; each box reads within 0.1 m of the 5th
+    percentile horizontal range of a patch of its own pixels (the object's near part), with
+    the mount fitted from the frame. The frame's own intrinsics are not shipped: 520 px, the
+    Kinect v1 focal length, is used for both the reading and its check."""
+    import shutil
+
+    from inference.camera import Intrinsics, backproject
+    from inference.floor_fit import fit_floor
+    from labeling.formats import read_dataset
+
+    for f in SUN.glob("SUN_*"):
+        shutil.copy(f, tmp_path / f.name)
+    rec = read_dataset("rgbd", tmp_path).images[0]  # decodes SUN's bit-rotated millimetres
+    mm = np.asarray(Image.open(io.BytesIO(rec.depth_data or rec.depth_file.read_bytes())), np.float32)
+    z = np.where(mm > 0, mm / rec.depth_scale, np.nan)
+    intr = Intrinsics(520.0, 520.0, 319.5, 239.5, 640, 480)
+    mount = fit_floor(z, intr).mount
+    assert 1.0 < mount.height < 1.3 and abs(np.degrees(mount.pitch)) < 10
+    boxes = np.array([[368, 86, 506, 412], [330, 140, 372, 312], [505, 0, 640, 480]], float)
+    res = estimate_distances(boxes, ["furniture"] * 3, z, intr, mount, DistanceSettings(keep_layer_features=True))
+    assert res.layer_count[0] >= 2 and res.layer_count[1] >= 2  # the scorer chose
+    own_patch = {0: (100, 400, 440, 500), 1: (150, 280, 335, 365), 2: (20, 460, 520, 600)}  # v0, v1, u0, u1
+    for j, (v0, v1, u0, u1) in own_patch.items():
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        ok = np.isfinite(z[vv, uu])
+        pb = mount.optical_to_base(backproject(intr, uu[ok].astype(float), vv[ok].astype(float), z[vv, uu][ok]))
+        own = float(np.percentile(np.hypot(pb[:, 0], pb[:, 1]), 5))
+        assert res.method[j] == METHOD_DEPTH, res.reason[j]
+        assert res.distance_m[j] == pytest.approx(own, abs=0.1), (j, res.distance_m[j], own)
