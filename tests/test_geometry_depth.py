@@ -29,6 +29,21 @@ def test_uint16_millimetres_and_other_scales() -> None:
     assert valid_mask(m).sum() == 3
 
 
+@pytest.mark.parametrize("scale", [1000.0, 5000.0, 10000.0, 3.3])
+@pytest.mark.parametrize("lo,hi", [(0.2, 10.0), (0.7, 10.0), (0.301, 0.9), (0.0, 65.0)])
+def test_uint16_conversion_is_the_table_for_every_reading(scale: float, lo: float, hi: float) -> None:
+    """The compiled one-pass conversion gives the numpy table's bits for all 65536 readings
+    (the range's ends compared in float32, as numpy does), for a strided view too."""
+    from inference.depth import _uint16_table
+
+    allv = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    want = _uint16_table(scale, lo, hi).take(allv)
+    got = to_metres(allv, scale=scale, valid=DepthRange(lo, hi))
+    assert got.dtype == np.float32 and got.shape == allv.shape
+    np.testing.assert_array_equal(got, want)  # NaN where NaN, equal bits elsewhere
+    np.testing.assert_array_equal(to_metres(allv[:, ::3], scale=scale, valid=DepthRange(lo, hi)), want[:, ::3])
+
+
 def test_float_metres_nan_inf_and_custom_range() -> None:
     f = np.array([[np.nan, np.inf, 0.0, 0.5, 3.0]], np.float32)
     m = to_metres(f, scale=1000.0, valid=DepthRange(0.3, 2.0))  # scale ignored for floats
