@@ -198,11 +198,12 @@ def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[di
                f"(nearest visible point of each object); {figures['skipped']} objects with nothing measurable, "
                f"{figures['not_reproducible']} frames not reproducible, skipped")
     click.echo(f"{'group':18s} {'n':>5s} {'no dist':>7s} {'floor':>6s} {'mean err m':>10s} "
-               f"{'median |err|':>12s} {'p95 |err|':>9s} {'pos MSE m2':>10s}")
+               f"{'median |err|':>12s} {'p95 |err|':>9s} {'pos MSE m2':>10s} {'< 0.1 m2':>8s}")
     for k, st in groups.items():
         click.echo(f"{k:18s} {st['n']:5d} {st['no_distance']:7d} {st['floor_plane']:6d} "
                    f"{f(st['mean_err_m']):10.3f} {f(st['median_abs_err_m']):12.3f} "
-                   f"{f(st['p95_abs_err_m']):9.3f} {f(st['position_mse_m2']):10.4f}")
+                   f"{f(st['p95_abs_err_m']):9.3f} {f(st['position_mse_m2']):10.4f} "
+                   f"{100 * f(st['within_0_1m2']):7.1f}%")
     overall, trimmed = figures["position_mse_m2"], figures["position_mse_without_worst5pct_m2"]
     n_got = figures["boxes"] - figures["no_distance"]
     click.echo(f"overall 3D (floor-plane) position MSE, all {n_got} boxes with a distance: "
@@ -214,7 +215,8 @@ def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[di
         click.echo(f"  no distance, {c['n']:3d} boxes ({c['within_reach']} truly within reach): {why}")
     if figures["median_abs_err_m"] is not None:
         click.echo(f"median |distance error| {figures['median_abs_err_m']:.3f} m; "
-                   f"within 0.25 m: {100 * figures['within_25cm']:.1f}%")
+                   f"within 0.25 m: {100 * figures['within_25cm']:.1f}%; position sq. error < 0.1 m^2 "
+                   f"(seed 002's correct detection: 87%): {100 * figures['within_0_1m2']:.1f}%")
     click.echo("worst boxes (image, class, occlusion, method, true m, estimated m, sq. error m^2):")
     for r in worst[:10]:
         click.echo(f"  {r['image']:5d} {r['class']:16s} {r['level']:6s} {r['method']:11s} "

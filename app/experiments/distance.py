@@ -324,6 +324,11 @@ def collect_records(store: Any, settings: DistanceSettings,
     return recs, len(store.image_ids(source="synthetic")), skipped, mismatched
 
 
+# seed 002's rule for a correct position (section VI.C): squared error below 0.1 m^2 (its
+# 47 of 54 obstacles, 87 %); reported beside the MSE, which one gross miss dominates
+SEED002_CORRECT_M2 = 0.1
+
+
 def group_stats(rs: list[dict]) -> dict:
     """Counts and error figures of a group of records (None where it has no distance)."""
     got = [r for r in rs if r["sq_m2"] is not None]
@@ -334,7 +339,8 @@ def group_stats(rs: list[dict]) -> dict:
             "mean_err_m": float(err.mean()) if len(err) else None,
             "median_abs_err_m": float(np.median(np.abs(err))) if len(err) else None,
             "p95_abs_err_m": float(np.percentile(np.abs(err), 95)) if len(err) else None,
-            "position_mse_m2": float(sq.mean()) if len(sq) else None}
+            "position_mse_m2": float(sq.mean()) if len(sq) else None,
+            "within_0_1m2": float(np.mean(sq < SEED002_CORRECT_M2)) if len(sq) else None}
 
 
 def _reason_counts(recs: list[dict]) -> dict[str, dict[str, int]]:
@@ -385,6 +391,7 @@ def summarise(recs: list[dict], skipped: int, mismatched: int, settings: dict
         "median_position_sq_m2": float(np.median(sq)) if len(sq) else None,
         "median_abs_err_m": float(np.median(err)) if len(err) else None,
         "within_25cm": float(np.mean(err <= 0.25)) if len(err) else None,
+        "within_0_1m2": float(np.mean(sq < SEED002_CORRECT_M2)) if len(sq) else None,
         "boxes": len(recs), "no_distance": len(recs) - len(got),
         # why, by the reason's first clause (e.g. "the box's floor contact is beyond ... reach"),
         # with how many of those boxes truly lie within the reach
