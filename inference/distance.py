@@ -465,6 +465,13 @@ class _Classes:
         return table[self.codes if rows is None else self.codes[rows]]
 
 
+@lru_cache(maxsize=1)
+def _default_settings() -> DistanceSettings:
+    """One default (frozen) settings object: building and checking it costs 50 us, a
+    fortieth of a 100-box frame."""
+    return DistanceSettings()
+
+
 def _check_boxes(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
     """The boxes as an (N, 4) float array clipped to the image (a copy: the caller's array is
     left as it was); NaN, infinite or empty boxes are refused."""
@@ -619,7 +626,7 @@ def estimate_distances(
     `depth_m` is float metres with NaN = no return (see `inference.depth.to_metres`), aligned
     with the image the boxes are in.
     """
-    s = settings or DistanceSettings()
+    s = settings if settings is not None else _default_settings()
     d = np.asarray(depth_m, dtype=np.float32)
     if d.ndim != 2 or d.shape != (intr.height, intr.width):
         raise DistanceError(
