@@ -20,7 +20,10 @@ from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 EXPERIMENT = {"images": 2000, "iterations": 10000, "lr": 1e-3, "free_weight": 0.1, "filters": "32,64",
               "fc": "512,256", "readout": "bin", "context_cols": 2,
               "bottom_weight": 1.0, "frame_context": 0,
-              "frame_encoder": "band", "batch_size": 64}
+              "frame_encoder": "band", "batch_size": 64,
+              # the depth channel, trained on mounts up to 4 cm / 1.5 degrees off: the model a
+              # robot with a calibrated-but-not-exact mount can use (`--depth-input none` for RGB)
+              "depth_input": "floor_ratio", "mount_jitter": "0.04,1.5"}
 
 
 def _context_param(cols: int | None) -> dict:
@@ -41,6 +44,29 @@ def _frame_param(width: int | None, encoder: str | None = None) -> dict:
     if width < 0:
         raise click.BadParameter(f"--frame-context must be >= 0, got {width}")
     return {"frame_context": width, **({} if encoder is None else {"frame_encoder": encoder})}
+
+
+DEPTH_CHOICES = ["none", "floor_ratio", "depth"]
+
+
+def _depth_param(kind: str | None) -> dict:
+    """`depth_input` as a job param ("none" or unset: left out, so the params, and the
+    experiment's work folder named from them, are the RGB model's from before it existed)."""
+    return {} if kind in (None, "none") else {"depth_input": kind}
+
+
+def _jitter_param(text: str | None) -> dict:
+    """--mount-jitter 'DH,DPITCH' (metres, degrees) as the job's `mount_jitter` (unset or 0,0:
+    left out, so the work folder named from the params stays the one without it)."""
+    if text is None:
+        return {}
+    try:
+        dh, dp = (float(v) for v in text.split(","))
+    except ValueError:
+        raise click.BadParameter(f"--mount-jitter needs HEIGHT_M,PITCH_DEG, got {text!r}") from None
+    if dh < 0 or dp < 0:
+        raise click.BadParameter(f"--mount-jitter half-ranges must be >= 0, got {text!r}")
+    return {} if dh == dp == 0 else {"mount_jitter": [dh, dp]}
 
 
 def _zone_table(m: dict) -> str:
@@ -166,6 +192,13 @@ def register(cli: click.Group) -> None:
     @click.option("--frame-encoder", type=click.Choice(["band", "stripes"]), default=None,
                   help="Where the frame context comes from: a small conv over the whole band (band, the "
                        "default) or the stripes' own conv maps (stripes; trains on whole-frame batches).")
+    @click.option("--depth-input", type=click.Choice(DEPTH_CHOICES), default=None,
+                  help="Extra input channel from each image's depth: floor_ratio (measured / floor-plane depth) "
+                       "or depth (metres / 8); needs depth (and, for floor_ratio, the camera mount) on every image. "
+                       "Default none (RGB only).")
+    @click.option("--mount-jitter", default=None,
+                  help="HEIGHT_M,PITCH_DEG: with --depth-input floor_ratio, train on mounts off by up to this "
+                       "(one uniform draw per training image; val keeps the recorded mount).")
     @click.option("--tune-threshold", is_flag=True, help="Pick the free threshold on the val split.")
     @click.option("--work-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Checkpoint folder; an existing last.pt there is resumed.")
@@ -173,12 +206,13 @@ def register(cli: click.Group) -> None:
     @pass_ctx
     def train(ctx: CliContext, work_dir: Path | None, no_promote: bool, filters: str | None, kernels: str | None,
               fc: str | None, tune_threshold: bool, context_cols: int | None, frame_context: int | None,
-              frame_encoder: str | None, **opts) -> None:
+              frame_encoder: str | None, depth_input: str | None, mount_jitter: str | None, **opts) -> None:
         """Train StixelNet on the train split's labels, validate on val; records the model."""
         from app.jobs.kinds.perception import run_stixel_training
 
         sizes = {**_size_params(filters, kernels, fc), **_context_param(context_cols),
-                 **_frame_param(frame_context, frame_encoder)}
+                 **_frame_param(frame_context, frame_encoder), **_depth_param(depth_input),
+                 **_jitter_param(mount_jitter)}
         store = ctx.open_store(create=False)
         try:
             wd = work_dir or Path(store.media_dir) / "stixel_train_cli"
@@ -277,11 +311,19 @@ def register(cli: click.Group) -> None:
                   show_default=True,
                   help="Frame context from a small conv over the whole band (band), or from the stripes' own "
                        "conv maps (stripes: training batches are whole frames, one band shift per frame).")
+    @click.option("--depth-input", type=click.Choice(DEPTH_CHOICES), default=EXPERIMENT["depth_input"],
+                  show_default=True,
+                  help="Extra input channel from each frame's depth image: floor_ratio (measured depth over "
+                       "the floor plane's depth at the pixel, from the camera mount), depth (metres / 8) or "
+                       "none (the RGB model).")
+    @click.option("--mount-jitter", default=EXPERIMENT["mount_jitter"], show_default=True,
+                  help="HEIGHT_M,PITCH_DEG: with --depth-input floor_ratio, train on mounts off by up to this "
+                       "(one uniform draw per training image; val and test keep the recorded mount; 0,0 = off).")
     @pass_ctx
     def experiment_stixels(ctx: CliContext, images: int, seed: int, iterations: int, lr: float, threads: int,
                            free_weight: float, filters: str, fc: str, readout: str, context_cols: int,
                            threshold: float | None, bottom_weight: float, frame_context: int,
-                           frame_encoder: str, batch_size: int) -> None:
+                           frame_encoder: str, batch_size: int, depth_input: str, mount_jitter: str | None) -> None:
         """Reference: synthetic frames (sim ground-truth stixels) -> train -> test-split table."""
         if bottom_weight <= 0:
             raise click.BadParameter(f"--bottom-weight must be > 0, got {bottom_weight:g}")
@@ -294,7 +336,8 @@ def register(cli: click.Group) -> None:
             extra["batch_size"] = batch_size
         stixels_experiment(ctx, images, seed, iterations, threads, free_weight, lr=lr,
                            sizes={**_size_params(filters, None, fc), **_context_param(context_cols), **extra,
-                                  **_frame_param(frame_context, frame_encoder)},
+                                  **_frame_param(frame_context, frame_encoder), **_depth_param(depth_input),
+                                  **(_jitter_param(mount_jitter) if depth_input == "floor_ratio" else {})},
                            readout=readout, threshold=threshold)
 
 
@@ -352,13 +395,16 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         store.close()
     cfg = net.config
     bottom_weight = (ck_best.get("train_settings") or {}).get("bottom_weight", 1.0)
+    jitter_note = f"mount jitter {params['mount_jitter']} (m, deg) in training, " if params.get("mount_jitter") else ""
     sel = {"iteration": ck_best.get("iteration"), "select": (ck_best.get("train_settings") or {}).get("select", "within")}
     click.echo(f"StixelNet model {row['id']} ({iterations} iterations, free_weight {free_weight:g}, conv {list(cfg.conv)}, "
                f"fc {list(cfg.fc)}, context {cfg.context_cols} px a side, "
                f"{f'frame context {cfg.frame_context} ({cfg.frame_encoder}), ' if cfg.frame_context else ''}"
+               f"{'' if cfg.depth_input == 'none' else f'depth input {cfg.depth_input}, '}{jitter_note}"
                f"{'' if bottom_weight == 1.0 else f'bottom weight {bottom_weight:g}, '}threshold {cfg.threshold:g} chosen on "
                f"{'val' if threshold is None else 'the command line'}), checkpoint of iteration {sel.get('iteration')} "
                f"chosen on val by {sel.get('select', 'within')}, test split, {len(ids)} images")
+    click.echo(f"val split (threshold and checkpoint chosen there), readout {readout}: {_summary(res)}")
     click.echo(f"readout {readout}: {_summary(m)}")
     click.echo(f"readout {other}: {_summary(m_other)}")
     click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (seed 002: 85%, 41.51 px^2); MSE is over the "
@@ -368,9 +414,11 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     out = {"model_id": row["id"], "synthetic_images": have, "test_images": len(ids), "readout": readout, "threshold": cfg.threshold,
            "context_cols": cfg.context_cols, "frame_context": cfg.frame_context,
            "frame_encoder": cfg.frame_encoder if cfg.frame_context else None,
+           "depth_input": cfg.depth_input, "mount_jitter": params.get("mount_jitter"),
            "bottom_weight": bottom_weight,
            "iteration": sel.get("iteration"), "select": sel.get("select", "within"),
            **{k: v for k, v in m.items() if k != "zones"},
-           f"{other}_readout": {k: m_other.get(k) for k in ("within", "mse_px2", "missed", "false_alarm")}}
+           f"{other}_readout": {k: m_other.get(k) for k in ("within", "mse_px2", "missed", "false_alarm")},
+           "val": {k: res.get(k) for k in ("within", "mse_px2", "missed", "false_alarm", "n")}}
     click.echo(json.dumps(out))
     return out

@@ -4,7 +4,10 @@ A labelled stripe says where its nearest obstacle meets the floor (row y, full r
 The network always sees a band of h_max - h_min rows; shifting that band to [h', h' + H) for
 any h' with h' <= y < h' + H gives another sample with target y - h' + h_min, so one labelled
 stripe yields many samples at different heights (the paper's 100 images -> 115,500 stixels).
-Images are kept halved in memory (uint8), and a batch is cut from them on the fly.
+Images are kept halved in memory (uint8), and a batch is cut from them on the fly. A
+depth-input model (`StixelConfig.depth_input`) gets its depth channel computed per image on the
+full frame (before any band is cut, so every band shift reads the values inference reads
+there), halved and stored as a fourth uint8 channel of the same array.
 """
 
 from __future__ import annotations
@@ -15,12 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from inference.stixels.model import StixelConfig, StixelError, halve
+from inference.camera import CameraMount, Intrinsics
+from inference.stixels.model import StixelConfig, StixelError, depth_feature, halve, halve_feature
 
 
 @dataclass
 class StixelData:
-    """Halved frames (n, H/2, W/2, 3) uint8 and labels (n, S) float rows (NaN = free)."""
+    """Halved frames (n, H/2, W/2, C) uint8 and labels (n, S) float rows (NaN = free). C is 3
+    (RGB) plus the config's `depth_input` channels (`StixelConfig.in_channels`)."""
 
     images: np.ndarray
     labels: np.ndarray
@@ -43,7 +48,7 @@ class StixelData:
         return np.nonzero(ok)
 
     def batch(self, img_idx: np.ndarray, stripe_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:
-        """Stripes (B, 3, rows, cols) for bands starting at full-res rows `tops` (even); cols
+        """Stripes (B, C, rows, cols) for bands starting at full-res rows `tops` (even); cols
         is the stripe plus the config's context on each side (as `frame_to_stripes`)."""
         cfg = self.config
         rows, cols = cfg.input_size
@@ -56,7 +61,7 @@ class StixelData:
         return t.contiguous(memory_format=torch.channels_last)
 
     def bands(self, img_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:
-        """Whole halved bands (B, 3, rows, W/2) starting at full-res rows `tops` (even) of
+        """Whole halved bands (B, C, rows, W/2) starting at full-res rows `tops` (even) of
         images `img_idx`: the "band" frame encoder's input (as `band_tensor(half_band(...))`)."""
         from inference.stixels.model import band_tensor
 
@@ -138,17 +143,87 @@ def sample_free(data: StixelData, n: int, rng: np.random.Generator) -> tuple[np.
     return ii[ok], ss[ok], tops[ok]
 
 
+def mount_from_meta(meta: dict | None, where: str) -> CameraMount:
+    """The camera mount an image's meta records (`camera_mount` or `mount`: {height, pitch,
+    forward} in metres / radians); no default, since a guessed mount gives a wrong floor."""
+    src = (meta or {}).get("camera_mount") or (meta or {}).get("mount")
+    if not src:
+        raise StixelError(f"{where} has no camera mount in its meta (camera_mount or mount)")
+    try:
+        return CameraMount(height=float(src["height"]), pitch=float(src.get("pitch", 0.0)),
+                           forward=float(src.get("forward", 0.0)))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise StixelError(f"{where}: camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
+
+
+def depth_view(store, image_id: int, config: StixelConfig) -> tuple[np.ndarray, CameraMount | None, Intrinsics | None]:
+    """(depth in metres with NaN = no return, mount, intrinsics) of a stored image, what a
+    depth-input model needs beside the RGB; mount and intrinsics only for "floor_ratio".
+    An image without them is refused by id: the model cannot run on it."""
+    from inference.intrinsics_io import IntrinsicsError, from_store
+
+    iid = int(image_id)
+    img = store.image(iid)
+    depth = store.load_depth_m(iid)
+    if depth is None:
+        raise StixelError(f"image {iid} has no depth image; the stixel model has depth_input {config.depth_input!r}")
+    if config.depth_input != "floor_ratio":
+        return depth, None, None
+    mount = mount_from_meta(img.get("meta"), f"image {iid}")
+    try:
+        intr = from_store(img.get("intrinsics"), f"image {iid} intrinsics")
+    except IntrinsicsError as e:
+        raise StixelError(str(e)) from None
+    return depth, mount, intr
+
+
+def half_frame(rgb: np.ndarray, config: StixelConfig, depth: np.ndarray | None = None,
+               mount: CameraMount | None = None, intrinsics: Intrinsics | None = None) -> np.ndarray:
+    """A whole frame halved, (H/2, W/2, C) uint8: the RGB, then the depth channel of a
+    depth-input config computed on the full frame."""
+    half = halve(rgb)
+    if config.depth_input == "none":
+        return half
+    if depth is None:
+        raise StixelError(f"depth_input {config.depth_input!r} needs the frame's depth image")
+    return np.concatenate([half, halve_feature(depth_feature(depth, config, mount, intrinsics))], axis=2)
+
+
 def load_stixel_data(
     store,
     image_ids: Sequence[int],
     config: StixelConfig,
     source: str = "human",
     progress: Callable[[int, int], None] | None = None,
+    mount_jitter: tuple[float, float] | None = None,
+    seed: int = 0,
 ) -> StixelData:
-    """Halved RGB and label rows of `image_ids` (images without labels from `source` are
-    skipped). Labels whose stripe width differs from the config are refused."""
+    """Halved RGB (and depth channel, for a depth-input config) and label rows of `image_ids`
+    (images without labels from `source` are skipped). Labels whose stripe width differs from
+    the config are refused, and so, for a depth-input config, is a labelled image without depth
+    (or, for "floor_ratio", without a camera mount or intrinsics), by id.
+
+    mount_jitter (training data only): (height m, pitch rad) half-ranges of a uniform error
+    added to each image's recorded mount before its "floor_ratio" channel is computed (one
+    draw per image, from `seed`). The simulator's mounts are exact and its floors flat, so a
+    model trained on them can key on the ratio being exactly 1; a robot's mount calibration is
+    off by centimetres and the body pitches while driving, which shifts the whole floor's ratio
+    by a few percent. Drawing the error teaches the shape of the ratio (flat on the floor,
+    falling up a face), not its value. Labels do not change: the scene is the same."""
     imgs, labels, kept = [], [], []
     s = config.n_stripes
+    jitter = None
+    if mount_jitter is not None and config.depth_input == "floor_ratio" and any(mount_jitter):
+        from dataclasses import replace
+
+        dh, dp = (float(v) for v in mount_jitter)
+        if dh < 0 or dp < 0:
+            raise StixelError(f"mount_jitter half-ranges must be >= 0, got {mount_jitter}")
+        rng = np.random.default_rng(seed)
+
+        def jitter(m: CameraMount) -> CameraMount:
+            a, b = rng.uniform(-1.0, 1.0, 2)
+            return replace(m, height=max(0.05, m.height + dh * a), pitch=m.pitch + dp * b)
     for k, iid in enumerate(image_ids):
         rows = store.stixels(iid, source=source)
         if rows is None:
@@ -167,25 +242,44 @@ def load_stixel_data(
         for j, r in enumerate(rows[:s]):
             if r is not None:
                 lab[j] = r
-        imgs.append(halve(rgb))
+        if config.depth_input == "none":
+            imgs.append(halve(rgb))
+        else:
+            depth, mount, intr = depth_view(store, iid, config)
+            if jitter is not None:
+                mount = jitter(mount)
+            if depth.shape != rgb.shape[:2]:
+                raise StixelError(f"image {iid}: depth is {depth.shape[1]}x{depth.shape[0]}, RGB {rgb.shape[1]}x{rgb.shape[0]}")
+            imgs.append(half_frame(rgb, config, depth, mount, intr))
         labels.append(lab)
         kept.append(int(iid))
         if progress is not None:
             progress(k + 1, len(image_ids))
     h, w = config.image_height // 2, config.image_width // 2
     return StixelData(
-        np.stack(imgs) if imgs else np.zeros((0, h, w, 3), np.uint8),
+        np.stack(imgs) if imgs else np.zeros((0, h, w, config.in_channels), np.uint8),
         np.stack(labels) if labels else np.zeros((0, s), np.float32),
         kept, config,
     )
 
 
-def data_from_arrays(frames: Sequence[np.ndarray], labels: Sequence[Sequence[float | None]], config: StixelConfig) -> StixelData:
-    """StixelData from in-memory frames and per-stripe rows (None = free); for tests and sims."""
+def data_from_arrays(frames: Sequence[np.ndarray], labels: Sequence[Sequence[float | None]], config: StixelConfig,
+                     depths: Sequence[np.ndarray] | None = None, mounts: Sequence[CameraMount] | None = None,
+                     intrinsics: Intrinsics | None = None) -> StixelData:
+    """StixelData from in-memory frames and per-stripe rows (None = free); for tests and sims.
+    A depth-input config needs `depths` (metres) and, for "floor_ratio", one mount per frame
+    and the intrinsics."""
     s = config.n_stripes
     lab = np.full((len(frames), s), np.nan, np.float32)
     for i, rows in enumerate(labels):
         for j, r in enumerate(list(rows)[:s]):
             if r is not None and np.isfinite(r):
                 lab[i, j] = r
-    return StixelData(np.stack([halve(f) for f in frames]), lab, list(range(len(frames))), config)
+    if config.depth_input == "none":
+        halves = [halve(f) for f in frames]
+    else:
+        if depths is None or len(depths) != len(frames):
+            raise StixelError(f"depth_input {config.depth_input!r}: give one depth image per frame")
+        ms = list(mounts) if mounts is not None else [None] * len(frames)
+        halves = [half_frame(f, config, d, m, intrinsics) for f, d, m in zip(frames, depths, ms, strict=True)]
+    return StixelData(np.stack(halves), lab, list(range(len(frames))), config)

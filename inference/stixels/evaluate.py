@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from inference.stixels.data import StixelData
-from inference.stixels.model import StixelConfig, StixelError, StixelNet, decode
+from inference.stixels.model import StixelConfig, StixelError, StixelNet, decode, to_channels_last
 
 
 def evaluate_rows(pred: np.ndarray, label: np.ndarray, config: StixelConfig, tol_px: float = 4.0) -> dict:
@@ -65,14 +65,22 @@ def data_for(model: StixelNet, data: StixelData) -> StixelData:
     depend on the model, but the windows `StixelData.batch` cuts do (the context columns
     each side). Comparing two models on one loaded split (the job's promotion check scores
     the active model on the new model's val data) must give each its own windows. Frames
-    of another size or labels of another stripe width cannot be re-cut and are refused."""
+    of another size or labels of another stripe width cannot be re-cut and are refused. An RGB
+    model scored on data loaded with a depth channel sees the RGB channels alone; a depth-input
+    model needs data loaded with its own depth channel (`load_stixel_data` with its config)."""
     cfg, have = model.config, data.config
     if cfg == have:
         return data
     if (cfg.image_width, cfg.image_height, cfg.stripe_width) != (have.image_width, have.image_height, have.stripe_width):
         raise StixelError(f"data are {have.image_width}x{have.image_height} frames with {have.stripe_width}-px stripes, "
                           f"the model expects {cfg.image_width}x{cfg.image_height} with {cfg.stripe_width}-px stripes")
-    return StixelData(data.images, data.labels, data.image_ids, cfg)
+    images = data.images
+    if cfg.depth_input != have.depth_input:
+        if cfg.depth_input != "none":
+            raise StixelError(f"the model has depth_input {cfg.depth_input!r}, the data were loaded with "
+                              f"{have.depth_input!r}: load them with the model's config")
+        images = images[..., :3]  # a view: the RGB channels, not a copy of the frames
+    return StixelData(images, data.labels, data.image_ids, cfg)
 
 
 @torch.no_grad()
@@ -82,7 +90,7 @@ def canonical_probs(model: StixelNet, data: StixelData, batch_frames: int = 16) 
     data = data_for(model, data)
     s = cfg.n_stripes
     model.eval()
-    model.to(memory_format=torch.channels_last)
+    to_channels_last(model)
     out = np.zeros((len(data), s, cfg.n_bins), np.float32)
     for a in range(0, len(data), batch_frames):
         idx = np.arange(a, min(a + batch_frames, len(data)))

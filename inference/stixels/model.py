@@ -10,12 +10,15 @@ The forward pass returns logits; softmax and decoding are in `predict_rows`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import torch
 from torch import nn
 
+from inference.camera import CameraMount, Intrinsics, floor_points
 from labeling.errors import HazardnavError
 
 
@@ -27,6 +30,10 @@ READOUTS = ("bin", "pl")
 FRAME_ENCODERS = ("stripes", "band")
 BAND_POOL = 4  # the "band" frame encoder sees the halved band pooled this much (1/8 resolution)
 BAND_FILTERS = (16, 32)
+# optional depth channels appended to the RGB (`StixelConfig.depth_input`): name -> channels
+DEPTH_INPUTS = {"none": 0, "floor_ratio": 1, "depth": 1}
+FLOOR_RATIO_MAX = 2.0  # measured / floor-plane depth is clipped to [0, this]
+DEPTH_MAX_M = 8.0  # "depth": clip(z, 0, this) / this
 
 
 @dataclass(frozen=True)
@@ -66,6 +73,18 @@ class StixelConfig:
     "band" exists because whole-frame batches train the per-stripe path badly (batch-norm
     statistics of two frames, 32 correlated samples each): see the README's stixels notes.
     A checkpoint without the key has "stripes" (the first design's checkpoints).
+    depth_input: an extra input channel from the aligned depth image, appended to the RGB
+    (halved like it, the conv's input grows by one channel). "none" (the default, and every
+    checkpoint saved before the setting existed) is the RGB model exactly. Why: colour alone
+    cannot tell close floor texture (dark grout) from an obstacle face filling the view, and
+    the robot has depth at inference. "floor_ratio": measured depth z over the depth the floor
+    plane would have at that pixel given the camera mount (`floor_depth`), clipped to
+    [0, FLOOR_RATIO_MAX]; ~1 on the floor, falling below 1 down an upright face; 0 where there
+    is no return or the pixel's ray does not meet the floor. It is per pixel, computed on the
+    full frame before band cutting, so a band-shifted training window reads the same values
+    inference reads there. "depth": clip(z, 0, DEPTH_MAX_M) / DEPTH_MAX_M (0 = no return).
+    A depth-input model needs the frame's depth image (metres), and for "floor_ratio" its
+    camera mount and intrinsics, at every call (`predict_rows`).
     """
 
     image_width: int = 640
@@ -82,6 +101,7 @@ class StixelConfig:
     context_cols: int = 2
     frame_context: int = 0
     frame_encoder: str = "band"
+    depth_input: str = "none"
 
     def __post_init__(self) -> None:
         if not (0 <= self.h_min < self.h_max <= self.image_height):
@@ -102,6 +122,8 @@ class StixelConfig:
             raise StixelError(f"frame_encoder must be one of {', '.join(FRAME_ENCODERS)}, got {self.frame_encoder!r}")
         if self.readout not in READOUTS:
             raise StixelError(f"readout must be one of {', '.join(READOUTS)}, got {self.readout!r}")
+        if self.depth_input not in DEPTH_INPUTS:
+            raise StixelError(f"depth_input must be one of {', '.join(DEPTH_INPUTS)}, got {self.depth_input!r}")
 
     @property
     def band_height(self) -> int:
@@ -110,6 +132,11 @@ class StixelConfig:
     @property
     def n_stripes(self) -> int:
         return self.image_width // self.stripe_width
+
+    @property
+    def in_channels(self) -> int:
+        """Input channels of a stripe: RGB plus the `depth_input` channels."""
+        return 3 + DEPTH_INPUTS[self.depth_input]
 
     @property
     def input_size(self) -> tuple[int, int]:
@@ -163,7 +190,7 @@ class StixelNet(nn.Module):
         self.config = cfg = config or StixelConfig()
         (f1, k1), (f2, k2) = cfg.conv
         self.features = nn.Sequential(
-            nn.Conv2d(3, f1, k1, padding=k1 // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2), nn.BatchNorm2d(f1),
+            nn.Conv2d(cfg.in_channels, f1, k1, padding=k1 // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2), nn.BatchNorm2d(f1),
             nn.Conv2d(f1, f2, k2, padding=k2 // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2), nn.BatchNorm2d(f2),
         )
         rows, cols = cfg.input_size
@@ -178,7 +205,7 @@ class StixelNet(nn.Module):
             b1, b2 = BAND_FILTERS
             self.band_encoder = nn.Sequential(
                 nn.AvgPool2d(BAND_POOL),
-                nn.Conv2d(3, b1, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
+                nn.Conv2d(cfg.in_channels, b1, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
                 nn.Conv2d(b1, b2, 3, padding=1), nn.ReLU(inplace=True),
             )
             band_rows = rows // BAND_POOL // 2
@@ -191,14 +218,16 @@ class StixelNet(nn.Module):
         )
 
     def forward(self, stripes: torch.Tensor, band: torch.Tensor | None = None) -> torch.Tensor:
-        """Stripes (B, 3, rows, cols) float -> logits (B, n_bins). With the "band" frame
-        encoder, `band` is the halved band (n, 3, rows, W/2) in the stripes' units: one per
+        """Stripes (B, C, rows, cols) float -> logits (B, n_bins), C = `in_channels` (RGB,
+        then any depth channel). With the "band" frame
+        encoder, `band` is the halved band (n, C, rows, W/2) in the stripes' units: one per
         stripe (n = B, training: each sample's own frame and shift) or one per frame (B = n
         n_stripes, the frames' stripes in order)."""
         cfg = self.config
         rows, cols = cfg.input_size
-        if stripes.ndim != 4 or tuple(stripes.shape[1:]) != (3, rows, cols):
-            raise StixelError(f"stripes must be (B, 3, {rows}, {cols}), got {tuple(stripes.shape)}")
+        ch = cfg.in_channels
+        if stripes.ndim != 4 or tuple(stripes.shape[1:]) != (ch, rows, cols):
+            raise StixelError(f"stripes must be (B, {ch}, {rows}, {cols}), got {tuple(stripes.shape)}")
         fmap = self.features(stripes)
         if self.frame_proj is None:
             return self.classifier(fmap)
@@ -206,9 +235,9 @@ class StixelNet(nn.Module):
         if self.band_encoder is None:
             v = self.frame_vector(fmap).repeat_interleave(cfg.n_stripes, dim=0)
         else:
-            if band is None or band.ndim != 4 or tuple(band.shape[1:]) != (3, rows, cfg.image_width // 2):
+            if band is None or band.ndim != 4 or tuple(band.shape[1:]) != (ch, rows, cfg.image_width // 2):
                 got = None if band is None else tuple(band.shape)
-                raise StixelError(f"the band frame encoder needs the halved band (n, 3, {rows}, {cfg.image_width // 2}), got {got}")
+                raise StixelError(f"the band frame encoder needs the halved band (n, {ch}, {rows}, {cfg.image_width // 2}), got {got}")
             v = self.band_vector(band)
             if len(v) != b:
                 if len(v) * cfg.n_stripes != b:
@@ -247,10 +276,11 @@ def halve(rgb_band: np.ndarray) -> np.ndarray:
 
 
 def band_to_stripes(half_band: np.ndarray, stripe_cols: int, context: int = 0) -> torch.Tensor:
-    """Halved band (h, W, 3) uint8 -> stripes (W / stripe_cols, 3, h, stripe_cols + 2 context)
+    """Halved band (h, W, C) uint8 -> stripes (W / stripe_cols, C, h, stripe_cols + 2 context)
     in [-0.5, 0.5]: stripe s's window is columns [s stripe_cols - context, (s + 1) stripe_cols
-    + context), the edge column repeated outside the band."""
-    h, w, _ = half_band.shape
+    + context), the edge column repeated outside the band. C is 3 (RGB) or more (RGB then the
+    `depth_input` channels, stored as uint8 like the colours)."""
+    h, w, c = half_band.shape
     s = w // stripe_cols
     b = np.ascontiguousarray(half_band[:, : s * stripe_cols])
     if context:
@@ -259,7 +289,7 @@ def band_to_stripes(half_band: np.ndarray, stripe_cols: int, context: int = 0) -
     if context:
         t = t.unfold(1, stripe_cols + 2 * context, stripe_cols).permute(1, 2, 0, 3)  # (s, 3, h, win)
     else:
-        t = t.view(h, s, stripe_cols, 3).permute(1, 3, 0, 2)
+        t = t.view(h, s, stripe_cols, c).permute(1, 3, 0, 2)
     return t.float().div_(255.0).sub_(0.5).contiguous()
 
 
@@ -278,7 +308,7 @@ def half_band(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None) -
 
 
 def band_tensor(half: np.ndarray) -> torch.Tensor:
-    """Halved band(s) (..., rows, W/2, 3) uint8 -> (n, 3, rows, W/2) float in the stripes'
+    """Halved band(s) (..., rows, W/2, C) uint8 -> (n, C, rows, W/2) float in the stripes'
     units [-0.5, 0.5]: the "band" frame encoder's input."""
     t = torch.from_numpy(np.ascontiguousarray(half))
     if t.ndim == 3:
@@ -286,11 +316,89 @@ def band_tensor(half: np.ndarray) -> torch.Tensor:
     return t.permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5).contiguous(memory_format=torch.channels_last)
 
 
-def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None) -> torch.Tensor:
-    """A full RGB frame (H, W, 3) uint8 -> its stripes for the band starting at `h_min`
-    (default the config's band)."""
+@lru_cache(maxsize=8)
+def floor_depth(intrinsics: Intrinsics, mount: CameraMount, top: int = 0, rows: int | None = None) -> np.ndarray:
+    """Depth z (m, along the optical axis) the floor plane has at each pixel of image rows
+    [top, top + rows), (rows, width) float32, NaN where the pixel's ray does not meet the floor
+    (at or above the horizon): `inference.camera.floor_points` on the pixel grid (pixel (v, u)
+    is image point (u, v), the renderer's and `backproject`'s convention). Cached per camera
+    (read-only): a robot's camera does not move on it, and the grid costs more than a frame's
+    division by it."""
+    n = intrinsics.height - top if rows is None else rows
+    v, u = np.mgrid[top : top + n, 0 : intrinsics.width]
+    z = floor_points(intrinsics, mount, u.astype(float), v.astype(float))[..., 2].astype(np.float32)
+    z.flags.writeable = False
+    return z
+
+
+def depth_feature(depth_m: np.ndarray, config: StixelConfig, mount: CameraMount | None = None,
+                  intrinsics: Intrinsics | None = None, top: int = 0, rows: int | None = None) -> np.ndarray:
+    """The `depth_input` channel of image rows [top, top + rows) (default: all), (rows, W)
+    float32 in [0, 1] (the channel's full scale: floor_ratio / FLOOR_RATIO_MAX, or depth /
+    DEPTH_MAX_M). `depth_m` is the whole (H, W) depth image in metres; 0, NaN or inf = no
+    return (feature 0). Per pixel, so any band of it equals the same band of the full frame's."""
     cfg = config
-    return band_to_stripes(half_band(rgb, cfg, h_min), cfg.stripe_width // 2, cfg.context_cols // 2)
+    kind = cfg.depth_input
+    if kind == "none":
+        raise StixelError("this stixel model has no depth input (depth_input 'none')")
+    d = np.asarray(depth_m)
+    if d.shape != (cfg.image_height, cfg.image_width):
+        raise StixelError(f"depth image is {d.shape}, the stixel model expects ({cfg.image_height}, {cfg.image_width})")
+    n = cfg.image_height - top if rows is None else rows
+    z = d[top : top + n].astype(np.float32, copy=False)
+    ok = np.isfinite(z) & (z > 0)
+    if kind == "depth":
+        return np.where(ok, np.minimum(z, DEPTH_MAX_M) / DEPTH_MAX_M, 0.0).astype(np.float32)
+    missing = [name for name, v in (("camera mount", mount), ("intrinsics", intrinsics)) if v is None]
+    if missing:
+        raise StixelError(f"depth_input 'floor_ratio' needs the frame's {' and '.join(missing)} with its depth")
+    intr = intrinsics
+    if (intr.width, intr.height) != (cfg.image_width, cfg.image_height):
+        intr = intr.scaled(cfg.image_width / intr.width, cfg.image_height / intr.height)
+    zf = floor_depth(intr, mount, int(top), int(n))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = z / zf
+    ok &= np.isfinite(r)
+    return np.where(ok, np.clip(r, 0.0, FLOOR_RATIO_MAX) / FLOOR_RATIO_MAX, 0.0).astype(np.float32)
+
+
+def halve_feature(feature: np.ndarray) -> np.ndarray:
+    """A (h, W) feature in [0, 1] -> (h/2, W/2, 1) uint8 (2x2 mean, as `halve` does the RGB,
+    then 255 steps of full scale): stored beside the colours as one more uint8 channel, so
+    it costs a quarter of a frame's memory and reaches the network in the same units."""
+    import cv2
+
+    h, w = feature.shape
+    f = np.ascontiguousarray(feature[: h - h % 2, : w - w % 2], dtype=np.float32)
+    half = cv2.resize(f, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    return np.rint(np.clip(half, 0.0, 1.0) * 255.0).astype(np.uint8)[..., None]
+
+
+def half_input(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None, depth: np.ndarray | None = None,
+               mount: CameraMount | None = None, intrinsics: Intrinsics | None = None) -> np.ndarray:
+    """The network's halved band (rows, W/2, C) uint8 starting at `h_min`: `half_band` of the
+    RGB, then the `depth_input` channel cut from the same rows. A depth-input model without the
+    frame's depth is refused (it would be a different input, not a degraded one)."""
+    cfg = config
+    half = half_band(rgb, cfg, h_min)
+    if cfg.depth_input == "none":
+        return half
+    if depth is None:
+        need = "depth image (metres)" + (", camera mount and intrinsics" if cfg.depth_input == "floor_ratio" else "")
+        raise StixelError(f"this stixel model has depth_input {cfg.depth_input!r}: give the frame's {need}")
+    top = cfg.h_min if h_min is None else int(h_min)
+    f = depth_feature(depth, cfg, mount, intrinsics, top, cfg.band_height)
+    return np.concatenate([half, halve_feature(f)], axis=2)
+
+
+def frame_to_stripes(rgb: np.ndarray, config: StixelConfig, h_min: int | None = None, depth: np.ndarray | None = None,
+                     mount: CameraMount | None = None, intrinsics: Intrinsics | None = None) -> torch.Tensor:
+    """A full RGB frame (H, W, 3) uint8 -> its stripes for the band starting at `h_min`
+    (default the config's band); a depth-input model also needs the frame's depth (metres) and,
+    for "floor_ratio", its mount and intrinsics (`half_input`)."""
+    cfg = config
+    return band_to_stripes(half_input(rgb, cfg, h_min, depth, mount, intrinsics), cfg.stripe_width // 2,
+                           cfg.context_cols // 2)
 
 
 @dataclass
@@ -334,21 +442,56 @@ def decode(probs: np.ndarray, config: StixelConfig, threshold: float | None = No
     return StixelPrediction(rows, config.stripe_centres()[: len(p)], conf, k, p)
 
 
+def _per_frame(value, n: int, name: str) -> list:
+    """One value per frame: a list/tuple of n as given, else the single value for all n."""
+    if isinstance(value, (list, tuple)):
+        if len(value) != n:
+            raise StixelError(f"{len(value)} {name} for {n} frames")
+        return list(value)
+    return [value] * n
+
+
+def to_channels_last(model: StixelNet) -> None:
+    """Convert the conv weights to channels-last once: `Module.to` walks every parameter on
+    each call (0.7 ms a frame, a tenth of the forward pass)."""
+    w = model.features[0].weight
+    if not w.is_contiguous(memory_format=torch.channels_last):
+        model.to(memory_format=torch.channels_last)
+
+
 @torch.no_grad()
 def predict_rows(
-    model: StixelNet, frames: np.ndarray | list[np.ndarray], threshold: float | None = None
+    model: StixelNet, frames: np.ndarray | list[np.ndarray], threshold: float | None = None,
+    depth: np.ndarray | Sequence[np.ndarray] | None = None,
+    mount: CameraMount | Sequence[CameraMount] | None = None,
+    intrinsics: Intrinsics | Sequence[Intrinsics] | None = None,
 ) -> list[StixelPrediction]:
     """Predict every stripe of each frame; a frame's stripes are one batch (all frames' stripes
-    are concatenated into one forward pass)."""
+    are concatenated into one forward pass). A depth-input model (`StixelConfig.depth_input`)
+    needs each frame's depth image (H, W) in metres (0 or NaN = no return; a list, one per
+    frame) and, for "floor_ratio", the camera mount and intrinsics (one for all frames, or a
+    list); the RGB model ignores them."""
     cfg = model.config
     if isinstance(frames, np.ndarray) and frames.ndim == 3:
         frames = [frames]
+    n = len(frames)
+    if cfg.depth_input == "none":
+        depths, mounts, intrs = [None] * n, [None] * n, [None] * n
+    else:
+        if depth is None:
+            depth = [None] * n
+        elif isinstance(depth, np.ndarray) and depth.ndim == 2:
+            depth = [depth]
+        depths = list(depth)
+        if len(depths) != n:
+            raise StixelError(f"{len(depths)} depth images for {n} frames")
+        mounts, intrs = _per_frame(mount, n, "mounts"), _per_frame(intrinsics, n, "intrinsics")
     # channels-last: on CPU, NCHW max-pooling of these narrow stripes is several times slower
-    halves = [half_band(f, cfg) for f in frames]
+    halves = [half_input(f, cfg, None, d, m, k) for f, d, m, k in zip(frames, depths, mounts, intrs, strict=True)]
     stripes = torch.cat([band_to_stripes(h, cfg.stripe_width // 2, cfg.context_cols // 2) for h in halves])
     stripes = stripes.contiguous(memory_format=torch.channels_last)
     band = band_tensor(np.stack(halves)) if cfg.uses_band else None
-    model.to(memory_format=torch.channels_last)
+    to_channels_last(model)
     was_training = model.training
     model.eval()
     probs = torch.softmax(model(stripes, band), dim=1).float().numpy()

@@ -127,7 +127,9 @@ def _apply(x: torch.Tensor, d: dict, group: int = 1) -> torch.Tensor:
     if "flip" in d:
         x = torch.where(per(d["flip"])[:, None, None, None], x.flip(3), x)
     if "gain" in d:
-        x = ((x + 0.5) * per(d["gain"]) * per(d["cgain"]) + per(d["off"]) - 0.5).clamp_(-0.5, 0.5)
+        rgb = ((x[:, :3] + 0.5) * per(d["gain"]) * per(d["cgain"]) + per(d["off"]) - 0.5).clamp_(-0.5, 0.5)
+        # lighting changes the colours, not a depth channel (`StixelConfig.depth_input`)
+        x = rgb if x.shape[1] == 3 else torch.cat([rgb, x[:, 3:]], dim=1)
     return x.contiguous(memory_format=torch.channels_last)
 
 
@@ -170,7 +172,8 @@ def load_checkpoint(path: str | Path) -> tuple[StixelNet, dict]:
         raise StixelError(f"{p}: not a StixelNet checkpoint (arch {ckpt.get('arch') if isinstance(ckpt, dict) else '?'})")
     # checkpoints from before `context_cols` existed saw the stripe alone; those from before
     # `frame_context` have no key and load with it off (its default 0), and those from before
-    # `frame_encoder` used the first design, the stripes' own conv maps
+    # `frame_encoder` used the first design, the stripes' own conv maps; those from before
+    # `depth_input` are RGB models, its default "none"
     model = StixelNet(StixelConfig.from_dict({"context_cols": 0, "frame_encoder": "stripes", **ckpt["config"]}))
     model.load_state_dict(ckpt["state_dict"])
     model.eval()
@@ -212,6 +215,9 @@ def train_stixelnet(
     """
     s = settings or TrainSettings()
     cfg = config or train.config
+    if cfg.depth_input != train.config.depth_input:
+        raise StixelError(f"the model's depth_input is {cfg.depth_input!r} but the training data were loaded with "
+                          f"{train.config.depth_input!r}: load them with the model's config")
     if s.threads:
         torch.set_num_threads(s.threads)
     if cfg.frame_context:

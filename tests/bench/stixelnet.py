@@ -3,7 +3,9 @@
 Measures ms per frame (crop, halve, cut with each stripe's context columns, forward, softmax,
 decode) single-threaded and with
 torch's default threads, for the network sizes of `hazardnav experiment stixels` (the README
-table's model, what the target is about) and for the config defaults, and prints frames/s.
+table's model with its depth channel, `depth_input="floor_ratio"`, computed from the frame's
+depth each time: what the target is about), for that network on RGB alone and for the config
+defaults, and prints frames/s.
 Target: <= 10 ms per frame on this CPU. Baseline in the same run: the default network fed
 stripes one at a time in a Python loop (what "every stripe through the network in one batch"
 avoids); `ratio` = batched / per-stripe time for that same network, 1 thread.
@@ -12,10 +14,12 @@ avoids); `ratio` = batched / per-stripe time for that same network, 1 thread.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
 
+from inference.camera import CameraMount, Intrinsics
 from inference.stixels.model import StixelConfig, StixelNet, decode, frame_to_stripes, predict_rows
 
 
@@ -35,15 +39,32 @@ def experiment_config() -> StixelConfig:
 
     f = [int(v) for v in EXPERIMENT["filters"].split(",")]
     return StixelConfig(conv=((f[0], 3), (f[1], 3)), fc=tuple(int(v) for v in EXPERIMENT["fc"].split(",")),
-                        readout=EXPERIMENT["readout"], context_cols=EXPERIMENT["context_cols"])
+                        readout=EXPERIMENT["readout"], context_cols=EXPERIMENT["context_cols"],
+                        depth_input=EXPERIMENT["depth_input"])
+
+
+def _depth_frame() -> tuple[np.ndarray, CameraMount, Intrinsics]:
+    """A depth image (metres) of a floor with an upright wall 3 m ahead, from a 0.6 m high
+    camera pitched 10 degrees down: what a depth-input model reads each frame."""
+    from inference.camera import floor_points
+
+    intr, mount = Intrinsics.d435i(), CameraMount(height=0.6, pitch=np.deg2rad(10.0))
+    v, u = np.mgrid[0:480, 0:640].astype(float)
+    z = floor_points(intr, mount, u.ravel(), v.ravel())[:, 2].reshape(480, 640)
+    wall = 3.0 / np.cos(np.deg2rad(10.0))  # a rough face: depth along the axis, capped
+    z = np.where(np.isfinite(z), np.minimum(z, wall), wall).astype(np.float32)
+    return z, mount, intr
 
 
 def run(full: bool = False) -> dict:
     torch.manual_seed(0)
     frame = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    depth, mount, intr = _depth_frame()
     reps = 200 if full else 40
     default_threads = torch.get_num_threads()
-    arms = {"experiment": StixelNet(experiment_config()).eval(), "default": StixelNet(StixelConfig()).eval()}
+    arms = {"experiment": StixelNet(experiment_config()).eval(),
+            "experiment_rgb": StixelNet(replace(experiment_config(), depth_input="none")).eval(),
+            "default": StixelNet(StixelConfig()).eval()}
     rows = []
     out: dict = {"stripes": StixelConfig().n_stripes, "input": list(experiment_config().input_size)}
     for name, model in arms.items():
@@ -51,8 +72,9 @@ def run(full: bool = False) -> dict:
         out[f"params_{name}"] = sum(p.numel() for p in model.parameters())
         for threads in sorted({1, default_threads}):
             torch.set_num_threads(threads)
-            med, mn = _time(lambda m=model: predict_rows(m, frame), reps)
-            rows.append((f"{name} conv {[c[0] for c in cfg.conv]} fc {list(cfg.fc)}, {threads} thr", med, mn))
+            med, mn = _time(lambda m=model: predict_rows(m, frame, depth=depth, mount=mount, intrinsics=intr), reps)
+            what = f"{name} conv {[c[0] for c in cfg.conv]} fc {list(cfg.fc)}"
+            rows.append((what + (" + floor ratio" if cfg.depth_input != "none" else "") + f", {threads} thr", med, mn))
             out[f"ms_{name}_{threads}t"] = med
             out[f"min_ms_{name}_{threads}t"] = mn
     base = arms["default"]

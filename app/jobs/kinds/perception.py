@@ -229,8 +229,11 @@ def _image_ids(store: Any, params: dict) -> list[int]:
 
 
 def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, log: Log = _noop_log) -> dict:
-    """Predict stixel rows for images and store them with source 'model:<id>'."""
-    from inference.stixels.model import predict_rows
+    """Predict stixel rows for images and store them with source 'model:<id>'. A depth-input
+    model reads each image's depth (and, for "floor_ratio", its mount and intrinsics) beside
+    the RGB; images without them are skipped and named in the log, like mis-sized ones."""
+    from inference.stixels.data import depth_view
+    from inference.stixels.model import StixelError, predict_rows
 
     row, net = stixel_model_for(store, params.get("model_id"))
     cfg = net.config
@@ -238,19 +241,24 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
     thr = params.get("threshold")
     source = f"model:{row['id']}"
     run_id = store.add_run(row["id"], "stixels", params={k: v for k, v in params.items() if k != "image_ids"})
-    free = obstacles = skipped = 0
+    free = obstacles = skipped = no_depth = 0
     batch = max(1, int(params.get("batch_frames", 8)))
     todo: list[tuple[int, np.ndarray]] = []
+    views: list[tuple] = []  # per frame in `todo`: (depth m, mount, intrinsics) for a depth-input model
 
     def flush() -> None:
         nonlocal free, obstacles
-        preds = predict_rows(net, [f for _, f in todo], None if thr is None else float(thr))
+        kw = {}
+        if views:
+            kw = {"depth": [v[0] for v in views], "mount": [v[1] for v in views], "intrinsics": [v[2] for v in views]}
+        preds = predict_rows(net, [f for _, f in todo], None if thr is None else float(thr), **kw)
         for (iid, _), p in zip(todo, preds, strict=True):
             rows = p.as_store_rows()
             store.set_stixels(iid, rows, stripe_width=cfg.stripe_width, source=source)
             free += sum(r is None for r in rows)
             obstacles += sum(r is not None for r in rows)
         todo.clear()
+        views.clear()
 
     for k, iid in enumerate(ids):
         rgb = store.load_rgb(iid)
@@ -258,6 +266,18 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
             skipped += 1
             log(f"image {iid}: {rgb.shape[1]}x{rgb.shape[0]}, model expects {cfg.image_width}x{cfg.image_height}; skipped")
             continue
+        if cfg.depth_input != "none":
+            try:
+                view = depth_view(store, iid, cfg)
+                if view[0].shape != rgb.shape[:2]:
+                    raise StixelError(f"image {iid}: depth is {view[0].shape[1]}x{view[0].shape[0]}, "
+                                      f"RGB {rgb.shape[1]}x{rgb.shape[0]}")
+            except StixelError as e:
+                skipped += 1
+                no_depth += 1
+                log(f"{e}; skipped")
+                continue
+            views.append(view)
         todo.append((iid, rgb))
         if len(todo) >= batch:
             flush()
@@ -266,6 +286,9 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
         flush()
     result = {"model_id": row["id"], "run_id": run_id, "source": source, "images": len(ids) - skipped,
               "skipped": skipped, "obstacle_stripes": obstacles, "free_stripes": free}
+    if cfg.depth_input != "none":
+        result["depth_input"] = cfg.depth_input
+        result["skipped_no_depth"] = no_depth
     store.finish_run(run_id, metrics=result)
     log(f"stixels: {result}")
     return result
@@ -283,7 +306,7 @@ def _config_from(params: dict, base=None):
 
     d = base.to_dict() if base is not None else {}
     for k in ("h_min", "h_max", "stripe_width", "n_bins", "threshold", "readout", "dropout", "image_width",
-              "image_height", "context_cols", "frame_context", "frame_encoder"):
+              "image_height", "context_cols", "frame_context", "frame_encoder", "depth_input"):
         if params.get(k) is not None:
             d[k] = params[k]
     for k in ("conv", "fc"):
@@ -323,8 +346,23 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     if not train_ids:
         raise JobFailed(f"no images in split '{params.get('train_split', 'train')}' have stixel labels from source '{source}'")
     progress(0.0, f"loading {len(train_ids)} train / {len(val_ids)} val images")
-    train = load_stixel_data(store, train_ids, cfg, source)
-    val = load_stixel_data(store, val_ids, cfg, source) if val_ids else None
+    jitter = params.get("mount_jitter")
+    if jitter is not None:
+        try:  # [height m, pitch degrees], as the CLI takes it
+            dh, dp = (float(v) for v in jitter)
+        except (TypeError, ValueError):
+            raise JobFailed(f"mount_jitter must be [height m, pitch degrees], got {jitter!r}") from None
+        if dh < 0 or dp < 0:
+            raise JobFailed(f"mount_jitter half-ranges must be >= 0, got {jitter!r}")
+        if cfg.depth_input != "floor_ratio" and (dh or dp):
+            raise JobFailed(f"mount_jitter applies to depth_input 'floor_ratio' only (this model: {cfg.depth_input!r})")
+        jitter = (dh, float(np.radians(dp)))
+    try:
+        train = load_stixel_data(store, train_ids, cfg, source, mount_jitter=jitter,
+                                 seed=int(params.get("seed") or 0))
+        val = load_stixel_data(store, val_ids, cfg, source) if val_ids else None
+    except StixelError as e:  # e.g. a depth-input model and an image without depth: say which
+        raise JobFailed(str(e)) from None
     ts_kw = {k: params[k] for k in ("iterations", "batch_size", "lr", "weight_decay", "eval_every",
                                      "checkpoint_every", "seed", "threads", "free_weight", "free_fraction",
                                      "select", "select_margin", "mirror", "photometric", "bottom_weight")
@@ -370,8 +408,12 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
         elif val is not None and len(val):
             try:
                 _, anet = stixel_model_for(store, active["id"])
-                theirs = evaluate_model(anet, val).get("within") or 0.0
-            except JobFailed:
+                aval = val
+                if anet.config.depth_input not in ("none", cfg.depth_input):
+                    # the active model reads another depth channel: score it on its own input
+                    aval = load_stixel_data(store, val_ids, anet.config, source)
+                theirs = evaluate_model(anet, aval).get("within") or 0.0
+            except (JobFailed, StixelError):
                 theirs = -1.0
             promoted = (metrics.get("within") or 0.0) > theirs
         if promoted:
@@ -390,6 +432,9 @@ def stixel_finetune_job(ctx: JobContext, params: dict) -> dict:
     (fine-tune from that model; else a fresh network with h_min, h_max, n_bins, conv, fc ...),
     iterations, batch_size, lr, eval_every, checkpoint_every, seed, free_weight, free_fraction,
     readout ("bin" or "pl"), context_cols, frame_context (width of the frame context vector,
-    0 = off), frame_encoder ("band" or "stripes"), tune_threshold (pick the free threshold on
+    0 = off), frame_encoder ("band" or "stripes"), depth_input ("none", "floor_ratio" or
+    "depth": an extra input channel from each image's depth; needs depth on every image),
+    mount_jitter ([height m, pitch degrees]: training-only error drawn per image into the mount
+    the "floor_ratio" channel is computed with), tune_threshold (pick the free threshold on
     val), promote (default true), name. Resumes from the job folder's last.pt after a re-queue."""
     return run_stixel_training(ctx.store, params, ctx.work_dir, ctx.progress, ctx.log, ctx.job_id)
