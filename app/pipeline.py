@@ -4,6 +4,8 @@
       -> detections (the active detector model if there is one, else the simulator's ground
          truth, labelled as ground truth)
       -> distances (depth in each box)          -> map-frame hazard points
+      -> stixels (the active StixelNet, else the simulator's ground truth) -> map-frame
+         floor-obstacle points (each stripe's nearest obstacle foot, through its depth)
       -> tracks (Kalman, per class)             -> hazards for the planner
       -> plan (hazard layer + A* + replanning + DWA, maps.navigate.Navigator)
       -> zones (path segments coloured green / yellow / red)
@@ -55,6 +57,9 @@ class FrameResult:
     segment_zones: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
     zone: str = "green"
     replan: str = ""
+    stixel_rows: list[int | None] | None = None  # nearest obstacle row per 20-px stripe, None = free
+    stixel_source: str = ""  # "model N", GROUND_TRUTH, or "" (no stixels this frame)
+    obstacle_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # map frame (K, 3)
     flagged: str = ""  # why this frame should go to annotation ("" = not flagged)
     timings_ms: dict[str, float] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
@@ -136,6 +141,22 @@ class ModelDetections:
             res.flagged = "low-confidence detection"
 
 
+def depth_metres(res: FrameResult) -> np.ndarray | None:
+    """The frame's depth as float metres, NaN = no return (`inference.depth.to_metres`: the
+    sensor's 0.2-10 m range, as the distance job reads it), converted once per frame for every
+    stage that reads it."""
+    f = res.frame
+    if f.depth is None:
+        return None
+    cached = getattr(res, "_depth_m", None)
+    if cached is None:
+        from inference.depth import to_metres
+
+        cached = to_metres(f.depth)
+        res._depth_m = cached  # type: ignore[attr-defined]
+    return cached
+
+
 class Distances:
     """Depth in each box -> distance and a map-frame point (inference.distance)."""
 
@@ -147,8 +168,7 @@ class Distances:
         from inference.distance import estimate_distances
 
         boxes = np.array([d["box"] for d in res.detections], float).reshape(-1, 4)
-        depth_m = np.where(f.depth > 0, f.depth.astype(np.float32) / 1000.0, np.nan)
-        out = estimate_distances(boxes, [d["class_name"] for d in res.detections], depth_m,
+        out = estimate_distances(boxes, [d["class_name"] for d in res.detections], depth_metres(res),
                                  f.intrinsics, f.mount)
         pose = Pose2D(*f.pose)
         pts = pose.base_to_map(np.asarray(out.point_base, float))
@@ -157,6 +177,61 @@ class Distances:
             d["distance_m"] = row["distance_m"]
             if row["point_base"] is not None:
                 d["x"], d["y"] = float(pts[i, 0]), float(pts[i, 1])
+
+
+class Stixels:
+    """Each stripe's nearest floor obstacle -> map-frame obstacle points (seed 002's 3D
+    recovery, `inference.stixels.points`): the store's active StixelNet on the frame (with
+    its depth for a depth-input model), else the simulator's ground-truth stixels, labelled
+    as such. `load(model_row) -> predict(frame) -> rows` is injected (as for ModelDetections)
+    so this module does not depend on torch; the model is reloaded when the active one
+    changes."""
+
+    def __init__(self, active: Callable[[], dict | None] | None = None,
+                 load: Callable[[dict], Callable[[Frame], list[int | None]]] | None = None,
+                 check_every_s: float = 5.0, stripe_width: int = 20) -> None:
+        self.active, self.load = active, load
+        self.check_every_s = check_every_s
+        self.stripe_width = stripe_width
+        self._model_id: int | None = None
+        self._predict: Callable[[Frame], list[int | None]] | None = None
+        self._name = ""
+        self._checked = -np.inf
+
+    def _refresh(self) -> None:
+        if self.active is None or self.load is None:
+            return
+        now = time.monotonic()
+        if now - self._checked < self.check_every_s:
+            return
+        self._checked = now
+        row = self.active()
+        mid = None if row is None else int(row["id"])
+        if mid != self._model_id:
+            self._model_id = mid
+            self._predict = None if row is None else self.load(row)
+            self._name = "" if row is None else f"model {row.get('name') or mid}"
+
+    def __call__(self, res: FrameResult) -> None:
+        self._refresh()
+        f = res.frame
+        if self._predict is not None and f.rgb is not None:
+            res.stixel_rows, res.stixel_source = list(self._predict(f)), self._name
+        elif f.stixels is not None:
+            res.stixel_rows, res.stixel_source = list(f.stixels), GROUND_TRUTH
+        else:
+            return
+        depth_m = depth_metres(res)
+        if depth_m is None or f.intrinsics is None or f.mount is None:
+            return
+        from inference.camera import Pose2D
+        from inference.stixels.points import stixel_points
+
+        w = self.stripe_width
+        rows = np.array([np.nan if r is None else float(r) for r in res.stixel_rows])
+        cols = w * np.arange(len(rows)) + w / 2
+        pts = stixel_points(cols, rows, depth_m, f.intrinsics, f.mount, Pose2D(*f.pose))
+        res.obstacle_points = np.asarray(pts.map, float)[pts.method != "none"]
 
 
 class Track:
@@ -231,6 +306,35 @@ class Zones:
             return
         cp = colour_path(res.path, res.hazards, self.settings or ZoneSettings(), z=0.03)
         res.segments, res.segment_zones = cp.segments, np.asarray(cp.zones, np.int8)
+
+
+def store_stixel_loader(store: Any) -> Callable[[dict], Callable[[Frame], list[int | None]]]:
+    """`load` for Stixels: a stixels model row -> predict(frame) -> rows, on the CPU, at the
+    model's own free threshold; a depth-input model gets the frame's depth, mount and
+    intrinsics (and reads nothing without depth: an error the pipeline shows)."""
+
+    def load(row: dict) -> Callable[[Frame], list[int | None]]:
+        import torch
+
+        from inference.detection.service import checkpoint_path
+        from inference.stixels.model import predict_rows
+        from inference.stixels.train import load_checkpoint
+
+        net, _ = load_checkpoint(checkpoint_path(store, row))
+        net.eval()
+
+        def predict(frame: Frame) -> list[int | None]:
+            from inference.depth import to_metres
+
+            depth = None if frame.depth is None else to_metres(frame.depth)
+            with torch.inference_mode():
+                pred = predict_rows(net, frame.rgb, depth=depth, mount=frame.mount,
+                                    intrinsics=frame.intrinsics)[0]
+            return pred.as_store_rows()
+
+        return predict
+
+    return load
 
 
 def store_detector_loader(store: Any) -> Callable[[dict], Callable[[np.ndarray], list[dict]]]:

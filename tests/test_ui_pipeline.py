@@ -119,3 +119,90 @@ def test_pipeline_switches_to_the_active_model(store):
     assert not res.errors, res.errors
     assert res.detection_source == "model tiny"
     assert all(d["class_name"] in names and len(d["box"]) == 4 for d in res.detections)
+
+
+def _obstacle_distance(drive, res) -> np.ndarray:
+    """Each obstacle point's distance (m) to the nearest occupied map cell or hazard disc."""
+    from scipy.ndimage import distance_transform_edt
+
+    g = drive.grid
+    occ = g.data > 50
+    dt = distance_transform_edt(~occ) * g.resolution
+    pts = res.obstacle_points
+    ij = np.floor((pts[:, :2] - np.array(g.origin[:2])) / g.resolution).astype(int)
+    inside = (ij >= 0).all(1) & (ij[:, 0] < occ.shape[1]) & (ij[:, 1] < occ.shape[0])
+    d = np.full(len(pts), np.inf)
+    d[inside] = dt[ij[inside, 1], ij[inside, 0]]
+    for h in res.hazards:
+        d = np.minimum(d, np.hypot(pts[:, 0] - h.x, pts[:, 1] - h.y) - h.radius)
+    return d
+
+
+def test_stixels_become_floor_obstacle_points_on_the_map():
+    """The pipeline's stixel stage: without a stixels model, the simulator's ground-truth rows
+    (labelled so), each turned through its depth into a map point at the obstacle's foot:
+    on the floor, and on an occupied map cell or a hazard's disc."""
+    from app.ui.livemap import SimDrive
+
+    drive = SimDrive(seed=0, fps=10.0, camera=True)
+    for _ in range(4):
+        res = drive.step()
+        assert not res.errors, res.errors
+        assert res.stixel_source == GROUND_TRUTH and res.stixel_rows == res.frame.stixels
+        pts = res.obstacle_points
+        assert len(pts) >= 0.5 * sum(r is not None for r in res.stixel_rows) and len(pts) > 0
+        assert np.all(np.abs(pts[:, 2]) < 0.05)  # the foot: where the obstacle meets the floor
+        assert np.mean(_obstacle_distance(drive, res) < 0.3) >= 0.9
+    # what the Live map draws: the points as one point cloud in the real viser scene
+    import viser
+
+    from app.ui.livemap import LiveScene, live_view
+
+    view = live_view(drive, [drive.pose[:2]], res)
+    np.testing.assert_allclose(view.obstacle_xyz, pts, atol=1e-5)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        live = LiveScene(server.scene)
+        live.update(view)
+        node = live.h["obstacles"]
+        assert node.visible and node.name == sn.LIVE_STIXELS
+        np.testing.assert_allclose(node.points, pts, atol=0.02)  # viser keeps points as float16
+        view.obstacle_xyz = np.zeros((0, 3), np.float32)
+        live.update(view)
+        assert not node.visible  # a frame without stixels hides them
+    finally:
+        server.stop()
+
+
+def test_pipeline_runs_the_active_stixel_model_with_its_depth(store):
+    """Once a stixels model is active, the stage runs it (a depth-input model gets the frame's
+    depth, mount and intrinsics) and says so; its rows are the model's on that frame."""
+    import torch
+
+    from app.pipeline import Stixels, store_stixel_loader
+    from app.ui.livemap import SimDrive
+    from inference.depth import to_metres
+    from inference.stixels.model import StixelConfig, StixelNet, predict_rows
+    from inference.stixels.train import ARCH, save_checkpoint
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    net = StixelNet(StixelConfig(depth_input="floor_ratio", threshold=0.0)).eval()
+    path = Path(store.media_dir) / "models" / "stix.pt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
+                           "state_dict": net.state_dict()})
+    stage = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store),
+                    check_every_s=0.0)
+    drive = SimDrive(seed=1, fps=10.0, stixel_stage=stage)
+    assert drive.step().stixel_source == GROUND_TRUTH
+    mid = store.add_model("stixels", "stixelnet", None, [], str(path), name="deep")
+    store.activate_model(mid)
+    res = drive.step()
+    assert not res.errors, res.errors
+    assert res.stixel_source == "model deep" and len(res.stixel_rows) == 32
+    f = res.frame
+    with torch.inference_mode():
+        want = predict_rows(net, f.rgb, depth=to_metres(f.depth), mount=f.mount, intrinsics=f.intrinsics)[0]
+    assert res.stixel_rows == want.as_store_rows()
+    assert 0 < len(res.obstacle_points) <= sum(r is not None for r in res.stixel_rows)

@@ -3,7 +3,9 @@
 What it shows: the occupancy map as a textured ground plane (sent once); the robot (footprint
 disc + heading) and its trail; the planned path as ONE line-segments node coloured green /
 yellow / red by zone; hazards as ONE point cloud coloured by class, with labels (class and
-distance) on the nearest few; the camera frustum with the current frame and its detections;
+distance) on the nearest few; the floor-obstacle points of the stixels (each stripe's nearest
+obstacle foot, from the active StixelNet or the simulator's truth) as small orange squares;
+the camera frustum with the current frame, its detections and its stixel rows;
 zone status and fps. Controls: play, pause, speed, click the map to set the goal (replans),
 send the current frame to the dataset for annotation.
 
@@ -41,6 +43,7 @@ log = logging.getLogger("hazardnav.ui")
 N_LABELS = 8
 TRAIL_MAX = 2000
 FRUSTUM_WIDTH = 320  # the frustum's picture is downscaled: it is a thumbnail in the 3D view
+OBSTACLE_COLOUR = (255, 140, 0)  # stixel floor-obstacle points (orange: red is the path's zone)
 
 
 @dataclass
@@ -55,7 +58,9 @@ class LiveView:
     hazard_colours: np.ndarray  # (M, 3) uint8
     hazard_labels: list[str]  # for the nearest N_LABELS, in order of hazard_xy
     goal: tuple[float, float] | None = None
-    frame_rgb: np.ndarray | None = None  # the camera picture (with detections drawn)
+    # floor-obstacle points from the stixels (each stripe's nearest obstacle foot), (K, 3)
+    obstacle_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    frame_rgb: np.ndarray | None = None  # the camera picture (with detections and stixels drawn)
     camera_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     camera_position: tuple[float, float, float] = (0.0, 0.0, 0.5)
     camera_fov: float = 1.0
@@ -105,6 +110,9 @@ class LiveScene:
         h["hazards"] = s.add_point_cloud(sn.LIVE_HAZARDS, np.zeros((1, 3), np.float32),
                                          np.zeros((1, 3), np.uint8), point_size=0.35,
                                          point_shape="circle")
+        h["obstacles"] = s.add_point_cloud(sn.LIVE_STIXELS, np.zeros((1, 3), np.float32),
+                                           np.array([OBSTACLE_COLOUR], np.uint8), point_size=0.08,
+                                           point_shape="square", visible=False)
         h["labels"] = [s.add_label(f"{sn.LIVE_HAZARDS}/label_{i}", "", position=(0, 0, 0.6),
                                    visible=False) for i in range(N_LABELS)]
         h["goal"] = s.add_icosphere(sn.LIVE_GOAL, radius=0.18, color=(255, 0, 200),
@@ -141,6 +149,13 @@ class LiveScene:
             h["hazards"].visible = True
         else:
             h["hazards"].visible = False
+        ob = np.asarray(v.obstacle_xyz, np.float32).reshape(-1, 3)
+        if len(ob):
+            h["obstacles"].points = ob
+            h["obstacles"].colors = np.tile(np.array(OBSTACLE_COLOUR, np.uint8), (len(ob), 1))
+            h["obstacles"].visible = True
+        elif h["obstacles"].visible:
+            h["obstacles"].visible = False
         for i, lab in enumerate(h["labels"]):
             if i < len(v.hazard_labels) and i < len(hz):
                 lab.text = v.hazard_labels[i]
@@ -187,12 +202,13 @@ class SimDrive:
     """The demo's robot: a maps.sim world, driven frame by frame by the pipeline's planner."""
 
     def __init__(self, seed: int = 0, fps: float = 10.0, detect_stage: Any = None,
-                 camera: bool = True) -> None:
+                 camera: bool = True, stixel_stage: Any = None) -> None:
         from app.pipeline import (
             Distances,
             FramePipeline,
             Hazards,
             Plan,
+            Stixels,
             Track,
             TruthDetections,
             Zones,
@@ -224,6 +240,7 @@ class SimDrive:
         self.pipeline = FramePipeline([
             ("detect", detect_stage or TruthDetections()),
             ("distance", Distances()),
+            ("stixels", stixel_stage or Stixels()),
             ("track", Track()),
             ("hazards", Hazards()),
             ("plan", Plan(self.nav, lambda: self.goal)),
@@ -311,8 +328,16 @@ class _CameraSource:
     (detections need an active model), and BagFrame -> pipeline Frame."""
 
     def _setup(self, map_yaml: str | None, own_grid: Any, fps: float, detect_stage: Any,
-               mount: Any = None) -> None:
-        from app.pipeline import Distances, FramePipeline, Hazards, Track, TruthDetections, Zones
+               mount: Any = None, stixel_stage: Any = None) -> None:
+        from app.pipeline import (
+            Distances,
+            FramePipeline,
+            Hazards,
+            Stixels,
+            Track,
+            TruthDetections,
+            Zones,
+        )
         from inference.camera import CameraMount
         from maps.grid import OccupancyGrid
 
@@ -339,6 +364,7 @@ class _CameraSource:
         self.pipeline = FramePipeline([
             ("detect", detect_stage or TruthDetections()),
             ("distance", Distances()),
+            ("stixels", stixel_stage or Stixels()),
             ("track", Track()),
             ("hazards", Hazards(include_truth=False)),
             ("zones", Zones()),
@@ -364,11 +390,11 @@ class BagReplay(_CameraSource):
     Without --map the ground plane is the bag's own OccupancyGrid, else an empty floor."""
 
     def __init__(self, bag: str, map_yaml: str | None = None, fps: float = 10.0,
-                 detect_stage: Any = None, mount: Any = None) -> None:
+                 detect_stage: Any = None, mount: Any = None, stixel_stage: Any = None) -> None:
         from app.ros.frames import read_map
 
         self.bag = bag
-        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage, mount)
+        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage, mount, stixel_stage)
         self._clock: float | None = None  # playback time in the bag's clock
         self._wall: float | None = None
         self._it = None
@@ -419,11 +445,12 @@ class LiveRobot(_CameraSource):
     are published back to the robot. The map and tracks persist across reconnects."""
 
     def __init__(self, url: str, map_yaml: str | None = None, fps: float = 10.0,
-                 detect_stage: Any = None, topics: Any = None, mount: Any = None) -> None:
+                 detect_stage: Any = None, topics: Any = None, mount: Any = None,
+                 stixel_stage: Any = None) -> None:
         from app.ros.live import RosbridgeSource
 
         self.url = url
-        self._setup(map_yaml, None, fps, detect_stage, mount)
+        self._setup(map_yaml, None, fps, detect_stage, mount, stixel_stage)
         self._latest = None
         self._cond = threading.Condition()
         self.source = RosbridgeSource(url, self._on_frame, topics)
@@ -455,6 +482,40 @@ class LiveRobot(_CameraSource):
 
     def close(self) -> None:
         self.source.stop()
+
+
+def live_view(d: Any, trail: Any, res: Any) -> LiveView:
+    """What one pipeline result draws: hazards nearest first (labels on the nearest few), the
+    path's zone segments, the stixels' obstacle points, and the camera picture with the
+    detections and stixel rows on it."""
+    hz = res.hazards
+    xy = np.array([[h.x, h.y] for h in hz], np.float32).reshape(-1, 2)
+    cols = np.array([d.colours.get(h.class_name, (200, 200, 200)) for h in hz],
+                    np.uint8).reshape(-1, 3)
+    rx, ry, _ = d.pose
+    dist = np.hypot(xy[:, 0] - rx, xy[:, 1] - ry) if len(xy) else np.zeros(0)
+    order = np.argsort(dist)
+    xy, cols, dist = xy[order], cols[order], dist[order]
+    names = [hz[i].class_name for i in order]
+    labels = [f"{names[i]} {dist[i]:.1f} m" for i in range(min(N_LABELS, len(names)))]
+    v = LiveView(pose=d.pose, trail=np.array(trail, np.float32).reshape(-1, 2),
+                 segments=res.segments, segment_zones=res.segment_zones, hazard_xy=xy,
+                 hazard_colours=cols, hazard_labels=labels, goal=d.goal,
+                 obstacle_xyz=np.asarray(res.obstacle_points, np.float32).reshape(-1, 3))
+    f = res.frame
+    if f.rgb is not None:
+        boxes = [{"x1": b["box"][0], "y1": b["box"][1], "x2": b["box"][2], "y2": b["box"][3],
+                  "label": b["class_name"]} for b in res.detections]
+        img = render_overlay(f.rgb, boxes, [d.colours.get(b["class_name"], (255, 255, 255))
+                                            for b in res.detections])
+        img = draw_stixels(img, res.stixel_rows)
+        step = max(1, img.shape[1] // FRUSTUM_WIDTH)
+        v.frame_rgb = np.ascontiguousarray(img[::step, ::step])
+        if f.mount is not None and f.intrinsics is not None:
+            v.camera_wxyz, v.camera_position = camera_pose(f.pose, f.mount)
+            v.camera_fov = float(2 * np.arctan(f.intrinsics.height / (2 * f.intrinsics.fy)))
+            v.camera_aspect = f.intrinsics.width / f.intrinsics.height
+    return v
 
 
 def camera_pose(pose: tuple[float, float, float], mount: Any):
@@ -518,19 +579,26 @@ class LiveMap:
 
     def _run(self) -> None:
         try:
-            from app.pipeline import ModelDetections, store_detector_loader
+            from app.pipeline import (
+                ModelDetections,
+                Stixels,
+                store_detector_loader,
+                store_stixel_loader,
+            )
 
             store = self.app.store
             detect = ModelDetections(active=lambda: store.active_model("detector"),
                                      load=store_detector_loader(store))
+            stixels = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store))
             if self.rosbridge:
                 self.drive = LiveRobot(self.rosbridge, self.map_yaml, fps=self.fps,
-                                       detect_stage=detect, mount=self.mount)
+                                       detect_stage=detect, mount=self.mount, stixel_stage=stixels)
             elif self.bag:
                 self.drive = BagReplay(self.bag, self.map_yaml, fps=self.fps, detect_stage=detect,
-                                       mount=self.mount)
+                                       mount=self.mount, stixel_stage=stixels)
             else:
-                self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect)
+                self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect,
+                                      stixel_stage=stixels)
             self.scene.set_map(self.drive.grid)
         except Exception as e:  # noqa: BLE001 - show why instead of a blank map
             log.exception("live map could not start")
@@ -573,34 +641,7 @@ class LiveMap:
                 t_last = time.monotonic()
 
     def view(self, res: Any) -> LiveView:
-        d = self.drive
-        hz = res.hazards
-        xy = np.array([[h.x, h.y] for h in hz], np.float32).reshape(-1, 2)
-        cols = np.array([d.colours.get(h.class_name, (200, 200, 200)) for h in hz],
-                        np.uint8).reshape(-1, 3)
-        rx, ry, _ = d.pose
-        dist = np.hypot(xy[:, 0] - rx, xy[:, 1] - ry) if len(xy) else np.zeros(0)
-        order = np.argsort(dist)
-        xy, cols, dist = xy[order], cols[order], dist[order]
-        names = [hz[i].class_name for i in order]
-        labels = [f"{names[i]} {dist[i]:.1f} m" for i in range(min(N_LABELS, len(names)))]
-        v = LiveView(pose=d.pose, trail=np.array(self.trail, np.float32).reshape(-1, 2),
-                     segments=res.segments, segment_zones=res.segment_zones, hazard_xy=xy,
-                     hazard_colours=cols, hazard_labels=labels, goal=d.goal)
-        f = res.frame
-        if f.rgb is not None:
-            boxes = [{"x1": b["box"][0], "y1": b["box"][1], "x2": b["box"][2], "y2": b["box"][3],
-                      "label": b["class_name"]} for b in res.detections]
-            img = render_overlay(f.rgb, boxes, [d.colours.get(b["class_name"], (255, 255, 255))
-                                                for b in res.detections])
-            img = draw_stixels(img, f.stixels)
-            step = max(1, img.shape[1] // FRUSTUM_WIDTH)
-            v.frame_rgb = np.ascontiguousarray(img[::step, ::step])
-            if f.mount is not None and f.intrinsics is not None:
-                v.camera_wxyz, v.camera_position = camera_pose(f.pose, f.mount)
-                v.camera_fov = float(2 * np.arctan(f.intrinsics.height / (2 * f.intrinsics.fy)))
-                v.camera_aspect = f.intrinsics.width / f.intrinsics.height
-        return v
+        return live_view(self.drive, self.trail, res)
 
     def describe(self, res: Any) -> str:
         src = res.detection_source
@@ -622,6 +663,8 @@ class LiveMap:
             f"{k}: {v}" for k, v in res.errors.items())
         return (f"**Zone: {res.zone.upper()}** · {self.update_fps:.1f} updates/s · "
                 f"{len(res.hazards)} hazards  \n{origin}  \ndetections: {src}{truth_note}"
+                + (f" · stixels: {res.stixel_source}, {len(res.obstacle_points)} obstacle points"
+                   if res.stixel_source else "")
                 + (f"  \nreplanned: {res.replan}" if res.replan else "")
                 + (f"  \nflagged: {res.flagged}" if res.flagged else "") + err)
 

@@ -3,7 +3,8 @@
 A real viser server runs in this process with one real websocket client (a thread that drains
 every message, so serialisation and sending are paid for). Measured:
 
-- Live map update with 5,000 path points (4,999 coloured segments) and 500 hazards, through
+- Live map update with 5,000 path points (4,999 coloured segments), 500 hazards and 32 stixel
+  obstacle points, through
   `LiveScene.update` (props of existing nodes change) against the baseline `LiveScene.rebuild`
   (every node removed and re-added, map texture included). Server CPU per update is the
   process CPU time (all threads: our code + viser's encoder and sender) divided by updates.
@@ -85,7 +86,8 @@ def _views(n: int, n_path: int = 5000, n_haz: int = 500):
         out.append(LiveView(pose=(float(p[0, 0]), float(p[0, 1]), 0.1 * k), trail=p[:200],
                             segments=seg, segment_zones=zones, hazard_xy=hz + 0.001 * k,
                             hazard_colours=cols,
-                            hazard_labels=[f"person {d:.1f} m" for d in range(8)]))
+                            hazard_labels=[f"person {d:.1f} m" for d in range(8)],
+                            obstacle_xyz=np.column_stack([hz[:32] + 0.002 * k, np.zeros(32)])))
     return out
 
 
