@@ -40,6 +40,9 @@ class Frame:
     depth: np.ndarray | None = None  # uint16 mm
     intrinsics: Any = None  # inference.camera.Intrinsics
     mount: Any = None  # inference.camera.CameraMount
+    # False when `mount` is only the default guess (a real source without --camera-* or
+    # /tf_static): a model that reads depth against the floor cannot run on a guessed mount
+    mount_known: bool = True
     truth: list[dict] = field(default_factory=list)
     stixels: list[int | None] | None = None
 
@@ -61,6 +64,7 @@ class FrameResult:
     stixel_source: str = ""  # "model N", GROUND_TRUTH, or "" (no stixels this frame)
     obstacle_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # map frame (K, 3)
     flagged: str = ""  # why this frame should go to annotation ("" = not flagged)
+    depth_m: np.ndarray | None = field(default=None, repr=False)  # `depth_metres`' once-per-frame conversion
     timings_ms: dict[str, float] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
 
@@ -112,6 +116,7 @@ class ModelDetections:
         self._model_id: int | None = None
         self._predict: Callable[[np.ndarray], list[dict]] | None = None
         self._name = ""
+        self._load_error = ""
         self._checked = 0.0
         self._truth = TruthDetections()
 
@@ -122,15 +127,25 @@ class ModelDetections:
         self._checked = now
         row = self.active()
         mid = None if row is None else int(row["id"])
-        if mid != self._model_id:
-            self._model_id = mid
-            self._predict = None if row is None else self.load(row)
-            self._name = "" if row is None else f"model {row.get('name') or mid}"
+        if mid == self._model_id:
+            return
+        if row is None:
+            self._model_id, self._predict, self._name, self._load_error = None, None, "", ""
+            return
+        try:
+            predict = self.load(row)
+        except Exception as e:  # noqa: BLE001 - a broken checkpoint: say so each frame, retry later
+            self._predict, self._load_error = None, f"detector model {mid} could not be loaded: {e}"
+            return  # (_model_id unchanged: the next check tries again)
+        self._model_id, self._predict, self._load_error = mid, predict, ""
+        self._name = f"model {row.get('name') or mid}"
 
     def __call__(self, res: FrameResult) -> None:
         self._refresh()
         if self._predict is None or res.frame.rgb is None:
             self._truth(res)
+            if self._load_error:  # after the fallback: ground truth (if any) still reaches the map
+                raise RuntimeError(self._load_error)
             return
         dets = [d for d in self._predict(res.frame.rgb) if d.get("score", 1.0) >= self.threshold]
         res.detections = dets
@@ -148,13 +163,11 @@ def depth_metres(res: FrameResult) -> np.ndarray | None:
     f = res.frame
     if f.depth is None:
         return None
-    cached = getattr(res, "_depth_m", None)
-    if cached is None:
+    if res.depth_m is None:
         from inference.depth import to_metres
 
-        cached = to_metres(f.depth)
-        res._depth_m = cached  # type: ignore[attr-defined]
-    return cached
+        res.depth_m = to_metres(f.depth)
+    return res.depth_m
 
 
 class Distances:
@@ -196,6 +209,7 @@ class Stixels:
         self._model_id: int | None = None
         self._predict: Callable[[Frame], list[int | None]] | None = None
         self._name = ""
+        self._load_error = ""
         self._checked = -np.inf
 
     def _refresh(self) -> None:
@@ -207,10 +221,18 @@ class Stixels:
         self._checked = now
         row = self.active()
         mid = None if row is None else int(row["id"])
-        if mid != self._model_id:
-            self._model_id = mid
-            self._predict = None if row is None else self.load(row)
-            self._name = "" if row is None else f"model {row.get('name') or mid}"
+        if mid == self._model_id:
+            return
+        if row is None:
+            self._model_id, self._predict, self._name, self._load_error = None, None, "", ""
+            return
+        try:
+            predict = self.load(row)
+        except Exception as e:  # noqa: BLE001 - a broken checkpoint: say so each frame, retry later
+            self._predict, self._load_error = None, f"stixels model {mid} could not be loaded: {e}"
+            return  # (_model_id unchanged: the next check tries again)
+        self._model_id, self._predict, self._load_error = mid, predict, ""
+        self._name = f"model {row.get('name') or mid}"
 
     def __call__(self, res: FrameResult) -> None:
         self._refresh()
@@ -219,15 +241,21 @@ class Stixels:
             res.stixel_rows, res.stixel_source = list(self._predict(f)), self._name
         elif f.stixels is not None:
             res.stixel_rows, res.stixel_source = list(f.stixels), GROUND_TRUTH
-        else:
-            return
+        self._points(res)
+        if self._load_error:  # after the fallback: its rows and points still reach the map
+            raise RuntimeError(self._load_error)
+
+    def _points(self, res: FrameResult) -> None:
+        """The stixel rows' floor-obstacle points in the map frame (needs depth and a camera)."""
+        f = res.frame
         depth_m = depth_metres(res)
-        if depth_m is None or f.intrinsics is None or f.mount is None:
+        if res.stixel_rows is None or depth_m is None or f.intrinsics is None or f.mount is None:
             return
         from inference.camera import Pose2D
         from inference.stixels.points import stixel_points
 
-        w = self.stripe_width
+        # the model's own stripes (the simulator's truth is in 20-px stripes)
+        w = self.stripe_width if res.stixel_source == GROUND_TRUTH else getattr(self._predict, "stripe_width", 20)
         rows = np.array([np.nan if r is None else float(r) for r in res.stixel_rows])
         cols = w * np.arange(len(rows)) + w / 2
         pts = stixel_points(cols, rows, depth_m, f.intrinsics, f.mount, Pose2D(*f.pose))
@@ -317,21 +345,30 @@ def store_stixel_loader(store: Any) -> Callable[[dict], Callable[[Frame], list[i
         import torch
 
         from inference.detection.service import checkpoint_path
-        from inference.stixels.model import predict_rows
+        from inference.stixels.data import sensor_depth_m
+        from inference.stixels.model import StixelError, predict_rows
         from inference.stixels.train import load_checkpoint
 
         net, _ = load_checkpoint(checkpoint_path(store, row))
         net.eval()
+        cfg = net.config
 
         def predict(frame: Frame) -> list[int | None]:
-            from inference.depth import to_metres
-
-            depth = None if frame.depth is None else to_metres(frame.depth)
+            depth = None
+            if cfg.depth_input != "none":
+                if frame.depth is None:
+                    raise StixelError(f"stixels model {row['id']} reads depth; this frame has none")
+                if cfg.depth_input == "floor_ratio" and not frame.mount_known:
+                    raise StixelError(f"stixels model {row['id']} reads depth against the floor and needs the "
+                                      "camera mount: give --camera-height/--camera-pitch or publish /tf_static")
+                # the conversion the model was trained with (not the pipeline's ranged one)
+                depth = sensor_depth_m(frame.depth, 1000.0)
             with torch.inference_mode():
                 pred = predict_rows(net, frame.rgb, depth=depth, mount=frame.mount,
                                     intrinsics=frame.intrinsics)[0]
             return pred.as_store_rows()
 
+        predict.stripe_width = cfg.stripe_width  # type: ignore[attr-defined]
         return predict
 
     return load

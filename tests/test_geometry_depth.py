@@ -34,6 +34,7 @@ def test_uint16_millimetres_and_other_scales() -> None:
 def test_uint16_conversion_is_the_table_for_every_reading(scale: float, lo: float, hi: float) -> None:
     """The compiled one-pass conversion gives the numpy table's bits for all 65536 readings
     (the range's ends compared in float32, as numpy does), for a strided view too."""
+    pytest.importorskip("numba", reason="the compiled conversion needs numba (without it to_metres is the table)")
     from inference.depth import _uint16_table
 
     allv = np.arange(65536, dtype=np.uint16).reshape(256, 256)

@@ -111,3 +111,24 @@ def test_a_camera_looking_sideways_is_not_taken_as_a_mount(tmp_path) -> None:
     assert frame.mount is None and "to the side" in frame.mount_note
     plain = next(iter(iter_frames(write_bag(tmp_path / "p.bag", BagSpec(frames=1)))))
     assert plain.mount is None and "no /tf_static chain" in plain.mount_note
+
+
+def test_the_mount_height_is_above_base_footprint_when_the_tree_has_it() -> None:
+    """robot_state_publisher trees often have base_footprint -> base_link (the wheel height)
+    -> camera: the height the mount needs is above the floor, i.e. from base_footprint, and
+    the chain may come in two /tf_static messages (two publishers)."""
+    from app.ros.camera_tf import StaticTransforms, camera_mount_from_tf
+
+    def tr(parent: str, child: str, z: float, q=(0.0, 0.0, 0.0, 1.0)) -> dict:
+        return {"header": {"frame_id": parent}, "child_frame_id": child, "transform": {
+            "translation": {"x": 0.0, "y": 0.0, "z": z}, "rotation": dict(zip("xyzw", q, strict=True))}}
+
+    static = StaticTransforms()
+    static.add({"transforms": [tr("base_link", "camera_link", 0.5),
+                               tr("camera_link", "cam_optical", 0.0, (-0.5, 0.5, -0.5, 0.5))]})
+    m, note = camera_mount_from_tf(static, "cam_optical")
+    assert m.height == pytest.approx(0.5) and "base_link" in note  # only base_link known yet
+    static.add({"transforms": [tr("base_footprint", "base_link", 0.1)]})
+    m, note = camera_mount_from_tf(static, "cam_optical")
+    assert m.height == pytest.approx(0.6) and m.pitch == pytest.approx(0.0, abs=1e-9)
+    assert note.startswith("/tf_static base_footprint")

@@ -182,6 +182,7 @@ def test_pipeline_runs_the_active_stixel_model_with_its_depth(store):
     from app.pipeline import Stixels, store_stixel_loader
     from app.ui.livemap import SimDrive
     from inference.depth import to_metres
+    from inference.stixels.data import sensor_depth_m
     from inference.stixels.model import StixelConfig, StixelNet, predict_rows
     from inference.stixels.train import ARCH, save_checkpoint
 
@@ -201,8 +202,62 @@ def test_pipeline_runs_the_active_stixel_model_with_its_depth(store):
     res = drive.step()
     assert not res.errors, res.errors
     assert res.stixel_source == "model deep" and len(res.stixel_rows) == 32
-    f = res.frame
+    # the model reads depth converted as in training (`sensor_depth_m`: only 0 is no return),
+    # not the pipeline's ranged `to_metres`, which drops returns beyond 10 m: a frame with some
+    from dataclasses import replace
+
+    from app.pipeline import FramePipeline
+
+    far = res.frame.depth.copy()
+    far[400:, ::2] = 10500
+    f = replace(res.frame, depth=far)
+    res = FramePipeline([("stixels", stage)])(f)
+    assert not res.errors, res.errors
     with torch.inference_mode():
-        want = predict_rows(net, f.rgb, depth=to_metres(f.depth), mount=f.mount, intrinsics=f.intrinsics)[0]
+        want = predict_rows(net, f.rgb, depth=sensor_depth_m(f.depth), mount=f.mount, intrinsics=f.intrinsics)[0]
+        ranged = predict_rows(net, f.rgb, depth=to_metres(f.depth), mount=f.mount, intrinsics=f.intrinsics)[0]
     assert res.stixel_rows == want.as_store_rows()
+    assert not np.array_equal(want.probs, ranged.probs)  # (so the check above can tell them apart)
     assert 0 < len(res.obstacle_points) <= sum(r is not None for r in res.stixel_rows)
+
+
+def test_a_floor_model_on_a_guessed_mount_or_a_broken_checkpoint_says_so(store, tmp_path):
+    """A real source without --camera-* or /tf_static has only the default mount: a model
+    that reads depth against the floor refuses to run on it, with the fix in the message. A
+    checkpoint that cannot be loaded is reported on every frame (and retried), while the
+    frame's ground-truth rows, where there are any, still reach the map."""
+    import torch
+
+    from app.pipeline import Frame, FramePipeline, Stixels, store_stixel_loader
+    from app.ui.livemap import SimDrive
+    from inference.stixels.model import StixelConfig, StixelNet
+    from inference.stixels.train import ARCH, save_checkpoint
+
+    torch.manual_seed(0)
+    net = StixelNet(StixelConfig(depth_input="floor_ratio", threshold=0.0)).eval()
+    path = Path(store.media_dir) / "models" / "floor.pt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
+                           "state_dict": net.state_dict()})
+    store.activate_model(store.add_model("stixels", "stixelnet", None, [], str(path), name="floor"))
+    stage = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store),
+                    check_every_s=0.0)
+    sim = SimDrive(seed=2, fps=10.0).frame()
+    guessed = Frame(t=0.0, pose=(0.0, 0.0, 0.0), rgb=sim.rgb, depth=sim.depth, intrinsics=sim.intrinsics,
+                    mount=sim.mount, mount_known=False)
+    res = FramePipeline([("stixels", stage)])(guessed)
+    assert "needs the camera mount" in res.errors["stixels"] and "--camera-height" in res.errors["stixels"]
+    assert res.stixel_rows is None and len(res.obstacle_points) == 0
+    assert not FramePipeline([("stixels", stage)])(sim).errors  # the same frame with its mount: runs
+
+    bad = tmp_path / "broken.pt"
+    bad.write_bytes(b"not a checkpoint")
+    store.activate_model(store.add_model("stixels", "stixelnet", None, [], str(bad), name="broken"))
+    for _ in range(2):
+        res = FramePipeline([("stixels", stage)])(sim)
+        assert "could not be loaded" in res.errors["stixels"]
+        assert res.stixel_source == GROUND_TRUTH and res.stixel_rows == sim.stixels and len(res.obstacle_points)
+    save_checkpoint(bad, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
+                          "state_dict": net.state_dict()})
+    res = FramePipeline([("stixels", stage)])(sim)  # mended: picked up at the next check
+    assert not res.errors and res.stixel_source == "model broken"

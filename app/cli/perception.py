@@ -6,6 +6,7 @@ function the job kind runs (app/jobs/kinds/perception.py), with a tqdm bar for p
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import click
@@ -234,11 +235,22 @@ def register(cli: click.Group) -> None:
     @click.option("--threshold", type=float, default=None, help="Free below this probability (default: the model's).")
     @click.option("--readout", type=click.Choice(["bin", "pl"]), default=None,
                   help="Row readout (default: the model's).")
+    @click.option("--mount-offset", default=None,
+                  help="HEIGHT_M,PITCH_DEG added to every image's camera mount (a floor_ratio model): how "
+                       "the model fares when the mount it is given is that far off.")
     @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON only.")
     @pass_ctx
     def eval_cmd(ctx: CliContext, model_id: int | None, split: str, source: str, threshold: float | None,
-                 readout: str | None, as_json: bool) -> None:
+                 readout: str | None, mount_offset: str | None, as_json: bool) -> None:
         """Seed 002's metrics: per zone within +-4 px and MSE px^2, on SPLIT's labels."""
+        offset = None
+        if mount_offset is not None:
+            try:
+                dh, dp = (float(v) for v in mount_offset.split(","))
+            except ValueError:
+                raise click.BadParameter(f"needs HEIGHT_M,PITCH_DEG, got {mount_offset!r}",
+                                         param_hint="--mount-offset") from None
+            offset = (dh, math.radians(dp))
         from app.jobs.kinds.perception import stixel_model_for
         from inference.stixels.data import load_stixel_data
         from inference.stixels.evaluate import evaluate_model
@@ -254,9 +266,14 @@ def register(cli: click.Group) -> None:
             ids = store.stixel_image_ids(source=source, split=split)
             if not ids:
                 raise click.ClickException(f"no images in split '{split}' have stixel labels from '{source}'")
-            m = evaluate_model(net, load_stixel_data(store, ids, net.config, source))
+            if offset is not None and net.config.depth_input != "floor_ratio":
+                raise click.BadParameter(f"model {row['id']} does not read the mount (depth_input "
+                                         f"{net.config.depth_input!r})", param_hint="--mount-offset")
+            m = evaluate_model(net, load_stixel_data(store, ids, net.config, source, mount_offset=offset))
         finally:
             store.close()
+        if offset is not None:
+            m["mount_offset"] = [offset[0], math.degrees(offset[1])]
         if not as_json:
             click.echo(f"model {row['id']} on {len(ids)} {split} images: {_summary(m)}")
             click.echo(_zone_table(m))

@@ -51,17 +51,23 @@ class StaticTransforms:
             self.edges[child] = (parent, _matrix(tr))
 
     def base_from(self, frame: str) -> tuple[str, np.ndarray] | None:
-        """(base frame, base_T_frame) by walking parents up to a base frame, or None."""
+        """(base frame, base_T_frame) by walking parents up to a base frame, or None. The walk
+        goes on past base_link to base_footprint when the tree has both (base_footprint ->
+        base_link is the wheel height): the mount's height is above the floor, where
+        base_footprint lies."""
         m = np.eye(4)
         cur = frame.lstrip("/")
+        found = None
         for _ in range(32):
             if cur in BASE_FRAMES:
-                return cur, m
+                found = (cur, m)
+                if cur == BASE_FRAMES[0]:  # base_footprint: on the floor
+                    return found
             edge = self.edges.get(cur)
             if edge is None:
-                return None
+                return found
             cur, m = edge[0], edge[1] @ m
-        return None
+        return found
 
 
 def camera_mount_from_tf(static: StaticTransforms, camera_frame: str | None) -> tuple[CameraMount | None, str]:

@@ -91,7 +91,8 @@ class RosbridgeSource:
         if t.odometry:
             self._sub(t.odometry, "nav_msgs/Odometry", self._on_odom)
         if t.tf_static:
-            self._sub(t.tf_static, "tf2_msgs/TFMessage", self._on_tf_static)
+            # queue 0: a latched topic's messages from several publishers arrive together
+            self._sub(t.tf_static, "tf2_msgs/TFMessage", self._on_tf_static, queue_length=0)
         if t.depth:
             self._sub(t.depth, "sensor_msgs/Image", self._on_depth)
         colour_type = "sensor_msgs/CompressedImage" if t.color.endswith("compressed") else "sensor_msgs/Image"
@@ -117,10 +118,10 @@ class RosbridgeSource:
     def _on_ready(self, *_args) -> None:
         self.connects += 1
 
-    def _sub(self, name: str, mtype: str, cb: Callable[[dict], None]) -> None:
+    def _sub(self, name: str, mtype: str, cb: Callable[[dict], None], queue_length: int = 1) -> None:
         import roslibpy
 
-        roslibpy.Topic(self.ros, name, mtype, queue_length=1).subscribe(cb)
+        roslibpy.Topic(self.ros, name, mtype, queue_length=queue_length).subscribe(cb)
 
     # ------------------------------------------------------------------ inputs
     def _on_info(self, msg: dict) -> None:

@@ -380,9 +380,10 @@ class _CameraSource:
         if bf.pose is not None:
             self.pose = tuple(float(v) for v in bf.pose)
         self.t = bf.time
+        mount = self.mount_override or bf.mount
         return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
-                     intrinsics=bf.intrinsics,
-                     mount=self.mount_override or bf.mount or self.default_mount)
+                     intrinsics=bf.intrinsics, mount=mount or self.default_mount,
+                     mount_known=mount is not None)
 
 
 class BagReplay(_CameraSource):

@@ -156,6 +156,17 @@ def mount_from_meta(meta: dict | None, where: str) -> CameraMount:
         raise StixelError(f"{where}: camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
 
 
+def sensor_depth_m(raw: np.ndarray, scale: float = 1000.0) -> np.ndarray:
+    """A sensor depth image (integer units, `scale` per metre) as the metres a depth-input
+    model reads: only 0 is "no return" (NaN), and the sensor's range is not applied. Training
+    (through the store) and the live robot both convert with this one function: a model fed
+    other values than it learned from (e.g. beyond-range returns dropped) reads them wrong."""
+    d = np.asarray(raw)
+    m = d.astype(np.float32) / np.float32(scale)
+    m[d == 0] = np.nan
+    return m
+
+
 def depth_view(store, image_id: int, config: StixelConfig) -> tuple[np.ndarray, CameraMount | None, Intrinsics | None]:
     """(depth in metres with NaN = no return, mount, intrinsics) of a stored image, what a
     depth-input model needs beside the RGB; mount and intrinsics only for "floor_ratio".
@@ -164,7 +175,8 @@ def depth_view(store, image_id: int, config: StixelConfig) -> tuple[np.ndarray, 
 
     iid = int(image_id)
     img = store.image(iid)
-    depth = store.load_depth_m(iid)
+    raw = store.load_depth(iid)
+    depth = None if raw is None else sensor_depth_m(raw, float(img.get("depth_scale") or 1000.0))
     if depth is None:
         raise StixelError(f"image {iid} has no depth image; the stixel model has depth_input {config.depth_input!r}")
     if config.depth_input != "floor_ratio":
@@ -197,6 +209,7 @@ def load_stixel_data(
     progress: Callable[[int, int], None] | None = None,
     mount_jitter: tuple[float, float] | None = None,
     seed: int = 0,
+    mount_offset: tuple[float, float] | None = None,
 ) -> StixelData:
     """Halved RGB (and depth channel, for a depth-input config) and label rows of `image_ids`
     (images without labels from `source` are skipped). Labels whose stripe width differs from
@@ -209,7 +222,10 @@ def load_stixel_data(
     model trained on them can key on the ratio being exactly 1; a robot's mount calibration is
     off by centimetres and the body pitches while driving, which shifts the whole floor's ratio
     by a few percent. Drawing the error teaches the shape of the ratio (flat on the floor,
-    falling up a face), not its value. Labels do not change: the scene is the same."""
+    falling up a face), not its value. Labels do not change: the scene is the same.
+
+    mount_offset: (height m, pitch rad) added to every image's recorded mount: how a model
+    fares when the mount it is given is that far off (`hazardnav stixels eval --mount-offset`)."""
     imgs, labels, kept = [], [], []
     s = config.n_stripes
     jitter = None
@@ -248,6 +264,11 @@ def load_stixel_data(
             depth, mount, intr = depth_view(store, iid, config)
             if jitter is not None:
                 mount = jitter(mount)
+            if mount_offset is not None and mount is not None:
+                from dataclasses import replace as _replace
+
+                mount = _replace(mount, height=max(0.05, mount.height + float(mount_offset[0])),
+                                 pitch=mount.pitch + float(mount_offset[1]))
             if depth.shape != rgb.shape[:2]:
                 raise StixelError(f"image {iid}: depth is {depth.shape[1]}x{depth.shape[0]}, RGB {rgb.shape[1]}x{rgb.shape[0]}")
             imgs.append(half_frame(rgb, config, depth, mount, intr))

@@ -337,6 +337,10 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     init_state = None
     if params.get("parent_id") is not None:
         parent, pnet = stixel_model_for(store, int(params["parent_id"]))
+        want = params.get("depth_input")
+        if want is not None and want != pnet.config.depth_input:  # a fine-tune keeps its parent's input
+            raise JobFailed(f"depth_input {want!r} differs from parent model {parent['id']}'s "
+                            f"{pnet.config.depth_input!r}: fine-tuning keeps the parent's input")
         cfg = _config_from({k: params.get(k) for k in ("threshold", "readout")}, pnet.config)
         init_state = pnet.state_dict()
     else:
@@ -349,6 +353,8 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     jitter = params.get("mount_jitter")
     if jitter is not None:
         try:  # [height m, pitch degrees], as the CLI takes it
+            if not isinstance(jitter, list | tuple) or len(jitter) != 2:
+                raise TypeError
             dh, dp = (float(v) for v in jitter)
         except (TypeError, ValueError):
             raise JobFailed(f"mount_jitter must be [height m, pitch degrees], got {jitter!r}") from None
