@@ -32,7 +32,7 @@ KIND_FORMS: dict[str, tuple[tuple[str, Any], ...]] = {
     "evaluate": (("model", 0), ("split", "test"), ("score_thresh", 0.5), ("limit", 0)),
     "distance": (("run_id", 0),),
     "stixels": (("model_id", 0), ("split", "val")),
-    "stixel_finetune": (("epochs", 2),),
+    "stixel_finetune": (("iterations", 2000), ("depth_input", "none"), ("promote", True)),
     "synthesize": (("images", 60), ("seed", 0)),
     "sleep": (("steps", 20), ("step_s", 0.1)),
     "count": (("n", 200000),),

@@ -373,6 +373,13 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
                                      "checkpoint_every", "seed", "threads", "free_weight", "free_fraction",
                                      "select", "select_margin", "mirror", "photometric", "bottom_weight")
              if params.get(k) is not None}
+    for k in ("iterations", "batch_size", "eval_every", "checkpoint_every", "seed", "threads"):
+        # counts: the Jobs page's number fields send 2000.0 for 2000; 2.5 iterations is refused
+        v = ts_kw.get(k)
+        if isinstance(v, float):
+            if not v.is_integer():
+                raise JobFailed(f"{k} must be a whole number, got {v}")
+            ts_kw[k] = int(v)
     try:
         ts = TrainSettings(**ts_kw)
     except (TypeError, StixelError) as e:
