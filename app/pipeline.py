@@ -99,6 +99,46 @@ class TruthDetections:
         res.detections = [dict(o, score=1.0) for o in res.frame.truth if o.get("box") is not None]
 
 
+class ActiveModel:
+    """The store's active model of one task, as a predict function: reloaded when the active
+    model changes (checked every `check_every_s`, e.g. when the demo's fine-tune finishes).
+    A checkpoint that fails to load leaves `predict` None and `load_error` set, and is tried
+    again at the next check. `load(model_row) -> predict` is injected, so this module does
+    not depend on torch; without `active` or `load` there is never a model."""
+
+    def __init__(self, task: str, active: Callable[[], dict | None] | None,
+                 load: Callable[[dict], Callable] | None, check_every_s: float = 5.0) -> None:
+        self.task, self.active, self.load = task, active, load
+        self.check_every_s = check_every_s
+        self.predict: Callable | None = None
+        self.name = ""  # "model NAME", the result's source label
+        self.load_error = ""
+        self._model_id: int | None = None
+        self._checked = -np.inf
+
+    def refresh(self) -> None:
+        if self.active is None or self.load is None:
+            return
+        now = time.monotonic()
+        if now - self._checked < self.check_every_s:
+            return
+        self._checked = now
+        row = self.active()
+        mid = None if row is None else int(row["id"])
+        if mid == self._model_id:
+            return
+        if row is None:
+            self._model_id, self.predict, self.name, self.load_error = None, None, "", ""
+            return
+        try:
+            predict = self.load(row)
+        except Exception as e:  # noqa: BLE001 - a broken checkpoint: say so each frame, retry later
+            self.predict, self.load_error = None, f"{self.task} model {mid} could not be loaded: {e}"
+            return  # (_model_id unchanged: the next check tries again)
+        self._model_id, self.predict, self.load_error = mid, predict, ""
+        self.name = f"model {row.get('name') or mid}"
+
+
 class ModelDetections:
     """The store's active detector on the frame's RGB; falls back to ground truth without one.
 
@@ -110,46 +150,21 @@ class ModelDetections:
     def __init__(self, active: Callable[[], dict | None],
                  load: Callable[[dict], Callable[[np.ndarray], list[dict]]],
                  score_threshold: float = 0.3, check_every_s: float = 5.0) -> None:
-        self.active, self.load = active, load
+        self.model = ActiveModel("detector", active, load, check_every_s)
         self.threshold = score_threshold
-        self.check_every_s = check_every_s
-        self._model_id: int | None = None
-        self._predict: Callable[[np.ndarray], list[dict]] | None = None
-        self._name = ""
-        self._load_error = ""
-        self._checked = 0.0
         self._truth = TruthDetections()
 
-    def _refresh(self) -> None:
-        now = time.monotonic()
-        if now - self._checked < self.check_every_s:
-            return
-        self._checked = now
-        row = self.active()
-        mid = None if row is None else int(row["id"])
-        if mid == self._model_id:
-            return
-        if row is None:
-            self._model_id, self._predict, self._name, self._load_error = None, None, "", ""
-            return
-        try:
-            predict = self.load(row)
-        except Exception as e:  # noqa: BLE001 - a broken checkpoint: say so each frame, retry later
-            self._predict, self._load_error = None, f"detector model {mid} could not be loaded: {e}"
-            return  # (_model_id unchanged: the next check tries again)
-        self._model_id, self._predict, self._load_error = mid, predict, ""
-        self._name = f"model {row.get('name') or mid}"
-
     def __call__(self, res: FrameResult) -> None:
-        self._refresh()
-        if self._predict is None or res.frame.rgb is None:
+        m = self.model
+        m.refresh()
+        if m.predict is None or res.frame.rgb is None:
             self._truth(res)
-            if self._load_error:  # after the fallback: ground truth (if any) still reaches the map
-                raise RuntimeError(self._load_error)
+            if m.load_error:  # after the fallback: ground truth (if any) still reaches the map
+                raise RuntimeError(m.load_error)
             return
-        dets = [d for d in self._predict(res.frame.rgb) if d.get("score", 1.0) >= self.threshold]
+        dets = [d for d in m.predict(res.frame.rgb) if d.get("score", 1.0) >= self.threshold]
         res.detections = dets
-        res.detection_source = self._name
+        res.detection_source = m.name
         if not dets and any(o.get("box") is not None for o in res.frame.truth):
             res.flagged = "model saw nothing where the simulator has objects"
         elif dets and min(d.get("score", 1.0) for d in dets) < self.threshold + 0.15:
@@ -203,47 +218,20 @@ class Stixels:
     def __init__(self, active: Callable[[], dict | None] | None = None,
                  load: Callable[[dict], Callable[[Frame], list[int | None]]] | None = None,
                  check_every_s: float = 5.0, stripe_width: int = 20) -> None:
-        self.active, self.load = active, load
-        self.check_every_s = check_every_s
+        self.model = ActiveModel("stixels", active, load, check_every_s)
         self.stripe_width = stripe_width
-        self._model_id: int | None = None
-        self._predict: Callable[[Frame], list[int | None]] | None = None
-        self._name = ""
-        self._load_error = ""
-        self._checked = -np.inf
-
-    def _refresh(self) -> None:
-        if self.active is None or self.load is None:
-            return
-        now = time.monotonic()
-        if now - self._checked < self.check_every_s:
-            return
-        self._checked = now
-        row = self.active()
-        mid = None if row is None else int(row["id"])
-        if mid == self._model_id:
-            return
-        if row is None:
-            self._model_id, self._predict, self._name, self._load_error = None, None, "", ""
-            return
-        try:
-            predict = self.load(row)
-        except Exception as e:  # noqa: BLE001 - a broken checkpoint: say so each frame, retry later
-            self._predict, self._load_error = None, f"stixels model {mid} could not be loaded: {e}"
-            return  # (_model_id unchanged: the next check tries again)
-        self._model_id, self._predict, self._load_error = mid, predict, ""
-        self._name = f"model {row.get('name') or mid}"
 
     def __call__(self, res: FrameResult) -> None:
-        self._refresh()
+        m = self.model
+        m.refresh()
         f = res.frame
-        if self._predict is not None and f.rgb is not None:
-            res.stixel_rows, res.stixel_source = list(self._predict(f)), self._name
+        if m.predict is not None and f.rgb is not None:
+            res.stixel_rows, res.stixel_source = list(m.predict(f)), m.name
         elif f.stixels is not None:
             res.stixel_rows, res.stixel_source = list(f.stixels), GROUND_TRUTH
         self._points(res)
-        if self._load_error:  # after the fallback: its rows and points still reach the map
-            raise RuntimeError(self._load_error)
+        if m.load_error:  # after the fallback: its rows and points still reach the map
+            raise RuntimeError(m.load_error)
 
     def _points(self, res: FrameResult) -> None:
         """The stixel rows' floor-obstacle points in the map frame (needs depth and a camera)."""
@@ -255,7 +243,7 @@ class Stixels:
         from inference.stixels.points import stixel_points
 
         # the model's own stripes (the simulator's truth is in 20-px stripes)
-        w = self.stripe_width if res.stixel_source == GROUND_TRUTH else getattr(self._predict, "stripe_width", 20)
+        w = self.stripe_width if res.stixel_source == GROUND_TRUTH else getattr(self.model.predict, "stripe_width", 20)
         rows = np.array([np.nan if r is None else float(r) for r in res.stixel_rows])
         cols = w * np.arange(len(rows)) + w / 2
         pts = stixel_points(cols, rows, depth_m, f.intrinsics, f.mount, Pose2D(*f.pose))

@@ -174,27 +174,48 @@ def test_stixels_become_floor_obstacle_points_on_the_map():
         server.stop()
 
 
+def _floor_model():
+    """A random-init StixelNet reading depth against the floor, calling every stripe an obstacle."""
+    import torch
+
+    from inference.stixels.model import StixelConfig, StixelNet
+
+    torch.manual_seed(0)
+    return StixelNet(StixelConfig(depth_input="floor_ratio", threshold=0.0)).eval()
+
+
+def _save_stixel_model(net, path: Path) -> Path:
+    """`net` as a StixelNet checkpoint file, as training writes it (the parts loading reads)."""
+    from inference.stixels.train import ARCH, save_checkpoint
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
+                           "state_dict": net.state_dict()})
+    return path
+
+
+def _active_stixels(store):
+    """The Live map's stixels stage on the store's active stixels model, checked every frame."""
+    from app.pipeline import Stixels, store_stixel_loader
+
+    return Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store),
+                   check_every_s=0.0)
+
+
 def test_pipeline_runs_the_active_stixel_model_with_its_depth(store):
     """Once a stixels model is active, the stage runs it (a depth-input model gets the frame's
     depth, mount and intrinsics) and says so; its rows are the model's on that frame."""
     import torch
 
-    from app.pipeline import Stixels, store_stixel_loader
     from app.ui.livemap import SimDrive
     from inference.depth import to_metres
     from inference.stixels.data import sensor_depth_m
-    from inference.stixels.model import StixelConfig, StixelNet, predict_rows
-    from inference.stixels.train import ARCH, save_checkpoint
+    from inference.stixels.model import predict_rows
 
     torch.set_num_threads(1)
-    torch.manual_seed(0)
-    net = StixelNet(StixelConfig(depth_input="floor_ratio", threshold=0.0)).eval()
-    path = Path(store.media_dir) / "models" / "stix.pt"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(path, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
-                           "state_dict": net.state_dict()})
-    stage = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store),
-                    check_every_s=0.0)
+    net = _floor_model()
+    path = _save_stixel_model(net, Path(store.media_dir) / "models" / "stix.pt")
+    stage = _active_stixels(store)
     drive = SimDrive(seed=1, fps=10.0, stixel_stage=stage)
     assert drive.step().stixel_source == GROUND_TRUTH
     mid = store.add_model("stixels", "stixelnet", None, [], str(path), name="deep")
@@ -226,22 +247,14 @@ def test_a_floor_model_on_a_guessed_mount_or_a_broken_checkpoint_says_so(store, 
     that reads depth against the floor refuses to run on it, with the fix in the message. A
     checkpoint that cannot be loaded is reported on every frame (and retried), while the
     frame's ground-truth rows, where there are any, still reach the map."""
-    import torch
 
-    from app.pipeline import Frame, FramePipeline, Stixels, store_stixel_loader
+    from app.pipeline import Frame, FramePipeline
     from app.ui.livemap import SimDrive
-    from inference.stixels.model import StixelConfig, StixelNet
-    from inference.stixels.train import ARCH, save_checkpoint
 
-    torch.manual_seed(0)
-    net = StixelNet(StixelConfig(depth_input="floor_ratio", threshold=0.0)).eval()
-    path = Path(store.media_dir) / "models" / "floor.pt"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(path, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
-                           "state_dict": net.state_dict()})
+    net = _floor_model()
+    path = _save_stixel_model(net, Path(store.media_dir) / "models" / "floor.pt")
     store.activate_model(store.add_model("stixels", "stixelnet", None, [], str(path), name="floor"))
-    stage = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store),
-                    check_every_s=0.0)
+    stage = _active_stixels(store)
     sim = SimDrive(seed=2, fps=10.0).frame()
     guessed = Frame(t=0.0, pose=(0.0, 0.0, 0.0), rgb=sim.rgb, depth=sim.depth, intrinsics=sim.intrinsics,
                     mount=sim.mount, mount_known=False)
@@ -257,7 +270,6 @@ def test_a_floor_model_on_a_guessed_mount_or_a_broken_checkpoint_says_so(store, 
         res = FramePipeline([("stixels", stage)])(sim)
         assert "could not be loaded" in res.errors["stixels"]
         assert res.stixel_source == GROUND_TRUTH and res.stixel_rows == sim.stixels and len(res.obstacle_points)
-    save_checkpoint(bad, {"arch": ARCH, "task": "stixels", "config": net.config.to_dict(),
-                          "state_dict": net.state_dict()})
+    _save_stixel_model(net, bad)
     res = FramePipeline([("stixels", stage)])(sim)  # mended: picked up at the next check
     assert not res.errors and res.stixel_source == "model broken"
