@@ -713,9 +713,10 @@ def _hide_lines(scene, name: str) -> None:
 
 
 def _hotkeys(page: AnnotatePage) -> None:
-    """Number keys pick a class; A/D move through images; Delete; Ctrl+Z / Ctrl+Y. Not the
-    arrow keys: viser's camera controls take them before the page's hotkeys see them (a
-    browser test found that). Ctrl+K opens the palette listing every command."""
+    """Number keys pick a class; N/P move through images; Delete; Ctrl+Z / Ctrl+Y. Not the
+    arrow keys, and not W/A/S/D/Q/E: viser's camera controls move the camera while those are
+    held, so "next image" on D also slid the image sideways (a browser test found both).
+    Ctrl+K opens the palette listing every command."""
     gui = page.client.gui
     client = page.client
 
@@ -728,8 +729,8 @@ def _hotkeys(page: AnnotatePage) -> None:
 
     for i, name in enumerate(page.class_names[:9]):
         command(f"Class: {name}", str(i + 1), lambda i=i: page.set_class_hotkey(i))
-    command("Next image (D)", "D", lambda: page.go(+1))
-    command("Previous image (A)", "A", lambda: page.go(-1))
+    command("Next image (N)", "N", lambda: page.go(+1))
+    command("Previous image (P)", "P", lambda: page.go(-1))
     command("Delete selected box", "delete", page.delete_selected)
     command("Undo", "Z", page.undo, modifier="cmd/ctrl")
     command("Redo", "Y", page.redo, modifier="cmd/ctrl")
