@@ -111,14 +111,41 @@ class CameraMount:
 
     def to_dict(self) -> dict:
         """The form stored in an image's meta (`camera_mount`, metres and radians), which
-        the distance job reads back (app.jobs.kinds.perception.camera_mount_for)."""
+        `recorded_mount` and `from_dict` read back."""
         return {"height": self.height, "pitch": self.pitch, "forward": self.forward}
+
+    @classmethod
+    def from_dict(cls, src: object, *, need_height: bool = False) -> CameraMount:
+        """A mount from its stored form; a missing pitch or forward offset is the default
+        (a level camera over the base origin), and so is a missing height unless
+        `need_height` (the floor-ratio stixel channel: a guessed height gives a wrong floor).
+        ValueError with the value when it is not {height, pitch, forward} numbers."""
+        d = cls()
+        try:
+            if need_height and "height" not in src:  # type: ignore[operator]
+                raise KeyError("height")
+            get = src.get  # type: ignore[attr-defined]
+            return cls(height=float(get("height", d.height)), pitch=float(get("pitch", d.pitch)),
+                       forward=float(get("forward", d.forward)))
+        except (KeyError, TypeError, ValueError, AttributeError):
+            raise ValueError(f"camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
 
     def optical_to_base(self, points: np.ndarray) -> np.ndarray:
         return np.asarray(points, float) @ self.rotation_base_optical().T + self.translation()
 
     def base_to_optical(self, points: np.ndarray) -> np.ndarray:
         return (np.asarray(points, float) - self.translation()) @ self.rotation_base_optical()
+
+
+def recorded_mount(meta: dict | None) -> dict | None:
+    """The camera mount an image's meta records, in the forms stores have held: `camera_mount`
+    (what imports write now), `mount`, or the older flat `camera_height` / `camera_pitch`.
+    None when it records none, so each reader decides whether a default is acceptable."""
+    meta = meta or {}
+    src = meta.get("camera_mount") or meta.get("mount")
+    if not src and ("camera_height" in meta or "camera_pitch" in meta):
+        src = {k: meta[f"camera_{k}"] for k in ("height", "pitch") if f"camera_{k}" in meta}
+    return src or None
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from inference.camera import (
     CameraMount,
@@ -68,3 +69,21 @@ def test_floor_points_lie_on_floor_and_horizon_is_nan() -> None:
     pu, pv, _ = project(intr, p[:3])
     np.testing.assert_allclose(np.stack([pu, pv]), np.stack([u[:3], v[:3]]), atol=1e-9)
     assert np.all(np.isnan(p[3]))
+
+
+def test_a_recorded_mount_reads_the_same_in_every_stored_form():
+    """The distance job and the stixel depth channel read one parser: the forms stores have
+    held give one mount; only the stixel reader refuses a mount without a height."""
+    from inference.camera import recorded_mount
+
+    m = CameraMount(height=0.7, pitch=0.2, forward=0.1)
+    for meta in ({"camera_mount": m.to_dict()}, {"mount": m.to_dict()}):
+        assert CameraMount.from_dict(recorded_mount(meta)) == m
+    legacy = recorded_mount({"camera_height": 0.7, "camera_pitch": 0.2})
+    assert CameraMount.from_dict(legacy) == CameraMount(height=0.7, pitch=0.2)
+    assert recorded_mount({"other": 1}) is None and recorded_mount(None) is None
+    assert CameraMount.from_dict({"pitch": 0.2}) == CameraMount(pitch=0.2)
+    with pytest.raises(ValueError, match="height"):
+        CameraMount.from_dict({"pitch": 0.2}, need_height=True)
+    with pytest.raises(ValueError, match="'tall'"):
+        CameraMount.from_dict({"height": "tall"})

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from inference.camera import CameraMount, Intrinsics
+from inference.camera import CameraMount, Intrinsics, recorded_mount
 from inference.stixels.model import StixelConfig, StixelError, depth_feature, halve, halve_feature
 
 
@@ -144,16 +144,15 @@ def sample_free(data: StixelData, n: int, rng: np.random.Generator) -> tuple[np.
 
 
 def mount_from_meta(meta: dict | None, where: str) -> CameraMount:
-    """The camera mount an image's meta records (`camera_mount` or `mount`: {height, pitch,
-    forward} in metres / radians); no default, since a guessed mount gives a wrong floor."""
-    src = (meta or {}).get("camera_mount") or (meta or {}).get("mount")
+    """The camera mount an image's meta records (`inference.camera.recorded_mount`); no
+    default, since a guessed mount gives a wrong floor."""
+    src = recorded_mount(meta)
     if not src:
         raise StixelError(f"{where} has no camera mount in its meta (camera_mount or mount)")
     try:
-        return CameraMount(height=float(src["height"]), pitch=float(src.get("pitch", 0.0)),
-                           forward=float(src.get("forward", 0.0)))
-    except (KeyError, TypeError, ValueError, AttributeError):
-        raise StixelError(f"{where}: camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
+        return CameraMount.from_dict(src, need_height=True)
+    except ValueError as e:
+        raise StixelError(f"{where}: {e}") from None
 
 
 def sensor_depth_m(raw: np.ndarray, scale: float = 1000.0) -> np.ndarray:

@@ -40,22 +40,15 @@ def _noop_log(_line: str) -> None:
 
 
 def camera_mount_for(image: dict, override: dict | None = None):
-    """The image's CameraMount: job override > image meta > defaults."""
-    from inference.camera import CameraMount
+    """The image's CameraMount: job override > the mount its meta records > defaults (a
+    distance on a guessed mount is still useful; the stixel depth channel refuses one)."""
+    from inference.camera import CameraMount, recorded_mount
 
-    meta = image.get("meta") or {}
-    src = override or meta.get("camera_mount") or meta.get("mount") or {}
-    if not src and ("camera_height" in meta or "camera_pitch" in meta):
-        src = {"height": meta.get("camera_height", 0.6), "pitch": meta.get("camera_pitch", 0.0)}
-    d = CameraMount()
+    src = override or recorded_mount(image.get("meta")) or {}
     try:
-        return CameraMount(
-            height=float(src.get("height", d.height)),
-            pitch=float(src.get("pitch", d.pitch)),
-            forward=float(src.get("forward", d.forward)),
-        )
-    except (TypeError, ValueError, AttributeError):
-        raise JobFailed(f"image {image.get('id')}: camera mount {src!r} is not {{height, pitch, forward}} numbers") from None
+        return CameraMount.from_dict(src)
+    except ValueError as e:
+        raise JobFailed(f"image {image.get('id')}: {e}") from None
 
 
 def pose_for(image: dict):
