@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -28,10 +27,11 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-# Where screenshots go: a temporary folder, so a test run leaves the tree as it was;
-# `make screenshots` points this at docs/screenshots (the README's pictures) to refresh them.
-SCREENSHOTS = Path(os.environ.get("HAZARDNAV_SCREENSHOTS")
-                   or Path(tempfile.gettempdir()) / "hazardnav-screenshots")
+# Where screenshots go: under pytest's temporary folder (set by `open_browser`), so a test run
+# leaves the tree and the machine as they were; `make screenshots` points this at
+# docs/screenshots (the README's pictures) to refresh them.
+_SCREENSHOTS_ENV = os.environ.get("HAZARDNAV_SCREENSHOTS")
+SCREENSHOTS: Path | None = Path(_SCREENSHOTS_ENV) if _SCREENSHOTS_ENV else None
 VIEWPORT = {"width": 1280, "height": 800}
 
 
@@ -55,10 +55,11 @@ def require_chromium() -> None:
 class Browser:
     """One Chromium process with a fresh profile; pages are opened per test."""
 
-    def __init__(self) -> None:
+    def __init__(self, root: Path) -> None:
         from playwright.sync_api import sync_playwright
 
-        self._profile = tempfile.mkdtemp(prefix="hazardnav-chromium-")
+        self._root = Path(root)
+        self._profile = str(self._fresh_dir("profile"))
         self._pw = sync_playwright().start()
         self.context = self._pw.chromium.launch_persistent_context(
             self._profile,
@@ -67,6 +68,13 @@ class Browser:
             headless=True,
             viewport=VIEWPORT,
         )
+
+    def _fresh_dir(self, prefix: str) -> Path:
+        """A new folder under this browser's pytest temporary folder (a fresh profile)."""
+        n = len(list(self._root.glob(f"{prefix}-*")))
+        d = self._root / f"{prefix}-{n}"
+        d.mkdir(parents=True)
+        return d
 
     def new_page(self, url: str):
         page = self.context.new_page()
@@ -78,7 +86,7 @@ class Browser:
         browser = self.context.browser
         if browser is None:  # persistent contexts have no Browser object; use a second profile
             ctx = self._pw.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="hazardnav-chromium-"),
+                str(self._fresh_dir("profile")),
                 executable_path=str(CHROMIUM),
                 args=CHROMIUM_ARGS,
                 headless=True,
@@ -99,10 +107,16 @@ class Browser:
         shutil.rmtree(self._profile, ignore_errors=True)
 
 
-def open_browser() -> Iterator[Browser]:
-    """Generator body for a module-scoped fixture: `yield from open_browser()`."""
+def open_browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Browser]:
+    """Generator body for a module-scoped fixture: `yield from open_browser(tmp_path_factory)`.
+
+    The browser profile and (unless `make screenshots` named a folder) the screenshots live
+    under pytest's temporary folder: a test writes nowhere else."""
+    global SCREENSHOTS
     require_chromium()
-    b = Browser()
+    if SCREENSHOTS is None:
+        SCREENSHOTS = tmp_path_factory.getbasetemp() / "screenshots"
+    b = Browser(tmp_path_factory.mktemp("chromium"))
     try:
         yield b
     finally:
@@ -136,8 +150,10 @@ def canvas_box(page) -> dict:
 
 def screenshot(page, name: str) -> Path:
     """Write SCREENSHOTS/NAME.png (docs/screenshots under `make screenshots`: the README's)."""
-    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    path = SCREENSHOTS / f"{name}.png"
+    folder = SCREENSHOTS
+    assert folder is not None, "screenshot() needs a browser from open_browser() first"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.png"
     page.screenshot(path=str(path))
     return path
 

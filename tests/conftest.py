@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -44,3 +47,14 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@contextmanager
+def scratch_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A fresh folder under pytest's temporary folder for one hypothesis example, removed after
+    it: hypothesis runs many examples per test, and tmp_path is one folder per test."""
+    d = tmp_path_factory.mktemp("example")
+    try:
+        yield d
+    finally:
+        shutil.rmtree(d, ignore_errors=True)

@@ -67,9 +67,11 @@ def test_errors_inside_a_zip_name_the_entry(tmp_path: Path) -> None:
         read_dataset("yolo", z)
 
 
-@pytest.mark.parametrize("evil", ["../evil.txt", "a/../../evil.txt", "/tmp/evil_abs.txt",
+@pytest.mark.parametrize("evil", ["../evil.txt", "a/../../evil.txt", "ABSOLUTE",
                                   "C:/evil.txt", "..\\evil.txt"])
 def test_escaping_entries_are_refused(tmp_path: Path, evil: str) -> None:
+    absolute = tmp_path / "abs" / "evil_abs.txt"  # an absolute entry name, inside tmp_path
+    evil = str(absolute) if evil == "ABSOLUTE" else evil
     z = tmp_path / "evil.zip"
     with zipfile.ZipFile(z, "w") as zf:
         zf.writestr("data.yaml", "names: [a]\n")
@@ -83,7 +85,7 @@ def test_escaping_entries_are_refused(tmp_path: Path, evil: str) -> None:
         extract_zip(z, target)
     assert not (tmp_path / "out" / "evil.txt").exists()
     assert not (tmp_path / "evil.txt").exists()
-    assert not Path("/tmp/evil_abs.txt").exists()
+    assert not absolute.exists()
     assert not target.exists() or not any(target.iterdir())  # nothing written at all
     with pytest.raises(ImportFormatError, match="escapes"):
         read_dataset("yolo", z)

@@ -130,7 +130,7 @@ def test_bad_map_option(tmp_path: Path, capsys) -> None:
 @needs_shared
 def test_cli_real_fixtures(tmp_path: Path) -> None:
     db = tmp_path / "h.db"
-    stairs = REALDATA / "hazards" / "laas_stairs_roboflow_voc"
+    stairs = REALDATA / "hazards" / "laas_stairs_roboflow_voc" / "test"
     assert main(["--db", str(db), "import", "voc", str(stairs)]) == 1  # 'Stairs' is unknown
     assert main(["--db", str(db), "import", "voc", str(stairs), "--map", "Stairs=staircase"]) == 0
     assert main(["--db", str(db), "import", "yolo", str(A / "yolo_dataset" / "strict"), "--add-classes"]) == 0

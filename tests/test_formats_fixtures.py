@@ -60,11 +60,15 @@ def test_darknet_and_loose_yolo_layouts(layout: str) -> None:
 
 
 def test_roboflow_voc_stairs() -> None:
+    """The Roboflow export's train/ valid/ test/ folders name the splits."""
     r = read_dataset("voc", STAIRS)
     assert r.classes == ["Stairs"]
-    assert len(r.images) == 22 and sum(len(i.boxes) for i in r.images) == 74
-    assert all(im.split == "test" and (im.width, im.height) == (416, 416) for im in r.images)
-    first = next(im for im in r.images if im.name.startswith("0018_png"))
+    by_split = {s: [im for im in r.images if im.split == s] for s in ("train", "val", "test")}
+    assert [len(v) for v in by_split.values()] == [474, 46, 22] and len(r.images) == 542
+    test = by_split["test"]
+    assert sum(len(i.boxes) for i in test) == 74
+    assert all((im.width, im.height) == (416, 416) for im in r.images)
+    first = next(im for im in test if im.name.startswith("0018_png"))
     assert (first.boxes[0].x1, first.boxes[0].y1, first.boxes[0].x2, first.boxes[0].y2) == (1, 299, 38, 407)
 
 
@@ -101,9 +105,10 @@ def test_real_fixtures_into_the_store(store) -> None:
     from labeling.errors import UnknownClasses
 
     with pytest.raises(UnknownClasses, match="Stairs"):
-        store.import_records(read_dataset("voc", STAIRS))
+        store.import_records(read_dataset("voc", STAIRS / "test"))
     assert store.info()["tables"]["images"] == 0
-    s = store.import_records(read_dataset("voc", STAIRS, class_map={"Stairs": "staircase"}))
+    s = store.import_records(read_dataset("voc", STAIRS / "test",
+                                          class_map={"Stairs": "staircase"}))
     assert s["images"] == 22 and s["boxes"] == 74
     s = store.import_records(read_dataset("coco", A / "roboflow_dataset" / "coco"), add_classes=True)
     # Datumaro's three placeholder JPEGs are the same bytes: stored once, boxes merged onto it

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import io
 import json
-import tempfile
 from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
@@ -20,6 +19,7 @@ from labeling.formats.labelme import read_labelme
 from labeling.formats.rgbd import read_intrinsics, read_rgbd
 from labeling.formats.voc import read_voc
 from labeling.formats.yolo import read_yolo
+from tests.conftest import scratch_dir
 
 FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -99,8 +99,8 @@ COCO_BASE = {
 
 @FUZZ
 @given(text=mutated_json(COCO_BASE))
-def test_fuzz_coco(text: str) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_fuzz_coco(tmp_path_factory, text: str) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         png(d / "a.png")
         png(d / "b.png", 7, 9)
@@ -122,13 +122,13 @@ def _outcome(path: Path):
 
 @FUZZ
 @given(text=mutated_json(COCO_BASE))
-def test_coco_typed_decode_agrees_with_plain_json(text: str) -> None:
+def test_coco_typed_decode_agrees_with_plain_json(tmp_path_factory, text: str) -> None:
     """The msgspec fast path and the json.loads path give the same records, or the same
     error, for any input (the fast path hands whatever it does not take to the plain one)."""
     import labeling.formats.coco as coco
 
     assert coco._DECODER is not None  # installed with viser; else this test compares nothing
-    with tempfile.TemporaryDirectory() as d:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         png(d / "a.png")
         png(d / "b.png", 7, 9)
@@ -161,8 +161,8 @@ LABELME_BASE = {"version": "5.4.1", "flags": {}, "imagePath": "a.png", "imageDat
 
 @FUZZ
 @given(text=mutated_json(LABELME_BASE))
-def test_fuzz_labelme(text: str) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_fuzz_labelme(tmp_path_factory, text: str) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         png(d / "a.png")
         (d / "a.json").write_text(text)
@@ -204,8 +204,8 @@ def mutated_xml(draw, base: str = VOC_XML):
 
 @FUZZ
 @given(text=mutated_xml())
-def test_fuzz_voc(text: str) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_fuzz_voc(tmp_path_factory, text: str) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         (d / "Annotations").mkdir()
         (d / "JPEGImages").mkdir()
@@ -227,8 +227,8 @@ yaml_text = st.sampled_from([
 @FUZZ
 @given(lines=st.lists(yolo_line, max_size=5), yml=yaml_text, layout=st.sampled_from(["ultra", "darknet"]),
        orphan=st.booleans())
-def test_fuzz_yolo(lines: list[str], yml: str, layout: str, orphan: bool) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_fuzz_yolo(tmp_path_factory, lines: list[str], yml: str, layout: str, orphan: bool) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         if layout == "ultra":
             (d / "images" / "train").mkdir(parents=True)
@@ -257,10 +257,10 @@ tum_line = st.lists(st.sampled_from(["1.00", "1.01", "1.5", "nan", "x", "rgb/a.p
 @given(rgb=st.lists(tum_line, max_size=4), depth=st.lists(tum_line, max_size=4),
        intr=mutated_json({"width": 20, "height": 10, "intrinsic_matrix": [5, 0, 0, 0, 5, 0, 10, 5, 1]}),
        depth_kind=st.sampled_from(["u16", "u8", "f32", "rgb"]))
-def test_fuzz_rgbd(rgb: list[str], depth: list[str], intr: str, depth_kind: str) -> None:
+def test_fuzz_rgbd(tmp_path_factory, rgb: list[str], depth: list[str], intr: str, depth_kind: str) -> None:
     import numpy as np
 
-    with tempfile.TemporaryDirectory() as d:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         (d / "rgb").mkdir()
         (d / "depth").mkdir()
@@ -284,8 +284,8 @@ def test_fuzz_rgbd(rgb: list[str], depth: list[str], intr: str, depth_kind: str)
 
 @FUZZ
 @given(data=st.binary(max_size=64), kind=st.sampled_from(["coco", "voc", "labelme"]))
-def test_fuzz_binary_garbage(data: bytes, kind: str) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_fuzz_binary_garbage(tmp_path_factory, data: bytes, kind: str) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         if kind == "coco":
             (d / "a.json").write_bytes(data)
@@ -300,9 +300,9 @@ def test_fuzz_binary_garbage(data: bytes, kind: str) -> None:
 
 @FUZZ
 @given(data=st.binary(min_size=0, max_size=200))
-def test_fuzz_broken_image_files(data: bytes) -> None:
+def test_fuzz_broken_image_files(tmp_path_factory, data: bytes) -> None:
     """An image file that is not an image (or is truncated) is a format error, not a crash."""
-    with tempfile.TemporaryDirectory() as d:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         buf = io.BytesIO()
         Image.new("RGB", (8, 8)).save(buf, format="PNG")
@@ -320,8 +320,8 @@ CVAT_XML = """<annotations><version>1.1</version><meta><task><labels><label><nam
 
 @FUZZ
 @given(text=mutated_xml(CVAT_XML))
-def test_fuzz_cvat(text: str) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_fuzz_cvat(tmp_path_factory, text: str) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         png(d / "a.png")
         (d / "annotations.xml").write_text(text, encoding="utf-8", errors="surrogateescape")
@@ -335,14 +335,14 @@ entry_name = st.sampled_from(["ok.txt", "a/b.png", "../x", "a/../../x", "/abs", 
 @FUZZ
 @given(names=st.lists(entry_name, min_size=1, max_size=4, unique=True),
        fmt=st.sampled_from(["coco", "yolo"]))
-def test_fuzz_zip_entries(names: list[str], fmt: str) -> None:
+def test_fuzz_zip_entries(tmp_path_factory, names: list[str], fmt: str) -> None:
     """Whatever the entry names, nothing lands outside the target and only format errors escape."""
     import zipfile
 
     from labeling.formats import read_dataset
     from labeling.formats.archive import extract_zip
 
-    with tempfile.TemporaryDirectory() as d:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         z = d / "x.zip"
         with zipfile.ZipFile(z, "w") as zf:

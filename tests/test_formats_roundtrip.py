@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -19,6 +18,7 @@ from PIL import Image
 
 from labeling.formats import read_dataset, write_dataset
 from labeling.records import BoxRecord, DatasetRecords, ImageRecord
+from tests.conftest import scratch_dir
 
 FORMATS = ("coco", "yolo", "voc", "labelme")
 TOL = {"coco": 1e-6, "labelme": 1e-6, "voc": 1e-4}  # px; yolo: relative
@@ -95,8 +95,8 @@ def assert_same(a: DatasetRecords, b: DatasetRecords, fmt: str) -> None:
 @pytest.mark.parametrize("fmt", FORMATS)
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ds=datasets())
-def test_write_then_read_is_lossless(fmt: str, ds: DatasetRecords) -> None:
-    with tempfile.TemporaryDirectory() as d:
+def test_write_then_read_is_lossless(tmp_path_factory, fmt: str, ds: DatasetRecords) -> None:
+    with scratch_dir(tmp_path_factory) as d:
         write_dataset(fmt, ds, Path(d) / "out")
         back = read_dataset(fmt, Path(d) / "out")
         assert_same(ds, back, fmt)
@@ -105,11 +105,11 @@ def test_write_then_read_is_lossless(fmt: str, ds: DatasetRecords) -> None:
 @pytest.mark.parametrize("fmt", FORMATS)
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ds=datasets())
-def test_round_trip_through_the_store(fmt: str, ds: DatasetRecords) -> None:
+def test_round_trip_through_the_store(tmp_path_factory, fmt: str, ds: DatasetRecords) -> None:
     """import -> export FORMAT -> import into a second store: same images, boxes, classes."""
     from labeling.store import Store
 
-    with tempfile.TemporaryDirectory() as d:
+    with scratch_dir(tmp_path_factory) as d:
         d = Path(d)
         s1, s2 = Store.open(d / "a.db"), Store.open(d / "b.db")
         try:

@@ -44,8 +44,8 @@ def ui(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def browser():
-    yield from open_browser()
+def browser(tmp_path_factory):
+    yield from open_browser(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

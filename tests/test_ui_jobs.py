@@ -33,8 +33,8 @@ def ui(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def browser():
-    yield from open_browser()
+def browser(tmp_path_factory):
+    yield from open_browser(tmp_path_factory)
 
 
 def _progress_values(page) -> list[float]:

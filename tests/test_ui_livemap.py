@@ -4,7 +4,6 @@ zone-coloured path renders in the canvas (green, yellow and red pixels in a scre
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,8 +25,8 @@ def ui(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def browser():
-    yield from open_browser()
+def browser(tmp_path_factory):
+    yield from open_browser(tmp_path_factory)
 
 
 def _zone_pixels(png: bytes) -> dict[str, int]:
@@ -102,7 +101,6 @@ def test_coloured_path_renders_in_the_canvas(ui, browser, tmp_path):
         c = _zone_pixels(png)
         seen.append(c)
         (tmp_path / "canvas.png").write_bytes(png)
-        Path("/tmp/ui/canvas.png").write_bytes(png)
         return c if min(c.values()) > 30 else None
 
     try:
