@@ -134,13 +134,18 @@ def zone_colours(zones: Sequence[str] | np.ndarray) -> np.ndarray:
 
 
 def occupancy_image(data: np.ndarray) -> np.ndarray:
-    """int8 occupancy (-1 unknown / 0 free / 100 occupied, row 0 = lowest y) -> RGB, top row first."""
+    """int8 occupancy (-1 unknown / 0 free / 100 occupied, row 0 = lowest y) -> RGB texture for
+    a viser image node lying in the map plane.
+
+    viser draws an image's first row at the node's local -y, so the rows stay in grid order
+    (row 0 = lowest y first). Flipping them to "top row first", as for a picture file, drew
+    the map mirrored north-south under the robot (tests/test_ui_orientation.py)."""
     d = np.asarray(data)
     img = np.full(d.shape + (3,), 128, np.uint8)
     img[d == 0] = 235
     occ = d >= 50
     img[occ] = 40
-    return np.ascontiguousarray(img[::-1])
+    return img
 
 
 def plot_curve(

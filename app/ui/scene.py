@@ -42,8 +42,11 @@ LIVE_GOAL = "/live/goal"
 LIVE_FRUSTUM = "/live/frustum"
 LIVE_STIXELS = "/live/stixel_points"
 
-# The plane stands upright: image x -> world +x, image up -> world +z, facing -y.
-PLANE_WXYZ = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)
+# The plane stands upright: image x -> world +x, image up -> world +z, facing -y. viser draws
+# an image in its node's frame OpenCV-style (x right, y DOWN: the top row at local -y), so the
+# node is turned -90 degrees about x (local y -> world -z). +90 degrees drew every picture upside
+# down under boxes and clicks that were right side up (tests/test_ui_orientation.py).
+PLANE_WXYZ = (float(np.cos(-np.pi / 4)), float(np.sin(-np.pi / 4)), 0.0, 0.0)
 PLANE_FOV = np.deg2rad(30.0)
 
 
