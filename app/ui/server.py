@@ -54,6 +54,9 @@ class HazardnavUI:
         cam = self.server.initial_camera
         cam.position, cam.look_at, cam.up = tuple(pos), tuple(look), tuple(up)
         cam.fov = float(annotate.PLANE_FOV)
+        # The wide panel keeps the four tabs on one row at 1280 px and up (at "medium" the
+        # Live map tab wrapped onto a second row, or was not drawn at all).
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.scene.set_up_direction("+z")
         # Flat, unshadowed lighting: everything here is maps and pictures, and shadow maps make
         # software-WebGL browsers (no GPU) crawl.
@@ -109,14 +112,15 @@ class HazardnavUI:
         author = client.gui.add_markdown(f"Annotator: **{cs.author}**")
         cs.pages["author_md"] = author
         tabs = client.gui.add_tab_group()
-        with tabs.add_tab("Annotate", viser.Icon.PENCIL):
-            cs.pages["annotate"] = annotate.build(client, self.state, cs)
-        with tabs.add_tab("Review", viser.Icon.CHECKLIST):
-            cs.pages["review"] = review.build(client, self.state, cs)
-        with tabs.add_tab("Jobs", viser.Icon.LIST_CHECK):
-            cs.pages["jobs"] = jobs_page.build(client, self.state, cs)
-        with tabs.add_tab("Live map", viser.Icon.MAP):
-            cs.pages["livemap"] = livemap.build_panel(client, self.state, cs)
+        # Every tab first, then the pages in them: a page that is slow to build (the first
+        # Jobs page imports the job kinds) must not keep the later tabs off the page.
+        icons = (viser.Icon.PENCIL, viser.Icon.CHECKLIST, viser.Icon.LIST_CHECK, viser.Icon.MAP)
+        handles = [tabs.add_tab(name, icon) for name, icon in zip(TAB_NAMES, icons, strict=True)]
+        builders = (annotate.build, review.build, jobs_page.build, livemap.build_panel)
+        for key, tab, build in zip(("annotate", "review", "jobs", "livemap"), handles, builders,
+                                   strict=True):
+            with tab:
+                cs.pages[key] = build(client, self.state, cs)
         cs.pages["tabs"] = tabs
 
     def _ask_name(self, client: viser.ClientHandle, cs: ClientState) -> None:
