@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -55,9 +56,13 @@ def test_serve_prints_url_answers_http_and_stops_its_worker(tmp_path):
     s.close()
     proc, url = _start(["--db", str(db), "serve", "--port", "8470", "--with-worker", "--no-live"])
     try:
-        assert url.startswith("http://127.0.0.1:")
-        with urllib.request.urlopen(url, timeout=20) as r:
+        assert url.startswith("http://127.0.0.1:") and "?token=" in url
+        opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
+        with opener.open(url, timeout=20) as r:  # the link sets the cookie and redirects
             assert r.status == 200 and b"<html" in r.read().lower()
+        with pytest.raises(urllib.error.HTTPError) as refused:  # the bare address: no entry
+            urllib.request.urlopen(url.split("?")[0], timeout=20)
+        assert refused.value.code == 401
         s = Store.open(db)
         deadline = time.monotonic() + 60
         while s.job(job)["state"] != "done" and time.monotonic() < deadline:

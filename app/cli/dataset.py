@@ -10,7 +10,7 @@ import json
 
 import click
 
-from app.cli.main import CliContext, pass_ctx
+from app.cli.context import CliContext, pass_ctx
 
 
 def _section(title: str, counts: dict) -> list[str]:

@@ -14,7 +14,7 @@ import click
 from tqdm import tqdm
 
 from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
-from app.cli.main import pass_ctx
+from app.cli.context import pass_ctx
 from labeling.errors import HazardnavError
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from app.cli.main import CliContext, pass_ctx
+from app.cli.context import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
 from app.cli.shared import EXPERIMENT_HELP, shared_group
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from app.cli.main import CliContext, pass_ctx
+from app.cli.context import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
 from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 

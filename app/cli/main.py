@@ -9,28 +9,13 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import click
 
 import app.cli as cli_pkg
+from app.cli.context import CliContext, pass_ctx  # noqa: F401 - pass_ctx re-exported
 from labeling.errors import HazardnavError
-
-
-@dataclass
-class CliContext:
-    """What every command receives: where the store is. Opening it is the command's job."""
-
-    db_path: Path
-
-    def open_store(self, create: bool = True):  # -> labeling.store.Store
-        from labeling.store import Store
-
-        return Store.open(self.db_path, create=create)
-
-
-pass_ctx = click.make_pass_decorator(CliContext)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

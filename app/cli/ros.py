@@ -9,8 +9,8 @@ import click
 from tqdm import tqdm
 
 from app.cli.camera import camera_mount_options, mount_from_options
-from app.cli.main import CliContext, pass_ctx
-from app.cli.serve import ui_address
+from app.cli.context import CliContext, pass_ctx
+from app.cli.shared import ui_address
 
 
 def _topic_options(f):
@@ -115,14 +115,16 @@ def register(cli: click.Group) -> None:
     @camera_mount_options
     @pass_ctx
     def replay(ctx: CliContext, path: Path, map_yaml: Path | None, host: str, port: int,
-               camera_height, camera_pitch, camera_forward) -> None:
+               token: str | None, no_token: bool, camera_height, camera_pitch,
+               camera_forward) -> None:
         """Play BAG on the Live map through the perception pipeline (speed slider, pause).
         Frames are shown at recorded speed; when the pipeline falls behind, frames are
         dropped, not queued, and the achieved updates/s is shown."""
         from app.cli.serve import run_ui
 
         run_ui(ctx.db_path, host, port, with_worker=False, bag=path, map_yaml=map_yaml,
-               mount=mount_from_options(camera_height, camera_pitch, camera_forward))
+               mount=mount_from_options(camera_height, camera_pitch, camera_forward),
+               token=token, no_token=no_token)
 
     @cli.command("live")
     @click.option("--rosbridge", required=True, help="rosbridge server, e.g. ws://robot:9090.")
@@ -132,7 +134,8 @@ def register(cli: click.Group) -> None:
     @camera_mount_options
     @pass_ctx
     def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, host: str, port: int,
-             camera_height, camera_pitch, camera_forward) -> None:
+             token: str | None, no_token: bool, camera_height, camera_pitch,
+             camera_forward) -> None:
         """Drive the Live map from a robot over rosbridge; publish hazards and zone back."""
         from app.cli.serve import run_ui
         from app.ros.live import parse_url
@@ -140,4 +143,4 @@ def register(cli: click.Group) -> None:
         parse_url(rosbridge)  # a bad URL fails here, before the UI starts
         mount = mount_from_options(camera_height, camera_pitch, camera_forward)
         run_ui(ctx.db_path, host, port, with_worker=False, rosbridge=rosbridge, map_yaml=map_yaml,
-               mount=mount)
+               mount=mount, token=token, no_token=no_token)

@@ -1,7 +1,7 @@
 """`hazardnav serve` and `hazardnav demo`: the operator UI in a browser.
 
-viser has no login: anyone who can reach the port can edit the dataset, so the server binds
-127.0.0.1 unless --host says otherwise.
+The UI binds 127.0.0.1 unless --host says otherwise, and lets in only browsers that present
+the server's access token (the printed link carries it; app/ui/gateway.py checks it).
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from typing import Any
 import click
 
 from app.cli.camera import camera_mount_options, mount_from_options
-from app.cli.main import CliContext, pass_ctx
+from app.cli.context import CliContext, pass_ctx
+from app.cli.shared import ui_address
 
 
 class WorkerProcess:
@@ -46,7 +47,8 @@ class WorkerProcess:
 
 def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
            bag: Path | None = None, map_yaml: Path | None = None,
-           rosbridge: str | None = None, mount: Any = None) -> None:
+           rosbridge: str | None = None, mount: Any = None, token: str | None = None,
+           no_token: bool = False) -> None:
     """Serve until Ctrl+C; restart the worker if it dies. The Live map's source is the
     simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`);
     `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None."""
@@ -55,11 +57,16 @@ def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = 
     ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live,
                                         bag=str(bag) if bag else None,
                                         map_yaml=str(map_yaml) if map_yaml else None,
-                                        rosbridge=rosbridge, mount=mount))
+                                        rosbridge=rosbridge, mount=mount, token=token,
+                                        no_token=no_token))
     worker = WorkerProcess(db_path) if with_worker else None
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        click.echo(f"warning: listening on {host}: viser has no login, anyone who can reach "
-                   "this port can edit the dataset", err=True)
+    if no_token:
+        click.echo("warning: --no-token: any program or web page on this machine can drive "
+                   "the UI", err=True)
+    elif host not in ("127.0.0.1", "localhost", "::1"):
+        click.echo(f"warning: listening on {host}: the token is all that keeps others out, and "
+                   "it travels unencrypted (use an SSH tunnel on networks you do not trust)",
+                   err=True)
     click.echo(f"hazardnav UI: {ui.url}  (Ctrl+C to stop)")
 
     def _terminate(_sig, _frame) -> None:  # SIGTERM stops as cleanly as Ctrl+C
@@ -80,15 +87,6 @@ def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = 
         ui.stop()
 
 
-def ui_address(f):
-    """The --host / --port options of every command that serves the UI."""
-    f = click.option("--port", default=8080, show_default=True, type=int,
-                     help="Port (the next free one is used if it is taken; the URL says which).")(f)
-    return click.option("--host", default="127.0.0.1", show_default=True,
-                        help="Interface to bind. viser has no login: keep 127.0.0.1 unless you "
-                             "trust the network.")(f)
-
-
 def register(cli: click.Group) -> None:
     @cli.command("serve")
     @ui_address
@@ -100,11 +98,13 @@ def register(cli: click.Group) -> None:
                   default=None, help="map_server YAML drawn under a bag replay.")
     @camera_mount_options
     @pass_ctx
-    def serve(ctx: CliContext, host: str, port: int, with_worker: bool, no_live: bool,
-              bag: Path | None, map_yaml: Path | None, camera_height, camera_pitch, camera_forward) -> None:
+    def serve(ctx: CliContext, host: str, port: int, token: str | None, no_token: bool,
+              with_worker: bool, no_live: bool, bag: Path | None, map_yaml: Path | None,
+              camera_height, camera_pitch, camera_forward) -> None:
         """Open the operator UI (Annotate, Review, Jobs, Live map) in a browser."""
         run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml,
-               mount=mount_from_options(camera_height, camera_pitch, camera_forward))
+               mount=mount_from_options(camera_height, camera_pitch, camera_forward),
+               token=token, no_token=no_token)
 
     @cli.command("demo")
     @ui_address
@@ -113,8 +113,8 @@ def register(cli: click.Group) -> None:
                   help="Synthetic frames in a new demo store.")
     @click.option("--build-only", is_flag=True, help="Build the demo store, then exit.")
     @pass_ctx
-    def demo(ctx: CliContext, host: str, port: int, rebuild: bool, images: int,
-             build_only: bool) -> None:
+    def demo(ctx: CliContext, host: str, port: int, token: str | None, no_token: bool,
+             rebuild: bool, images: int, build_only: bool) -> None:
         """Build the demo store if missing (synthetic RGB-D dataset, world map, a queued
         fine-tune job), then serve it with a worker and print the URL."""
         from app.ui.demo import build_demo, demo_ready
@@ -125,4 +125,5 @@ def register(cli: click.Group) -> None:
             click.echo(f"using the demo store at {ctx.db_path} (--rebuild to start over)")
         if build_only:
             return
-        run_ui(ctx.db_path, host, port, with_worker=True, live=True)
+        run_ui(ctx.db_path, host, port, with_worker=True, live=True, token=token,
+               no_token=no_token)

@@ -40,3 +40,18 @@ def ensure_synthetic(store: Any, images: int, seed: int) -> int:
     with fraction_bar(f"generating {images} synthetic frames") as (progress, _log):
         generate_dataset(store, images, seed, progress=progress)
     return images
+
+
+def ui_address(f):
+    """The --host / --port / --token / --no-token options of every command that serves the UI."""
+    f = click.option("--no-token", is_flag=True,
+                     help="No access token (only with --host 127.0.0.1; any local program or "
+                          "web page can then drive the UI).")(f)
+    f = click.option("--token", default=None, envvar="HAZARDNAV_TOKEN",
+                     help="Access token the link carries (default: a new random one per start; "
+                          "env HAZARDNAV_TOKEN).")(f)
+    f = click.option("--port", default=8080, show_default=True, type=int,
+                     help="Port (the next free one is used if it is taken; the URL says which).")(f)
+    return click.option("--host", default="127.0.0.1", show_default=True,
+                        help="Interface to bind. Keep 127.0.0.1 unless you trust the network "
+                             "(the token is sent unencrypted).")(f)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from app.cli.main import CliContext, pass_ctx
+from app.cli.context import CliContext, pass_ctx
 
 
 def _weights(text: str | None, what: str) -> tuple[float, float, float] | None:

@@ -30,6 +30,7 @@ from app.ui.render import (
     stripe_overlay,
 )
 from app.ui.state import AppState, ClientState, Edit
+from labeling.errors import NotFound
 
 PLANE_FOV = sn.PLANE_FOV
 STRIPE = 20
@@ -183,7 +184,7 @@ class AnnotatePage:
                 f"**Image {image_id}** ({meta.get('split', '?')}, {w}x{h}) "
                 f"{meta.get('name') or ''}  \n{len(boxes)} boxes"
             )
-            self.gui["image_id"].value = image_id
+            self.gui["image_id"].value = str(image_id)
         self.client.flush()
         self.last_timing = {"load_ms": (t1 - t0) * 1e3, "total_ms": (time.perf_counter() - t0) * 1e3}
         self.focus()
@@ -611,7 +612,9 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         g["unlabeled"] = gui.add_checkbox("Unlabeled only", False)
         g["needs_review"] = gui.add_checkbox("Needs review only", False)
         g["nav"] = gui.add_button_group("Go", ("Previous", "Next"))
-        g["image_id"] = gui.add_number("Image id", 0, min=0, step=1)
+        # text, not a number field: a whole-number field rounds "2.7" to 2 in the browser, and
+        # the id is checked here instead (the page commits it on Enter or when it loses focus)
+        g["image_id"] = gui.add_text("Image id", "", hint="Type an image id, then Enter")
         g["matching"] = gui.add_markdown("")
     with gui.add_folder("Boxes"):
         g["mode"] = gui.add_dropdown("Mode", ("Boxes", "Stixels"), initial_value="Boxes")
@@ -644,9 +647,20 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
     @g["image_id"].on_update
     @guarded(client)
     def _(_e) -> None:
-        target = int(g["image_id"].value)
-        if target and target != page.ann.image_id:
-            page.show_image(target)
+        text = g["image_id"].value.strip()
+        current = page.ann.image_id
+        if not text or text == str(current):
+            return
+        if not text.isdigit() or int(text) < 1:
+            notify(client, "Not an image id", f"'{text}' is not an image id (a whole number "
+                   "from 1).", "orange", 4.0)
+        else:
+            try:
+                page.show_image(int(text))
+                return
+            except NotFound:
+                notify(client, "No such image", f"There is no image {text}.", "orange", 4.0)
+        g["image_id"].value = "" if current is None else str(current)
 
     @g["tool"].on_click
     @guarded(client)

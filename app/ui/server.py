@@ -3,6 +3,9 @@
 Each browser gets its own GUI and its own Annotate/Review scene nodes (two annotators look at
 different images); the Live map is one shared robot run drawn in the shared scene. Each browser
 is asked once for an annotator name, kept in its localStorage, so every edit has an author.
+
+viser listens on an internal loopback port; browsers reach it through the gateway
+(app/ui/gateway.py) on the public one, which lets in only holders of the server's token.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 import viser
 
 from app.ui import annotate, jobs_page, livemap, review
+from app.ui.gateway import LOOPBACK, Gateway, guard_viser, new_token
 from app.ui.notify import guarded, notify
 from app.ui.scene import ANNOTATE_ORIGIN, plane_camera
 from app.ui.state import DEFAULT_AUTHOR, AppState, ClientState, StoreHub
@@ -38,6 +42,8 @@ class UiOptions:
     map_yaml: str | None = None  # map_server YAML for the bag replay's ground plane
     rosbridge: str | None = None  # ws://HOST:9090 of a live robot (instead of the simulator)
     mount: Any = None  # the bag's / robot's CameraMount (None: the default mount)
+    token: str | None = None  # the access token (None: a fresh random one)
+    no_token: bool = False  # no token at all (refused unless host is loopback)
 
 
 class HazardnavUI:
@@ -47,9 +53,21 @@ class HazardnavUI:
         self.options = options or UiOptions()
         self.state = AppState(stores=StoreHub(Path(db_path)))
         self.state.stores.get()  # open (and migrate) now: a bad path fails before serving
-        self.server = viser.ViserServer(
-            host=self.options.host, port=self.options.port, label="hazardnav", verbose=False
-        )
+        opts = self.options
+        if opts.no_token and opts.host not in LOOPBACK:
+            from labeling.errors import HazardnavError
+
+            raise HazardnavError(f"--no-token is only allowed on 127.0.0.1, not on {opts.host}")
+        self.token = None if opts.no_token else (opts.token or new_token())
+        secret = new_token()
+        # viser on an OS-chosen loopback port, refusing all but the gateway; the gateway on
+        # the address the operator asked for (the next free port if it is taken)
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, label="hazardnav",
+                                        verbose=False)
+        guard_viser(self.server, secret)
+        self.gateway = Gateway(upstream_port=self.server.get_port(), host=opts.host,
+                               port=opts.port, token=self.token, gateway_secret=secret)
+        self.gateway.start()
         pos, look, up = plane_camera(ANNOTATE_ORIGIN, 640, 480)
         cam = self.server.initial_camera
         cam.position, cam.look_at, cam.up = tuple(pos), tuple(look), tuple(up)
@@ -77,13 +95,19 @@ class HazardnavUI:
     # ---- public -------------------------------------------------------------------------
     @property
     def port(self) -> int:
-        return self.server.get_port()
+        """The public port (the gateway's), which may differ from the one asked for."""
+        return self.gateway.port
 
     @property
-    def url(self) -> str:
+    def base_url(self) -> str:
         host = self.options.host
         shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
         return f"http://{shown}:{self.port}"
+
+    @property
+    def url(self) -> str:
+        """The link to open: it carries the token (a browser keeps it in a cookie after)."""
+        return self.base_url + (f"/?token={self.token}" if self.token else "/")
 
     def client_state(self, client_id: int) -> ClientState | None:
         return self.state.clients.get(client_id)
@@ -91,6 +115,7 @@ class HazardnavUI:
     def stop(self) -> None:
         self._stop.set()
         self.live.stop()
+        self.gateway.stop()
         self.server.stop()
         self._refresher.join(timeout=2.0)
         self.state.stores.close()

@@ -1,0 +1,71 @@
+// hazardnav's additions to the viser page. The gateway (app/ui/gateway.py) adds this script to
+// viser's client page; viser itself is left as it is.
+//
+// Text and number fields commit when the operator presses Enter or leaves the field, not on
+// every keystroke: viser sends each keystroke to the server, so typing 9999 into the image-id
+// field opened images 9, 99 and 999 on the way, and "2.7" opened image 27. The keystrokes'
+// input events are held back from React (the field still shows what is typed) and one input
+// event is replayed on Enter or blur, which React's onChange then sees with the whole value.
+(function () {
+  "use strict";
+  const COMMIT = "__hazardnavCommit";
+  const FIELDS = ".mantine-NumberInput-root, .mantine-TextInput-root, .mantine-Textarea-root";
+  const dirty = new WeakSet();
+
+  function isField(t) {
+    if (!(t instanceof HTMLInputElement || t instanceof HTMLTextAreaElement)) return false;
+    if (t.readOnly || t.disabled) return false;
+    return t.closest(FIELDS) !== null;
+  }
+
+  function commit(t) {
+    if (!dirty.has(t)) return;
+    dirty.delete(t);
+    const ev = new Event("input", { bubbles: true });
+    ev[COMMIT] = true;
+    t.dispatchEvent(ev);
+  }
+
+  window.addEventListener(
+    "input",
+    (e) => {
+      if (e[COMMIT] || !isField(e.target)) return;
+      dirty.add(e.target);
+      e.stopImmediatePropagation();
+    },
+    true,
+  );
+  window.addEventListener(
+    "keydown",
+    (e) => {
+      if (e.key !== "Enter" || !isField(e.target)) return;
+      if (e.target instanceof HTMLTextAreaElement) return; // Enter is a new line there
+      commit(e.target);
+    },
+    true,
+  );
+  window.addEventListener(
+    "focusout",
+    (e) => {
+      if (isField(e.target)) commit(e.target);
+    },
+    true,
+  );
+
+  // viser labels every input (<label for=uuid>), but its text fields carry another id (one
+  // Mantine made up), so the label names nothing: give such a field the id its label points
+  // at (screen readers, and `get_by_label` in the tests, then find it by its label).
+  function linkLabels() {
+    for (const label of document.querySelectorAll("label[for]")) {
+      const id = label.htmlFor;
+      if (!id || document.getElementById(id)) continue;
+      const row = label.closest(".mantine-Flex-root") || label.parentElement?.parentElement;
+      const input = row && row.querySelector("input, textarea");
+      if (input) input.id = id;
+    }
+  }
+  new MutationObserver(linkLabels).observe(document.documentElement, {
+    childList: true,
+    subtree: true,
+  });
+})();
