@@ -86,6 +86,12 @@ def record_what(rec: ImageRecord, index: int) -> str:
     return f"image {rec.name!r}" if getattr(rec, "name", None) else f"image #{index}"
 
 
+def skip_entry(rec: ImageRecord, error: Exception) -> dict:
+    """How an import's summary lists a record skipped for its file (skip_bad)."""
+    return {"name": getattr(rec, "name", None),
+            "file": None if rec.file is None else str(rec.file), "error": str(error)}
+
+
 def _prepare_record(rec: ImageRecord, index: int, keep: bool = True) -> dict:
     """Read and validate one ImageRecord (no writes). Errors name the image and the box."""
     what = record_what(rec, index)

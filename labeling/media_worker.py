@@ -1,26 +1,39 @@
 """Media file primitives in the standard library only, and the media helper process's program.
 
 One file for two uses, so the code exists once:
-- `labeling.media` imports the primitives (header sniffing, exclusive create, full write) for
-  the store's in-process writes;
+- `labeling.media` imports the primitives (exclusive create, full write, the content address)
+  for the store's in-process writes;
 - `labeling.media_copier` runs this file as a fresh interpreter (`python -I -S media_worker.py`)
   that writes a large import's media files while the store writes the rows. It must start in
-  milliseconds, so nothing here imports numpy, OpenCV or the project.
+  milliseconds, so nothing here imports numpy, OpenCV or the project beyond the standard
+  library modules `labeling.media_formats` (file formats) and this one.
 
 The helper reads one pickled request from stdin and writes one pickled report to stdout:
 - ("write", jobs): jobs are (source path or None, bytes or None, sha256, target, what). Bytes
   given are written; else the source is read and must still hash to the digest that the
-  import checked ("changed during the import").
-- ("scan", root, jobs): jobs are (source path, what). Each source is read once, its format
-  sniffed, its size read from the header when PNG/JPEG, its sha256 computed, and it is written
-  to root/<content address>. The store then validates and writes the rows from this report, so
-  the file it stores is exactly the one it hashed.
-Report: ("ok", per job: created (write) or (sha256, ext, size or None, created) (scan)), or
-("error", (which, message, index, the results of the jobs before it)) where which is
-"source" (the input is wrong: a ValidationError) or "store" (the media folder: a StoreError).
-The earlier results let the store tell whether an earlier image has an error of its own (the
-first error in record order is the one an import reports). A failing helper first removes
-every file it created, so the import stays all or nothing.
+  import checked ("changed during the import"). The store sends this inside its write
+  transaction, so the files go straight to their content addresses.
+- ("scan", root, stage, jobs, options): jobs are (source path, what). Each source is read
+  once, its format sniffed, its size read from the header and held against
+  options["max_pixels"], the whole file decoded (media_formats.check_file), its sha256
+  computed, and it is written -- into `stage`, this import's staging folder, until the store
+  holds its write lock, and straight to root/<content address> after that. The store says so
+  through a pipe (options["go_fd"]): one byte "g" once its write transaction has begun, then
+  the files staged so far are renamed into place (that is why they are never seen by a
+  clean-up: see labeling/media_gc.py); end of file instead means the import failed: nothing
+  more is written, the staged files are removed, and the report still covers every job (the
+  store picks the first error in record order from it). With options["skip_bad"], a file
+  that is not a whole image is reported and skipped instead of ending the scan.
+  options["paths"] are added to sys.path for OpenCV, imported only for formats the standard
+  library cannot check (JPEG, BMP, TIFF, WebP).
+Report: ("ok", per job: created (write) or (sha256, ext, size, created) (scan); a skipped
+file is (None, "file", message, False) or (None, "pixels", (w, h), False)), or ("error",
+(which, message, index, the results of the jobs before it)) where which is "source" (the
+input is wrong: a ValidationError), "pixels" (message is the (w, h) over the limit) or
+"store" (the media folder: a StoreError). The earlier results let the store tell whether an
+earlier image has an error of its own (the first error in record order is the one an import
+reports). A failing helper first removes every file it created, so the import stays all or
+nothing.
 """
 
 from __future__ import annotations
@@ -28,61 +41,24 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
-import struct
+import select
 import sys
 
-MAGIC: tuple[tuple[bytes, str], ...] = (
-    (b"\x89PNG\r\n\x1a\n", ".png"),
-    (b"\xff\xd8\xff", ".jpg"),
-    (b"BM", ".bmp"),
-    (b"II*\x00", ".tif"),
-    (b"MM\x00*", ".tif"),
+if __name__ == "__main__":  # the helper (python -I -S this file): find our package
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from labeling.media_formats import (  # noqa: E402
+    MAGIC,  # noqa: F401 - part of this module's API (labeling.media re-exports)
+    NOT_AN_IMAGE,  # noqa: F401
+    Refused,
+    check_file,
+    header_size,  # noqa: F401
+    sniff_ext,  # noqa: F401
 )
-NOT_AN_IMAGE = "not an image file (PNG, JPEG, BMP, TIFF or WebP)"
+
 CREATE_NEW = (os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
               | getattr(os, "O_BINARY", 0))
 _READ = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
-_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
-
-
-def sniff_ext(data: bytes) -> str | None:
-    """File extension from the first bytes (None when not an image format we know)."""
-    for magic, ext in MAGIC:
-        if data.startswith(magic):
-            return ext
-    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
-        return ".webp"
-    return None
-
-
-def header_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) read from a PNG or JPEG header without decoding pixels; None if unknown.
-
-    Imports of thousands of images check sizes this way: decoding each would dominate.
-    """
-    if data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) >= 24 and data[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", data[16:24])
-        return int(w), int(h)
-    if data.startswith(b"\xff\xd8"):
-        i, n = 2, len(data)
-        while i + 4 <= n:
-            if data[i] != 0xFF:
-                return None
-            marker = data[i + 1]
-            if marker == 0xFF:  # fill byte
-                i += 1
-                continue
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            seg_len = struct.unpack(">H", data[i + 2 : i + 4])[0]
-            if marker in _SOF:
-                if i + 9 > n:
-                    return None
-                h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-                return int(w), int(h)
-            i += 2 + seg_len
-    return None
 
 
 def rel_path(digest: str, ext: str) -> str:
@@ -249,20 +225,96 @@ def _write_jobs(jobs: list, made: list[str], created: list) -> None:
         created.append(new)
 
 
-def _scan_jobs(root: str, jobs: list, made: list[str], out: list) -> None:
+class _Go:
+    """The store's word through the pipe: None (not yet), "go" (it holds the write lock:
+    write into place) or "dry" (the import failed: write nothing more)."""
+
+    def __init__(self, fd: int | None) -> None:
+        self.fd, self.state = fd, (None if fd is not None else "go")
+
+    def poll(self, block: bool = False) -> str | None:
+        if self.state is None and (block or select.select([self.fd], [], [], 0)[0]):
+            self.state = "go" if os.read(self.fd, 1) == b"g" else "dry"
+        return self.state
+
+
+def _checked(data: bytes, src: str, what: str, k: int, max_pixels: int) -> tuple[str, tuple]:
+    try:
+        return check_file(data, what, src, max_pixels)
+    except Refused as e:
+        if e.kind == "pixels":
+            raise Failed("pixels", e.size, k) from None
+        raise Failed("source", e.message, k) from None
+
+
+def _move_staged(staged: list, root: str, out: list, made: list[str]) -> None:
+    """Rename the staged files into place (the store holds its write lock now, so no other
+    writer touches a content address): each one's `created` is whether its address was
+    free. A file already there is replaced by these, equal, bytes (a crash may have left a
+    truncated one)."""
+    for k, src in staged:
+        digest, ext, size, _ = out[k]
+        target = os.path.join(root, rel_path(digest, ext))
+        existed = os.path.lexists(target)
+        try:
+            os.replace(src, target)
+        except FileNotFoundError:
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            os.replace(src, target)
+        made.remove(src)
+        if not existed:
+            made.append(target)
+        out[k] = (digest, ext, size, not existed)
+    staged.clear()
+
+
+def _scan_jobs(root: str, stage: str, jobs: list, opts: dict, made: list[str],
+               out: list) -> None:
     sha = hashlib.sha256
     join = os.path.join
+    sys.path.extend(p for p in opts.get("paths", ()) if p not in sys.path)
+    go = _Go(opts.get("go_fd"))
+    limit, skip_bad = opts["max_pixels"], opts.get("skip_bad", False)
+    staged: list[tuple[int, str]] = []  # (job, staged file) created by this helper
     for k, (src, what) in enumerate(jobs):
-        data = _read_source(src, what, k)
-        ext = sniff_ext(data)
-        if ext is None:
-            raise Failed("source", f"{what}: {NOT_AN_IMAGE}", k)
+        try:
+            data = _read_source(src, what, k)
+            ext, size = _checked(data, src, what, k, limit)
+        except Failed as e:
+            if not skip_bad or e.which not in ("source", "pixels"):
+                raise
+            out.append((None, "pixels" if e.which == "pixels" else "file", e.message, False))
+            continue
         digest = sha(data).hexdigest()
-        target = join(root, rel_path(digest, ext))
+        state = go.state or go.poll()
+        if state == "go" and staged:
+            _move_staged(staged, root, out, made)
+        if state == "dry":
+            out.append((digest, ext, size, False))
+            continue
+        if state == "go":
+            target = join(root, rel_path(digest, ext))
+        else:
+            target = join(stage, digest + ext)
         new = _store(target, data, k)
         if new:
             made.append(target)
-        out.append((digest, ext, header_size(data), new))
+            if state is None:
+                staged.append((k, target))
+        out.append((digest, ext, size, new and state == "go"))
+    if go.poll(block=True) == "go":
+        _move_staged(staged, root, out, made)
+    else:  # the import failed: its staged files go now, the report is still wanted
+        for t in made:
+            _unlink(t)
+        made.clear()
+
+
+def _unlink(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def serve() -> None:
@@ -272,16 +324,13 @@ def serve() -> None:
     result: list = []
     try:
         if request[0] == "scan":
-            _scan_jobs(request[1], request[2], made, result)
+            _scan_jobs(request[1], request[2], request[3], request[4], made, result)
         else:
             _write_jobs(request[1], made, result)
         report = ("ok", result)
     except BaseException as e:  # noqa: BLE001 - every failure is reported, files removed
         for t in made:
-            try:
-                os.unlink(t)
-            except OSError:
-                pass
+            _unlink(t)
         if isinstance(e, Failed):
             report = ("error", (e.which, e.message, e.index, result))
         else:

@@ -42,7 +42,7 @@ from typing import Any
 
 import sqlite_utils
 
-from labeling import media
+from labeling import media, media_staging
 from labeling.errors import (  # noqa: F401
     NotFound,
     StoreError,
@@ -151,6 +151,7 @@ class StoreCore:
         media_dir = path.parent / f"{path.stem}_media"
         media_dir.mkdir(parents=True, exist_ok=True)
         spread_subfolders(os.fspath(media_dir))  # its 256 fan-out folders (see media_worker)
+        media_staging.remove_stale(media_dir)  # of imports that died; cheap, never a live one
         return cls(conn, path, media_dir)  # type: ignore[return-value]
 
     @classmethod
@@ -228,9 +229,11 @@ class StoreCore:
                 try:
                     yield self.db
                 except BaseException:
+                    # files first, while the write lock still keeps every other writer from
+                    # taking one of them for its own (labeling/media_gc.py)
+                    self._drop_media(0)
                     if conn.in_transaction:
                         conn.execute("ROLLBACK")
-                    self._drop_media(0)
                     raise
                 else:
                     conn.execute("COMMIT")

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from labeling import media
+from labeling import media, media_gc, media_staging
 from labeling.errors import NotFound, StoreError, ValidationError
 from labeling.records import SPLITS
 from labeling.store_part import StorePart
@@ -202,29 +202,20 @@ class ImagesMixin(StorePart):
         if not self._exec("DELETE FROM images WHERE id = ?", (image_id,)).rowcount:
             raise NotFound(f"no image with id {image_id}")
 
-    def gc_media(self) -> int:
-        """Delete content-addressed media files no image refers to (after deletions or a
-        crashed import); returns how many.
-
-        Runs inside a write transaction: every writer puts its files in place inside its own
-        write transaction, before committing the rows that name them, so holding the write
-        lock is what keeps this from deleting files of an import still in progress (in this
-        or another process). Writers wait meanwhile (busy timeout), readers do not."""
-        n = 0
-        with self.atomic():
-            used = {r[0] for r in self._conn.execute(
+    def media_in_use(self) -> set[str]:
+        """Relative paths of every media file an image row names (colour and depth)."""
+        with self._lock:
+            return {r[0] for r in self._conn.execute(
                 "SELECT file FROM images UNION SELECT depth_file FROM images "
                 "WHERE depth_file IS NOT NULL")}
-            for p in self.media_dir.glob("??/*"):
-                rel = p.relative_to(self.media_dir).as_posix()
-                digest = p.parent.name + p.name.split(".", 1)[0]
-                # Only content-addressed files: models/, jobs/ and other folders are never
-                # touched.
-                if (p.is_file() and rel not in used and len(digest) == 64
-                        and all(c in "0123456789abcdef" for c in digest)):
-                    p.unlink()
-                    n += 1
-        return n
+
+    def gc_media(self) -> int:
+        """Delete content-addressed media files no image refers to (after deletions or a
+        crashed import), and the staging folders of dead imports; returns how many media
+        files went. Safe beside running imports in any process: labeling/media_gc.py says
+        why (the decision is made under the write lock; staged files are never looked at)."""
+        media_staging.remove_stale(self.media_dir)
+        return len(media_gc.orphans(self, apply=True))
 
     # ---- filtered reads (the UI's next/previous) ---------------------------------
     def _filters(self, split: str | None, class_name: str | None, unlabeled: bool | None,

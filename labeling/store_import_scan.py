@@ -18,7 +18,14 @@ merged and stored images reused.
 
 Errors: the one raised is the one the in-process path raises, the first in record order (for
 one record: its file, then its size, then its fields and boxes). A record check that fails
-waits for the helper's report to see whether an earlier file failed.
+waits for the helper's report to see whether an earlier file failed. With skip_bad, a file
+that is not a whole image (labeling.media_input.BadMediaFile) is skipped and listed, as on
+the in-process path, and so is its record, whatever else is wrong with it.
+
+Concurrent clean-ups: the helper starts before this import holds the write lock, so it writes
+into this import's staging folder (labeling/media_staging.py), which no clean-up touches,
+until `_write_scanned` has begun its write transaction and calls `go()`; files reach their
+content addresses only inside that transaction (labeling/media_gc.py has the whole argument).
 """
 
 from __future__ import annotations
@@ -27,7 +34,6 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-from labeling import media
 from labeling.errors import ValidationError
 from labeling.import_prep import (
     add_prepared,
@@ -37,11 +43,13 @@ from labeling.import_prep import (
     check_size,
     image_tuples,
     record_what,
+    skip_entry,
 )
-from labeling.media_copier import HelperError, MediaCopier, worth_it
+from labeling.media_copier import HelperError, MediaCopier, skipped_error, worth_it
+from labeling.media_staging import Staging
 from labeling.records import DatasetRecords, ImageRecord
 from labeling.store_part import StorePart
-from labeling.validate import _now, _read_path
+from labeling.validate import _now
 
 
 def scannable(images: Sequence[ImageRecord]) -> bool:
@@ -63,70 +71,96 @@ class ScanImportMixin(StorePart):
     """import_records' path for many image files (see the module docstring)."""
 
     def _import_scanned(self, records: DatasetRecords, used: list[str], add_classes: bool,
-                        progress: Any) -> dict:
+                        progress: Any, skip_bad: bool = False) -> dict:
         images = records.images
         whats = [record_what(rec, k) for k, rec in enumerate(images)]
-        copier = MediaCopier.scan(self.media, [(rec.file, w) for rec, w in zip(images, whats,
-                                                                                 strict=True)])
+        staging = Staging.create(self.media.root)
         try:
-            checked = []
-            total = len(images)
-            for k, (rec, what) in enumerate(zip(images, whats, strict=True)):
-                try:
-                    checked.append(check_record(rec, what, (rec.width, rec.height)))
-                except ValidationError as e:
-                    raise _first_error(copier, images, whats, k, e) from None
-                if progress is not None:
-                    progress(k + 1, total)
-            with self._lock, self._foreign_keys_off():
-                return self._write_scanned(used, images, whats, checked, copier, add_classes)
-        except BaseException:
-            copier.abandon()  # waits for the helper; removes what it created
-            raise
+            copier = MediaCopier.scan(self.media, [(rec.file, w) for rec, w in
+                                                   zip(images, whats, strict=True)],
+                                      staging, skip_bad)
+            try:
+                checked: list[tuple[int, dict]] = []
+                total = len(images)
+                for k, (rec, what) in enumerate(zip(images, whats, strict=True)):
+                    try:
+                        checked.append((k, check_record(rec, what, (rec.width, rec.height))))
+                    except ValidationError as e:
+                        err = _first_error(copier, images, whats, k, e, skip_bad)
+                        if err is not None:
+                            raise err from None
+                        # (None: this record's file is bad, so it is skipped with it)
+                    if progress is not None:
+                        progress(k + 1, total)
+                with self._lock, self._foreign_keys_off():
+                    return self._write_scanned(used, images, whats, checked, copier,
+                                               add_classes)
+            except BaseException:
+                copier.abandon()  # waits for the helper; removes what it created
+                raise
+        finally:
+            staging.close()
 
     def _write_scanned(self, used: list[str], images: Sequence[ImageRecord], whats: list[str],
-                       checked: list[dict], copier: MediaCopier, add_classes: bool) -> dict:
+                       checked: list[tuple[int, dict]], copier: MediaCopier,
+                       add_classes: bool) -> dict:
         """Rows in one transaction: box rows under provisional ids while the helper works,
         then its report checked and the image rows (or the general row code, see above)."""
         conn = self._conn
         with self.atomic():
-            known, counts = self._import_classes(used, add_classes)
-            first = self._next_image_id()
-            for k, p in enumerate(checked):
-                p["image_id"] = first + k
-            plain = all_plain(checked, {})
-            conn.execute("SAVEPOINT scanned_boxes")
-            counts["boxes"] = self._insert_box_tuples(
-                box_tuples(checked, {}, plain, known, counts),
-                counted={p["image_id"] for p in checked}, now=_now())
+            copier.go()  # we hold the write lock: the helper may put files in place now
             try:
-                results = copier.outcome()
-            except HelperError as e:  # every record check passed: its error is the first
-                raise e.error from None
-            for rel, new in copier.created():  # a rollback from here on removes them
+                known, counts = self._import_classes(used, add_classes)
+                first = self._next_image_id()
+                ps = [p for _k, p in checked]
+                for j, p in enumerate(ps):
+                    p["image_id"] = first + j
+                plain = all_plain(ps, {})
+                conn.execute("SAVEPOINT scanned_boxes")
+                counts["boxes"] = self._insert_box_tuples(
+                    box_tuples(ps, {}, plain, known, counts),
+                    counted={p["image_id"] for p in ps}, now=_now())
+                try:
+                    results = copier.outcome()
+                except HelperError as e:  # every record check passed: its error is the first
+                    raise e.error from None
+            except BaseException:
+                copier.abandon()  # before the rollback, while no other writer can start
+                raise
+            for rel, new in copier.claim():  # a rollback from here on removes them
                 self._created_media(rel, new)
-            for p, r, rec, what in zip(checked, results, images, whats, strict=True):
-                sha, ext, size, _new = r
-                if size is None or size != (rec.width, rec.height):
-                    check_size(rec, what, _file_size(size, self.media.path(
-                        self.media.rel_path(sha, ext)), what))
+            for k, r in enumerate(results):  # the files the helper refused (skip_bad)
+                if r[0] is None:
+                    counts["skipped"].append(skip_entry(images[k], skipped_error(
+                        r[1], r[2], whats[k])))
+            counts["images_skipped"] = len(counts["skipped"])
+            keep = []
+            for k, p in checked:
+                sha, ext, size, _new = results[k]
+                if sha is None:
+                    continue
+                rec = images[k]
+                if size != (rec.width, rec.height):
+                    check_size(rec, whats[k], size)
                 p["sha256"] = p["row"]["sha256"] = sha
                 p["ext"] = ext
-            shas = [p["sha256"] for p in checked]
-            if len(set(shas)) == len(shas) and (first == 1 or not self._ids_by_sha(shas)):
+                keep.append(p)
+            shas = [p["sha256"] for p in keep]
+            if (len(keep) == len(ps) and len(set(shas)) == len(shas)
+                    and (first == 1 or not self._ids_by_sha(shas))):
                 conn.execute("RELEASE scanned_boxes")
-                self._insert_image_tuples(image_tuples(checked, plain, self.media.rel_path,
+                self._insert_image_tuples(image_tuples(keep, plain, self.media.rel_path,
                                                        first, _now()))
-                counts["images"] = len(checked)
-                self._insert_import_stixels(checked, {}, counts)
+                counts["images"] = len(keep)
+                self._insert_import_stixels(keep, {}, counts)
                 return counts
-            # same bytes twice, or images already stored: the general row code
+            # same bytes twice, images already stored, or files skipped: the general row code
             conn.execute("ROLLBACK TO scanned_boxes")
             conn.execute("RELEASE scanned_boxes")
             counts["boxes"] = counts["boxes_skipped"] = 0
             prepared: list[dict] = []
             by_sha: dict[str, dict] = {}
-            for p in checked:
+            for p in keep:
                 add_prepared(p, by_sha, prepared)
             existing = self._ids_by_sha([p["sha256"] for p in prepared])
             for p in prepared:
@@ -137,21 +171,12 @@ class ScanImportMixin(StorePart):
             return counts
 
 
-def _file_size(size: tuple[int, int] | None, path: Any, what: str) -> tuple[int, int]:
-    """The size the helper read from the file's header, else (BMP, TIFF, WebP, an unusual
-    JPEG) from decoding the file; one without pixels is refused as in the in-process path."""
-    if size is None:
-        size = media.decode_rgb(_read_path(path, what), what).shape[1::-1]
-    if size[0] <= 0 or size[1] <= 0:
-        raise ValidationError(f"{what}: image has no pixels ({size[0]}x{size[1]})")
-    return int(size[0]), int(size[1])
-
-
 def _first_error(copier: MediaCopier, images: Sequence[ImageRecord], whats: list[str],
-                 index: int, found: ValidationError) -> BaseException:
+                 index: int, found: ValidationError, skip_bad: bool) -> BaseException | None:
     """The error the in-process path would raise, given that record `index`'s own check
     raised `found`: the earliest in record order, and for one record a file's error first,
-    then its size check. Waits for the helper."""
+    then its size check. Waits for the helper. None (only with skip_bad): record `index`'s
+    file is not a whole image, so the record is skipped, not refused."""
     try:
         results = copier.outcome()
         failed: tuple[int, BaseException] | None = None
@@ -162,10 +187,16 @@ def _first_error(copier: MediaCopier, images: Sequence[ImageRecord], whats: list
     for k, (rec, what, r) in enumerate(zip(images[:index + 1], whats, results, strict=False)):
         if failed is not None and k == failed[0]:
             return failed[1]
-        try:  # the helper removed its files when it failed: sizes come from the sources
-            check_size(rec, what, _file_size(r[2], rec.file, what))
-        except ValidationError as e:
-            return e
+        if r[0] is None:  # skipped (skip_bad): its record's errors do not count
+            if k == index:
+                return None
+            continue
+        if r[2] != (rec.width, rec.height):
+            try:
+                check_size(rec, what, r[2])
+            except ValidationError as e:
+                return e
     if failed is not None and failed[0] == index:
         return failed[1]
     return found
+

@@ -26,8 +26,10 @@ from labeling.import_prep import (
     all_plain,
     box_tuples,
     image_tuples,
+    skip_entry,
 )
 from labeling.media_copier import MediaCopier, worth_it
+from labeling.media_input import BadMediaFile
 from labeling.records import BoxRecord, DatasetRecords, ImageRecord
 from labeling.store_boxes import _CHUNK
 from labeling.store_import_scan import ScanImportMixin, scannable
@@ -40,38 +42,52 @@ class RecordsMixin(ScanImportMixin):
     """import_records / export_records."""
 
     def import_records(self, records: DatasetRecords, *, add_classes: bool = False,
-                       progress: Any = None) -> dict:
+                       progress: Any = None, skip_bad: bool = False) -> dict:
         """Import a whole dataset in ONE transaction; returns counts.
 
         Everything is validated before anything is written; on any error no row and no media
-        file is left behind. Classes are matched by name; unknown ones raise UnknownClasses
-        (listing them) unless add_classes. Images already stored (same bytes) are reused and
-        boxes identical to ones they already have are skipped, so re-importing is a no-op.
-        `progress`, if given, is called as progress(done, total) while reading images.
+        file is left behind. Every image and depth file is decoded in full first
+        (labeling/media_input.py): one that is not a whole image (missing, truncated, over
+        the pixel limit, ...) refuses the import, naming it, or with `skip_bad` is left out
+        with its record and listed in counts["skipped"] ({name, file, error} each). Classes
+        are matched by name; unknown ones raise UnknownClasses (listing them) unless
+        add_classes. Images already stored (same bytes) are reused and boxes identical to
+        ones they already have are skipped, so re-importing is a no-op. `progress`, if
+        given, is called as progress(done, total) while reading images.
         """
         with gc_paused():  # ~10^5 row tuples and prepared records (labeling/bulk.py)
-            return self._import_records(records, add_classes, progress)
+            return self._import_records(records, add_classes, progress, skip_bad)
 
-    def _import_records(self, records: DatasetRecords, add_classes: bool, progress: Any) -> dict:
+    def _import_records(self, records: DatasetRecords, add_classes: bool, progress: Any,
+                        skip_bad: bool) -> dict:
         used = _class_names_used(records)
         _classes_to_add(used, self.class_names(), add_classes)  # fail before reading files
         if scannable(records.images):  # many image files: a helper reads, hashes and writes them
-            return self._import_scanned(records, used, add_classes, progress)
+            return self._import_scanned(records, used, add_classes, progress, skip_bad)
 
         # Pass 1: read, hash and validate everything (no writes).
         prepared: list[dict] = []
         by_sha: dict[str, dict] = {}
+        skipped: list[dict] = []
         total = len(records.images)
         budget = _KEEP_BYTES
         for k, rec in enumerate(records.images):
-            p = _prepare_record(rec, k, keep=budget > 0)
-            budget -= len(p["data"] or b"")
-            add_prepared(p, by_sha, prepared)
+            try:
+                p = _prepare_record(rec, k, keep=budget > 0)
+            except BadMediaFile as e:
+                if not skip_bad:
+                    raise
+                skipped.append(skip_entry(rec, e))
+            else:
+                budget -= len(p["data"] or b"")
+                add_prepared(p, by_sha, prepared)
             if progress is not None:
                 progress(k + 1, total)
 
         with self._lock, self._foreign_keys_off():
-            return self._write_import(used, prepared, add_classes)
+            counts = self._write_import(used, prepared, add_classes)
+        counts["skipped"], counts["images_skipped"] = skipped, len(skipped)
+        return counts
 
     @contextlib.contextmanager
     def _foreign_keys_off(self) -> Iterator[None]:
@@ -133,7 +149,8 @@ class RecordsMixin(ScanImportMixin):
         for n in wanted:
             known[n] = self.add_class(n)
         return known, {"images": 0, "images_existing": 0, "boxes": 0, "boxes_skipped": 0,
-                       "stixels": 0, "classes_added": list(wanted)}
+                       "stixels": 0, "classes_added": list(wanted), "images_skipped": 0,
+                       "skipped": []}
 
     def _import_rows(self, prepared: list[dict], new_prepared: list[dict],
                      existing: dict[str, int], known: dict[str, int], counts: dict) -> None:

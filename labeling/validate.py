@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from labeling import media
+from labeling import media_input
 from labeling.errors import ValidationError
-from labeling.media_worker import NOT_AN_IMAGE, read_file
+from labeling.media_worker import read_file
 
 IMAGE_SOURCES = ("import", "synthetic", "bag", "upload")
 REVIEW_STATES = ("unreviewed", "accepted", "rejected", "corrected")
@@ -218,57 +218,12 @@ def _read_path(p: str | Path, what: str) -> bytes:
 
 
 def _rgb_bytes(rgb: Any, what: str) -> tuple[bytes, str, tuple[int, int]]:
-    """(encoded bytes as stored, extension, (width, height))."""
-    if isinstance(rgb, np.ndarray):
-        arr = rgb
-        if arr.dtype != np.uint8:
-            raise ValidationError(f"{what}: RGB array must be uint8, got {arr.dtype}")
-        if arr.ndim == 2:
-            arr = np.repeat(arr[:, :, None], 3, axis=2)
-        elif arr.ndim == 3 and arr.shape[2] == 4:
-            arr = arr[:, :, :3]
-        data = media.encode_rgb(arr)
-        return data, ".png", (arr.shape[1], arr.shape[0])
-    if isinstance(rgb, (str, Path)):
-        data = _read_path(rgb, what)
-    elif isinstance(rgb, (bytes, bytearray, memoryview)):
-        data = bytes(rgb)
-    else:
-        raise ValidationError(f"{what}: expected an RGB array, image bytes or a path, "
-                              f"got {type(rgb).__name__}")
-    ext = media.sniff_ext(data)
-    if ext is None:
-        raise ValidationError(f"{what}: {NOT_AN_IMAGE}")
-    size = media.header_size(data)
-    if size is None:
-        size = media.decode_rgb(data, what).shape[1::-1]
-    if size[0] <= 0 or size[1] <= 0:
-        raise ValidationError(f"{what}: image has no pixels ({size[0]}x{size[1]})")
-    return data, ext, (int(size[0]), int(size[1]))
+    """(encoded bytes as stored, extension, (width, height)): labeling.media_input.rgb_input
+    (sniffed, pixel limit from the header, then decoded in full)."""
+    return media_input.rgb_input(rgb, what)
 
 
 def _depth_bytes(depth: Any, scale: float, size: tuple[int, int], what: str) -> bytes:
-    """16-bit PNG bytes of the depth, checked to be the image's size."""
-    if isinstance(depth, np.ndarray):
-        arr = depth if depth.dtype == np.uint16 else (
-            media.metres_to_depth(depth, scale) if np.issubdtype(depth.dtype, np.floating)
-            else None)
-        if arr is None:
-            raise ValidationError(f"{what}: depth array must be uint16 or float metres, got "
-                                  f"{depth.dtype}")
-        if arr.ndim == 3 and arr.shape[2] == 1:
-            arr = arr[:, :, 0]
-        data = media.encode_depth(arr)
-    else:
-        data = _read_path(depth, f"{what} depth") if isinstance(depth, (str, Path)) else (
-            bytes(depth) if isinstance(depth, (bytes, bytearray, memoryview)) else None)
-        if data is None:
-            raise ValidationError(f"{what}: depth must be an array, PNG bytes or a path, got "
-                                  f"{type(depth).__name__}")
-        arr = media.decode_depth(data, f"{what} depth")
-        if not data.startswith(b"\x89PNG"):
-            data = media.encode_depth(arr)
-    if (arr.shape[1], arr.shape[0]) != tuple(size):
-        raise ValidationError(f"{what}: depth is {arr.shape[1]}x{arr.shape[0]} but the image is "
-                              f"{size[0]}x{size[1]}; depth must be aligned to the colour image")
-    return data
+    """16-bit PNG bytes of the depth, checked whole and the image's size
+    (labeling.media_input.depth_input)."""
+    return media_input.depth_input(depth, scale, size, what)
