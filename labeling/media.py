@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import shutil
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -24,6 +25,24 @@ from labeling.errors import StoreError, ValidationError
 from labeling.media_worker import header_size, place, rel_path, sniff_ext  # noqa: F401
 
 # (header_size and sniff_ext are not used here: they are part of this module's API)
+
+
+FICLONE = 0x40049409  # linux/fs.h: share the source's blocks copy-on-write (btrfs, XFS)
+
+
+def copy_file(src: str | os.PathLike, dest: str | os.PathLike) -> None:
+    """An independent copy of src at dest (which must not exist): a copy-on-write clone where
+    the file system offers one (instant, and a later write to either file copies the blocks
+    it changes), else a plain copy. Never a hard link, which would share one file."""
+    with open(src, "rb") as fi, open(dest, "xb") as fo:
+        try:
+            import fcntl
+
+            fcntl.ioctl(fo.fileno(), FICLONE, fi.fileno())
+            return
+        except (ImportError, OSError):  # no clones here (ext4, tmpfs, another file system)
+            pass
+    shutil.copyfile(src, dest)
 
 
 def sha256(data: bytes) -> str:

@@ -209,6 +209,12 @@ class ImagesMixin(StorePart):
                 "SELECT file FROM images UNION SELECT depth_file FROM images "
                 "WHERE depth_file IS NOT NULL")}
 
+    def media_rows(self) -> list[tuple[int, str, str, str | None]]:
+        """(image id, sha256, file, depth_file) of every image, in id order (`hazardnav check`)."""
+        with self._lock:
+            return [tuple(r) for r in self._conn.execute(
+                "SELECT id, sha256, file, depth_file FROM images ORDER BY id")]
+
     def gc_media(self) -> int:
         """Delete content-addressed media files no image refers to (after deletions or a
         crashed import), and the staging folders of dead imports; returns how many media

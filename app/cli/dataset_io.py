@@ -51,7 +51,8 @@ def _near_names(records, known: list[str], explicit: dict[str, str]) -> dict[str
 
 
 def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: bool,
-                class_map: tuple[str, ...], as_json: bool, meta: dict | None = None, **opts) -> None:
+                class_map: tuple[str, ...], as_json: bool, meta: dict | None = None,
+                skip_bad: bool = False, **opts) -> None:
     from labeling.formats import read_dataset
 
     mapping = _class_map(class_map)
@@ -82,7 +83,7 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
                 bar.update(done - bar.n)
 
             summary = store.import_records(records, add_classes=add_classes,
-                                           progress=store_progress)
+                                           progress=store_progress, skip_bad=skip_bad)
     finally:
         store.close()
     if as_json:
@@ -93,6 +94,11 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
                f"({summary.get('images_existing', 0)} already stored), "
                f"{summary.get('boxes', n_boxes)} boxes from {path}"
                + (f"; added classes: {', '.join(added)}" if added else ""))
+    skipped = summary.get("skipped") or []
+    if skipped:
+        click.echo(f"skipped {len(skipped)} bad files:")
+        for entry in skipped:
+            click.echo(f"  {entry['error']}")
 
 
 _common = [
@@ -102,6 +108,8 @@ _common = [
     click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                  help="Put every image in this split (default: from the layout, else train)."),
     click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON."),
+    click.option("--skip-bad", is_flag=True, help="Skip (and list) image or depth files that "
+                 "do not decode in full, instead of refusing the import."),
 ]
 
 
@@ -124,11 +132,13 @@ def register(cli: click.Group) -> None:
     @_with_common
     @pass_ctx
     def import_coco(ctx, annotations: Path, images: Path | None, add_classes: bool,
-                    class_map: tuple[str, ...], split: str | None, as_json: bool) -> None:
+                    class_map: tuple[str, ...], split: str | None, as_json: bool,
+                    skip_bad: bool) -> None:
         """COCO JSON file, a dataset folder, or a .zip of one.
 
         Example: hazardnav import coco instances_train.json --images images/ --add-classes"""
-        _run_import(ctx, "coco", annotations, images, add_classes, class_map, as_json, split=split)
+        _run_import(ctx, "coco", annotations, images, add_classes, class_map, as_json,
+                    skip_bad=skip_bad, split=split)
 
     def _folder_cmd(fmt: str, doc: str):
         @import_group.command(fmt, help=doc)
@@ -139,8 +149,10 @@ def register(cli: click.Group) -> None:
         @_with_common
         @pass_ctx
         def cmd(ctx, path: Path, images: Path | None, add_classes: bool,
-                class_map: tuple[str, ...], split: str | None, as_json: bool) -> None:
-            _run_import(ctx, fmt, path, images, add_classes, class_map, as_json, split=split)
+                class_map: tuple[str, ...], split: str | None, as_json: bool,
+                skip_bad: bool) -> None:
+            _run_import(ctx, fmt, path, images, add_classes, class_map, as_json,
+                        skip_bad=skip_bad, split=split)
 
         return cmd
 
@@ -167,10 +179,12 @@ def register(cli: click.Group) -> None:
                   help="Put every frame in this split (default: train).")
     @camera_mount_options
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    @_common[-1]
     @pass_ctx
     def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,
                     depth_format: str, max_dt: float, split: str | None, camera_height: float | None,
-                    camera_pitch: float | None, camera_forward: float | None, as_json: bool) -> None:
+                    camera_pitch: float | None, camera_forward: float | None, as_json: bool,
+                    skip_bad: bool) -> None:
         """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match.
 
         The camera mount (--camera-*) is stored with every frame (`camera_mount`), as bag
@@ -179,7 +193,8 @@ def register(cli: click.Group) -> None:
         Example: hazardnav import rgbd tum_freiburg1_xyz/ --intrinsics fr1.json --camera-height 1.2"""
         mount = mount_meta(mount_from_options(camera_height, camera_pitch, camera_forward))
         _run_import(ctx, "rgbd", path, None, False, (), as_json,
-                    meta=None if mount is None else {"camera_mount": mount}, intrinsics=intrinsics,
+                    meta=None if mount is None else {"camera_mount": mount}, skip_bad=skip_bad,
+                    intrinsics=intrinsics,
                     depth_scale=depth_scale, depth_format=depth_format, split=split,
                     max_dt=max_dt)
 

@@ -46,6 +46,7 @@ from app.jobs.context import (
     WorkerStopping,
 )
 from labeling.errors import HazardnavError
+from labeling.media_gc import prune_finished_job
 
 log = logging.getLogger("hazardnav.worker")
 
@@ -307,6 +308,7 @@ class Worker:
             ctx.flush(store, self.lease_s)  # the last progress/log values, always written
             if what == "done":
                 store.finish_job(job_id, self.worker_id, outcome[1])
+                prune_finished_job(ctx.work_dir, ctx.params)  # keeps best.pt, last.pt
             elif what == "cancelled":
                 store.mark_job_cancelled(job_id, self.worker_id)
             elif what == "release":

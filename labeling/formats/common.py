@@ -16,7 +16,6 @@ import json
 import math
 import os
 import re
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -330,19 +329,20 @@ def _image_ext_by_name(im: ImageRecord) -> str:
 
 
 def write_image(im: ImageRecord, dest: Path) -> None:
-    """Put the image's bytes at `dest` (hard link when possible: exports of big stores are fast)."""
+    """Put a copy of the image's bytes at `dest`. Never a hard link: an export folder is the
+    user's, and editing a file there must not edit the store's (whose name is its sha256);
+    a copy-on-write clone where the file system has them, else a plain copy."""
+    from labeling.media import copy_file
+
     dest.parent.mkdir(parents=True, exist_ok=True)
-    if dest.exists():
-        dest.unlink()
+    if dest.exists() or dest.is_symlink():
+        dest.unlink()  # (an old export's hard link: unlinking it leaves the store's file)
     if im.data is not None:
         dest.write_bytes(im.data)
         return
     if im.file is None:
         raise ImportFormatError(im.name, "file", "image record has neither a file nor data")
-    try:
-        os.link(im.file, dest)
-    except OSError:
-        shutil.copyfile(im.file, dest)
+    copy_file(im.file, dest)
 
 
 def fmt_num(v: float, digits: int = 6) -> str:

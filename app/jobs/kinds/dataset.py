@@ -23,8 +23,9 @@ def _require(params: dict, key: str) -> str:
 @job_kind("import")
 def import_job(ctx: JobContext, params: dict) -> dict:
     """Params: format (coco|yolo|voc|labelme|rgbd), path, images (optional folder),
-    add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}).
-    Result: the store's import summary."""
+    add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}),
+    skip_bad (bool: skip and list image or depth files that do not decode in full, instead of
+    failing). Result: the store's import summary (skipped files under "skipped")."""
     from labeling.formats import read_dataset
 
     fmt = _require(params, "format")
@@ -43,7 +44,10 @@ def import_job(ctx: JobContext, params: dict) -> dict:
         ctx.progress(0.4 + 0.55 * done / max(1, total), f"image {done}/{total}")
 
     summary = ctx.store.import_records(records, add_classes=bool(params.get("add_classes")),
-                                       progress=rows_progress)
+                                       progress=rows_progress,
+                                       skip_bad=bool(params.get("skip_bad")))
+    for entry in summary.get("skipped") or []:
+        ctx.log(f"skipped: {entry['error']}")
     ctx.log(f"import summary: {summary}")
     ctx.progress(1.0, "imported")
     return dict(summary) if isinstance(summary, dict) else {"summary": summary}
