@@ -172,71 +172,95 @@ def _webp_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+class _Broken(Exception):
+    """What is wrong with a PNG (png_problem's message)."""
+
+
+_CHUNK_HEAD = struct.Struct(">I4s")
+_CRC = struct.Struct(">I")
+_IHDR = struct.Struct(">IIBBBBB")
+
+
 def png_problem(data: bytes) -> str | None:
     """None when the PNG is whole and decodes, else what is wrong (for an error message)."""
-    n = len(data)
-    i = 8
+    try:
+        ihdr, idat, palette = _png_chunks(data)
+        _png_data(ihdr, idat, palette)
+    except _Broken as e:
+        return str(e)
+    return None
+
+
+def _png_chunks(data: bytes) -> tuple[tuple, list, bool]:
+    """(IHDR fields, IDAT bodies, has a palette), every critical chunk's CRC checked up to
+    IEND. (Memoryviews: an image's data is sliced and checksummed without copies.)"""
+    view = memoryview(data)
+    n, i = len(data), 8
+    head, crc_of, crc32 = _CHUNK_HEAD.unpack_from, _CRC.unpack_from, zlib.crc32
     ihdr: tuple | None = None
-    idat: list[bytes] = []
+    idat: list = []
     palette = False
     while True:
         if i + 8 > n:
-            return "truncated PNG (it ends before its IEND chunk)"
-        length, kind = struct.unpack(">I4s", data[i: i + 8])
-        if i + 12 + length > n:
-            return f"truncated PNG (the {kind.decode('latin-1')!r} chunk is cut short)"
-        body = data[i + 8: i + 8 + length]
-        critical = kind in _PNG_CRITICAL
-        if not critical and not kind[:1].islower():
-            return f"PNG with an unknown critical chunk {kind.decode('latin-1')!r}"
-        if critical and zlib.crc32(kind + body) != struct.unpack(
-                ">I", data[i + 8 + length: i + 12 + length])[0]:
-            return f"corrupt PNG (the checksum of its {kind.decode('latin-1')} chunk is wrong)"
-        i += 12 + length
+            raise _Broken("truncated PNG (it ends before its IEND chunk)")
+        length, kind = head(data, i)
+        end = i + 8 + length
+        if end + 4 > n:
+            raise _Broken(f"truncated PNG (the {kind.decode('latin-1')!r} chunk is cut short)")
+        if kind in _PNG_CRITICAL:
+            if crc32(view[i + 8: end], crc32(kind)) != crc_of(data, end)[0]:
+                raise _Broken(f"corrupt PNG (the checksum of its {kind.decode('latin-1')} "
+                              "chunk is wrong)")
+        elif not 97 <= kind[0] <= 122:  # an unknown chunk must be ancillary (lower case)
+            raise _Broken(f"PNG with an unknown critical chunk {kind.decode('latin-1')!r}")
         if ihdr is None:
             if kind != b"IHDR" or length != 13:
-                return "corrupt PNG (it does not start with an IHDR chunk)"
-            ihdr = struct.unpack(">IIBBBBB", body)
+                raise _Broken("corrupt PNG (it does not start with an IHDR chunk)")
+            ihdr = _IHDR.unpack_from(data, i + 8)
         elif kind == b"IDAT":
-            idat.append(body)
+            idat.append(view[i + 8: end])
         elif kind == b"PLTE":
             palette = True
         elif kind == b"IEND":
-            break
+            return ihdr, idat, palette
+        i = end + 4
+
+
+def _png_data(ihdr: tuple, idat: list, palette: bool) -> None:
+    """The image data inflated to its end: exactly the bytes the size implies (or more),
+    every row's filter type known."""
     w, h, depth, ctype, comp, filt, interlace = ihdr
     if ctype not in _PNG_TYPES or depth not in _PNG_TYPES[ctype][1]:
-        return f"corrupt PNG (colour type {ctype} with bit depth {depth})"
+        raise _Broken(f"corrupt PNG (colour type {ctype} with bit depth {depth})")
     if comp != 0 or filt != 0 or interlace not in (0, 1):
-        return "corrupt PNG (unknown compression, filter or interlace method)"
+        raise _Broken("corrupt PNG (unknown compression, filter or interlace method)")
     if ctype == 3 and not palette:
-        return "corrupt PNG (a palette image without a palette)"
+        raise _Broken("corrupt PNG (a palette image without a palette)")
     if not idat:
-        return "corrupt PNG (no image data)"
-    bits = _PNG_TYPES[ctype][0] * depth
-    passes = _png_passes(w, h, bits, interlace)
+        raise _Broken("corrupt PNG (no image data)")
+    passes = _png_passes(w, h, _PNG_TYPES[ctype][0] * depth, interlace)
     expected = sum(rows * stride for rows, stride in passes)
     z = zlib.decompressobj()
     try:
-        raw = z.decompress(b"".join(idat), expected + 1)
+        raw = z.decompress(idat[0] if len(idat) == 1 else b"".join(idat), expected + 1)
         if len(raw) < expected:
-            return "truncated PNG (its image data ends early)"
+            raise _Broken("truncated PNG (its image data ends early)")
         # more data than the size needs is harmless (decoders ignore it); a stream that does
         # not end properly is not. Inflated in bounded pieces: the excess can be a zip bomb.
         budget = _EXTRA_BYTES
         while not z.eof and z.unconsumed_tail and budget > 0:
             budget -= len(z.decompress(z.unconsumed_tail, 1 << 20))
     except zlib.error:
-        return "corrupt PNG (its image data does not decompress)"
+        raise _Broken("corrupt PNG (its image data does not decompress)") from None
     if budget <= 0:
-        return "corrupt PNG (far more image data than its size needs)"
+        raise _Broken("corrupt PNG (far more image data than its size needs)")
     if not z.eof:
-        return "truncated PNG (its image data ends early)"
+        raise _Broken("truncated PNG (its image data ends early)")
     start = 0
     for rows, stride in passes:
         if rows and max(raw[start: start + rows * stride: stride]) > 4:
-            return "corrupt PNG (a row has an unknown filter type)"
+            raise _Broken("corrupt PNG (a row has an unknown filter type)")
         start += rows * stride
-    return None
 
 
 def _png_passes(w: int, h: int, bits: int, interlace: int) -> list[tuple[int, int]]:

@@ -51,7 +51,7 @@ def test_check_finds_missing_and_edited_files_with_their_rows(tmp_path: Path, ca
     captured = capsys.readouterr()
     data = json.loads(captured.out)
     assert not data["ok"] and data["missing"] == 2 and data["mismatched"] == 1
-    assert "3 media files are missing or damaged" in captured.err
+    assert "3 media files missing or damaged" in captured.err
     assert main(["--db", str(db), "check"]) == 1
     out = capsys.readouterr().out
     assert f"image {ids[1]}: {edited} mismatched" in out

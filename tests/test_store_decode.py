@@ -332,7 +332,7 @@ def test_import_command_refuses_or_skips_with_skip_bad(tmp_path: Path, capsys) -
     assert len(errors) == 1 and "p1.jpg" in errors[0] and "truncated JPEG" in errors[0]
     assert main(args + ["--skip-bad"]) == 0
     out = capsys.readouterr().out
-    assert "imported 2 images" in out and "skipped 1 bad files:" in out and "p1.jpg" in out
+    assert "imported 2 images" in out and "skipped 1 bad file:" in out and "p1.jpg" in out
     assert main(args + ["--skip-bad", "--json"]) == 0  # again: nothing new, p1 listed again
     summary = json.loads(capsys.readouterr().out)
     assert summary["images"] == 0 and summary["images_skipped"] == 1

@@ -169,8 +169,8 @@ def test_gc_command_reports_bytes_and_removes_only_with_apply(tmp_path: Path, ca
     assert main(["--db", str(db), "gc"]) == 0
     out = capsys.readouterr().out
     size = orphan.stat().st_size
-    assert f"would remove 1 orphaned media files (no image row names them): {size} bytes" in out
-    assert "would remove 1 intermediate checkpoints of finished jobs" in out and "4.0 KiB" in out
+    assert f"would remove 1 orphaned media file (no image row names them): {size} bytes" in out
+    assert "would remove 1 intermediate checkpoint (of finished jobs" in out and "4.0 KiB" in out
     assert "--apply" in out
     assert orphan.is_file() and (work / "epoch_3.pt").is_file()  # a dry run
 
@@ -181,6 +181,6 @@ def test_gc_command_reports_bytes_and_removes_only_with_apply(tmp_path: Path, ca
     assert not orphan.exists() and (work / "epoch_3.pt").is_file()
 
     assert main(["--db", str(db), "gc", "--apply"]) == 0
-    assert "removed 1 intermediate checkpoints" in capsys.readouterr().out
+    assert "removed 1 intermediate checkpoint " in capsys.readouterr().out
     assert _names(work) == {"best.pt", "last.pt"}
     assert main(["--db", str(db), "check"]) == 0  # the image still stored is intact

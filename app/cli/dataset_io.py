@@ -96,7 +96,7 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
                + (f"; added classes: {', '.join(added)}" if added else ""))
     skipped = summary.get("skipped") or []
     if skipped:
-        click.echo(f"skipped {len(skipped)} bad files:")
+        click.echo(f"skipped {len(skipped)} bad file{'' if len(skipped) == 1 else 's'}:")
         for entry in skipped:
             click.echo(f"  {entry['error']}")
 

@@ -29,9 +29,14 @@ def human_bytes(n: int) -> str:
     return f"{n} bytes"
 
 
-_WHAT = {"orphans": "orphaned media files (no image row names them)",
-         "staging": "staging folders of imports that died",
-         "checkpoints": "intermediate checkpoints of finished jobs (best.pt and last.pt kept)"}
+def count(n: int, thing: str) -> str:
+    """'1 file', '2 files'."""
+    return f"{n} {thing}" if n == 1 else f"{n} {thing}s"
+
+
+_WHAT = {"orphans": ("orphaned media file", "no image row names them"),
+         "staging": ("staging folder", "of imports that died"),
+         "checkpoints": ("intermediate checkpoint", "of finished jobs; best.pt and last.pt kept")}
 
 
 def register(cli: click.Group) -> None:
@@ -61,11 +66,11 @@ def register(cli: click.Group) -> None:
             return
         totals = report.totals()
         verb = "removed" if apply else "would remove"
-        for key, what in _WHAT.items():
+        for key, (thing, why) in _WHAT.items():
             if key == "checkpoints" and keep_checkpoints:
                 continue
             t = totals[key]
-            click.echo(f"{verb} {t['files']} {what}: {human_bytes(t['bytes'])}")
+            click.echo(f"{verb} {count(t['files'], thing)} ({why}): {human_bytes(t['bytes'])}")
         every = totals["all"]
         click.echo(f"{'freed' if apply else 'in all'} {human_bytes(every['bytes'])}"
                    + ("" if apply or not every["files"] else "; run with --apply to remove it"))
@@ -100,7 +105,8 @@ def register(cli: click.Group) -> None:
             for p in report.problems:
                 click.echo(f"{p['kind']} {p['id']}: {p['path']} {p['problem']}"
                            + (f" ({p['detail']})" if p.get("detail") else ""))
-            click.echo(f"checked {report.files} files ({human_bytes(report.bytes)}): "
-                       + ("every one matches" if report.ok else f"{len(report.problems)} problems"))
+            click.echo(f"checked {count(report.files, 'file')} ({human_bytes(report.bytes)}): "
+                       + ("every one matches" if report.ok
+                          else count(len(report.problems), "problem")))
         if not report.ok:
-            raise MediaDamaged(f"{len(report.problems)} media files are missing or damaged")
+            raise MediaDamaged(f"{count(len(report.problems), 'media file')} missing or damaged")
