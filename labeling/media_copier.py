@@ -46,11 +46,23 @@ from labeling.media_input import BadMediaFile, checked_pixels
 from labeling.media_staging import Staging
 
 MIN_ITEMS = 1000  # below this, starting a process costs more than it saves
+MAX_SCANNERS = 4  # helper processes that scan one import at most
+ENV_SCANNERS = "HAZARDNAV_MEDIA_HELPERS"
 
 
 def worth_it(n_items: int) -> bool:
     """Whether a helper process pays for itself: enough files and a second core."""
     return n_items >= MIN_ITEMS and (os.cpu_count() or 1) > 1
+
+
+def scanners(n_items: int) -> int:
+    """How many helper processes scan an import of n files: one per core beside the store's
+    own, at most MAX_SCANNERS, each with at least MIN_ITEMS files (decoding every file is
+    most of their work, and it spreads over cores). HAZARDNAV_MEDIA_HELPERS overrides it."""
+    want = os.environ.get(ENV_SCANNERS, "").strip()
+    n = int(want) if want.isdigit() and int(want) > 0 else min(MAX_SCANNERS,
+                                                                (os.cpu_count() or 2) - 1)
+    return max(1, min(n, n_items // MIN_ITEMS))
 
 
 def _feed(pipe: Any, data: bytes) -> None:
@@ -127,9 +139,18 @@ class MediaCopier:
 
     @classmethod
     def scan(cls, media: MediaStore, sources: Sequence[tuple[Any, str]], staging: Staging,
-             skip_bad: bool = False) -> MediaCopier:
-        """sources: (path, what an error message calls it). Files go to `staging` until
-        `go()`. skip_bad: a file that is not a whole image is reported, not an error."""
+             skip_bad: bool = False) -> ScanCopier:
+        """sources: (path, what an error message calls it), split between `scanners()`
+        helpers. Files go to `staging` until `go()`. skip_bad: a file that is not a whole
+        image is reported, not an error."""
+        n = scanners(len(sources))
+        cuts = [len(sources) * k // n for k in range(n + 1)]
+        return ScanCopier([(a, cls._scan_one(media, sources[a:b], staging, skip_bad))
+                           for a, b in zip(cuts, cuts[1:], strict=False)])
+
+    @classmethod
+    def _scan_one(cls, media: MediaStore, sources: Sequence[tuple[Any, str]], staging: Staging,
+                  skip_bad: bool) -> MediaCopier:
         go_r, go_w = os.pipe()
         opts = {"max_pixels": max_pixels(), "skip_bad": skip_bad, "paths": _decoder_paths(),
                 "go_fd": go_r}
@@ -226,6 +247,37 @@ class MediaCopier:
         except (StoreError, ValidationError):
             return  # the helper removed its own files before reporting
         self.media._undo(done)
+
+
+class ScanCopier:
+    """Several scanning helpers over consecutive parts of one import, seen as one: results
+    in record order, and the first error in record order."""
+
+    def __init__(self, parts: list[tuple[int, MediaCopier]]) -> None:
+        self.parts = parts  # (index of the part's first job, its helper)
+
+    def go(self) -> None:
+        for _first, part in self.parts:
+            part.go()
+
+    def outcome(self) -> list[Any]:
+        """Every job's result; raises HelperError (index in the whole import, the results
+        before it) for the first part that failed."""
+        done: list[Any] = []
+        for first, part in self.parts:
+            try:
+                done += part.outcome()
+            except HelperError as e:
+                raise HelperError(e.error, -1 if e.index < 0 else first + e.index,
+                                  done + e.before) from None
+        return done
+
+    def claim(self) -> list[tuple[str, bool]]:
+        return [c for _first, part in self.parts for c in part.claim()]
+
+    def abandon(self) -> None:
+        for _first, part in self.parts:
+            part.abandon()
 
 
 def skipped_error(kind: str, detail: Any, what: str) -> BadMediaFile:

@@ -45,7 +45,7 @@ from labeling.import_prep import (
     record_what,
     skip_entry,
 )
-from labeling.media_copier import HelperError, MediaCopier, skipped_error, worth_it
+from labeling.media_copier import HelperError, MediaCopier, ScanCopier, skipped_error, worth_it
 from labeling.media_staging import Staging
 from labeling.records import DatasetRecords, ImageRecord
 from labeling.store_part import StorePart
@@ -102,7 +102,7 @@ class ScanImportMixin(StorePart):
             staging.close()
 
     def _write_scanned(self, used: list[str], images: Sequence[ImageRecord], whats: list[str],
-                       checked: list[tuple[int, dict]], copier: MediaCopier,
+                       checked: list[tuple[int, dict]], copier: ScanCopier,
                        add_classes: bool) -> dict:
         """Rows in one transaction: box rows under provisional ids while the helper works,
         then its report checked and the image rows (or the general row code, see above)."""
@@ -171,7 +171,7 @@ class ScanImportMixin(StorePart):
             return counts
 
 
-def _first_error(copier: MediaCopier, images: Sequence[ImageRecord], whats: list[str],
+def _first_error(copier: ScanCopier, images: Sequence[ImageRecord], whats: list[str],
                  index: int, found: ValidationError, skip_bad: bool) -> BaseException | None:
     """The error the in-process path would raise, given that record `index`'s own check
     raised `found`: the earliest in record order, and for one record a file's error first,

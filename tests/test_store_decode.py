@@ -146,9 +146,9 @@ def _state(store: Store) -> tuple:
     return store.info()["tables"], files
 
 
-def _refused(store: Store, recs: DatasetRecords) -> str:
+def _refused(store: Store, recs: DatasetRecords, error: type = BadMediaFile) -> str:
     before = _state(store)
-    with pytest.raises(BadMediaFile) as e:
+    with pytest.raises(error) as e:
         store.import_records(recs, add_classes=True)
     assert _state(store) == before  # nothing changed
     message = str(e.value)
@@ -354,3 +354,40 @@ def test_import_job_skip_bad_param(tmp_path: Path) -> None:
     assert job["state"] == "done" and job["result"]["images"] == 2
     assert job["result"]["skipped"][0]["name"] == "p1.jpg" and "skipped:" in job["log"]
     store.close()
+
+
+@scan_only
+def test_two_scanning_helpers_give_the_first_error_and_skip_as_one(tmp_path: Path,
+                                                                   monkeypatch) -> None:
+    """An import split between two helper processes: the error raised is still the first in
+    record order (a bad file in the second half does not hide a bad box in the first), and
+    skip_bad stores exactly what the in-process path stores."""
+    from labeling import media_copier
+
+    monkeypatch.setenv(media_copier.ENV_SCANNERS, "2")
+    n = 2 * MIN_ITEMS
+    assert media_copier.scanners(n) == 2
+    recs = _records(tmp_path / "src", n, bad={1500: CUT["png"](), 1700: CUT["jpeg"]()})
+
+    def refused(k: int, r: DatasetRecords, error: type = BadMediaFile) -> str:
+        s = Store.open(tmp_path / f"e{k}" / "s.db")
+        try:
+            return _refused(s, r, error)
+        finally:
+            s.close()
+
+    assert "'im1500.png'" in refused(0, recs)
+    recs.images[900].boxes.append(BoxRecord("person", 30, 1, 40, 5))  # before both files
+    messages = [refused(k, r, ValidationError) for k, r in ((1, recs), (2, _in_process(recs)))]
+    assert messages[0] == messages[1] and "'im0900.png' box #1" in messages[0]
+    recs.images[900].boxes.pop()
+    out = []
+    for k, r in ((3, recs), (4, _in_process(recs))):
+        s = Store.open(tmp_path / f"e{k}" / "s.db")
+        counts = s.import_records(r, add_classes=True, skip_bad=True)
+        out.append((counts, [tuple(x) for x in s.db.execute(
+            "SELECT sha256, file, name FROM images ORDER BY id").fetchall()]))
+        assert len([p for p in s.media_dir.rglob("*.png")]) == n - 2
+        s.close()
+    assert out[0] == out[1] and out[0][0]["images"] == n - 2
+    assert [e["name"] for e in out[0][0]["skipped"]] == ["im1500.png", "im1700.png"]
