@@ -247,12 +247,13 @@ def _checked(data: bytes, src: str, what: str, k: int, max_pixels: int) -> tuple
         raise Failed("source", e.message, k) from None
 
 
-def _move_staged(staged: list, root: str, out: list, made: list[str]) -> None:
+def _move_staged(staged: list[tuple[int, str]], root: str, out: list, made: list[str]) -> None:
     """Rename the staged files into place (the store holds its write lock now, so no other
     writer touches a content address): each one's `created` is whether its address was
     free. A file already there is replaced by these, equal, bytes (a crash may have left a
     truncated one)."""
-    for k, src in staged:
+    while staged:
+        k, src = staged[-1]
         digest, ext, size, _ = out[k]
         target = os.path.join(root, rel_path(digest, ext))
         existed = os.path.lexists(target)
@@ -261,21 +262,21 @@ def _move_staged(staged: list, root: str, out: list, made: list[str]) -> None:
         except FileNotFoundError:
             os.makedirs(os.path.dirname(target), exist_ok=True)
             os.replace(src, target)
-        made.remove(src)
+        staged.pop()
         if not existed:
             made.append(target)
         out[k] = (digest, ext, size, not existed)
-    staged.clear()
 
 
 def _scan_jobs(root: str, stage: str, jobs: list, opts: dict, made: list[str],
-               out: list) -> None:
+               staged: list[tuple[int, str]], out: list) -> None:
+    """The scan request (module docstring). `made`: content addresses this helper created;
+    `staged`: (job, file) it staged and has not moved yet; both are removed on failure."""
     sha = hashlib.sha256
     join = os.path.join
     sys.path.extend(p for p in opts.get("paths", ()) if p not in sys.path)
     go = _Go(opts.get("go_fd"))
     limit, skip_bad = opts["max_pixels"], opts.get("skip_bad", False)
-    staged: list[tuple[int, str]] = []  # (job, staged file) created by this helper
     for k, (src, what) in enumerate(jobs):
         try:
             data = _read_source(src, what, k)
@@ -287,27 +288,27 @@ def _scan_jobs(root: str, stage: str, jobs: list, opts: dict, made: list[str],
             continue
         digest = sha(data).hexdigest()
         state = go.state or go.poll()
-        if state == "go" and staged:
-            _move_staged(staged, root, out, made)
         if state == "dry":
             out.append((digest, ext, size, False))
             continue
         if state == "go":
-            target = join(root, rel_path(digest, ext))
+            if staged:
+                _move_staged(staged, root, out, made)
+            new = _store(join(root, rel_path(digest, ext)), data, k)
+            if new:
+                made.append(join(root, rel_path(digest, ext)))
         else:
             target = join(stage, digest + ext)
-        new = _store(target, data, k)
-        if new:
-            made.append(target)
-            if state is None:
+            new = False  # (decided when it is moved into place)
+            if _store(target, data, k):
                 staged.append((k, target))
-        out.append((digest, ext, size, new and state == "go"))
+        out.append((digest, ext, size, new))
     if go.poll(block=True) == "go":
         _move_staged(staged, root, out, made)
     else:  # the import failed: its staged files go now, the report is still wanted
-        for t in made:
+        for _k, t in staged:
             _unlink(t)
-        made.clear()
+        staged.clear()
 
 
 def _unlink(path: str) -> None:
@@ -321,15 +322,16 @@ def serve() -> None:
     """The helper's main: one request in, one report out (see the module docstring)."""
     request = pickle.load(sys.stdin.buffer)
     made: list[str] = []
+    staged: list[tuple[int, str]] = []
     result: list = []
     try:
         if request[0] == "scan":
-            _scan_jobs(request[1], request[2], request[3], request[4], made, result)
+            _scan_jobs(request[1], request[2], request[3], request[4], made, staged, result)
         else:
             _write_jobs(request[1], made, result)
         report = ("ok", result)
     except BaseException as e:  # noqa: BLE001 - every failure is reported, files removed
-        for t in made:
+        for t in made + [t for _k, t in staged]:
             _unlink(t)
         if isinstance(e, Failed):
             report = ("error", (e.which, e.message, e.index, result))
