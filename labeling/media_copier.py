@@ -3,9 +3,10 @@
 An import of thousands of images spends about as long reading, hashing and creating media
 files (kernel time: inode allocation, directory updates) as validating and inserting the rows,
 and the two halves barely need each other. So, on a machine with a second core, a small helper
-process (a fresh interpreter running `labeling/media_worker.py`: standard library only, no
-project imports, started in milliseconds) does the file half while this process does the row
-half, and the store commits only after the helper reported every file in place.
+process (a fresh interpreter running `labeling/media_worker.py`: standard library only, plus
+our standard-library module media_formats, started in milliseconds) does the file half while
+this process does the row half, and the store commits only after the helper reported every
+file in place.
 
 Two requests (the protocol is in media_worker's docstring):
 - `MediaCopier.write(media, items)`: write files whose bytes or digests the store already has
@@ -15,7 +16,9 @@ Two requests (the protocol is in media_worker's docstring):
   store takes its write lock. Until the store calls `go()` (from inside its write
   transaction) the helper writes into this import's staging folder (labeling/media_staging.py),
   which no clean-up touches; then it renames those into place and writes the rest there
-  directly. `result()` gives each one's (sha256, ext, size, created).
+  directly. Decoding every file is most of this work, so on a machine with more cores the
+  files are split between up to MAX_SCANNERS helpers (`scanners`), which a `ScanCopier`
+  shows as one (results in record order, the first error in record order).
 
 Why a process that is sent paths: a thread would hand the GIL back and forth at every system
 call of both sides (several times slower, measured), and a forked child shares the import's
