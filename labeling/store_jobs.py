@@ -94,10 +94,11 @@ class JobsMixin(StorePart):
             raise StoreError(f"job kind must be a non-empty string, got {kind!r}")
         if int(max_attempts) < 1:
             raise StoreError(f"max_attempts must be >= 1, got {max_attempts}")
-        try:
-            params_json = json.dumps(params or {})
+        try:  # allow_nan=False: NaN / Infinity are not JSON, and no job can use them
+            params_json = json.dumps(params or {}, allow_nan=False)
         except (TypeError, ValueError) as e:
-            raise StoreError(f"job params for '{kind}' are not JSON-serialisable: {e}") from e
+            raise StoreError(f"job params for '{kind}' are not JSON-serialisable (NaN and "
+                             f"infinity are not JSON either): {e}") from e
         now = time.time()
         rows = self._jobs_write(
             "INSERT INTO jobs (kind, params, state, progress, message, log, attempts,"
@@ -147,8 +148,8 @@ class JobsMixin(StorePart):
         return counts
 
     def cancel_job(self, job_id: int) -> str:
-        """Cancel: a queued job at once; a running one is flagged and stops at its next progress
-        report (the worker marks it cancelled). Returns the state the job is in afterwards."""
+        """Cancel: a queued job at once; a running one is flagged, and its worker stops the
+        job's process within seconds and marks it cancelled. Returns the state afterwards."""
         now = time.time()
         rows = self._jobs_write(
             "UPDATE jobs SET"
@@ -181,6 +182,32 @@ class JobsMixin(StorePart):
             raise JobStateError(f"job {job_id} is {state}; only failed or cancelled jobs retry")
 
     # -- worker side ---------------------------------------------------------------------------
+
+    def job_states(self, job_ids: Iterable[int]) -> dict[int, dict[str, Any]]:
+        """{id: {state, worker_id, cancel_requested}} for these jobs (missing ids left out):
+        what a worker watching its running jobs reads a few times a second, without logs."""
+        ids = [int(i) for i in job_ids]
+        if not ids:
+            return {}
+        rows = self._jobs_read(
+            "SELECT id, state, worker_id, cancel_requested FROM jobs"
+            f" WHERE id IN ({', '.join('?' * len(ids))})", ids)
+        return {int(r["id"]): r for r in rows}
+
+    def renew_job_leases(self, owners: dict[int, str], lease_s: float = 30.0) -> set[int]:
+        """Extend the leases of running jobs {job id: worker id} in one write; returns the ids
+        renewed (a job missing from it is no longer running for that worker)."""
+        if not owners:
+            return set()
+        now = time.time()
+        pairs = [(int(j), str(w)) for j, w in owners.items()]
+        values = ", ".join("(?, ?)" for _ in pairs)
+        rows = self._jobs_write(
+            "UPDATE jobs SET lease_expires = ?"
+            f" WHERE state = 'running' AND (id, worker_id) IN (VALUES {values}) RETURNING id",
+            (now + float(lease_s), *[x for p in pairs for x in p]),
+        )
+        return {int(r["id"]) for r in rows}
 
     def claim_job(
         self, worker_id: str, *, lease_s: float = 30.0, kinds: Iterable[str] | None = None
@@ -257,10 +284,11 @@ class JobsMixin(StorePart):
 
     def finish_job(self, job_id: int, worker_id: str, result: dict | None = None) -> None:
         """Mark the job done with its result; only the worker holding it may do this."""
-        try:
-            result_json = json.dumps(result if result is not None else {})
+        try:  # allow_nan=False: a bare NaN in the column would not be JSON for any reader
+            result_json = json.dumps(result if result is not None else {}, allow_nan=False)
         except (TypeError, ValueError) as e:
-            raise StoreError(f"job {job_id} result is not JSON-serialisable: {e}") from e
+            raise StoreError(f"job {job_id} result is not JSON-serialisable (NaN and infinity "
+                             f"are not JSON either): {e}") from e
         now = time.time()
         rows = self._jobs_write(
             "UPDATE jobs SET state = 'done', result = ?, progress = 1.0, finished = ?,"

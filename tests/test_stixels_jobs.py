@@ -194,12 +194,12 @@ def test_the_jobs_page_form_starts_a_training_that_runs(store) -> None:
     """The Jobs page's stixel_finetune form (its fields as the page sends them: numbers as
     floats) gives a job whose iterations are the ones asked for; a fractional count is
     refused by name."""
-    from app.ui.jobs_page import KIND_FORMS, job_params
+    from app.ui.jobs_page import form_defaults, job_params
 
     torch.set_num_threads(1)
     _fill(store)
     fields = {name: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
-              for name, v in KIND_FORMS["stixel_finetune"]}
+              for name, v in form_defaults("stixel_finetune")}
     assert set(fields) == {"iterations", "depth_input", "promote"}
     fields["iterations"] = 12.0
     extra = json.dumps({k: v for k, v in TINY.items() if k != "iterations"})
@@ -211,4 +211,4 @@ def test_the_jobs_page_form_starts_a_training_that_runs(store) -> None:
     fields["iterations"] = 2.5
     j = store.enqueue_job("stixel_finetune", job_params("stixel_finetune", fields, extra))
     _work(store)
-    assert "iterations must be a whole number" in (store.job(j)["error"] or "")
+    assert "field 'iterations' must be an integer" in (store.job(j)["error"] or "")

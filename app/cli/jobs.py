@@ -1,6 +1,9 @@
-"""`hazardnav worker` and `hazardnav jobs ...`: run, list, follow, submit, cancel, retry jobs.
+"""`hazardnav worker` and `hazardnav jobs ...`: run, list, follow, submit, cancel, retry jobs,
+and show what a kind accepts (`jobs params KIND`).
 
 Thin on purpose: each command opens the store, calls one queue method, prints the answer.
+`jobs submit` goes through app.jobs.submit.submit_job, as the UI does: params are checked
+against the kind's schema and a refusal names the field and its range; nothing is queued.
 Commands take the CliContext through `click.pass_obj` rather than `pass_ctx`: under
 `python -m app.cli.main` (how `hazardnav serve` starts its worker) main.py runs as `__main__`,
 so its CliContext class differs from `app.cli.main.CliContext` and `pass_ctx` finds nothing.
@@ -97,21 +100,29 @@ def register(cli: click.Group) -> None:
     @click.option("--poll", "poll_s", type=click.FloatRange(min=0.01), default=0.5,
                   show_default=True, help="Seconds between looks at an empty queue.")
     @click.option("--kinds", default=None, help="Only these kinds (comma-separated).")
+    @click.option("--nice", type=click.IntRange(0, 19), default=10, show_default=True,
+                  help="CPU priority increment of job processes (0: as the worker; higher "
+                       "leaves more CPU to the UI).")
+    @click.option("--grace", "grace_s", type=click.FloatRange(min=0), default=3.0,
+                  show_default=True,
+                  help="Seconds a job has to stop after SIGTERM (cancel, budget, shutdown) "
+                       "before it is killed.")
     @click.pass_obj  # the CliContext; pass_obj also works under `python -m app.cli.main`
     def worker_cmd(ctx, concurrency: int, until_idle: bool, lease_s: float, poll_s: float,
-                   kinds: str | None) -> None:
-        """Run queued jobs (Ctrl-C / SIGTERM: the current job is handed back to the queue)."""
+                   kinds: str | None, nice: int, grace_s: float) -> None:
+        """Run queued jobs, each in its own process (Ctrl-C / SIGTERM: running jobs are
+        handed back to the queue and the worker exits within seconds)."""
         from app.jobs.worker import Worker
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s",
                             stream=sys.stderr)
         worker = Worker(ctx.db_path, concurrency=concurrency, lease_s=lease_s, poll_s=poll_s,
-                        kinds=kinds.split(",") if kinds else None)
+                        kinds=kinds.split(",") if kinds else None, nice=nice,
+                        stop_grace_s=grace_s)
         click.echo(f"worker {worker.worker_id} on {ctx.db_path} (concurrency {concurrency}, "
-                   f"lease {lease_s:g}s)", err=True)
+                   f"lease {lease_s:g}s, job processes at nice +{nice})", err=True)
         n = worker.run_until_idle() if until_idle else worker.run_forever()
-        done = f" after {n} job(s)" if concurrency == 1 else ""
-        click.echo(f"worker {worker.worker_id} stopped{done}", err=True)
+        click.echo(f"worker {worker.worker_id} stopped after {n} job(s)", err=True)
 
     @cli.group("jobs", invoke_without_command=True)
     @click.option("--state", type=click.Choice(["queued", "running", "done", "failed",
@@ -126,7 +137,7 @@ def register(cli: click.Group) -> None:
     @click.pass_context
     def jobs_cmd(cctx: click.Context, state: str | None, kind: str | None, limit: int,
                  follow_id: int | None, as_json: bool) -> None:
-        """List jobs (newest first); subcommands submit, show, cancel, retry."""
+        """List jobs (newest first); subcommands submit, params, show, cancel, retry."""
         if cctx.invoked_subcommand is not None:
             return
         store = cctx.obj.open_store(create=False)
@@ -166,20 +177,35 @@ def register(cli: click.Group) -> None:
     @click.pass_obj
     def submit_cmd(ctx, kind: str, pairs: tuple[str, ...], params_json: str | None,
                    priority: int, max_attempts: int, follow: bool) -> None:
-        """Queue a job of KIND; prints its id."""
-        from app.jobs.queue import find_kind
+        """Queue a job of KIND after checking its params (`jobs params KIND` lists them);
+        prints its id."""
+        from app.jobs.submit import submit_job, validate_params
 
-        find_kind(kind)  # unknown kind: one readable line listing the known ones
         params = _parse_params(pairs, params_json)
+        validate_params(kind, params)  # unknown kind or bad value: one line, before the store
         store = ctx.open_store()
         try:
-            job_id = store.enqueue_job(kind, params, max_attempts=max_attempts,
-                                       priority=priority)
+            job_id = submit_job(store, kind, params, max_attempts=max_attempts,
+                                priority=priority)
             click.echo(job_id)
             if follow:
                 _follow(store, job_id)
         finally:
             store.close()
+
+    @jobs_cmd.command("params")
+    @click.argument("kind")
+    @click.pass_obj
+    def params_cmd(ctx, kind: str) -> None:
+        """What a job of KIND accepts: each field's type, range and default."""
+        from app.jobs.queue import find_schema
+
+        schema = find_schema(kind)
+        rows = [[f.name, f.describe(), f.help] for f in schema.fields]
+        click.echo(_table(rows, ["field", "allowed", "meaning"]))
+        limit = (f"stopped at {schema.budget_field} + {schema.grace_s:g} s + "
+                 f"{100 * schema.grace_fraction:g}%, else " if schema.budget_field else "")
+        click.echo(f"{kind} jobs run for at most: {limit}{schema.max_minutes:g} min", err=True)
 
     @jobs_cmd.command("show")
     @click.argument("job_id", type=int)
@@ -212,14 +238,14 @@ def register(cli: click.Group) -> None:
     @click.argument("job_id", type=int)
     @click.pass_obj
     def cancel_cmd(ctx, job_id: int) -> None:
-        """Cancel a queued job now, or ask a running one to stop at its next progress report."""
+        """Cancel a queued job now, or a running one: its worker stops it within seconds."""
         store = ctx.open_store(create=False)
         try:
             state = store.cancel_job(job_id)
         finally:
             store.close()
         click.echo(f"job {job_id}: " + ("cancelled" if state == "cancelled" else
-                                         "cancel requested (stops at its next progress report)"))
+                                         "cancel requested (its worker stops it within seconds)"))
 
     @jobs_cmd.command("retry")
     @click.argument("job_id", type=int)

@@ -3,7 +3,7 @@
 `registry.load_all_kinds()` imports every module in app/jobs/kinds/, and some of them import
 torch at the top (seconds, and tens of seconds on a loaded machine). A worker limited to some
 kinds (`--kinds sleep,count`) and `hazardnav jobs submit KIND` only need the modules that
-define those kinds: they are found by reading each module's source for `@job_kind("name")`.
+define those kinds: they are found by reading each module's source for `@job_kind("name", ...)`.
 A module that fails to import is reported with the kinds it would have provided instead of
 taking every other kind down with it.
 """
@@ -18,11 +18,12 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from app.jobs import registry
+from app.jobs.schema import Schema
 from labeling.errors import HazardnavError
 
 log = logging.getLogger("hazardnav.worker")
 
-_KIND_RE = re.compile(r"""@job_kind\(\s*["']([^"']+)["']\s*\)""")
+_KIND_RE = re.compile(r"""@job_kind\(\s*["']([^"']+)["']""")
 
 
 class UnknownJobKind(HazardnavError):
@@ -79,6 +80,17 @@ def find_kind(name: str) -> registry.JobFn:
     if name in kinds:
         return kinds[name]
     raise UnknownJobKind(unknown_kind_message(name, errors))
+
+
+def find_schema(name: str) -> Schema:
+    """The parameter schema of job kind `name` (importing only the modules that may define
+    it); UnknownJobKind if no module declares the kind."""
+    schema = registry.schema_of(name)
+    if schema is None:
+        find_kind(name)
+        schema = registry.schema_of(name)
+    assert schema is not None  # job_kind() always registers one
+    return schema
 
 
 def unknown_kind_message(name: str, errors: dict[str, str]) -> str:

@@ -1,24 +1,34 @@
-"""The worker: claims jobs from the store's queue and runs their kind functions.
+"""The worker: claims jobs from the store's queue and runs each one in its own process, which it
+supervises (`hazardnav worker`, and the UI's embedded worker).
 
-Concurrency N means N worker PROCESSES (`python -m app.jobs.worker`), each running one job at a
-time, supervised by the parent, which restarts a child that died and forwards SIGTERM. Processes
-rather than threads because the heavy kinds are torch training and inference: separate
-interpreters do not fight over the GIL, a crash (segfault, OOM kill) takes down one job instead
-of every job, and each child's torch thread pool can be sized on its own. Concurrency 1 runs in
-the calling process.
+Why a process per job: a job must stop when the user cancels it, when it overruns its time
+budget, or when the worker shuts down, whatever it is doing: mid-epoch, in a long native call,
+in a loop that never reports progress. A job in the worker's own thread can only be asked to
+stop at its next progress report, and a stuck one blocked every later job. A process can always
+be stopped. So the worker claims a job, checks its params against the kind's schema (a bad row
+fails once, naming the field, without starting anything), and starts
+`python -m app.jobs.job_process` for it at a lower CPU priority (nice 10 by default: people
+label in the UI on the same machine while a model trains). The child runs the kind with the
+JobContext / HeartbeatThread machinery (progress, log, cancel flag, lease renewal) and records
+the outcome itself. The worker watches the job's row and the child:
 
-Inside one process: the job runs in the calling thread on the worker's store connection, and a
-HeartbeatThread on its own connection renews the lease and writes progress. A job whose worker
-vanished (SIGKILL, power cut) is re-queued by whichever worker next calls `requeue_expired()`
-after the lease runs out, until it has used `max_attempts`; then it is failed with the reason.
+- cancel requested: SIGTERM to the child (the job unwinds where it is: `finally` blocks run, an
+  open transaction rolls back), SIGKILL to its process group `stop_grace_s` later; the job is
+  marked cancelled.
+- over its time limit (from the schema: the budget plus a grace to save and register, or the
+  kind's maximum run time): stopped the same way and failed without retry, "exceeded its time
+  budget of 5 min".
+- the child died without recording an outcome (segfault, out-of-memory kill): the attempt fails
+  at once and the job is retried while attempts remain.
+- SIGTERM / SIGINT to the worker, or `stop()`: every child is stopped the same way and its job
+  handed back to the queue (not counted as an attempt); the worker exits within seconds. A
+  second signal kills the children at once.
 
-Failures: an exception escaping a kind fails the attempt (error = the exception's last line, the
-full traceback goes to the job's log) and the job is re-queued while attempts remain; except a
-HazardnavError (JobFailed, ImportFormatError, UnknownClasses, ...): those name bad input that a
-retry cannot fix, so the job fails at once.
-
-Signals: the first SIGTERM/SIGINT asks the current job to stop at its next progress report and
-hands it back to the queue (not counted as an attempt); a second one interrupts it at once.
+Leases: the worker renews the leases of its children's jobs, and each child's heartbeat does
+too, so a job importing torch or stuck in native code keeps its lease while its worker lives.
+A SIGKILLed worker's children notice within a second and hand their jobs back; after a power
+cut the lease runs out and whichever worker next calls `requeue_expired()` re-queues the job,
+until it has used `max_attempts`. Concurrency N is N job slots of this one process.
 """
 
 from __future__ import annotations
@@ -33,25 +43,19 @@ import subprocess
 import sys
 import threading
 import time
-import traceback
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app.jobs.context import (
-    HeartbeatThread,
-    JobCancelled,
-    JobContext,
-    JobFailed,
-    WorkerStopping,
-)
+from app.jobs.context import JobContext, JobFailed
+from app.jobs.schema import Schema, finite_json
 from labeling.errors import HazardnavError
 
 log = logging.getLogger("hazardnav.worker")
 
-
-class _HardStop(BaseException):
-    """Raised in the main thread by a second stop signal, to interrupt a job mid-call."""
+REPO = Path(__file__).resolve().parents[2]
+EXIT_SETTLED, EXIT_NOT_OURS, EXIT_INTERRUPTED = 0, 3, 75  # app/jobs/job_process.py's exits
 
 
 def default_worker_id() -> str:
@@ -74,12 +78,90 @@ def _error_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[-1] if text else ''}".rstrip(": ").strip()
 
 
+def describe_exit(rc: int) -> str:
+    """How a job process ended, for a job's error: "killed by SIGKILL", "exited with code 1"."""
+    if rc < 0:
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    if rc == EXIT_INTERRUPTED:
+        return "interrupted by a SIGTERM that did not come from its worker"
+    return f"exited with code {rc}"
+
+
+def _settle(
+    store: Any, worker_id: str, job: dict, outcome: tuple[str, Any], elapsed: float, *,
+    ctx: JobContext | None = None, lease_s: float = 30.0,
+) -> str | None:
+    """Record how a job ended: ("done", result), ("cancelled", message), ("release", message),
+    ("fail", (error, retry)) or ("lost", reason).
+
+    Called by the job's own process when the kind returned or raised, and by the worker when it
+    stopped the process or the process died. A result's NaN / infinity become null (named in
+    the log), so the stored result is valid JSON. Returns what happened, or None when the job
+    was no longer this worker's (someone else records it)."""
+    from labeling.errors import StoreError
+    from labeling.store_jobs import JobLeaseLost
+
+    job_id = int(job["id"])
+    what = outcome[0]
+    try:
+        if what == "lost":
+            raise JobLeaseLost(str(outcome[1]))
+        result = None
+        if what == "done":
+            result, replaced = finite_json(outcome[1])
+            if replaced and ctx is not None:
+                ctx.log("result: not a finite number, stored as null: " + ", ".join(replaced))
+        if ctx is not None:
+            ctx.flush(store, lease_s)  # the last progress/log values, always written
+        if what == "done":
+            try:
+                store.finish_job(job_id, worker_id, result)
+            except JobLeaseLost:
+                raise
+            except StoreError as e:  # a result JSON cannot hold: the same every time
+                state = store.fail_job(job_id, worker_id, _error_line(e), retry=False)
+                what = f"failed ({e}); now {state}"
+        elif what == "cancelled":
+            store.mark_job_cancelled(job_id, worker_id, outcome[1] or "cancelled")
+        elif what == "release":
+            store.release_job(job_id, worker_id, outcome[1])
+        else:
+            error, retry = outcome[1]
+            state = store.fail_job(job_id, worker_id, error, retry=retry)
+            what = f"failed ({error}); now {state}"
+    except JobLeaseLost as e:
+        log.info("worker %s: job %d is no longer this worker's; nothing recorded (%s)",
+                 worker_id, job_id, e)
+        return None
+    log.info("worker %s: job %d (%s) %s after %.2fs", worker_id, job_id, job["kind"], what,
+             elapsed)
+    return what
+
+
+@dataclass
+class _Slot:
+    """One running job and its process."""
+
+    worker_id: str
+    job: dict
+    proc: subprocess.Popen
+    started: float
+    limit_s: float
+    limit_text: str
+    reason: str | None = None  # why the worker stops it: cancel, budget, shutdown, gone
+    kill_at: float | None = None  # when SIGKILL follows the SIGTERM
+
+
 class Worker:
-    """Runs queued jobs from the store at `db_path`.
+    """Runs queued jobs from the store at `db_path`, each in a supervised process.
 
     `kinds` limits which job kinds this worker claims (None: every registered kind). In the
     main thread it handles SIGTERM/SIGINT itself; in another thread (e.g. beside the UI in one
-    process) end it with `stop()`: the current job is handed back at its next progress report.
+    process) end it with `stop()`. `nice`: the CPU priority increment of job processes.
+    `stop_grace_s`: how long a job process has to unwind after SIGTERM before SIGKILL.
     """
 
     def __init__(
@@ -92,12 +174,18 @@ class Worker:
         poll_s: float = 0.5,
         kinds: Iterable[str] | None = None,
         heartbeat_min_interval_s: float = 0.1,
-        parent_pid: int | None = None,
+        nice: int = 10,
+        stop_grace_s: float = 3.0,
+        watch_s: float = 0.2,
     ) -> None:
         if concurrency < 1:
             raise HazardnavError(f"worker concurrency must be >= 1, got {concurrency}")
         if lease_s <= 0:
             raise HazardnavError(f"worker lease must be > 0 seconds, got {lease_s}")
+        if not 0 <= nice <= 19:
+            raise HazardnavError(f"worker nice must be in [0, 19], got {nice}")
+        if stop_grace_s < 0:
+            raise HazardnavError(f"worker stop grace must be >= 0 seconds, got {stop_grace_s}")
         self.db_path = Path(db_path)
         self.worker_id = worker_id or default_worker_id()
         self.concurrency = int(concurrency)
@@ -105,12 +193,16 @@ class Worker:
         self.poll_s = float(poll_s)
         self.kinds = list(kinds) if kinds is not None else None
         self.heartbeat_min_interval_s = heartbeat_min_interval_s
-        self.parent_pid = parent_pid  # a supervised child stops when its parent is gone
+        self.nice = int(nice)
+        self.stop_grace_s = float(stop_grace_s)
+        self.watch_s = float(watch_s)
         self._stop = threading.Event()
+        self._hard = threading.Event()  # a second signal: kill the job processes now
         self._signals = 0
         self._store: Any = None
-        self._hb_store: Any = None  # the heartbeat threads' own connection, one job at a time
         self._kind_fns: dict[str, Any] | None = None  # loaded before the first claim
+        self._slots: list[_Slot | None] = [None] * self.concurrency
+        self._next_renew = 0.0
         self.processed = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -121,30 +213,23 @@ class Worker:
             self._store = open_store(self.db_path)
         return self._store
 
-    def _heartbeat_store(self) -> Any:
-        if self._hb_store is None:
-            self._hb_store = open_store(self.db_path, create=False)
-        return self._hb_store
-
     def close(self) -> None:
-        for name in ("_store", "_hb_store"):
-            s = getattr(self, name)
-            if s is not None:
-                s.close()
-                setattr(self, name, None)
+        if self._store is not None:
+            self._store.close()
+            self._store = None
 
     def stop(self) -> None:
-        """Ask the worker to stop after (or by releasing) its current job."""
+        """Ask the worker to stop: its running jobs are handed back to the queue."""
         self._stop.set()
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self._signals += 1
         self._stop.set()
         if self._signals == 1:
-            log.info("worker %s: %s received, stopping after releasing the current job",
+            log.info("worker %s: %s received, handing the running jobs back and stopping",
                      self.worker_id, signal.Signals(signum).name)
         else:
-            raise _HardStop()
+            self._hard.set()
 
     def _install_signals(self) -> Callable[[], None]:
         if threading.current_thread() is not threading.main_thread():
@@ -156,6 +241,22 @@ class Worker:
                 signal.signal(s, h)
 
         return restore
+
+    def load_kinds(self) -> dict[str, Any]:
+        """Import the kind modules this worker serves, once, before it claims anything: their
+        schemas check each job before it starts (an import of torch can take longer than a
+        lease, and must not happen while holding one)."""
+        if self._kind_fns is None:
+            from app.jobs.queue import load_kinds
+
+            self._kind_fns, _errors = load_kinds(self.kinds)  # errors are logged there
+        return self._kind_fns
+
+    def _schema(self, kind: str) -> Schema:
+        from app.jobs.queue import find_schema
+
+        self.load_kinds()
+        return find_schema(kind)  # a module added since start; else UnknownJobKind
 
     # -- the loop ------------------------------------------------------------------------------
 
@@ -169,237 +270,224 @@ class Worker:
         return self._run(until_idle=True)
 
     def _run(self, until_idle: bool) -> int:
-        if self.concurrency > 1:
-            return self._supervise(until_idle)
         self.load_kinds()
         restore = self._install_signals()
-        if self.parent_pid is not None:
-            threading.Thread(target=self._watch_parent, name="watch-parent", daemon=True).start()
         try:
             while not self._stop.is_set():
                 try:
-                    ran = self.run_one()
+                    self._watch()
+                    claimed = self._fill()
                 except sqlite3.OperationalError as e:  # locked by a long writer: poll again
                     log.warning("worker %s: database busy (%s); retrying", self.worker_id, e)
-                    ran = None
+                    claimed = False
                 except HazardnavError:
                     raise
                 except Exception:  # a bug of ours must not kill a long-running worker
                     log.exception("worker %s: unexpected error; continuing", self.worker_id)
-                    ran = None
-                if ran is not None:
-                    continue
-                if until_idle and self._idle():
+                    claimed = False
+                busy = any(s is not None for s in self._slots)
+                if not busy and not claimed and until_idle and self._idle():
                     break
-                self._stop.wait(self.poll_s)
-        except _HardStop:
-            pass
+                if not claimed:
+                    self._stop.wait(self.watch_s if busy else self.poll_s)
         finally:
-            restore()
-            self.close()
+            try:
+                self._shutdown()
+            finally:
+                restore()
+                self.close()
         return self.processed
 
-    def _watch_parent(self) -> None:
-        while not self._stop.is_set():
-            if os.getppid() != self.parent_pid:
-                log.warning("worker %s: supervisor %s is gone; stopping", self.worker_id,
-                            self.parent_pid)
-                self._stop.set()
-                return
-            self._stop.wait(1.0)
+    def run_one(self) -> int | None:
+        """Claim one job and run it to its end in its own process (tests, scripts). Returns
+        its id (None: nothing was queued)."""
+        self.load_kinds()
+        if self._stop.is_set() or self._slots[0] is not None:
+            return None
+        store = self.store
+        store.requeue_expired()
+        wid = self._slot_id(0)
+        job = store.claim_job(wid, lease_s=self.lease_s, kinds=self.kinds)
+        if job is None:
+            return None
+        self._start(0, wid, job)
+        try:
+            while self._slots[0] is not None and not self._stop.is_set():
+                self._watch()
+                if self._slots[0] is not None:
+                    time.sleep(self.watch_s)
+        finally:
+            self._shutdown()
+        return int(job["id"])
 
     def _idle(self) -> bool:
         counts = self.store.job_counts()
         return counts["queued"] == 0 and counts["running"] == 0
 
-    def load_kinds(self) -> dict[str, Any]:
-        """Import the kind modules this worker needs, once, BEFORE it claims anything: an
-        import of torch can take longer than a lease, and must not happen while holding one."""
-        if self._kind_fns is None:
-            from app.jobs.queue import load_kinds
+    def _slot_id(self, index: int) -> str:
+        return self.worker_id if self.concurrency == 1 else f"{self.worker_id}.{index}"
 
-            self._kind_fns, _errors = load_kinds(self.kinds)  # errors are logged there
-        return self._kind_fns
-
-    def _kind_fn(self, name: str) -> Any:
-        fn = self.load_kinds().get(name)
-        if fn is None:
-            from app.jobs.queue import find_kind
-
-            fn = find_kind(name)  # a module added since start; else UnknownJobKind
-        return fn
-
-    def run_one(self) -> int | None:
-        """Re-queue expired jobs, then claim and run one job. Returns its id (None: no job)."""
-        self.load_kinds()
+    def _fill(self) -> bool:
+        """Claim jobs for the free slots; returns whether any was claimed."""
+        free = [i for i, s in enumerate(self._slots) if s is None]
+        if not free or self._stop.is_set():
+            return False
         store = self.store
         n = store.requeue_expired()
         if n:
             log.info("worker %s: re-queued/failed %d job(s) whose lease expired", self.worker_id, n)
-        if self._stop.is_set():
-            return None
-        job = store.claim_job(self.worker_id, lease_s=self.lease_s, kinds=self.kinds)
-        if job is None:
-            return None
-        self._run_job(job)
-        self.processed += 1
-        return int(job["id"])
+        claimed = False
+        for i in free:
+            if self._stop.is_set():
+                break
+            wid = self._slot_id(i)
+            job = store.claim_job(wid, lease_s=self.lease_s, kinds=self.kinds)
+            if job is None:
+                break
+            claimed = True
+            self._start(i, wid, job)
+        return claimed
 
-    def _run_job(self, job: dict) -> None:
-        store = self.store
-        job_id = int(job["id"])
-        work_dir = job_work_dir(store, job_id)
-        work_dir.mkdir(parents=True, exist_ok=True)
-        params = job["params"] if job["params"] is not None else {}
-        ctx = JobContext(
-            store, job_id, self.worker_id, int(job["attempts"]),
-            params if isinstance(params, dict) else {}, work_dir, stop_event=self._stop,
-        )
-        hb = HeartbeatThread(
-            ctx, self._heartbeat_store, self.lease_s,
-            min_interval_s=self.heartbeat_min_interval_s, close_queue=False,
-        )
-        log.info("worker %s: job %d (%s) attempt %d/%d started", self.worker_id, job_id,
-                 job["kind"], job["attempts"], job["max_attempts"])
-        t0 = time.monotonic()
-        outcome: tuple[str, Any]
-        hb.start()
+    def _start(self, index: int, wid: str, job: dict) -> None:
+        """Check the claimed job against its schema, then start its process in slot `index`.
+        A job that cannot run as written (unknown kind, bad params) fails once, not retried."""
         try:
+            params = job["params"] if job["params"] is not None else {}
             if not isinstance(params, dict):
-                raise JobFailed(f"params of job {job_id} are not a JSON object: {params!r:.80}")
-            fn = self._kind_fn(job["kind"])  # unknown: UnknownJobKind, failed without retry
-            result = fn(ctx, ctx.params)
-            if result is None:
-                result = {}
-            if not isinstance(result, dict):
-                result = {"value": result}
-            outcome = ("done", result)
-        except JobCancelled as e:
-            outcome = ("lost", e) if hb.lease_lost.is_set() else ("cancelled", e)
-        except (WorkerStopping, _HardStop) as e:
-            outcome = ("release", e)
-        except HazardnavError as e:  # JobFailed, bad input (ImportFormatError, ...): no retry
-            ctx.log(traceback.format_exc().rstrip())
-            outcome = ("fail", (_error_line(e), False))
-        except Exception as e:  # a bug or a transient failure in the kind: retry it
-            ctx.log(traceback.format_exc().rstrip())
-            outcome = ("fail", (_error_line(e), True))
-        finally:
-            hb.stop()
-            hb.join()
-        if store.db.conn.in_transaction:  # a kind that left a transaction open loses it
-            store.db.conn.rollback()
-        self._settle(store, ctx, job, outcome, hb, time.monotonic() - t0)
-        if outcome[0] == "release" and isinstance(outcome[1], _HardStop):
-            raise outcome[1]
-
-    def _settle(
-        self, store: Any, ctx: JobContext, job: dict, outcome: tuple[str, Any],
-        hb: HeartbeatThread, elapsed: float,
-    ) -> None:
-        from labeling.store_jobs import JobLeaseLost
-
-        job_id = int(job["id"])
-        what = outcome[0]
-        try:
-            if hb.lease_lost.is_set() or what == "lost":
-                raise JobLeaseLost(str(hb.error))
-            ctx.flush(store, self.lease_s)  # the last progress/log values, always written
-            if what == "done":
-                store.finish_job(job_id, self.worker_id, outcome[1])
-            elif what == "cancelled":
-                store.mark_job_cancelled(job_id, self.worker_id)
-            elif what == "release":
-                store.release_job(job_id, self.worker_id, f"worker {self.worker_id} stopped")
-            else:
-                error, retry = outcome[1]
-                state = store.fail_job(job_id, self.worker_id, error, retry=retry)
-                what = f"failed ({error}); now {state}"
-        except JobLeaseLost as e:
-            log.warning("worker %s: job %d lost its lease while running; its result is "
-                        "dropped (%s)", self.worker_id, job_id, e)
+                raise JobFailed(f"params of job {job['id']} are not a JSON object: {params!r:.80}")
+            cleaned = self._schema(job["kind"]).validate(params)
+            limit_s, limit_text = self._schema(job["kind"]).time_limit(cleaned)
+        except HazardnavError as e:
+            self.processed += 1
+            _settle(self.store, wid, job, ("fail", (_error_line(e), False)), 0.0)
             return
-        log.info("worker %s: job %d (%s) %s after %.2fs", self.worker_id, job_id, job["kind"],
-                 what, elapsed)
-
-    # -- N processes ---------------------------------------------------------------------------
-
-    def _child_cmd(self, index: int, until_idle: bool) -> list[str]:
-        cmd = [sys.executable, "-m", "app.jobs.worker", "--db", str(self.db_path),
-               "--worker-id", f"{self.worker_id}.{index}", "--lease", str(self.lease_s),
-               "--poll", str(self.poll_s), "--parent-pid", str(os.getpid())]
-        if until_idle:
-            cmd.append("--until-idle")
-        if self.kinds is not None:
-            cmd += ["--kinds", ",".join(self.kinds)]
-        return cmd
-
-    def _supervise(self, until_idle: bool) -> int:
-        """Run `concurrency` child workers; restart any that dies; forward stop signals.
-
-        Returns 0: the children count their own jobs (see their log lines)."""
-        self.store.requeue_expired()  # creates/migrates the file once, before the children race
-        self.close()
-        repo = str(Path(__file__).resolve().parents[2])
+        log.info("worker %s: job %d (%s) attempt %d/%d started", wid, job["id"], job["kind"],
+                 job["attempts"], job["max_attempts"])
         env = dict(os.environ)
-        env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        children: dict[int, subprocess.Popen] = {}
-        started: dict[int, float] = {}
-        quick_deaths = 0
-
-        def spawn(i: int) -> None:
-            children[i] = subprocess.Popen(self._child_cmd(i, until_idle), env=env,
-                                           start_new_session=True)
-            started[i] = time.monotonic()
-
-        def forward(signum: int, _frame: Any) -> None:
-            self._signals += 1
-            self._stop.set()
-            for p in children.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-
-        old = {}
-        if threading.current_thread() is threading.main_thread():
-            old = {s: signal.signal(s, forward) for s in (signal.SIGTERM, signal.SIGINT)}
+        env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"]
+                                         if env.get("PYTHONPATH") else "")
         try:
-            for i in range(self.concurrency):
-                spawn(i)
-            while children:
-                for i, p in list(children.items()):
-                    rc = p.poll()
-                    if rc is None:
-                        continue
-                    del children[i]
-                    if rc != 0 and not self._stop.is_set():
-                        # a child that dies at once every time (bad install) is not restarted
-                        # forever; one killed by its job (crash, OOM) is, so the queue goes on
-                        quick_deaths = quick_deaths + 1 if time.monotonic() - started[i] < 2 else 0
-                        if quick_deaths >= 5:
-                            raise HazardnavError(
-                                f"worker processes keep exiting at start (last exit code {rc}); "
-                                f"run `python -m app.jobs.worker --db {self.db_path}` to see why")
-                        log.warning("worker %s.%d exited with %s; restarting it",
-                                    self.worker_id, i, rc)
-                        time.sleep(0.2 * quick_deaths)
-                        spawn(i)
-                time.sleep(0.1)
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
-            for p in children.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            for p in children.values():
-                try:
-                    p.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        return self.processed
+            proc = subprocess.Popen(self._child_cmd(wid, job), env=env, stdin=subprocess.DEVNULL,
+                                    process_group=0)
+        except OSError as e:  # no processes left, ...: not the job's fault
+            self.processed += 1
+            _settle(self.store, wid, job, ("fail", (f"could not start its process: {e}", True)),
+                    0.0)
+            return
+        self._slots[index] = _Slot(wid, job, proc, time.monotonic(), limit_s, limit_text)
+
+    def _child_cmd(self, wid: str, job: dict) -> list[str]:
+        return [sys.executable, "-m", "app.jobs.job_process", "--db", str(self.db_path),
+                "--job-id", str(int(job["id"])), "--worker-id", wid, "--lease", str(self.lease_s),
+                "--supervisor-pid", str(os.getpid()), "--nice", str(self.nice),
+                "--heartbeat-interval", str(self.heartbeat_min_interval_s),
+                "--grace", str(self.stop_grace_s)]
+
+    # -- watching the job processes ------------------------------------------------------------
+
+    def _watch(self) -> None:
+        """Reap ended processes; stop the cancelled, the overdue and the taken-away; renew."""
+        now = time.monotonic()
+        for i, s in enumerate(self._slots):
+            if s is None:
+                continue
+            rc = s.proc.poll()
+            if rc is not None:
+                self._ended(i, s, rc)
+            elif s.kill_at is not None and now >= s.kill_at:
+                self._kill(s)
+            elif s.reason is None and now - s.started > s.limit_s:
+                self._halt(s, "budget")
+        live = [s for s in self._slots if s is not None]
+        watched = {int(s.job["id"]): s for s in live if s.reason is None}
+        if watched:
+            states = self.store.job_states(watched)
+            for jid, s in watched.items():
+                st = states.get(jid)
+                if st is None or st["state"] != "running" or st["worker_id"] != s.worker_id:
+                    # recorded by the child just now (it is exiting), or taken away
+                    s.reason, s.kill_at = "gone", now + 10.0
+                elif st["cancel_requested"]:
+                    self._halt(s, "cancel")
+        if live and now >= self._next_renew:
+            owners = {int(s.job["id"]): s.worker_id for s in live if s.reason != "gone"}
+            self.store.renew_job_leases(owners, self.lease_s)
+            self._next_renew = now + self.lease_s / 3.0
+
+    def _halt(self, s: _Slot, reason: str) -> None:
+        """SIGTERM now (the job unwinds and cleans up), SIGKILL after the grace."""
+        s.reason = reason
+        s.kill_at = time.monotonic() + (0.0 if self._hard.is_set() else self.stop_grace_s)
+        log.info("worker %s: stopping job %d (%s): %s", s.worker_id, s.job["id"], s.job["kind"],
+                 reason)
+        try:
+            s.proc.send_signal(signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+
+    def _kill(self, s: _Slot) -> None:
+        """SIGKILL the job's process group: the job process and whatever it started."""
+        s.kill_at = None
+        try:
+            os.killpg(s.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            try:
+                s.proc.kill()
+            except ProcessLookupError:
+                pass
+
+    def _ended(self, index: int, s: _Slot, rc: int) -> None:
+        """Record what the worker knows about a job whose process has exited."""
+        self._slots[index] = None
+        self.processed += 1
+        elapsed = time.monotonic() - s.started
+        jid = int(s.job["id"])
+        outcome: tuple[str, Any] | None = None
+        if s.reason == "cancel":
+            outcome = ("cancelled", "cancelled (stopped by the worker)")
+        elif s.reason == "budget":
+            outcome = ("fail", (f"{s.job['kind']}: exceeded {s.limit_text} "
+                                f"(stopped after {elapsed / 60:.1f} min)", False))
+        elif s.reason == "shutdown":
+            outcome = ("release", f"worker {self.worker_id} stopped")
+        elif s.reason == "gone":
+            outcome = None
+        elif rc in (EXIT_SETTLED, EXIT_NOT_OURS):
+            st = self.store.job_states([jid]).get(jid)
+            if st and st["state"] == "running" and st["worker_id"] == s.worker_id:
+                outcome = ("fail", ("job process exited without recording an outcome", True))
+        else:
+            outcome = ("fail", (f"job process {describe_exit(rc)}", True))
+        if outcome is not None:
+            _settle(self.store, s.worker_id, s.job, outcome, elapsed)
+
+    def _shutdown(self, give_up_s: float = 30.0) -> None:
+        """Stop every job process and hand its job back (one being cancelled ends cancelled)."""
+        if not any(self._slots):
+            return
+        for s in self._slots:
+            if s is not None and s.reason is None:
+                self._halt(s, "shutdown")
+        deadline = time.monotonic() + self.stop_grace_s + give_up_s
+        while any(self._slots) and time.monotonic() < deadline:
+            now = time.monotonic()
+            for i, s in enumerate(self._slots):
+                if s is None:
+                    continue
+                rc = s.proc.poll()
+                if rc is not None:
+                    self._ended(i, s, rc)
+                elif self._hard.is_set() or (s.kill_at is not None and now >= s.kill_at):
+                    self._kill(s)
+            time.sleep(0.05)
+        for s in self._slots:  # unkillable (uninterruptible I/O): its lease will run out
+            if s is not None:
+                log.error("worker %s: job %d's process %d did not exit", s.worker_id,
+                          s.job["id"], s.proc.pid)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m app.jobs.worker`: one worker process (what `hazardnav worker` spawns)."""
+    """`python -m app.jobs.worker`: a worker without the CLI (`hazardnav worker` is the same)."""
     ap = argparse.ArgumentParser(prog="python -m app.jobs.worker")
     ap.add_argument("--db", required=True)
     ap.add_argument("--worker-id", default=None)
@@ -408,15 +496,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--until-idle", action="store_true")
     ap.add_argument("--kinds", default=None, help="comma-separated kinds to claim")
     ap.add_argument("--concurrency", type=int, default=1)
-    ap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--nice", type=int, default=10)
+    ap.add_argument("--grace", type=float, default=3.0)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
-    worker = Worker(
-        args.db, worker_id=args.worker_id, concurrency=args.concurrency, lease_s=args.lease,
-        poll_s=args.poll, kinds=args.kinds.split(",") if args.kinds else None,
-        parent_pid=args.parent_pid,
-    )
     try:
+        worker = Worker(
+            args.db, worker_id=args.worker_id, concurrency=args.concurrency, lease_s=args.lease,
+            poll_s=args.poll, kinds=args.kinds.split(",") if args.kinds else None,
+            nice=args.nice, stop_grace_s=args.grace,
+        )
         if args.until_idle:
             worker.run_until_idle()
         else:

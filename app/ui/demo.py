@@ -67,7 +67,9 @@ def build_demo(db_path: Path, n_images: int = 60, rebuild: bool = False,
         echo(f"  world map: {paths['yaml']}")
         job_id = None
         if not store.jobs(kind="finetune", limit=1):
-            job_id = store.enqueue_job("finetune", dict(FINETUNE_PARAMS))
+            from app.jobs.submit import submit_job
+
+            job_id = submit_job(store, "finetune", dict(FINETUNE_PARAMS))
             echo(f"  queued fine-tune job {job_id} (the worker runs it; watch the Jobs tab)")
         return {"images": store.count_images(), "finetune_job": job_id,
                 "map": str(paths["yaml"])}

@@ -1,8 +1,14 @@
 """Jobs page: forms that queue work, and a live list of the newest jobs.
 
-What it shows: one form per job kind (its key settings as fields, plus a JSON box for anything
-else), and a fixed number of job rows, each with state, a progress bar, elapsed time, the last
-log lines, cancel and retry, and a link to the result (a run opens in Review).
+What it shows: one form per job kind, built from the kind's schema (app/jobs/schema.py): its
+key settings as fields, each number with the step and bounds its meaning needs (a threshold in
+[0, 1] by 0.01, a count by 1 from 1, a learning rate by 0.0001 above 0), so the browser never
+rounds a value away; plus a JSON box for any other field the schema accepts. Start checks the
+params against the schema (`submit_job`, as the CLI does): a refusal is a notification naming
+the field and its range, and nothing is queued. Below, a fixed number of job rows, each with
+state, a progress bar, elapsed time, the last log lines, cancel and retry, and a link to the
+result (a run opens in Review). Cancel stops a running job within seconds: its worker ends the
+job's process.
 
 Why fixed rows: the list is refreshed twice a second for every browser; updating the props of
 existing rows (only those that changed) costs a few small messages, while rebuilding the list
@@ -18,27 +24,16 @@ from typing import Any
 
 import viser
 
+from app.jobs.schema import Field, JobParamError, Schema
 from app.ui.notify import guarded, notify
 from app.ui.state import AppState, ClientState
 
 ROWS = 6
 LOG_LINES = 4
-
-# Key settings per kind: (param, default). Kinds not registered in this install are hidden.
-KIND_FORMS: dict[str, tuple[tuple[str, Any], ...]] = {
-    "finetune": (("arch", "context"), ("backbone", "mobilenet_v3"), ("epochs", 2),
-                 ("batch_size", 2), ("budget_minutes", 5), ("limit", 0), ("promote", True)),
-    "detect": (("model", 0), ("split", "val"), ("score_thresh", 0.5)),
-    "evaluate": (("model", 0), ("split", "test"), ("score_thresh", 0.5), ("limit", 0)),
-    "distance": (("run_id", 0),),
-    "stixels": (("model_id", 0), ("split", "val")),
-    "stixel_finetune": (("iterations", 2000), ("depth_input", "none"), ("promote", True)),
-    "synthesize": (("images", 60), ("seed", 0)),
-    "sleep": (("steps", 20), ("step_s", 0.1)),
-    "count": (("n", 200000),),
-}
-# Zero means "not given" for these (the kind then uses the active model / all images).
-ZERO_IS_UNSET = {"model", "model_id", "run_id", "limit"}
+# Kinds in this order first on the Kind dropdown; any other registered kind after them.
+KIND_ORDER = ("finetune", "detect", "evaluate", "distance", "stixels", "stixel_finetune",
+              "synthesize", "sleep", "count", "spin")
+NOT_SET = "(not set)"  # the dropdown entry of a choice field without a default
 
 
 def available_kinds() -> list[str]:
@@ -48,29 +43,100 @@ def available_kinds() -> list[str]:
         registered = set(load_all_kinds())
     except Exception:  # noqa: BLE001 - a broken kind module must not hide the page
         registered = set()
-    ordered = [k for k in KIND_FORMS if k in registered]
+    ordered = [k for k in KIND_ORDER if k in registered]
     return ordered + sorted(registered - set(ordered))
 
 
+def kind_schema(kind: str) -> Schema:
+    from app.jobs.queue import find_schema
+
+    return find_schema(kind)
+
+
+def _unset_by_zero(f: Field) -> bool:
+    """A number without a default shows 0 on the form, meaning "not given" (the active model,
+    all images): the kind then uses its own default."""
+    return f.type in ("int", "float", "ref") and f.default is None and f.form_value is None
+
+
+def number_props(f: Field) -> dict[str, Any]:
+    """add_number's initial value, min, max and step for a schema field: the step its meaning
+    needs (viser shows as many decimals as the step, value and bounds have, so 0.05 with step
+    0.01 stays 0.05), bounds from the schema (an open minimum starts one step above it)."""
+    step = f.step if f.step is not None else (1 if f.type in ("int", "ref") else 0.01)
+    if _unset_by_zero(f):
+        return {"initial_value": 0, "min": 0, "max": f.max, "step": step}
+    lo = f.min
+    if lo is not None and f.min_open:
+        lo = lo + step
+    initial = f.form_value if f.form_value is not None else f.default
+    return {"initial_value": initial, "min": lo, "max": f.max, "step": step}
+
+
+def _hint(f: Field) -> str:
+    return f"{f.help}. {f.expects()}" if f.help else f.expects()
+
+
+def start_value(f: Field) -> Any:
+    """What the form shows for a field before anyone touches it."""
+    if f.type in ("int", "float", "ref"):
+        return number_props(f)["initial_value"]
+    v = f.form_value if f.form_value is not None else f.default
+    if f.type == "choice":
+        return NOT_SET if v is None else str(v)
+    if f.type == "bool":
+        return bool(v)
+    return "" if v is None else str(v)
+
+
+def form_defaults(kind: str) -> tuple[tuple[str, Any], ...]:
+    """(field, starting value) of a kind's form, in order: what an untouched form sends."""
+    return tuple((f.name, start_value(f)) for f in kind_schema(kind).form_fields())
+
+
+def add_field(gui: Any, f: Field) -> Any:
+    """The viser input of one schema field."""
+    if f.type == "bool":
+        return gui.add_checkbox(f.name, start_value(f), hint=_hint(f))
+    if f.type == "choice":
+        options = [str(c) for c in f.choices]
+        if f.default is None:
+            options = [NOT_SET, *options]
+        return gui.add_dropdown(f.name, options, initial_value=start_value(f), hint=_hint(f))
+    if f.type in ("int", "float", "ref"):
+        return gui.add_number(f.name, hint=_hint(f), **number_props(f))
+    return gui.add_text(f.name, start_value(f), hint=_hint(f))
+
+
 def job_params(kind: str, fields: dict[str, Any], extra_json: str) -> dict:
-    """Form values -> job params: zero ids mean "not given" (the kind picks its default)."""
+    """Form values -> job params (not yet checked: `submit_job` does that). A 0 in a number
+    without a default, an empty text and "(not set)" mean "not given"; dropdown strings become
+    the schema's choices again; the JSON box adds or overrides any field."""
+    schema = kind_schema(kind)
     params: dict[str, Any] = {}
     for name, value in fields.items():
-        if name in ZERO_IS_UNSET and not value:
+        try:
+            f = schema.field(name)
+        except KeyError:
+            params[name] = value  # not in the schema: submit_job names it
             continue
+        if f.type in ("int", "float", "ref") and _unset_by_zero(f) and value == 0:
+            continue
+        if f.type in ("str", "path") and value == "":
+            continue
+        if f.type == "choice":
+            if value == NOT_SET:
+                continue
+            value = next((c for c in f.choices if str(c) == value), value)
         params[name] = value
     extra = extra_json.strip()
     if extra:
         try:
             more = json.loads(extra)
         except json.JSONDecodeError as e:
-            from labeling.errors import ValidationError
-
-            raise ValidationError(f"extra params are not JSON: {e.msg} at char {e.pos}") from e
+            raise JobParamError(f"extra params are not JSON: {e.msg} at char {e.pos}") from e
         if not isinstance(more, dict):
-            from labeling.errors import ValidationError
-
-            raise ValidationError("extra params must be a JSON object, like {\"seed\": 3}")
+            raise JobParamError("extra params must be a JSON object, like {\"seed\": 3}")
         params.update(more)
     return params
 
@@ -132,11 +198,19 @@ class JobsPage:
     summary: Any = None
     seen_progress: dict[int, list[float]] = field(default_factory=dict)
 
-    def submit(self) -> int:
+    def submit(self) -> int | None:
+        """Queue the form's job; a refusal (the field, its range) is a notification and
+        nothing is queued. Returns the job id."""
+        from app.jobs.submit import submit_job
+
         kind = self.kind.value
         fields = {name: h.value for name, h in self.forms.get(kind, {}).items()}
-        params = job_params(kind, fields, self.extra.value)
-        job_id = self.app.store.enqueue_job(kind, params)
+        try:
+            params = job_params(kind, fields, self.extra.value)
+            job_id = submit_job(self.app.store, kind, params)
+        except JobParamError as e:
+            notify(self.client, "Job not queued", str(e), "red", 12.0)
+            return None
         notify(self.client, f"Job {job_id} queued", f"{kind} {json.dumps(params)}", "green", 4.0)
         return job_id
 
@@ -188,7 +262,9 @@ class JobsPage:
         store = self.app.store
         if action == "Cancel":
             state = store.cancel_job(row.job_id)
-            notify(self.client, f"Job {row.job_id}", f"now {state}", "gray", 3.0)
+            notify(self.client, f"Job {row.job_id}",
+                   "cancelled" if state == "cancelled" else "cancel requested: its worker "
+                   "stops it within seconds", "gray", 4.0)
         elif action == "Retry":
             store.retry_job(row.job_id)
             notify(self.client, f"Job {row.job_id}", "queued again", "gray", 3.0)
@@ -230,14 +306,8 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> JobsPag
             page.folders[kind] = folder
             page.forms[kind] = {}
             with folder:
-                for name, default in KIND_FORMS.get(kind, ()):
-                    if isinstance(default, bool):
-                        h = gui.add_checkbox(name, default)
-                    elif isinstance(default, int | float):
-                        h = gui.add_number(name, default)
-                    else:
-                        h = gui.add_text(name, str(default))
-                    page.forms[kind][name] = h
+                for f in kind_schema(kind).form_fields():
+                    page.forms[kind][f.name] = add_field(gui, f)
         page.extra = gui.add_text("Extra params (JSON)", "")
         start = gui.add_button("Start job", icon=viser.Icon.PLAYER_PLAY, color="green")
     page.summary = gui.add_markdown("no jobs yet")

@@ -9,26 +9,39 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app.jobs.context import JobContext, JobFailed
+from app.jobs.context import JobContext
 from app.jobs.registry import job_kind
+from app.jobs.schema import Field, Schema
+from labeling.formats import READ_FORMATS, WRITE_FORMATS
+from labeling.records import SPLITS
+
+IMPORT = Schema("import", (
+    Field("format", "choice", choices=READ_FORMATS, required=True, form=True,
+          help="the dataset's format"),
+    Field("path", "path", required=True, form=True,
+          help="annotation file, folder or .zip archive"),
+    Field("images", "path", form=True, help="folder of the image files (if not beside)"),
+    Field("add_classes", "bool", False, form=True, help="add classes the store does not have"),
+    Field("split", "choice", choices=SPLITS, help="put every image in this split"),
+    Field("class_map", "dict", item="str", help='rename classes, e.g. {"Stairs": "staircase"}'),
+), max_minutes=12 * 60.0)
+
+EXPORT = Schema("export", (
+    Field("format", "choice", choices=WRITE_FORMATS, required=True, form=True),
+    Field("out_dir", "path", required=True, form=True, help="folder to write into"),
+    Field("split", "choice", choices=SPLITS, help="only this split (default: all)"),
+), max_minutes=12 * 60.0)
 
 
-def _require(params: dict, key: str) -> str:
-    v = params.get(key)
-    if not v or not isinstance(v, str):
-        raise JobFailed(f"param '{key}' is required (a string), got {v!r}")
-    return v
-
-
-@job_kind("import")
+@job_kind("import", schema=IMPORT)
 def import_job(ctx: JobContext, params: dict) -> dict:
     """Params: format (coco|yolo|voc|labelme|rgbd), path, images (optional folder),
     add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}).
     Result: the store's import summary."""
     from labeling.formats import read_dataset
 
-    fmt = _require(params, "format")
-    path = Path(_require(params, "path"))
+    fmt = params["format"]
+    path = Path(params["path"])
     images = Path(params["images"]) if params.get("images") else None
     opts = {k: params[k] for k in ("split", "class_map") if params.get(k)}
     ctx.progress(0.0, f"reading {fmt} from {path.name}")
@@ -49,13 +62,13 @@ def import_job(ctx: JobContext, params: dict) -> dict:
     return dict(summary) if isinstance(summary, dict) else {"summary": summary}
 
 
-@job_kind("export")
+@job_kind("export", schema=EXPORT)
 def export_job(ctx: JobContext, params: dict) -> dict:
     """Params: format, out_dir, split (optional). Result: counts written and the folder."""
     from labeling.formats import write_dataset
 
-    fmt = _require(params, "format")
-    out_dir = Path(_require(params, "out_dir"))
+    fmt = params["format"]
+    out_dir = Path(params["out_dir"])
     ctx.progress(0.0, "reading rows")
     records = ctx.store.export_records(params.get("split"))
     ctx.progress(0.1, f"writing {fmt} to {out_dir}")

@@ -5,7 +5,7 @@ in ``ctx.work_dir`` (kept across retries), so a killed or re-queued job resumes 
 checkpoint with the same optimizer state; loss lines and val metrics stream to the job log and
 progress message; the result holds the final metrics and the registered model id.
 
-Params:
+Params (each kind's schema, app/jobs/detector_params.py, lists them with their ranges):
 - finetune: arch, backbone, phases ([1, 2, 3] for context), epochs, lr, momentum,
   weight_decay, batch_size, warmup_iters, lr_steps, gamma, min_size, budget_minutes,
   backbone_weights (local path), weights (our checkpoint path or model id), nproc (torchrun
@@ -20,6 +20,7 @@ Params:
 from __future__ import annotations
 
 from app.jobs.context import JobContext, JobFailed
+from app.jobs.detector_params import DETECT, EVALUATE, FINETUNE
 from app.jobs.registry import job_kind
 from inference.detection import service
 from inference.detection.errors import BadWeights, ClassMismatch, DetectorError
@@ -41,7 +42,7 @@ def _permanent(fn):
     return wrapper
 
 
-@job_kind("finetune")
+@job_kind("finetune", schema=FINETUNE)
 @_permanent
 def finetune_job(ctx: JobContext, params: dict) -> dict:
     """Fine-tune a detector on the store's train split, validate on val, register it."""
@@ -51,7 +52,7 @@ def finetune_job(ctx: JobContext, params: dict) -> dict:
                             log=ctx.log, job_id=ctx.job_id)
 
 
-@job_kind("evaluate")
+@job_kind("evaluate", schema=EVALUATE)
 @_permanent
 def evaluate_job(ctx: JobContext, params: dict) -> dict:
     """Evaluate a detector on a split; metrics go to the model row and an evaluate run."""
@@ -65,7 +66,7 @@ def evaluate_job(ctx: JobContext, params: dict) -> dict:
     return m
 
 
-@job_kind("detect")
+@job_kind("detect", schema=DETECT)
 @_permanent
 def detect_job(ctx: JobContext, params: dict) -> dict:
     """Run a detector over images and store the detections as one run."""

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from app.jobs.context import JobContext, JobFailed
+from app.jobs.perception_params import DISTANCE, STIXEL_FINETUNE, STIXELS
 from app.jobs.registry import job_kind
 
 Progress = Callable[[float, str], None]
@@ -176,7 +177,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
     }
 
 
-@job_kind("distance")
+@job_kind("distance", schema=DISTANCE)
 def distance_job(ctx: JobContext, params: dict) -> dict:
     """Params: run_id (required); optional DistanceSettings fields (statistic, percentile,
     inner_fraction, red_m, yellow_m, footprint_radius_m, ...), mount {height, pitch, forward},
@@ -287,7 +288,7 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
     return result
 
 
-@job_kind("stixels")
+@job_kind("stixels", schema=STIXELS)
 def stixels_job(ctx: JobContext, params: dict) -> dict:
     """Params: model_id (default: the active stixels model), image_ids or split, threshold,
     batch_frames. Stores rows with source 'model:<id>'."""
@@ -432,7 +433,7 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     return out
 
 
-@job_kind("stixel_finetune")
+@job_kind("stixel_finetune", schema=STIXEL_FINETUNE)
 def stixel_finetune_job(ctx: JobContext, params: dict) -> dict:
     """Params: source (label source, default 'human'), train_split/val_split, parent_id
     (fine-tune from that model; else a fresh network with h_min, h_max, n_bins, conv, fc ...),
