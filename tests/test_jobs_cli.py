@@ -33,13 +33,18 @@ def run(db: Path, *args: str) -> int:
 
 def test_submit_parses_typed_params(db, capsys):
     assert run(db, "jobs", "submit", "sleep", "--param", "steps=3", "-p", "step_s=0.01",
-               "-p", "path=/data/x.json", "-p", "resume=false", "--priority", "2") == 0
+               "-p", "resume=false", "--priority", "2") == 0
     jid = int(capsys.readouterr().out.strip())
     with Store.open(db) as s:
         job = s.job(jid)
-    assert job["params"] == {"steps": 3, "step_s": 0.01, "path": "/data/x.json",
-                             "resume": False}
+    assert job["params"] == {"steps": 3, "step_s": 0.01, "resume": False}
     assert job["priority"] == 2 and job["state"] == "queued"
+    assert run(db, "jobs", "submit", "import", "-p", "format=coco", "-p",
+               "path=/data/x.json", "-p", "class_map={\"Stairs\": \"staircase\"}") == 0
+    jid = int(capsys.readouterr().out.strip())
+    with Store.open(db) as s:
+        assert s.job(jid)["params"] == {"format": "coco", "path": "/data/x.json",
+                                        "class_map": {"Stairs": "staircase"}}
 
     assert run(db, "jobs", "submit", "count", "--params-json", '{"n": 7}',
                "--max-attempts", "1") == 0
@@ -57,6 +62,47 @@ def test_submit_refuses_bad_input_in_one_line(db, capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     with Store.open(db) as s:
         assert s.jobs() == []
+
+
+def test_submit_refuses_a_bad_value_naming_the_field_and_range(db, capsys):
+    """`jobs submit finetune -p epochs=-3` used to queue a training that hung at 0 %."""
+    cases = [
+        (["-p", "epochs=-3"], "finetune: field 'epochs' must be an integer in [1, 1000], got -3"),
+        (["-p", "lr=NaN"], "finetune: field 'lr' must be a finite number in (0, 10], got NaN"),
+        (["-p", "lr=Infinity"], "field 'lr' must be a finite number in (0, 10], got Infinity"),
+        (["-p", "batch_size=-2"], "field 'batch_size' must be an integer in [1, 256], got -2"),
+        (["-p", "batch_size=two"], "field 'batch_size' must be an integer in [1, 256], "
+                                   'got "two"'),
+        (["-p", "epochs=2.5"], "field 'epochs' must be an integer in [1, 1000], got 2.5"),
+        (["-p", "backbone=vgg"], "field 'backbone' must be one of "),
+        (["-p", "epoch=3"], "finetune: unknown field 'epoch'; known: arch, augment, backbone"),
+        (["--params-json", '{"promote": "yes"}'], "field 'promote' must be true or false"),
+    ]
+    for args, message in cases:
+        assert run(db, "jobs", "submit", "finetune", *args) == 1, args
+        err = capsys.readouterr().err
+        assert message in err, (args, err)
+        assert len(err.strip().splitlines()) == 1  # one line, no traceback
+    assert run(db, "jobs", "submit", "sleep", "-p", "steps=-1") == 1
+    assert "sleep: field 'steps' must be an integer in [0, 1000000], got -1" in \
+        capsys.readouterr().err
+    with Store.open(db) as s:
+        assert s.jobs() == []  # nothing queued
+    # a refused submit does not create a store either
+    fresh = db.with_name("never.db")
+    assert main(["--db", str(fresh), "jobs", "submit", "sleep", "-p", "steps=-1"]) == 1
+    assert not fresh.exists()
+
+
+def test_params_lists_what_a_kind_accepts(db, capsys):
+    assert run(db, "jobs", "params", "finetune") == 0
+    out = capsys.readouterr().out
+    lines = {line.split()[0]: line for line in out.splitlines()[1:]}
+    assert "an integer in [1, 1000]; default 12" in lines["epochs"]
+    assert "a finite number in (0, 10]; default 0.004" in lines["lr"]
+    assert {"arch", "budget_minutes", "rpn_post_nms_top_n_test"} <= set(lines)
+    assert run(db, "jobs", "params", "nope") == 1
+    assert "unknown job kind 'nope'" in capsys.readouterr().err
 
 
 def test_list_show_cancel_retry(db, capsys):

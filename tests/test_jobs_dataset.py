@@ -1,4 +1,5 @@
-"""The `import` and `export` job kinds, run by a worker on real files."""
+"""The `import` and `export` job kinds, run by a worker on real files; a killed import leaves
+the store as it was."""
 
 from __future__ import annotations
 
@@ -17,17 +18,17 @@ if not hasattr(formats, "read_dataset"):
     pytest.skip("labeling.formats.read_dataset not available yet", allow_module_level=True)
 
 
-def _coco(tmp: Path, class_name: str = "staircase") -> Path:
+def _coco(tmp: Path, class_name: str = "staircase", n: int = 3) -> Path:
     images = tmp / "images"
     images.mkdir()
     rng = np.random.default_rng(0)
     entries, anns = [], []
-    for i in range(3):
+    for i in range(n):
         img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
         cv2.imwrite(str(images / f"im{i}.png"), img)
         entries.append({"id": i + 1, "file_name": f"im{i}.png", "width": 64, "height": 48})
         anns.append({"id": i + 1, "image_id": i + 1, "category_id": 1,
-                     "bbox": [4 + i, 5, 20, 10], "area": 200, "iscrowd": 0})
+                     "bbox": [4 + i % 30, 5, 20, 10], "area": 200, "iscrowd": 0})
     path = tmp / "ann.json"
     path.write_text(json.dumps({"images": entries, "annotations": anns,
                                 "categories": [{"id": 1, "name": class_name}]}))
@@ -105,3 +106,81 @@ def test_import_job_with_add_classes(tmp_path):
     assert store.job(jid)["state"] == "done", store.job(jid)["error"]
     assert "wet_floor" in [c["name"] for c in store.classes()]
     store.close()
+
+
+def _write_lock_held(db: Path) -> bool:
+    """Whether another connection holds the database's write lock (an open write
+    transaction): a BEGIN IMMEDIATE that may not wait fails."""
+    import sqlite3
+
+    probe = sqlite3.connect(db, timeout=0, isolation_level=None)
+    try:
+        probe.execute("BEGIN IMMEDIATE")
+        probe.execute("ROLLBACK")
+        return False
+    except sqlite3.OperationalError:
+        return True
+    finally:
+        probe.close()
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs /proc")
+def test_an_import_killed_mid_transaction_leaves_the_store_unchanged(tmp_path):
+    """SIGKILL (the OOM killer) hits the job process while its import transaction is open:
+    SQLite drops the uncommitted rows, the job fails (its one attempt), and a retry imports
+    everything from a clean start."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    n = 3000  # enough files that the rows take a moment to write
+    ann = _coco(tmp_path, n=n)
+    db = tmp_path / "d.db"
+    store = Store.open(db)
+    before = _dataset_info(store)
+    jid = store.enqueue_job("import", {"format": "coco", "path": str(ann),
+                                       "images": str(tmp_path / "images")}, max_attempts=1)
+    worker = subprocess.Popen([sys.executable, "-m", "app.jobs.worker", "--db", str(db),
+                               "--kinds", "import", "--poll", "0.05", "--until-idle"],
+                              cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + 60
+        killed = False
+        while time.monotonic() < deadline and not killed:
+            job = store.job(jid)
+            if job["state"] != "queued" and job["state"] != "running":
+                break
+            if job["state"] == "running" and job["progress"] >= 0.4 and \
+                    _write_lock_held(db) and (time.sleep(0.05) or _write_lock_held(db)):
+                for pid in _job_processes(db):
+                    os.kill(pid, signal.SIGKILL)
+                    killed = True
+            time.sleep(0.01)
+        assert killed, f"never saw the import's transaction open: {store.job(jid)}"
+        assert worker.wait(60) == 0
+    finally:
+        if worker.poll() is None:
+            worker.kill()
+    job = store.job(jid)
+    assert job["state"] == "failed" and job["error"] == "job process killed by SIGKILL", job
+    assert _dataset_info(store) == before  # no image, box or class row of the import
+    store.retry_job(jid)
+    _work(db)
+    assert store.job(jid)["state"] == "done"
+    assert store.count_images() == n
+    store.close()
+
+
+def _job_processes(db: Path) -> list[int]:
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"app.jobs.job_process" in cmd and str(db).encode() in cmd:
+                pids.append(int(proc.name))
+    return pids
