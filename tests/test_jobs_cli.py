@@ -75,7 +75,7 @@ def test_submit_refuses_a_bad_value_naming_the_field_and_range(db, capsys):
                                    'got "two"'),
         (["-p", "epochs=2.5"], "field 'epochs' must be an integer in [1, 1000], got 2.5"),
         (["-p", "backbone=vgg"], "field 'backbone' must be one of "),
-        (["-p", "epoch=3"], "finetune: unknown field 'epoch'; known: arch, augment, backbone"),
+        (["-p", "epoch=3"], "finetune: unknown field 'epoch' (did you mean 'epochs'?); known: arch, augment"),
         (["--params-json", '{"promote": "yes"}'], "field 'promote' must be true or false"),
     ]
     for args, message in cases:

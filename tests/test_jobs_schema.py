@@ -62,7 +62,8 @@ def test_refusals_name_kind_field_value_and_range():
         "import: field 'path' is required")
     assert refusal("sleep", [1, 2]) == "sleep: params must be a JSON object, got [1, 2]"
     unknown = refusal("sleep", {"stpes": 3, "zzz": 1})
-    assert unknown == ("sleep: unknown field 'stpes' (also 'zzz'); known: crash_at, "
+    assert unknown == ("sleep: unknown field 'stpes' (did you mean 'steps'?) (also 'zzz'); "
+                       "known: crash_at, "
                        "crash_attempts, fail_at, fail_attempts, permanent, resume, step_s, steps")
 
 

@@ -1,5 +1,7 @@
 """Jobs page in a real browser: a job started from the form runs on a real worker process,
-its progress bar is seen moving in the page, it reaches done, and cancel/retry work."""
+its progress bar is seen moving in the page, it reaches done, and cancel/retry work; number
+fields keep what is typed (0.05 stays 0.05), and a value the kind's schema refuses is a
+notification naming the field and its range, with nothing queued."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+import app.cli.main  # noqa: F401 - first: app.cli.serve alone hits an import cycle via ros.py
 from app.cli.serve import WorkerProcess
 from tests.browser import RunningUI, open_browser, screenshot, wait_until
 
@@ -101,6 +104,64 @@ def test_a_bad_form_value_becomes_a_notification_not_a_crash(ui, browser):
     page.get_by_text("extra params are not JSON").first.wait_for(timeout=20_000)
     assert len(store.jobs(limit=1000)) == n  # nothing queued
     jobs.extra.value = ""
+
+
+def _input(page, handle):
+    """The <input> of a viser GUI handle (viser gives it the handle's uuid as its id)."""
+    return page.locator(f"[id='{handle._impl.uuid}']")
+
+
+def _show_form(page, jobs, kind: str) -> None:
+    jobs.kind.value = kind
+    wait_until(lambda: jobs.folders[kind].visible, what=f"{kind} form shown")
+    _input(page, next(iter(jobs.forms[kind].values()))).first.wait_for(timeout=20_000)
+
+
+def test_number_fields_keep_the_decimals_their_meaning_needs(ui, browser):
+    """A score threshold typed as 0.05 used to become 0 (one decimal, from the 0.5 default)."""
+    page, cid, cs = ui.connect(browser, name="carol")
+    page.get_by_role("tab", name="Jobs").click()
+    jobs = cs.pages["jobs"]
+    _show_form(page, jobs, "detect")
+    thr = jobs.forms["detect"]["score_thresh"]
+    box = _input(page, thr)
+    box.fill("0.05")
+    box.press("Tab")
+    wait_until(lambda: thr.value == 0.05, what=f"score_thresh 0.05 (is {thr.value})")
+    assert box.input_value() == "0.05"
+    _show_form(page, jobs, "finetune")
+    budget = jobs.forms["finetune"]["budget_minutes"]
+    box = _input(page, budget)
+    box.fill("2.5")
+    box.press("Tab")
+    wait_until(lambda: budget.value == 2.5, what=f"budget 2.5 (is {budget.value})")
+    assert (budget.step, budget.min) == (0.5, 0.5)
+    epochs = jobs.forms["finetune"]["epochs"]
+    assert (epochs.step, epochs.min, epochs.max) == (1, 1, 1000)
+
+
+def test_a_refused_value_is_a_notification_naming_the_field_and_nothing_is_queued(ui, browser):
+    page, cid, cs = ui.connect(browser, name="carol")
+    page.get_by_role("tab", name="Jobs").click()
+    jobs = cs.pages["jobs"]
+    store = ui.ui.state.store
+    n = len(store.jobs(limit=1000))
+    _show_form(page, jobs, "finetune")
+    jobs.extra.value = '{"epochs": -3}'
+    page.get_by_role("button", name="Start job").click()
+    page.get_by_text("Job not queued").first.wait_for(timeout=20_000)
+    page.get_by_text("finetune: field 'epochs' must be an integer in [1, 1000], got -3"
+                     ).first.wait_for(timeout=20_000)
+    jobs.extra.value = '{"lr": 0}'
+    page.get_by_role("button", name="Start job").click()
+    page.get_by_text("finetune: field 'lr' must be a finite number in (0, 10], got 0"
+                     ).first.wait_for(timeout=20_000)
+    jobs.extra.value = '{"epoch": 3}'
+    page.get_by_role("button", name="Start job").click()
+    page.get_by_text("finetune: unknown field 'epoch'").first.wait_for(timeout=20_000)
+    assert len(store.jobs(limit=1000)) == n  # nothing queued
+    jobs.extra.value = ""
+    screenshot(page, "jobs_refused")
 
 
 def _tiny_detector(store) -> int:

@@ -18,6 +18,7 @@ fields, with the step and bounds their meaning needs, so the browser does not ro
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 from collections.abc import Callable, Iterable
@@ -305,7 +306,9 @@ class Schema:
         unknown = sorted(k for k in params if k not in known)
         if unknown:
             also = f" (also {', '.join(repr(u) for u in unknown[1:])})" if unknown[1:] else ""
-            raise JobParamError(f"{self.kind}: unknown field '{unknown[0]}'{also}; known: "
+            close = difflib.get_close_matches(str(unknown[0]), list(known), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise JobParamError(f"{self.kind}: unknown field '{unknown[0]}'{hint}{also}; known: "
                                 f"{', '.join(sorted(known))}")
         out: dict[str, Any] = {}
         for f in self.fields:
