@@ -47,7 +47,8 @@ def _bare(conn: sqlite3.Connection, ids: list[int]) -> float:
 
 
 def _worker_end_to_end(tmp: Path, n: int) -> float:
-    """Whole jobs through the real Worker (claim, heartbeat thread, kind, finish) in-process."""
+    """Whole jobs through the real Worker: claim, schema check, a job process per job (its
+    Python start-up is most of a trivial job's cost), heartbeat thread, kind, finish."""
     from app.jobs.worker import Worker
     from labeling.store import Store
 
@@ -92,7 +93,7 @@ def run(full: bool = False) -> dict:
         left = store.job_counts()["queued"]
         bare_conn.close()
         store.close()
-        worker_per_s = _worker_end_to_end(Path(tmp), 2000 if full else 300)
+        worker_per_s = _worker_end_to_end(Path(tmp), 100 if full else 20)
     if left != 0:
         raise RuntimeError(f"{left} jobs still queued: claim skipped some")
     ours, loop, bare = (statistics.median(r) for r in (ours_r, loop_r, bare_r))
@@ -101,7 +102,7 @@ def run(full: bool = False) -> dict:
         ("claim_job + finish_job (ours)", ours, "cycles/s"),
         ("requeue_expired + claim + finish", loop, "cycles/s"),
         ("bare sqlite3 UPDATE + UPDATE", bare, "cycles/s"),
-        ("Worker end to end, trivial jobs", worker_per_s, "jobs/s"),
+        ("Worker end to end, trivial jobs", worker_per_s, "jobs/s (one process each)"),
     ]
     print(f"job queue: {m} cycles in {blocks} alternating blocks, on-disk WAL store, "
           f"synchronous=NORMAL; medians of per-block rates")
