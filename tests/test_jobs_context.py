@@ -1,5 +1,5 @@
-"""JobContext + HeartbeatThread in-process: throttled progress writes, cancel, lost lease, and
-an in-process Worker running demo kinds."""
+"""JobContext + HeartbeatThread in-process: throttled progress writes, cancel, lost lease; and a
+Worker object in this process running demo kinds (each job in its own process)."""
 
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ def test_lost_lease_stops_the_job(tmp_path):
     store.close()
 
 
-def test_in_process_worker_runs_until_idle(tmp_path):
+def test_worker_object_runs_until_idle(tmp_path):
     db = tmp_path / "w.db"
     store = Store.open(db)
     a = store.enqueue_job("count", {"n": 3000})

@@ -142,7 +142,7 @@ def test_an_import_killed_mid_transaction_leaves_the_store_unchanged(tmp_path):
     before = _dataset_info(store)
     jid = store.enqueue_job("import", {"format": "coco", "path": str(ann),
                                        "images": str(tmp_path / "images")}, max_attempts=1)
-    worker = subprocess.Popen([sys.executable, "-m", "app.jobs.worker", "--db", str(db),
+    worker = subprocess.Popen([sys.executable, "-m", "app.cli.main", "--db", str(db), "worker",
                                "--kinds", "import", "--poll", "0.05", "--until-idle"],
                               cwd=Path(__file__).resolve().parents[1])
     try:

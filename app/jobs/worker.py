@@ -33,7 +33,6 @@ until it has used `max_attempts`. Concurrency N is N job slots of this one proce
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import signal
@@ -485,36 +484,3 @@ class Worker:
                 log.error("worker %s: job %d's process %d did not exit", s.worker_id,
                           s.job["id"], s.proc.pid)
 
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m app.jobs.worker`: a worker without the CLI (`hazardnav worker` is the same)."""
-    ap = argparse.ArgumentParser(prog="python -m app.jobs.worker")
-    ap.add_argument("--db", required=True)
-    ap.add_argument("--worker-id", default=None)
-    ap.add_argument("--lease", type=float, default=30.0)
-    ap.add_argument("--poll", type=float, default=0.5)
-    ap.add_argument("--until-idle", action="store_true")
-    ap.add_argument("--kinds", default=None, help="comma-separated kinds to claim")
-    ap.add_argument("--concurrency", type=int, default=1)
-    ap.add_argument("--nice", type=int, default=10)
-    ap.add_argument("--grace", type=float, default=3.0)
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
-    try:
-        worker = Worker(
-            args.db, worker_id=args.worker_id, concurrency=args.concurrency, lease_s=args.lease,
-            poll_s=args.poll, kinds=args.kinds.split(",") if args.kinds else None,
-            nice=args.nice, stop_grace_s=args.grace,
-        )
-        if args.until_idle:
-            worker.run_until_idle()
-        else:
-            worker.run_forever()
-    except HazardnavError as e:
-        print(f"Error: {e}", file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
