@@ -26,6 +26,9 @@ class BoxRecord:
     occlusion: str = "unknown"
     score: float | None = None
     source: str = "human"
+    # the outlines the box was made from ([[x, y], ...] per part, pixels), when the format has
+    # them (labelme polygons, a group_id's parts); kept for mask work, the store keeps boxes
+    polygons: list[list[tuple[float, float]]] | None = None
 
 
 @dataclass
@@ -52,7 +55,8 @@ class ImageRecord:
     capture_time: float | None = None
     pose: tuple[float, float, float] | None = None  # (x, y, yaw) in the map frame
     stixels: list[int | None] | None = None  # obstacle row per 20-px stripe, None = free
-    meta: dict | None = None  # stored as the image's meta: what a format has no field for (camera_mount)
+    meta: dict | None = None  # stored as the image's meta: what a format has no field for
+    # (camera_mount, labelme flags as "tags", a 7-Scenes pose as "camera_to_world")
 
 
 @dataclass
@@ -61,3 +65,6 @@ class DatasetRecords:
 
     classes: list[str] = field(default_factory=list)
     images: list[ImageRecord] = field(default_factory=list)
+    # one line each, naming the file: what the reader left out or changed and the user should
+    # know (a depth frame with no valid pixel, a class no box uses...); the CLI prints them
+    warnings: list[str] = field(default_factory=list)

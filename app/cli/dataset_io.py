@@ -61,7 +61,8 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
         def progress(f: float) -> None:
             bar.update(int(100 * f) - bar.n)
 
-        records = read_dataset(fmt, path, images, progress=progress, class_map=mapping, **opts)
+        records = read_dataset(fmt, path, images, progress=progress, class_map=mapping,
+                               follow_symlinks=_follow_symlinks(), **opts)
     if meta:
         for rec in records.images:
             rec.meta = {**(rec.meta or {}), **meta}
@@ -75,6 +76,10 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
             rename_classes(records, near)
             if not as_json:
                 click.echo("matched classes: " + ", ".join(f"{a} -> {b}" for a, b in near.items()))
+        if not add_classes:
+            from labeling.formats import drop_unused_classes
+
+            drop_unused_classes(records, store.class_names())
         with tqdm(total=len(records.images), desc="storing", unit="img", leave=False,
                   disable=as_json) as bar:
 
@@ -86,8 +91,11 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
     finally:
         store.close()
     if as_json:
+        if records.warnings:
+            summary = {**summary, "warnings": records.warnings}
         click.echo(json.dumps(summary, default=str))
         return
+    _print_warnings(records.warnings)
     added = summary.get("classes_added") or []
     click.echo(f"imported {summary.get('images', len(records.images))} images "
                f"({summary.get('images_existing', 0)} already stored), "
@@ -95,7 +103,27 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
                + (f"; added classes: {', '.join(added)}" if added else ""))
 
 
+def _print_warnings(lines: list[str], most: int = 10) -> None:
+    """What the reader left out or changed, one line each (the first `most`, then a count)."""
+    for line in lines[:most]:
+        click.echo(f"warning: {line}", err=True)
+    if len(lines) > most:
+        click.echo(f"warning: ... and {len(lines) - most} more like these", err=True)
+
+
+def _follow_symlinks() -> bool:
+    ctx = click.get_current_context(silent=True)
+    return bool(ctx is not None and ctx.meta.get("hazardnav.follow_symlinks"))
+
+
+_follow_symlinks_option = click.option(
+    "--follow-symlinks", is_flag=True, expose_value=False,
+    callback=lambda ctx, _p, v: ctx.meta.__setitem__("hazardnav.follow_symlinks", v),
+    help="Accept image and depth files reached through symbolic links that lead out of the "
+         "dataset folder (refused by default).")
+
 _common = [
+    _follow_symlinks_option,
     click.option("--add-classes", is_flag=True, help="Add classes the store does not have."),
     click.option("--map", "class_map", multiple=True, metavar="OLD=NEW",
                  help="Rename a class while importing (repeatable), e.g. --map Stairs=staircase."),
@@ -166,6 +194,7 @@ def register(cli: click.Group) -> None:
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Put every frame in this split (default: train).")
     @camera_mount_options
+    @_follow_symlinks_option
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @pass_ctx
     def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,

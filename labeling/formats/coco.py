@@ -31,7 +31,6 @@ from labeling.formats.common import (
     Progress,
     all_classes,
     as_number,
-    as_size,
     check_box,
     check_split,
     find_image,
@@ -40,14 +39,17 @@ from labeling.formats.common import (
     get_str,
     image_size,
     load_json,
+    occlusion_value,
     read_bytes,
     report,
     split_alias,
+    stated_size,
     type_name,
     unique_names,
     write_image,
 )
-from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
+from labeling.limits import max_pixels
+from labeling.records import SPLITS, BoxRecord, DatasetRecords, ImageRecord
 
 
 def _split_word(json_path: Path) -> str | None:
@@ -150,6 +152,7 @@ def _read_doc(path: Path, doc: dict, anns: list | None, images: Path | None, spl
 
     recs: dict[object, ImageRecord] = {}
     hit_dir: str | None = None
+    limit = max_pixels()
     imgs = get_list(doc, "images", path, "images")
     n_total = len(imgs) + 1
     for i, im in enumerate(imgs):
@@ -178,11 +181,11 @@ def _read_doc(path: Path, doc: dict, anns: list | None, images: Path | None, spl
             raise ImportFormatError(path, f"{fld}.file_name", f"image file '{name}' not found "
                                     f"(looked in {', '.join(str(d) for d in dict.fromkeys(search_dirs))})")
         w, h = im.get("width"), im.get("height")
-        if type(w) is int and type(h) is int and 0 < w <= MAX_IMAGE_SIZE and 0 < h <= MAX_IMAGE_SIZE:
-            pass  # what as_size would return; it words the problem in every other case
+        if (type(w) is int and type(h) is int and 0 < w <= MAX_IMAGE_SIZE and 0 < h <= MAX_IMAGE_SIZE
+                and w * h <= limit):
+            pass  # what stated_size would return; it words the problem in every other case
         elif "width" in im or "height" in im:
-            w = as_size(im.get("width"), path, f"{fld}.width")
-            h = as_size(im.get("height"), path, f"{fld}.height")
+            w, h = stated_size(im.get("width"), im.get("height"), path, f"{fld}.width", f"{fld}.height")
         else:
             w, h = image_size(file)
         recs[iid] = ImageRecord(name=rel, width=w, height=h, file=file, split=the_split)
@@ -321,8 +324,8 @@ def _read_ann(a: object, i: int, path: Path, recs: dict, cat_names: dict) -> tup
     if "score" in a and a["score"] is not None:
         extra["score"] = as_number(a["score"], path, f"{fld}.score")
     attrs = a.get("attributes")
-    if isinstance(attrs, dict) and attrs.get("occlusion") in OCCLUSION_LEVELS:
-        extra["occlusion"] = attrs["occlusion"]
+    if isinstance(attrs, dict) and attrs.get("occlusion") is not None:
+        extra["occlusion"] = occlusion_value(attrs["occlusion"], path, f"{fld}.attributes.occlusion")
     box = check_box(path, f"{fld}.bbox", cls, x, y, x + w, y + h, rec.width, rec.height, **extra)
     return box, rec
 

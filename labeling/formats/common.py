@@ -21,8 +21,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from labeling.errors import ImportFormatError
-from labeling.records import SPLITS, BoxRecord, DatasetRecords, ImageRecord
+from labeling.errors import ImportFormatError, ValidationError
+from labeling.limits import check_pixels
+from labeling.records import OCCLUSION_LEVELS, SPLITS, BoxRecord, DatasetRecords, ImageRecord
 
 BOX_SLOP_PX = 1.0
 MAX_IMAGE_SIZE = 1_000_000  # px: a larger width or height is a corrupt file, not an image
@@ -158,6 +159,50 @@ def as_size(v: Any, file: Path, field: str) -> int:
     return int(f)
 
 
+def pixel_limit(width: int, height: int, file: object, field: str | None = None) -> None:
+    """Refuse a stated or header size over the pixel limit (labeling/limits.py) before anything
+    decodes the image: a 20000x20000 PNG is kilobytes on disk and gigabytes decoded."""
+    try:
+        check_pixels(width, height, "image")
+    except ValidationError as e:
+        raise ImportFormatError(file, field, str(e).removeprefix("image: ")) from None
+
+
+def stated_size(w: Any, h: Any, file: Path, wfield: str, hfield: str) -> tuple[int, int]:
+    """An annotation's own (width, height), each a positive integer, within the pixel limit
+    (the header is not read when the annotation states the size, so the limit is checked here)."""
+    width, height = as_size(w, file, wfield), as_size(h, file, hfield)
+    pixel_limit(width, height, file, f"{wfield}, {hfield}")
+    return width, height
+
+
+def occlusion_value(v: Any, file: Path, field: str, aliases: dict | None = None) -> str:
+    """An occlusion level as the store keeps it; an unknown value is refused naming it (it used
+    to become "unknown" without a word, and the user's labels were lost)."""
+    if isinstance(v, str) and v.strip().lower() in OCCLUSION_LEVELS:
+        return v.strip().lower()
+    key = v.strip() if isinstance(v, str) else v
+    if aliases and not isinstance(key, bool) and key in aliases:
+        return aliases[key]
+    accepted = list(OCCLUSION_LEVELS) + [str(a) for a in (aliases or {})]
+    raise ImportFormatError(file, field, f"unknown occlusion level {v!r} (accepted: {', '.join(accepted)})")
+
+
+def printable(text: object) -> str:
+    """Text safe to print and to store: the bytes of a file name that is not UTF-8 (which
+    Python keeps as lone surrogates) shown as \\xNN, instead of a UnicodeEncodeError later."""
+    s = str(text)
+    try:
+        s.encode("utf-8")
+        return s
+    except UnicodeEncodeError:
+        pass
+    try:
+        return s.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:
+        return s.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def check_box(file: Path, field: str, cls: str, x1: float, y1: float, x2: float, y2: float,
               width: int, height: int, **extra: Any) -> BoxRecord:
     """Validate a pixel xyxy box against its image (see the module docstring for the policy)."""
@@ -192,6 +237,7 @@ def image_size(path: Path | None = None, data: bytes | None = None, *, label: ob
         raise ImportFormatError(where, None, f"not a readable image ({type(e).__name__}: {e})") from None
     if w <= 0 or h <= 0:
         raise ImportFormatError(where, None, f"image has size {w}x{h}")
+    pixel_limit(int(w), int(h), where)
     return int(w), int(h)
 
 

@@ -16,13 +16,14 @@ from pathlib import Path
 from labeling.errors import ImportFormatError
 from labeling.formats.common import (
     Progress,
-    as_size,
     check_box,
     check_split,
     find_image,
+    occlusion_value,
     parse_number,
     report,
     split_alias,
+    stated_size,
 )
 from labeling.formats.voc import parse_xml
 from labeling.records import DatasetRecords, ImageRecord
@@ -61,8 +62,9 @@ def read_cvat(path: Path, images: Path | None = None, *, split: str | None = Non
             if file is None:
                 raise ImportFormatError(f, f"{fld}.name", f"image file '{name}' not found "
                                         f"(looked in {', '.join(str(d) for d in dirs)})")
-            w = as_size(parse_number(im.get("width"), f, f"{fld}.width"), f, f"{fld}.width")
-            h = as_size(parse_number(im.get("height"), f, f"{fld}.height"), f, f"{fld}.height")
+            w, h = stated_size(parse_number(im.get("width"), f, f"{fld}.width"),
+                               parse_number(im.get("height"), f, f"{fld}.height"), f,
+                               f"{fld}.width", f"{fld}.height")
             rec = ImageRecord(name=rel, width=w, height=h, file=file, split=sp)
             for j, sh in enumerate(list(im)):
                 sfld = f"{fld}.{sh.tag}[{j}]"
@@ -90,7 +92,9 @@ def read_cvat(path: Path, images: Path | None = None, *, split: str | None = Non
                         raise ImportFormatError(f, f"{sfld}.points", "a polygon needs >= 3 points")
                     x1, x2 = min(p[0] for p in pts), max(p[0] for p in pts)
                     y1, y2 = min(p[1] for p in pts), max(p[1] for p in pts)
-                occ = {"1": "high", "0": "low"}.get(sh.get("occluded", ""), "unknown")
+                occ = sh.get("occluded")
+                occ = "unknown" if occ is None else occlusion_value(occ, f, f"{sfld}.occluded",
+                                                                    {"1": "high", "0": "low"})
                 rec.boxes.append(check_box(f, sfld, label, x1, y1, x2, y2, w, h, occlusion=occ))
                 if label not in out.classes:
                     out.classes.append(label)

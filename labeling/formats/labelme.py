@@ -1,10 +1,17 @@
-"""labelme JSON (one file per image) <-> records.
+"""labelme JSON (one file per image) <-> records, read as labelme's own labelme2coco reads it.
 
 Reading takes a folder (searched recursively) of labelme JSON files. The image is `imagePath`
 relative to the JSON file; when that file is missing but `imageData` (base64) is embedded, the
-embedded bytes are used. Shapes become boxes: `rectangle` / `mask` (two corners, any order),
-`polygon` and `circle` (their bounding box). `point`, `line`, `linestrip` shapes are not boxes
-and are skipped. The split is the first folder named train/val/valid/test on the path, else train.
+embedded bytes are used. Shapes become objects as labelme's examples/instance_segmentation/
+labelme2coco.py makes them: shapes with the same `label` and `group_id` are ONE object (its box
+the union of their extents; each part's outline kept in `BoxRecord.polygons` for masks), a shape
+with `group_id` null is an object of its own. `rectangle` / `mask` (two corners, any order),
+`polygon` and `circle` have an extent; `point`, `line`, `linestrip` mark no object and are
+skipped. The labels `__ignore__` and `_background_` are not classes: their shapes are skipped.
+When a `labels.txt` is present (labelme2coco's --labels), it is the class list and shapes with a
+label not in it are skipped, counted in a warning. The image-level `flags` that are true become
+the image's tags (meta "tags"). The split is the first folder named train/val/valid/test on the
+path, else train.
 
 Writing produces `<split>/<stem>.json` + `<split>/<image>` (imagePath relative, imageData null)
 and `labels.txt` (the class list, read back when present). Coordinates are written exactly.
@@ -16,6 +23,7 @@ import base64
 import binascii
 import json
 import math
+from collections import Counter
 from pathlib import Path
 
 from labeling.errors import ImportFormatError
@@ -23,7 +31,6 @@ from labeling.formats.common import (
     Progress,
     all_classes,
     as_number,
-    as_size,
     check_box,
     check_split,
     folder_split,
@@ -32,17 +39,23 @@ from labeling.formats.common import (
     get_str,
     image_size,
     load_json,
+    occlusion_value,
     read_per_file,
     read_text,
     report,
+    stated_size,
     type_name,
     unique_names,
     walk_files,
     write_image,
 )
-from labeling.records import OCCLUSION_LEVELS, DatasetRecords, ImageRecord
+from labeling.records import DatasetRecords, ImageRecord
 
 _SKIPPED_SHAPES = {"point", "points", "line", "linestrip"}
+
+
+IGNORED_LABELS = ("__ignore__", "_background_")  # labelme's own: regions to ignore, not classes
+_CIRCLE_SIDES = 24
 
 
 def read_labelme(path: Path, images: Path | None = None, *, split: str | None = None,
@@ -58,17 +71,25 @@ def read_labelme(path: Path, images: Path | None = None, *, split: str | None = 
     if not files:
         raise ImportFormatError(root, None, "no labelme JSON files found")
     classes: list[str] = []
+    allowed: set[str] | None = None
     labels = root / "labels.txt"
     if labels.is_file():
         classes = [c.strip() for c in read_text(labels).splitlines()
-                   if c.strip() and not c.strip().startswith("__") and c.strip() != "_background_"]
-    return read_per_file(files, root, classes,
-                         lambda rel: forced or folder_split(rel) or "train",
-                         lambda f, sp: _read_one(f, images, sp), progress)
+                   if c.strip() and c.strip() not in IGNORED_LABELS]
+        allowed = set(classes)
+    unlisted: Counter = Counter()
+    out = read_per_file(files, root, classes,
+                        lambda rel: forced or folder_split(rel) or "train",
+                        lambda f, sp: _read_one(f, images, sp, allowed, unlisted), progress)
+    if unlisted:
+        out.warnings.append(
+            f"{labels}: skipped {sum(unlisted.values())} objects whose label is not in it, as "
+            f"labelme2coco does: " + ", ".join(f"{k} ({n})" for k, n in unlisted.most_common()))
+    return out
 
 
-def _read_one(f: Path, images: Path | None, split: str) -> ImageRecord:
-    doc = get_dict(load_json(f), f, "(top level)")
+def _image_file(f: Path, doc: dict, images: Path | None) -> tuple[str, Path | None, bytes | None]:
+    """(imagePath as written, the image file or None, embedded imageData bytes or None)."""
     ipath = get_str(doc, "imagePath", f, "imagePath")
     rel = ipath.replace("\\", "/")
     dirs = [f.parent] + ([Path(images)] if images is not None else [])
@@ -95,52 +116,108 @@ def _read_one(f: Path, images: Path | None, split: str) -> ImageRecord:
             data = base64.b64decode(emb, validate=True)
         except (binascii.Error, ValueError):
             raise ImportFormatError(f, "imageData", "not valid base64") from None
+    return rel, file, data
+
+
+def _read_one(f: Path, images: Path | None, split: str, allowed: set[str] | None = None,
+              unlisted: Counter | None = None) -> ImageRecord:
+    doc = get_dict(load_json(f), f, "(top level)")
+    rel, file, data = _image_file(f, doc, images)
     if "imageWidth" in doc or "imageHeight" in doc:
-        w = as_size(doc.get("imageWidth"), f, "imageWidth")
-        h = as_size(doc.get("imageHeight"), f, "imageHeight")
+        w, h = stated_size(doc.get("imageWidth"), doc.get("imageHeight"), f, "imageWidth", "imageHeight")
     else:
         w, h = image_size(file, data, label=f)
     if data is not None:
         image_size(None, data, label=f"{f} (imageData)")  # must be a real image
     rec = ImageRecord(name=Path(rel).name, width=w, height=h, file=file, data=data, split=split)
+    tags = _flag_tags(doc.get("flags"), f)
+    if tags:
+        rec.meta = {"tags": tags}
+    # shapes sharing (label, group_id) are one object, as labelme2coco groups them
+    groups: dict[tuple, list[tuple[str, list[tuple[float, float]], dict]]] = {}
     for k, s in enumerate(get_list(doc, "shapes", f, "shapes")):
         fld = f"shapes[{k}]"
-        get_dict(s, f, fld)
-        label = get_str(s, "label", f, f"{fld}.label").strip()
-        kind = s.get("shape_type") or "polygon"
-        if not isinstance(kind, str):
-            raise ImportFormatError(f, f"{fld}.shape_type", f"expected a string, got {type_name(kind)}")
-        if kind in _SKIPPED_SHAPES:
+        shape = _read_shape(s, f, fld)
+        if shape is None:
             continue
-        pts = get_list(s, "points", f, f"{fld}.points")
-        xy = []
-        for j, p in enumerate(pts):
-            if not isinstance(p, list) or len(p) != 2:
-                raise ImportFormatError(f, f"{fld}.points[{j}]", "expected [x, y]")
-            xy.append((as_number(p[0], f, f"{fld}.points[{j}][0]"),
-                       as_number(p[1], f, f"{fld}.points[{j}][1]")))
-        if kind in ("rectangle", "mask", "circle") and len(xy) != 2:
-            raise ImportFormatError(f, f"{fld}.points", f"a {kind} needs 2 points, got {len(xy)}")
-        if kind not in ("rectangle", "mask", "circle", "polygon"):
-            raise ImportFormatError(f, f"{fld}.shape_type", f"unknown shape type '{kind}'")
-        if kind == "polygon" and len(xy) < 3:
-            raise ImportFormatError(f, f"{fld}.points", f"a polygon needs >= 3 points, got {len(xy)}")
-        if kind == "circle":
-            (cx, cy), (ex, ey) = xy
-            r = math.hypot(ex - cx, ey - cy)  # inf, not OverflowError, for huge points
-            x1, y1, x2, y2 = cx - r, cy - r, cx + r, cy + r
-        else:
-            xs, ys = [p[0] for p in xy], [p[1] for p in xy]
-            x1, y1, x2, y2 = min(xs), min(ys), max(xs), max(ys)
-        extra = {}
-        hz = s.get("hazardnav")
-        if isinstance(hz, dict):
-            if hz.get("occlusion") in OCCLUSION_LEVELS:
-                extra["occlusion"] = hz["occlusion"]
-            if hz.get("score") is not None:
-                extra["score"] = as_number(hz["score"], f, f"{fld}.hazardnav.score")
-        rec.boxes.append(check_box(f, f"{fld}.points", label, x1, y1, x2, y2, w, h, **extra))
+        label, outline, extra = shape
+        if label in IGNORED_LABELS:
+            continue
+        if allowed is not None and label not in allowed:
+            if unlisted is not None:
+                unlisted[label] += 1
+            continue
+        gid = s.get("group_id")
+        if gid is not None and (isinstance(gid, bool) or not isinstance(gid, int | str)):
+            raise ImportFormatError(f, f"{fld}.group_id", f"expected an integer or null, got {type_name(gid)}")
+        groups.setdefault((label, ("group", gid) if gid is not None else ("shape", k)), []).append(
+            (fld, outline, extra))
+    for (label, _gid), parts in groups.items():
+        xs = [p[0] for _, outline, _ in parts for p in outline]
+        ys = [p[1] for _, outline, _ in parts for p in outline]
+        extra = next((e for _, _, e in parts if e), {})
+        fld = parts[0][0] if len(parts) == 1 else f"{parts[0][0]} (group of {len(parts)})"
+        box = check_box(f, f"{fld}.points", label, min(xs), min(ys), max(xs), max(ys), w, h, **extra)
+        box.polygons = [outline for _, outline, _ in parts]
+        rec.boxes.append(box)
     return rec
+
+
+def _flag_tags(flags: object, f: Path) -> list[str]:
+    """labelme's image `flags` ({name: true/false}) -> the names that are set, as image tags."""
+    if flags is None:
+        return []
+    if not isinstance(flags, dict):
+        raise ImportFormatError(f, "flags", f"expected an object, got {type_name(flags)}")
+    return [str(k) for k, v in flags.items() if v is True]
+
+
+def _read_shape(s: object, f: Path, fld: str) -> tuple[str, list[tuple[float, float]], dict] | None:
+    """(label, outline polygon in pixels, box extras) of one shape; None for shapes that mark
+    no object (point, line, linestrip)."""
+    get_dict(s, f, fld)
+    label = get_str(s, "label", f, f"{fld}.label").strip()
+    kind = s.get("shape_type") or "polygon"
+    if not isinstance(kind, str):
+        raise ImportFormatError(f, f"{fld}.shape_type", f"expected a string, got {type_name(kind)}")
+    if kind in _SKIPPED_SHAPES:
+        return None
+    pts = get_list(s, "points", f, f"{fld}.points")
+    xy = []
+    for j, p in enumerate(pts):
+        if not isinstance(p, list) or len(p) != 2:
+            raise ImportFormatError(f, f"{fld}.points[{j}]", "expected [x, y]")
+        xy.append((as_number(p[0], f, f"{fld}.points[{j}][0]"),
+                   as_number(p[1], f, f"{fld}.points[{j}][1]")))
+    if kind in ("rectangle", "mask", "circle") and len(xy) != 2:
+        raise ImportFormatError(f, f"{fld}.points", f"a {kind} needs 2 points, got {len(xy)}")
+    if kind not in ("rectangle", "mask", "circle", "polygon"):
+        raise ImportFormatError(f, f"{fld}.shape_type", f"unknown shape type '{kind}'")
+    if kind == "polygon" and len(xy) < 3:
+        raise ImportFormatError(f, f"{fld}.points", f"a polygon needs >= 3 points, got {len(xy)}")
+    if kind == "circle":
+        (cx, cy), (ex, ey) = xy
+        r = math.hypot(ex - cx, ey - cy)  # inf, not OverflowError, for huge points
+        if not math.isfinite(r):
+            raise ImportFormatError(f, f"{fld}.points", "circle radius is not a finite number")
+        # a polygon for the masks; its extremes (0, 90, 180, 270 deg) are exactly the circle's box
+        outline = [(cx + r * math.cos(2 * math.pi * i / _CIRCLE_SIDES),
+                    cy + r * math.sin(2 * math.pi * i / _CIRCLE_SIDES)) for i in range(_CIRCLE_SIDES)]
+    elif kind in ("rectangle", "mask"):
+        (x1, y1), (x2, y2) = xy
+        x1, x2 = sorted((x1, x2))
+        y1, y2 = sorted((y1, y2))
+        outline = [(x1, y1), (x2, y1), (x2, y2), (x1, y2)]
+    else:
+        outline = xy
+    extra = {}
+    hz = s.get("hazardnav")
+    if isinstance(hz, dict):
+        if hz.get("occlusion") is not None:
+            extra["occlusion"] = occlusion_value(hz["occlusion"], f, f"{fld}.hazardnav.occlusion")
+        if hz.get("score") is not None:
+            extra["score"] = as_number(hz["score"], f, f"{fld}.hazardnav.score")
+    return label, outline, extra
 
 
 def write_labelme(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
@@ -161,7 +238,8 @@ def write_labelme(records: DatasetRecords, out_dir: Path, progress: Progress = N
             if hz:
                 s["hazardnav"] = hz
             shapes.append(s)
-        doc = {"version": "5.4.1", "flags": {}, "shapes": shapes, "imagePath": name,
+        flags = {str(t): True for t in (im.meta or {}).get("tags", [])}
+        doc = {"version": "5.4.1", "flags": flags, "shapes": shapes, "imagePath": name,
                "imageData": None, "imageHeight": im.height, "imageWidth": im.width}
         (d / name).with_suffix(".json").write_text(json.dumps(doc, indent=1))
         if k % 200 == 0:

@@ -23,17 +23,18 @@ from labeling.errors import ImportFormatError
 from labeling.formats.common import (
     Progress,
     all_classes,
-    as_size,
     check_box,
     check_split,
     find_image,
     fmt_num,
     folder_split,
     image_size,
+    occlusion_value,
     parse_number,
     read_per_file,
     read_text,
     report,
+    stated_size,
     unique_names,
     walk_files,
     write_image,
@@ -125,8 +126,7 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
         if wf == 0 and hf == 0:  # some tools write 0 x 0 when they did not know the size
             w, h = image_size(file)
         else:
-            w = as_size(wf, x, "annotation.size.width")
-            h = as_size(hf, x, "annotation.size.height")
+            w, h = stated_size(wf, hf, x, "annotation.size.width", "annotation.size.height")
     else:
         w, h = image_size(file)
     rec = ImageRecord(name=Path(rel).name, width=w, height=h, file=file, split=split)
@@ -139,10 +139,10 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
         v = [parse_number(_text(bb, t, x, f"{fld}.bndbox.{t}"), x, f"{fld}.bndbox.{t}")
              for t in ("xmin", "ymin", "xmax", "ymax")]
         occ = _text(obj, "occluded", x, f"{fld}.occluded", required=False)
-        extra = {"occlusion": _OCC_FROM_VOC.get(occ, "unknown")} if occ else {}
+        extra = {"occlusion": occlusion_value(occ, x, f"{fld}.occluded", _OCC_FROM_VOC)} if occ else {}
         hz = _text(obj, "hazardnav_occlusion", x, "", required=False)
-        if hz in ("low", "medium", "high", "unknown"):
-            extra["occlusion"] = hz
+        if hz is not None:
+            extra["occlusion"] = occlusion_value(hz, x, f"{fld}.hazardnav_occlusion")
         rec.boxes.append(check_box(x, f"{fld}.bndbox", name, *v, w, h, **extra))
     return rec
 

@@ -23,7 +23,8 @@ def _require(params: dict, key: str) -> str:
 @job_kind("import")
 def import_job(ctx: JobContext, params: dict) -> dict:
     """Params: format (coco|yolo|voc|labelme|rgbd), path, images (optional folder),
-    add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}).
+    add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}),
+    follow_symlinks (bool: accept files linked from outside the dataset folder).
     Result: the store's import summary."""
     from labeling.formats import read_dataset
 
@@ -34,9 +35,15 @@ def import_job(ctx: JobContext, params: dict) -> dict:
     ctx.progress(0.0, f"reading {fmt} from {path.name}")
     records = read_dataset(fmt, path, images=images,
                            progress=lambda f: ctx.progress(0.4 * f, f"reading {path.name}"),
-                           **opts)
+                           follow_symlinks=bool(params.get("follow_symlinks")), **opts)
+    if not params.get("add_classes"):
+        from labeling.formats import drop_unused_classes
+
+        drop_unused_classes(records, ctx.store.class_names())
     n_boxes = sum(len(i.boxes) for i in records.images)
     ctx.log(f"read {len(records.images)} images, {n_boxes} boxes from {path}")
+    for line in records.warnings:
+        ctx.log(f"warning: {line}")
     ctx.progress(0.4, "checking and writing rows")
 
     def rows_progress(done: int, total: int) -> None:
