@@ -11,10 +11,10 @@ import json
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
 from app.cli.main import pass_ctx
+from app.cli.progress import bar as progress_bar
 from labeling.errors import HazardnavError
 
 
@@ -55,8 +55,8 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
     from labeling.formats import read_dataset
 
     mapping = _class_map(class_map)
-    with tqdm(total=100, desc=f"reading {fmt}", unit="%", leave=False,
-              disable=as_json, bar_format="{l_bar}{bar}| {elapsed}") as bar:
+    with progress_bar(total=100, desc=f"reading {fmt}", unit="%", leave=False, percent=True,
+                      disable=as_json, bar_format="{l_bar}{bar}| {elapsed}") as bar:
 
         def progress(f: float) -> None:
             bar.update(int(100 * f) - bar.n)
@@ -80,8 +80,8 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
             from labeling.formats import drop_unused_classes
 
             drop_unused_classes(records, store.class_names())
-        with tqdm(total=len(records.images), desc="storing", unit="img", leave=False,
-                  disable=as_json) as bar:
+        with progress_bar(total=len(records.images), desc="storing", unit="img", leave=False,
+                          disable=as_json) as bar:
 
             def store_progress(done: int, total: int) -> None:
                 bar.update(done - bar.n)
@@ -228,8 +228,8 @@ def register(cli: click.Group) -> None:
         store = ctx.open_store(create=False) if ctx.db_path.exists() else ctx.open_store()
         try:
             records = store.export_records(split, human_only=not with_model_boxes)
-            with tqdm(total=100, desc=f"writing {fmt}", unit="%", leave=False,
-                      bar_format="{l_bar}{bar}| {elapsed}") as bar:
+            with progress_bar(total=100, desc=f"writing {fmt}", unit="%", leave=False,
+                              percent=True, bar_format="{l_bar}{bar}| {elapsed}") as bar:
 
                 def progress(f: float) -> None:
                     bar.update(int(100 * f) - bar.n)

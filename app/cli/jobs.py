@@ -59,12 +59,12 @@ def _parse_params(pairs: tuple[str, ...], params_json: str | None) -> dict[str, 
 
 def _follow(store: Any, job_id: int, poll_s: float = 0.2) -> None:
     """Show a job's progress bar and new log lines until it ends; failure -> exit code 1."""
-    from tqdm import tqdm
+    from app.cli.progress import bar as progress_bar
 
     job = store.job(job_id)
     shown = 0
-    with tqdm(total=100, desc=f"job {job_id} {job['kind']}", unit="%",
-              bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}{postfix}", file=sys.stderr) as bar:
+    with progress_bar(total=100, desc=f"job {job_id} {job['kind']}", unit="%", percent=True,
+                      bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}{postfix}") as bar:
         while True:
             job = store.job(job_id)
             log = job.get("log") or ""

@@ -6,10 +6,10 @@ import json
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from app.cli.camera import camera_mount_options, mount_from_options
 from app.cli.main import CliContext, pass_ctx
+from app.cli.progress import bar as progress_bar
 from app.cli.serve import ui_address
 
 
@@ -72,7 +72,7 @@ def register(cli: click.Group) -> None:
                           odometry=odometry_topic)
         mount = mount_from_options(camera_height, camera_pitch, camera_forward)
         store = ctx.open_store()
-        bar = tqdm(desc="bag frames", unit="frame")
+        bar = progress_bar(desc="bag frames", unit="frame")
 
         def progress(done: int, total: int) -> None:
             bar.total = total
