@@ -64,7 +64,7 @@ def test_realsense_and_open3d_json(tmp_path) -> None:
         from_json_dict({"fx": 1, "fy": 1, "ppx": 1, "width": 2, "height": 2})
     bad = tmp_path / "bad.json"
     bad.write_text("{")
-    with pytest.raises(IntrinsicsError, match="bad.json: not JSON"):
+    with pytest.raises(IntrinsicsError, match="bad.json: invalid JSON"):
         load_intrinsics_json(bad)
 
 

@@ -184,7 +184,8 @@ def register(cli: click.Group) -> None:
     @import_group.command("rgbd")
     @click.argument("path", type=click.Path(exists=True, file_okay=False, path_type=Path))
     @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                  default=None, help="JSON with intrinsic_matrix (Open3D/RealSense) or fx/fy/cx/cy.")
+                  default=None, help="Intrinsics file: JSON fx/fy/cx/cy, K or intrinsic_matrix, "
+                  "ROS CameraInfo YAML, or a 3x3 matrix as text (default: one found in the folder).")
     @click.option("--depth-scale", type=float, default=None,
                   help="Depth units per metre (default 1000 = mm; TUM folders default to 5000).")
     @click.option("--depth-format", type=click.Choice(["auto", "mm", "tum", "sun", "nyu"]),
@@ -193,14 +194,27 @@ def register(cli: click.Group) -> None:
                   help="TUM: largest colour/depth timestamp gap to pair (s).")
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Put every frame in this split (default: train).")
+    @click.option("--color-files", default=None, metavar="PATTERN",
+                  help="Any other layout: colour files relative to PATH with one {id}, e.g. 'cam/{id}.jpg'.")
+    @click.option("--depth-files", default=None, metavar="PATTERN",
+                  help="With --color-files: the depth file of each {id}, e.g. 'range/{id}.png'.")
+    @click.option("--pose-files", default=None, metavar="PATTERN",
+                  help="With --color-files: a 4x4 camera-to-world pose per {id}, e.g. 'poses/{id}.txt'.")
+    @click.option("--world-up", type=click.Choice(["-y", "y", "z", "-z", "x", "-x"]), default="-y",
+                  show_default=True, help="Which axis of the poses' world is up (7-Scenes: -y; "
+                  "motion capture: z).")
     @camera_mount_options
     @_follow_symlinks_option
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @pass_ctx
     def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,
-                    depth_format: str, max_dt: float, split: str | None, camera_height: float | None,
-                    camera_pitch: float | None, camera_forward: float | None, as_json: bool) -> None:
-        """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match.
+                    depth_format: str, max_dt: float, split: str | None, color_files: str | None,
+                    depth_files: str | None, pose_files: str | None, world_up: str,
+                    camera_height: float | None, camera_pitch: float | None,
+                    camera_forward: float | None, as_json: bool) -> None:
+        """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match,
+        7-Scenes / 3DMatch frame-N.color|depth|pose files; any other layout with --color-files
+        and --depth-files. Poses become the images' robot poses.
 
         The camera mount (--camera-*) is stored with every frame (`camera_mount`), as bag
         import does: the distance job's floor-plane distances and map positions use it.
@@ -210,7 +224,8 @@ def register(cli: click.Group) -> None:
         _run_import(ctx, "rgbd", path, None, False, (), as_json,
                     meta=None if mount is None else {"camera_mount": mount}, intrinsics=intrinsics,
                     depth_scale=depth_scale, depth_format=depth_format, split=split,
-                    max_dt=max_dt)
+                    max_dt=max_dt, world_up=world_up,
+                    parts={"color": color_files, "depth": depth_files, "pose": pose_files})
 
     @cli.command("export")
     @click.argument("fmt", metavar="FORMAT", type=click.Choice(["coco", "yolo", "voc", "labelme"]))

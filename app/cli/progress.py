@@ -42,8 +42,9 @@ class PlainProgress:
 
     def __init__(self, total: float | None = None, desc: str = "", unit: str = "it",
                  disable: bool = False, file: TextIO | None = None, every_s: float | None = None,
-                 percent: bool = False, **_ignored: Any) -> None:
+                 percent: bool = False, leave: bool = True, **_ignored: Any) -> None:
         self.total, self.desc, self.unit, self.disable = total, desc, unit, disable
+        self.leave = leave  # as tqdm's: a bar that is left shows its last state
         self.n = 0
         self.file = file
         self.every_s = _every_s() if every_s is None else every_s
@@ -92,7 +93,7 @@ class PlainProgress:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            if self.n or self._last is not None:  # a last line: where the work ended
+            if self._last is not None or (self.leave and self.n):  # where the work ended
                 self._maybe_print(force=True)
 
     def __enter__(self) -> PlainProgress:
@@ -110,7 +111,7 @@ def bar(*, total: float | None = None, desc: str = "", unit: str = "it", leave: 
     out = file or sys.stderr
     if not is_terminal(out):
         return PlainProgress(total=total, desc=desc, unit=unit, disable=disable, file=out,
-                             percent=percent)
+                             percent=percent, leave=leave)
     from tqdm import tqdm
 
     kw: dict[str, Any] = {"total": total, "desc": desc, "unit": unit, "leave": leave,
