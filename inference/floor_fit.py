@@ -32,18 +32,34 @@ class FloorFitError(HazardnavError):
     """The frame shows no floor plane to measure the mount from."""
 
 
+BELOW_M = 0.10  # a return this far below the plane is "below the floor": the plane is not the floor
+
+
 @dataclass(frozen=True)
 class FloorFit:
-    """A fitted mount and how well the floor supports it (`rms_m` over `inliers` points)."""
+    """A fitted mount and how well the floor supports it (`rms_m` over `inliers` points).
+
+    How sure the fit is (inference/mount_check.py judges these): `share`, the plane's inliers
+    over the returns sampled from the lower half of the frame; `extent_m`, the (across, ahead)
+    size in metres of the floor patch (5th to 95th percentile of its points in the base frame);
+    `below_share`, the returns more than 10 cm below the plane -- nothing real lies under the
+    floor, so a plane with returns below it is a table or a shelf."""
 
     mount: CameraMount
     roll_deg: float
     inliers: int
     rms_m: float
+    share: float = 1.0
+    extent_m: tuple[float, float] = (0.0, 0.0)
+    below_share: float = 0.0
+    normal: tuple[float, float, float] = (0.0, -1.0, 0.0)  # the floor's up, in the optical frame
 
     def to_dict(self) -> dict:
         return {"height_m": round(self.mount.height, 4), "pitch_deg": round(float(np.degrees(self.mount.pitch)), 3),
-                "roll_deg": round(self.roll_deg, 3), "inliers": self.inliers, "rms_m": round(self.rms_m, 5)}
+                "roll_deg": round(self.roll_deg, 3), "inliers": self.inliers, "rms_m": round(self.rms_m, 5),
+                "inlier_share": round(self.share, 4),
+                "extent_m": [round(self.extent_m[0], 3), round(self.extent_m[1], 3)],
+                "below_share": round(self.below_share, 4)}
 
 
 def _plane(p: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -97,22 +113,31 @@ def fit_floor(depth_m: np.ndarray, intr: Intrinsics, *, tol_m: float = 0.02, ite
         raise FloorFitError(f"the best floor plane has {cnt} supporting points (need {min_points})"
                             if cnt else "no floor-like plane (facing up, below the camera) in the lower half of the frame")
     n, d, inl, rms = _settle(pts, tol, n, d)
-    # a desk top is a floor-like plane too: look for a parallel one below with a quarter of the
-    # support (10 cm down at least, so the floor's own noise is not a second plane)
+    # a desk top is a floor-like plane too: look for a parallel one below (10 cm down at least,
+    # so the floor's own noise is not a second plane) with a twentieth of the support -- a
+    # floor seen past a kitchen table may be a thin strip at the bottom of the frame
     while True:
-        below = pts[pts @ n - d < -0.10]
-        if len(below) < max(min_points, len(inl) // 4):
+        need = max(min_points // 2, len(inl) // 20)
+        is_below = pts @ n - d < -BELOW_M
+        below = pts[is_below]
+        if len(below) < need:
             break
         sub = rng.integers(0, len(below), (iterations, 3))
-        n2, d2, cnt2 = _ransac(below, tol[pts @ n - d < -0.10], (below[t] for t in sub), n, max_height_m)
-        if cnt2 < max(min_points, len(inl) // 4):
+        n2, d2, cnt2 = _ransac(below, tol[is_below], (below[t] for t in sub), n, max_height_m)
+        if cnt2 < need:
             break
         n, d, inl, rms = _settle(pts, tol, n2, d2)
     height = -d
     # n is the base frame's up axis in optical coordinates: (sin roll, -cos pitch cos roll, -sin pitch cos roll)
     pitch = float(np.arctan2(-n[2], -n[1]))
     roll = float(np.degrees(np.arcsin(np.clip(n[0], -1.0, 1.0))))
-    return FloorFit(CameraMount(height=float(height), pitch=pitch), roll, int(len(inl)), rms)
+    mount = CameraMount(height=float(height), pitch=pitch)
+    base = mount.optical_to_base(inl)
+    lo, hi = np.percentile(base[:, :2], [5, 95], axis=0)
+    extent = (float(hi[1] - lo[1]), float(hi[0] - lo[0]))  # (across = base y, ahead = base x)
+    below_share = float(np.count_nonzero(pts @ n - d < -BELOW_M)) / len(pts)
+    return FloorFit(mount, roll, int(len(inl)), rms, share=len(inl) / len(pts), extent_m=extent,
+                    below_share=below_share, normal=(float(n[0]), float(n[1]), float(n[2])))
 
 
 def _local_triples(ok: np.ndarray, rng: np.random.Generator, n: int, radius: int = 48) -> list[np.ndarray]:

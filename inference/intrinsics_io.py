@@ -1,5 +1,6 @@
-"""Camera intrinsics from the places they come from: our store, ROS CameraInfo, RealSense or
-Open3D JSON files. Each reader checks what it reads and names the field at fault, because a
+"""Camera intrinsics from the places they come from: our store, ROS CameraInfo, and files
+(`load_intrinsics`: every form labeling/formats/intrinsics.py reads, the one parser all
+commands share). Each reader checks what it reads and names the field at fault, because a
 wrong focal length silently corrupts every distance downstream.
 """
 
@@ -95,53 +96,44 @@ def from_camera_info(msg: Any, where: str = "CameraInfo") -> Intrinsics:
 
 
 def from_json_dict(d: Mapping, where: str = "intrinsics JSON") -> Intrinsics:
-    """RealSense (`fx, fy, ppx, ppy, width, height, coeffs`, possibly under a stream key like
-    `color`), Open3D PinholeCameraIntrinsic (`intrinsic_matrix`, column-major), or our own
-    store form."""
+    """A parsed intrinsics object in any JSON form `load_intrinsics` reads (RealSense, Open3D,
+    K, fx/fy/cx/cy, hazardnav's store form), with its image size."""
+    from labeling.errors import ImportFormatError
+    from labeling.formats.intrinsics import from_mapping
+
     if not isinstance(d, Mapping):
         raise IntrinsicsError(f"{where}: expected an object, got {type(d).__name__}")
-    if "intrinsic_matrix" in d:
-        m = np.asarray(d["intrinsic_matrix"], float).reshape(-1)
-        if m.size != 9:
-            raise IntrinsicsError(f"{where}: field 'intrinsic_matrix' must have 9 values")
-        k = m.reshape(3, 3).T  # Open3D writes the matrix column-major
-        for f in ("width", "height"):
-            if f not in d:
-                raise IntrinsicsError(f"{where}: field '{f}' missing")
-        return Intrinsics(
-            _positive(k[0, 0], "intrinsic_matrix fx", where), _positive(k[1, 1], "intrinsic_matrix fy", where),
-            _finite(k[0, 2], "intrinsic_matrix cx", where), _finite(k[1, 2], "intrinsic_matrix cy", where),
-            int(_positive(d["width"], "width", where)), int(_positive(d["height"], "height", where)),
-        )
-    if "ppx" in d:
-        for f in ("fx", "fy", "ppy", "width", "height"):
-            if f not in d:
-                raise IntrinsicsError(f"{where}: field '{f}' missing")
-        return Intrinsics(
-            _positive(d["fx"], "fx", where), _positive(d["fy"], "fy", where),
-            _finite(d["ppx"], "ppx", where), _finite(d["ppy"], "ppy", where),
-            int(_positive(d["width"], "width", where)), int(_positive(d["height"], "height", where)),
-            tuple(_finite(x, "coeffs", where) for x in (d.get("coeffs") or ())),
-        )
-    if "fx" in d:
-        return from_store(d, where)
-    if "K" in d or "k" in d:
-        return from_camera_info(d, where)
-    for key in ("color", "colour", "depth", "intrinsics"):
-        if isinstance(d.get(key), Mapping):
-            return from_json_dict(d[key], f"{where}: {key}")
-    raise IntrinsicsError(
-        f"{where}: no known intrinsics fields (expected fx/fy/ppx/ppy, intrinsic_matrix, or K)"
-    )
+    try:
+        out = from_mapping(dict(d), where)
+    except ImportFormatError as e:
+        raise IntrinsicsError(str(e)) from None
+    return from_store(out, where)
 
 
-def load_intrinsics_json(path: str | Path) -> Intrinsics:
-    """Read a RealSense / Open3D / hazardnav intrinsics JSON file."""
+def load_intrinsics(path: str | Path, width: int | None = None, height: int | None = None) -> Intrinsics:
+    """Intrinsics from a file in any form every command accepts (labeling/formats/intrinsics.py:
+    JSON fx/fy/cx/cy or K or intrinsic_matrix, ROS CameraInfo YAML, a 3x3 matrix as text).
+    `width`/`height` (the image's) fill in a size the file does not give; a file that gives
+    another size than the image's is refused, naming both."""
+    from labeling.errors import ImportFormatError
+    from labeling.formats.intrinsics import read_intrinsics_file
+
     p = Path(path)
     try:
-        d = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise IntrinsicsError(f"{p}: file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise IntrinsicsError(f"{p}: not JSON ({e})") from None
-    return from_json_dict(d, str(p))
+        d = read_intrinsics_file(p)
+    except ImportFormatError as e:
+        raise IntrinsicsError(str(e)) from None
+    w, h = d.get("width"), d.get("height")
+    if w is None or h is None:
+        if width is None or height is None:
+            raise IntrinsicsError(f"{p}: field 'width'/'height' missing (the file gives no image "
+                                  "size and there is no image to take it from)")
+        w, h = width, height
+    elif width is not None and height is not None and (w, h) != (width, height):
+        raise IntrinsicsError(f"{p}: intrinsics are for {w}x{h} but the image is {width}x{height}")
+    return from_store({**d, "width": w, "height": h}, str(p))
+
+
+def load_intrinsics_json(path: str | Path, width: int | None = None, height: int | None = None) -> Intrinsics:
+    """Read an intrinsics file (any accepted form; the name is kept for callers)."""
+    return load_intrinsics(path, width, height)

@@ -66,10 +66,12 @@ def from_mapping(doc: dict, path: Path | str, prefix: str = "") -> dict:
         out = {"fx": m[0], "fy": m[4], "cx": m[2], "cy": m[5]}
     elif "fx" in doc or "ppx" in doc:
         out = {}
-        for key, alts in (("fx", ("fx",)), ("fy", ("fy",)), ("cx", ("cx", "ppx")), ("cy", ("cy", "ppy"))):
-            name = next((a for a in alts if a in doc), None)
-            if name is None:
-                raise ImportFormatError(path, f"{prefix}{alts[-1]}", "missing (need fx, fy, cx, cy)")
+        realsense = "ppx" in doc  # RealSense names the principal point ppx, ppy
+        for key in ("fx", "fy", "cx", "cy"):
+            name = {"cx": "ppx", "cy": "ppy"}.get(key, key) if realsense else key
+            if name not in doc:
+                need = "fx, fy, ppx, ppy" if realsense else "fx, fy, cx, cy"
+                raise ImportFormatError(path, f"{prefix}{name}", f"missing (need {need})")
             out[key] = as_number(doc[name], path, f"{prefix}{name}")
     else:
         for key in _STREAM_KEYS:  # RealSense dumps: {"color": {...}, "depth": {...}}

@@ -51,7 +51,8 @@ from labeling.formats.rgbd_layouts import (
 )
 from labeling.records import DatasetRecords, ImageRecord
 
-__all__ = ["associate", "find_pairs", "load_depth", "read_intrinsics", "read_rgbd"]
+__all__ = ["associate", "depth_metres", "find_intrinsics_file", "find_pairs", "load_depth", "read_intrinsics",
+           "read_rgbd"]
 
 DEPTH_FORMATS = ("auto", "mm", "tum", "sun", "nyu")
 _INTRINSICS_NAMES = ("intrinsics.json", "camera_intrinsic.json", "camera_intrinsics.json",
@@ -68,7 +69,7 @@ def read_intrinsics(path: Path) -> dict:
     return read_intrinsics_file(path)
 
 
-def _intrinsics_file(root: Path, pairs: list[Pair]) -> Path | None:
+def find_intrinsics_file(root: Path, pairs: list[Pair]) -> Path | None:
     """The intrinsics file a dataset carries: in its root, else in the folder above its first
     sequence folder (3DMatch keeps camera-intrinsics.txt beside seq-01/)."""
     dirs = [root] + sorted({p.color.parent.parent for p in pairs} | {p.color.parent for p in pairs})
@@ -125,6 +126,18 @@ def load_depth(path: Path, depth_format: str, scale: float | None, is_tum: bool
     if path.suffix.lower() == ".png" and mode.startswith("I;16") and mode != "I;16B":
         return None, the_scale, n_valid
     return _png16(v.astype(np.uint16)), the_scale, n_valid
+
+
+def depth_metres(path: Path, depth_format: str = "auto", scale: float | None = None,
+                 is_tum: bool = False) -> np.ndarray:
+    """A depth file as float metres (NaN = no reading), decoded exactly as an import stores it
+    (`hazardnav mount` reads a sequence's frames through this)."""
+    from PIL import Image
+
+    data, the_scale, _n = load_depth(path, depth_format, scale, is_tum)
+    with Image.open(io.BytesIO(data) if data is not None else path) as im:
+        raw = np.array(im).astype(np.float64)
+    return np.where(raw > 0, raw / the_scale, np.nan)
 
 
 def _decode_depth(path: Path) -> tuple[np.ndarray, str]:
@@ -208,7 +221,7 @@ def read_rgbd(path: Path, images: Path | None = None, *, intrinsics: Path | dict
                                 "frame-N.depth.png or *_color.* + *_depth.* files; or name them "
                                 "with --color/--depth patterns)")
     if intrinsics is None:  # the names Open3D, RealSense tools, 7-Scenes and 3DMatch write
-        intrinsics = _intrinsics_file(root, pairs)
+        intrinsics = find_intrinsics_file(root, pairs)
     intr = read_intrinsics(intrinsics) if isinstance(intrinsics, str | Path) else intrinsics
     out = DatasetRecords()
     for i, pair in enumerate(pairs):
