@@ -31,6 +31,26 @@ class BagSpec:
     # /tf_static base_link -> camera_link -> camera_color_optical_frame: (height m, pitch deg down,
     # forward m, yaw deg); None = no static transforms
     camera_tf: tuple[float, float, float, float] | None = None
+    jpeg: bool = False  # compressed frames as JPEG (else PNG)
+    # frame index -> how its colour message is broken: "truncated" (half the encoded bytes),
+    # "empty" (no data), "zero" (0x0), "huge" (states 20000x20000: a forged PNG header or raw size)
+    broken: dict[int, str] | None = None
+    zero_depth: tuple[int, ...] = ()  # frames whose depth is all zero (no reading)
+    empty_raw_twin: bool = False  # also a raw colour topic with no messages (a compressed bag's twin)
+    color: bool = True  # False: no camera topics at all (an odometry / tf bag)
+
+
+def forged_png(w: int, h: int) -> bytes:
+    """A PNG whose header states w x h pixels with almost no data after it (a decompression
+    bomb's header, without the gigabytes)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\x00" * 64)) + chunk(b"IEND", b"")
 
 
 def frame_rgb(i: int, w: int, h: int) -> np.ndarray:
@@ -55,8 +75,9 @@ def _stamp(ts, t: float):
     return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)))
 
 
-def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
-    """Write a bag (ROS1 file or ROS2 folder) following `spec`; returns its path."""
+def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False, mcap: bool = False) -> Path:
+    """Write a bag (ROS1 file or ROS2 folder, its storage SQLite or, with `mcap`, MCAP)
+    following `spec`; returns its path."""
     ts = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
     if "tf2_msgs/msg/TFMessage" not in ts.fielddefs:  # noetic's store lacks it
         ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
@@ -65,9 +86,9 @@ def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
     Header = T["std_msgs/msg/Header"]
     ser = ts.serialize_cdr if ros2 else ts.serialize_ros1
     if ros2:
-        from rosbags.rosbag2 import Writer
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer = Writer(path, version=9)
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
     else:
         from rosbags.rosbag1 import Writer
 
@@ -85,12 +106,14 @@ def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
         c_img = writer.add_connection(
             "/camera/color/image_raw/compressed" if spec.compressed else "/camera/color/image_raw",
             "sensor_msgs/msg/CompressedImage" if spec.compressed else "sensor_msgs/msg/Image",
-            typestore=ts)
-        c_info = writer.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo",
-                                       typestore=ts)
+            typestore=ts) if spec.color else None
+        if spec.empty_raw_twin:
+            writer.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        c_info = (writer.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo",
+                                        typestore=ts) if spec.color else None)
         c_depth = (writer.add_connection("/camera/aligned_depth_to_color/image_raw",
                                          "sensor_msgs/msg/Image", typestore=ts)
-                   if spec.depth else None)
+                   if spec.depth and spec.color else None)
         c_odom = (writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
                   if spec.odometry else None)
         c_tf = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts) if spec.tf else None
@@ -100,7 +123,8 @@ def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
                     if spec.camera_tf else None)
 
         def write(conn, t: float, msg) -> None:
-            writer.write(conn, int(round(t * 1e9)), ser(msg, conn.msgtype))
+            if conn is not None:  # (a part the spec leaves out)
+                writer.write(conn, int(round(t * 1e9)), ser(msg, conn.msgtype))
 
         def info_msg(t: float):
             k = np.array([60.0, 0, spec.width / 2, 0, 60.0, spec.height / 2, 0, 0, 1])
@@ -149,21 +173,31 @@ def write_bag(path: Path, spec: BagSpec, *, ros2: bool = False) -> Path:
             if spec.camera_info_every and i % spec.camera_info_every == 0:
                 write(c_info, t, info_msg(t))
             rgb = frame_rgb(i, spec.width, spec.height)
+            how = (spec.broken or {}).get(i)
             if spec.compressed:
-                ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+                ok, enc = cv2.imencode(".jpg" if spec.jpeg else ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
                 assert ok
+                data = enc.tobytes()
+                data = {"truncated": data[: len(data) // 2], "empty": b"", "zero": b"",
+                        "huge": forged_png(20000, 20000)}.get(how, data)
                 msg = T["sensor_msgs/msg/CompressedImage"](
-                    header=header(t, "camera_color_optical_frame"), format="png",
-                    data=np.frombuffer(png.tobytes(), np.uint8))
+                    header=header(t, "camera_color_optical_frame"), format="jpeg" if spec.jpeg else "png",
+                    data=np.frombuffer(data, np.uint8))
             else:
+                w, h, flat = spec.width, spec.height, rgb.reshape(-1)
+                if how in ("zero", "empty"):
+                    w, h, flat = 0, 0, np.zeros(0, np.uint8)
+                elif how == "huge":
+                    w = h = 20000
+                elif how == "truncated":
+                    flat = flat[: flat.size // 2]
                 msg = T["sensor_msgs/msg/Image"](
-                    header=header(t, "camera_color_optical_frame"), height=spec.height,
-                    width=spec.width, encoding="rgb8", is_bigendian=0, step=spec.width * 3,
-                    data=rgb.reshape(-1))
+                    header=header(t, "camera_color_optical_frame"), height=h,
+                    width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=flat)
             write(c_img, t, msg)
-            if spec.depth:
+            if spec.depth and spec.color:
                 td = t + 0.004  # depth arrives a few ms after colour, as on a RealSense
-                d = frame_depth_mm(i, spec.width, spec.height)
+                d = frame_depth_mm(i, spec.width, spec.height) * (i not in spec.zero_depth)
                 if spec.depth == "32FC1":
                     raw, step = (d.astype(np.float32) / 1000.0).view(np.uint8).reshape(-1), spec.width * 4
                 else:

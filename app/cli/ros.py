@@ -35,11 +35,12 @@ def register(cli: click.Group) -> None:
 
         data = bag_info(path)
         with open_bag(path) as reader:
-            try:
-                roles = vars(detect_topics(list(reader.connections)))
-            except Exception as e:  # no colour topic: still show the listing
-                roles = {"error": str(e)}
-        data["roles"] = roles
+            tm = detect_topics(list(reader.connections), require_color=False)
+        data["roles"] = tm.roles()
+        data["notes"] = list(tm.notes)
+        if tm.color is None:
+            data["notes"].append("no colour image topic: `bag import` and `bag replay` need one; "
+                                 "odometry, tf and map topics are listed for reference")
         if as_json:
             click.echo(json.dumps(data, indent=2))
             return
@@ -48,7 +49,9 @@ def register(cli: click.Group) -> None:
         click.echo(f"{'topic':<{w}}  {'type':<36} count")
         for t in data["topics"]:
             click.echo(f"{t['topic']:<{w}}  {t['type']:<36} {t['count']}")
-        click.echo("roles: " + ", ".join(f"{k}={v}" for k, v in roles.items() if v))
+        click.echo("roles: " + (", ".join(f"{k}={v}" for k, v in data["roles"].items() if v) or "none"))
+        for note in data["notes"]:
+            click.echo(f"note: {note}")
 
     @bag.command("import")
     @click.argument("path", type=click.Path(path_type=str))
@@ -58,18 +61,31 @@ def register(cli: click.Group) -> None:
     @click.option("--end", type=float, default=None, help="Seconds from the bag's start.")
     @click.option("--split", default="train", show_default=True,
                   help="Store split the imported frames go into (train, val or test).")
+    @click.option("--skip-bad", is_flag=True,
+                  help="Skip a broken frame (empty, 0x0, over the pixel limit, truncated) with a "
+                       "warning naming it, instead of stopping with an error.")
+    @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+                  help="Use these intrinsics instead of the bag's CameraInfo (JSON fx/fy/cx/cy, K or "
+                       "intrinsic_matrix, CameraInfo YAML, or a 3x3 matrix as text).")
     @_topic_options
     @camera_mount_options
     @pass_ctx
     def import_(ctx: CliContext, path: str, every: int, hz: float | None, start: float | None,
-                end: float | None, split: str, color_topic, depth_topic, camera_info_topic,
-                odometry_topic, camera_height, camera_pitch, camera_forward) -> None:
-        """Import a bag's camera frames (RGB, depth, intrinsics, pose) for annotation."""
+                end: float | None, split: str, skip_bad: bool, intrinsics: Path | None, color_topic,
+                depth_topic, camera_info_topic, odometry_topic, camera_height, camera_pitch,
+                camera_forward) -> None:
+        """Import a bag's camera frames (RGB, depth, intrinsics, pose) for annotation.
+
+        Every frame is checked (pixel limit, full decode); a broken one stops the import with
+        one line naming the topic, message index and time, and nothing is stored, unless
+        --skip-bad. PATH is a ROS 1 .bag, a ROS 2 bag folder, or a bare .mcap / .db3 file."""
         from app.ros.bag_import import import_bag
         from app.ros.frames import FrameOptions, TopicMap
 
         topics = TopicMap(color=color_topic, depth=depth_topic, camera_info=camera_info_topic,
                           odometry=odometry_topic)
+        options = FrameOptions(every=every, hz=hz, start=start, end=end, skip_bad=skip_bad)
+        options.check()  # before the store is opened (or created)
         mount = mount_from_options(camera_height, camera_pitch, camera_forward)
         store = ctx.open_store()
         bar = progress_bar(desc="bag frames", unit="frame")
@@ -80,14 +96,20 @@ def register(cli: click.Group) -> None:
 
         try:
             counts = import_bag(store, path, topics=topics, split=split, progress=progress,
-                                options=FrameOptions(every=every, hz=hz, start=start, end=end),
-                                mount=mount)
+                                options=options, mount=mount, intrinsics=intrinsics)
         finally:
             bar.close()
             store.close()
+        for note in counts.get("topic_notes", []):
+            click.echo(f"topics: {note}")
+        for line in counts["warnings"][:10]:
+            click.echo(f"warning: {line}", err=True)
+        if len(counts["warnings"]) > 10:
+            click.echo(f"warning: ... and {len(counts['warnings']) - 10} more like these", err=True)
         click.echo(f"imported {counts['frames']} frames ({counts['new']} new; "
                    f"{counts['with_depth']} with depth, {counts['with_intrinsics']} with "
-                   f"intrinsics, {counts['with_pose']} with pose)")
+                   f"intrinsics, {counts['with_pose']} with pose"
+                   + (f"; {counts['skipped']} broken frames skipped" if counts["skipped"] else "") + ")")
         if counts.get("mount"):
             click.echo(f"camera mount: {counts['mount']}")
 

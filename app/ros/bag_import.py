@@ -2,7 +2,7 @@
 
 The whole import is one transaction: a frame that fails to decode half-way rolls back every
 row written before it, and media files written for them are removed, so a bad bag imports
-nothing. Re-importing the same bag adds no duplicates because the store is content-addressed
+nothing (or, with FrameOptions.skip_bad, the broken frames are skipped and listed). Re-importing the same bag adds no duplicates because the store is content-addressed
 (the same colour bytes map to the existing image).
 """
 
@@ -17,22 +17,44 @@ from app.ros.frames import FrameOptions, TopicMap, iter_frames
 
 def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
                options: FrameOptions | None = None, split: str = "train",
-               progress: Callable[[int, int], None] | None = None, mount: Any = None) -> dict:
+               progress: Callable[[int, int], None] | None = None, mount: Any = None,
+               intrinsics: str | Path | None = None) -> dict:
     """Import a bag's camera frames; returns counts {"frames", "new", "with_depth", ...}.
 
     `progress(done, total)` is called after each frame (tqdm in the CLI, job progress in a job).
     The camera mount stored with every frame (`camera_mount`, which the distance job reads) is
     `mount` (an inference.camera.CameraMount) when given, else the bag's /tf_static one, else
-    none (the job then uses the default mount); counts["mount"] says which.
+    none (the job then uses the default mount); counts["mount"] says which. `intrinsics` (a file
+    in any form inference.intrinsics_io.load_intrinsics reads) replaces the bag's CameraInfo.
+    counts["warnings"] lists the frames skipped (FrameOptions.skip_bad) and the depth frames
+    without a valid pixel; counts["skipped"] counts the frames skipped.
     """
+    from inference.intrinsics_io import load_intrinsics
+
     total = {"n": 0}
-    counts = {"frames": 0, "new": 0, "with_depth": 0, "with_pose": 0, "with_intrinsics": 0}
+    counts: dict[str, Any] = {"frames": 0, "new": 0, "with_depth": 0, "with_pose": 0,
+                              "with_intrinsics": 0, "skipped": 0, "warnings": []}
     before = store.count_images()
     name = Path(path).name
+    given: dict[tuple[int, int], Any] = {}
+
+    def warn(line: str) -> None:
+        counts["warnings"].append(line)
+        counts["skipped"] += line.startswith("skipped")
+
     try:
         with store.atomic():
-            for frame in iter_frames(path, topics, options,
+            def chosen(tm: TopicMap) -> None:
+                counts["topics"] = tm.roles()
+                counts["topic_notes"] = list(tm.notes)
+
+            for frame in iter_frames(path, topics, options, on_warning=warn, on_topics=chosen,
                                      on_total=lambda n: total.__setitem__("n", n)):
+                if intrinsics is not None:
+                    size = (frame.rgb.shape[1], frame.rgb.shape[0])
+                    if size not in given:
+                        given[size] = load_intrinsics(intrinsics, *size)
+                    frame.intrinsics = given[size]
                 m = mount or frame.mount
                 camera = {} if m is None else {"camera_mount": m.to_dict()}
                 if "mount" not in counts:

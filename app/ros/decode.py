@@ -7,6 +7,7 @@ Field names differ between ROS 1 and ROS 2 only in case (`K` vs `k`) and in stam
 from __future__ import annotations
 
 import base64
+import io
 import math
 from typing import Any
 
@@ -14,6 +15,8 @@ import cv2
 import numpy as np
 
 from app.ros.bagfile import BagError
+from labeling.errors import ValidationError
+from labeling.limits import check_pixels
 
 COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "mono8", "yuv422", "uyvy", "yuyv"}
 DEPTH_ENCODINGS = {"16UC1", "mono16", "32FC1"}
@@ -52,12 +55,25 @@ def image_encoding(msg: Any) -> str:
     return str(msg_field(msg, "encoding", default="")).strip()
 
 
+def _limit(w: int, h: int, where: str) -> None:
+    """The pixel limit (labeling/limits.py), checked from the message's stated size before any
+    decoding: a 20000x20000 frame decoded in full took 2.45 GB. An empty frame is refused too."""
+    try:
+        check_pixels(w, h, "frame")
+    except ValidationError as e:
+        raise BagError(f"{where}: {str(e).removeprefix('frame: ')}") from None
+
+
 def decode_image(msg: Any, where: str) -> np.ndarray:
     """sensor_msgs/Image to an RGB uint8 array (colour encodings) or a depth array
     (16UC1/mono16 -> uint16, 32FC1 -> float32 metres). Honours `step` padding and endianness."""
     enc = image_encoding(msg)
-    h, w = int(msg_field(msg, "height")), int(msg_field(msg, "width"))
-    step = int(msg_field(msg, "step", default=0))
+    try:
+        h, w = int(msg_field(msg, "height", default=0)), int(msg_field(msg, "width", default=0))
+        step = int(msg_field(msg, "step", default=0))
+    except (TypeError, ValueError):
+        raise BagError(f"{where}: width/height/step are not numbers") from None
+    _limit(w, h, where)
     big = bool(msg_field(msg, "is_bigendian", default=False))
     buf = np.frombuffer(_buffer(msg_field(msg, "data")), dtype=np.uint8)
     if enc in ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8UC1", "8UC3"):
@@ -98,13 +114,26 @@ def _rows(buf: np.ndarray, h: int, row_bytes: int, step: int, where: str) -> np.
 
 
 def decode_compressed(msg: Any, where: str) -> tuple[np.ndarray, bytes]:
-    """sensor_msgs/CompressedImage to (RGB array, the original encoded bytes)."""
+    """sensor_msgs/CompressedImage to (RGB array, the original encoded bytes). The size is read
+    from the header and checked against the pixel limit first; then the frame is decoded in
+    full, and a truncated or damaged one is refused (OpenCV would return it with a grey tail)."""
+    from labeling.formats.common import open_lazily
+
     raw = bytes(_buffer(msg_field(msg, "data")))
-    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        fmt = msg_field(msg, "format", default="?")
-        raise BagError(f"{where}: compressed image (format '{fmt}') could not be decoded")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), raw
+    fmt = msg_field(msg, "format", default="?")
+    if not raw:
+        raise BagError(f"{where}: compressed image (format '{fmt}') is empty (0 bytes)")
+    try:
+        with open_lazily(io.BytesIO(raw)) as im:
+            _limit(im.size[0], im.size[1], where)
+            im.load()
+            rgb = np.asarray(im.convert("RGB"))
+    except BagError:
+        raise
+    except Exception as e:  # PIL raises many types for broken data; all mean "not an image"
+        raise BagError(f"{where}: compressed image (format '{fmt}') could not be decoded "
+                       f"({type(e).__name__}: {e})") from None
+    return np.ascontiguousarray(rgb), raw
 
 
 def yaw_from_quaternion(q: Any) -> float:
@@ -120,7 +149,7 @@ def odometry_pose(msg: Any) -> tuple[float, float, float]:
 
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
-    """A decoded depth image to uint16 millimetres (0 = no return)."""
+    """A decoded depth image to uint16 millimetres (0 = no return; 32FC1's NaN and inf too)."""
     if depth.dtype == np.uint16:
         return depth
     d = np.asarray(depth, np.float32)

@@ -8,13 +8,21 @@ Topic mapping is auto-detected and can be overridden (`TopicMap`). Pairing rules
 - pose: the nearest odometry message within `pose_tolerance_s` (default 0.1 s), else the
   tf chain (map|odom -> base) at the frame time; none -> no pose.
 Times are header stamps, falling back to the bag's receive time when a stamp is zero.
+
+Broken frames: every frame is checked before it is decoded (its stated or header size against
+the pixel limit, labeling/limits.py; an empty or 0x0 frame is refused) and then decoded in full
+(a truncated JPEG is refused, not passed on with a grey tail). By default a broken colour or
+depth frame stops the import with one line naming the bag, the topic, the message index and
+its time; with `FrameOptions.skip_bad` it is skipped and that line goes to `on_warning`
+instead (bag replay skips them always). A depth frame with no valid pixel (all zero, all NaN)
+is not depth: the frame keeps none and `on_warning` says so.
 """
 
 from __future__ import annotations
 
 import bisect
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,29 +41,14 @@ from app.ros.decode import (
     stamp_seconds,
     yaw_from_quaternion,
 )
+from app.ros.topics import COMPRESSED, GRID, IMAGE, TopicMap, detect_topics
 from inference.camera import Intrinsics
 from inference.intrinsics_io import from_camera_info
 
-IMAGE = "sensor_msgs/msg/Image"
-COMPRESSED = "sensor_msgs/msg/CompressedImage"
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-ODOMETRY = "nav_msgs/msg/Odometry"
-TF = "tf2_msgs/msg/TFMessage"
-GRID = "nav_msgs/msg/OccupancyGrid"
+__all__ = ["BagFrame", "FrameOptions", "TopicMap", "detect_topics", "iter_frames", "read_map"]
+
 BASE_FRAMES = ("base_link", "base_footprint")
 WORLD_FRAMES = ("map", "odom")
-
-
-@dataclass
-class TopicMap:
-    """Which topic plays which part; None = not used. `detect_topics` fills the blanks."""
-
-    color: str | None = None
-    depth: str | None = None
-    camera_info: str | None = None
-    odometry: str | None = None
-    tf: list[str] = field(default_factory=list)
-    map: str | None = None
 
 
 @dataclass
@@ -71,49 +64,6 @@ class BagFrame:
     pose: tuple[float, float, float] | None  # (x, y, yaw)
     mount: Any = None  # inference.camera.CameraMount from /tf_static, None when the bag has none
     mount_note: str = ""  # where `mount` came from, or why there is none
-
-
-def _namespace(topic: str) -> str:
-    parts = topic.strip("/").split("/")
-    return "/".join(parts[:-1]) if len(parts) > 1 else ""
-
-
-def detect_topics(connections: list[Any], overrides: TopicMap | None = None) -> TopicMap:
-    """Pick colour, depth, CameraInfo, odometry, tf and map topics from a bag's connections."""
-    o = overrides or TopicMap()
-    by_type: dict[str, list[str]] = {}
-    for c in connections:
-        by_type.setdefault(c.msgtype, []).append(c.topic)
-    images = sorted(set(by_type.get(IMAGE, []) + by_type.get(COMPRESSED, [])))
-    depth_like = [t for t in images if "depth" in t.lower() and "compresseddepth" not in t.lower()]
-    colour_like = [t for t in images if "depth" not in t.lower()]
-    # Prefer the raw colour topic over its compressed twin: lossless, and no decode needed.
-    colour_like.sort(key=lambda t: (t in by_type.get(COMPRESSED, []), len(t)))
-    tm = TopicMap(
-        color=o.color or (colour_like[0] if colour_like else None),
-        depth=o.depth or (depth_like[0] if depth_like else None),
-        odometry=o.odometry or (sorted(by_type.get(ODOMETRY, [])) or [None])[0],
-        tf=o.tf or sorted(by_type.get(TF, [])),
-        map=o.map or (sorted(by_type.get(GRID, [])) or [None])[0],
-    )
-    infos = sorted(by_type.get(CAMERA_INFO, []))
-    if o.camera_info:
-        tm.camera_info = o.camera_info
-    elif infos:
-        ns = _namespace(tm.color or "")
-        same_ns = [t for t in infos if tm.color and ns and _namespace(t).startswith(ns.split("/")[0])
-                   and "depth" not in t.lower()]
-        tm.camera_info = (same_ns or [t for t in infos if "depth" not in t.lower()] or infos)[0]
-    known = {c.topic for c in connections}
-    for name in ("color", "depth", "camera_info", "odometry", "map"):
-        t = getattr(tm, name)
-        if t is not None and t not in known:
-            raise BagError(f"topic '{t}' given for {name} is not in the bag "
-                           f"(topics: {', '.join(sorted(known))})")
-    if tm.color is None:
-        raise BagError("the bag has no colour image topic (sensor_msgs/Image or CompressedImage); "
-                       f"topics: {', '.join(sorted(known)) or 'none'}")
-    return tm
 
 
 class _TfBuffer:
@@ -200,34 +150,61 @@ class FrameOptions:
     end: float | None = None
     depth_tolerance_s: float = 0.05
     pose_tolerance_s: float = 0.1
+    skip_bad: bool = False  # skip a broken frame (with a warning) instead of stopping
+
+    def check(self) -> None:
+        """Refuse settings that select nothing or make no sense, naming the option."""
+        if self.every < 1:
+            raise BagError(f"--every must be >= 1, got {self.every}")
+        if self.hz is not None and not self.hz > 0:
+            raise BagError(f"--hz must be > 0 frames per second, got {self.hz:g}")
+        for name, v in (("--start", self.start), ("--end", self.end)):
+            if v is not None and not v >= 0:
+                raise BagError(f"{name} must be >= 0 seconds from the bag's start, got {v:g}")
+        if self.start is not None and self.end is not None and self.end <= self.start:
+            raise BagError(f"--end {self.end:g} must be after --start {self.start:g}")
 
 
 def iter_frames(path: str | Path, topics: TopicMap | None = None,
                 options: FrameOptions | None = None,
-                on_total: Callable[[int], None] | None = None) -> Iterator[BagFrame]:
+                on_total: Callable[[int], None] | None = None,
+                on_warning: Callable[[str], None] | None = None,
+                on_topics: Callable[[TopicMap], None] | None = None) -> Iterator[BagFrame]:
     """Yield the bag's colour frames, each paired with depth, intrinsics and pose.
 
     Two passes: the small streams (CameraInfo, odometry, tf, depth times) are indexed
     first, then colour frames are decoded one at a time, so memory stays one frame deep.
+    `on_warning(line)` hears of skipped frames and depth frames without a valid pixel;
+    `on_topics(topic_map)` of the topics chosen (and why, in its notes).
     """
     opt = options or FrameOptions()
-    if opt.every < 1:
-        raise BagError(f"--every must be >= 1, got {opt.every}")
+    opt.check()
+    warn = on_warning or (lambda _line: None)
     with open_bag(path) as reader:
         tm = detect_topics(list(reader.connections), topics)
+        if on_topics:
+            on_topics(tm)
         t0 = reader.start_time / 1e9
         conns = {c.topic: c for c in reader.connections}
 
-        def msgs(topic_names: list[str]):
+        def msgs(topic_names: list[str], tolerant: bool = False, quiet: bool = False):
+            """(connection, bag time s, message); with `tolerant`, a message that cannot be
+            deserialised is yielded as None (so indices stay those of the bag) and, unless
+            `quiet` (a later pass over the same topic), named in a warning."""
             sel = [conns[t] for t in topic_names if t in conns]
             if not sel:  # an empty selection would mean "every connection" to rosbags
                 return
-            for c, bag_t, raw in reader.messages(connections=sel):
+            for k, (c, bag_t, raw) in enumerate(reader.messages(connections=sel)):
                 try:
                     msg = reader.deserialize(raw, c.msgtype)
                 except Exception as e:
-                    raise BagError(f"{path}: message on {c.topic} at {bag_t / 1e9:.3f} s "
-                                   f"cannot be decoded: {e}") from e
+                    line = (f"{path}: {c.topic} message {k} at {bag_t / 1e9 - t0:.3f} s "
+                            f"cannot be decoded: {e}")
+                    if not tolerant:
+                        raise BagError(line) from e
+                    if not quiet:
+                        warn(f"skipped: {line}")
+                    msg = None
                 yield c, bag_t / 1e9, msg
 
         infos: list[tuple[float, Intrinsics]] = []
@@ -254,7 +231,9 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
 
         depth_index: list[tuple[float, int]] = []  # (stamp, bag time ns) of each depth message
         if tm.depth:
-            for c, bt, msg in msgs([tm.depth]):
+            for c, bt, msg in msgs([tm.depth], tolerant=opt.skip_bad):
+                if msg is None:
+                    continue
                 enc = image_encoding(msg) if c.msgtype == IMAGE else "compressed"
                 if c.msgtype == IMAGE and enc not in DEPTH_ENCODINGS:
                     raise BagError(f"{path}: depth topic {c.topic} has encoding '{enc}', "
@@ -264,9 +243,10 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
         depth_times = [d[0] for d in depth_index]
 
         colour_times, camera_frame = [], None
-        for _, bt, m in msgs([tm.color]):
-            colour_times.append((stamp_seconds(m) or bt, bt))
-            camera_frame = camera_frame or str(msg_field(msg_field(m, "header"), "frame_id", default="") or "")
+        for _, bt, m in msgs([tm.color], tolerant=opt.skip_bad):
+            colour_times.append((bt if m is None else stamp_seconds(m) or bt, bt))
+            if m is not None:
+                camera_frame = camera_frame or str(msg_field(msg_field(m, "header"), "frame_id", default="") or "")
         mount, mount_note = camera_mount_from_tf(static3d, camera_frame)
         keep: list[int] = []
         last_t = -np.inf
@@ -291,31 +271,46 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
             j = _nearest(depth_times, colour_times[i][0], opt.depth_tolerance_s)
             if j is not None:
                 needed_depth[i] = j
-        depth_cache: dict[int, np.ndarray] = {}
+        depth_cache: dict[int, np.ndarray | None] = {}
         if needed_depth:
             want_bt = {depth_index[j][1]: j for j in set(needed_depth.values())}
-            for c, bt, msg in msgs([tm.depth]):
+            for c, bt, msg in msgs([tm.depth], tolerant=opt.skip_bad, quiet=True):
                 j = want_bt.get(int(round(bt * 1e9)))
-                if j is None:
+                if j is None or msg is None:
                     continue
-                if c.msgtype == IMAGE:
-                    d = decode_image(msg, f"{path}: {c.topic}")
-                else:
+                if c.msgtype != IMAGE:
                     raise BagError(f"{path}: compressed depth on {c.topic} is not supported; "
                                    "record raw 16UC1 or 32FC1 depth")
-                depth_cache[j] = depth_to_mm(d)
+                where = f"{path}: {c.topic} message {j} at {bt - t0:.3f} s"
+                try:
+                    d = depth_to_mm(decode_image(msg, where))
+                except BagError as e:
+                    if not opt.skip_bad:
+                        raise
+                    warn(f"skipped depth: {e}")
+                    d = None
+                if d is not None and not d.any():
+                    warn(f"{where}: depth has no valid pixel (all zero / NaN); its frame keeps no depth")
+                    d = None
+                depth_cache[j] = d
 
-        for i, (c, _bt, msg) in enumerate(msgs([tm.color])):
-            if i not in wanted:
+        for i, (c, bt, msg) in enumerate(msgs([tm.color], tolerant=opt.skip_bad, quiet=True)):
+            if i not in wanted or msg is None:
                 continue
             t = colour_times[i][0]
-            where = f"{path}: {c.topic} message {i}"
-            if c.msgtype == COMPRESSED:
-                rgb, encoded = decode_compressed(msg, where)
-            else:
-                rgb, encoded = decode_image(msg, where), None
-                if rgb.ndim != 3:
-                    raise BagError(f"{where}: colour topic carries a depth encoding")
+            where = f"{path}: {c.topic} message {i} at {bt - t0:.3f} s"
+            try:
+                if c.msgtype == COMPRESSED:
+                    rgb, encoded = decode_compressed(msg, where)
+                else:
+                    rgb, encoded = decode_image(msg, where), None
+                    if rgb.ndim != 3:
+                        raise BagError(f"{where}: colour topic carries a depth encoding")
+            except BagError as e:
+                if not opt.skip_bad:
+                    raise
+                warn(f"skipped frame: {e}")
+                continue
             depth = depth_cache.get(needed_depth[i]) if i in needed_depth else None
             if depth is not None and depth.shape != rgb.shape[:2]:
                 raise BagError(f"{where}: depth {depth.shape[1]}x{depth.shape[0]} is not aligned "

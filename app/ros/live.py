@@ -19,6 +19,7 @@ carries the mount and a note saying where it came from or why there is none; the
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +39,8 @@ from app.ros.decode import (
 from app.ros.frames import BagFrame
 from inference.camera import Intrinsics
 from inference.intrinsics_io import from_camera_info
+
+log = logging.getLogger("hazardnav.ros")
 
 
 @dataclass
@@ -76,6 +79,8 @@ class RosbridgeSource:
         self._static = StaticTransforms()
         self._mounts: dict[str, tuple] = {}  # frame_id -> (mount, note), until the next /tf_static
         self._index = 0
+        self.bad_frames = 0  # broken colour / depth messages dropped
+        self._bad_logged = -1e9
         self.connects = 0
         self.ros = None
         self._pubs: dict[str, object] = {}
@@ -148,18 +153,35 @@ class RosbridgeSource:
                 self._mounts[frame_id] = camera_mount_from_tf(self._static, frame_id)
         return self._mounts[frame_id]
 
+    def _bad(self, e: Exception) -> None:
+        """A broken message (empty, 0x0, over the pixel limit, undecodable): counted, logged
+        once a second at most, and dropped; a live stream goes on."""
+        self.bad_frames += 1
+        now = time.monotonic()
+        if now - self._bad_logged >= 1.0:
+            self._bad_logged = now
+            log.warning("dropped a broken frame (%d so far): %s", self.bad_frames, e)
+
     def _on_depth(self, msg: dict) -> None:
-        depth = depth_to_mm(decode_image(msg, f"rosbridge {self.topics.depth}"))
-        with self._lock:
-            self._depth = (stamp_seconds(msg) or time.time(), depth)
+        try:
+            depth = depth_to_mm(decode_image(msg, f"rosbridge {self.topics.depth}"))
+        except BagError as e:
+            self._bad(e)
+            return
+        with self._lock:  # a frame with no valid pixel is no depth (all zero / NaN)
+            self._depth = (stamp_seconds(msg) or time.time(), depth) if depth.any() else None
 
     def _on_color(self, msg: dict) -> None:
         where = f"rosbridge {self.topics.color}"
         t = stamp_seconds(msg) or time.time()
-        if "format" in msg:
-            rgb, encoded = decode_compressed(msg, where)
-        else:
-            rgb, encoded = decode_image(msg, where), None
+        try:
+            if "format" in msg:
+                rgb, encoded = decode_compressed(msg, where)
+            else:
+                rgb, encoded = decode_image(msg, where), None
+        except BagError as e:
+            self._bad(e)
+            return
         with self._lock:
             depth = None
             if self._depth and abs(self._depth[0] - t) <= self.depth_tolerance_s:

@@ -401,11 +401,11 @@ class BagReplay(_CameraSource):
         self._it = None
 
     def _next(self):
-        from app.ros.frames import iter_frames
+        from app.ros.frames import FrameOptions, iter_frames
 
         for _ in range(2):
-            if self._it is None:
-                self._it = iter_frames(self.bag)
+            if self._it is None:  # a broken frame is skipped (logged), not the end of the replay
+                self._it = iter_frames(self.bag, options=FrameOptions(skip_bad=True), on_warning=log.warning)
             try:
                 return next(self._it)
             except StopIteration:
