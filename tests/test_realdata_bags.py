@@ -15,7 +15,7 @@ import pytest
 from app.cli.main import main
 from app.ros.bag_import import import_bag
 from app.ros.bagfile import BagError, bag_info
-from app.ros.frames import FrameOptions, iter_frames
+from app.ros.frames import iter_frames
 from app.ros.live import RosbridgeSource
 from labeling.store import Store
 from tests.bagmaker import BagSpec, forged_png, frame_rgb, write_bag
