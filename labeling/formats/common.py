@@ -17,6 +17,7 @@ import math
 import os
 import re
 import shutil
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -221,17 +222,33 @@ def check_box(file: Path, field: str, cls: str, x1: float, y1: float, x2: float,
     return BoxRecord(class_name=cls, x1=x1, y1=y1, x2=x2, y2=y2, **extra)
 
 
-def image_size(path: Path | None = None, data: bytes | None = None, *, label: object = None) -> tuple[int, int]:
-    """(width, height) read from the image header only (PIL opens lazily: no full decode)."""
+_PIL_LOCK = threading.Lock()
+
+
+def open_lazily(src: Any) -> Any:
+    """A PIL image opened from its header only, without PIL's own decompression-bomb check
+    (which refuses some sizes before ours could name the file and the limit, and others not at
+    all): every caller checks the size against labeling/limits.py before decoding."""
     from PIL import Image
 
+    with _PIL_LOCK:
+        saved = Image.MAX_IMAGE_PIXELS
+        Image.MAX_IMAGE_PIXELS = None
+        try:
+            return Image.open(src)
+        finally:
+            Image.MAX_IMAGE_PIXELS = saved
+
+
+def image_size(path: Path | None = None, data: bytes | None = None, *, label: object = None) -> tuple[int, int]:
+    """(width, height) read from the image header only (PIL opens lazily: no full decode)."""
     where = label if label is not None else path
     try:
         src = io.BytesIO(data) if data is not None else open(path, "rb")  # noqa: SIM115
     except OSError as e:
         raise ImportFormatError(where, None, f"cannot open image: {e.strerror or e}") from None
     try:
-        with src, Image.open(src) as im:
+        with src, open_lazily(src) as im:
             w, h = im.size
     except Exception as e:  # PIL raises many types for broken files; all mean "not an image"
         raise ImportFormatError(where, None, f"not a readable image ({type(e).__name__}: {e})") from None

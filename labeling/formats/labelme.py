@@ -13,8 +13,9 @@ label not in it are skipped, counted in a warning. The image-level `flags` that 
 the image's tags (meta "tags"). The split is the first folder named train/val/valid/test on the
 path, else train.
 
-Writing produces `<split>/<stem>.json` + `<split>/<image>` (imagePath relative, imageData null)
-and `labels.txt` (the class list, read back when present). Coordinates are written exactly.
+Writing produces `<split>/<folders>/<stem>.json` + `<split>/<folders>/<image>` (imagePath
+relative, imageData null; `<folders>` those of the stored name, which reading gives back) and
+`labels.txt` (the class list, read back when present). Coordinates are written exactly.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from labeling.formats.common import (
     read_per_file,
     read_text,
     report,
+    split_alias,
     stated_size,
     type_name,
     unique_names,
@@ -80,7 +82,7 @@ def read_labelme(path: Path, images: Path | None = None, *, split: str | None = 
     unlisted: Counter = Counter()
     out = read_per_file(files, root, classes,
                         lambda rel: forced or folder_split(rel) or "train",
-                        lambda f, sp: _read_one(f, images, sp, allowed, unlisted), progress)
+                        lambda f, sp: _read_one(f, images, sp, allowed, unlisted, root), progress)
     if unlisted:
         out.warnings.append(
             f"{labels}: skipped {sum(unlisted.values())} objects whose label is not in it, as "
@@ -119,8 +121,20 @@ def _image_file(f: Path, doc: dict, images: Path | None) -> tuple[str, Path | No
     return rel, file, data
 
 
+def _name(f: Path, rel: str, root: Path | None) -> str:
+    """The image's name: the JSON's folder under the dataset root (less a leading split
+    folder, which the export adds) and the image's file name, so "cam 1/a.png" comes back."""
+    leaf = rel.rsplit("/", 1)[-1]
+    if root is None or not f.is_relative_to(root):
+        return leaf
+    parts = list(f.parent.relative_to(root).parts)
+    if parts and split_alias(parts[0]):
+        parts = parts[1:]
+    return "/".join([*parts, leaf])
+
+
 def _read_one(f: Path, images: Path | None, split: str, allowed: set[str] | None = None,
-              unlisted: Counter | None = None) -> ImageRecord:
+              unlisted: Counter | None = None, root: Path | None = None) -> ImageRecord:
     doc = get_dict(load_json(f), f, "(top level)")
     rel, file, data = _image_file(f, doc, images)
     if "imageWidth" in doc or "imageHeight" in doc:
@@ -129,7 +143,7 @@ def _read_one(f: Path, images: Path | None, split: str, allowed: set[str] | None
         w, h = image_size(file, data, label=f)
     if data is not None:
         image_size(None, data, label=f"{f} (imageData)")  # must be a real image
-    rec = ImageRecord(name=Path(rel).name, width=w, height=h, file=file, data=data, split=split)
+    rec = ImageRecord(name=_name(f, rel, root), width=w, height=h, file=file, data=data, split=split)
     tags = _flag_tags(doc.get("flags"), f)
     if tags:
         rec.meta = {"tags": tags}
@@ -222,9 +236,10 @@ def _read_shape(s: object, f: Path, fld: str) -> tuple[str, list[tuple[float, fl
 
 def write_labelme(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
     out_dir = Path(out_dir)
-    names = unique_names(records.images, flat=True, per_split=True, by_stem=True)
+    names = unique_names(records.images, flat=False, per_split=True, by_stem=True)
     for k, (im, name) in enumerate(zip(records.images, names, strict=True)):
-        d = out_dir / im.split
+        folder, _sep, name = name.rpartition("/")  # a name's folders are kept: <split>/<folders>/
+        d = out_dir / im.split / folder
         write_image(im, d / name)
         shapes = []
         for b in im.boxes:

@@ -36,6 +36,7 @@ from labeling.formats.common import (
     Progress,
     check_split,
     image_size,
+    open_lazily,
     pixel_limit,
     report,
 )
@@ -142,8 +143,6 @@ def depth_metres(path: Path, depth_format: str = "auto", scale: float | None = N
 
 def _decode_depth(path: Path) -> tuple[np.ndarray, str]:
     """The whole depth array and its mode, the size checked against the pixel limit first."""
-    from PIL import Image
-
     if path.suffix.lower() == ".npy":
         try:
             a = np.load(path, allow_pickle=False, mmap_mode="r")
@@ -153,7 +152,7 @@ def _decode_depth(path: Path) -> tuple[np.ndarray, str]:
         except (OSError, ValueError) as e:
             raise ImportFormatError(path, None, f"not a readable .npy depth array ({e})") from None
     try:
-        with Image.open(path) as im:
+        with open_lazily(path) as im:
             pixel_limit(im.size[0], im.size[1], path)
             return np.array(im), im.mode
     except ImportFormatError:

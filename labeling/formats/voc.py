@@ -6,6 +6,10 @@ possibly in `train/`, `valid/`, `test/` sub-folders (that folder names the split
 found by `<filename>` in JPEGImages/, beside the XML, or in --images. Size comes from `<size>`
 when it is there, else from the image header.
 
+A stored name's folders are kept: an image named "cam 1/a.png" is written to
+`JPEGImages/cam 1/a.png` with `Annotations/cam 1/a.xml` (`<folder>` JPEGImages/cam 1,
+`<filename>` a.png) and "cam 1/a" in ImageSets, and read back under that name.
+
 Coordinates are taken as written (no 1-based shift: VOC's own devkit data, Roboflow, CVAT and
 Datumaro all write them so that `xmax - xmin` is the box width in pixels). VOC files in the wild
 carry fractional values, so we read floats and write up to 4 decimals (round-trip tolerance
@@ -83,20 +87,28 @@ def read_voc(path: Path, images: Path | None = None, *, split: str | None = None
 
     split_of: dict[str, str] = {}
     main = root / "ImageSets" / "Main"
-    for s in SPLITS + ("trainval",):
+    for s in SPLITS:
         f = main / f"{s}.txt"
-        if f.is_file() and s != "trainval":
+        if f.is_file():
             for line in read_text(f).splitlines():
-                if line.strip():
-                    split_of.setdefault(line.split()[0], s)
+                key = line.strip()  # an id per line, which may hold spaces ("frame 001")
+                if key:
+                    split_of.setdefault(key, s)
 
     classes: list[str] = []
     labels = root / "labels.txt"
     if labels.is_file():
         classes = [ln.strip() for ln in read_text(labels).splitlines() if ln.strip()]
 
-    return read_per_file(xmls, root, classes,
-                         lambda rel: forced or split_of.get(rel.stem) or folder_split(rel) or "train",
+    ann = root / "Annotations"
+
+    def split_for(rel: Path) -> str:
+        """ImageSets/Main names an XML by its path under Annotations/ without .xml."""
+        xml = root / rel
+        key = xml.relative_to(ann).with_suffix("").as_posix() if xml.is_relative_to(ann) else rel.stem
+        return forced or split_of.get(key) or split_of.get(rel.stem) or folder_split(rel) or "train"
+
+    return read_per_file(xmls, root, classes, split_for,
                          lambda x, sp: _read_one(x, root, images, sp), progress)
 
 
@@ -110,7 +122,10 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
     rel = fname.replace("\\", "/")
     if rel.startswith("/") or ".." in rel.split("/"):
         raise ImportFormatError(x, "annotation.filename", f"'{fname}' escapes the dataset folder")
-    dirs = ([Path(images)] if images is not None else []) + [root / "JPEGImages", x.parent, root]
+    ann = root / "Annotations"
+    sub = x.parent.relative_to(ann) if x.is_relative_to(ann) else Path()  # Annotations/<sub>/a.xml
+    dirs = ([Path(images)] if images is not None else []) + [root / "JPEGImages" / sub, root / "JPEGImages",
+                                                               x.parent, root]
     file = find_image([d / rel for d in dirs] + [d / Path(rel).name for d in dirs])
     if file is None and "." not in Path(rel).name:
         file = find_image([d / (rel + e) for d in dirs for e in (".jpg", ".png", ".jpeg")])
@@ -129,7 +144,7 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
             w, h = stated_size(wf, hf, x, "annotation.size.width", "annotation.size.height")
     else:
         w, h = image_size(file)
-    rec = ImageRecord(name=Path(rel).name, width=w, height=h, file=file, split=split)
+    rec = ImageRecord(name=(sub / Path(rel).name).as_posix(), width=w, height=h, file=file, split=split)
     for k, obj in enumerate(doc.findall("object")):
         fld = f"object[{k}]"
         name = _text(obj, "name", x, f"{fld}.name")
@@ -150,14 +165,15 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
 def write_voc(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
     """Annotations/*.xml + JPEGImages/ + ImageSets/Main/<split>.txt + labels.txt."""
     out_dir = Path(out_dir)
-    names = unique_names(records.images, flat=True, per_split=False, by_stem=True)
+    names = unique_names(records.images, flat=False, per_split=False, by_stem=True)
     (out_dir / "Annotations").mkdir(parents=True, exist_ok=True)
     (out_dir / "ImageSets" / "Main").mkdir(parents=True, exist_ok=True)
     per_split: dict[str, list[str]] = {s: [] for s in SPLITS}
     for k, (im, name) in enumerate(zip(records.images, names, strict=True)):
         write_image(im, out_dir / "JPEGImages" / name)
-        stem = name.rpartition(".")[0]
+        stem = name.rpartition(".")[0]  # "cam 1/frame 001": a name's folders are kept
         per_split[im.split].append(stem)
+        folder, _sep, leaf = name.rpartition("/")
         objs = []
         for b in im.boxes:
             occ = {"low": "0", "high": "1", "medium": "1"}.get(b.occlusion)
@@ -173,11 +189,12 @@ def write_voc(records: DatasetRecords, out_dir: Path, progress: Progress = None)
                 f"      <xmin>{fmt_num(b.x1, 4)}</xmin>\n      <ymin>{fmt_num(b.y1, 4)}</ymin>\n"
                 f"      <xmax>{fmt_num(b.x2, 4)}</xmax>\n      <ymax>{fmt_num(b.y2, 4)}</ymax>\n"
                 "    </bndbox>\n  </object>\n")
-        xml = ("<annotation>\n  <folder>JPEGImages</folder>\n"
-               f"  <filename>{escape(name)}</filename>\n"
+        xml = (f"<annotation>\n  <folder>{escape('/'.join(['JPEGImages'] + ([folder] if folder else [])))}</folder>\n"
+               f"  <filename>{escape(leaf)}</filename>\n"
                f"  <size>\n    <width>{im.width}</width>\n    <height>{im.height}</height>\n"
                "    <depth>3</depth>\n  </size>\n  <segmented>0</segmented>\n"
                + "".join(objs) + "</annotation>\n")
+        (out_dir / "Annotations" / f"{stem}.xml").parent.mkdir(parents=True, exist_ok=True)
         (out_dir / "Annotations" / f"{stem}.xml").write_text(xml, encoding="utf-8")
         if k % 200 == 0:
             report(progress, k / max(1, len(records.images)))

@@ -11,7 +11,9 @@ Reading finds, under the dataset folder:
   the image (Darknet). An image with no label file is a background image (no boxes); a label
   file with no image is an error.
 - the split from the path (`images/val/`, `valid/images/`, `obj_train_data/`) or the list
-  (`train.txt`), else `train` (or `--split`).
+  (`train.txt`), else `train` (or `--split`);
+- the image's name: its path after the outermost `images` folder and the split folder, so a
+  stored name with folders of its own ("cam 1/images/a.png") comes back whole.
 
 A line is `class cx cy w h` normalised to 0..1 (a 6th number is a score; more numbers are a
 polygon, whose bounding box is taken). Writing produces the Ultralytics layout: `images/<split>/`,
@@ -121,6 +123,15 @@ def _resolve_data_path(root: Path, p: str) -> Path | None:
 
 
 def _split_from_parts(parts: tuple[str, ...]) -> str | None:
+    """The split the layout gives a file: the folder just inside (Ultralytics `images/val/`) or
+    just outside (Roboflow `valid/images/`) the outermost `images` folder; else the innermost
+    folder that names one (`obj_train_data/`, `val/`)."""
+    low = [p.lower() for p in parts[:-1]]
+    if "images" in low:
+        i = low.index("images")
+        for j in (i + 1, i - 1):
+            if 0 <= j < len(low) and j != i and split_alias(parts[j]) and (j < len(parts) - 1):
+                return split_alias(parts[j])
     for part in reversed(parts[:-1]):
         s = split_alias(part)
         if s:
@@ -131,25 +142,27 @@ def _split_from_parts(parts: tuple[str, ...]) -> str | None:
     return None
 
 
-def _label_candidates(img: Path) -> list[Path]:
-    parts = list(img.parts)
+def _label_candidates(img: Path, root: Path) -> list[Path]:
+    """Where an image's label file may be: its path with an `images` folder (the outermost
+    first: the layout's, not one inside an image's own name) replaced by `labels`, `Images` by
+    `Annotations`, `JPEGImages` by `labels`; then the `.txt` beside it."""
+    rel = list(img.relative_to(root).parts)
     out = []
-    for i in range(len(parts) - 1, -1, -1):
+    for i in range(len(rel) - 1):
         for src, dst in (("images", "labels"), ("Images", "Annotations"), ("JPEGImages", "labels")):
-            if parts[i] == src or (src == "images" and parts[i].lower() == "images"):
-                q = parts[:i] + [dst] + parts[i + 1:]
-                out.append(Path(*q).with_suffix(".txt"))
-        if out:
-            break
+            if rel[i] == src or (src == "images" and rel[i].lower() == "images"):
+                out.append(root.joinpath(*rel[:i], dst, *rel[i + 1:]).with_suffix(".txt"))
     out.append(img.with_suffix(".txt"))
     return out
 
 
 def _name_of(rel: Path) -> str:
+    """The image's name: its path after the layout's (outermost) `images` folder and split
+    folder, so a name with folders of its own ("cam 1/images/a.png") comes back whole."""
     parts = list(rel.parts)
     low = [p.lower() for p in parts]
-    if "images" in low:
-        i = len(low) - 1 - low[::-1].index("images")
+    if "images" in low[:-1]:
+        i = low.index("images")
         rest = parts[i + 1:]
         if len(rest) > 1 and split_alias(rest[0]):
             rest = rest[1:]
@@ -192,7 +205,7 @@ def read_yolo(path: Path, images: Path | None = None, *, split: str | None = Non
     for i, (img, sp) in enumerate(listed):
         rel = img.relative_to(root)
         the_split = forced or sp or _split_from_parts(rel.parts) or "train"
-        label = next((c for c in _label_candidates(img) if c.is_file()), None)
+        label = next((c for c in _label_candidates(img, root) if c.is_file()), None)
         w, h = image_size(img)
         rec = ImageRecord(name=_name_of(rel), width=w, height=h, file=img, split=the_split)
         if label is not None:
