@@ -138,6 +138,9 @@ def register(cli: click.Group) -> None:
     @click.option("--refuse-unreliable", is_flag=True, default=None,
                   help="No distance (with the reason) where the refusal predictor expects more than 1 m^2 "
                        "of squared position error (off by default: see the README).")
+    @click.option("--intrinsics", "intrinsics_file", type=click.Path(exists=True, dir_okay=False), default=None,
+                  help="Use these intrinsics for every image instead of its own (JSON fx/fy/cx/cy, K or "
+                       "intrinsic_matrix, CameraInfo YAML, or a 3x3 matrix as text).")
     @camera_mount_options
     @pass_ctx
     def distance(ctx: CliContext, run_id: int, camera_height: float | None, camera_pitch: float | None,

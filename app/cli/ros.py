@@ -20,6 +20,22 @@ def _topic_options(f):
     return f
 
 
+def _check_intrinsics(path: Path | None) -> None:
+    """Read an --intrinsics file once before the UI starts, so a bad one is a one-line error
+    here, not a Live map that will not start (its size may come from the frames later)."""
+    if path is None:
+        return
+    from labeling.errors import ImportFormatError
+    from labeling.formats.intrinsics import read_intrinsics_file
+
+    try:
+        read_intrinsics_file(path)
+    except ImportFormatError as e:
+        from inference.intrinsics_io import IntrinsicsError
+
+        raise IntrinsicsError(str(e)) from None
+
+
 def register(cli: click.Group) -> None:
     @cli.group("bag")
     def bag() -> None:
@@ -133,33 +149,40 @@ def register(cli: click.Group) -> None:
     @click.argument("path", type=click.Path(exists=True, path_type=Path))
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML drawn under the replay.")
+    @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+                  help="Use these intrinsics instead of the bag's CameraInfo (any form `import rgbd` takes).")
     @ui_address
     @camera_mount_options
     @pass_ctx
-    def replay(ctx: CliContext, path: Path, map_yaml: Path | None, host: str, port: int,
-               camera_height, camera_pitch, camera_forward) -> None:
+    def replay(ctx: CliContext, path: Path, map_yaml: Path | None, intrinsics: Path | None, host: str,
+               port: int, camera_height, camera_pitch, camera_forward) -> None:
         """Play BAG on the Live map through the perception pipeline (speed slider, pause).
         Frames are shown at recorded speed; when the pipeline falls behind, frames are
         dropped, not queued, and the achieved updates/s is shown."""
         from app.cli.serve import run_ui
 
+        _check_intrinsics(intrinsics)
         run_ui(ctx.db_path, host, port, with_worker=False, bag=path, map_yaml=map_yaml,
-               mount=mount_from_options(camera_height, camera_pitch, camera_forward))
+               mount=mount_from_options(camera_height, camera_pitch, camera_forward),
+               intrinsics=str(intrinsics) if intrinsics else None)
 
     @cli.command("live")
     @click.option("--rosbridge", required=True, help="rosbridge server, e.g. ws://robot:9090.")
     @click.option("--map", "map_yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   default=None, help="map_server YAML of the robot's map.")
+    @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+                  help="Use these intrinsics instead of the robot's CameraInfo (any form `import rgbd` takes).")
     @ui_address
     @camera_mount_options
     @pass_ctx
-    def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, host: str, port: int,
-             camera_height, camera_pitch, camera_forward) -> None:
+    def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, intrinsics: Path | None, host: str,
+             port: int, camera_height, camera_pitch, camera_forward) -> None:
         """Drive the Live map from a robot over rosbridge; publish hazards and zone back."""
         from app.cli.serve import run_ui
         from app.ros.live import parse_url
 
         parse_url(rosbridge)  # a bad URL fails here, before the UI starts
         mount = mount_from_options(camera_height, camera_pitch, camera_forward)
+        _check_intrinsics(intrinsics)
         run_ui(ctx.db_path, host, port, with_worker=False, rosbridge=rosbridge, map_yaml=map_yaml,
-               mount=mount)
+               mount=mount, intrinsics=str(intrinsics) if intrinsics else None)

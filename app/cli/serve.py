@@ -46,16 +46,18 @@ class WorkerProcess:
 
 def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
            bag: Path | None = None, map_yaml: Path | None = None,
-           rosbridge: str | None = None, mount: Any = None) -> None:
+           rosbridge: str | None = None, mount: Any = None, intrinsics: str | None = None) -> None:
     """Serve until Ctrl+C; restart the worker if it dies. The Live map's source is the
     simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`);
-    `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None."""
+    `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None;
+    `intrinsics` (a file, any form inference.intrinsics_io.load_intrinsics reads) replaces the
+    source's CameraInfo."""
     from app.ui.server import HazardnavUI, UiOptions
 
     ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live,
                                         bag=str(bag) if bag else None,
                                         map_yaml=str(map_yaml) if map_yaml else None,
-                                        rosbridge=rosbridge, mount=mount))
+                                        rosbridge=rosbridge, mount=mount, intrinsics=intrinsics))
     worker = WorkerProcess(db_path) if with_worker else None
     if host not in ("127.0.0.1", "localhost", "::1"):
         click.echo(f"warning: listening on {host}: viser has no login, anyone who can reach "

@@ -328,7 +328,7 @@ class _CameraSource:
     (detections need an active model), and BagFrame -> pipeline Frame."""
 
     def _setup(self, map_yaml: str | None, own_grid: Any, fps: float, detect_stage: Any,
-               mount: Any = None, stixel_stage: Any = None) -> None:
+               mount: Any = None, stixel_stage: Any = None, intrinsics: str | None = None) -> None:
         from app.pipeline import (
             Distances,
             FramePipeline,
@@ -344,6 +344,8 @@ class _CameraSource:
         # the user's mount, else the bag's /tf_static one (per frame), else the default
         self.mount_override = mount
         self.default_mount = CameraMount()
+        self.intrinsics_file = intrinsics  # the user's intrinsics (--intrinsics), per frame size
+        self._intrinsics: dict[tuple[int, int], Any] = {}
 
         self.fps = fps
         self.dt = 1.0 / fps
@@ -381,8 +383,16 @@ class _CameraSource:
             self.pose = tuple(float(v) for v in bf.pose)
         self.t = bf.time
         mount = self.mount_override or bf.mount
+        intr = bf.intrinsics
+        if self.intrinsics_file:
+            from inference.intrinsics_io import load_intrinsics
+
+            size = (bf.rgb.shape[1], bf.rgb.shape[0])
+            if size not in self._intrinsics:
+                self._intrinsics[size] = load_intrinsics(self.intrinsics_file, *size)
+            intr = self._intrinsics[size]
         return Frame(t=bf.time, pose=self.pose, rgb=bf.rgb, depth=bf.depth_mm,
-                     intrinsics=bf.intrinsics, mount=mount or self.default_mount,
+                     intrinsics=intr, mount=mount or self.default_mount,
                      mount_known=mount is not None)
 
 
@@ -391,11 +401,13 @@ class BagReplay(_CameraSource):
     Without --map the ground plane is the bag's own OccupancyGrid, else an empty floor."""
 
     def __init__(self, bag: str, map_yaml: str | None = None, fps: float = 10.0,
-                 detect_stage: Any = None, mount: Any = None, stixel_stage: Any = None) -> None:
+                 detect_stage: Any = None, mount: Any = None, stixel_stage: Any = None,
+                 intrinsics: str | None = None) -> None:
         from app.ros.frames import read_map
 
         self.bag = bag
-        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage, mount, stixel_stage)
+        self._setup(map_yaml, None if map_yaml else read_map(bag), fps, detect_stage, mount, stixel_stage,
+                    intrinsics)
         self._clock: float | None = None  # playback time in the bag's clock
         self._wall: float | None = None
         self._it = None
@@ -447,11 +459,11 @@ class LiveRobot(_CameraSource):
 
     def __init__(self, url: str, map_yaml: str | None = None, fps: float = 10.0,
                  detect_stage: Any = None, topics: Any = None, mount: Any = None,
-                 stixel_stage: Any = None) -> None:
+                 stixel_stage: Any = None, intrinsics: str | None = None) -> None:
         from app.ros.live import RosbridgeSource
 
         self.url = url
-        self._setup(map_yaml, None, fps, detect_stage, mount, stixel_stage)
+        self._setup(map_yaml, None, fps, detect_stage, mount, stixel_stage, intrinsics)
         self._latest = None
         self._cond = threading.Condition()
         self.source = RosbridgeSource(url, self._on_frame, topics)
@@ -544,10 +556,11 @@ class LiveMap:
 
     def __init__(self, server: viser.ViserServer, app: AppState, fps: float = 10.0,
                  seed: int = 0, bag: str | None = None, map_yaml: str | None = None,
-                 rosbridge: str | None = None, mount: Any = None) -> None:
+                 rosbridge: str | None = None, mount: Any = None, intrinsics: str | None = None) -> None:
         self.server, self.app = server, app
         self.bag, self.map_yaml, self.rosbridge = bag, map_yaml, rosbridge
         self.mount = mount  # the real camera's CameraMount for a bag or robot (None: the default)
+        self.intrinsics = intrinsics  # an intrinsics file replacing the source's CameraInfo
         self.fps = fps
         self.seed = seed
         self.scene = LiveScene(server.scene)
@@ -593,10 +606,11 @@ class LiveMap:
             stixels = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store))
             if self.rosbridge:
                 self.drive = LiveRobot(self.rosbridge, self.map_yaml, fps=self.fps,
-                                       detect_stage=detect, mount=self.mount, stixel_stage=stixels)
+                                       detect_stage=detect, mount=self.mount, stixel_stage=stixels,
+                                       intrinsics=self.intrinsics)
             elif self.bag:
                 self.drive = BagReplay(self.bag, self.map_yaml, fps=self.fps, detect_stage=detect,
-                                       mount=self.mount, stixel_stage=stixels)
+                                       mount=self.mount, stixel_stage=stixels, intrinsics=self.intrinsics)
             else:
                 self.drive = SimDrive(seed=self.seed, fps=self.fps, detect_stage=detect,
                                       stixel_stage=stixels)

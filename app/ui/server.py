@@ -38,6 +38,7 @@ class UiOptions:
     map_yaml: str | None = None  # map_server YAML for the bag replay's ground plane
     rosbridge: str | None = None  # ws://HOST:9090 of a live robot (instead of the simulator)
     mount: Any = None  # the bag's / robot's CameraMount (None: the default mount)
+    intrinsics: str | None = None  # an intrinsics file used instead of the source's CameraInfo
 
 
 class HazardnavUI:
@@ -62,7 +63,8 @@ class HazardnavUI:
         self._stop = threading.Event()
         self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps,
                                     bag=self.options.bag, map_yaml=self.options.map_yaml,
-                                    rosbridge=self.options.rosbridge, mount=self.options.mount)
+                                    rosbridge=self.options.rosbridge, mount=self.options.mount,
+                                    intrinsics=self.options.intrinsics)
         self.state.live = self.live
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)

@@ -108,7 +108,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
     `run_id`. All rows are written in one transaction at the end (a crash leaves none)."""
     from inference.depth import DepthRange, to_metres
     from inference.distance import METHOD_NONE, estimate_distances
-    from inference.intrinsics_io import IntrinsicsError, from_store
+    from inference.intrinsics_io import IntrinsicsError, from_store, load_intrinsics
 
     params = dict(params or {})
     settings = distance_settings_from(params)
@@ -124,13 +124,21 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
     frames: Counter = Counter()
     per_class: dict[str, list[float]] = defaultdict(list)
     n_img = len(by_image)
+    given_file = params.get("intrinsics_file")  # one file for every image (--intrinsics)
+    given: dict[tuple[int, int], Any] = {}
     for k, (iid, rows) in enumerate(sorted(by_image.items())):
         img = store.image(iid)
         reason = None
-        try:
-            intr = from_store(img.get("intrinsics"), f"image {iid} intrinsics")
-        except IntrinsicsError as e:
-            reason = str(e)
+        if given_file:  # a bad file is the user's error: it stops the run, naming the file
+            size = (int(img["width"]), int(img["height"]))
+            if size not in given:
+                given[size] = load_intrinsics(given_file, *size)
+            intr = given[size]
+        else:
+            try:
+                intr = from_store(img.get("intrinsics"), f"image {iid} intrinsics")
+            except IntrinsicsError as e:
+                reason = str(e)
         raw = store.load_depth(iid) if reason is None else None
         if reason is None and raw is None:
             reason = "image has no depth"
@@ -180,7 +188,8 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
 def distance_job(ctx: JobContext, params: dict) -> dict:
     """Params: run_id (required); optional DistanceSettings fields (statistic, percentile,
     inner_fraction, red_m, yellow_m, footprint_radius_m, ...), mount {height, pitch, forward},
-    min_depth_m / max_depth_m. Result: counts per method and zone."""
+    intrinsics_file (a file in any form inference.intrinsics_io.load_intrinsics reads, used
+    instead of each image's own), min_depth_m / max_depth_m. Result: counts per method and zone."""
     if params.get("run_id") is None:
         raise JobFailed("param 'run_id' is required")
     return run_distance(ctx.store, int(params["run_id"]), params, ctx.progress, ctx.log)
