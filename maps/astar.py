@@ -263,11 +263,26 @@ class AStarPlanner:
         r, c = self.grid.world_to_cell(p[0], p[1])
         return int(r), int(c)
 
+    def _check_end(self, name: str, p: tuple[float, float], cell: tuple[int, int], err: type) -> None:
+        """A blocked or off-map end, said in world metres (and the cell), as a user gave it."""
+        r, c = cell
+        h, w = self.weights.shape
+        where = f"A*: {name} ({p[0]:.2f}, {p[1]:.2f}) m (cell row {r}, col {c})"
+        if not (0 <= r < h and 0 <= c < w):
+            x0, y0, x1, y1 = self.grid.world_bounds()
+            raise err(f"{where} is outside the map, which spans x {x0:.2f} to {x1:.2f} m, "
+                      f"y {y0:.2f} to {y1:.2f} m")
+        if not self.weights[r, c] < np.inf:
+            raise err(f"{where} is blocked (obstacle, inflation or hazard)")
+
     def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> Path | None:
         """Cell-centre path from the start's cell to the goal's, the exact start/goal points as
         its ends; cost in weighted metres. None when no path exists."""
         o = self.options
-        found = astar_grid(self.weights, self._cell(start), self._cell(goal), diagonal_cost=o.diagonal_cost,
+        s_cell, g_cell = self._cell(start), self._cell(goal)
+        for name, p, cell, err in (("start", start, s_cell, StartInCollision), ("goal", goal, g_cell, GoalInCollision)):
+            self._check_end(name, p, cell, err)
+        found = astar_grid(self.weights, s_cell, g_cell, diagonal_cost=o.diagonal_cost,
                            corner_cutting=o.corner_cutting, backend=o.backend)
         if found is None:
             return None

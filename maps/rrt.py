@@ -192,10 +192,15 @@ class RRTConnectPlanner:
     def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> Path | None:
         o = self.options
         s, g = np.asarray(start, float), np.asarray(goal, float)
-        if not self.point_valid(s):
-            raise StartInCollision(f"RRT-Connect: start {(float(s[0]), float(s[1]))} is within {o.safety_radius} m of an obstacle or hazard, or off the map")
-        if not self.point_valid(g):
-            raise GoalInCollision(f"RRT-Connect: goal {(float(g[0]), float(g[1]))} is within {o.safety_radius} m of an obstacle or hazard, or off the map")
+        for name, p, err in (("start", s, StartInCollision), ("goal", g, GoalInCollision)):
+            if not self.point_valid(p):
+                r, c = (int(v) for v in self.grid.world_to_cell(float(p[0]), float(p[1])))
+                where = f"RRT-Connect: {name} ({float(p[0]):.2f}, {float(p[1]):.2f}) m (cell row {r}, col {c})"
+                if not self.grid.inside(r, c):
+                    x0, y0, x1, y1 = self.grid.world_bounds()
+                    raise err(f"{where} is outside the map, which spans x {x0:.2f} to {x1:.2f} m, "
+                              f"y {y0:.2f} to {y1:.2f} m")
+                raise err(f"{where} is within {o.safety_radius} m of an obstacle or hazard")
         x0, y0, x1, y1 = self.area(s)
         if not (x0 <= g[0] <= x1 and y0 <= g[1] <= y1):
             raise PlanningError(

@@ -121,7 +121,12 @@ def register(cli: click.Group) -> None:
                                   unknown_is_obstacle=not unknown_free).plan(s, e)
         dt = time.perf_counter() - t0
         if p is None:
-            raise click.ClickException(f"no path from {s} to {e} on {yaml_path} ({planner})")
+            (sr, sc), (gr, gc) = ((int(v) for v in g.world_to_cell(*q)) for q in (s, e))
+            raise click.ClickException(
+                f"no path from ({s[0]:.2f}, {s[1]:.2f}) m (cell row {sr}, col {sc}) to ({e[0]:.2f}, {e[1]:.2f}) m "
+                f"(cell row {gr}, col {gc}) on {yaml_path} ({planner}"
+                + (", unknown cells are obstacles: --unknown-free plans through them" if not unknown_free else "")
+                + ")")
         keep = np.unique(np.r_[np.arange(0, len(p.points), max(1, len(p.points) // 20)), len(p.points) - 1])
         pts = p.points[keep]  # at most ~20 waypoints, always both ends
         click.echo(_table([("planner", planner), ("length (m)", f"{p.length:.3f}"), ("cost", f"{p.cost:.3f}"),
