@@ -56,6 +56,23 @@ def test_a_bare_mcap_file_opens_for_info_import_and_frames(tmp_path: Path, capsy
     assert len(list(iter_frames(lone))) == 4
 
 
+def test_bag_replay_of_a_bare_mcap(tmp_path: Path) -> None:
+    from app.ui.livemap import BagReplay
+
+    bag = bare_mcap(tmp_path, BagSpec(frames=3, grid=True))
+    replay = BagReplay(str(bag))
+    assert replay.grid.data.shape == (3, 4)  # the bag's own map, read from the bare file
+    assert replay.frame().rgb.shape == (48, 64, 3)
+
+
+def test_importing_a_bag_without_images_names_the_bag(tmp_path: Path, capsys) -> None:
+    bag = write_bag(tmp_path / "odom.bag", BagSpec(frames=2, color=False))
+    assert main(["--db", str(tmp_path / "h.db"), "bag", "import", str(bag)]) == 1
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("Error")]
+    assert err == [f"Error: {bag}: the bag has no colour image topic (sensor_msgs/Image or CompressedImage); "
+                   "topics: /odom"]
+
+
 def test_bag_info_without_images_lists_odometry_and_tf(tmp_path: Path, capsys) -> None:
     bag = write_bag(tmp_path / "odom.bag", BagSpec(frames=3, color=False, tf=True))
     assert main(["bag", "info", str(bag), "--json"]) == 0

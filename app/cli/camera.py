@@ -61,7 +61,6 @@ def _frames(paths: tuple[Path, ...], intrinsics: Path | None, depth_scale: float
     spread evenly over the sequence."""
     import numpy as np
 
-    from inference.depth import read_depth_png
     from inference.intrinsics_io import load_intrinsics
     from inference.mount_check import map_axes_pose
     from labeling.formats.rgbd import depth_metres, find_intrinsics_file, find_pairs
@@ -94,7 +93,7 @@ def _frames(paths: tuple[Path, ...], intrinsics: Path | None, depth_scale: float
     for d in paths:
         if d.is_dir():
             raise click.BadParameter(f"{d}: give one folder or depth files, not both", param_hint="DEPTH")
-        z = read_depth_png(d, scale=1000.0 if depth_scale is None else depth_scale)
+        z = depth_metres(d, "auto", depth_scale)  # as `import rgbd` reads it (pixel limit first)
         cam = load_intrinsics(intrinsics, z.shape[1], z.shape[0])
         m = map_axes_pose(read_pose_matrix(pose), world_up) if pose is not None else None
         out.append((str(d), z, cam, m))

@@ -181,7 +181,10 @@ def iter_frames(path: str | Path, topics: TopicMap | None = None,
     opt.check()
     warn = on_warning or (lambda _line: None)
     with open_bag(path) as reader:
-        tm = detect_topics(list(reader.connections), topics)
+        try:
+            tm = detect_topics(list(reader.connections), topics)
+        except BagError as e:  # name the bag: the user may be importing several
+            raise BagError(f"{path}: {e}") from None
         if on_topics:
             on_topics(tm)
         t0 = reader.start_time / 1e9
