@@ -68,3 +68,6 @@ class DatasetRecords:
     # one line each, naming the file: what the reader left out or changed and the user should
     # know (a depth frame with no valid pixel, a class no box uses...); the CLI prints them
     warnings: list[str] = field(default_factory=list)
+    # files whose bytes the records carry as `data` / `depth_data` (re-encoded on the way in):
+    # checked like `file` / `depth_file` (a symbolic link out of the dataset is refused)
+    sources: list[Path] = field(default_factory=list)

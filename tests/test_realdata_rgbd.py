@@ -221,3 +221,18 @@ def test_import_rgbd_and_mount_take_the_same_files(tmp_path: Path, name: str, ca
     Image.new("RGB", (INTR.width, INTR.height)).save(root / "color" / "a.png")
     Image.open(png).save(root / "depth" / "a.png")
     assert main(["--db", str(tmp_path / "h.db"), "import", "rgbd", str(root), "--intrinsics", str(f)]) == 0
+
+
+def test_a_depth_frame_linked_from_outside_is_refused(tmp_path: Path) -> None:
+    root = seven_scenes(tmp_path / "scene", frames=1)
+    outside = tmp_path / "other" / "d.png"
+    outside.parent.mkdir()
+    d = np.full((12, 16), 800, np.uint16)
+    d[0, 0] = 65535  # re-encoded on the way in: the link is checked all the same
+    Image.fromarray(d).save(outside)
+    target = root / "seq-01" / "frame-000000.depth.png"
+    target.unlink()
+    target.symlink_to(outside)
+    with pytest.raises(ImportFormatError, match="frame-000000.depth.png: reached through the symbolic link"):
+        read_dataset("rgbd", root)
+    assert read_dataset("rgbd", root, follow_symlinks=True).images

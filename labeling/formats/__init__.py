@@ -112,10 +112,9 @@ def _check_files(records: DatasetRecords, path: Path, images: Path | None, follo
     base = path if path.is_dir() else path.parent
     roots = [Path(os.path.abspath(r)) for r in (base, images) if r is not None]
     real = [Path(os.path.realpath(r)) for r in roots]
-    for rec in records.images:
-        for f in (rec.file, rec.depth_file):
-            if f is None:
-                continue
+    files = [f for rec in records.images for f in (rec.file, rec.depth_file)] + list(records.sources)
+    for f in files:
+        if f is not None:
             link = _link_out(Path(os.path.abspath(f)), roots, real)
             if link is not None:
                 raise ImportFormatError(

@@ -224,8 +224,10 @@ def read_rgbd(path: Path, images: Path | None = None, *, intrinsics: Path | dict
     intr = read_intrinsics(intrinsics) if isinstance(intrinsics, str | Path) else intrinsics
     out = DatasetRecords()
     for i, pair in enumerate(pairs):
-        out.images.append(_record(root, pair, intr, depth_format, depth_scale, the_split,
-                                  world_up, out.warnings))
+        rec = _record(root, pair, intr, depth_format, depth_scale, the_split, world_up, out.warnings)
+        out.images.append(rec)
+        out.sources += [p for p, used in ((pair.color, rec.data is not None),
+                                          (pair.depth, rec.depth_data is not None)) if used]
         report(progress, (i + 1) / len(pairs))
     return out
 
