@@ -11,10 +11,10 @@ import json
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
 from app.cli.context import pass_ctx
+from app.cli.progress import bar as progress_bar
 from labeling.errors import HazardnavError
 
 
@@ -56,13 +56,14 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
     from labeling.formats import read_dataset
 
     mapping = _class_map(class_map)
-    with tqdm(total=100, desc=f"reading {fmt}", unit="%", leave=False,
-              disable=as_json, bar_format="{l_bar}{bar}| {elapsed}") as bar:
+    with progress_bar(total=100, desc=f"reading {fmt}", unit="%", leave=False, percent=True,
+                      disable=as_json, bar_format="{l_bar}{bar}| {elapsed}") as bar:
 
         def progress(f: float) -> None:
             bar.update(int(100 * f) - bar.n)
 
-        records = read_dataset(fmt, path, images, progress=progress, class_map=mapping, **opts)
+        records = read_dataset(fmt, path, images, progress=progress, class_map=mapping,
+                               follow_symlinks=_follow_symlinks(), **opts)
     if meta:
         for rec in records.images:
             rec.meta = {**(rec.meta or {}), **meta}
@@ -76,8 +77,12 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
             rename_classes(records, near)
             if not as_json:
                 click.echo("matched classes: " + ", ".join(f"{a} -> {b}" for a, b in near.items()))
-        with tqdm(total=len(records.images), desc="storing", unit="img", leave=False,
-                  disable=as_json) as bar:
+        if not add_classes:
+            from labeling.formats import drop_unused_classes
+
+            drop_unused_classes(records, store.class_names())
+        with progress_bar(total=len(records.images), desc="storing", unit="img", leave=False,
+                          disable=as_json) as bar:
 
             def store_progress(done: int, total: int) -> None:
                 bar.update(done - bar.n)
@@ -87,8 +92,11 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
     finally:
         store.close()
     if as_json:
+        if records.warnings:
+            summary = {**summary, "warnings": records.warnings}
         click.echo(json.dumps(summary, default=str))
         return
+    _print_warnings(records.warnings)
     added = summary.get("classes_added") or []
     click.echo(f"imported {summary.get('images', len(records.images))} images "
                f"({summary.get('images_existing', 0)} already stored), "
@@ -101,7 +109,27 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
             click.echo(f"  {entry['error']}")
 
 
+def _print_warnings(lines: list[str], most: int = 10) -> None:
+    """What the reader left out or changed, one line each (the first `most`, then a count)."""
+    for line in lines[:most]:
+        click.echo(f"warning: {line}", err=True)
+    if len(lines) > most:
+        click.echo(f"warning: ... and {len(lines) - most} more like these", err=True)
+
+
+def _follow_symlinks() -> bool:
+    ctx = click.get_current_context(silent=True)
+    return bool(ctx is not None and ctx.meta.get("hazardnav.follow_symlinks"))
+
+
+_follow_symlinks_option = click.option(
+    "--follow-symlinks", is_flag=True, expose_value=False,
+    callback=lambda ctx, _p, v: ctx.meta.__setitem__("hazardnav.follow_symlinks", v),
+    help="Accept image and depth files reached through symbolic links that lead out of the "
+         "dataset folder (refused by default).")
+
 _common = [
+    _follow_symlinks_option,
     click.option("--add-classes", is_flag=True, help="Add classes the store does not have."),
     click.option("--map", "class_map", multiple=True, metavar="OLD=NEW",
                  help="Rename a class while importing (repeatable), e.g. --map Stairs=staircase."),
@@ -168,7 +196,8 @@ def register(cli: click.Group) -> None:
     @import_group.command("rgbd")
     @click.argument("path", type=click.Path(exists=True, file_okay=False, path_type=Path))
     @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                  default=None, help="JSON with intrinsic_matrix (Open3D/RealSense) or fx/fy/cx/cy.")
+                  default=None, help="Intrinsics file: JSON fx/fy/cx/cy, K or intrinsic_matrix, "
+                  "ROS CameraInfo YAML, or a 3x3 matrix as text (default: one found in the folder).")
     @click.option("--depth-scale", type=float, default=None,
                   help="Depth units per metre (default 1000 = mm; TUM folders default to 5000).")
     @click.option("--depth-format", type=click.Choice(["auto", "mm", "tum", "sun", "nyu"]),
@@ -177,15 +206,28 @@ def register(cli: click.Group) -> None:
                   help="TUM: largest colour/depth timestamp gap to pair (s).")
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Put every frame in this split (default: train).")
+    @click.option("--color-files", default=None, metavar="PATTERN",
+                  help="Any other layout: colour files relative to PATH with one {id}, e.g. 'cam/{id}.jpg'.")
+    @click.option("--depth-files", default=None, metavar="PATTERN",
+                  help="With --color-files: the depth file of each {id}, e.g. 'range/{id}.png'.")
+    @click.option("--pose-files", default=None, metavar="PATTERN",
+                  help="With --color-files: a 4x4 camera-to-world pose per {id}, e.g. 'poses/{id}.txt'.")
+    @click.option("--world-up", type=click.Choice(["-y", "y", "z", "-z", "x", "-x"]), default="-y",
+                  show_default=True, help="Which axis of the poses' world is up (7-Scenes: -y; "
+                  "motion capture: z).")
     @camera_mount_options
+    @_follow_symlinks_option
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @_common[-1]
     @pass_ctx
     def import_rgbd(ctx, path: Path, intrinsics: Path | None, depth_scale: float | None,
-                    depth_format: str, max_dt: float, split: str | None, camera_height: float | None,
-                    camera_pitch: float | None, camera_forward: float | None, as_json: bool,
-                    skip_bad: bool) -> None:
-        """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match.
+                    depth_format: str, max_dt: float, split: str | None, color_files: str | None,
+                    depth_files: str | None, pose_files: str | None, world_up: str,
+                    camera_height: float | None, camera_pitch: float | None,
+                    camera_forward: float | None, as_json: bool, skip_bad: bool) -> None:
+        """Colour + depth frames: color/ + depth/ folders, TUM rgb.txt/depth.txt, rgbd.match,
+        7-Scenes / 3DMatch frame-N.color|depth|pose files; any other layout with --color-files
+        and --depth-files. Poses become the images' robot poses.
 
         The camera mount (--camera-*) is stored with every frame (`camera_mount`), as bag
         import does: the distance job's floor-plane distances and map positions use it.
@@ -196,7 +238,8 @@ def register(cli: click.Group) -> None:
                     meta=None if mount is None else {"camera_mount": mount}, skip_bad=skip_bad,
                     intrinsics=intrinsics,
                     depth_scale=depth_scale, depth_format=depth_format, split=split,
-                    max_dt=max_dt)
+                    max_dt=max_dt, world_up=world_up,
+                    parts={"color": color_files, "depth": depth_files, "pose": pose_files})
 
     @cli.command("export")
     @click.argument("fmt", metavar="FORMAT", type=click.Choice(["coco", "yolo", "voc", "labelme"]))
@@ -214,8 +257,8 @@ def register(cli: click.Group) -> None:
         store = ctx.open_store(create=False) if ctx.db_path.exists() else ctx.open_store()
         try:
             records = store.export_records(split, human_only=not with_model_boxes)
-            with tqdm(total=100, desc=f"writing {fmt}", unit="%", leave=False,
-                      bar_format="{l_bar}{bar}| {elapsed}") as bar:
+            with progress_bar(total=100, desc=f"writing {fmt}", unit="%", leave=False,
+                              percent=True, bar_format="{l_bar}{bar}| {elapsed}") as bar:
 
                 def progress(f: float) -> None:
                     bar.update(int(100 * f) - bar.n)

@@ -11,7 +11,7 @@ import json
 import click
 from tqdm import tqdm
 
-from app.cli.main import CliContext, pass_ctx
+from app.cli.context import CliContext, pass_ctx
 from labeling.errors import HazardnavError
 
 

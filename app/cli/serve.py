@@ -47,18 +47,20 @@ class WorkerProcess:
 
 def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
            bag: Path | None = None, map_yaml: Path | None = None,
-           rosbridge: str | None = None, mount: Any = None, token: str | None = None,
-           no_token: bool = False) -> None:
+           rosbridge: str | None = None, mount: Any = None, intrinsics: str | None = None,
+           token: str | None = None, no_token: bool = False) -> None:
     """Serve until Ctrl+C; restart the worker if it dies. The Live map's source is the
     simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`);
-    `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None."""
+    `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None;
+    `intrinsics` (a file, any form inference.intrinsics_io.load_intrinsics reads) replaces the
+    source's CameraInfo."""
     from app.ui.server import HazardnavUI, UiOptions
 
     ui = HazardnavUI(db_path, UiOptions(host=host, port=port, live=live,
                                         bag=str(bag) if bag else None,
                                         map_yaml=str(map_yaml) if map_yaml else None,
-                                        rosbridge=rosbridge, mount=mount, token=token,
-                                        no_token=no_token))
+                                        rosbridge=rosbridge, mount=mount, intrinsics=intrinsics,
+                                        token=token, no_token=no_token))
     worker = WorkerProcess(db_path) if with_worker else None
     if no_token:
         click.echo("warning: --no-token: any program or web page on this machine can drive "

@@ -44,6 +44,7 @@ class UiOptions:
     mount: Any = None  # the bag's / robot's CameraMount (None: the default mount)
     token: str | None = None  # the access token (None: a fresh random one)
     no_token: bool = False  # no token at all (refused unless host is loopback)
+    intrinsics: str | None = None  # an intrinsics file used instead of the source's CameraInfo
 
 
 class HazardnavUI:
@@ -83,7 +84,8 @@ class HazardnavUI:
         self._stop = threading.Event()
         self.live = livemap.LiveMap(self.server, self.state, fps=self.options.live_fps,
                                     bag=self.options.bag, map_yaml=self.options.map_yaml,
-                                    rosbridge=self.options.rosbridge, mount=self.options.mount)
+                                    rosbridge=self.options.rosbridge, mount=self.options.mount,
+                                    intrinsics=self.options.intrinsics)
         self.state.live = self.live
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
