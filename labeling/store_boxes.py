@@ -170,6 +170,15 @@ class BoxesMixin(StorePart):
             params.append(source)
         return self._rows(sql + " ORDER BY b.id", params)
 
+    def box_signature(self, image_id: int) -> tuple[int, int, int]:
+        """(count, sum of ids, sum of versions) of an image's boxes, any source: any add,
+        delete or edit by anyone changes it, so an open page can tell cheaply (one indexed
+        read) that it shows stale boxes."""
+        row = self._row("SELECT count(*) AS n, coalesce(sum(id), 0) AS ids, "
+                        "coalesce(sum(version), 0) AS versions FROM boxes "
+                        "WHERE image_id = ?", (int(image_id),))
+        return (int(row["n"]), int(row["ids"]), int(row["versions"])) if row else (0, 0, 0)
+
     def boxes_for_images(self, image_ids: Sequence[int], source: str | None = None
                          ) -> dict[int, list[dict]]:
         """Boxes of many images at once (training loaders, exports): {image_id: [box, ...]}."""

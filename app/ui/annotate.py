@@ -13,6 +13,7 @@ Every edit is written to SQLite at once with the version the client last saw; a 
 from __future__ import annotations
 
 import itertools
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -122,6 +123,8 @@ class AnnotatePage:
     rgb: Any = None  # the current picture, unmodified
     _stixel_view: bool = False
     model_stixels: list = field(default_factory=list)
+    box_sig: tuple | None = None  # the store's box_signature when this page last agreed
+    lock: Any = field(default_factory=threading.RLock)  # callbacks vs the refresh thread
 
     # -- loading ------------------------------------------------------------------------
     @property
@@ -169,6 +172,7 @@ class AnnotatePage:
         ann.selected, ann.first_corner, ann.drag = None, None, None
         ann.undo.clear()
         ann.redo.clear()
+        self.box_sig = store.box_signature(image_id)
         boxes = load_boxes(store, image_id)
         t1 = time.perf_counter()
         with self.client.atomic():
@@ -192,6 +196,35 @@ class AnnotatePage:
     def reload(self) -> None:
         if self.ann.image_id is not None:
             self.show_image(self.ann.image_id)
+
+    def sync_boxes(self) -> bool:
+        """Take other operators' edits of this image (another browser, a job, the CLI) into
+        the page without losing its own state: selection kept while the box exists, undo kept
+        (it replays onto the newest version). Skipped during a drag. True if anything changed."""
+        with self.lock:
+            ann = self.ann
+            if ann.image_id is None or ann.drag is not None:
+                return False
+            store = self.app.store
+            sig = store.box_signature(ann.image_id)
+            if sig == self.box_sig:
+                return False
+            self.box_sig = sig
+            boxes = load_boxes(store, ann.image_id)
+            by_id = {int(b["id"]): b for b in boxes}
+            for box_id, key in list(self.key_of.items()):
+                self.current[key] = by_id.get(box_id)
+                if box_id not in by_id:
+                    del self.key_of[box_id]
+            for box_id, b in by_id.items():
+                if box_id not in self.key_of:
+                    key = next(_keys)
+                    self.current[key], self.key_of[box_id] = b, key
+            ann.boxes = boxes
+            if ann.selected is not None and int(ann.selected) not in by_id:
+                ann.selected = None
+            self._draw_boxes()
+            return True
 
     def focus(self, force: bool = False) -> None:
         """Point this client's camera at the image plane (if it looks elsewhere)."""
@@ -477,6 +510,13 @@ class AnnotatePage:
 
     def _transition(self, key: int, target: dict | None) -> dict | None:
         """Move box `key` from its current DB state to `target` fields (None = absent)."""
+        with self.lock:
+            new = self._transition_locked(key, target)
+            if self.ann.image_id is not None:
+                self.box_sig = self.app.store.box_signature(self.ann.image_id)
+            return new
+
+    def _transition_locked(self, key: int, target: dict | None) -> dict | None:
         store = self.app.store
         ann = self.ann
         cur = self.current.get(key)
@@ -594,6 +634,16 @@ class AnnotatePage:
     def set_class_hotkey(self, index: int) -> None:
         if 0 <= index < len(self.class_names):
             self.gui["class"].value = self.class_names[index]  # on_update applies to selection
+
+
+def sync_all(app: AppState) -> None:
+    """Every open Annotate page takes the store's newest boxes of its image: called by the
+    server's refresh loop, so one operator's move or delete reaches every other page."""
+    with app.lock:
+        pages = [cs.pages.get("annotate") for cs in app.clients.values()]
+    for page in pages:
+        if isinstance(page, AnnotatePage):
+            guarded(page.client, on_conflict=page.reload)(page.sync_boxes)()
 
 
 def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> AnnotatePage:

@@ -147,6 +147,7 @@ class ReviewPage:
     class_names: list[str] = field(default_factory=list)
     stats: dict | None = None
     quiet: bool = False  # set while the page itself changes its controls
+    known_runs: list[int] = field(default_factory=list)  # the runs the list shows
 
     @property
     def rv(self):
@@ -157,6 +158,7 @@ class ReviewPage:
 
     def refresh_runs(self) -> None:
         runs = self.runs()
+        self.known_runs = [int(r["id"]) for r in runs]
         opts = [f"{r['id']}: {r.get('name') or r['kind']}" for r in runs] or ["(no runs yet)"]
         self.quiet = True
         try:
@@ -302,8 +304,11 @@ class ReviewPage:
         return self.items[s] if s is not None and 0 <= s < len(self.items) else None
 
     def verdict(self, action: str) -> None:
-        """Accept (a human box from the detection), Reject, or Correct class (accept as the
-        class chosen in the dropdown)."""
+        """Accept, Reject, or Correct class (accept as the class chosen in the dropdown).
+
+        A verdict on a detection that matched a human box acts on that box (its class becomes
+        the accepted one); only a false positive that no human box covers adds a box: the
+        ground truth never gets a second box beside the one it already has."""
         m = self.selected()
         if m is None or m["det"] is None:
             notify(self.client, "Pick a detection", "Select a TP/FP/wrong-class item first.",
@@ -316,12 +321,43 @@ class ReviewPage:
             notify(self.client, "Rejected", f"detection {d['id']}", "gray", 2.0)
         else:
             cls = d["class_name"] if action == "Accept" else self.gui["new_class"].value
-            box_id = store.add_box(int(d["image_id"]), cls, d["x1"], d["y1"], d["x2"], d["y2"],
-                                   source="human", author=self.cs.author, review="accepted")
+            title, text = self._apply_verdict(store, d, m["gt"], cls)
             store.update_detection(int(d["id"]), review="accepted" if action == "Accept"
                                    else "corrected")
-            notify(self.client, "Added as a human box", f"box {box_id} ({cls})", "green", 3.0)
-        self.show_image(self.rv.image_id)
+            notify(self.client, title, text, "green", 3.0)
+        refresh_run_views(self.app, self.rv.run_id)
+
+    def _apply_verdict(self, store: Any, d: dict, gt: dict | None, cls: str) -> tuple[str, str]:
+        """The human box a verdict leaves: the matched one (class corrected), an existing box
+        that covers a false positive (left alone), or a new box for a real miss."""
+        if gt is None:
+            human = store.boxes(int(d["image_id"]), source="human")
+            overlaps = (iou([[d["x1"], d["y1"], d["x2"], d["y2"]]],
+                            [[h["x1"], h["y1"], h["x2"], h["y2"]] for h in human])[0]
+                        if human else [])
+            cover = [h for h, o in zip(human, overlaps, strict=True) if o >= IOU_MATCH]
+            if cover:
+                return "Already labelled", f"box {cover[0]['id']} ({cover[0]['class_name']}) " \
+                                           "already covers this detection; nothing added"
+            box_id = store.add_box(int(d["image_id"]), cls, d["x1"], d["y1"], d["x2"], d["y2"],
+                                   source="human", author=self.cs.author, review="accepted")
+            return "Added as a human box", f"box {box_id} ({cls})"
+        if gt["class_name"] == cls:
+            return "Accepted", f"box {gt['id']} already is {cls}"
+        store.update_box(int(gt["id"]), int(gt["version"]), class_name=cls,
+                         author=self.cs.author, review="accepted")
+        return "Class corrected", f"box {gt['id']}: {gt['class_name']} -> {cls}"
+
+    def reload_run(self) -> None:
+        """Statistics, metrics, plots and the current image again (after anyone's verdict)."""
+        if self.rv.run_id is None:
+            return
+        self.stats = run_statistics(self.app.store, self.rv.run_id, self.class_names)
+        self.images = self.stats["images"]
+        self.gui["metrics"].content = metrics_markdown(self.stats)
+        self._plots()
+        if self.rv.image_id is not None:
+            self.show_image(self.rv.image_id, focus=False)
 
     def send_misses(self) -> int:
         """Flag every image of the run with a miss or false alarm: the annotation queue."""
@@ -336,6 +372,26 @@ class ReviewPage:
         notify(self.client, "Sent to annotation", f"{n} images flagged: Annotate's 'Needs review "
                "only' filter shows them.", "green")
         return n
+
+
+def refresh_run_views(app: AppState, run_id: int | None) -> None:
+    """Every open Review page showing `run_id` (any browser) reloads it."""
+    with app.lock:
+        pages = [cs.pages.get("review") for cs in app.clients.values()]
+    for page in pages:
+        if isinstance(page, ReviewPage) and page.rv.run_id == run_id:
+            guarded(page.client)(page.reload_run)()
+
+
+def refresh_runs_all(app: AppState) -> None:
+    """New detection runs (a detect job that just finished) reach every Review page's list
+    without "Reload runs": called by the server's refresh loop."""
+    runs = [int(r["id"]) for r in app.store.runs() if r.get("kind") in ("detect", "evaluate")]
+    with app.lock:
+        pages = [cs.pages.get("review") for cs in app.clients.values()]
+    for page in pages:
+        if isinstance(page, ReviewPage) and page.known_runs != runs:
+            guarded(page.client)(page.refresh_runs)()
 
 
 def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewPage:

@@ -189,10 +189,13 @@ class HazardnavUI:
 
     # ---- background ---------------------------------------------------------------------
     def _refresh_loop(self) -> None:
-        """Poll the store for job changes and push them to every Jobs page."""
+        """Poll the store and push what changed to every page: jobs, other operators' box edits,
+        new detection runs, the live status."""
         while not self._stop.wait(self.options.refresh_s):
             try:
                 jobs_page.refresh_all(self.server, self.state)
+                annotate.sync_all(self.state)
+                review.refresh_runs_all(self.state)
                 livemap.refresh_status(self.state)
             except Exception:  # noqa: BLE001 - keep refreshing; log once per failure
                 log.exception("jobs refresh failed")

@@ -16,7 +16,6 @@ import json
 import math
 import os
 import re
-import shutil
 import threading
 from collections.abc import Callable
 from pathlib import Path

@@ -26,6 +26,8 @@ IMPORT = Schema("import", (
     Field("class_map", "dict", item="str", help='rename classes, e.g. {"Stairs": "staircase"}'),
     Field("skip_bad", "bool", False, form=True,
           help="skip (and list) files that do not decode in full instead of refusing the import"),
+    Field("follow_symlinks", "bool", False,
+          help="accept files linked from outside the dataset folder"),
 ), max_minutes=12 * 60.0)
 
 EXPORT = Schema("export", (
@@ -41,7 +43,7 @@ def import_job(ctx: JobContext, params: dict) -> dict:
     add_classes (bool), split (optional), class_map (optional {"Stairs": "staircase"}),
     skip_bad (bool: skip and list image or depth files that do not decode in full, instead of
     failing), follow_symlinks (bool: accept files linked from outside the dataset folder).
-    Result: the store's import summary (skipped files under "skipped").
+    Result: the store's import summary (skipped files under "skipped")."""
     from labeling.formats import read_dataset
 
     fmt = params["format"]
