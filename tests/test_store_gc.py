@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 from app.cli.main import main
-from app.jobs.registry import job_kind
 from app.jobs.worker import Worker
 from labeling import media_gc, media_staging
 from labeling.media_copier import MIN_ITEMS, worth_it
+from labeling.media_gc import prune_finished_job
 from labeling.store import Store
 
 REPO = Path(__file__).resolve().parents[1]
@@ -117,15 +117,8 @@ def test_a_staging_folder_is_stale_only_when_its_lock_is_free(tmp_path: Path) ->
     assert media_staging.remove_stale(media) == []
 
 
-@job_kind("test_gc_checkpoints")
-def _writes_checkpoints(ctx, params: dict) -> dict:
-    """A job that leaves what training leaves in its work folder."""
-    for name, size in (("best.pt", 300), ("last.pt", 300), ("snap_100.pt", 1000),
-                       ("cand_200.pt", 1000), ("last.pt.tmp", 50), ("notes.json", 7)):
-        (ctx.work_dir / name).write_bytes(b"x" * size)
-    if params.get("fail"):
-        raise RuntimeError("failed after writing checkpoints")
-    return {}
+CHECKPOINTS = (("best.pt", 300), ("last.pt", 300), ("snap_100.pt", 1000), ("cand_200.pt", 1000),
+               ("last.pt.tmp", 50), ("notes.json", 7))
 
 
 def _names(folder: Path) -> set[str]:
@@ -133,21 +126,35 @@ def _names(folder: Path) -> set[str]:
 
 
 def test_a_done_job_keeps_best_and_last_only_unless_asked(tmp_path: Path) -> None:
+    """The worker prunes a done job's folder; a failed one keeps everything (a retry resumes
+    from it). The files are what training leaves; the job is the real `sleep` kind (each job
+    runs in its own process, which only knows the package's kinds)."""
     db = tmp_path / "jobs.db"
     store = Store.open(db)
-    plain = store.enqueue_job("test_gc_checkpoints", {})
-    kept = store.enqueue_job("test_gc_checkpoints", {"keep_checkpoints": True})
-    failed = store.enqueue_job("test_gc_checkpoints", {"fail": True}, max_attempts=1)
-    Worker(db, worker_id="t", lease_s=10, poll_s=0.05,
-           kinds=["test_gc_checkpoints"]).run_until_idle()
+    plain = store.enqueue_job("sleep", {"steps": 1, "step_s": 0})
+    failed = store.enqueue_job("sleep", {"steps": 1, "step_s": 0, "fail_at": 0,
+                                         "permanent": True}, max_attempts=1)
     jobs = store.media_dir / "jobs"
+    for job in (plain, failed):
+        (jobs / str(job)).mkdir(parents=True)
+        for name, size in CHECKPOINTS:
+            (jobs / str(job) / name).write_bytes(b"x" * size)
+    Worker(db, worker_id="t", lease_s=10, poll_s=0.05, kinds=["sleep"]).run_until_idle()
     assert store.job(plain)["state"] == "done" and store.job(failed)["state"] == "failed"
-    assert _names(jobs / str(plain)) == {"best.pt", "last.pt", "notes.json"}
-    everything = {"best.pt", "last.pt", "snap_100.pt", "cand_200.pt", "last.pt.tmp",
-                  "notes.json"}
-    assert _names(jobs / str(kept)) == everything
-    assert _names(jobs / str(failed)) == everything  # a retry resumes from them
+    assert _names(jobs / str(plain)) == {"best.pt", "last.pt", "notes.json",
+                                         "sleep_checkpoint.json"}
+    everything = {name for name, _ in CHECKPOINTS}
+    assert everything <= _names(jobs / str(failed))
     store.close()
+
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    for name, size in CHECKPOINTS:
+        (kept / name).write_bytes(b"x" * size)
+    assert prune_finished_job(kept, {"keep_checkpoints": True}) == []
+    assert _names(kept) == everything
+    assert {n for n, _ in ((Path(p).name, b) for p, b in prune_finished_job(kept, {}))} == {
+        "snap_100.pt", "cand_200.pt", "last.pt.tmp"}
 
 
 def test_gc_command_reports_bytes_and_removes_only_with_apply(tmp_path: Path, capsys) -> None:
