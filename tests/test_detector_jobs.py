@@ -107,7 +107,7 @@ def test_cli_model_commands_eval_and_detect(store, tmp_path, capsys) -> None:
     assert "detections on 2 images" in capsys.readouterr().out
     out = tmp_path / "exported.pt"
     assert main([*db, "model", "export", str(model_id), str(out)]) == 0
-    assert torch.load(out, weights_only=False)["classes"] == store.class_names()
+    assert torch.load(out, weights_only=True)["classes"] == store.class_names()
     assert main([*db, "model", "show", str(model_id)]) == 0
     assert '"arch": "ssdlite"' in capsys.readouterr().out
     assert main([*db, "eval", "--model", "9999"]) == 1  # a clear error, not a traceback

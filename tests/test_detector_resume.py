@@ -26,7 +26,7 @@ def _spec(work_dir: Path, epochs: int, n: int = 2, val_n: int = 0, arch: str = "
                   "min_size": 64, "rpn_pre_nms_top_n_test": 30, "rpn_post_nms_top_n_test": 30,
                   "rpn_pre_nms_top_n_train": 100, "rpn_post_nms_top_n_train": 50,
                   "box_batch_size_per_image": 16, "representation_size": 64},
-        "train": {"phases": [1], "epochs": epochs, "warmup_iters": 1, "lr": 0.01,
+        "train": {"phases": [1], "epochs": epochs, "warmup_iters": 1, "lr": 0.01, "batch_size": 2,
                   "lr_steps": [2]},
         "classes": CLASSES, "work_dir": str(work_dir), "seed": 0, "threads": 1,
         "data": {"kind": "toy", "n": n, "val_n": val_n, "seed": 5, "width": 84, "height": 64},
@@ -101,8 +101,8 @@ def test_two_gloo_ranks_end_with_identical_weights(tmp_path: Path) -> None:
         cwd=REPO, env=_env(), capture_output=True, text=True, timeout=240,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    r0 = torch.load(tmp_path / "rank0.pt")
-    r1 = torch.load(tmp_path / "rank1.pt")
+    r0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    r1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
     assert r0.keys() == r1.keys()
     for k in r0:
         assert torch.equal(r0[k], r1[k]), k

@@ -87,7 +87,8 @@ def test_context_phases_refused_for_baseline(tmp_path) -> None:
               config=TrainConfig(phases=(1, 2)), work_dir=tmp_path)
 
 
-def test_time_budget_is_shared_between_phases(tmp_path) -> None:
+def test_time_budget_is_a_schedule_every_phase_fits(tmp_path) -> None:
+    """With a budget every phase runs (its share of the time), however small the budget."""
     model, cfg = _build("context")
     data = toy_samples(4, seed=6)
     shared = train(model, data, None, classes=CLASSES, build_config=cfg,
@@ -96,7 +97,7 @@ def test_time_budget_is_shared_between_phases(tmp_path) -> None:
                    work_dir=tmp_path / "a")
     assert [(h["phase"], h["iterations"]) for h in shared["history"]] == [(1, 1), (2, 1), (3, 1)]
     assert shared["stopped_by_budget"]
-    whole = train(model, data, None, classes=CLASSES, build_config=cfg,
-                  config=TrainConfig(phases=(1, 2, 3), epochs=5, warmup_iters=1,
-                                     time_budget_s=1e-3), work_dir=tmp_path / "b")
-    assert [(h["phase"], h["iterations"]) for h in whole["history"]] == [(1, 1)]
+    default = train(model, data, None, classes=CLASSES, build_config=cfg,
+                    config=TrainConfig(phases=(1, 2, 3), epochs=5, warmup_iters=1,
+                                       time_budget_s=1e-3), work_dir=tmp_path / "b")
+    assert [h["phase"] for h in default["history"]] == [1, 2, 3]

@@ -64,8 +64,8 @@ def test_killed_run_resumes_to_identical_weights(data, tmp_path) -> None:
         train_stixelnet(data, data, tmp_path / "b", s, SMALL, progress=kill_at_10)
     resumed = train_stixelnet(data, data, tmp_path / "b", s, SMALL)
     assert resumed.resumed_from == 10
-    a = torch.load(straight.last_path, weights_only=False)["state_dict"]
-    b = torch.load(resumed.last_path, weights_only=False)["state_dict"]
+    a = torch.load(straight.last_path, weights_only=True)["state_dict"]
+    b = torch.load(resumed.last_path, weights_only=True)["state_dict"]
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
     model, ck = load_checkpoint(resumed.best_path)

@@ -23,29 +23,49 @@ def _train_options(fn):
                                                   "fcos"]), default="context", show_default=True,
                      help="Detector: Faster R-CNN (baseline), context Faster R-CNN (phases "
                           "1-3), RetinaNet, SSDlite or FCOS."),
-        click.option("--backbone", type=click.Choice(["resnet50", "resnet18", "mobilenet_v3"]),
-                     default="mobilenet_v3", show_default=True,
-                     help="Backbone network (ImageNet weights via --backbone-weights)."),
+        click.option("--backbone", type=click.Choice(["efficientnet_lite0", "resnet50",
+                                                      "resnet18", "mobilenet_v3"]),
+                     default="efficientnet_lite0", show_default=True,
+                     help="Backbone network. efficientnet_lite0 starts from ImageNet weights "
+                          "installed with pip; the others from random init unless "
+                          "--backbone-weights."),
+        click.option("--pretrained/--no-pretrained", default=None,
+                     help="Start the backbone from ImageNet weights (default: yes for "
+                          "efficientnet_lite0)."),
+        click.option("--trainable-layers", "trainable_backbone_layers", type=int, default=None,
+                     help="Backbone stages trained, counted from the top (default 3 of 5 when "
+                          "pretrained: the stem and stride-2/4 stages stay frozen)."),
         click.option("--phases", default=None,
                      help="e.g. '1,2,3' (default: 1,2,3 for context, 1 otherwise)."),
-        click.option("--epochs", type=int, default=12, show_default=True, help="Per phase."),
-        click.option("--lr", type=float, default=0.004, show_default=True,
-                     help="SGD base learning rate."),
-        click.option("--batch-size", type=int, default=2, show_default=True,
+        click.option("--epochs", type=int, default=12, show_default=True,
+                     help="Per phase, when no --budget-minutes is given."),
+        click.option("--lr", type=float, default=0.02, show_default=True,
+                     help="SGD peak learning rate (batch 4)."),
+        click.option("--batch-size", type=int, default=4, show_default=True,
                      help="Images per training step (per process)."),
-        click.option("--warmup-iters", type=int, default=100, show_default=True,
-                     help="Iterations of linear lr warm-up at the start of each phase."),
-        click.option("--lr-steps", default="8,11", show_default=True,
-                     help="Epochs (per phase) where lr is multiplied by --gamma."),
+        click.option("--schedule", type=click.Choice(["cosine", "step"]), default="cosine",
+                     show_default=True, help="Learning-rate decay over each phase."),
+        click.option("--warmup-iters", type=int, default=None,
+                     help="Steps of linear lr warm-up per phase (default: the first 10%% of "
+                          "each phase)."),
+        click.option("--lr-steps", default=None,
+                     help="--schedule step: epochs (per phase) where lr is multiplied by "
+                          "--gamma, e.g. 8,11."),
         click.option("--gamma", type=float, default=0.1, show_default=True,
-                     help="Factor lr is multiplied by at each --lr-steps epoch."),
+                     help="--schedule step: factor at each --lr-steps epoch."),
         click.option("--min-size", type=int, default=None,
-                     help="Input short side (default 480 for ResNets, 320 for MobileNet)."),
+                     help="Input short side (default 416 for efficientnet_lite0, 480 for "
+                          "ResNets, 320 for MobileNet)."),
         click.option("--proposals", type=int, default=None, help="RPN proposals at test time."),
         click.option("--budget-minutes", type=float, default=None,
-                     help="Stop training after this much wall time."),
+                     help="Training time: the whole schedule (phases, warm-up, decay) is "
+                          "fitted into it from the measured step time."),
+        click.option("--no-fit-anchors", is_flag=True,
+                     help="Keep the default anchors instead of fitting sizes and aspect "
+                          "ratios to the training boxes."),
         click.option("--backbone-weights", type=click.Path(exists=True, dir_okay=False),
-                     default=None, help="Local torchvision ImageNet state_dict for the backbone."),
+                     default=None, help="Local ImageNet state_dict for the backbone "
+                                        "(torchvision, or timm / lukemelas for efficientnet_lite0)."),
         click.option("--weights", default=None, help="Start from our checkpoint (path or model id)."),
         click.option("--nproc", type=int, default=1, show_default=True,
                      help="Training processes (torchrun + DistributedDataParallel)."),
@@ -64,10 +84,12 @@ def _train_options(fn):
 
 
 def _params(kw: dict) -> dict:
-    p = {k: v for k, v in kw.items() if v is not None and k not in ("work_dir", "no_promote",
-                                                                     "proposals", "lr_steps")}
+    skip = ("work_dir", "no_promote", "proposals", "lr_steps", "no_fit_anchors")
+    p = {k: v for k, v in kw.items() if v is not None and k not in skip}
     p["promote"] = not kw.get("no_promote")
-    p["lr_steps"] = [int(x) for x in str(kw["lr_steps"]).split(",") if x.strip()]
+    p["fit_anchors"] = not kw.get("no_fit_anchors")
+    if kw.get("lr_steps"):
+        p["lr_steps"] = [int(x) for x in str(kw["lr_steps"]).split(",") if x.strip()]
     if kw.get("proposals"):
         p["rpn_pre_nms_top_n_test"] = p["rpn_post_nms_top_n_test"] = kw["proposals"]
     return p
@@ -86,8 +108,12 @@ def register(cli: click.Group) -> None:
         work = kw["work_dir"] or Path(store.media_dir) / "train" / time.strftime("%Y%m%d-%H%M%S")
         with fraction_bar("train") as (progress, log):
             result = service.finetune(store, params, work, progress=progress, log=log)
+        per_img = result.get("step_s_per_image")
         click.echo(f"model {result['model_id']}: val mAP@0.5 {result['val_map50']}"
-                   f"{' (active)' if result['promoted'] else ''}  checkpoint {result['checkpoint']}")
+                   f"{' (active)' if result['promoted'] else ''}  {result['iterations']} steps in"
+                   f" {result.get('train_s') or 0:.0f} s"
+                   + (f" ({per_img * 1000:.0f} ms per image)" if per_img else "")
+                   + f"  checkpoint {result['checkpoint']}")
 
     @cli.command("eval")
     @click.option("--model", "model_ref", default=None, help="Model id or checkpoint (default: active).")

@@ -371,9 +371,8 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     is printed beside it."""
     from dataclasses import replace
 
-    import torch
-
     from app.jobs.kinds.perception import checkpoint_path, run_stixel_training, stixel_model_for
+    from inference.safe_load import safe_load
     from inference.stixels.data import load_stixel_data
     from inference.stixels.evaluate import evaluate_model
 
@@ -401,7 +400,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
         with fraction_bar("training StixelNet") as (progress, log):
             res = run_stixel_training(store, params, wd, progress, log)
         row, net = stixel_model_for(store, res["model_id"])
-        ck_best = torch.load(checkpoint_path(store, row), map_location="cpu", weights_only=False)
+        ck_best = safe_load(checkpoint_path(store, row), "StixelNet checkpoint")
         ids = store.stixel_image_ids(source="human", split="test")
         data = load_stixel_data(store, ids, net.config, "human")
         m = evaluate_model(net, data)

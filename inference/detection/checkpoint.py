@@ -1,25 +1,59 @@
 """Detector checkpoints: plain ``torch.save`` dicts anyone can open without this project.
 
 Keys: ``state_dict``, ``classes`` (store class names, in label order: label i+1 = classes[i]),
-``arch``, ``backbone``, ``input_size`` (min_size), ``config`` (build + training settings),
-``metrics``; training checkpoints add ``optimizer``, ``scheduler``, ``epoch``, ``phase``,
-``best_map50``, ``history``.
+``arch``, ``backbone``, ``input_size`` (min_size), ``config`` (build settings, including the
+fitted ``anchor_sizes`` / ``anchor_ratios``, ``pretrained`` and the ImageNet weights'
+``backbone_sha256``), ``metrics``; training checkpoints add ``optimizer``, ``train_state``
+(phase, epoch, step, best val mAP@0.5, history) and ``training`` (the TrainConfig).
+
+Everything but the tensors is a plain JSON-safe value (``plain``), so a checkpoint loads with
+``torch.load(weights_only=True)``: loading never runs code from the file. A file that needs
+more is refused in one line naming it, except the few plain-data types old checkpoints held
+(numpy scalars, paths), which are allowed by name.
 """
 
 from __future__ import annotations
 
+import math
+import numbers
 import os
 from collections.abc import Sequence
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from inference.detection.builders import build_from_config
 from inference.detection.errors import BadWeights, ClassMismatch
+from inference.safe_load import first_line, safe_load
 
-FORMAT = "hazardnav-detector-1"
+FORMAT = "hazardnav-detector-2"
+
+
+def plain(x: Any) -> Any:
+    """A JSON-safe copy of metadata: tuples -> lists, numpy numbers -> Python, paths -> str,
+    NaN / infinity -> None (so no result or checkpoint ever holds a bare NaN). Tensors (e.g.
+    optimizer state) are kept as they are."""
+    if x is None or isinstance(x, bool | str | torch.Tensor):
+        return x
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, numbers.Integral):
+        return int(x)
+    if isinstance(x, numbers.Real):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, dict):
+        return {(k if isinstance(k, str | int) else str(k)): plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple | set):
+        return [plain(v) for v in x]
+    if isinstance(x, PurePath):
+        return str(x)
+    if isinstance(x, np.ndarray):
+        return plain(x.tolist())
+    raise TypeError(f"not plain checkpoint metadata: {type(x).__name__}")
 
 
 def bare_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
@@ -36,13 +70,13 @@ def save_checkpoint(path: Path, model: nn.Module, *, classes: Sequence[str], con
     payload = {
         "format": FORMAT,
         "state_dict": bare_state_dict(model),
-        "classes": list(classes),
-        "arch": config["arch"],
-        "backbone": config["backbone"],
-        "input_size": config.get("min_size"),
-        "config": dict(config),
-        "metrics": dict(metrics or {}),
-        **extra,
+        "classes": [str(c) for c in classes],
+        "arch": str(config["arch"]),
+        "backbone": str(config["backbone"]),
+        "input_size": plain(config.get("min_size")),
+        "config": plain(dict(config)),
+        "metrics": plain(dict(metrics or {})),
+        **{k: (v if k in ("optimizer", "phase2_module") else plain(v)) for k, v in extra.items()},
     }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
@@ -54,10 +88,7 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise BadWeights(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:
-        raise BadWeights(f"{path}: not a readable torch checkpoint ({e})") from e
+    ckpt = safe_load(path, "hazardnav detector checkpoint", BadWeights)
     for key in ("state_dict", "classes", "arch", "backbone", "config"):
         if not isinstance(ckpt, dict) or key not in ckpt:
             raise BadWeights(f"{path}: not a hazardnav detector checkpoint (no '{key}')")
@@ -88,13 +119,28 @@ def load_detector(
     ckpt = read_checkpoint(path)
     if store_classes is not None:
         check_classes(ckpt["classes"], store_classes, path)
-    model = build_from_config(ckpt["config"], **overrides)
+    config = dict(ckpt["config"])
+    if "pretrained" not in config:  # before Lite0: frozen batch norm has no step counters
+        config["pretrained"] = not any(k.startswith("backbone.") and
+                                       k.endswith("num_batches_tracked")
+                                       for k in ckpt["state_dict"])
+    try:
+        model = build_from_config(config, **overrides)
+    except TypeError as e:
+        raise BadWeights(f"{path}: its build settings are not this version's ({e})") from e
     try:
         model.load_state_dict(ckpt["state_dict"])
     except RuntimeError as e:
-        raise BadWeights(f"{path}: weights do not fit the model it names ({e})") from e
+        raise BadWeights(f"{path}: weights do not fit the model it names"
+                         f" ({first_line(e)})") from e
     model.eval()
     return model, ckpt
+
+
+def non_finite_tensors(state: dict[str, torch.Tensor]) -> list[str]:
+    """Names of floating tensors holding NaN or infinity (such a model is never registered)."""
+    return [k for k, v in state.items()
+            if isinstance(v, torch.Tensor) and v.is_floating_point() and not torch.isfinite(v).all()]
 
 
 def load_weights_into(model: nn.Module, path: Path, store_classes: Sequence[str]) -> dict:

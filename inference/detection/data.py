@@ -68,6 +68,9 @@ class DetectionSamples(Dataset):
             else [np.full(len(b), -1, dtype=np.int64) for b in self.boxes]
         )
         self.image_ids = list(image_ids) if image_ids is not None else list(range(len(images)))
+        # (width, height) per image: what anchor fitting needs without decoding any image.
+        self.image_sizes = [(int(im.shape[1]), int(im.shape[0])) if im is not None else (0, 0)
+                            for im in self.images]
         self.augment = augment
         self.seed = seed
         self.epoch = 0
@@ -114,9 +117,8 @@ class StoreDetections(DetectionSamples):
     ) -> None:
         names = list(classes) if classes is not None else store_class_names(store)
         index = {n: i + 1 for i, n in enumerate(names)}
-        image_ids = list(store.image_ids(split=split))
-        if limit is not None:
-            image_ids = image_ids[:limit]
+        rows = store.list_images(split=split, limit=limit)
+        image_ids = [int(r["id"]) for r in rows]
         by_image = store.boxes_for_images(image_ids, source=source)
         ids, boxes, labels, occ = [], [], [], []
         for image_id in image_ids:
@@ -136,6 +138,7 @@ class StoreDetections(DetectionSamples):
             [None] * len(ids), boxes, labels, occlusion=occ, image_ids=ids, augment=augment,
             seed=seed,
         )
+        self.image_sizes = [(int(r["width"]), int(r["height"])) for r in rows]
         self.store = store
         self.split = split
         self.classes = names

@@ -9,7 +9,6 @@ and as an ``evaluate`` run; detections as a ``detect`` run's rows.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import signal
@@ -22,8 +21,14 @@ from typing import Any
 
 import torch
 
-from inference.detection.builders import ARCHS, BACKBONES, DEFAULT_MIN_SIZE
-from inference.detection.checkpoint import check_classes, load_detector, read_checkpoint
+from inference.detection.builders import ARCHS, BACKBONES, DEFAULT_BACKBONE, DEFAULT_MIN_SIZE
+from inference.detection.checkpoint import (
+    check_classes,
+    load_detector,
+    non_finite_tensors,
+    plain,
+    read_checkpoint,
+)
 from inference.detection.data import StoreDetections, store_class_names, to_tensor
 from inference.detection.errors import DetectorError
 from inference.detection.evaluate import evaluate_model
@@ -32,10 +37,12 @@ from inference.detection.launch import run_spec
 ProgressFn = Callable[[float, str], None]
 LogFn = Callable[[str], None]
 TASK = "detector"
-TRAIN_KEYS = ("phases", "epochs", "lr", "momentum", "weight_decay", "batch_size",
-              "warmup_iters", "warmup_factor", "lr_steps", "gamma", "grad_clip",
-              "max_iters_per_epoch", "val_score_thresh", "eval_every", "seed", "log_every")
-BUILD_KEYS = ("min_size", "max_size", "trainable_backbone_layers", "box_detections_per_img",
+TRAIN_KEYS = ("phases", "epochs", "lr", "momentum", "weight_decay", "batch_size", "schedule",
+              "warmup_iters", "warmup_frac", "warmup_factor", "final_lr_factor", "lr_steps",
+              "gamma", "grad_clip", "max_iters_per_epoch", "val_points", "val_score_thresh",
+              "eval_every", "seed", "log_every")
+BUILD_KEYS = ("min_size", "max_size", "trainable_backbone_layers", "pretrained", "anchor_sizes",
+              "anchor_ratios", "box_detections_per_img",
               "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
               "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
               "rpn_batch_size_per_image", "box_batch_size_per_image", "representation_size",
@@ -85,7 +92,7 @@ def _pick(params: dict, keys: Sequence[str]) -> dict:
 def training_spec(store: Any, params: dict, work_dir: Path) -> dict:
     """Turn fine-tune params into a launch spec (what every rank runs)."""
     arch = params.get("arch", "context")
-    backbone = params.get("backbone", "mobilenet_v3")
+    backbone = params.get("backbone") or DEFAULT_BACKBONE
     if arch not in ARCHS:
         raise DetectorError(f"unknown arch '{arch}'; choose one of {', '.join(ARCHS)}")
     if backbone not in BACKBONES:
@@ -102,7 +109,7 @@ def training_spec(store: Any, params: dict, work_dir: Path) -> dict:
              "min_size": params.get("min_size") or DEFAULT_MIN_SIZE[backbone],
              **_pick(params, BUILD_KEYS)}
     train = {"phases": list(phases), **_pick(params, TRAIN_KEYS)}
-    if params.get("budget_minutes"):
+    if params.get("budget_minutes") is not None:
         train["time_budget_s"] = float(params["budget_minutes"]) * 60.0
         if params.get("budget_split"):
             train["phase_budget"] = [float(x) for x in params["budget_split"]]
@@ -114,6 +121,7 @@ def training_spec(store: Any, params: dict, work_dir: Path) -> dict:
     return {
         "build": build, "train": train, "classes": classes, "work_dir": str(work_dir),
         "seed": int(params.get("seed", 0)), "threads": params.get("threads"),
+        "fit_anchors": bool(params.get("fit_anchors", True)),
         "backbone_weights": str(params["backbone_weights"]) if params.get("backbone_weights")
         else None,
         "weights": str(weights) if weights else None, "parent_id": parent,
@@ -177,17 +185,25 @@ def finetune(
         result = run_spec(spec, progress=progress, log=log)
     chosen = Path(result["best_checkpoint"] or result["last_checkpoint"])
     ckpt = read_checkpoint(chosen)
+    bad = non_finite_tensors(ckpt["state_dict"])
+    if bad:
+        raise DetectorError(f"{chosen}: training produced non-finite weights ({bad[0]} and"
+                            f" {len(bad) - 1} more); the model is not registered")
+    spec["build"] = result.get("build") or spec["build"]
     name = params.get("name") or f"{spec['build']['arch']}-{spec['build']['backbone']}"
     dest = models_dir(store) / f"{name}-{int(time.time())}-{job_id or os.getpid()}.pt"
     shutil.copy2(chosen, dest)
     val_map50 = result["best_map50"]
-    metrics = {"val_map50": val_map50, "history": result["history"],
-               "train_seconds": time.monotonic() - started, "iterations": result["iterations"],
-               "stopped_by_budget": result["stopped_by_budget"]}
+    metrics = plain({"val_map50": val_map50, "history": result["history"],
+                     "train_seconds": time.monotonic() - started,
+                     "iterations": result["iterations"], "train_s": result.get("train_s"),
+                     "step_s_per_image": result.get("step_s_per_image"),
+                     "anchor_fit": result.get("anchor_fit"),
+                     "stopped_by_budget": result["stopped_by_budget"]})
     model_id = store.add_model(
         TASK, spec["build"]["arch"], spec["build"]["backbone"], spec["classes"], str(dest),
-        name=name, metrics=metrics, config={"build": spec["build"], "train": spec["train"],
-                                            "data": spec["data"], "nproc": nproc},
+        name=name, metrics=metrics, config=plain({"build": spec["build"], "train": spec["train"],
+                                                  "data": spec["data"], "nproc": nproc}),
         parent_id=spec.get("parent_id"), job_id=job_id,
     )
     promoted = False
@@ -200,10 +216,13 @@ def finetune(
             log(f"model {model_id} promoted to active (val mAP@0.5 {val_map50:.4f}"
                 f" > {active_map if active_map is not None else 'none'})")
     log(f"registered model {model_id} ({name}) from {chosen.name}: {dest}")
-    return {"model_id": model_id, "checkpoint": str(dest), "val_map50": val_map50,
-            "promoted": promoted, "epochs": len(result["history"]),
-            "iterations": result["iterations"], "stopped_by_budget": result["stopped_by_budget"],
-            "history": result["history"], "from": ckpt.get("train_state", {})}
+    return plain({"model_id": model_id, "checkpoint": str(dest), "val_map50": val_map50,
+                  "promoted": promoted, "epochs": len(result["history"]),
+                  "iterations": result["iterations"], "train_s": result.get("train_s"),
+                  "step_s_per_image": result.get("step_s_per_image"),
+                  "anchor_fit": result.get("anchor_fit"), "build": spec["build"],
+                  "stopped_by_budget": result["stopped_by_budget"],
+                  "history": result["history"], "from": ckpt.get("train_state", {})})
 
 
 def _load(store: Any, ref: int | str | None, **overrides: Any) -> tuple[dict | None, Any, dict]:
@@ -248,7 +267,7 @@ def evaluate(
         model, data, ckpt["classes"], score_thresh=score_thresh, batch_size=batch_size,
         progress=lambda done, total: progress(done / total, f"evaluated {done}/{total} images"),
     )
-    metrics = _finite(metrics)
+    metrics = plain(metrics)
     store.finish_run(run_id, metrics)
     if row is not None:
         current = dict(row.get("metrics") or {})
@@ -257,17 +276,6 @@ def evaluate(
         store.update_model(row["id"], metrics=current)
     metrics["run_id"] = run_id
     return metrics
-
-
-def _finite(x: Any) -> Any:
-    """NaN (no GT for a level) -> None, so the result is valid JSON."""
-    if isinstance(x, float):
-        return None if math.isnan(x) else x
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    return x
 
 
 def detect(

@@ -5,7 +5,9 @@ Checkpoints are plain `torch.save` dicts (like the detector's): state_dict, conf
 task, optimizer state, iteration, the sampler's RNG state, best metric and history. `last.pt`
 in the work folder is rewritten atomically every `checkpoint_every` iterations; `best.pt` holds
 the weights chosen on the validation split (`TrainSettings.select`: by default the lowest val
-MSE among checkpoints within 1 point of the best val within-4px fraction).
+MSE among checkpoints within 1 point of the best val within-4px fraction). They hold only
+tensors and plain values and load with `weights_only=True` (`inference.safe_load`): loading
+never runs code from the file.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from inference.safe_load import safe_load
 from inference.stixels.data import StixelData, floor_only, sample_frames, sample_free
 from inference.stixels.evaluate import evaluate_model
 from inference.stixels.loss import pl_loss
@@ -164,10 +167,7 @@ def load_checkpoint(path: str | Path) -> tuple[StixelNet, dict]:
     p = Path(path)
     if not p.is_file():
         raise StixelError(f"{p}: checkpoint not found")
-    try:
-        ckpt = torch.load(p, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file to the user
-        raise StixelError(f"{p}: not a readable torch checkpoint ({e})") from None
+    ckpt = safe_load(p, "StixelNet checkpoint", StixelError)
     if not isinstance(ckpt, dict) or ckpt.get("arch") != ARCH or "state_dict" not in ckpt:
         raise StixelError(f"{p}: not a StixelNet checkpoint (arch {ckpt.get('arch') if isinstance(ckpt, dict) else '?'})")
     # checkpoints from before `context_cols` existed saw the stripe alone; those from before
@@ -245,7 +245,7 @@ def _train(train: StixelData, val: StixelData | None, work_dir: str | Path, s: T
     rng = np.random.default_rng(s.seed)
     start, best, history = 0, {"within": -1.0, "iteration": 0}, []
     if last_path.is_file():
-        ck = torch.load(last_path, map_location="cpu", weights_only=False)
+        ck = safe_load(last_path, "StixelNet checkpoint", StixelError)
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
         rng.bit_generator.state = ck["rng"]
