@@ -286,7 +286,9 @@ class Hazards:
 
 
 class Plan:
-    """One control period of maps.navigate.Navigator: zone, replanning, path and command."""
+    """One control period of maps.navigate.Navigator: zone, replanning, path and command. The
+    stixels' floor-obstacle points go into its costmap too (inflated by the robot radius,
+    decaying when not seen again), so an obstacle only the stixels see diverts the path."""
 
     def __init__(self, navigator: Any, goal: Callable[[], tuple[float, float]]) -> None:
         self.nav = navigator
@@ -297,7 +299,8 @@ class Plan:
         from maps.zones import ZONE_NAMES
 
         x, y, yaw = res.frame.pose
-        v, w, rec = self.nav.frame(res.frame.t, RobotState(x, y, yaw), res.hazards, self.goal())
+        v, w, rec = self.nav.frame(res.frame.t, RobotState(x, y, yaw), res.hazards, self.goal(),
+                                   obstacles=res.obstacle_points)
         res.command = (float(v), float(w))
         res.zone = ZONE_NAMES[int(rec.zone)]
         res.replan = rec.replan

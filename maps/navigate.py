@@ -24,6 +24,7 @@ from maps.dwa import DWAController, DWAOptions, RobotState, step, wrap_angle
 from maps.errors import GoalInCollision, PlanningError, StartInCollision
 from maps.grid import OccupancyGrid
 from maps.hazard_layer import Hazard, HazardLayer, as_hazards
+from maps.obstacle_layer import ObstacleMemory
 from maps.path import Path
 from maps.replan import ReplanOptions, ReplanRule
 from maps.zones import (
@@ -46,7 +47,9 @@ class NavOptions:
     """robot_radius (m), dt (s) control period, max_time (s) before giving up, goal_tolerance (m),
     yellow_margin (m): extra keep-out when replanning because the robot entered the yellow zone,
     red_turn_tolerance (rad): how well it must face away before it backs off in red,
-    red_speed (m/s): its speed while leaving red. Sub-options as their modules document."""
+    red_speed (m/s): its speed while leaving red. obstacle_decay_s (s): how long a camera-seen
+    obstacle point (stixels) stays in the costmap without being seen again
+    (maps.obstacle_layer). Sub-options as their modules document."""
 
     robot_radius: float = 0.2
     dt: float = 0.1
@@ -55,6 +58,7 @@ class NavOptions:
     yellow_margin: float = 0.4
     red_turn_tolerance: float = 0.5
     red_speed: float = 0.2
+    obstacle_decay_s: float = 3.0
     danger_radius_by_class: Mapping[str, float] | None = None
     inflation: InflationOptions = field(default_factory=lambda: InflationOptions(robot_radius=0.2, inflation_radius=0.6))
     astar: AStarOptions = field(default_factory=AStarOptions)
@@ -169,15 +173,19 @@ class Navigator:
                                     unknown_is_obstacle=o.astar.unknown_is_obstacle)
         self.physical = ClearanceField(grid, robot_radius=o.robot_radius, unknown_is_obstacle=False)
         self.planner = AStarPlanner(grid, self.static_costs, o.astar)
-        self.dwa = DWAController(self.field, o.dwa, hard_clearance=self.physical.obstacle_clearance)
+        # camera-seen floor obstacles (stixels): inflated by the robot radius, decaying
+        self.obstacles = ObstacleMemory(grid, robot_radius=o.robot_radius, decay_s=o.obstacle_decay_s)
+        self.dwa = DWAController(self._soft_clearance, o.dwa, hard_clearance=self.physical.obstacle_clearance)
         self.rule = ReplanRule(o.replan)
+        self._planned_around: set[tuple[int, int]] = set()
         self.tracker = ZoneTracker(o.zones)
         self.path: Path | None = None
         self.hazards: list[Hazard] = []
         self.last_error = ""
 
     def _plan(self, start: tuple[float, float], extra_margin: float) -> Path | None:
-        costs = self.layer.update(self.hazards, extra_margin=extra_margin)
+        costs = self.obstacles.stamp(self.layer.update(self.hazards, extra_margin=extra_margin))
+        self._planned_around = set(self.obstacles.seen)
         self.planner.set_costs(costs)
         try:
             return self.planner.plan(start, self.goal)
@@ -203,11 +211,23 @@ class Navigator:
             self.last_error = str(e)
             return None
 
-    def frame(self, t: float, state: RobotState, hazards: Iterable[Any], goal: tuple[float, float] | None = None) -> tuple[float, float, NavFrame]:
+    def _soft_clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """DWA's clearance: walls, hazard discs and seen obstacles."""
+        return np.minimum(self.field(x, y), self.obstacles.clearance(x, y))
+
+    def clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """What the replanning rule and DWA keep clear of: hazard discs and seen obstacles."""
+        return np.minimum(self.field.hazard_clearance(x, y), self.obstacles.clearance(x, y))
+
+    def frame(self, t: float, state: RobotState, hazards: Iterable[Any], goal: tuple[float, float] | None = None,
+              obstacles: np.ndarray | None = None) -> tuple[float, float, NavFrame]:
         """One control period: returns the command (v, w) and the frame record. `hazards`: this
-        frame's hazards as Hazard, (class, x, y[, radius]) tuples or track objects."""
+        frame's hazards as Hazard, (class, x, y[, radius]) tuples or track objects; `obstacles`:
+        this frame's camera-seen floor-obstacle points ((K, 2) or (K, 3) map metres, e.g. the
+        stixels'), remembered for `obstacle_decay_s`."""
         o = self.o
         hazards = as_hazards(hazards)
+        self.obstacles.observe(t, obstacles)
         if goal is not None:
             self.goal = (float(goal[0]), float(goal[1]))
         self.hazards = hazards
@@ -218,10 +238,13 @@ class Navigator:
         before = self.tracker.zone
         zone = self.tracker.update(hz_clear)
         reason = ""
-        # the static map does not change during a drive: only hazards can enter the path
-        decision = self.rule.check(self.path, self.goal, self.field.hazard_clearance, from_point=(state.x, state.y))
+        # the static map does not change during a drive: only hazards and seen obstacles can
+        # enter the path, and an obstacle the path went around can expire (the way is open again)
+        decision = self.rule.check(self.path, self.goal, self.clearance, from_point=(state.x, state.y))
         if decision.replan:
             reason = decision.reason
+        elif self.path is not None and not self._planned_around <= set(self.obstacles.seen):
+            reason = "obstacle cleared"
         elif zone == YELLOW and before == GREEN:
             reason = "yellow zone"
         elif zone == GREEN and before == RED:

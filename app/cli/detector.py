@@ -235,15 +235,17 @@ def register(cli: click.Group) -> None:
                   help="Synthetic images to generate when the store has none.")
     @click.option("--seed", type=int, default=0, show_default=True,
                   help="Seed for the synthetic dataset and training.")
-    @click.option("--backbone", default="mobilenet_v3", show_default=True,
-                  help="Backbone for every arm (resnet50, resnet18, mobilenet_v3).")
-    @click.option("--min-size", type=int, default=320, show_default=True,
-                  help="Input short side in px.")
+    @click.option("--backbone", default="efficientnet_lite0", show_default=True,
+                  help="Backbone for every arm (efficientnet_lite0, resnet50, resnet18, "
+                       "mobilenet_v3).")
+    @click.option("--pretrained/--no-pretrained", default=None,
+                  help="ImageNet weights (default: yes for efficientnet_lite0).")
+    @click.option("--min-size", type=int, default=None,
+                  help="Input short side in px (default: the backbone's, 416 for Lite0).")
     @click.option("--epochs", type=int, default=100, show_default=True,
                   help="Upper bound; the budget normally ends training first.")
-    @click.option("--lr", type=float, default=EXPERIMENT_RECIPE["lr"], show_default=True,
-                  help="SGD learning rate of every arm (random init wants more than the "
-                       "paper's 0.004 for fine-tuning).")
+    @click.option("--lr", type=float, default=0.02, show_default=True,
+                  help="SGD peak learning rate of every arm.")
     @click.option("--eval-limit", type=int, default=None, help="Evaluate on the first N test images.")
     @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
                   help="Also write the results as JSON here.")
@@ -255,7 +257,7 @@ def register(cli: click.Group) -> None:
                        "(wall time: one budget instead of one per arm).")
     @pass_ctx
     def experiment_detector(ctx: CliContext, budget_minutes, n_images, seed, backbone,
-                            min_size, epochs, lr, eval_limit, out, arches, threads,
+                            pretrained, min_size, epochs, lr, eval_limit, out, arches, threads,
                             parallel) -> None:
         """Baseline vs context Faster R-CNN on the synthetic benchmark, same budget, by occlusion."""
         store = ctx.open_store(create=True)
@@ -266,8 +268,13 @@ def register(cli: click.Group) -> None:
                 gen = generate_dataset(store, n_images, seed, progress=progress)
             click.echo(f"generated {n_images} synthetic images: {json.dumps(gen, default=str)[:300]}")
         arms = [a.strip() for a in arches.split(",") if a.strip()]
+        from inference.detection.builders import DEFAULT_MIN_SIZE, is_pretrained
+
+        min_size = min_size or DEFAULT_MIN_SIZE.get(backbone, 416)
+        pretrained = is_pretrained(backbone, None, pretrained)
         settings = {"budget_minutes": budget_minutes, "seed": seed, "backbone": backbone,
-                    "min_size": min_size, "epochs": epochs, "lr": lr, "eval_limit": eval_limit}
+                    "pretrained": pretrained, "min_size": min_size, "epochs": epochs, "lr": lr,
+                    "eval_limit": eval_limit}
         if parallel and len(arms) > 1:
             import os
 
@@ -276,17 +283,63 @@ def register(cli: click.Group) -> None:
                                   Path(store.media_dir) / "experiment")
         else:
             rows = {arch: _experiment_arm(store, arch, settings, threads) for arch in arms}
-        click.echo(_experiment_table(rows, budget_minutes, backbone, min_size))
+        click.echo(_experiment_table(rows, budget_minutes, backbone, min_size, pretrained))
         if out:
             out.write_text(json.dumps(rows, default=float, indent=1))
 
 
-# Settings of the reference experiment that are not the paper's fine-tuning defaults, and why:
-# from random init the backbone needs a larger step; on a CPU, RoIAlign's backward pass and the
-# proposal count dominate a training step, so fewer sampled RoIs and proposals (and one RoIAlign
-# sample per bin side) made a training step ~1.5x faster in one measurement here.
+    @experiment.command("real-detector")
+    @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False,
+                                                        path_type=Path),
+                  default=None, help="VOC folder with train/ valid/ test/ (default: the stairs "
+                                     "photos in ../shared/realdata).")
+    @click.option("--budget-minutes", type=float, default=15.0, show_default=True,
+                  help="train --budget-minutes of every arm.")
+    @click.option("--arms", default="pretrained,random", show_default=True,
+                  help="pretrained (the CLI default) and/or random (--no-pretrained).")
+    @click.option("--map", "class_map", multiple=True, default=("Stairs=staircase",),
+                  show_default=True, help="import voc --map entries.")
+    @click.option("--train-arg", "train_args", multiple=True,
+                  help="Extra `train` option for every arm (repeatable), e.g. --train-arg=--lr=0.01.")
+    @click.option("--score-model", "score", multiple=True,
+                  type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  help="Also score this checkpoint on the test split, without training "
+                       "(e.g. the synthetic benchmark's model: the domain gap).")
+    @click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=None,
+                  help="Folder for the arms' stores (default: <db stem>_real/ beside --db).")
+    @click.option("--threads", type=int, default=None, help="torch threads.")
+    @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                  help="Also write the results as JSON here.")
+    @pass_ctx
+    def experiment_real_detector(ctx: CliContext, data_dir, budget_minutes, arms, class_map,
+                                 train_args, score, work, threads, out) -> None:
+        """Real photos, plain CLI: fresh store, import, train with a budget, test mAP, for a
+        pretrained and a random-init backbone side by side."""
+        from app.experiments.real_detector import format_table, run_real_detector, summary_line
+
+        if data_dir is None:
+            repo = Path(__file__).resolve().parents[2]
+            data_dir = repo.parent / "shared" / "realdata" / "hazards" / "laas_stairs_roboflow_voc"
+            if not data_dir.is_dir():
+                raise click.ClickException(f"{data_dir}: not found; pass --data VOC_FOLDER")
+        work = work or Path(ctx.db_path).with_name(Path(ctx.db_path).stem + "_real")
+        result = run_real_detector(
+            work, data_dir, budget_minutes=budget_minutes,
+            arms=[a.strip() for a in arms.split(",") if a.strip()], class_map=class_map,
+            extra_args=list(train_args), threads=threads, score=list(score), echo=click.echo)
+        if out:
+            out.write_text(json.dumps(result, indent=1))
+        click.echo(format_table(result))
+        click.echo(summary_line(result))
+
+
+# Settings of the reference experiment for the torchvision backbones that are not their
+# fine-tuning defaults, and why: on a CPU, RoIAlign's backward pass and the proposal count
+# dominate a training step, so fewer sampled RoIs and proposals (and one RoIAlign sample per bin
+# side) made a training step ~1.5x faster in one measurement here. Lite0's own defaults
+# (300 proposals, 128 RoIs) are its recipe.
 EXPERIMENT_RECIPE = {
-    "lr": 0.02, "box_batch_size_per_image": 64, "roi_sampling_ratio": 1,
+    "box_batch_size_per_image": 64, "roi_sampling_ratio": 1,
     "rpn_pre_nms_top_n_train": 1000, "rpn_post_nms_top_n_train": 600,
 }
 
@@ -296,23 +349,23 @@ def _experiment_arm(store, arch: str, settings: dict, threads: int | None) -> di
     from inference.detection import service
 
     epochs = settings["epochs"]
-    key = (f"{arch}-{settings['backbone']}-{settings['min_size']}px-"
+    key = (f"{arch}-{settings['backbone']}{'' if settings['pretrained'] else '-random'}-"
+           f"{settings['min_size']}px-"
            f"{settings['budget_minutes']:g}min-{epochs}ep-lr{settings['lr']:g}-seed{settings['seed']}")
     # Same command, same folder: an interrupted experiment resumes (a finished arm is
     # reused); any other setting trains afresh.
     work = Path(store.media_dir) / "experiment" / key
     params = {
-        **EXPERIMENT_RECIPE,
-        "arch": arch, "backbone": settings["backbone"], "min_size": settings["min_size"],
+        **({} if settings["backbone"] == "efficientnet_lite0" else EXPERIMENT_RECIPE),
+        "arch": arch, "backbone": settings["backbone"], "pretrained": settings["pretrained"],
+        "min_size": settings["min_size"],
         "epochs": epochs, "lr": settings["lr"], "budget_minutes": settings["budget_minutes"],
         "seed": settings["seed"], "promote": False, "name": f"experiment-{arch}",
-        "lr_steps": [epochs * 2 // 3, epochs * 8 // 9], "eval_every": 1,
-        # Same budget for both arms; the context arm spends it over its three phases, most of
-        # it on phase 1 (the whole detector), as the paper's schedule does.
+        "eval_every": 1,
+        # Same budget for both arms; the context arm spends it over its three phases with the
+        # training default split (70/10/20 %), most of it on phase 1 (the whole detector).
         "phases": [1, 2, 3] if arch == "context" else [1], "threads": threads,
     }
-    if arch == "context":
-        params["budget_split"] = [0.8, 0.05, 0.15]
     with fraction_bar(f"train {arch}") as (progress, log):
         res = service.finetune(store, params, work, progress=progress, log=log)
     with fraction_bar(f"eval {arch}") as (progress, _log):
@@ -336,7 +389,8 @@ def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, fold
                 "--arches", arch, "--threads", str(threads), "--out", str(folder / f"{arch}.json"),
                 "--budget-minutes", str(settings["budget_minutes"]), "--seed", str(settings["seed"]),
                 "--backbone", settings["backbone"], "--min-size", str(settings["min_size"]),
-                "--epochs", str(settings["epochs"]), "--lr", str(settings["lr"])]
+                "--epochs", str(settings["epochs"]), "--lr", str(settings["lr"]),
+                "--pretrained" if settings["pretrained"] else "--no-pretrained"]
         if settings["eval_limit"]:
             args += ["--eval-limit", str(settings["eval_limit"])]
         logf = open(folder / f"{arch}.log", "w")  # noqa: SIM115 - closed below
@@ -362,11 +416,13 @@ def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, fold
     return rows
 
 
-def _experiment_table(rows: dict, budget: float, backbone: str, size: int) -> str:
+def _experiment_table(rows: dict, budget: float, backbone: str, size: int,
+                      pretrained: bool = False) -> str:
     def f(v):
         return "-" if v is None else f"{v:.3f}"
 
-    lines = [f"reference experiment: {backbone} {size}px, {budget:g} min training per arm",
+    init = "ImageNet" if pretrained else "random init"
+    lines = [f"reference experiment: {backbone} ({init}) {size}px, {budget:g} min training per arm",
              f"{'arch':<10}{'mAP50':>7}{'mAP':>7}{'P':>7}{'R':>7}{'F1':>7}{'Acc':>7}{'img/s':>7}"
              f"{'low':>8}{'medium':>8}{'high':>8}  (mAP@0.5 by occlusion)"]
     for arch, r in rows.items():

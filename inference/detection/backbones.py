@@ -230,7 +230,10 @@ class LiteFPN(nn.Module):
         extra = LastLevelP6P7(out_channels, out_channels) if one_stage else LastLevelMaxPool()
         self.fpn = FeaturePyramidNetwork(channels, out_channels, extra_blocks=extra)
         self.out_channels = out_channels
+        self.body.to(memory_format=torch.channels_last)
 
     def forward(self, x: Tensor) -> dict[str, Tensor]:
-        feats = self.body(x)
+        # channels_last: PyTorch's CPU depthwise-conv weight gradient is 10-40x faster in it
+        # than in NCHW (seconds per 5x5 layer at stride 16), the bulk of a training step.
+        feats = self.body(x.contiguous(memory_format=torch.channels_last))
         return self.fpn(OrderedDict((str(i), f) for i, f in enumerate(feats)))

@@ -270,6 +270,9 @@ def build_detector(
     sample = TRAIN_SAMPLING.get(backbone, TORCHVISION_SAMPLING)
     common: dict[str, Any] = {"min_size": min_size, "max_size": max_size}
     model = _assemble(arch, backbone, body, trainable, num_classes, locals())
+    if backbone == "mobilenet_v3":
+        # Depthwise convs: PyTorch's CPU weight gradient is 10-40x faster channels_last.
+        model.backbone.to(memory_format=torch.channels_last)
     model.backbone_sha256 = digest
     return model
 
