@@ -23,29 +23,49 @@ def _train_options(fn):
                                                   "fcos"]), default="context", show_default=True,
                      help="Detector: Faster R-CNN (baseline), context Faster R-CNN (phases "
                           "1-3), RetinaNet, SSDlite or FCOS."),
-        click.option("--backbone", type=click.Choice(["resnet50", "resnet18", "mobilenet_v3"]),
-                     default="mobilenet_v3", show_default=True,
-                     help="Backbone network (ImageNet weights via --backbone-weights)."),
+        click.option("--backbone", type=click.Choice(["efficientnet_lite0", "resnet50",
+                                                      "resnet18", "mobilenet_v3"]),
+                     default="efficientnet_lite0", show_default=True,
+                     help="Backbone network. efficientnet_lite0 starts from ImageNet weights "
+                          "installed with pip; the others from random init unless "
+                          "--backbone-weights."),
+        click.option("--pretrained/--no-pretrained", default=None,
+                     help="Start the backbone from ImageNet weights (default: yes for "
+                          "efficientnet_lite0)."),
+        click.option("--trainable-layers", "trainable_backbone_layers", type=int, default=None,
+                     help="Backbone stages trained, counted from the top (default 3 of 5 when "
+                          "pretrained: the stem and stride-2/4 stages stay frozen)."),
         click.option("--phases", default=None,
                      help="e.g. '1,2,3' (default: 1,2,3 for context, 1 otherwise)."),
-        click.option("--epochs", type=int, default=12, show_default=True, help="Per phase."),
-        click.option("--lr", type=float, default=0.004, show_default=True,
-                     help="SGD base learning rate."),
-        click.option("--batch-size", type=int, default=2, show_default=True,
+        click.option("--epochs", type=int, default=12, show_default=True,
+                     help="Per phase, when no --budget-minutes is given."),
+        click.option("--lr", type=float, default=0.02, show_default=True,
+                     help="SGD peak learning rate (batch 4)."),
+        click.option("--batch-size", type=int, default=4, show_default=True,
                      help="Images per training step (per process)."),
-        click.option("--warmup-iters", type=int, default=100, show_default=True,
-                     help="Iterations of linear lr warm-up at the start of each phase."),
-        click.option("--lr-steps", default="8,11", show_default=True,
-                     help="Epochs (per phase) where lr is multiplied by --gamma."),
+        click.option("--schedule", type=click.Choice(["cosine", "step"]), default="cosine",
+                     show_default=True, help="Learning-rate decay over each phase."),
+        click.option("--warmup-iters", type=int, default=None,
+                     help="Steps of linear lr warm-up per phase (default: the first 10%% of "
+                          "each phase)."),
+        click.option("--lr-steps", default=None,
+                     help="--schedule step: epochs (per phase) where lr is multiplied by "
+                          "--gamma, e.g. 8,11."),
         click.option("--gamma", type=float, default=0.1, show_default=True,
-                     help="Factor lr is multiplied by at each --lr-steps epoch."),
+                     help="--schedule step: factor at each --lr-steps epoch."),
         click.option("--min-size", type=int, default=None,
-                     help="Input short side (default 480 for ResNets, 320 for MobileNet)."),
+                     help="Input short side (default 416 for efficientnet_lite0, 480 for "
+                          "ResNets, 320 for MobileNet)."),
         click.option("--proposals", type=int, default=None, help="RPN proposals at test time."),
         click.option("--budget-minutes", type=float, default=None,
-                     help="Stop training after this much wall time."),
+                     help="Training time: the whole schedule (phases, warm-up, decay) is "
+                          "fitted into it from the measured step time."),
+        click.option("--no-fit-anchors", is_flag=True,
+                     help="Keep the default anchors instead of fitting sizes and aspect "
+                          "ratios to the training boxes."),
         click.option("--backbone-weights", type=click.Path(exists=True, dir_okay=False),
-                     default=None, help="Local torchvision ImageNet state_dict for the backbone."),
+                     default=None, help="Local ImageNet state_dict for the backbone "
+                                        "(torchvision, or timm / lukemelas for efficientnet_lite0)."),
         click.option("--weights", default=None, help="Start from our checkpoint (path or model id)."),
         click.option("--nproc", type=int, default=1, show_default=True,
                      help="Training processes (torchrun + DistributedDataParallel)."),
@@ -64,10 +84,12 @@ def _train_options(fn):
 
 
 def _params(kw: dict) -> dict:
-    p = {k: v for k, v in kw.items() if v is not None and k not in ("work_dir", "no_promote",
-                                                                     "proposals", "lr_steps")}
+    skip = ("work_dir", "no_promote", "proposals", "lr_steps", "no_fit_anchors")
+    p = {k: v for k, v in kw.items() if v is not None and k not in skip}
     p["promote"] = not kw.get("no_promote")
-    p["lr_steps"] = [int(x) for x in str(kw["lr_steps"]).split(",") if x.strip()]
+    p["fit_anchors"] = not kw.get("no_fit_anchors")
+    if kw.get("lr_steps"):
+        p["lr_steps"] = [int(x) for x in str(kw["lr_steps"]).split(",") if x.strip()]
     if kw.get("proposals"):
         p["rpn_pre_nms_top_n_test"] = p["rpn_post_nms_top_n_test"] = kw["proposals"]
     return p
@@ -86,8 +108,12 @@ def register(cli: click.Group) -> None:
         work = kw["work_dir"] or Path(store.media_dir) / "train" / time.strftime("%Y%m%d-%H%M%S")
         with fraction_bar("train") as (progress, log):
             result = service.finetune(store, params, work, progress=progress, log=log)
+        per_img = result.get("step_s_per_image")
         click.echo(f"model {result['model_id']}: val mAP@0.5 {result['val_map50']}"
-                   f"{' (active)' if result['promoted'] else ''}  checkpoint {result['checkpoint']}")
+                   f"{' (active)' if result['promoted'] else ''}  {result['iterations']} steps in"
+                   f" {result.get('train_s') or 0:.0f} s"
+                   + (f" ({per_img * 1000:.0f} ms per image)" if per_img else "")
+                   + f"  checkpoint {result['checkpoint']}")
 
     @cli.command("eval")
     @click.option("--model", "model_ref", default=None, help="Model id or checkpoint (default: active).")
@@ -209,15 +235,17 @@ def register(cli: click.Group) -> None:
                   help="Synthetic images to generate when the store has none.")
     @click.option("--seed", type=int, default=0, show_default=True,
                   help="Seed for the synthetic dataset and training.")
-    @click.option("--backbone", default="mobilenet_v3", show_default=True,
-                  help="Backbone for every arm (resnet50, resnet18, mobilenet_v3).")
-    @click.option("--min-size", type=int, default=320, show_default=True,
-                  help="Input short side in px.")
+    @click.option("--backbone", default="efficientnet_lite0", show_default=True,
+                  help="Backbone for every arm (efficientnet_lite0, resnet50, resnet18, "
+                       "mobilenet_v3).")
+    @click.option("--pretrained/--no-pretrained", default=None,
+                  help="ImageNet weights (default: yes for efficientnet_lite0).")
+    @click.option("--min-size", type=int, default=None,
+                  help="Input short side in px (default: the backbone's, 416 for Lite0).")
     @click.option("--epochs", type=int, default=100, show_default=True,
                   help="Upper bound; the budget normally ends training first.")
-    @click.option("--lr", type=float, default=EXPERIMENT_RECIPE["lr"], show_default=True,
-                  help="SGD learning rate of every arm (random init wants more than the "
-                       "paper's 0.004 for fine-tuning).")
+    @click.option("--lr", type=float, default=0.02, show_default=True,
+                  help="SGD peak learning rate of every arm.")
     @click.option("--eval-limit", type=int, default=None, help="Evaluate on the first N test images.")
     @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
                   help="Also write the results as JSON here.")
@@ -229,7 +257,7 @@ def register(cli: click.Group) -> None:
                        "(wall time: one budget instead of one per arm).")
     @pass_ctx
     def experiment_detector(ctx: CliContext, budget_minutes, n_images, seed, backbone,
-                            min_size, epochs, lr, eval_limit, out, arches, threads,
+                            pretrained, min_size, epochs, lr, eval_limit, out, arches, threads,
                             parallel) -> None:
         """Baseline vs context Faster R-CNN on the synthetic benchmark, same budget, by occlusion."""
         store = ctx.open_store(create=True)
@@ -240,8 +268,13 @@ def register(cli: click.Group) -> None:
                 gen = generate_dataset(store, n_images, seed, progress=progress)
             click.echo(f"generated {n_images} synthetic images: {json.dumps(gen, default=str)[:300]}")
         arms = [a.strip() for a in arches.split(",") if a.strip()]
+        from inference.detection.builders import DEFAULT_MIN_SIZE, is_pretrained
+
+        min_size = min_size or DEFAULT_MIN_SIZE.get(backbone, 416)
+        pretrained = is_pretrained(backbone, None, pretrained)
         settings = {"budget_minutes": budget_minutes, "seed": seed, "backbone": backbone,
-                    "min_size": min_size, "epochs": epochs, "lr": lr, "eval_limit": eval_limit}
+                    "pretrained": pretrained, "min_size": min_size, "epochs": epochs, "lr": lr,
+                    "eval_limit": eval_limit}
         if parallel and len(arms) > 1:
             import os
 
@@ -250,17 +283,63 @@ def register(cli: click.Group) -> None:
                                   Path(store.media_dir) / "experiment")
         else:
             rows = {arch: _experiment_arm(store, arch, settings, threads) for arch in arms}
-        click.echo(_experiment_table(rows, budget_minutes, backbone, min_size))
+        click.echo(_experiment_table(rows, budget_minutes, backbone, min_size, pretrained))
         if out:
             out.write_text(json.dumps(rows, default=float, indent=1))
 
 
-# Settings of the reference experiment that are not the paper's fine-tuning defaults, and why:
-# from random init the backbone needs a larger step; on a CPU, RoIAlign's backward pass and the
-# proposal count dominate a training step, so fewer sampled RoIs and proposals (and one RoIAlign
-# sample per bin side) made a training step ~1.5x faster in one measurement here.
+    @experiment.command("real-detector")
+    @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False,
+                                                        path_type=Path),
+                  default=None, help="VOC folder with train/ valid/ test/ (default: the stairs "
+                                     "photos in ../shared/realdata).")
+    @click.option("--budget-minutes", type=float, default=15.0, show_default=True,
+                  help="train --budget-minutes of every arm.")
+    @click.option("--arms", default="pretrained,random", show_default=True,
+                  help="pretrained (the CLI default) and/or random (--no-pretrained).")
+    @click.option("--map", "class_map", multiple=True, default=("Stairs=staircase",),
+                  show_default=True, help="import voc --map entries.")
+    @click.option("--train-arg", "train_args", multiple=True,
+                  help="Extra `train` option for every arm (repeatable), e.g. --train-arg=--lr=0.01.")
+    @click.option("--score-model", "score", multiple=True,
+                  type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                  help="Also score this checkpoint on the test split, without training "
+                       "(e.g. the synthetic benchmark's model: the domain gap).")
+    @click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=None,
+                  help="Folder for the arms' stores (default: <db stem>_real/ beside --db).")
+    @click.option("--threads", type=int, default=None, help="torch threads.")
+    @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                  help="Also write the results as JSON here.")
+    @pass_ctx
+    def experiment_real_detector(ctx: CliContext, data_dir, budget_minutes, arms, class_map,
+                                 train_args, score, work, threads, out) -> None:
+        """Real photos, plain CLI: fresh store, import, train with a budget, test mAP, for a
+        pretrained and a random-init backbone side by side."""
+        from app.experiments.real_detector import format_table, run_real_detector, summary_line
+
+        if data_dir is None:
+            repo = Path(__file__).resolve().parents[2]
+            data_dir = repo.parent / "shared" / "realdata" / "hazards" / "laas_stairs_roboflow_voc"
+            if not data_dir.is_dir():
+                raise click.ClickException(f"{data_dir}: not found; pass --data VOC_FOLDER")
+        work = work or Path(ctx.db_path).with_name(Path(ctx.db_path).stem + "_real")
+        result = run_real_detector(
+            work, data_dir, budget_minutes=budget_minutes,
+            arms=[a.strip() for a in arms.split(",") if a.strip()], class_map=class_map,
+            extra_args=list(train_args), threads=threads, score=list(score), echo=click.echo)
+        if out:
+            out.write_text(json.dumps(result, indent=1))
+        click.echo(format_table(result))
+        click.echo(summary_line(result))
+
+
+# Settings of the reference experiment for the torchvision backbones that are not their
+# fine-tuning defaults, and why: on a CPU, RoIAlign's backward pass and the proposal count
+# dominate a training step, so fewer sampled RoIs and proposals (and one RoIAlign sample per bin
+# side) made a training step ~1.5x faster in one measurement here. Lite0's own defaults
+# (300 proposals, 128 RoIs) are its recipe.
 EXPERIMENT_RECIPE = {
-    "lr": 0.02, "box_batch_size_per_image": 64, "roi_sampling_ratio": 1,
+    "box_batch_size_per_image": 64, "roi_sampling_ratio": 1,
     "rpn_pre_nms_top_n_train": 1000, "rpn_post_nms_top_n_train": 600,
 }
 
@@ -270,23 +349,23 @@ def _experiment_arm(store, arch: str, settings: dict, threads: int | None) -> di
     from inference.detection import service
 
     epochs = settings["epochs"]
-    key = (f"{arch}-{settings['backbone']}-{settings['min_size']}px-"
+    key = (f"{arch}-{settings['backbone']}{'' if settings['pretrained'] else '-random'}-"
+           f"{settings['min_size']}px-"
            f"{settings['budget_minutes']:g}min-{epochs}ep-lr{settings['lr']:g}-seed{settings['seed']}")
     # Same command, same folder: an interrupted experiment resumes (a finished arm is
     # reused); any other setting trains afresh.
     work = Path(store.media_dir) / "experiment" / key
     params = {
-        **EXPERIMENT_RECIPE,
-        "arch": arch, "backbone": settings["backbone"], "min_size": settings["min_size"],
+        **({} if settings["backbone"] == "efficientnet_lite0" else EXPERIMENT_RECIPE),
+        "arch": arch, "backbone": settings["backbone"], "pretrained": settings["pretrained"],
+        "min_size": settings["min_size"],
         "epochs": epochs, "lr": settings["lr"], "budget_minutes": settings["budget_minutes"],
         "seed": settings["seed"], "promote": False, "name": f"experiment-{arch}",
-        "lr_steps": [epochs * 2 // 3, epochs * 8 // 9], "eval_every": 1,
-        # Same budget for both arms; the context arm spends it over its three phases, most of
-        # it on phase 1 (the whole detector), as the paper's schedule does.
+        "eval_every": 1,
+        # Same budget for both arms; the context arm spends it over its three phases with the
+        # training default split (70/10/20 %), most of it on phase 1 (the whole detector).
         "phases": [1, 2, 3] if arch == "context" else [1], "threads": threads,
     }
-    if arch == "context":
-        params["budget_split"] = [0.8, 0.05, 0.15]
     with fraction_bar(f"train {arch}") as (progress, log):
         res = service.finetune(store, params, work, progress=progress, log=log)
     with fraction_bar(f"eval {arch}") as (progress, _log):
@@ -310,7 +389,8 @@ def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, fold
                 "--arches", arch, "--threads", str(threads), "--out", str(folder / f"{arch}.json"),
                 "--budget-minutes", str(settings["budget_minutes"]), "--seed", str(settings["seed"]),
                 "--backbone", settings["backbone"], "--min-size", str(settings["min_size"]),
-                "--epochs", str(settings["epochs"]), "--lr", str(settings["lr"])]
+                "--epochs", str(settings["epochs"]), "--lr", str(settings["lr"]),
+                "--pretrained" if settings["pretrained"] else "--no-pretrained"]
         if settings["eval_limit"]:
             args += ["--eval-limit", str(settings["eval_limit"])]
         logf = open(folder / f"{arch}.log", "w")  # noqa: SIM115 - closed below
@@ -336,11 +416,13 @@ def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, fold
     return rows
 
 
-def _experiment_table(rows: dict, budget: float, backbone: str, size: int) -> str:
+def _experiment_table(rows: dict, budget: float, backbone: str, size: int,
+                      pretrained: bool = False) -> str:
     def f(v):
         return "-" if v is None else f"{v:.3f}"
 
-    lines = [f"reference experiment: {backbone} {size}px, {budget:g} min training per arm",
+    init = "ImageNet" if pretrained else "random init"
+    lines = [f"reference experiment: {backbone} ({init}) {size}px, {budget:g} min training per arm",
              f"{'arch':<10}{'mAP50':>7}{'mAP':>7}{'P':>7}{'R':>7}{'F1':>7}{'Acc':>7}{'img/s':>7}"
              f"{'low':>8}{'medium':>8}{'high':>8}  (mAP@0.5 by occlusion)"]
     for arch, r in rows.items():
