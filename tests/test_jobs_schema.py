@@ -143,6 +143,27 @@ def test_detector_schemas_cover_every_setting_the_service_reads():
     assert ft.field("arch").choices == ARCHS and ft.field("backbone").choices == BACKBONES
 
 
+def test_finetune_defaults_shown_are_the_ones_training_uses():
+    """The schema's defaults are what the Jobs form shows and `jobs kinds` prints: they must be
+    TrainConfig's and the builders' (a default changed there and not here misleads the user)."""
+    import dataclasses
+
+    from inference.detection.builders import DEFAULT_BACKBONE
+    from inference.detection.train import TrainConfig
+
+    ft = find_schema("finetune")
+    differ = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in ft.names() or f.default is dataclasses.MISSING:
+            continue
+        want = list(f.default) if isinstance(f.default, tuple) else f.default
+        got = ft.field(f.name).default
+        if got is not None and got != want:
+            differ[f.name] = (got, want)
+    assert differ == {}, f"schema default vs TrainConfig default: {differ}"
+    assert ft.field("backbone").default == DEFAULT_BACKBONE
+
+
 def test_stixel_schema_choices_match_the_model():
     from inference.stixels.model import DEPTH_INPUTS, FRAME_ENCODERS, READOUTS, StixelConfig
     from inference.stixels.train import SELECTIONS, TrainSettings
