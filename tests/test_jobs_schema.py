@@ -140,6 +140,9 @@ def test_detector_schemas_cover_every_setting_the_service_reads():
     ft = find_schema("finetune")
     missing = [k for k in (*service.TRAIN_KEYS, *service.BUILD_KEYS) if k not in ft.names()]
     assert missing == [], f"finetune settings the schema refuses: {missing}"
+    # and every key the service reads by name
+    read = set(re.findall(r'params(?:\.get\(|\[)"([a-z_0-9]+)"', Path(service.__file__).read_text()))
+    assert sorted(read - set(ft.names())) == []
     assert ft.field("arch").choices == ARCHS and ft.field("backbone").choices == BACKBONES
 
 

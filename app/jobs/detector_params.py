@@ -55,6 +55,8 @@ FINETUNE = Schema("finetune", (
     Field("val_split", "choice", "val", choices=(*SPLITS, ""), help='"": no validation'),
     Field("val_limit", "int", min=1, help="validate on the first N images"),
     Field("augment", "bool", True),
+    Field("fit_anchors", "bool", True,
+          help="fit anchor sizes and shapes to the training boxes (else the defaults)"),
     # how it runs
     Field("nproc", "int", 1, min=1, max=64, help="torchrun ranks"),
     Field("threads", "int", min=1, max=1024, help="torch threads per process"),
