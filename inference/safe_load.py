@@ -47,6 +47,12 @@ def _plain_data_globals(path: Path) -> list[Any] | None:
             allowed.append(getattr(importlib.import_module(module), attr))
         except (ImportError, AttributeError):
             return None
+    if "numpy.dtype" in names:
+        # numpy.dtype's pickle rebuilds through its concrete dtype class (Float64DType...),
+        # which the scan does not list: allow those plain-data classes with it
+        import numpy as np
+
+        allowed += [getattr(np.dtypes, n) for n in dir(np.dtypes) if n.endswith("DType")]
     return allowed
 
 

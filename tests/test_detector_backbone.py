@@ -148,7 +148,8 @@ def test_every_backbone_and_arch_trains_a_step(arch: str, backbone: str) -> None
     params = [p for p in model.parameters() if p.requires_grad]
     before = [p.detach().clone() for p in params]
     opt = torch.optim.SGD(params, lr=0.01)
-    losses = model([torch.rand(3, 64, 72)], [target])
+    # two images: SSDlite's extra layers batch-normalise 1x1 maps, which needs more than one
+    losses = model([torch.rand(3, 64, 72), torch.rand(3, 64, 72)], [target, target])
     loss = sum(losses.values())
     assert torch.isfinite(loss)
     opt.zero_grad()

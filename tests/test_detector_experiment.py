@@ -15,7 +15,7 @@ def test_experiment_detector_parallel_arms_write_one_table(tmp_path, capsys):
                "--out", str(out)])
     assert rc == 0
     table = capsys.readouterr().out
-    assert "reference experiment: mobilenet_v3 320px" in table
+    assert "reference experiment: efficientnet_lite0 (ImageNet) 416px" in table
     assert table.count("\nbaseline") == 1 and table.count("\ncontext") == 1
     rows = json.loads(out.read_text())
     assert set(rows) == {"baseline", "context"}

@@ -68,24 +68,19 @@ def test_non_finite_loss_stops_training_naming_the_step(tmp_path) -> None:
             TrainConfig(lr=bad)
 
 
-def test_nan_lr_job_fails_and_registers_nothing(store) -> None:
-    from app.jobs.worker import Worker
+def test_nan_lr_is_refused_at_submit_and_by_training(store) -> None:
+    """A NaN learning rate never reaches a worker (the schema refuses it, naming the field),
+    and training itself refuses it too (a checkpoint or direct call cannot smuggle it in)."""
+    from app.jobs.schema import JobParamError
+    from app.jobs.submit import submit_job
+    from inference.detection.errors import DetectorError
+    from inference.detection.train import TrainConfig
 
-    data = toy_samples(2, width=84, height=64, seed=0)
-    for i in range(2):
-        image_id = store.add_image(data.images[i], split="train", source="synthetic")
-        for b in data.boxes[i]:
-            store.add_box(image_id, "staircase", *map(float, b))
-    job_id = store.enqueue_job("finetune", {**TINY, "lr": float("nan"), "epochs": 1,
-                                            "threads": 1}, max_attempts=1)
-    worker = Worker(store.path, lease_s=60)
-    try:
-        worker.run_one()
-    finally:
-        worker.close()
-    job = store.job(job_id)
-    assert job["state"] == "failed" and "lr" in (job.get("error") or "")
-    assert store.models("detector") == []
+    with pytest.raises(JobParamError, match="lr"):
+        submit_job(store, "finetune", {"arch": "baseline", "lr": float("nan"), "epochs": 1})
+    assert store.jobs() == [] and store.models("detector") == []
+    with pytest.raises(DetectorError, match="lr"):
+        TrainConfig(lr=float("nan"))
 
 
 def test_anchors_fit_tall_thin_boxes() -> None:

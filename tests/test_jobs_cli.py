@@ -75,7 +75,7 @@ def test_submit_refuses_a_bad_value_naming_the_field_and_range(db, capsys):
                                    'got "two"'),
         (["-p", "epochs=2.5"], "field 'epochs' must be an integer in [1, 1000], got 2.5"),
         (["-p", "backbone=vgg"], "field 'backbone' must be one of "),
-        (["-p", "epoch=3"], "finetune: unknown field 'epoch' (did you mean 'epochs'?); known: arch, augment"),
+        (["-p", "epoch=3"], "finetune: unknown field 'epoch' (did you mean 'epochs'?); known: anchor_ratios, anchor_sizes, arch"),
         (["--params-json", '{"promote": "yes"}'], "field 'promote' must be true or false"),
     ]
     for args, message in cases:
@@ -99,7 +99,7 @@ def test_params_lists_what_a_kind_accepts(db, capsys):
     out = capsys.readouterr().out
     lines = {line.split()[0]: line for line in out.splitlines()[1:]}
     assert "an integer in [1, 1000]; default 12" in lines["epochs"]
-    assert "a finite number in (0, 10]; default 0.004" in lines["lr"]
+    assert "a finite number in (0, 10]; default 0.02" in lines["lr"]
     assert {"arch", "budget_minutes", "rpn_post_nms_top_n_test"} <= set(lines)
     assert run(db, "jobs", "params", "nope") == 1
     assert "unknown job kind 'nope'" in capsys.readouterr().err

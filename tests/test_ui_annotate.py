@@ -147,7 +147,11 @@ def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
     ann1.select(seed["id"])
     ann2.select(seed["id"])
     page.get_by_role("button", name="Select").click()
-    ann1.change_box(seed["id"], x1=25.0)
+    # Open pages take others' edits within a refresh period (test_ui_sync.py); this is the
+    # race inside that period: bob's page has not polled since alice's edit.
+    with ann2.lock:
+        ann1.change_box(seed["id"], x1=25.0)
+        ann2.box_sig = store.box_signature(1)
     assert store.box(seed["id"])["version"] == seed["version"] + 1
     # Bob deletes it with the version he saw, through his browser's Delete button.
     page2.get_by_role("button", name="Delete box").click()

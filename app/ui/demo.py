@@ -9,9 +9,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 DEMO_SEED = 0
+# The demo's model: the default detector (context Faster R-CNN on the pretrained
+# EfficientNet-Lite0 from its pip wheel), a short budget, so the Live map and Review show a
+# model's detections a few minutes after `make demo` (the worker shares the CPU with the UI).
 FINETUNE_PARAMS = {
-    "arch": "context", "backbone": "mobilenet_v3", "epochs": 1, "batch_size": 2,
-    "budget_minutes": 4, "promote": True, "name": "demo-context", "threads": 1,
+    "arch": "context", "backbone": "efficientnet_lite0", "batch_size": 4,
+    "budget_minutes": 5, "promote": True, "name": "demo-context",
 }
 
 

@@ -44,13 +44,35 @@
     },
     true,
   );
+  // Leaving a field: commit BEFORE focus moves. On blur, react-number-format (under Mantine's
+  // NumberInput) re-formats from the value its last render saw, so a value replayed in the
+  // same focus change was put back (0.05 typed, 0.5 kept). Tab's keydown and the pointerdown
+  // of a click elsewhere come first, as events of their own, so React has re-rendered with the
+  // typed value by the time the field blurs. "change" and "blur" remain as a fallback.
   window.addEventListener(
-    "focusout",
+    "keydown",
     (e) => {
-      if (isField(e.target)) commit(e.target);
+      if (e.key === "Tab" && isField(e.target)) commit(e.target);
     },
     true,
   );
+  window.addEventListener(
+    "pointerdown",
+    (e) => {
+      const active = document.activeElement;
+      if (active && active !== e.target && isField(active)) commit(active);
+    },
+    true,
+  );
+  for (const type of ["change", "blur"]) {
+    window.addEventListener(
+      type,
+      (e) => {
+        if (isField(e.target)) commit(e.target);
+      },
+      true,
+    );
+  }
 
   // viser labels every input (<label for=uuid>), but its text fields carry another id (one
   // Mantine made up), so the label names nothing: give such a field the id its label points

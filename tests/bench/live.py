@@ -1,0 +1,177 @@
+"""`hazardnav bench live`: one robot frame through the whole live pipeline, on the default
+detector's fast preset.
+
+The Live map's loop, as `make demo` runs it: the simulator renders the camera, then detect
+(context Faster R-CNN, EfficientNet-Lite0, pretrained backbone, fast preset, its default 416 px), distance,
+stixels (a StixelNet), tracking, hazard map, planning with replanning (A* + DWA, the stixels'
+points in the costmap), zones, and the scene update a browser receives (a real viser server
+with one websocket client draining every message). The detector's head is untrained here (its
+boxes are what a fresh model gives; the pipeline's score threshold is set to keep ten per
+frame, so distance and tracking have work to do): its speed is what a trained one has.
+
+Measured per frame (median over the frames after a warm-up): each stage's wall time, the
+simulator's render (not part of a robot's pipeline: a real robot's camera gives the frame)
+and the scene update. `ratio` = detector alone ms / whole pipeline ms (1.0 would mean the
+rest costs nothing). Goal: >= 10 frames/s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+DETECTIONS = 10
+
+
+def _detector() -> tuple[Any, list[str]]:
+    import torch
+
+    from inference.detection.builders import build_detector
+    from inference.detection.data import to_tensor
+    from maps.sim.objects import CLASSES
+
+    names = list(CLASSES)
+    model = build_detector(arch="context", num_classes=len(names) + 1, fast=True,
+                           box_score_thresh=0.0, box_detections_per_img=DETECTIONS).eval()
+
+    def predict(rgb: np.ndarray) -> list[dict]:
+        with torch.inference_mode():
+            out = model([to_tensor(rgb)])[0]
+        return [{"class_name": names[int(lab) - 1], "box": [float(v) for v in box],
+                 "score": float(sc)}
+                for box, lab, sc in zip(out["boxes"], out["labels"], out["scores"], strict=True)
+                if 0 < int(lab) <= len(names)]
+
+    return predict, names
+
+
+def _stixels() -> Any:
+    import torch
+
+    from inference.stixels.model import StixelNet, predict_rows
+
+    net = StixelNet().eval()
+
+    def predict(frame: Any) -> list[int | None]:
+        with torch.inference_mode():
+            return predict_rows(net, frame.rgb)[0].as_store_rows()
+
+    predict.stripe_width = net.config.stripe_width  # type: ignore[attr-defined]
+    return predict
+
+
+def _drain(port: int) -> tuple[threading.Thread, threading.Event]:
+    import msgspec
+    import viser
+    from websockets.sync.client import connect
+
+    stop, ready = threading.Event(), threading.Event()
+
+    def run() -> None:
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                     max_size=None) as ws:
+            ws.send(msgspec.msgpack.encode({
+                "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+                "position": [0.0, -5.0, 2.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
+                "image_height": 800, "image_width": 1280, "look_at": [0.0, 0.0, 0.0],
+                "up_direction": [0.0, 0.0, 1.0]}))
+            ready.set()
+            while not stop.is_set():
+                try:
+                    ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                except Exception:  # noqa: BLE001 - the server closed
+                    return
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    ready.wait(10)
+    return t, stop
+
+
+def run(full: bool = False) -> dict:
+    import torch
+    import viser
+
+    from app.pipeline import ModelDetections, Stixels
+    from app.ui.livemap import LiveScene, SimDrive, live_view
+
+    torch.set_num_threads(2)
+    warm, n = (5, 100) if full else (3, 20)
+    predict, _ = _detector()
+    stix = _stixels()
+    row = {"id": 1, "name": "bench (untrained head)"}
+    detect = ModelDetections(lambda: row, lambda _r: predict, score_threshold=0.0)
+    drive = SimDrive(seed=0, detect_stage=detect,
+                     stixel_stage=Stixels(lambda: row, lambda _r: stix))
+    server = viser.ViserServer(host="127.0.0.1", port=8795, verbose=False)
+    thread, stop = _drain(server.get_port())
+    deadline = time.monotonic() + 10
+    while not server.get_clients() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    scene = LiveScene(server.scene)
+    scene.set_map(drive.grid)
+    stages: dict[str, list[float]] = {}
+    render, update, total, dets, detector_alone = [], [], [], [], []
+    trail: list[tuple[float, float]] = []
+    try:
+        for k in range(warm + n):
+            t0 = time.perf_counter()
+            frame = drive.frame()
+            t1 = time.perf_counter()
+            res = drive.pipeline(frame)
+            t2 = time.perf_counter()
+            trail.append(drive.pose[:2])
+            with server.atomic():
+                scene.update(live_view(drive, trail[-200:], res))
+            server.flush()
+            t3 = time.perf_counter()
+            from maps.dwa import RobotState, step
+
+            s = step(RobotState(*drive.pose), *res.command, drive.dt)
+            drive.pose, drive.t = (s.x, s.y, s.yaw), drive.t + drive.dt
+            if k < warm:
+                continue
+            if res.errors:
+                raise RuntimeError(f"pipeline stage failed: {res.errors}")
+            for name, ms in res.timings_ms.items():
+                stages.setdefault(name, []).append(ms)
+            render.append((t1 - t0) * 1e3)
+            update.append((t3 - t2) * 1e3)
+            total.append((t3 - t1) * 1e3)
+            dets.append(len(res.detections))
+            # the detector alone on the same frame (the ratio's baseline)
+            a = time.perf_counter()
+            predict(frame.rgb)
+            detector_alone.append((time.perf_counter() - a) * 1e3)
+    finally:
+        stop.set()
+        thread.join(timeout=2)
+        server.stop()
+
+    med = {name: float(np.median(v)) for name, v in stages.items()}
+    med["scene update"] = float(np.median(update))
+    whole = float(np.median(total))
+    alone = float(np.median(detector_alone))
+    h, w = frame.rgb.shape[:2]
+    print(f"live pipeline, {n} frames of {w}x{h} (simulated camera), context Faster R-CNN "
+          f"efficientnet_lite0 fast preset 416 px, {torch.get_num_threads()} threads")
+    print(f"{'stage':16s}{'ms':>9s}{'share':>8s}")
+    for name, ms in med.items():
+        print(f"{name:16s}{ms:9.1f}{ms / whole:8.0%}")
+    print(f"{'whole frame':16s}{whole:9.1f}{'':>8s}  -> {1000 / whole:.1f} frames/s")
+    print(f"{'detector alone':16s}{alone:9.1f}{'':>8s}  -> {1000 / alone:.1f} frames/s")
+    print(f"{'(sim render)':16s}{float(np.median(render)):9.1f}  not part of a robot's loop")
+    return {
+        "frames": n, "image": [w, h], "detections_per_frame": float(np.mean(dets)),
+        "stage_ms": {k: round(v, 2) for k, v in med.items()},
+        "frame_ms": round(whole, 2), "frames_per_s": round(1000 / whole, 2),
+        "baseline": "detector alone (same frames, same model)",
+        "detector_alone_ms": round(alone, 2), "ratio": round(alone / whole, 3),
+        "sim_render_ms": round(float(np.median(render)), 2),
+        "meets_10_fps": bool(1000 / whole >= 10),
+    }
