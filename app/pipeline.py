@@ -376,7 +376,8 @@ def store_detector_loader(store: Any) -> Callable[[dict], Callable[[np.ndarray],
         from inference.detection.service import checkpoint_path
 
         names = store_class_names(store)
-        model, _ = load_detector(checkpoint_path(store, row), store_classes=names)
+        # the live preset (fewer proposals and detections: `hazardnav bench live`)
+        model, _ = load_detector(checkpoint_path(store, row), store_classes=names, fast=True)
 
         def predict(rgb: np.ndarray) -> list[dict]:
             with torch.inference_mode():

@@ -51,3 +51,12 @@ def test_no_depth_falls_back_to_floor_plane_and_free_stripes_skipped() -> None:
     assert len(pts.u) == 2 and list(pts.method) == ["floor_plane", "floor_plane"]
     np.testing.assert_allclose(pts.base[:, 0], 1.5, atol=0.02)
     np.testing.assert_allclose(pts.base[:, 2], 0.0, atol=1e-9)
+
+
+def test_a_frame_with_every_stripe_free_has_no_points() -> None:
+    """A model that sees no obstacle in the whole frame (every row None) used to raise in the
+    live pipeline's stixels stage (found by `hazardnav bench live`)."""
+    depth = np.full((INTR.height, INTR.width), 2.0)
+    us = np.arange(10, 640, 20, dtype=float)
+    pts = stixel_points(us, np.full(len(us), np.nan), depth, INTR, MOUNT, pose=Pose2D(0, 0, 0))
+    assert pts.map.shape == (0, 3) and len(pts.method) == 0

@@ -49,7 +49,8 @@ def stixel_points(
     dv = np.arange(-rows_above, 0)
     cols = np.clip(np.round(u).astype(int)[:, None] + du[None, :], 0, w - 1)  # (K, 2hw+1)
     rows = np.clip(np.round(v).astype(int)[:, None] + dv[None, :], 0, h - 1)  # (K, rows_above)
-    win = depth_m[rows[:, :, None], cols[:, None, :]].reshape(len(u), -1)
+    # (K, window) even for K = 0: a frame whose every stripe is free has no points
+    win = depth_m[rows[:, :, None], cols[:, None, :]].reshape(len(u), len(dv) * len(du))
     n_valid = np.isfinite(win).sum(axis=1)
     z = np.full(len(u), np.nan)
     ok = n_valid >= min_valid

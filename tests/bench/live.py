@@ -26,7 +26,7 @@ import numpy as np
 DETECTIONS = 10
 
 
-def _detector() -> tuple[Any, list[str]]:
+def _detector(min_size: int | None = None) -> tuple[Any, list[str]]:
     import torch
 
     from inference.detection.builders import build_detector
@@ -35,7 +35,8 @@ def _detector() -> tuple[Any, list[str]]:
 
     names = list(CLASSES)
     model = build_detector(arch="context", num_classes=len(names) + 1, fast=True,
-                           box_score_thresh=0.0, box_detections_per_img=DETECTIONS).eval()
+                           min_size=min_size, box_score_thresh=0.0,
+                           box_detections_per_img=DETECTIONS).eval()
 
     def predict(rgb: np.ndarray) -> list[dict]:
         with torch.inference_mode():
@@ -93,16 +94,13 @@ def _drain(port: int) -> tuple[threading.Thread, threading.Event]:
     return t, stop
 
 
-def run(full: bool = False) -> dict:
-    import torch
+def _frames(min_size: int | None, warm: int, n: int) -> dict:
     import viser
 
     from app.pipeline import ModelDetections, Stixels
     from app.ui.livemap import LiveScene, SimDrive, live_view
 
-    torch.set_num_threads(2)
-    warm, n = (5, 100) if full else (3, 20)
-    predict, _ = _detector()
+    predict, _ = _detector(min_size)
     stix = _stixels()
     row = {"id": 1, "name": "bench (untrained head)"}
     detect = ModelDetections(lambda: row, lambda _r: predict, score_threshold=0.0)
@@ -118,6 +116,7 @@ def run(full: bool = False) -> dict:
     stages: dict[str, list[float]] = {}
     render, update, total, dets, detector_alone = [], [], [], [], []
     trail: list[tuple[float, float]] = []
+    frame = None
     try:
         for k in range(warm + n):
             t0 = time.perf_counter()
@@ -155,23 +154,47 @@ def run(full: bool = False) -> dict:
 
     med = {name: float(np.median(v)) for name, v in stages.items()}
     med["scene update"] = float(np.median(update))
-    whole = float(np.median(total))
-    alone = float(np.median(detector_alone))
     h, w = frame.rgb.shape[:2]
+    return {"stage_ms": med, "frame_ms": float(np.median(total)),
+            "detector_alone_ms": float(np.median(detector_alone)),
+            "sim_render_ms": float(np.median(render)), "image": [w, h],
+            "detections_per_frame": float(np.mean(dets))}
+
+
+def run(full: bool = False) -> dict:
+    import torch
+
+    from inference.detection.builders import DEFAULT_MIN_SIZE
+
+    torch.set_num_threads(2)
+    warm, n = (5, 100) if full else (3, 20)
+    default = DEFAULT_MIN_SIZE["efficientnet_lite0"]
+    sizes = {f"{default} px (default)": None, "320 px (train with --min-size 320)": 320}
+    runs = {label: _frames(size, warm, n) for label, size in sizes.items()}
+    main = runs[next(iter(sizes))]
+    whole, alone = main["frame_ms"], main["detector_alone_ms"]
+    w, h = main["image"]
     print(f"live pipeline, {n} frames of {w}x{h} (simulated camera), context Faster R-CNN "
-          f"efficientnet_lite0 fast preset 416 px, {torch.get_num_threads()} threads")
-    print(f"{'stage':16s}{'ms':>9s}{'share':>8s}")
-    for name, ms in med.items():
-        print(f"{name:16s}{ms:9.1f}{ms / whole:8.0%}")
-    print(f"{'whole frame':16s}{whole:9.1f}{'':>8s}  -> {1000 / whole:.1f} frames/s")
-    print(f"{'detector alone':16s}{alone:9.1f}{'':>8s}  -> {1000 / alone:.1f} frames/s")
-    print(f"{'(sim render)':16s}{float(np.median(render)):9.1f}  not part of a robot's loop")
+          f"efficientnet_lite0, fast preset, {torch.get_num_threads()} threads")
+    labels = list(runs)
+    print(f"{'stage (ms)':16s}" + "".join(f"{lab:>36s}" for lab in labels))
+    for name in main["stage_ms"]:
+        print(f"{name:16s}" + "".join(f"{r['stage_ms'][name]:30.1f} {r['stage_ms'][name] / r['frame_ms']:4.0%}"
+                                      for r in runs.values()))
+    print(f"{'whole frame':16s}" + "".join(f"{r['frame_ms']:30.1f} {1000 / r['frame_ms']:4.1f}/s"
+                                          for r in runs.values()))
+    print(f"{'detector alone':16s}" + "".join(
+        f"{r['detector_alone_ms']:30.1f} {1000 / r['detector_alone_ms']:4.1f}/s"
+        for r in runs.values()))
+    print(f"(the simulator's render, not part of a robot's loop: {main['sim_render_ms']:.1f} ms)")
+    small = runs[labels[1]]
     return {
-        "frames": n, "image": [w, h], "detections_per_frame": float(np.mean(dets)),
-        "stage_ms": {k: round(v, 2) for k, v in med.items()},
+        "frames": n, "image": [w, h], "detections_per_frame": main["detections_per_frame"],
+        "stage_ms": {k: round(v, 2) for k, v in main["stage_ms"].items()},
         "frame_ms": round(whole, 2), "frames_per_s": round(1000 / whole, 2),
         "baseline": "detector alone (same frames, same model)",
         "detector_alone_ms": round(alone, 2), "ratio": round(alone / whole, 3),
-        "sim_render_ms": round(float(np.median(render)), 2),
+        "frames_per_s_320px": round(1000 / small["frame_ms"], 2),
+        "sim_render_ms": round(main["sim_render_ms"], 2),
         "meets_10_fps": bool(1000 / whole >= 10),
     }
