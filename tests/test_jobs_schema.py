@@ -121,6 +121,27 @@ def test_submit_job_queues_cleaned_params_or_nothing(store):
     assert [j["id"] for j in store.jobs()] == [jid]
 
 
+def test_ui_jobs_write_only_under_the_allowed_folders(store, tmp_path):
+    """[safe]: a job queued from the UI may only write under the store's folder or a folder
+    the server was started with; `..` and symlinks are resolved before the check."""
+    root, other = tmp_path / "store", tmp_path / "elsewhere"
+    root.mkdir()
+    other.mkdir()
+    (root / "link").symlink_to(other)
+    ok = submit_job(store, "export", {"format": "coco", "out_dir": str(root / "exp")},
+                    write_roots=[root])
+    for bad in (other / "exp", root / ".." / "elsewhere", root / "link" / "exp"):
+        with pytest.raises(JobParamError, match="field 'out_dir' is .* outside the folders"):
+            submit_job(store, "export", {"format": "coco", "out_dir": str(bad)},
+                       write_roots=[root])
+    assert [j["id"] for j in store.jobs()] == [ok]
+    # another allowed folder (serve --allow-write), and the CLI (no roots) is not restricted
+    submit_job(store, "export", {"format": "coco", "out_dir": str(other / "exp")},
+               write_roots=[root, other])
+    submit_job(store, "export", {"format": "coco", "out_dir": str(other / "cli")})
+    assert len(store.jobs()) == 3
+
+
 def test_nothing_in_app_queues_a_job_but_submit_job():
     """Every submit path (CLI, UI, demo) validates: only app/jobs/submit.py may call the
     store's enqueue_job."""

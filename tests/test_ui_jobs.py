@@ -164,6 +164,31 @@ def test_a_refused_value_is_a_notification_naming_the_field_and_nothing_is_queue
     screenshot(page, "jobs_refused")
 
 
+def test_an_export_from_the_ui_writes_only_under_the_store_folder(ui, browser, tmp_path):
+    """[safe]: the Jobs page refuses an export into a folder the server was not given (the
+    operator sees why) and queues one under the store's folder."""
+    page, cid, cs = ui.connect(browser, name="dora")
+    page.get_by_role("tab", name="Jobs").click()
+    jobs = cs.pages["jobs"]
+    store = ui.ui.state.store
+    n = len(store.jobs(limit=1000))
+    _show_form(page, jobs, "export")
+    form = jobs.forms["export"]
+    form["format"].value = "coco"
+    outside = tmp_path / "not-the-store"
+    form["out_dir"].value = str(outside)
+    page.get_by_role("button", name="Start job").click()
+    page.get_by_text("outside the folders this server may write into").first.wait_for(
+        timeout=20_000)
+    assert len(store.jobs(limit=1000)) == n and not outside.exists()
+    inside = ui.ui.state.write_roots[0] / "exports" / "coco"
+    form["out_dir"].value = str(inside)
+    page.get_by_role("button", name="Start job").click()
+    wait_until(lambda: len(store.jobs(limit=1000)) == n + 1, what="export queued")
+    job = store.jobs(limit=1)[0]
+    assert job["kind"] == "export" and job["params"]["out_dir"] == str(inside)
+
+
 def _tiny_detector(store) -> int:
     """A real (randomly initialised) context detector checkpoint registered in the store."""
     from pathlib import Path

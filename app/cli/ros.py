@@ -155,8 +155,8 @@ def register(cli: click.Group) -> None:
     @camera_mount_options
     @pass_ctx
     def replay(ctx: CliContext, path: Path, map_yaml: Path | None, intrinsics: Path | None,
-               host: str, port: int, token: str | None, no_token: bool, camera_height,
-               camera_pitch, camera_forward) -> None:
+               host: str, port: int, token: str | None, no_token: bool,
+               allow_write: tuple[Path, ...], camera_height, camera_pitch, camera_forward) -> None:
         """Play BAG on the Live map through the perception pipeline (speed slider, pause).
         Frames are shown at recorded speed; when the pipeline falls behind, frames are
         dropped, not queued, and the achieved updates/s is shown."""
@@ -165,7 +165,7 @@ def register(cli: click.Group) -> None:
         _check_intrinsics(intrinsics)
         run_ui(ctx.db_path, host, port, with_worker=False, bag=path, map_yaml=map_yaml,
                mount=mount_from_options(camera_height, camera_pitch, camera_forward),
-               token=token, no_token=no_token,
+               token=token, no_token=no_token, allow_write=allow_write,
                intrinsics=str(intrinsics) if intrinsics else None)
 
     @cli.command("live")
@@ -178,8 +178,8 @@ def register(cli: click.Group) -> None:
     @camera_mount_options
     @pass_ctx
     def live(ctx: CliContext, rosbridge: str, map_yaml: Path | None, intrinsics: Path | None,
-             host: str, port: int, token: str | None, no_token: bool, camera_height,
-             camera_pitch, camera_forward) -> None:
+             host: str, port: int, token: str | None, no_token: bool,
+             allow_write: tuple[Path, ...], camera_height, camera_pitch, camera_forward) -> None:
         """Drive the Live map from a robot over rosbridge; publish hazards and zone back."""
         from app.cli.serve import run_ui
         from app.ros.live import parse_url
@@ -188,5 +188,5 @@ def register(cli: click.Group) -> None:
         mount = mount_from_options(camera_height, camera_pitch, camera_forward)
         _check_intrinsics(intrinsics)
         run_ui(ctx.db_path, host, port, with_worker=False, rosbridge=rosbridge, map_yaml=map_yaml,
-               mount=mount, token=token, no_token=no_token,
+               mount=mount, token=token, no_token=no_token, allow_write=allow_write,
                intrinsics=str(intrinsics) if intrinsics else None)

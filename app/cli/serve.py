@@ -48,7 +48,8 @@ class WorkerProcess:
 def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = True,
            bag: Path | None = None, map_yaml: Path | None = None,
            rosbridge: str | None = None, mount: Any = None, intrinsics: str | None = None,
-           token: str | None = None, no_token: bool = False) -> None:
+           token: str | None = None, no_token: bool = False,
+           allow_write: tuple[Path, ...] = ()) -> None:
     """Serve until Ctrl+C; restart the worker if it dies. The Live map's source is the
     simulated robot, a bag replay (`bag`) or a live robot over rosbridge (`rosbridge`);
     `mount` (inference.camera.CameraMount) is the real camera's, the default mount if None;
@@ -60,7 +61,8 @@ def run_ui(db_path: Path, host: str, port: int, with_worker: bool, live: bool = 
                                         bag=str(bag) if bag else None,
                                         map_yaml=str(map_yaml) if map_yaml else None,
                                         rosbridge=rosbridge, mount=mount, intrinsics=intrinsics,
-                                        token=token, no_token=no_token))
+                                        token=token, no_token=no_token,
+                                        allow_write=tuple(str(p) for p in allow_write)))
     worker = WorkerProcess(db_path) if with_worker else None
     if no_token:
         click.echo("warning: --no-token: any program or web page on this machine can drive "
@@ -101,12 +103,12 @@ def register(cli: click.Group) -> None:
     @camera_mount_options
     @pass_ctx
     def serve(ctx: CliContext, host: str, port: int, token: str | None, no_token: bool,
-              with_worker: bool, no_live: bool, bag: Path | None, map_yaml: Path | None,
+              allow_write: tuple[Path, ...], with_worker: bool, no_live: bool, bag: Path | None, map_yaml: Path | None,
               camera_height, camera_pitch, camera_forward) -> None:
         """Open the operator UI (Annotate, Review, Jobs, Live map) in a browser."""
         run_ui(ctx.db_path, host, port, with_worker, live=not no_live, bag=bag, map_yaml=map_yaml,
                mount=mount_from_options(camera_height, camera_pitch, camera_forward),
-               token=token, no_token=no_token)
+               token=token, no_token=no_token, allow_write=allow_write)
 
     @cli.command("demo")
     @ui_address
@@ -116,7 +118,7 @@ def register(cli: click.Group) -> None:
     @click.option("--build-only", is_flag=True, help="Build the demo store, then exit.")
     @pass_ctx
     def demo(ctx: CliContext, host: str, port: int, token: str | None, no_token: bool,
-             rebuild: bool, images: int, build_only: bool) -> None:
+             allow_write: tuple[Path, ...], rebuild: bool, images: int, build_only: bool) -> None:
         """Build the demo store if missing (synthetic RGB-D dataset, world map, a queued
         fine-tune job), then serve it with a worker and print the URL."""
         from app.ui.demo import build_demo, demo_ready
@@ -128,4 +130,4 @@ def register(cli: click.Group) -> None:
         if build_only:
             return
         run_ui(ctx.db_path, host, port, with_worker=True, live=True, token=token,
-               no_token=no_token)
+               no_token=no_token, allow_write=allow_write)

@@ -4,6 +4,7 @@ benchmark the reference experiments generate or reuse. (No `register`: not a com
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import click
@@ -43,7 +44,12 @@ def ensure_synthetic(store: Any, images: int, seed: int) -> int:
 
 
 def ui_address(f):
-    """The --host / --port / --token / --no-token options of every command that serves the UI."""
+    """The --host / --port / --token / --no-token / --allow-write options of every command that
+    serves the UI."""
+    f = click.option("--allow-write", "allow_write", multiple=True,
+                     type=click.Path(file_okay=False, path_type=Path),
+                     help="A folder jobs queued from the UI may write into (repeatable; the "
+                          "store's own folder always may).")(f)
     f = click.option("--no-token", is_flag=True,
                      help="No access token (only with --host 127.0.0.1; any local program or "
                           "web page can then drive the UI).")(f)

@@ -63,6 +63,8 @@ class Field:
     step: the increment a form field uses (0.01 for a threshold), so it does not round.
     form: shown on the Jobs page's form (the kind's key settings); form_value: its starting
     value there when that differs from the default (a short demo-sized training).
+    writes: a path the job writes into (a job queued from the UI may only write under the
+    folders the server allows: `submit_job(write_roots=...)`).
     """
 
     name: str
@@ -80,6 +82,7 @@ class Field:
     fields: tuple[Field, ...] = ()
     form: bool = False
     form_value: Any = None
+    writes: bool = False
 
     def __post_init__(self) -> None:
         if self.type not in TYPES:

@@ -207,7 +207,7 @@ class JobsPage:
         fields = {name: h.value for name, h in self.forms.get(kind, {}).items()}
         try:
             params = job_params(kind, fields, self.extra.value)
-            job_id = submit_job(self.app.store, kind, params)
+            job_id = submit_job(self.app.store, kind, params, write_roots=self.app.write_roots)
         except JobParamError as e:
             notify(self.client, "Job not queued", str(e), "red", 12.0)
             return None

@@ -45,6 +45,7 @@ class UiOptions:
     token: str | None = None  # the access token (None: a fresh random one)
     no_token: bool = False  # no token at all (refused unless host is loopback)
     intrinsics: str | None = None  # an intrinsics file used instead of the source's CameraInfo
+    allow_write: tuple[str, ...] = ()  # folders UI jobs may write into, besides the store's
 
 
 class HazardnavUI:
@@ -52,7 +53,8 @@ class HazardnavUI:
 
     def __init__(self, db_path: Path, options: UiOptions | None = None) -> None:
         self.options = options or UiOptions()
-        self.state = AppState(stores=StoreHub(Path(db_path)))
+        self.state = AppState(stores=StoreHub(Path(db_path)), write_roots=(
+            Path(db_path).resolve().parent, *(Path(p).resolve() for p in self.options.allow_write)))
         self.state.stores.get()  # open (and migrate) now: a bad path fails before serving
         opts = self.options
         if opts.no_token and opts.host not in LOOPBACK:

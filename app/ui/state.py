@@ -89,6 +89,9 @@ class AppState:
     clients: dict[int, ClientState] = field(default_factory=dict)
     lock: threading.RLock = field(default_factory=threading.RLock)
     live: Any = None  # app.ui.livemap.LiveMap once built
+    # folders a job queued from the UI may write into: the store's own folder and those named
+    # with --allow-write (app.jobs.submit.check_write_paths)
+    write_roots: tuple[Path, ...] = ()
 
     @property
     def store(self):

@@ -32,7 +32,8 @@ IMPORT = Schema("import", (
 
 EXPORT = Schema("export", (
     Field("format", "choice", choices=WRITE_FORMATS, required=True, form=True),
-    Field("out_dir", "path", required=True, form=True, help="folder to write into"),
+    Field("out_dir", "path", required=True, form=True, writes=True,
+          help="folder to write into"),
     Field("split", "choice", choices=SPLITS, help="only this split (default: all)"),
 ), max_minutes=12 * 60.0)
 
