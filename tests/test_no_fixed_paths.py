@@ -73,9 +73,8 @@ def test_no_fixed_absolute_paths(folder: str) -> None:
 
 
 def test_tests_use_only_pytest_temporary_folders() -> None:
-    """Benchmarks (run by `hazardnav bench`, outside pytest) may use tempfile; tests may not."""
-    hits = [h for p in _python_files("tests") if "bench" not in p.relative_to(REPO).parts
-            for h in tempfile_uses(p)]
+    """Tests may not use tempfile (benchmarks, in app/bench and run outside pytest, may)."""
+    hits = [h for p in _python_files("tests") for h in tempfile_uses(p)]
     assert not hits, "tests must use tmp_path / tmp_path_factory, not tempfile:\n" + "\n".join(hits)
 
 

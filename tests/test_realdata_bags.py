@@ -17,8 +17,8 @@ from app.ros.bag_import import import_bag
 from app.ros.bagfile import BagError, bag_info
 from app.ros.frames import iter_frames
 from app.ros.live import RosbridgeSource
+from app.ros.synthetic_bag import BagSpec, forged_png, frame_rgb, write_bag
 from labeling.store import Store
-from tests.bagmaker import BagSpec, forged_png, frame_rgb, write_bag
 from tests.conftest import REALDATA, needs_shared
 
 

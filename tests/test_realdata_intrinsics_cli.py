@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from app.cli.main import main
+from app.ros.synthetic_bag import BagSpec, write_bag
 from app.ui.livemap import BagReplay
 from labeling.store import Store
-from tests.bagmaker import BagSpec, write_bag
 from tests.test_geometry_distance_job import _scene
 from tests.test_geometry_scene import INTR
 

@@ -8,7 +8,7 @@ import pytest
 from app.ros.bag_import import import_bag
 from app.ros.bagfile import BagError, bag_info
 from app.ros.frames import FrameOptions, TopicMap, iter_frames
-from tests.bagmaker import BagSpec, frame_depth_mm, frame_rgb, pose_at, write_bag
+from app.ros.synthetic_bag import BagSpec, frame_depth_mm, frame_rgb, pose_at, write_bag
 from tests.conftest import REALDATA, needs_shared
 
 

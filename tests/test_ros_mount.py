@@ -11,9 +11,9 @@ import pytest
 
 from app.cli.main import main
 from app.jobs.kinds.perception import camera_mount_for
+from app.ros.synthetic_bag import BagSpec, write_bag
 from inference.camera import CameraMount
 from labeling.store import Store
-from tests.bagmaker import BagSpec, write_bag
 
 
 def test_bag_import_stores_the_mount_the_distance_job_reads(tmp_path) -> None:

@@ -1,37 +1,33 @@
-"""`hazardnav bench NAME`: run a benchmark from tests/bench/.
+"""`hazardnav bench NAME`: run a benchmark from the `app.bench` package.
 
 A benchmark module defines `run(full: bool) -> dict`; it prints its own readable table and
 returns its figures. This command prints that dict as one JSON object on the last line, so
-scripts can read the result with `tail -n1`.
+scripts can read the result with `tail -n1`. The benchmarks are part of the installed package
+(not of tests/), so `hazardnav bench` works in a normal, non-editable install too; a benchmark
+whose baseline library (pyastar2d, OMPL, pycocotools...) is missing says so when run.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
-from pathlib import Path
+import pkgutil
 
 import click
 
-BENCH_DIR = Path(__file__).resolve().parents[2] / "tests" / "bench"
-
 
 def available() -> list[str]:
-    if not BENCH_DIR.is_dir():
-        return []
-    return sorted(p.stem for p in BENCH_DIR.glob("*.py") if not p.stem.startswith("_"))
+    import app.bench
+
+    return sorted(m.name for m in pkgutil.iter_modules(app.bench.__path__)
+                  if not m.name.startswith("_"))
 
 
 def run_bench(name: str, full: bool = False) -> dict:
-    path = BENCH_DIR / f"{name}.py"
-    if not path.is_file():
+    if name not in available():
         raise click.ClickException(
-            f"no benchmark named '{name}' in {BENCH_DIR}; available: {', '.join(available())}"
-        )
-    spec = importlib.util.spec_from_file_location(f"hazardnav_bench_{name}", path)
-    assert spec and spec.loader
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+            f"no benchmark named '{name}'; available: {', '.join(available())}")
+    module = importlib.import_module(f"app.bench.{name}")
     return module.run(full=full)
 
 

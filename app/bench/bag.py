@@ -19,8 +19,8 @@ if str(REPO) not in sys.path:
 def run(full: bool = False) -> dict:
     from app.ros.bag_import import import_bag
     from app.ros.bagfile import open_bag
+    from app.ros.synthetic_bag import BagSpec, write_bag
     from labeling.store import Store
-    from tests.bagmaker import BagSpec, write_bag
 
     n = 600 if full else 120
     with tempfile.TemporaryDirectory() as tmp:
