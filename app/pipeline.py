@@ -377,7 +377,8 @@ def store_detector_loader(store: Any) -> Callable[[dict], Callable[[np.ndarray],
 
         names = store_class_names(store)
         # the live preset (fewer proposals and detections: `hazardnav bench live`)
-        model, _ = load_detector(checkpoint_path(store, row), store_classes=names, fast=True)
+        model, _ = load_detector(checkpoint_path(store, row), store_classes=names, fast=True,
+                                 for_inference=True)
 
         def predict(rgb: np.ndarray) -> list[dict]:
             with torch.inference_mode():

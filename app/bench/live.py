@@ -31,12 +31,14 @@ def _detector(min_size: int | None = None) -> tuple[Any, list[str]]:
 
     from inference.detection.builders import build_detector
     from inference.detection.data import to_tensor
+    from inference.detection.fold import fold_frozen_batchnorm
     from maps.sim.objects import CLASSES
 
     names = list(CLASSES)
     model = build_detector(arch="context", num_classes=len(names) + 1, fast=True,
                            min_size=min_size, box_score_thresh=0.0,
                            box_detections_per_img=DETECTIONS).eval()
+    fold_frozen_batchnorm(model)  # as the Live map's loader does (load_detector for_inference)
 
     def predict(rgb: np.ndarray) -> list[dict]:
         with torch.inference_mode():

@@ -113,9 +113,12 @@ def check_classes(ckpt_classes: Sequence[str], store_classes: Sequence[str], sou
 
 
 def load_detector(
-    path: Path, *, store_classes: Sequence[str] | None = None, **overrides: Any
+    path: Path, *, store_classes: Sequence[str] | None = None, for_inference: bool = False,
+    **overrides: Any
 ) -> tuple[nn.Module, dict[str, Any]]:
-    """Rebuild the model a checkpoint describes and load its weights (eval mode)."""
+    """Rebuild the model a checkpoint describes and load its weights (eval mode).
+    `for_inference`: also fold the frozen batch norm into the convolutions (same outputs,
+    faster on a CPU: inference.detection.fold); such a model is not trained again."""
     ckpt = read_checkpoint(path)
     if store_classes is not None:
         check_classes(ckpt["classes"], store_classes, path)
@@ -134,6 +137,10 @@ def load_detector(
         raise BadWeights(f"{path}: weights do not fit the model it names"
                          f" ({first_line(e)})") from e
     model.eval()
+    if for_inference:
+        from inference.detection.fold import fold_frozen_batchnorm
+
+        fold_frozen_batchnorm(model)
     return model, ckpt
 
 

@@ -227,7 +227,8 @@ def finetune(
 
 def _load(store: Any, ref: int | str | None, **overrides: Any) -> tuple[dict | None, Any, dict]:
     row, path = resolve_model(store, ref)
-    model, ckpt = load_detector(path, store_classes=store_class_names(store), **overrides)
+    model, ckpt = load_detector(path, store_classes=store_class_names(store),
+                                for_inference=True, **overrides)
     return row, model, ckpt
 
 
