@@ -144,10 +144,10 @@ def test_ui_jobs_write_only_under_the_allowed_folders(store, tmp_path):
 
 def test_nothing_in_app_queues_a_job_but_submit_job():
     """Every submit path (CLI, UI, demo) validates: only app/jobs/submit.py may call the
-    store's enqueue_job."""
+    store's enqueue_job (and `bench jobs`, which times that primitive itself)."""
     offenders = []
     for path in (REPO / "app").rglob("*.py"):
-        if path == REPO / "app" / "jobs" / "submit.py":
+        if path in (REPO / "app" / "jobs" / "submit.py", REPO / "app" / "bench" / "jobs.py"):
             continue
         if re.search(r"\.enqueue_job\(", path.read_text(encoding="utf-8")):
             offenders.append(str(path.relative_to(REPO)))

@@ -167,7 +167,7 @@ def test_a_refused_value_is_a_notification_naming_the_field_and_nothing_is_queue
 def test_an_export_from_the_ui_writes_only_under_the_store_folder(ui, browser, tmp_path):
     """[safe]: the Jobs page refuses an export into a folder the server was not given (the
     operator sees why) and queues one under the store's folder."""
-    page, cid, cs = ui.connect(browser, name="dora")
+    page, cid, cs = ui.connect(browser, name="carol")  # the name this browser remembers
     page.get_by_role("tab", name="Jobs").click()
     jobs = cs.pages["jobs"]
     store = ui.ui.state.store

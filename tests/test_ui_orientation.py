@@ -272,6 +272,11 @@ def test_live_map_camera_picture_and_occupancy_map_are_the_right_way_up(ui, tab)
     def light(i):  # free cells (235 grey); the page around them is white
         return (i.min(axis=2) > 222) & (i.max(axis=2) < 247)
 
+    # from the view before (behind the frustum) the map is also in sight: wait until the
+    # browser reports the camera above the map, and for a frame drawn from there
+    wait_until(lambda: ui.client(cid).camera.position[2] > 13.0, timeout=30,
+               what="the camera above the map")
+    page.wait_for_timeout(1500)
     img = _drawn(page, lambda i: dark(i).sum() > 500 and light(i).sum() > 5000,
                  "the occupancy map from above")
     ys, xs = np.nonzero(largest(dark(img)))
