@@ -4,7 +4,8 @@ The context Faster R-CNN (the default arch) on each backbone with the builder's 
 efficientnet_lite0 pretrained (frozen batch norm, stem and first stages frozen), the torchvision
 backbones from random init (every layer trained, as `train` does without --backbone-weights).
 Measured in one run, so the rows compare: detection time of one 640x480 frame (test-time
-settings, median after a warm-up) and the training step time per image (batch 2, the SGD
+settings, median after a warm-up, frozen norms folded as `eval` and `detect` load a model)
+and the training step time per image (batch 2, the SGD
 step included). `ratio` = MobileNet-V3's train step per image / Lite0's (the baseline named
 in [realdet]: above 1 means Lite0 trains faster per image).
 """
@@ -29,18 +30,10 @@ def _targets(n: int) -> list[dict]:
 
 def _row(backbone: str, reps: int, steps: int) -> dict:
     from inference.detection.builders import DEFAULT_MIN_SIZE, build_detector
+    from inference.detection.fold import fold_frozen_batchnorm
 
     torch.manual_seed(0)
     model = build_detector(arch="context", backbone=backbone, num_classes=9)
-    frame = _images((640, 480), 1)
-    model.eval()
-    with torch.inference_mode():
-        model(frame)
-        times = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            model(frame)
-            times.append(time.perf_counter() - t0)
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=1e-3, momentum=0.9)
@@ -54,6 +47,17 @@ def _row(backbone: str, reps: int, steps: int) -> dict:
         opt.step()
         if k:  # the first step warms up (allocations, channels_last conversions)
             step_times.append(time.perf_counter() - t0)
+    # detection as eval / detect / the Live map run it: loaded for inference (frozen norms folded)
+    model.eval()
+    fold_frozen_batchnorm(model)
+    frame = _images((640, 480), 1)
+    with torch.inference_mode():
+        model(frame)
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            model(frame)
+            times.append(time.perf_counter() - t0)
     trained = sum(p.numel() for p in params) / 1e6
     return {"backbone": backbone, "size": DEFAULT_MIN_SIZE[backbone],
             "pretrained": backbone == "efficientnet_lite0",
