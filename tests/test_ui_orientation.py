@@ -199,10 +199,14 @@ def test_stixel_marks_sit_where_they_are_stored_and_clicks_land_there(ui, tab):
         assert abs(float(np.median(ys)) - want_y) < 6, (np.median(ys), want_y)
         # a click on the blue the operator sees sets a row in the blue half
         bx1, by1, bx2, by2 = extent(largest(blue(img)))
+        def clicked_row():
+            # any stripe but the one stored before: which stripe 45 px in from the picture's
+            # left edge falls in depends on how large the page draws the picture
+            r = store.stixels(1)
+            return r if any(v is not None for i, v in enumerate(r) if i != STIXEL_STRIPE) else None
+
         page.mouse.click(bx1 + 45, by1 + 0.5 * (by2 - by1))
-        rows = wait_until(lambda: (lambda r: r if r[0] is not None or r[1] is not None
-                                   or r[2] is not None else None)(store.stixels(1)),
-                          what="a stixel row set by the click")
+        rows = wait_until(clicked_row, what=f"a stixel row set by the click (rows {store.stixels(1)})")
         set_rows = [r for i, r in enumerate(rows) if r is not None and i != STIXEL_STRIPE]
         assert set_rows and all(r > H / 2 for r in set_rows), rows
     finally:
