@@ -81,8 +81,9 @@ def test_tests_use_only_pytest_temporary_folders() -> None:
 def test_the_scan_finds_what_it_should(tmp_path: Path) -> None:
     """The guard itself: it flags the defect that broke `make test`, and not a docstring."""
     bad = tmp_path / "probe.py"
+    fixed = "/" + "tmp/ui/canvas.png"  # only the probe file (under tmp_path) holds it whole
     bad.write_text('"""Writes to /tmp/ui in prose only."""\n'
                    'import tempfile\n'
-                   'open("/tmp/ui/canvas.png", "wb")\n', encoding="utf-8")
-    assert fixed_paths(bad) == ["probe.py:3: '/tmp/ui/canvas.png'"]
+                   f'open("{fixed}", "wb")\n', encoding="utf-8")
+    assert fixed_paths(bad) == [f"probe.py:3: '{fixed}'"]
     assert tempfile_uses(bad) == ["probe.py:2: import tempfile"]

@@ -17,11 +17,12 @@ rest costs nothing). Goal: >= 10 frames/s on 2 cores.
 
 from __future__ import annotations
 
-import threading
 import time
 from typing import Any
 
 import numpy as np
+
+from app.bench.livemap import _drain_client  # one websocket client that drains every message
 
 DETECTIONS = 10
 
@@ -66,36 +67,6 @@ def _stixels() -> Any:
     return predict
 
 
-def _drain(port: int) -> tuple[threading.Thread, threading.Event]:
-    import msgspec
-    import viser
-    from websockets.sync.client import connect
-
-    stop, ready = threading.Event(), threading.Event()
-
-    def run() -> None:
-        with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
-                     max_size=None) as ws:
-            ws.send(msgspec.msgpack.encode({
-                "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-                "position": [0.0, -5.0, 2.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
-                "image_height": 800, "image_width": 1280, "look_at": [0.0, 0.0, 0.0],
-                "up_direction": [0.0, 0.0, 1.0]}))
-            ready.set()
-            while not stop.is_set():
-                try:
-                    ws.recv(timeout=0.2)
-                except TimeoutError:
-                    continue
-                except Exception:  # noqa: BLE001 - the server closed
-                    return
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    ready.wait(10)
-    return t, stop
-
-
 def _frames(min_size: int | None, warm: int, n: int) -> dict:
     import viser
 
@@ -109,7 +80,7 @@ def _frames(min_size: int | None, warm: int, n: int) -> dict:
     drive = SimDrive(seed=0, detect_stage=detect,
                      stixel_stage=Stixels(lambda: row, lambda _r: stix))
     server = viser.ViserServer(host="127.0.0.1", port=8795, verbose=False)
-    thread, stop = _drain(server.get_port())
+    thread, stop, _received = _drain_client(server.get_port())
     deadline = time.monotonic() + 10
     while not server.get_clients() and time.monotonic() < deadline:
         time.sleep(0.05)
