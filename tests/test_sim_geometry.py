@@ -8,8 +8,9 @@ import pytest
 
 from inference.camera import CameraMount, Pose2D, backproject, optical_to_map
 from maps.sim.dataset import DatasetOptions, ViewPlanner, plan_frame
+from maps.sim.faces import FaceArrays
 from maps.sim.labels import stixel_rows
-from maps.sim.render import FaceArrays, Renderer, RenderOptions
+from maps.sim.render import Renderer, RenderOptions
 from maps.sim.sim import Simulator
 from maps.sim.world import build_world
 

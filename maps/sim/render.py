@@ -1,7 +1,10 @@
 """A per-polygon z-buffer renderer in numpy/OpenCV: RGB, depth, instance ids with exact edges.
 
 Why not ray casting: trimesh without embree needs tens of seconds per 640x480 frame; a z-buffer
-over a few hundred visible convex faces is a few milliseconds of numpy.
+over a few hundred visible convex faces is a few milliseconds of numpy. This module is the
+drawing loop and the shading; the packed faces and their lighting live in `maps.sim.faces`,
+the per-face screen set-up in `maps.sim.raster`, textures and noise banks in
+`maps.sim.appearance` (their public names are re-exported here).
 
 How one frame is drawn (`Renderer.render`):
 1. All faces (padded (F, 8, 3) world vertices) go to the optical frame in one matrix product;
@@ -27,222 +30,36 @@ intrinsics K, i.e. `inference.camera.backproject(intr, u, v, depth_m)` inverts i
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from inference.camera import CameraMount, Intrinsics, Pose2D
-from maps.sim.objects import Face, face_normal
+from maps.sim.appearance import TEX_SIZE, NoiseBank, make_textures, reflections, vignette
+from maps.sim.faces import MAX_VERTS, FaceArrays, Lights, compile_faces, light_colours
+from maps.sim.raster import (
+    NEAR,
+    STRUCTURE_MAX_ID,
+    TILE,
+    Setup,
+    all_rows,
+    bands,
+    camera_transform,
+    compact_edges,
+    edge_fold,
+    glass_present,
+    setup_faces,
+    tile_min,
+)
 
-MAX_VERTS = 8
-NEAR = 0.05
+# the faces' and the rasteriser's names stay importable from here (their old home)
+__all__ = ["DEPTH_MAX", "DEPTH_MIN", "ID_NONE", "MAX_VERTS", "NEAR", "FaceArrays", "Lights",
+           "RawFrame", "RenderOptions", "Renderer", "camera_transform", "compile_faces",
+           "light_colours"]
+
 DEPTH_MIN, DEPTH_MAX = 0.2, 10.0
-TEX_SIZE = 64
 ID_NONE = 0
-
-
-@dataclass
-class FaceArrays:
-    """Faces as flat arrays; what the renderer consumes. `colour` is already lit (0-1)."""
-
-    verts: np.ndarray  # (F, 8, 3) float64, padded by repeating the last vertex
-    nverts: np.ndarray  # (F,) int
-    normal: np.ndarray  # (F, 3)
-    inst: np.ndarray  # (F,) int32 instance id
-    colour: np.ndarray  # (F, 3) float32 lit colour
-    texture: np.ndarray  # (F,) int
-    tex_scale: np.ndarray  # (F,)
-    glass: np.ndarray  # (F,) bool
-    two_sided: np.ndarray  # (F,) bool
-    tex_u: np.ndarray  # (F, 3) unit texture axis in the face plane (first edge)
-    tex_v: np.ndarray  # (F, 3) normal x tex_u
-
-    @property
-    def n(self) -> int:
-        return int(self.nverts.shape[0])
-
-    @staticmethod
-    def concat(parts: list[FaceArrays]) -> FaceArrays:
-        parts = [p for p in parts if p.n]
-        if len(parts) == 1:
-            return parts[0]
-        return FaceArrays(*(np.concatenate([getattr(p, f) for p in parts])
-                            for f in FaceArrays.__dataclass_fields__))
-
-    @staticmethod
-    def empty() -> FaceArrays:
-        return FaceArrays(np.zeros((0, MAX_VERTS, 3)), np.zeros(0, int), np.zeros((0, 3)),
-                          np.zeros(0, np.int32), np.zeros((0, 3), np.float32), np.zeros(0, int),
-                          np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros((0, 3)),
-                          np.zeros((0, 3)))
-
-
-@dataclass(frozen=True)
-class Lights:
-    """Ceiling lights (world xyz) and a soft directional fill; ambient keeps shadows readable."""
-
-    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    ambient: float = 0.42
-    direction: tuple[float, float, float] = (0.3, 0.2, 1.0)
-    fill: float = 0.3
-    point_gain: float = 0.55
-    point_radius: float = 4.0
-
-
-def compile_faces(faces: list[tuple[Face, int]], lights: Lights) -> FaceArrays:
-    """Pack (face, instance id) pairs into arrays and light them (static light: done once)."""
-    if not faces:
-        return FaceArrays.empty()
-    n = len(faces)
-    verts = np.zeros((n, MAX_VERTS, 3))
-    nv = np.zeros(n, int)
-    normal = np.zeros((n, 3))
-    for i, (f, _) in enumerate(faces):
-        k = len(f.verts)
-        if k > MAX_VERTS:
-            raise ValueError(f"face with {k} vertices; the renderer takes at most {MAX_VERTS}")
-        verts[i, :k] = f.verts
-        verts[i, k:] = f.verts[-1]
-        nv[i] = k
-        normal[i] = face_normal(f.verts)
-    colour = np.array([f.colour for f, _ in faces], np.float32)
-    e1 = verts[:, 1] - verts[:, 0]
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True) + 1e-12
-    arr = FaceArrays(verts, nv, normal, np.array([i for _, i in faces], np.int32), colour,
-                     np.array([f.texture for f, _ in faces], int),
-                     np.array([f.tex_scale for f, _ in faces], float),
-                     np.array([f.glass for f, _ in faces], bool),
-                     np.array([f.two_sided for f, _ in faces], bool), e1, np.cross(normal, e1))
-    arr.colour = light_colours(arr, lights)
-    return arr
-
-
-def light_colours(arr: FaceArrays, lights: Lights) -> np.ndarray:
-    """Lambert fill + nearest ceiling lights per face centre; two-sided faces take |n.l|."""
-    d = np.asarray(lights.direction, float)
-    d = d / np.linalg.norm(d)
-    nl = arr.normal @ d
-    nl = np.where(arr.two_sided, np.abs(nl), np.maximum(nl, 0.0))
-    k = np.maximum(arr.nverts, 1)
-    idx = np.arange(MAX_VERTS)[None, :] < arr.nverts[:, None]
-    centre = (arr.verts * idx[..., None]).sum(1) / k[:, None]
-    bright = lights.ambient + lights.fill * nl
-    if len(lights.points):
-        diff = lights.points[None, :, :] - centre[:, None, :]
-        dist2 = (diff ** 2).sum(-1)
-        dirs = diff / np.sqrt(dist2)[..., None]
-        cos = np.einsum("fk,flk->fl", arr.normal, dirs)
-        cos = np.where(arr.two_sided[:, None], np.abs(cos), np.maximum(cos, 0.0))
-        fall = np.exp(-dist2 / lights.point_radius ** 2)
-        bright = bright + lights.point_gain * ((0.35 + 0.65 * cos) * fall).sum(1).clip(0, 1.5)
-    return (arr.colour * bright[:, None]).astype(np.float32)
-
-
-# --- textures and noise ------------------------------------------------------------------------
-
-
-def make_textures(seed: int = 0) -> np.ndarray:
-    """(10, 64, 64) uint8 luminance tiles, 128 = unchanged; index = objects.TEX_*."""
-    rng = np.random.default_rng(seed)
-    s = TEX_SIZE
-    yy, xx = np.mgrid[0:s, 0:s].astype(float)
-    out = np.full((10, s, s), 128.0)
-
-    def smooth(sigma: float) -> np.ndarray:
-        n = rng.standard_normal((s, s))
-        n = cv2.GaussianBlur(np.tile(n, (3, 3)), (0, 0), sigma)[s:2 * s, s:2 * s]
-        return n / (n.std() + 1e-9)
-
-    # 1 floor tiles: grout lines and a brightness per tile (2x2 tiles per texture)
-    tiles = np.full((s, s), 128.0)
-    h = s // 2
-    for i in range(2):
-        for j in range(2):
-            tiles[i * h:(i + 1) * h, j * h:(j + 1) * h] += rng.uniform(-14, 14)
-    tiles += 5 * smooth(1.5)
-    tiles[(yy % h < 1.5) | (xx % h < 1.5)] = 80
-    out[1] = tiles
-    # 2 wood grain
-    out[2] = 128 + 18 * np.sin(xx * 2 * np.pi / s * 6 + 3 * smooth(6.0)) + 6 * smooth(1.0)
-    # 3 fabric weave
-    out[3] = 128 + 10 * (((xx // 2) + (yy // 2)) % 2 - 0.5) + 8 * smooth(2.0)
-    # 4 brushed metal: horizontal streaks
-    streak = cv2.GaussianBlur(np.tile(rng.standard_normal((s, s)), (1, 3)), (0, 0), sigmaX=8,
-                              sigmaY=0.5)[:, s:2 * s]
-    out[4] = 128 + 14 * streak / (streak.std() + 1e-9)
-    # 5 grooves (escalator steps, walkway belts)
-    out[5] = 128 + 30 * np.where(xx % 8 < 3, -1.0, 0.4)
-    # 6 speckle (terrazzo, carpet, leaves)
-    out[6] = 128 + 16 * smooth(0.7) + 8 * smooth(4.0)
-    # 7 cardboard: tape strip and fibres
-    cb = 128 + 8 * smooth(3.0)
-    cb[(yy > s * 0.45) & (yy < s * 0.55)] = 165
-    out[7] = cb
-    # 8 wall paint: low-frequency blotches
-    out[8] = 128 + 7 * smooth(8.0) + 3 * smooth(1.0)
-    # 9 checker (shirts)
-    out[9] = 128 + 22 * (((xx // 16) + (yy // 16)) % 2 - 0.5)
-    return np.clip(out, 0, 255).astype(np.uint8)
-
-
-class NoiseBank:
-    """Precomputed sensor noise so a frame pays a slice, not a random draw (deterministic)."""
-
-    def __init__(self, h: int, w: int, seed: int = 0, n: int = 4) -> None:
-        rng = np.random.default_rng(seed)
-        self.n = n
-        rgb = rng.normal(0.0, 4.0, (n, h, w, 3)).round()
-        self.rgb_pos = np.clip(rgb, 0, 255).astype(np.uint8)
-        self.rgb_neg = np.clip(-rgb, 0, 255).astype(np.uint8)
-        self.depth = rng.standard_normal((n, h, w)).astype(np.float32)
-        self.uniform = rng.random((n, h, w)).astype(np.float32)
-        blob = rng.standard_normal((n, h // 8, w // 8)).astype(np.float32)
-        self.blobs = np.stack([cv2.resize(cv2.GaussianBlur(b, (0, 0), 1.2), (w, h))
-                               for b in blob])
-        self._thr: dict = {}
-
-    def _cached(self, key, make):
-        if key not in self._thr:
-            self._thr[key] = make()
-        return self._thr[key]
-
-    def edge_drop(self, j: int, p: float) -> np.ndarray:
-        """uint8 mask (255 = drop) of pixels that lose their return when on a depth edge."""
-        return self._cached(("edge", j, p), lambda: np.where(
-            self.uniform[(j + 1) % self.n] < p, 255, 0).astype(np.uint8))
-
-    def glass_drop(self, j: int, fraction: float) -> np.ndarray:
-        return self._cached(("glass", j, fraction), lambda: np.where(
-            self.blobs[j] > self.blob_thr(j, fraction), 255, 0).astype(np.uint8))
-
-    def depth_scaled(self, j: int, k: float) -> np.ndarray:
-        return self._cached(("depth", j, k), lambda: (self.depth[j] * k).astype(np.float32))
-
-    def blob_thr(self, j: int, fraction: float) -> float:
-        """Threshold above which `fraction` of blob bank j lies (glass dropout patches)."""
-        key = (j, fraction)
-        if key not in self._thr:
-            self._thr[key] = float(np.quantile(self.blobs[j], 1 - fraction))
-        return self._thr[key]
-
-
-def vignette(h: int, w: int, strength: float = 0.25) -> np.ndarray:
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
-    v = 1.0 - strength * r2 / 2.0
-    return (v * 255).clip(0, 255).astype(np.uint8)
-
-
-def reflections(h: int, w: int) -> np.ndarray:
-    """Diagonal specular streaks added on glass (offset per pane so panes differ)."""
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    s = 0.5 + 0.5 * np.sin(yy * 0.021 + xx * 0.037) * np.sin(yy * 0.005 - xx * 0.009 + 1.0)
-    v = (40.0 * s ** 6).astype(np.uint8)
-    return np.repeat(v[..., None], 3, axis=2)
-
-
-# --- frame ------------------------------------------------------------------------------------
 
 
 @dataclass
@@ -293,195 +110,6 @@ class RawFrame:
         out = np.zeros_like(self.inv_depth)
         np.divide(1.0, self.inv_depth, out=out, where=self.inv_depth > 0)
         return out
-
-
-def camera_transform(pose: Pose2D, mount: CameraMount) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) with p_optical = R @ p_map + t."""
-    r_bo = mount.rotation_base_optical()
-    c, s = np.cos(pose.yaw), np.sin(pose.yaw)
-    rz_inv = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    r = r_bo.T @ rz_inv
-    t = -r_bo.T @ (rz_inv @ np.array([pose.x, pose.y, 0.0]) + mount.translation())
-    return r, t
-
-
-def clip_near(poly: np.ndarray, near: float = NEAR) -> np.ndarray:
-    """Sutherland-Hodgman against z >= near (optical frame)."""
-    out = []
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        ina, inb = a[2] >= near, b[2] >= near
-        if ina:
-            out.append(a)
-        if ina != inb:
-            t = (near - a[2]) / (b[2] - a[2])
-            out.append(a + t * (b - a))
-    return np.array(out) if out else np.zeros((0, 3))
-
-
-PAD = MAX_VERTS + 2  # a near-clipped polygon gains at most one vertex (plus slack)
-STRUCTURE_MAX_ID = 999  # ids below this (floor, ceiling, walls) are drawn first as occluders
-TILE = 16
-
-
-@dataclass
-class Setup:
-    """Screen-space set-up of the faces to draw, arrays aligned with `idx`.
-
-    A pixel centre (u, v) with bbox rows r0..r1 is inside face j iff
-    max_e(bl[j,e] * v + cl[j,e]) <= u <= min_e(bh[j,e] * v + ch[j,e]) (the edge half-planes
-    solved for u), and its inverse depth is a*u + b*v + c."""
-
-    idx: np.ndarray  # (K,) face indices
-    box: np.ndarray  # (K, 4) int r0, r1, c0, c1 (inclusive, inside the image)
-    bl: np.ndarray
-    cl: np.ndarray
-    bh: np.ndarray
-    ch: np.ndarray
-    plane: np.ndarray  # (K, 3)
-    near_invz: np.ndarray  # (K,) largest 1/z over the face (inf when near-clipped)
-
-
-def setup_faces(faces: FaceArrays, keep: np.ndarray, vc: np.ndarray, nc: np.ndarray,
-                intr: Intrinsics) -> Setup:
-    h, w = intr.height, intr.width
-    v = vc[keep]
-    k = len(keep)
-    pu = np.empty((k, PAD))
-    pv = np.empty((k, PAD))
-    clip = (v[..., 2] < NEAR).any(1)
-    ok = np.ones(k, bool)
-    near_invz = np.full(k, np.inf)
-    nc_ = ~clip
-    if nc_.any():
-        z = v[nc_, :, 2]
-        u_ = intr.fx * v[nc_, :, 0] / z + intr.cx
-        v_ = intr.fy * v[nc_, :, 1] / z + intr.cy
-        pu[nc_, :MAX_VERTS] = u_
-        pv[nc_, :MAX_VERTS] = v_
-        pu[nc_, MAX_VERTS:] = u_[:, -1:]
-        pv[nc_, MAX_VERTS:] = v_[:, -1:]
-        near_invz[nc_] = (1.0 / z).max(1)
-    for j in np.nonzero(clip)[0]:
-        poly = clip_near(v[j, :faces.nverts[keep[j]]])
-        if len(poly) < 3:
-            ok[j] = False
-            pu[j] = pv[j] = 0.0
-            continue
-        uu = intr.fx * poly[:, 0] / poly[:, 2] + intr.cx
-        vv = intr.fy * poly[:, 1] / poly[:, 2] + intr.cy
-        m = len(uu)
-        pu[j, :m], pv[j, :m] = uu, vv
-        pu[j, m:], pv[j, m:] = uu[-1], vv[-1]
-    qu, qv = np.roll(pu, -1, axis=1), np.roll(pv, -1, axis=1)
-    area = (pu * qv - qu * pv).sum(1)
-    sgn = np.where(area < 0, -1.0, 1.0)[:, None]
-    ex, ey = qu - pu, qv - pv
-    a_ = -ey * sgn
-    b_ = ex * sgn
-    c_ = (ey * pu - ex * pv) * sgn
-    pos, neg = a_ > 1e-12, a_ < -1e-12
-    safe = np.where(pos | neg, a_, 1.0)
-    bl = np.where(pos, -b_ / safe, 0.0)
-    cl = np.where(pos, -c_ / safe - 1e-7, -1e9)
-    bh = np.where(neg, -b_ / safe, 0.0)
-    ch = np.where(neg, -c_ / safe + 1e-7, 1e9)
-    r0 = np.maximum(np.ceil(pv.min(1) - 1e-9), 0)
-    r1 = np.minimum(np.floor(pv.max(1) + 1e-9), h - 1)
-    c0 = np.maximum(np.ceil(pu.min(1) - 1e-7), 0)
-    c1 = np.minimum(np.floor(pu.max(1) + 1e-7), w - 1)
-    n_ = nc[keep]
-    d = (n_ * v[:, 0]).sum(1)
-    ok &= (r1 >= r0) & (c1 >= c0) & (np.abs(area) > 1e-9) & (np.abs(d) > 1e-12)
-    dd = np.where(ok, d, 1.0)
-    plane = np.column_stack([n_[:, 0] / (intr.fx * dd), n_[:, 1] / (intr.fy * dd),
-                             (n_[:, 2] - n_[:, 0] * intr.cx / intr.fx
-                              - n_[:, 1] * intr.cy / intr.fy) / dd])
-    box = np.column_stack([r0, r1, c0, c1]).astype(np.int64)
-    return Setup(keep[ok], box[ok], bl[ok], cl[ok], bh[ok], ch[ok], plane[ok], near_invz[ok])
-
-
-def all_rows(b: np.ndarray) -> np.ndarray:
-    """b.all(1) for a (F, 8) bool array, read as one uint64 per row (all bytes 1) where the
-    layout allows: numpy reduces a short last axis slowly."""
-    if b.ndim == 2 and b.shape[1] == 8 and b.flags.c_contiguous and b.dtype == np.bool_:
-        return b.view(np.uint64)[:, 0] == np.uint64(0x0101010101010101)
-    return b.all(1)
-
-
-def compact_edges(b: np.ndarray, c: np.ndarray, sentinel: float) -> tuple:
-    """Drop the inert (0, sentinel) edge entries (padding, edges bounding the other side) that
-    `setup_faces` leaves in its PAD columns: each face keeps its real entries first, refilled
-    with the sentinel up to the largest count. max/min over a row's values is unchanged (the
-    sentinel, when it could win, is still there, or loses to the clip in `span_table`)."""
-    act = (b != 0.0) | (c != sentinel)
-    cnt = act.sum(1)
-    e = max(int(cnt.max()), 1)
-    if e == b.shape[1]:
-        return b, c
-    order = np.argsort(~act, axis=1, kind="stable")[:, :e]
-    b = np.take_along_axis(b, order, 1)
-    c = np.take_along_axis(c, order, 1)
-    pad = np.arange(e)[None, :] >= cnt[:, None]
-    b[pad] = 0.0
-    c[pad] = sentinel
-    return b, c
-
-
-def edge_fold(rows: np.ndarray, owner: np.ndarray, b: np.ndarray, c: np.ndarray, fold) -> np.ndarray:
-    """fold over edges e of rows * b[owner, e] + c[owner, e]."""
-    bt, ct = b.T.copy(), c.T.copy()
-    out = rows * bt[0][owner] + ct[0][owner]
-    for e in range(1, bt.shape[0]):
-        fold(out, rows * bt[e][owner] + ct[e][owner], out=out)
-    return out
-
-
-BAND_ROWS = 16  # large faces are drawn as row bands hugging their spans, merged while it pays
-BAND_MIN_AREA = 12000  # bbox pixels below which a face is drawn as one rectangle
-BAND_COST_PX = 2500  # per-rectangle call overhead, in pixels' worth of per-pixel work
-
-
-def bands(lo16: np.ndarray, span: np.ndarray, r0: int, c0: int, c1: int) -> list:
-    """Rectangles (ra, rb, ca, cb), inclusive, covering every pixel of a face whose per-row
-    spans (from `Renderer.span_table`) start at row r0 inside columns c0..c1. Small faces get
-    their bbox; large ones row bands trimmed to the spans they hold (empty bands dropped),
-    adjacent bands merged when one rectangle costs less than two."""
-    n = lo16.shape[0]
-    if n * (c1 - c0 + 1) < BAND_MIN_AREA or n < 2 * BAND_ROWS:
-        return [(r0, r0 + n - 1, c0, c1)]
-    lo = lo16[:, 0].astype(np.int32)
-    sp = span[:, 0].astype(np.int32)
-    empty = lo == 32767
-    hi = np.where(empty, -1, lo + sp)
-    lo = np.where(empty, 32767, lo)
-    starts = np.arange(0, n, BAND_ROWS)
-    blo = np.maximum(np.minimum.reduceat(lo, starts), c0).tolist()
-    bhi = np.minimum(np.maximum.reduceat(hi, starts), c1).tolist()
-    out: list = []
-    cur = None
-    for s, a, b in zip(starts.tolist(), blo, bhi, strict=True):
-        e = min(s + BAND_ROWS, n) - 1
-        if b < a:  # no pixel in these rows
-            if cur is not None:
-                out.append(cur)
-                cur = None
-            continue
-        if cur is None:
-            cur = [s, e, a, b]
-            continue
-        ma, mb = min(cur[2], a), max(cur[3], b)
-        merged = (e - cur[0] + 1) * (mb - ma + 1)
-        apart = (cur[1] - cur[0] + 1) * (cur[3] - cur[2] + 1) + (e - s + 1) * (b - a + 1)
-        if merged <= apart + BAND_COST_PX:
-            cur = [cur[0], e, ma, mb]
-        else:
-            out.append(cur)
-            cur = [s, e, a, b]
-    if cur is not None:
-        out.append(cur)
-    return [(r0 + s, r0 + e, a, b) for s, e, a, b in out]
 
 
 class Renderer:
@@ -804,25 +432,3 @@ class Renderer:
             instances[g] = faces.inst[gbuf[g]]
         return RawFrame(rgb, depth, zbuf, instances, ibuf, fbuf, gbuf, pose, mount,
                         self.intr, faces, np.array(sorted(boxes), int), boxes)
-
-
-def tile_min(zbuf: np.ndarray) -> np.ndarray:
-    """Minimum of each TILE x TILE tile (edge tiles padded with 0), by strided np.minimum:
-    a few dozen small calls beat one min over two non-contiguous axes several times."""
-    h, w = zbuf.shape
-    th, tw = (h + TILE - 1) // TILE, (w + TILE - 1) // TILE
-    if h % TILE or w % TILE:
-        pad = np.zeros((th * TILE, tw * TILE), np.float32)
-        pad[:h, :w] = zbuf
-        zbuf = pad
-    m = zbuf[:, 0::TILE].copy()
-    for i in range(1, TILE):
-        np.minimum(m, zbuf[:, i::TILE], out=m)
-    out = m[0::TILE].copy()
-    for i in range(1, TILE):
-        np.minimum(out, m[i::TILE], out=out)
-    return out
-
-
-def glass_present(gbuf: np.ndarray) -> bool:
-    return bool(gbuf.max() >= 0)

@@ -12,8 +12,9 @@ import numpy as np
 
 from inference.camera import CameraMount, Intrinsics, Pose2D
 from maps.sim import objects as ob
+from maps.sim.faces import FaceArrays, compile_faces
 from maps.sim.labels import ObjectLabel, label_objects, stixel_rows
-from maps.sim.render import FaceArrays, Renderer, RenderOptions, compile_faces
+from maps.sim.render import Renderer, RenderOptions
 from maps.sim.world import World, build_world
 
 DEFAULT_MOUNT = CameraMount(height=0.6, pitch=np.deg2rad(12.0))

@@ -18,8 +18,8 @@ import numpy as np
 
 from maps.grid import OccupancyGrid
 from maps.sim import objects as ob
+from maps.sim.faces import FaceArrays, Lights, compile_faces
 from maps.sim.layout import WALL_T, Layout, Rect, generate_layout
-from maps.sim.render import FaceArrays, Lights, compile_faces
 
 FLOOR_ID, CEILING_ID, WALL_ID0, OBJECT_ID0, PERSON_ID0 = 1, 2, 10, 1000, 5000
 RESOLUTION = 0.05
