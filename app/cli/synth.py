@@ -68,13 +68,29 @@ def register(cli: click.Group) -> None:
     @synth.command("world")
     @click.option("--seed", type=int, default=0, show_default=True, help="World seed.")
     @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-                  required=True, help="Folder for map.yaml, map.pgm, hazards.json.")
-    def world(seed: int, out_dir: Path) -> None:
-        """Write the ground-truth map (ROS map_server PGM + YAML) and the hazard list."""
+                  default=None, help="Folder for map.yaml, map.pgm, hazards.json.")
+    @click.option("--export", "export_path", type=click.Path(dir_okay=False, path_type=Path),
+                  default=None, metavar="FILE.glb",
+                  help="Also write the world's 3D meshes (walls, stairs, furniture, glass) as "
+                       "binary glTF.")
+    def world(seed: int, out_dir: Path | None, export_path: Path | None) -> None:
+        """Write the ground-truth map (ROS map_server PGM + YAML), the hazard list and/or the
+        world's meshes (.glb)."""
+        if out_dir is None and export_path is None:
+            raise click.UsageError("give --out FOLDER, --export FILE.glb or both")
+        from maps.sim.meshes import check_export_path, export_world
         from maps.sim.world import build_world
 
-        paths = build_world(seed).write(out_dir)
-        click.echo(" ".join(str(p) for p in paths.values()))
+        if export_path is not None:
+            try:
+                check_export_path(export_path)  # before building the world
+            except ValueError as e:
+                raise click.BadParameter(str(e), param_hint="--export") from e
+        w = build_world(seed)
+        written = list(w.write(out_dir).values()) if out_dir is not None else []
+        if export_path is not None:
+            written.append(export_world(w, export_path))
+        click.echo(" ".join(str(p) for p in written))
 
     @synth.command("preview")
     @click.option("--seed", type=int, default=0, show_default=True, help="World seed.")
