@@ -67,6 +67,11 @@ def test_scene_options_and_class_colours(world):
     plain = world_scene(world, floor=False, ceiling=True, people_at=1.0)
     assert "floor" not in plain.geometry and "ceiling" in plain.geometry
     assert "person" in plain.geometry
+    cut = world_scene(world, wall_height=1.0).geometry["walls"]
+    full = world_scene(world).geometry["walls"]
+    assert cut.bounds[1, 2] == pytest.approx(1.0)
+    assert np.allclose(cut.bounds[:, :2], full.bounds[:, :2])
+    assert cut.area < full.area
     red = world_scene(world, class_colours={"staircase": (255, 0, 0)})
     cols = np.asarray(red.geometry["staircase"].visual.vertex_colors)
     assert (cols == (255, 0, 0, 255)).all()

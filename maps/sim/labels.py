@@ -12,7 +12,8 @@ Occlusion fraction: 1 - visible / alone, where `alone` is the number of pixels t
 faces cover when drawn with nothing else in the scene (inside the image: leaving the frame
 is truncation, not occlusion). Level: low < 0.3 <= medium < 0.6 <= high.
 
-Stixels (seed 002, "the nearest obstacle for every 20 pixels of width"): a pixel is an
+Stixels (Macias-Garcia et al., "CNN Based Perception System for Collision Avoidance ... Stereo
+Vision", StixelNet: "the nearest obstacle for every 20 pixels of width"): a pixel is an
 obstacle if its id is anything but nothing (0), floor (1) or ceiling (2). In image column u the
 contact row is the largest row v whose pixel is an obstacle while the pixel below it (v + 1)
 is floor: where the lowest (nearest) obstacle stands on the floor; if the bottom image row is

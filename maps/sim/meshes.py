@@ -73,8 +73,25 @@ def _glass_mesh(faces: list[Face], alpha: float) -> trimesh.Trimesh:
     return mesh
 
 
+def _cut_walls(faces: list[Face], height: float) -> list[Face]:
+    """Wall boxes cut down to `height` (a cut-away view: the map stays visible from the side).
+    Walls are axis-aligned boxes, so clamping z keeps every face planar and convex; faces that
+    collapse (tops, lintels wholly above the cut) are dropped."""
+    out = []
+    for f in faces:
+        z = f.verts[:, 2]
+        if z.min() >= height:
+            continue
+        v = f.verts.copy()
+        v[:, 2] = np.minimum(z, height)
+        if np.ptp(v, axis=0).tolist().count(0.0) >= 2:  # a vertical face squashed to a line
+            continue
+        out.append(Face(v, f.colour, f.texture, f.glass, f.two_sided, f.tex_scale))
+    return out
+
+
 def world_scene(world: World, *, floor: bool = True, ceiling: bool = False,
-                people_at: float | None = None,
+                wall_height: float | None = None, people_at: float | None = None,
                 class_colours: Mapping[str, tuple[int, int, int]] | None = None,
                 glass_alpha: float = 0.3) -> trimesh.Scene:
     """The world's static geometry as a trimesh Scene, one geometry (and node) per category:
@@ -82,7 +99,8 @@ def world_scene(world: World, *, floor: bool = True, ceiling: bool = False,
     class present ("escalator", "staircase", ..., "clutter") and "glass" (every glass pane,
     translucent). `people_at` adds the walking people at that time as "person".
     `class_colours` (class -> 0-255 RGB) recolours that class's opaque faces; the rest keep
-    their material colours. World coordinates, metres, identity node transforms."""
+    their material colours. `wall_height` cuts the walls down to that height (metres).
+    World coordinates, metres, identity node transforms."""
     groups: dict[str, list[Face]] = {}
     colours: dict[str, list[np.ndarray]] = {}
     glass: list[Face] = []
@@ -101,7 +119,7 @@ def world_scene(world: World, *, floor: bool = True, ceiling: bool = False,
         if (o.cls == "floor" and floor) or (o.cls == "ceiling" and ceiling):
             add(o.cls, o.faces)
     for o in world.walls:
-        add("walls", o.faces)
+        add("walls", o.faces if wall_height is None else _cut_walls(o.faces, wall_height))
     order = {c: i for i, c in enumerate((*CLASSES, CLUTTER))}
     for o in sorted(world.objects, key=lambda o: (order.get(o.cls, len(order)), o.id)):
         add(o.cls, o.faces, o.cls)
