@@ -57,7 +57,7 @@ def test_a_bare_mcap_file_opens_for_info_import_and_frames(tmp_path: Path, capsy
 
 
 def test_bag_replay_of_a_bare_mcap(tmp_path: Path) -> None:
-    from app.ui.livemap import BagReplay
+    from app.live.bag_replay import BagReplay
 
     bag = bare_mcap(tmp_path, BagSpec(frames=3, grid=True))
     replay = BagReplay(str(bag))

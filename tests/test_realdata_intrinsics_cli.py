@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from app.cli.main import main
+from app.live.bag_replay import BagReplay
 from app.ros.synthetic_bag import BagSpec, write_bag
-from app.ui.livemap import BagReplay
 from labeling.store import Store
 from tests.test_geometry_distance_job import _scene
 from tests.test_geometry_scene import INTR

@@ -141,7 +141,7 @@ def test_export_results_writes_mcap_markers_and_zones(tmp_path, store):
 def test_replay_drops_frames_when_behind_instead_of_queueing(tmp_path):
     import time
 
-    from app.ui.livemap import BagReplay
+    from app.live.bag_replay import BagReplay
 
     bag = write_bag(tmp_path / "r.bag", BagSpec(frames=40, hz=30.0))
     replay = BagReplay(str(bag))
@@ -155,8 +155,8 @@ def test_replay_drops_frames_when_behind_instead_of_queueing(tmp_path):
 
 
 def test_replay_draws_the_bags_own_occupancy_grid(tmp_path):
+    from app.live.bag_replay import BagReplay
     from app.ros.frames import read_map
-    from app.ui.livemap import BagReplay
 
     bag = write_bag(tmp_path / "m.bag", BagSpec(frames=2, grid=True))
     grid = read_map(bag)

@@ -78,7 +78,7 @@ def test_subscribe_frames_publish_and_reconnect():
 
 
 def test_live_robot_source_feeds_the_pipeline_and_publishes_back():
-    from app.ui.livemap import LiveRobot
+    from app.live.robot import LiveRobot
 
     server = RosbridgeTestServer()
     robot = LiveRobot(f"ws://127.0.0.1:{server.port}")
@@ -127,7 +127,7 @@ def test_live_camera_mount_comes_from_tf_static_and_the_options_win():
     frame_id), a note says when none arrived; the Live map's --camera-* mount wins over it."""
     import math
 
-    from app.ui.livemap import LiveRobot
+    from app.live.robot import LiveRobot
     from inference.camera import CameraMount
 
     server = RosbridgeTestServer()

@@ -62,7 +62,7 @@ def test_a_bad_mount_is_refused_by_name_and_imports_nothing(tmp_path, capsys) ->
 
 
 def test_bag_replay_hands_the_mount_to_the_pipeline(tmp_path) -> None:
-    from app.ui.livemap import BagReplay
+    from app.live.bag_replay import BagReplay
 
     bag = write_bag(tmp_path / "r.bag", BagSpec(frames=3))
     mount = CameraMount(height=1.1, pitch=math.radians(20.0))

@@ -69,7 +69,7 @@ def test_robot_runs_and_pause_stops_it(ui, browser):
 
 
 def test_coloured_path_renders_in_the_canvas(ui, browser, tmp_path):
-    from app.ui.livemap import LiveView
+    from app.live.view import LiveView
     from maps.hazard_layer import Hazard
     from maps.zones import colour_path
 

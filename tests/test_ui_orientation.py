@@ -237,7 +237,7 @@ def test_depth_overlay_is_drawn_the_same_way_up(ui, tab):
 def test_live_map_camera_picture_and_occupancy_map_are_the_right_way_up(ui, tab):
     """The frustum's picture (red over blue) seen from behind the camera, and the occupancy
     map seen from above with +y up: an obstacle at high y, low x is drawn top left."""
-    from app.ui.livemap import LiveView, camera_pose
+    from app.live.view import LiveView, camera_pose
     from inference.camera import CameraMount
     from maps.grid import OccupancyGrid
 

@@ -16,7 +16,7 @@ from tests.conftest import REALDATA, needs_shared
 
 
 def test_sim_robot_drives_a_coloured_path():
-    from app.ui.livemap import SimDrive
+    from app.live.sim_drive import SimDrive
 
     drive = SimDrive(seed=0, fps=10.0, camera=True)
     start = np.array(drive.pose[:2])
@@ -77,7 +77,7 @@ def test_path_and_depth_colours():
 @needs_shared
 def test_bag_replay_feeds_the_pipeline():
     """A real recorded bag (fiducials, colour + camera info) as the Live map's source."""
-    from app.ui.livemap import BagReplay
+    from app.live.bag_replay import BagReplay
 
     bag = REALDATA / "bags" / "fiducials" / "aruco_images.bag"
     if not bag.is_file():
@@ -96,8 +96,8 @@ def test_pipeline_switches_to_the_active_model(store):
     says so; before, it falls back to ground truth."""
     import torch
 
+    from app.live.sim_drive import SimDrive
     from app.pipeline import ModelDetections, store_detector_loader
-    from app.ui.livemap import SimDrive
     from inference.detection.builders import build_detector
     from inference.detection.checkpoint import save_checkpoint
 
@@ -142,7 +142,7 @@ def test_stixels_become_floor_obstacle_points_on_the_map():
     """The pipeline's stixel stage: without a stixels model, the simulator's ground-truth rows
     (labelled so), each turned through its depth into a map point at the obstacle's foot:
     on the floor, and on an occupied map cell or a hazard's disc."""
-    from app.ui.livemap import SimDrive
+    from app.live.sim_drive import SimDrive
 
     drive = SimDrive(seed=0, fps=10.0, camera=True)
     for _ in range(4):
@@ -156,7 +156,8 @@ def test_stixels_become_floor_obstacle_points_on_the_map():
     # what the Live map draws: the points as one point cloud in the real viser scene
     import viser
 
-    from app.ui.livemap import LiveScene, live_view
+    from app.live.view import live_view
+    from app.ui.live_scene import LiveScene
 
     view = live_view(drive, [drive.pose[:2]], res)
     np.testing.assert_allclose(view.obstacle_xyz, pts, atol=1e-5)
@@ -164,7 +165,7 @@ def test_stixels_become_floor_obstacle_points_on_the_map():
     try:
         live = LiveScene(server.scene)
         live.update(view)
-        node = live.h["obstacles"]
+        node = live.h.obstacles
         assert node.visible and node.name == sn.LIVE_STIXELS
         np.testing.assert_allclose(node.points, pts, atol=0.02)  # viser keeps points as float16
         view.obstacle_xyz = np.zeros((0, 3), np.float32)
@@ -207,7 +208,7 @@ def test_pipeline_runs_the_active_stixel_model_with_its_depth(store):
     depth, mount and intrinsics) and says so; its rows are the model's on that frame."""
     import torch
 
-    from app.ui.livemap import SimDrive
+    from app.live.sim_drive import SimDrive
     from inference.depth import to_metres
     from inference.stixels.data import sensor_depth_m
     from inference.stixels.model import predict_rows
@@ -248,8 +249,8 @@ def test_a_floor_model_on_a_guessed_mount_or_a_broken_checkpoint_says_so(store, 
     checkpoint that cannot be loaded is reported on every frame (and retried), while the
     frame's ground-truth rows, where there are any, still reach the map."""
 
+    from app.live.sim_drive import SimDrive
     from app.pipeline import Frame, FramePipeline
-    from app.ui.livemap import SimDrive
 
     net = _floor_model()
     path = _save_stixel_model(net, Path(store.media_dir) / "models" / "floor.pt")

@@ -70,8 +70,10 @@ def _stixels() -> Any:
 def _frames(min_size: int | None, warm: int, n: int) -> dict:
     import viser
 
+    from app.live.sim_drive import SimDrive
+    from app.live.view import live_view
     from app.pipeline import ModelDetections, Stixels
-    from app.ui.livemap import LiveScene, SimDrive, live_view
+    from app.ui.live_scene import LiveScene
 
     predict, _ = _detector(min_size)
     stix = _stixels()

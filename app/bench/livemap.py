@@ -70,7 +70,7 @@ def _grid():
 
 
 def _views(n: int, n_path: int = 5000, n_haz: int = 500):
-    from app.ui.livemap import LiveView
+    from app.live.view import LiveView
 
     rng = np.random.default_rng(0)
     t = np.linspace(0, 6 * np.pi, n_path)
@@ -135,7 +135,7 @@ def _annotate_next(server, client, n_images: int) -> float:
 def run(full: bool = False) -> dict:
     import viser
 
-    from app.ui.livemap import LiveScene
+    from app.ui.live_scene import LiveScene
 
     n_inc, n_base, n_img = (400, 40, 60) if full else (60, 8, 12)
     server = viser.ViserServer(host="127.0.0.1", port=8790, verbose=False)
