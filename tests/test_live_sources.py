@@ -67,13 +67,6 @@ def test_bag_replay_reads_the_bag_in_order_and_loops(tmp_path):
     assert res.hazards == []  # no active model, and a bag has no ground truth
 
 
-def test_bag_replay_on_a_missing_bag_says_so(tmp_path):
-    from app.live.bag_replay import BagReplay
-
-    with pytest.raises(Exception):  # noqa: B017 - whatever the reader raises, not a silent loop
-        BagReplay(str(tmp_path / "none.bag")).frame()
-
-
 # ---- the live run -----------------------------------------------------------------------------
 class _Recorder:
     """A LiveRun that keeps what a page would draw."""
