@@ -51,6 +51,7 @@ def test_bag_replay_reads_the_bag_in_order_and_loops(tmp_path):
     spec = BagSpec(frames=4, hz=10.0)
     replay = BagReplay(str(write_bag(tmp_path / "r.bag", spec)))
     assert replay.grid.data.shape == (400, 400) and not replay.grid.data.any()  # an empty floor
+    replay.speed = 1e-3  # a slow playback clock: no frame is due to drop on a busy machine
     frames = [replay.frame() for _ in range(6)]
     for k, f in enumerate(frames):
         i = k % 4  # the 5th frame is the first again: the replay loops
