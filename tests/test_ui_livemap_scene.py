@@ -109,3 +109,31 @@ def test_live_map_draws_a_bag_and_a_click_sets_the_goal(server, tmp_path):
     finally:
         live.stop()
         app.stores.close()
+
+
+def test_simulated_world_meshes_lie_on_the_map(server):
+    """The Live map's 3D view shows the simulated world's walls and objects, in the map's
+    metres: the glTF it sends holds the walls cut to 1.2 m, and their footprint is the map's."""
+    import io
+
+    import trimesh
+
+    from app.live.sim_drive import SimDrive
+    from app.ui.live_scene import LIVE_WORLD, LiveScene
+
+    drive = SimDrive(seed=0)
+    scene = LiveScene(server.scene)
+    scene.set_map(drive.grid)
+    scene.set_world(drive.world, drive.colours)
+    assert scene.world_handle is not None and scene.world_handle.name == LIVE_WORLD
+    loaded = trimesh.load(io.BytesIO(scene.world_glb), file_type="glb")
+    names = set(loaded.geometry)
+    assert any("wall" in n for n in names), names
+    walls = next(g for n, g in loaded.geometry.items() if "wall" in n)
+    assert walls.bounds[1][2] == pytest.approx(1.2, abs=1e-6)
+    g = drive.grid
+    occ = np.argwhere(g.data > 50)
+    xs = g.origin[0] + (occ[:, 1] + 0.5) * g.resolution
+    ys = g.origin[1] + (occ[:, 0] + 0.5) * g.resolution
+    assert walls.bounds[0][0] == pytest.approx(xs.min(), abs=3 * g.resolution)
+    assert walls.bounds[1][1] == pytest.approx(ys.max(), abs=3 * g.resolution)

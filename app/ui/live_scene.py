@@ -45,6 +45,9 @@ class LiveHandles:
     frustum: viser.CameraFrustumHandle
 
 
+LIVE_WORLD = "/live/world"  # the simulated world's meshes (a bag or robot has none)
+
+
 class LiveScene:
     """The Live map's scene nodes and how they change (shared scene: every browser sees it)."""
 
@@ -54,6 +57,8 @@ class LiveScene:
         self.grid: Any = None
         self.h: LiveHandles | None = None
         self.on_map_click: Callable[[Any], None] | None = None
+        self.world_handle: viser.GlbHandle | None = None
+        self.world_glb = b""  # what was sent, kept for the tests that read it back
 
     def set_map(self, grid: Any) -> None:
         """Send the occupancy texture once (re-sent only when the map itself changes)."""
@@ -69,6 +74,19 @@ class LiveScene:
         )
         if self.on_map_click is not None:
             self.map_handle.on_click(self.on_map_click)
+
+    def set_world(self, world: Any, colours: dict[str, tuple[int, int, int]]) -> None:
+        """The simulated world's walls, stairs and furniture around the hazard points.
+
+        Sent once per world as one binary glTF. No floor (the map picture lies at z = 0) and
+        walls cut to 1.2 m so the map and robot stay visible from an angle. Meshes carry no
+        click handler, so a click on the map still reaches it through them.
+        """
+        from maps.sim.meshes import world_glb
+
+        self.world_glb = world_glb(world, floor=False, wall_height=1.2, class_colours=colours)
+        self.world_handle = self.scene.add_glb(LIVE_WORLD, self.world_glb,
+                                               cast_shadow=False, receive_shadow=False)
 
     def _build(self, v: LiveView) -> LiveHandles:
         s = self.scene

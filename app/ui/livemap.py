@@ -36,6 +36,9 @@ class LiveMap(LiveRun):
 
     def on_source(self, drive: Any) -> None:
         self.scene.set_map(drive.grid)
+        world = getattr(drive, "world", None)  # the simulated drive only
+        if world is not None:
+            self.scene.set_world(world, drive.colours)
 
     def show(self, res: Any) -> None:
         with self.server.atomic():
