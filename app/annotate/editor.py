@@ -1,0 +1,586 @@
+"""The Annotate page's editing as a plain state machine, with no viser in it.
+
+An `Editor` holds one annotator's view of one image: its boxes as the store last gave them,
+the selection, a pending two-click corner or a drag (new box, corner resize, whole-box move),
+the undo/redo stacks, the tool and mode, the class for new boxes, and the image's stixels.
+Every edit goes to the store at once with the version the editor last saw; a stale version
+(another browser, a job or the CLI changed the box first) is a conflict: the editor takes the
+store's newest boxes and says so in the `Update` it returns. Each call returns an `Update`
+naming what changed (`Dirty` flags), so the page redraws only that, plus any notice for the
+user. The page (app/ui/annotate.py) maps browser events to these calls and draws the state;
+unit tests (tests/test_annotate_edit.py) drive the same calls against a real store.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import itertools
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from labeling.errors import NotFound, VersionConflict
+
+STRIPE = 20  # px: stixel stripe width
+MIN_BOX_PX = 2.0  # a new box narrower or lower than this is refused
+CORNER_GRAB_PX = 12.0  # a drag starting this close to a corner of the selection resizes it
+TOOLS = ("Draw", "Select")
+MODES = ("Boxes", "Stixels")
+COORDS = ("x1", "y1", "x2", "y2")
+# what an undo keeps of a box: everything add_box can write back, so undoing a delete
+# restores the same box data (the store may give it a new id)
+SNAPSHOT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review", "source",
+                   "score", "author")
+# what an edit may change (through update_box)
+EDIT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review")
+
+
+class Dirty(enum.Flag):
+    """What a call changed, for the page to redraw."""
+
+    NONE = 0
+    IMAGE = enum.auto()  # another image (or the same one reloaded): redraw everything
+    BOXES = enum.auto()  # the boxes (list, geometry, classes)
+    SELECTION = enum.auto()
+    PENDING = enum.auto()  # the rubber band of a two-click box or a drag
+    STIXELS = enum.auto()
+    CLASS = enum.auto()  # the class new boxes get (`draw_class`)
+
+
+EVERYTHING = Dirty.IMAGE | Dirty.BOXES | Dirty.SELECTION | Dirty.PENDING | Dirty.STIXELS \
+    | Dirty.CLASS
+
+
+@dataclass(frozen=True)
+class Update:
+    """The result of one editor call. `notice` is (title, text) when the call did nothing the
+    user asked for (box too small, nothing selected); `conflict` is the store's sentence when
+    someone else changed the row first (the editor has already taken the newest rows)."""
+
+    dirty: Dirty = Dirty.NONE
+    notice: tuple[str, str] | None = None
+    conflict: str | None = None
+    box: dict | None = None  # the box made or changed, if one was
+
+    def __or__(self, other: Update) -> Update:
+        return Update(self.dirty | other.dirty, other.notice or self.notice,
+                      other.conflict or self.conflict, other.box or self.box)
+
+
+NOTHING = Update()
+
+
+@dataclass
+class Edit:
+    """One undoable box edit: box `key` went from `before` to `after` (snapshots of
+    SNAPSHOT_FIELDS; None = the box absent). The key stays with a box across undo/redo of its
+    deletion, when the store gives it a new id."""
+
+    key: int
+    before: dict | None
+    after: dict | None
+
+
+@dataclass
+class Drag:
+    """A drag in progress: a new box from `start`, a corner of `box` (0..3 clockwise from the
+    top left), or the whole `box` moved by end - start."""
+
+    mode: str  # "new" | "corner" | "move"
+    start: tuple[float, float]
+    end: tuple[float, float]
+    box: dict | None = None
+    corner: int = 0
+
+
+# ---- store reads ---------------------------------------------------------------------------
+def load_boxes(store: Any, image_id: int) -> list[dict]:
+    """The boxes the page edits, in id order: human ones and model ones not rejected."""
+    out = []
+    for b in store.boxes(image_id):
+        d = dict(b)
+        if str(d.get("source", "human")).startswith("model:") and d.get("review") == "rejected":
+            continue
+        out.append(d)
+    return out
+
+
+def load_stixels(store: Any, image_id: int, n: int, source: str = "human"
+                 ) -> tuple[list[int | None], dict[int, int]]:
+    """Per-stripe obstacle rows (None = free or not labelled) and each stripe's version."""
+    rows: list[int | None] = [None] * n
+    versions: dict[int, int] = {}
+    for r in store.stixel_rows(image_id, source):
+        s = int(r["stripe"])
+        if 0 <= s < n:
+            rows[s] = None if r["row"] is None else int(r["row"])
+            versions[s] = int(r["version"])
+    return rows, versions
+
+
+def _row_id(row: Any) -> int | None:
+    if row is None:
+        return None
+    if isinstance(row, int):
+        return row
+    return int(row["id"])
+
+
+def snapshot(row: dict | None) -> dict | None:
+    return None if row is None else {k: row.get(k) for k in SNAPSHOT_FIELDS}
+
+
+def _resyncs_on_conflict(fn: Callable[..., Update]) -> Callable[..., Update]:
+    """An edit the store refuses as stale (or whose box is gone) becomes a conflict Update
+    after the editor has taken the store's newest boxes."""
+
+    @functools.wraps(fn)
+    def wrapper(self: Editor, *args: Any, **kwargs: Any) -> Update:
+        with self.lock:
+            try:
+                return fn(self, *args, **kwargs)
+            except (VersionConflict, NotFound) as e:
+                return self.sync(force=True) | Update(conflict=str(e))
+
+    return wrapper
+
+
+class Editor:
+    """One annotator's editing state for one image at a time (see the module docstring).
+
+    `author` is a name or a function giving it (the page's annotator can change after the
+    page is built). All calls are safe from several threads: the page's callbacks and the
+    server's refresh loop share `lock`."""
+
+    def __init__(self, store: Any, author: str | Callable[[], str] = "anonymous",
+                 class_names: Sequence[str] | None = None) -> None:
+        self.store = store
+        self._author = author
+        self.class_names = (list(class_names) if class_names is not None
+                            else [c["name"] for c in store.classes()])
+        self.draw_class = self.class_names[0] if self.class_names else ""
+        self.tool = "Draw"
+        self.mode = "Boxes"
+        self.image_id: int | None = None
+        self.width = 0
+        self.height = 0
+        self.boxes: list[dict] = []  # as the store last gave them, in id order
+        self.selected: int | None = None  # box id
+        self.first_corner: tuple[float, float] | None = None  # of a pending two-click box
+        self.drag: Drag | None = None
+        self.undo_stack: list[Edit] = []
+        self.redo_stack: list[Edit] = []
+        self.stixels: list[int | None] = []
+        self.stixel_versions: dict[int, int] = {}
+        self.model_stixels: list[int | None] = []
+        self.box_sig: tuple | None = None  # the store's box_signature when the editor agreed
+        self.lock = threading.RLock()
+        self._current: dict[int, dict | None] = {}  # edit key -> the box's row (None = absent)
+        self._key_of: dict[int, int] = {}  # box id -> edit key
+        self._keys = itertools.count(1)
+
+    # ---- queries ----------------------------------------------------------------------
+    @property
+    def author(self) -> str:
+        return self._author() if callable(self._author) else self._author
+
+    @property
+    def stripes(self) -> int:
+        return (self.width + STRIPE - 1) // STRIPE if self.width else 0
+
+    def selected_box(self) -> dict | None:
+        return next((b for b in self.boxes if b["id"] == self.selected), None)
+
+    def box_at(self, u: float, v: float) -> dict | None:
+        """The smallest box containing (u, v), or None."""
+        inside = [b for b in self.boxes if b["x1"] <= u <= b["x2"] and b["y1"] <= v <= b["y2"]]
+        if not inside:
+            return None
+        return min(inside, key=lambda b: (b["x2"] - b["x1"]) * (b["y2"] - b["y1"]))
+
+    def pending(self) -> tuple[float, float, float, float] | None:
+        """The rubber band to draw (x1, y1, x2, y2): a drag's box, a small mark at a first
+        corner, or None."""
+        if self.drag is not None:
+            return self._geometry(self.drag)
+        if self.first_corner is not None:
+            u, v = self.first_corner
+            return u - 2, v - 2, u + 2, v + 2
+        return None
+
+    # ---- images -----------------------------------------------------------------------
+    def open(self, image_id: int) -> Update:
+        """Show an image: its boxes (and stixels in stixel mode), empty undo history.
+        NotFound for a missing image, with nothing changed."""
+        meta = self.store.image(int(image_id))
+        with self.lock:
+            self.image_id = int(image_id)
+            self.width, self.height = int(meta["width"]), int(meta["height"])
+            self.selected, self.first_corner, self.drag = None, None, None
+            self.undo_stack.clear()
+            self.redo_stack.clear()
+            self._load_boxes()
+            self.stixels, self.stixel_versions, self.model_stixels = [], {}, []
+            if self.mode == "Stixels":
+                self._load_stixels()
+        return Update(EVERYTHING)
+
+    def step(self, direction: int, **filters: Any) -> Update:
+        """The next (direction > 0) or previous image matching the filters (the first one
+        when none is open yet)."""
+        store = self.store
+        cur = self.image_id
+        if cur is None:
+            rows = store.list_images(limit=1, **filters)
+            target = _row_id(rows[0]) if rows else None
+        elif direction > 0:
+            target = _row_id(store.next_image(cur, **filters))
+        else:
+            target = _row_id(store.prev_image(cur, **filters))
+        if target is None:
+            return Update(notice=("No more images",
+                                  "No image in that direction matches the filters."))
+        return self.open(target)
+
+    def reload(self) -> Update:
+        return NOTHING if self.image_id is None else self.open(self.image_id)
+
+    def sync(self, force: bool = False) -> Update:
+        """Take others' edits of this image (another browser, a job, the CLI) without losing
+        this editor's own state: the selection is kept while its box exists, the undo history
+        is kept (it replays onto the newest versions). Skipped during a drag unless forced;
+        a cheap signature read when nothing changed."""
+        with self.lock:
+            if self.image_id is None or (self.drag is not None and not force):
+                return NOTHING
+            sig = self.store.box_signature(self.image_id)
+            if sig == self.box_sig and not force:
+                return NOTHING
+            self.box_sig = sig
+            boxes = load_boxes(self.store, self.image_id)
+            by_id = {int(b["id"]): b for b in boxes}
+            for box_id, key in list(self._key_of.items()):
+                self._current[key] = by_id.get(box_id)
+                if box_id not in by_id:
+                    del self._key_of[box_id]
+            for box_id, b in by_id.items():
+                if box_id not in self._key_of:
+                    key = next(self._keys)
+                    self._current[key], self._key_of[box_id] = b, key
+            self.boxes = boxes
+            if self.selected is not None and int(self.selected) not in by_id:
+                self.selected = None
+            return Update(Dirty.BOXES | Dirty.SELECTION)
+
+    def _load_boxes(self) -> None:
+        self.box_sig = self.store.box_signature(self.image_id)
+        self.boxes = load_boxes(self.store, self.image_id)
+        self._current.clear()
+        self._key_of.clear()
+        for b in self.boxes:
+            key = next(self._keys)
+            self._current[key], self._key_of[int(b["id"])] = b, key
+
+    # ---- tool, mode, selection, class -------------------------------------------------
+    def set_tool(self, tool: str) -> Update:
+        if tool not in TOOLS:
+            raise ValueError(f"tool must be one of {', '.join(TOOLS)}, not {tool!r}")
+        self.tool, self.first_corner = tool, None
+        return Update(Dirty.PENDING)
+
+    def set_mode(self, mode: str) -> Update:
+        """Boxes or Stixels; entering stixel mode reads the image's stixels again."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
+        with self.lock:
+            self.mode, self.first_corner, self.drag = mode, None, None
+            if mode == "Stixels" and self.image_id is not None:
+                self._load_stixels()
+        return Update(Dirty.STIXELS | Dirty.PENDING)
+
+    def select(self, box_id: int | None) -> Update:
+        """Select a box (None: nothing); the class for new boxes follows the selection."""
+        ids = {int(b["id"]) for b in self.boxes}
+        self.selected = int(box_id) if box_id is not None and int(box_id) in ids else None
+        sel = self.selected_box()
+        if sel is not None and sel["class_name"] in self.class_names:
+            self.draw_class = sel["class_name"]
+        return Update(Dirty.SELECTION | Dirty.CLASS)
+
+    @_resyncs_on_conflict
+    def set_class(self, name: str) -> Update:
+        """The class for new boxes; a selected box of another class changes to it."""
+        if name not in self.class_names:
+            return NOTHING
+        self.draw_class = name
+        sel = self.selected_box()
+        if sel is not None and sel["class_name"] != name:
+            return Update(Dirty.CLASS) | self.change_box(sel["id"], class_name=name)
+        return Update(Dirty.CLASS)
+
+    def set_class_index(self, index: int) -> Update:
+        """Hotkeys 1..9: the index-th class."""
+        if 0 <= index < len(self.class_names):
+            return self.set_class(self.class_names[index])
+        return NOTHING
+
+    @_resyncs_on_conflict
+    def set_occlusion(self, level: str) -> Update:
+        sel = self.selected_box()
+        if sel is None:
+            return Update(notice=("Nothing selected", "Select a box first."))
+        return self.change_box(sel["id"], occlusion=level)
+
+    # ---- pointer ----------------------------------------------------------------------
+    def _clip(self, u: float, v: float) -> tuple[float, float]:
+        return (float(min(max(u, 0.0), self.width)), float(min(max(v, 0.0), self.height)))
+
+    def click(self, u: float, v: float, shift: bool = False) -> Update:
+        """A click at image pixel (u, v): in stixel mode it sets the stripe's obstacle row
+        (shift: marks it free); with Select it selects the box under it; with Draw the first
+        click marks a corner and the second makes the box."""
+        if self.image_id is None:
+            return NOTHING
+        u, v = self._clip(u, v)
+        if self.mode == "Stixels":
+            return self.set_stixel(int(u // STRIPE), None if shift else int(round(v)))
+        if self.tool == "Select":
+            hit = self.box_at(u, v)
+            return self.select(hit["id"] if hit else None)
+        if self.first_corner is None:
+            self.first_corner = (u, v)
+            return Update(Dirty.PENDING)
+        (u0, v0), self.first_corner = self.first_corner, None
+        return Update(Dirty.PENDING) | self.create_box(u0, v0, u, v)
+
+    def drag_start(self, u: float, v: float) -> Update:
+        """A drag begins at (u, v): a new box with Draw; with Select a corner of the selected
+        (or clicked) box when it starts near one, else the whole box when inside it."""
+        if self.image_id is None or self.mode == "Stixels":
+            return NOTHING
+        start = self._clip(u, v)
+        self.first_corner, self.drag = None, None
+        if self.tool == "Draw":
+            self.drag = Drag("new", start, start)
+            return Update(Dirty.PENDING)
+        up = Update(Dirty.PENDING)
+        sel = self.selected_box() or self.box_at(*start)
+        if sel is None:
+            return up
+        if sel["id"] != self.selected:
+            up = up | self.select(sel["id"])
+        corners = [(sel["x1"], sel["y1"]), (sel["x2"], sel["y1"]), (sel["x2"], sel["y2"]),
+                   (sel["x1"], sel["y2"])]
+        d = [((start[0] - cu) ** 2 + (start[1] - cv) ** 2) ** 0.5 for cu, cv in corners]
+        i = min(range(4), key=d.__getitem__)
+        if d[i] <= CORNER_GRAB_PX:
+            self.drag = Drag("corner", start, start, box=dict(sel), corner=i)
+        elif sel["x1"] <= start[0] <= sel["x2"] and sel["y1"] <= start[1] <= sel["y2"]:
+            self.drag = Drag("move", start, start, box=dict(sel))
+        return up
+
+    def drag_move(self, u: float, v: float) -> Update:
+        if self.drag is None:
+            return NOTHING
+        self.drag.end = self._clip(u, v)
+        return Update(Dirty.PENDING)
+
+    def drag_end(self, u: float, v: float) -> Update:
+        """The drag ends at (u, v): the new box is made, or the box resized or moved."""
+        if self.drag is None:
+            return NOTHING
+        self.drag.end = self._clip(u, v)
+        drag, self.drag = self.drag, None
+        x1, y1, x2, y2 = self._geometry(drag)
+        if drag.mode == "new":
+            return Update(Dirty.PENDING) | self.create_box(x1, y1, x2, y2)
+        assert drag.box is not None
+        return Update(Dirty.PENDING) | self.change_box(drag.box["id"], x1=x1, y1=y1, x2=x2,
+                                                       y2=y2)
+
+    def drag_cancel(self) -> Update:
+        self.drag = None
+        return Update(Dirty.PENDING)
+
+    def _geometry(self, drag: Drag) -> tuple[float, float, float, float]:
+        (u0, v0), (u1, v1) = drag.start, drag.end
+        if drag.mode == "new":
+            return min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)
+        b = drag.box
+        assert b is not None
+        if drag.mode == "move":
+            du = min(max(u1 - u0, -b["x1"]), self.width - b["x2"])
+            dv = min(max(v1 - v0, -b["y1"]), self.height - b["y2"])
+            return b["x1"] + du, b["y1"] + dv, b["x2"] + du, b["y2"] + dv
+        xs, ys = [b["x1"], b["x2"]], [b["y1"], b["y2"]]
+        xs[0 if drag.corner in (0, 3) else 1] = u1
+        ys[0 if drag.corner in (0, 1) else 1] = v1
+        return min(xs), min(ys), max(xs), max(ys)
+
+    # ---- edits (each saved at once, undoable) -------------------------------------------
+    @_resyncs_on_conflict
+    def create_box(self, x1: float, y1: float, x2: float, y2: float,
+                   class_name: str | None = None) -> Update:
+        """A new human box of `class_name` (default: the draw class), selected."""
+        x1, x2 = sorted((float(x1), float(x2)))
+        y1, y2 = sorted((float(y1), float(y2)))
+        if x2 - x1 < MIN_BOX_PX or y2 - y1 < MIN_BOX_PX:
+            return Update(notice=("Box too small",
+                                  f"Draw a box at least {MIN_BOX_PX:g} px wide and high."))
+        target = {"class_name": class_name or self.draw_class, "x1": round(x1, 1),
+                  "y1": round(y1, 1), "x2": round(x2, 1), "y2": round(y2, 1),
+                  "occlusion": "unknown", "occlusion_fraction": None, "review": "unreviewed",
+                  "source": "human", "score": None, "author": self.author}
+        key = next(self._keys)
+        self._current[key] = None
+        new = self._transition(key, target, EDIT_FIELDS)
+        self._record(key, None, snapshot(new))
+        self.selected = new["id"] if new else None
+        return Update(Dirty.BOXES | Dirty.SELECTION, box=new)
+
+    @_resyncs_on_conflict
+    def change_box(self, box_id: int, **changes: Any) -> Update:
+        """Change fields of a box (EDIT_FIELDS: class, coordinates, occlusion, review)."""
+        bad = set(changes) - set(EDIT_FIELDS)
+        if bad:
+            raise ValueError(f"cannot change box field(s) {', '.join(sorted(bad))}")
+        key = self._key_of.get(int(box_id))
+        if key is None:
+            return Update(notice=("No such box", f"Box {box_id} is not on this image."))
+        before = snapshot(self._current[key])
+        assert before is not None
+        target = dict(before)
+        target.update({k: (round(float(v), 1) if k in COORDS else v) for k, v in changes.items()})
+        if target == before:
+            return NOTHING
+        new = self._transition(key, target, EDIT_FIELDS)
+        self._record(key, before, snapshot(new))
+        return Update(Dirty.BOXES | Dirty.SELECTION, box=new)
+
+    @_resyncs_on_conflict
+    def delete_box(self, box_id: int) -> Update:
+        key = self._key_of.get(int(box_id))
+        if key is None:
+            return Update(notice=("No such box", f"Box {box_id} is not on this image."))
+        before = snapshot(self._current[key])
+        self._transition(key, None, ())
+        self._record(key, before, None)
+        if self.selected == int(box_id):
+            self.selected = None
+        return Update(Dirty.BOXES | Dirty.SELECTION)
+
+    def delete_selected(self) -> Update:
+        sel = self.selected_box()
+        if sel is None:
+            return Update(notice=("Nothing selected", "Select a box first."))
+        return self.delete_box(sel["id"])
+
+    @_resyncs_on_conflict
+    def undo(self) -> Update:
+        return self._replay(self.undo_stack, self.redo_stack, undo=True)
+
+    @_resyncs_on_conflict
+    def redo(self) -> Update:
+        return self._replay(self.redo_stack, self.undo_stack, undo=False)
+
+    def _replay(self, source: list[Edit], sink: list[Edit], undo: bool) -> Update:
+        if not source:
+            return Update(notice=("Nothing to " + ("undo" if undo else "redo"), ""))
+        edit = source[-1]
+        target = edit.before if undo else edit.after
+        # only the fields this edit changed: a field someone else changed since stays theirs
+        fields = ([k for k in EDIT_FIELDS if edit.before[k] != edit.after[k]]
+                  if edit.before is not None and edit.after is not None else EDIT_FIELDS)
+        new = self._transition(edit.key, target, fields)
+        source.pop()
+        sink.append(edit)
+        self.selected = new["id"] if new else None
+        return Update(Dirty.BOXES | Dirty.SELECTION, box=new)
+
+    def _record(self, key: int, before: dict | None, after: dict | None) -> None:
+        self.undo_stack.append(Edit(key=key, before=before, after=after))
+        self.redo_stack.clear()
+
+    def _transition(self, key: int, target: dict | None, fields: Sequence[str]) -> dict | None:
+        """Move box `key` from its row as last seen to `target` (None = absent): add it,
+        delete it, or update `fields`, each with the version last seen. Returns the new row."""
+        with self.lock:
+            store = self.store
+            cur = self._current.get(key)
+            if cur is None and target is None:
+                return None
+            if cur is None:
+                assert target is not None
+                box_id = store.add_box(
+                    self.image_id, target["class_name"], target["x1"], target["y1"],
+                    target["x2"], target["y2"], source=target.get("source") or "human",
+                    score=target.get("score"), occlusion=target.get("occlusion") or "unknown",
+                    occlusion_fraction=target.get("occlusion_fraction"),
+                    review=target.get("review") or "unreviewed",
+                    author=target.get("author") or self.author)
+                new: dict | None = dict(store.box(box_id))
+            elif target is None:
+                store.delete_box(int(cur["id"]), int(cur["version"]))
+                new = None
+            else:
+                changes = {k: target[k] for k in fields if cur.get(k) != target[k]}
+                if not changes:
+                    return cur
+                new = dict(store.update_box(int(cur["id"]), int(cur["version"]),
+                                            author=self.author, **changes))
+            self._current[key] = new
+            if cur is not None:
+                self._key_of.pop(int(cur["id"]), None)
+                self.boxes = [b for b in self.boxes if b["id"] != cur["id"]]
+            if new is not None:
+                self._key_of[int(new["id"])] = key
+                self.boxes = sorted([*self.boxes, new], key=lambda b: b["id"])
+            self._shift_signature(cur, new)
+            return new
+
+    def _shift_signature(self, old: dict | None, new: dict | None) -> None:
+        """Move `box_sig` by this editor's own write only (count, sum of ids, sum of versions):
+        anyone else's write since the last sync still shows as a difference at the next one."""
+        if self.box_sig is None:
+            return
+        n, ids, versions = self.box_sig
+        for row, sign in ((old, -1), (new, +1)):
+            if row is not None:
+                n, ids, versions = n + sign, ids + sign * int(row["id"]), \
+                    versions + sign * int(row["version"])
+        self.box_sig = (n, ids, versions)
+
+    # ---- stixels ----------------------------------------------------------------------
+    def _load_stixels(self) -> None:
+        n = self.stripes
+        self.stixels, self.stixel_versions = load_stixels(self.store, self.image_id, n)
+        self.model_stixels = [None] * n
+        active = self.store.active_model("stixels")
+        if active:
+            rows, _ = load_stixels(self.store, self.image_id, n, source=f"model:{active['id']}")
+            if any(r is not None for r in rows):
+                self.model_stixels = rows
+
+    def set_stixel(self, stripe: int, row: int | None) -> Update:
+        """One stripe's obstacle row (None: free), saved with the version this editor saw
+        (0 = not labelled yet); a stale one is a conflict and the stixels are read again."""
+        with self.lock:
+            if self.image_id is None or not 0 <= stripe < self.stripes:
+                return NOTHING
+            if len(self.stixels) != self.stripes:
+                self._load_stixels()
+            if row is not None:
+                row = int(min(max(row, 0), self.height - 1))
+            seen = self.stixel_versions.get(stripe, 0)
+            try:
+                version = self.store.set_stixel(self.image_id, stripe, row,
+                                                expected_version=seen, author=self.author,
+                                                stripe_width=STRIPE)
+            except VersionConflict as e:
+                self._load_stixels()
+                return Update(Dirty.STIXELS, conflict=str(e))
+            self.stixel_versions[stripe] = version
+            self.stixels[stripe] = row
+            return Update(Dirty.STIXELS)
