@@ -108,7 +108,7 @@ def test_select_then_drag_a_corner_moves_it(ui, tab):
     assert abs(moved["x2"] - (target["x2"] + 25)) <= 2 and abs(moved["y2"] - (target["y2"] + 30)) <= 2
     assert (moved["x1"], moved["y1"]) == (target["x1"], target["y1"])
     page.get_by_role("button", name="Draw").click()
-    wait_until(lambda: cs.pages["annotate"].gui["tool"].value == "Draw", what="draw tool")
+    wait_until(lambda: cs.pages.annotate.gui.tool.value == "Draw", what="draw tool")
 
 
 def test_drag_makes_a_box_and_undo_removes_it(ui, tab):
@@ -140,8 +140,8 @@ def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
     store = ui.ui.state.store
     page2, cid2, cs2 = ui.connect(browser, name="bob", isolated=True)
     wait_until(lambda: cs2.annotate.image_id == 1, what="second client on image 1")
-    ann1 = ui.ui.state.clients[cid].pages["annotate"]
-    ann2 = ui.ui.state.clients[cid2].pages["annotate"]
+    ann1 = ui.ui.state.clients[cid].pages.annotate
+    ann2 = ui.ui.state.clients[cid2].pages.annotate
     seed = next(b for b in store.boxes(1) if b["author"] == "seed")
     # Both browsers see the seed box at its current version; alice moves it first.
     ann1.select(seed["id"])
@@ -151,14 +151,14 @@ def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
     # race inside that period: bob's page has not polled since alice's edit.
     with ann2.lock:
         ann1.change_box(seed["id"], x1=25.0)
-        ann2.box_sig = store.box_signature(1)
+        ann2.editor.box_sig = store.box_signature(1)
     assert store.box(seed["id"])["version"] == seed["version"] + 1
     # Bob deletes it with the version he saw, through his browser's Delete button.
     page2.get_by_role("button", name="Delete box").click()
     page2.get_by_text("Conflict").first.wait_for(timeout=30_000)
     assert store.box(seed["id"])["x1"] == 25.0  # alice's edit kept, not silently overwritten
     wait_until(lambda: any(b["id"] == seed["id"] and b["version"] == seed["version"] + 1
-                           for b in ann2.ann.boxes), what="bob's page reloaded")
+                           for b in ann2.editor.boxes), what="bob's page reloaded")
     screenshot(page2, "annotate_conflict")
 
 
@@ -166,12 +166,12 @@ def test_review_shows_the_run_and_accept_adds_a_human_box(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
     page.get_by_role("tab", name="Review").click()
-    review = cs.pages["review"]
+    review = cs.pages.review
     wait_until(lambda: review.rv.run_id is not None and review.items, what="run opened")
     kinds = sorted(m["kind"] for m in review.items)
     assert kinds == ["fp", "tp"]
     fp = next(i for i, m in enumerate(review.items) if m["kind"] == "fp")
-    review.gui["item"].value = review._label(fp, review.items[fp])
+    review.gui.item.value = review._label(fp, review.items[fp])
     wait_until(lambda: review.rv.selected == fp, what="item selected")
     n = len(store.boxes(2, source="human"))
     page.get_by_role("button", name="Accept").click()
@@ -185,13 +185,13 @@ def test_review_shows_the_run_and_accept_adds_a_human_box(ui, tab):
 def test_stixel_mode_click_sets_a_stripe_row_and_shift_click_frees_it(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
-    ann = cs.pages["annotate"]
+    ann = cs.pages.annotate
     page.get_by_role("button", name="Show image").click()  # the Review test looked elsewhere
     wait_until(lambda: np.linalg.norm(np.asarray(ui.client(cid).camera.look_at)
                                       - sn.ANNOTATE_ORIGIN) < 20, what="camera on the image")
     page.wait_for_timeout(500)
-    ann.gui["mode"].value = "Stixels"
-    wait_until(lambda: ann.gui["mode"].value == "Stixels", what="stixel mode")
+    ann.gui.mode.value = "Stixels"
+    wait_until(lambda: ann.gui.mode.value == "Stixels", what="stixel mode")
     _click_pixel(ui, page, cid, 50, 300)  # stripe 2 (pixels 40..59)
     rows = wait_until(lambda: store.stixels(1), what="stixel saved")
     assert rows[2] is not None and abs(rows[2] - 300) <= 2
@@ -201,37 +201,37 @@ def test_stixel_mode_click_sets_a_stripe_row_and_shift_click_frees_it(ui, tab):
     page.mouse.click(x, y)
     page.keyboard.up("Shift")
     wait_until(lambda: store.stixels(1)[2] is None, what="stripe marked free")
-    ann.gui["mode"].value = "Boxes"
+    ann.gui.mode.value = "Boxes"
 
 
 def test_hotkeys_move_through_images_pick_a_class_and_undo(ui, tab):
     """Keys reach viser's command palette hotkeys from the page, not only the buttons."""
     page, cid, cs = tab
     store = ui.ui.state.store
-    ann = cs.pages["annotate"]
+    ann = cs.pages.annotate
     ann.show_image(1)
-    wait_until(lambda: ann.ann.image_id == 1, what="image 1")
+    wait_until(lambda: ann.editor.image_id == 1, what="image 1")
     page.get_by_role("tab", name="Annotate").click()  # focus on the page, not in a text field
     page.wait_for_timeout(500)
     cam0 = np.asarray(ui.client(cid).camera.position, float)
     page.keyboard.down("n")  # held as a person holds it: a camera key would slide the view
     page.wait_for_timeout(600)
     page.keyboard.up("n")
-    wait_until(lambda: ann.ann.image_id == 2, what="N: next image")
+    wait_until(lambda: ann.editor.image_id == 2, what="N: next image")
     page.keyboard.press("n")
-    wait_until(lambda: ann.ann.image_id == 3, what="N: next image again")
+    wait_until(lambda: ann.editor.image_id == 3, what="N: next image again")
     page.keyboard.press("p")
-    wait_until(lambda: ann.ann.image_id == 2, what="P: previous image")
+    wait_until(lambda: ann.editor.image_id == 2, what="P: previous image")
     page.wait_for_timeout(500)
     moved = np.linalg.norm(np.asarray(ui.client(cid).camera.position, float) - cam0)
     assert moved < 1e-3, f"the image keys moved the camera by {moved:.3f}"
     names = store.class_names()
     page.keyboard.press("3")
-    wait_until(lambda: ann.gui["class"].value == names[2], what="3: third class")
+    wait_until(lambda: ann.gui.box_class.value == names[2], what="3: third class")
     n = len(store.boxes(2))
-    ann.gui["tool"].value = "Draw"
+    ann.gui.tool.value = "Draw"
     _click_pixel(ui, page, cid, 30, 330)
-    wait_until(lambda: ann.ann.first_corner is not None, what="first corner")
+    wait_until(lambda: ann.editor.first_corner is not None, what="first corner")
     _click_pixel(ui, page, cid, 90, 420)
     new = wait_until(lambda: [b for b in store.boxes(2)][n:] or None, what="box drawn")
     assert new[0]["class_name"] == names[2]
@@ -254,21 +254,21 @@ def _patch(ui, page, cid, u, v):
 
 def test_depth_overlay_shows_the_frames_depth_and_hides_again(ui, tab):
     page, cid, cs = tab
-    ann = cs.pages["annotate"]
+    ann = cs.pages.annotate
     ann.show_image(2)
-    wait_until(lambda: ann.ann.image_id == 2, what="image 2")
+    wait_until(lambda: ann.editor.image_id == 2, what="image 2")
     page.get_by_role("button", name="Show image").click()
     page.wait_for_timeout(1500)
     before = _patch(ui, page, cid, 520, 420)  # plain grey, outside the noise patch
     page.get_by_text("Depth overlay").first.click()
-    wait_until(lambda: ann.gui["depth_on"].value and ann.depth is not None and ann.depth.visible,
+    wait_until(lambda: ann.gui.depth_on.value and ann.depth is not None and ann.depth.visible,
                what="depth overlay shown")
     on = wait_until(lambda: (lambda c: [c] if np.abs(c - before).max() > 12 else None)(
         _patch(ui, page, cid, 520, 420)), what="overlay drawn over the frame")[0]
     assert np.abs(on - before).max() > 12
     screenshot(page, "annotate_depth")
     page.get_by_text("Depth overlay").first.click()
-    wait_until(lambda: not ann.gui["depth_on"].value and not ann.depth.visible,
+    wait_until(lambda: not ann.gui.depth_on.value and not ann.depth.visible,
                what="depth overlay hidden")
     wait_until(lambda: np.abs(_patch(ui, page, cid, 520, 420) - before).max() < 6,
                what="frame drawn without the overlay again")
@@ -277,7 +277,7 @@ def test_depth_overlay_shows_the_frames_depth_and_hides_again(ui, tab):
 def test_review_error_type_filter_picked_in_the_page_narrows_the_items(ui, tab):
     page, _, cs = tab
     page.get_by_role("tab", name="Review").click()
-    review = cs.pages["review"]
+    review = cs.pages.review
     wait_until(lambda: review.rv.run_id is not None and review.rv.image_id == 2, what="run open")
     review.show_image(2)  # reread: the hotkey test drew a box here since the page last looked
     every = wait_until(lambda: sorted(m["kind"] for m in review.items), what="items listed")
@@ -286,7 +286,7 @@ def test_review_error_type_filter_picked_in_the_page_narrows_the_items(ui, tab):
         page.get_by_text("Filters", exact=True).first.click()  # the folder starts collapsed
     page.get_by_label("Error type").click()
     page.get_by_role("option", name="fp", exact=True).click()
-    wait_until(lambda: review.gui["error"].value == "fp", what="filter set in the page")
+    wait_until(lambda: review.gui.error.value == "fp", what="filter set in the page")
     wait_until(lambda: sorted(m["kind"] for m in review.items) == [k for k in every if k == "fp"],
                what="only false positives listed")
     page.get_by_label("Error type").click()

@@ -38,8 +38,8 @@ def browser(tmp_path_factory):
 @pytest.fixture(scope="module")
 def annotate(ui, browser):
     page, cid, cs = ui.connect(browser, name=None)
-    ann = cs.pages["annotate"]
-    wait_until(lambda: ann.ann.image_id == 1, what="first image")
+    ann = cs.pages.annotate
+    wait_until(lambda: ann.editor.image_id == 1, what="first image")
     shown: list[int] = []
     original = ann.show_image
 
@@ -63,9 +63,9 @@ def test_typing_does_nothing_until_enter(annotate):
     shown.clear()
     _type(page, "12")
     page.wait_for_timeout(1200)
-    assert shown == [] and ann.ann.image_id == 1, f"acted while typing: opened {shown}"
+    assert shown == [] and ann.editor.image_id == 1, f"acted while typing: opened {shown}"
     page.get_by_label("Image id").press("Enter")
-    wait_until(lambda: ann.ann.image_id == 12, what="Enter opens image 12")
+    wait_until(lambda: ann.editor.image_id == 12, what="Enter opens image 12")
     assert shown == [12]
 
 
@@ -77,7 +77,7 @@ def test_an_id_that_does_not_exist_opens_nothing_on_the_way(annotate):
     assert shown == [], f"opened {shown} while 9999 was typed"
     page.get_by_label("Image id").press("Enter")
     page.get_by_text("There is no image 9999.").wait_for(timeout=15_000)
-    assert ann.ann.image_id == 12
+    assert ann.editor.image_id == 12
     wait_until(lambda: page.get_by_label("Image id").input_value() == "12",
                what="the field shows the image that is open")
 
@@ -88,7 +88,7 @@ def test_a_fraction_is_refused_not_rounded(annotate):
     _type(page, "2.7")
     page.get_by_label("Image id").press("Enter")
     page.get_by_text("'2.7' is not an image id").wait_for(timeout=15_000)
-    assert shown == [] and ann.ann.image_id == 12
+    assert shown == [] and ann.editor.image_id == 12
 
 
 def test_leaving_the_field_commits_it(annotate):
@@ -98,5 +98,5 @@ def test_leaving_the_field_commits_it(annotate):
     page.wait_for_timeout(600)
     assert shown == []
     page.get_by_label("Image id").press("Tab")
-    wait_until(lambda: ann.ann.image_id == 5, what="blur opens image 5")
+    wait_until(lambda: ann.editor.image_id == 5, what="blur opens image 5")
     assert shown == [5]

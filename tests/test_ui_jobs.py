@@ -50,11 +50,11 @@ def _progress_values(page) -> list[float]:
 def test_job_from_form_runs_with_visible_progress(ui, browser):
     page, cid, cs = ui.connect(browser, name="carol")
     page.get_by_role("tab", name="Jobs").click()
-    jobs = cs.pages["jobs"]
-    jobs.kind.value = "sleep"
-    wait_until(lambda: jobs.folders["sleep"].visible, what="sleep form shown")
-    jobs.forms["sleep"]["steps"].value = 25
-    jobs.forms["sleep"]["step_s"].value = 0.12
+    jobs = cs.pages.jobs
+    jobs.gui.kind.value = "sleep"
+    wait_until(lambda: jobs.gui.folders["sleep"].visible, what="sleep form shown")
+    jobs.gui.forms["sleep"]["steps"].value = 25
+    jobs.gui.forms["sleep"]["step_s"].value = 0.12
     store = ui.ui.state.store
     n_before = len(store.jobs())
     page.get_by_role("button", name="Start job").click()
@@ -84,8 +84,8 @@ def test_cancel_and_retry_from_the_page(ui, browser):
     store = ui.ui.state.store
     jid = store.enqueue_job("sleep", {"steps": 200, "step_s": 0.05})
     wait_until(lambda: store.job(jid)["state"] == "running", what="long job running")
-    jobs = cs.pages["jobs"]
-    wait_until(lambda: jobs.rows[0].job_id == jid, what="row shows the job")
+    jobs = cs.pages.jobs
+    wait_until(lambda: jobs.gui.rows[0].job_id == jid, what="row shows the job")
     page.get_by_role("button", name="Cancel").first.click()
     wait_until(lambda: store.job(jid)["state"] == "cancelled", what="job cancelled")
     page.get_by_role("button", name="Retry").first.click()
@@ -96,14 +96,14 @@ def test_cancel_and_retry_from_the_page(ui, browser):
 def test_a_bad_form_value_becomes_a_notification_not_a_crash(ui, browser):
     page, cid, cs = ui.connect(browser, name="carol")
     page.get_by_role("tab", name="Jobs").click()
-    jobs = cs.pages["jobs"]
+    jobs = cs.pages.jobs
     store = ui.ui.state.store
     n = len(store.jobs(limit=1000))
-    jobs.extra.value = "{not json"
+    jobs.gui.extra.value = "{not json"
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("extra params are not JSON").first.wait_for(timeout=20_000)
     assert len(store.jobs(limit=1000)) == n  # nothing queued
-    jobs.extra.value = ""
+    jobs.gui.extra.value = ""
 
 
 def _input(page, handle):
@@ -112,55 +112,55 @@ def _input(page, handle):
 
 
 def _show_form(page, jobs, kind: str) -> None:
-    jobs.kind.value = kind
-    wait_until(lambda: jobs.folders[kind].visible, what=f"{kind} form shown")
-    _input(page, next(iter(jobs.forms[kind].values()))).first.wait_for(timeout=20_000)
+    jobs.gui.kind.value = kind
+    wait_until(lambda: jobs.gui.folders[kind].visible, what=f"{kind} form shown")
+    _input(page, next(iter(jobs.gui.forms[kind].values()))).first.wait_for(timeout=20_000)
 
 
 def test_number_fields_keep_the_decimals_their_meaning_needs(ui, browser):
     """A score threshold typed as 0.05 used to become 0 (one decimal, from the 0.5 default)."""
     page, cid, cs = ui.connect(browser, name="carol")
     page.get_by_role("tab", name="Jobs").click()
-    jobs = cs.pages["jobs"]
+    jobs = cs.pages.jobs
     _show_form(page, jobs, "detect")
-    thr = jobs.forms["detect"]["score_thresh"]
+    thr = jobs.gui.forms["detect"]["score_thresh"]
     box = _input(page, thr)
     box.fill("0.05")
     box.press("Tab")
     wait_until(lambda: thr.value == 0.05, what=f"score_thresh 0.05 (is {thr.value})")
     assert box.input_value() == "0.05"
     _show_form(page, jobs, "finetune")
-    budget = jobs.forms["finetune"]["budget_minutes"]
+    budget = jobs.gui.forms["finetune"]["budget_minutes"]
     box = _input(page, budget)
     box.fill("2.5")
     box.press("Tab")
     wait_until(lambda: budget.value == 2.5, what=f"budget 2.5 (is {budget.value})")
     assert (budget.step, budget.min) == (0.5, 0.5)
-    epochs = jobs.forms["finetune"]["epochs"]
+    epochs = jobs.gui.forms["finetune"]["epochs"]
     assert (epochs.step, epochs.min, epochs.max) == (1, 1, 1000)
 
 
 def test_a_refused_value_is_a_notification_naming_the_field_and_nothing_is_queued(ui, browser):
     page, cid, cs = ui.connect(browser, name="carol")
     page.get_by_role("tab", name="Jobs").click()
-    jobs = cs.pages["jobs"]
+    jobs = cs.pages.jobs
     store = ui.ui.state.store
     n = len(store.jobs(limit=1000))
     _show_form(page, jobs, "finetune")
-    jobs.extra.value = '{"epochs": -3}'
+    jobs.gui.extra.value = '{"epochs": -3}'
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("Job not queued").first.wait_for(timeout=20_000)
     page.get_by_text("finetune: field 'epochs' must be an integer in [1, 1000], got -3"
                      ).first.wait_for(timeout=20_000)
-    jobs.extra.value = '{"lr": 0}'
+    jobs.gui.extra.value = '{"lr": 0}'
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("finetune: field 'lr' must be a finite number in (0, 10], got 0"
                      ).first.wait_for(timeout=20_000)
-    jobs.extra.value = '{"epoch": 3}'
+    jobs.gui.extra.value = '{"epoch": 3}'
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("finetune: unknown field 'epoch'").first.wait_for(timeout=20_000)
     assert len(store.jobs(limit=1000)) == n  # nothing queued
-    jobs.extra.value = ""
+    jobs.gui.extra.value = ""
     screenshot(page, "jobs_refused")
 
 
@@ -169,11 +169,11 @@ def test_an_export_from_the_ui_writes_only_under_the_store_folder(ui, browser, t
     operator sees why) and queues one under the store's folder."""
     page, cid, cs = ui.connect(browser, name="carol")  # the name this browser remembers
     page.get_by_role("tab", name="Jobs").click()
-    jobs = cs.pages["jobs"]
+    jobs = cs.pages.jobs
     store = ui.ui.state.store
     n = len(store.jobs(limit=1000))
     _show_form(page, jobs, "export")
-    form = jobs.forms["export"]
+    form = jobs.gui.forms["export"]
     form["format"].value = "coco"
     outside = tmp_path / "not-the-store"
     form["out_dir"].value = str(outside)
@@ -212,12 +212,12 @@ def test_detect_job_from_the_form_and_its_run_opens_in_review(ui, browser):
     page.get_by_role("tab", name="Jobs").click()
     store = ui.ui.state.store
     mid = _tiny_detector(store)
-    jobs = cs.pages["jobs"]
-    jobs.kind.value = "detect"
-    wait_until(lambda: jobs.folders["detect"].visible, what="detect form shown")
-    jobs.forms["detect"]["model"].value = mid
-    jobs.forms["detect"]["score_thresh"].value = 0.0
-    jobs.extra.value = '{"batch_size": 1, "threads": 1}'
+    jobs = cs.pages.jobs
+    jobs.gui.kind.value = "detect"
+    wait_until(lambda: jobs.gui.folders["detect"].visible, what="detect form shown")
+    jobs.gui.forms["detect"]["model"].value = mid
+    jobs.gui.forms["detect"]["score_thresh"].value = 0.0
+    jobs.gui.extra.value = '{"batch_size": 1, "threads": 1}'
     page.get_by_role("button", name="Start job").click()
     job = wait_until(lambda: store.jobs()[0]["kind"] == "detect" and store.jobs()[0],
                      what="detect job queued")
@@ -227,8 +227,8 @@ def test_detect_job_from_the_form_and_its_run_opens_in_review(ui, browser):
     seen = jobs.seen_progress.get(job["id"], [])
     assert any(0.0 < p < 1.0 for p in seen), f"progress never moved: {seen}"
     run_id = done["result"]["run_id"]
-    wait_until(lambda: jobs.rows[0].job_id == job["id"] and jobs.rows[0].shown[1] == "done",
+    wait_until(lambda: jobs.gui.rows[0].job_id == job["id"] and jobs.gui.rows[0].shown[1] == "done",
                what="row shows done")
     page.get_by_role("button", name="Result").first.click()
-    wait_until(lambda: cs.review.run_id == run_id, what="run opened in Review")
-    jobs.extra.value = ""
+    wait_until(lambda: cs.pages.review.rv.run_id == run_id, what="run opened in Review")
+    jobs.gui.extra.value = ""

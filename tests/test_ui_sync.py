@@ -65,7 +65,7 @@ def tabs(ui, browser):
 def _select(review, kind: str, class_name: str | None = None) -> dict:
     i = next(i for i, m in enumerate(review.items) if m["kind"] == kind
              and (class_name is None or (m["det"] or m["gt"])["class_name"] == class_name))
-    review.gui["item"].value = review._label(i, review.items[i])
+    review.gui.item.value = review._label(i, review.items[i])
     wait_until(lambda: review.rv.selected == i, what=f"{kind} item selected")
     return review.items[i]
 
@@ -76,7 +76,7 @@ def _human(store, image_id: int = 1) -> list[dict]:
 
 def _open_review(page, cs):
     page.get_by_role("tab", name="Review").click()
-    review = cs.pages["review"]
+    review = cs.pages.review
     wait_until(lambda: review.rv.run_id is not None and review.rv.image_id == 1 and review.items,
                what="run opened on image 1")
     return review
@@ -91,7 +91,7 @@ def test_correct_class_updates_the_matched_box_and_every_view(ui, tabs):
     page2.get_by_text("Metrics").first.click()
     before = _human(store)
     wrong = _select(review, "wrong_class")
-    review.gui["new_class"].value = n[2]  # the detection was right: the truth is class 2
+    review.gui.new_class.value = n[2]  # the detection was right: the truth is class 2
     page.get_by_role("button", name="Correct class").click()
     after = wait_until(lambda: (lambda h: h if any(b["class_name"] == n[2] for b in h) else None)(
         _human(store)), what="class corrected")
@@ -118,7 +118,7 @@ def _table_has(page, *cells: str) -> bool:
 def test_accept_on_a_duplicate_adds_nothing(ui, tabs):
     (page, _, cs), _ = tabs
     store = ui.ui.state.store
-    review = cs.pages["review"]
+    review = cs.pages.review
     n = len(_human(store))
     dup = _select(review, "fp", store.class_names()[1])
     assert dup["det"]["x1"] == 305  # the duplicate on GT_B, not the real miss
@@ -131,7 +131,7 @@ def test_accept_on_a_duplicate_adds_nothing(ui, tabs):
 def test_accept_on_a_real_miss_adds_one_box(ui, tabs):
     (page, _, cs), _ = tabs
     store = ui.ui.state.store
-    review = cs.pages["review"]
+    review = cs.pages.review
     n = len(_human(store))
     miss = _select(review, "fp", store.class_names()[3])
     page.get_by_role("button", name="Accept").click()
@@ -147,10 +147,10 @@ def test_accept_on_a_real_miss_adds_one_box(ui, tabs):
 def test_a_new_run_reaches_the_list_without_reload(ui, tabs):
     (page, _, cs), _ = tabs
     store = ui.ui.state.store
-    review = cs.pages["review"]
+    review = cs.pages.review
     model = store.models()[0]["id"]
     run = store.add_run(model, "detect", name="fresh run")
-    wait_until(lambda: any(o.startswith(f"{run}:") for o in review.gui["run"].options),
+    wait_until(lambda: any(o.startswith(f"{run}:") for o in review.gui.run.options),
                timeout=30, what="the new run in the list")
     page.get_by_label("Run").first.click()  # open the dropdown as a user would
     page.get_by_role("option", name=f"{run}: fresh run").wait_for(timeout=30_000)
@@ -158,7 +158,7 @@ def test_a_new_run_reaches_the_list_without_reload(ui, tabs):
 
 
 def _boxes_text(ann) -> str:
-    return ann.gui["info_boxes"].content
+    return ann.gui.info_boxes.content
 
 
 def test_another_operators_move_and_delete_reach_an_open_page(ui, tabs):
@@ -166,25 +166,25 @@ def test_another_operators_move_and_delete_reach_an_open_page(ui, tabs):
     store = ui.ui.state.store
     for p in (page, page2):
         p.get_by_role("tab", name="Annotate").click()
-    ann1, ann2 = cs.pages["annotate"], cs2.pages["annotate"]
+    ann1, ann2 = cs.pages.annotate, cs2.pages.annotate
     ann1.show_image(2)
     ann2.show_image(2)
-    wait_until(lambda: ann1.ann.image_id == 2 and ann2.ann.image_id == 2, what="both on image 2")
+    wait_until(lambda: ann1.editor.image_id == 2 and ann2.editor.image_id == 2, what="both on image 2")
     page2.get_by_text("2 boxes").first.wait_for(timeout=30_000)
-    moved = next(b for b in ann1.ann.boxes if b["x1"] == 20)
+    moved = next(b for b in ann1.editor.boxes if b["x1"] == 20)
     ann1.change_box(moved["id"], x1=60.0, x2=160.0)  # alice moves it (the code path of a drag)
-    wait_until(lambda: any(b["id"] == moved["id"] and b["x1"] == 60.0 for b in ann2.ann.boxes),
+    wait_until(lambda: any(b["id"] == moved["id"] and b["x1"] == 60.0 for b in ann2.editor.boxes),
                timeout=15, what="the move on bob's page")
-    gone = next(b for b in ann1.ann.boxes if b["x1"] == 300)
+    gone = next(b for b in ann1.editor.boxes if b["x1"] == 300)
     ann1.select(gone["id"])
     page.get_by_role("button", name="Delete box").click()
     wait_until(lambda: all(b["id"] != gone["id"] for b in store.boxes(2)), what="deleted")
     # what bob sees: one box listed, the deleted one gone from his page (no ghost)
     page2.get_by_text("1 boxes").first.wait_for(timeout=30_000)
-    assert [b["id"] for b in ann2.ann.boxes] == [moved["id"]]
-    assert f"{gone['id']}:" not in " ".join(ann2.gui["box_list"].options)
+    assert [b["id"] for b in ann2.editor.boxes] == [moved["id"]]
+    assert f"{gone['id']}:" not in " ".join(ann2.gui.box_list.options)
     # and bob's next edit of the moved box goes through: his page holds its new version
     ann2.change_box(moved["id"], y2=150.0)
     assert store.box(moved["id"])["y2"] == 150.0
-    wait_until(lambda: any(b["id"] == moved["id"] and b["y2"] == 150.0 for b in ann1.ann.boxes),
+    wait_until(lambda: any(b["id"] == moved["id"] and b["y2"] == 150.0 for b in ann1.editor.boxes),
                timeout=15, what="bob's edit on alice's page")

@@ -26,7 +26,7 @@ import viser
 
 from app.jobs.schema import Field, JobParamError, Schema
 from app.ui.notify import guarded, notify
-from app.ui.state import AppState, ClientState
+from app.ui.state import AppState, ByName, ClientState
 
 ROWS = 6
 LOG_LINES = 4
@@ -186,16 +186,25 @@ class JobRow:
 
 
 @dataclass
+class JobsHandles(ByName):
+    """The Jobs tab's widgets of one browser: the kind picker, one form (field name -> input)
+    and folder per kind, the extra-params box, Start, the counts line and the job rows."""
+
+    kind: viser.GuiDropdownHandle
+    forms: dict[str, dict[str, Any]]
+    folders: dict[str, viser.GuiFolderHandle]
+    extra: viser.GuiTextHandle
+    start: viser.GuiButtonHandle
+    summary: viser.GuiMarkdownHandle
+    rows: list[JobRow]
+
+
+@dataclass
 class JobsPage:
     client: viser.ClientHandle
     app: AppState
     cs: ClientState
-    kind: Any = None
-    forms: dict[str, dict[str, Any]] = field(default_factory=dict)
-    folders: dict[str, Any] = field(default_factory=dict)
-    extra: Any = None
-    rows: list[JobRow] = field(default_factory=list)
-    summary: Any = None
+    gui: JobsHandles | None = None
     seen_progress: dict[int, list[float]] = field(default_factory=dict)
 
     def submit(self) -> int | None:
@@ -203,10 +212,10 @@ class JobsPage:
         nothing is queued. Returns the job id."""
         from app.jobs.submit import submit_job
 
-        kind = self.kind.value
-        fields = {name: h.value for name, h in self.forms.get(kind, {}).items()}
+        kind = self.gui.kind.value
+        fields = {name: h.value for name, h in self.gui.forms.get(kind, {}).items()}
         try:
-            params = job_params(kind, fields, self.extra.value)
+            params = job_params(kind, fields, self.gui.extra.value)
             job_id = submit_job(self.app.store, kind, params, write_roots=self.app.write_roots)
         except JobParamError as e:
             notify(self.client, "Job not queued", str(e), "red", 12.0)
@@ -219,9 +228,9 @@ class JobsPage:
         now = time.time()
         if counts is not None:
             text = " · ".join(f"{k} {v}" for k, v in counts.items() if v)
-            if self.summary.content != (text or "no jobs yet"):
-                self.summary.content = text or "no jobs yet"
-        for i, row in enumerate(self.rows):
+            if self.gui.summary.content != (text or "no jobs yet"):
+                self.gui.summary.content = text or "no jobs yet"
+        for i, row in enumerate(self.gui.rows):
             job = jobs[i] if i < len(jobs) else None
             if job is None:
                 if row.shown != ("hidden",):
@@ -275,7 +284,7 @@ class JobsPage:
         r = job.get("result") or {}
         if isinstance(r, str):
             r = json.loads(r)
-        review = self.cs.pages.get("review")
+        review = self.cs.pages.review
         run_id = r.get("run_id") if isinstance(r, dict) else None
         if run_id and review is not None:
             review.open_run(int(run_id))
@@ -299,18 +308,18 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> JobsPag
     gui = client.gui
     page = JobsPage(client=client, app=app, cs=cs)
     kinds = available_kinds() or ["sleep"]
+    forms: dict[str, dict[str, Any]] = {}
+    folders: dict[str, viser.GuiFolderHandle] = {}
     with gui.add_folder("New job"):
-        page.kind = gui.add_dropdown("Kind", kinds, initial_value=kinds[0])
-        for kind in kinds:
-            folder = gui.add_folder(kind, visible=(kind == kinds[0]))
-            page.folders[kind] = folder
-            page.forms[kind] = {}
-            with folder:
-                for f in kind_schema(kind).form_fields():
-                    page.forms[kind][f.name] = add_field(gui, f)
-        page.extra = gui.add_text("Extra params (JSON)", "")
+        kind = gui.add_dropdown("Kind", kinds, initial_value=kinds[0])
+        for k in kinds:
+            folders[k] = gui.add_folder(k, visible=(k == kinds[0]))
+            with folders[k]:
+                forms[k] = {f.name: add_field(gui, f) for f in kind_schema(k).form_fields()}
+        extra = gui.add_text("Extra params (JSON)", "")
         start = gui.add_button("Start job", icon=viser.Icon.PLAYER_PLAY, color="green")
-    page.summary = gui.add_markdown("no jobs yet")
+    summary = gui.add_markdown("no jobs yet")
+    rows = []
     for i in range(ROWS):
         folder = gui.add_folder(f"Job slot {i + 1}", visible=False)
         with folder:
@@ -319,20 +328,23 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> JobsPag
             log = gui.add_markdown("")
             buttons = gui.add_button_group("Actions", ("Cancel", "Retry", "Result"))
         row = JobRow(folder=folder, text=text, bar=bar, log=log, buttons=buttons)
-        page.rows.append(row)
+        rows.append(row)
 
         @buttons.on_click
         @guarded(client)
         def _(event, row=row) -> None:
             page.row_action(row, event.target.value)
 
-    @page.kind.on_update
+    g = page.gui = JobsHandles(kind=kind, forms=forms, folders=folders, extra=extra,
+                               start=start, summary=summary, rows=rows)
+
+    @g.kind.on_update
     @guarded(client)
     def _(_e) -> None:
-        for kind, folder in page.folders.items():
-            folder.visible = kind == page.kind.value
+        for k, folder in g.folders.items():
+            folder.visible = k == g.kind.value
 
-    @start.on_click
+    @g.start.on_click
     @guarded(client)
     def _(_e) -> None:
         page.submit()
@@ -350,7 +362,7 @@ def refresh_page(page: JobsPage) -> None:
 def refresh_all(server: viser.ViserServer, app: AppState) -> None:
     """One store read for all browsers, then per-browser prop updates."""
     with app.lock:
-        pages = [cs.pages.get("jobs") for cs in app.clients.values()]
+        pages = [cs.pages.jobs for cs in app.clients.values()]
     pages = [p for p in pages if p is not None]
     if not pages:
         return

@@ -19,7 +19,7 @@ import viser
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
 from app.ui.render import REVIEW_COLOURS, box_segments, plot_curve, plot_matrix
-from app.ui.state import AppState, ClientState
+from app.ui.state import AppState, ByName, ClientState
 
 IOU_MATCH = 0.5
 ERROR_TYPES = ("all", "tp", "fp", "fn", "wrong_class")
@@ -50,7 +50,7 @@ def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) 
     used: set[int] = set()
     out: list[dict] = []
     m = iou([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in dets],
-            [[g["x1"], g["y1"], g["x2"], g["y2"]] for g in gts]) if dets and gts else None
+            [[g.x1, g.y1, g.x2, g.y2] for g in gts]) if dets and gts else None
     for i in order:
         d = dets[i]
         best, best_j = 0.0, -1
@@ -67,7 +67,7 @@ def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) 
             continue
         used.add(best_j)
         g = gts[best_j]
-        out.append({"kind": "tp" if g["class_name"] == d["class_name"] else "wrong_class",
+        out.append({"kind": "tp" if g.class_name == d["class_name"] else "wrong_class",
                     "det": d, "gt": g})
     out += [{"kind": "fn", "det": None, "gt": g} for j, g in enumerate(gts) if j not in used]
     return out
@@ -91,20 +91,20 @@ def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
             d, g = item["det"], item["gt"]
             if item["kind"] == "tp":
                 per[d["class_name"]]["tp"] += 1
-                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
+                conf[idx[g.class_name], idx[d["class_name"]]] += 1
                 scored.append((float(d.get("score") or 0), True, d["class_name"]))
             elif item["kind"] == "wrong_class":
                 per[d["class_name"]]["fp"] += 1
-                per[g["class_name"]]["fn"] += 1
-                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
+                per[g.class_name]["fn"] += 1
+                conf[idx[g.class_name], idx[d["class_name"]]] += 1
                 scored.append((float(d.get("score") or 0), False, d["class_name"]))
             elif item["kind"] == "fp":
                 per[d["class_name"]]["fp"] += 1
                 conf[n, idx[d["class_name"]]] += 1
                 scored.append((float(d.get("score") or 0), False, d["class_name"]))
             else:
-                per[g["class_name"]]["fn"] += 1
-                conf[idx[g["class_name"]], n] += 1
+                per[g.class_name]["fn"] += 1
+                conf[idx[g.class_name], n] += 1
     rows = {}
     for c, v in per.items():
         p = v["tp"] / max(v["tp"] + v["fp"], 1)
@@ -136,11 +136,44 @@ def metrics_markdown(stats: dict) -> str:
 
 
 @dataclass
+class ReviewState:
+    """Which run and image one browser's Review tab shows, and the item it selected."""
+
+    run_id: int | None = None
+    image_id: int | None = None
+    matches: list[dict] = field(default_factory=list)
+    selected: int | None = None  # index into matches
+
+
+@dataclass
+class ReviewHandles(ByName):
+    """The Review tab's widgets of one browser."""
+
+    run: viser.GuiDropdownHandle
+    reload: viser.GuiButtonHandle
+    info: viser.GuiMarkdownHandle
+    nav: viser.GuiButtonGroupHandle
+    class_filter: viser.GuiDropdownHandle
+    score: viser.GuiMultiSliderHandle
+    error: viser.GuiDropdownHandle
+    occlusion: viser.GuiDropdownHandle
+    item: viser.GuiDropdownHandle
+    new_class: viser.GuiDropdownHandle
+    verdict: viser.GuiButtonGroupHandle
+    misses: viser.GuiButtonHandle
+    metrics: viser.GuiMarkdownHandle
+    pr: viser.GuiImageHandle
+    cm: viser.GuiImageHandle
+    hist: viser.GuiImageHandle
+
+
+@dataclass
 class ReviewPage:
     client: viser.ClientHandle
     app: AppState
     cs: ClientState
-    gui: dict = field(default_factory=dict)
+    gui: ReviewHandles | None = None
+    rv: ReviewState = field(default_factory=ReviewState)
     image: Any = None
     images: list[int] = field(default_factory=list)
     items: list[dict] = field(default_factory=list)  # filtered matches on the current image
@@ -148,10 +181,6 @@ class ReviewPage:
     stats: dict | None = None
     quiet: bool = False  # set while the page itself changes its controls
     known_runs: list[int] = field(default_factory=list)  # the runs the list shows
-
-    @property
-    def rv(self):
-        return self.cs.review
 
     def runs(self) -> list[dict]:
         return [r for r in self.app.store.runs() if r.get("kind") in ("detect", "evaluate")]
@@ -162,7 +191,7 @@ class ReviewPage:
         opts = [f"{r['id']}: {r.get('name') or r['kind']}" for r in runs] or ["(no runs yet)"]
         self.quiet = True
         try:
-            self.gui["run"].options = opts
+            self.gui.run.options = opts
             self.refresh_runs_value()
         finally:
             self.quiet = False
@@ -179,20 +208,20 @@ class ReviewPage:
             self.quiet = False
         self.stats = run_statistics(store, run_id, self.class_names)
         self.images = self.stats["images"]
-        self.gui["metrics"].content = metrics_markdown(self.stats)
+        self.gui.metrics.content = metrics_markdown(self.stats)
         self._plots()
         if self.images:
             self.show_image(self.images[0], focus=focus)
         else:
-            self.gui["info"].content = f"Run {run_id} has no detections."
+            self.gui.info.content = f"Run {run_id} has no detections."
 
     def refresh_runs_value(self) -> None:
         if self.rv.run_id is None:
             return
-        for o in self.gui["run"].options:
+        for o in self.gui.run.options:
             if o.split(":")[0] == str(self.rv.run_id):
-                if self.gui["run"].value != o:
-                    self.gui["run"].value = o
+                if self.gui.run.value != o:
+                    self.gui.run.value = o
                 return
 
     def _plots(self) -> None:
@@ -207,13 +236,12 @@ class ReviewPage:
         peak = max(int(max(h_tp.max(initial=0), h_fp.max(initial=0))), 1)
         hist = plot_curve([bins[:-1], bins[:-1]], [h_tp, h_fp], ["TP", "FP"], "score histogram",
                           "score", "count", ylim=(0, peak))
-        for key, img in (("pr", pr), ("cm", cm), ("hist", hist)):
-            self.gui[key].image = img
+        self.gui.pr.image, self.gui.cm.image, self.gui.hist.image = pr, cm, hist
 
     def filtered(self, matches: list[dict]) -> list[dict]:
         g = self.gui
-        cls, (lo, hi) = g["class"].value, g["score"].value
-        kind, occ = g["error"].value, g["occlusion"].value
+        cls, (lo, hi) = g.class_filter.value, g.score.value
+        kind, occ = g.error.value, g.occlusion.value
         out = []
         for m in matches:
             box = m["det"] or m["gt"]
@@ -247,14 +275,14 @@ class ReviewPage:
         self._draw(w, h, gts)
         counts = {k: sum(1 for m in self.items if m["kind"] == k) for k in ERROR_TYPES[1:]}
         pos = self.images.index(image_id) + 1 if image_id in self.images else "?"
-        self.gui["info"].content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
+        self.gui.info.content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
                                     f"{len(self.images)})  \n" +
                                     " · ".join(f"{k.upper()} {v}" for k, v in counts.items()))
         self.quiet = True
         try:
-            self.gui["item"].options = ["(none)"] + [self._label(i, m)
+            self.gui.item.options = ["(none)"] + [self._label(i, m)
                                                      for i, m in enumerate(self.items)]
-            self.gui["item"].value = "(none)"
+            self.gui.item.value = "(none)"
         finally:
             self.quiet = False
         if focus:
@@ -268,7 +296,7 @@ class ReviewPage:
     def _draw(self, w: int, h: int, gts: list[dict]) -> None:
         boxes, cols = [], []
         for g in gts:
-            boxes.append([g["x1"], g["y1"], g["x2"], g["y2"]])
+            boxes.append([g.x1, g.y1, g.x2, g.y2])
             cols.append(REVIEW_COLOURS["gt"])
         for i, m in enumerate(self.items):
             b = m["det"] or m["gt"]
@@ -320,7 +348,7 @@ class ReviewPage:
             store.update_detection(int(d["id"]), review="rejected")
             notify(self.client, "Rejected", f"detection {d['id']}", "gray", 2.0)
         else:
-            cls = d["class_name"] if action == "Accept" else self.gui["new_class"].value
+            cls = d["class_name"] if action == "Accept" else self.gui.new_class.value
             title, text = self._apply_verdict(store, d, m["gt"], cls)
             store.update_detection(int(d["id"]), review="accepted" if action == "Accept"
                                    else "corrected")
@@ -354,7 +382,7 @@ class ReviewPage:
             return
         self.stats = run_statistics(self.app.store, self.rv.run_id, self.class_names)
         self.images = self.stats["images"]
-        self.gui["metrics"].content = metrics_markdown(self.stats)
+        self.gui.metrics.content = metrics_markdown(self.stats)
         self._plots()
         if self.rv.image_id is not None:
             self.show_image(self.rv.image_id, focus=False)
@@ -377,9 +405,9 @@ class ReviewPage:
 def refresh_run_views(app: AppState, run_id: int | None) -> None:
     """Every open Review page showing `run_id` (any browser) reloads it."""
     with app.lock:
-        pages = [cs.pages.get("review") for cs in app.clients.values()]
+        pages = [cs.pages.review for cs in app.clients.values()]
     for page in pages:
-        if isinstance(page, ReviewPage) and page.rv.run_id == run_id:
+        if page is not None and page.rv.run_id == run_id:
             guarded(page.client)(page.reload_run)()
 
 
@@ -388,9 +416,9 @@ def refresh_runs_all(app: AppState) -> None:
     without "Reload runs": called by the server's refresh loop."""
     runs = [int(r["id"]) for r in app.store.runs() if r.get("kind") in ("detect", "evaluate")]
     with app.lock:
-        pages = [cs.pages.get("review") for cs in app.clients.values()]
+        pages = [cs.pages.review for cs in app.clients.values()]
     for page in pages:
-        if isinstance(page, ReviewPage) and page.known_runs != runs:
+        if page is not None and page.known_runs != runs:
             guarded(page.client)(page.refresh_runs)()
 
 
@@ -398,62 +426,66 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
     gui = client.gui
     page = ReviewPage(client=client, app=app, cs=cs)
     page.class_names = [c["name"] for c in app.store.classes()]
-    g = page.gui
-    g["run"] = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
-    g["reload"] = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
-    g["info"] = gui.add_markdown("Pick a detection run (made by a detect job).")
-    g["nav"] = gui.add_button_group("Image", ("Previous", "Next"))
+    names = page.class_names or ["-"]
+    run = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
+    reload = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
+    info = gui.add_markdown("Pick a detection run (made by a detect job).")
+    nav = gui.add_button_group("Image", ("Previous", "Next"))
     with gui.add_folder("Filters", expand_by_default=False):
-        g["class"] = gui.add_dropdown("Class", ["any"] + page.class_names, initial_value="any")
-        g["score"] = gui.add_multi_slider("Score", min=0.0, max=1.0, step=0.05,
-                                          initial_value=(0.0, 1.0))
-        g["error"] = gui.add_dropdown("Error type", ERROR_TYPES, initial_value="all")
-        g["occlusion"] = gui.add_dropdown("Occlusion", OCCLUSION, initial_value="any")
+        class_filter = gui.add_dropdown("Class", ["any"] + page.class_names, initial_value="any")
+        score = gui.add_multi_slider("Score", min=0.0, max=1.0, step=0.05,
+                                     initial_value=(0.0, 1.0))
+        error = gui.add_dropdown("Error type", ERROR_TYPES, initial_value="all")
+        occlusion = gui.add_dropdown("Occlusion", OCCLUSION, initial_value="any")
     with gui.add_folder("Verdict"):
-        g["item"] = gui.add_dropdown("Item", ["(none)"], initial_value="(none)")
-        g["new_class"] = gui.add_dropdown("Correct class", page.class_names or ["-"],
-                                          initial_value=(page.class_names or ["-"])[0])
-        g["verdict"] = gui.add_button_group("Verdict", ("Accept", "Reject", "Correct class"))
-        g["misses"] = gui.add_button("Send misses to annotation", icon=viser.Icon.PENCIL)
+        item = gui.add_dropdown("Item", ["(none)"], initial_value="(none)")
+        new_class = gui.add_dropdown("Correct class", names, initial_value=names[0])
+        verdict = gui.add_button_group("Verdict", ("Accept", "Reject", "Correct class"))
+        misses = gui.add_button("Send misses to annotation", icon=viser.Icon.PENCIL)
     with gui.add_folder("Metrics", expand_by_default=False):
-        g["metrics"] = gui.add_markdown("")
+        metrics = gui.add_markdown("")
         blank = np.full((60, 200, 3), 255, np.uint8)
-        g["pr"] = gui.add_image(blank, label="P-R curve")
-        g["cm"] = gui.add_image(blank, label="Confusion matrix")
-        g["hist"] = gui.add_image(blank, label="Score histogram")
+        pr = gui.add_image(blank, label="P-R curve")
+        cm = gui.add_image(blank, label="Confusion matrix")
+        hist = gui.add_image(blank, label="Score histogram")
+    g = page.gui = ReviewHandles(
+        run=run, reload=reload, info=info, nav=nav, class_filter=class_filter, score=score,
+        error=error, occlusion=occlusion, item=item, new_class=new_class, verdict=verdict,
+        misses=misses, metrics=metrics, pr=pr, cm=cm, hist=hist)
 
-    @g["run"].on_update
+    @g.run.on_update
     @guarded(client)
     def _(_e) -> None:
-        v = g["run"].value
+        v = g.run.value
         if page.quiet:
             return
         if v[0].isdigit() and int(v.split(":")[0]) != page.rv.run_id:
             page.open_run(int(v.split(":")[0]))
 
-    @g["reload"].on_click
+    @g.reload.on_click
     @guarded(client)
     def _(_e) -> None:
         page.refresh_runs()
         if page.rv.run_id is not None:
             page.open_run(page.rv.run_id)
 
-    @g["nav"].on_click
+    @g.nav.on_click
     @guarded(client)
     def _(event) -> None:
         page.step(+1 if event.target.value == "Next" else -1)
 
-    for key in ("class", "score", "error", "occlusion"):
-        @g[key].on_update
-        @guarded(client)
-        def _(_e) -> None:
-            if page.rv.image_id is not None and page.rv.run_id is not None:
-                page.show_image(page.rv.image_id)
+    @guarded(client)
+    def refilter(_e) -> None:
+        if page.rv.image_id is not None and page.rv.run_id is not None:
+            page.show_image(page.rv.image_id)
 
-    @g["item"].on_update
+    for handle in (g.class_filter, g.score, g.error, g.occlusion):
+        handle.on_update(refilter)
+
+    @g.item.on_update
     @guarded(client)
     def _(_e) -> None:
-        v = g["item"].value
+        v = g.item.value
         if page.quiet:
             return
         page.rv.selected = None if v == "(none)" else int(v.split(":")[0])
@@ -462,12 +494,12 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
             page._draw(img["width"], img["height"],
                        page.app.store.boxes(page.rv.image_id, source="human"))
 
-    @g["verdict"].on_click
+    @g.verdict.on_click
     @guarded(client)
     def _(event) -> None:
         page.verdict(event.target.value)
 
-    @g["misses"].on_click
+    @g.misses.on_click
     @guarded(client)
     def _(_e) -> None:
         page.send_misses()

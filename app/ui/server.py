@@ -138,19 +138,23 @@ class HazardnavUI:
             threading.Thread(target=self._ask_name, args=(client, cs), daemon=True).start()
 
     def _build_client(self, client: viser.ClientHandle, cs: ClientState) -> None:
-        author = client.gui.add_markdown(f"Annotator: **{cs.author}**")
-        cs.pages["author_md"] = author
+        pages = cs.pages
+        pages.author_md = client.gui.add_markdown(f"Annotator: **{cs.author}**")
         tabs = client.gui.add_tab_group()
         # Every tab first, then the pages in them: a page that is slow to build (the first
         # Jobs page imports the job kinds) must not keep the later tabs off the page.
         icons = (viser.Icon.PENCIL, viser.Icon.CHECKLIST, viser.Icon.LIST_CHECK, viser.Icon.MAP)
-        handles = [tabs.add_tab(name, icon) for name, icon in zip(TAB_NAMES, icons, strict=True)]
-        builders = (annotate.build, review.build, jobs_page.build, livemap.build_panel)
-        for key, tab, build in zip(("annotate", "review", "jobs", "livemap"), handles, builders,
-                                   strict=True):
-            with tab:
-                cs.pages[key] = build(client, self.state, cs)
-        cs.pages["tabs"] = tabs
+        annotate_tab, review_tab, jobs_tab, live_tab = (
+            tabs.add_tab(name, icon) for name, icon in zip(TAB_NAMES, icons, strict=True))
+        with annotate_tab:
+            pages.annotate = annotate.build(client, self.state, cs)
+        with review_tab:
+            pages.review = review.build(client, self.state, cs)
+        with jobs_tab:
+            pages.jobs = jobs_page.build(client, self.state, cs)
+        with live_tab:  # last: tests take the Live map panel as "all pages built"
+            pages.livemap = livemap.build_panel(client, self.state, cs)
+        pages.tabs = tabs
 
     def _ask_name(self, client: viser.ClientHandle, cs: ClientState) -> None:
         """Use the name this browser gave before; else ask once in a modal."""
@@ -177,11 +181,11 @@ class HazardnavUI:
             self._set_author(client, cs, value)
             modal.close()
 
-        cs.pages["name_modal"] = modal
+        cs.pages.name_modal = modal
 
     def _set_author(self, client: viser.ClientHandle, cs: ClientState, name: str) -> None:
         cs.author = name or DEFAULT_AUTHOR
-        md = cs.pages.get("author_md")
+        md = cs.pages.author_md
         if md is not None:
             md.content = f"Annotator: **{cs.author}**"
 

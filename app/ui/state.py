@@ -1,5 +1,6 @@
 """UI state in one place: what the server shares (store access, live run) and what each browser
-holds (annotator name, current image, selection, undo history).
+holds (annotator name, its pages and their widget handles as typed attributes). The editing
+state of Annotate lives in its editor (app/annotate/editor.py), Review's in its page.
 
 Viser runs plain callbacks on a thread pool; the Store serialises its own SQLite access, so the
 server shares one. The version column on boxes keeps concurrent edits from browsers honest.
@@ -10,7 +11,16 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import viser
+    from viser._gui_handles import GuiModalHandle
+
+    from app.annotate.editor import Editor
+    from app.ui.annotate import AnnotatePage
+    from app.ui.jobs_page import JobsPage
+    from app.ui.review import ReviewPage
 
 DEFAULT_AUTHOR = "anonymous"
 
@@ -39,35 +49,33 @@ class StoreHub:
                 self._store = None
 
 
-@dataclass
-class Edit:
-    """One undoable box edit. `before`/`after` are box dicts (None = box absent)."""
+class ByName:
+    """`handles["name"]` and `handles.get("name")` as the typed attribute `handles.name`: kept
+    only for callers outside the UI package's owners (app/ui/livemap.py, tests/browser.py,
+    tests/test_ui_orientation.py) until they use the attributes."""
 
-    before: dict | None
-    after: dict | None
+    def __getitem__(self, name: str) -> Any:
+        try:
+            return getattr(self, name)
+        except AttributeError:
+            raise KeyError(name) from None
 
-
-@dataclass
-class AnnotateState:
-    image_id: int | None = None
-    width: int = 0
-    height: int = 0
-    boxes: list[dict] = field(default_factory=list)
-    selected: int | None = None  # box id
-    first_corner: tuple[float, float] | None = None  # pixel coords of a pending two-click box
-    drag: dict | None = None  # {"mode": "new"|"corner", "start": (u, v), "corner": int}
-    undo: list[Edit] = field(default_factory=list)
-    redo: list[Edit] = field(default_factory=list)
-    stixels: list[int | None] = field(default_factory=list)
-    filters: dict = field(default_factory=dict)
+    def get(self, name: str, default: Any = None) -> Any:
+        return getattr(self, name, default)
 
 
 @dataclass
-class ReviewState:
-    run_id: int | None = None
-    image_id: int | None = None
-    matches: list[dict] = field(default_factory=list)
-    selected: int | None = None  # index into matches
+class ClientPages(ByName):
+    """One browser's pages (each page object keeps its own handles dataclass) and the
+    server-level widgets around them; None until built."""
+
+    author_md: viser.GuiMarkdownHandle | None = None  # "Annotator: **name**"
+    tabs: viser.GuiTabGroupHandle | None = None
+    name_modal: GuiModalHandle | None = None  # the annotator-name prompt
+    annotate: AnnotatePage | None = None
+    review: ReviewPage | None = None
+    jobs: JobsPage | None = None
+    livemap: Any = None  # what app.ui.livemap.build_panel returned
 
 
 @dataclass
@@ -76,9 +84,13 @@ class ClientState:
 
     client_id: int
     author: str = DEFAULT_AUTHOR
-    annotate: AnnotateState = field(default_factory=AnnotateState)
-    review: ReviewState = field(default_factory=ReviewState)
-    pages: dict[str, Any] = field(default_factory=dict)  # page name -> its handles dataclass
+    pages: ClientPages = field(default_factory=ClientPages)
+
+    @property
+    def annotate(self) -> Editor | None:
+        """This browser's Annotate editor (None until its page is built)."""
+        page = self.pages.annotate
+        return None if page is None else page.editor
 
 
 @dataclass
