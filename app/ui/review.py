@@ -50,7 +50,7 @@ def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) 
     used: set[int] = set()
     out: list[dict] = []
     m = iou([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in dets],
-            [[g.x1, g.y1, g.x2, g.y2] for g in gts]) if dets and gts else None
+            [[g["x1"], g["y1"], g["x2"], g["y2"]] for g in gts]) if dets and gts else None
     for i in order:
         d = dets[i]
         best, best_j = 0.0, -1
@@ -67,7 +67,7 @@ def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) 
             continue
         used.add(best_j)
         g = gts[best_j]
-        out.append({"kind": "tp" if g.class_name == d["class_name"] else "wrong_class",
+        out.append({"kind": "tp" if g["class_name"] == d["class_name"] else "wrong_class",
                     "det": d, "gt": g})
     out += [{"kind": "fn", "det": None, "gt": g} for j, g in enumerate(gts) if j not in used]
     return out
@@ -91,20 +91,20 @@ def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
             d, g = item["det"], item["gt"]
             if item["kind"] == "tp":
                 per[d["class_name"]]["tp"] += 1
-                conf[idx[g.class_name], idx[d["class_name"]]] += 1
+                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
                 scored.append((float(d.get("score") or 0), True, d["class_name"]))
             elif item["kind"] == "wrong_class":
                 per[d["class_name"]]["fp"] += 1
-                per[g.class_name]["fn"] += 1
-                conf[idx[g.class_name], idx[d["class_name"]]] += 1
+                per[g["class_name"]]["fn"] += 1
+                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
                 scored.append((float(d.get("score") or 0), False, d["class_name"]))
             elif item["kind"] == "fp":
                 per[d["class_name"]]["fp"] += 1
                 conf[n, idx[d["class_name"]]] += 1
                 scored.append((float(d.get("score") or 0), False, d["class_name"]))
             else:
-                per[g.class_name]["fn"] += 1
-                conf[idx[g.class_name], n] += 1
+                per[g["class_name"]]["fn"] += 1
+                conf[idx[g["class_name"]], n] += 1
     rows = {}
     for c, v in per.items():
         p = v["tp"] / max(v["tp"] + v["fp"], 1)
@@ -296,7 +296,7 @@ class ReviewPage:
     def _draw(self, w: int, h: int, gts: list[dict]) -> None:
         boxes, cols = [], []
         for g in gts:
-            boxes.append([g.x1, g.y1, g.x2, g.y2])
+            boxes.append([g["x1"], g["y1"], g["x2"], g["y2"]])
             cols.append(REVIEW_COLOURS["gt"])
         for i, m in enumerate(self.items):
             b = m["det"] or m["gt"]
