@@ -5,7 +5,8 @@ FP (red) / FN (orange) / wrong class (purple); filters by class, score range, er
 occlusion level; accept a detection (it becomes a human box), reject it, or accept it with a
 corrected class; a per-class metrics table and plots (P-R curve, confusion matrix, score
 histogram) for the whole run; "send misses to annotation" flags the images with FN / FP so the
-Annotate page's "needs review" filter brings them up.
+Annotate page's "needs review" filter brings them up. The matching and the statistics are
+plain functions in app/ui/review_stats.py.
 """
 
 from __future__ import annotations
@@ -19,120 +20,19 @@ import viser
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
 from app.ui.render import REVIEW_COLOURS, box_segments, plot_curve, plot_matrix
+from app.ui.review_stats import (
+    ERROR_TYPES,
+    IOU_MATCH,
+    OCCLUSION,
+    iou,
+    match_detections,
+    metrics_markdown,
+    run_statistics,
+)
 from app.ui.state import AppState, ByName, ClientState
 
-IOU_MATCH = 0.5
-ERROR_TYPES = ("all", "tp", "fp", "fn", "wrong_class")
-OCCLUSION = ("any", "low", "medium", "high")
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of boxes a (N, 4) and b (M, 4), xyxy."""
-    a = np.asarray(a, float).reshape(-1, 4)
-    b = np.asarray(b, float).reshape(-1, 4)
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
-
-
-def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) -> list[dict]:
-    """Greedy by score: a detection overlapping an unmatched ground-truth box by >= thr is TP
-    (same class) or wrong_class; others are FP; ground truth left over is FN.
-
-    Returns one item per detection and per missed ground-truth box: {kind, det, gt}.
-    """
-    order = sorted(range(len(dets)), key=lambda i: -(dets[i].get("score") or 0.0))
-    used: set[int] = set()
-    out: list[dict] = []
-    m = iou([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in dets],
-            [[g["x1"], g["y1"], g["x2"], g["y2"]] for g in gts]) if dets and gts else None
-    for i in order:
-        d = dets[i]
-        best, best_j = 0.0, -1
-        if m is not None:
-            for j in range(len(gts)):
-                if j in used:
-                    continue
-                # prefer a same-class match; a different class only if nothing else fits
-                score = m[i, j] + (1.0 if gts[j]["class_name"] == d["class_name"] else 0.0)
-                if m[i, j] >= thr and score > best:
-                    best, best_j = score, j
-        if best_j < 0:
-            out.append({"kind": "fp", "det": d, "gt": None})
-            continue
-        used.add(best_j)
-        g = gts[best_j]
-        out.append({"kind": "tp" if g["class_name"] == d["class_name"] else "wrong_class",
-                    "det": d, "gt": g})
-    out += [{"kind": "fn", "det": None, "gt": g} for j, g in enumerate(gts) if j not in used]
-    return out
-
-
-def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
-    """Per-class TP/FP/FN, P/R/F1, P-R curve points, confusion matrix and score lists."""
-    dets = store.detections(run_id)
-    by_image: dict[int, list[dict]] = {}
-    for d in dets:
-        by_image.setdefault(int(d["image_id"]), []).append(d)
-    gts = store.boxes_for_images(list(by_image), source="human") if by_image else {}
-    names = list(class_names)
-    idx = {n: i for i, n in enumerate(names)}
-    n = len(names)
-    conf = np.zeros((n + 1, n + 1), int)  # rows truth (last = background), cols predicted
-    per = {c: {"tp": 0, "fp": 0, "fn": 0} for c in names}
-    scored: list[tuple[float, bool, str]] = []
-    for iid, ds in by_image.items():
-        for item in match_detections(ds, gts.get(iid, [])):
-            d, g = item["det"], item["gt"]
-            if item["kind"] == "tp":
-                per[d["class_name"]]["tp"] += 1
-                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
-                scored.append((float(d.get("score") or 0), True, d["class_name"]))
-            elif item["kind"] == "wrong_class":
-                per[d["class_name"]]["fp"] += 1
-                per[g["class_name"]]["fn"] += 1
-                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
-                scored.append((float(d.get("score") or 0), False, d["class_name"]))
-            elif item["kind"] == "fp":
-                per[d["class_name"]]["fp"] += 1
-                conf[n, idx[d["class_name"]]] += 1
-                scored.append((float(d.get("score") or 0), False, d["class_name"]))
-            else:
-                per[g["class_name"]]["fn"] += 1
-                conf[idx[g["class_name"]], n] += 1
-    rows = {}
-    for c, v in per.items():
-        p = v["tp"] / max(v["tp"] + v["fp"], 1)
-        r = v["tp"] / max(v["tp"] + v["fn"], 1)
-        rows[c] = {**v, "precision": p, "recall": r, "f1": 2 * p * r / max(p + r, 1e-9)}
-    n_gt = sum(v["tp"] + v["fn"] for v in per.values())
-    scored.sort(key=lambda t: -t[0])
-    tp_cum = np.cumsum([s[1] for s in scored]) if scored else np.zeros(0)
-    k = np.arange(1, len(scored) + 1)
-    return {
-        "per_class": rows,
-        "pr_recall": tp_cum / max(n_gt, 1),
-        "pr_precision": tp_cum / np.maximum(k, 1),
-        "confusion": conf,
-        "scores_tp": np.array([s[0] for s in scored if s[1]]),
-        "scores_fp": np.array([s[0] for s in scored if not s[1]]),
-        "images": sorted(by_image),
-    }
-
-
-def metrics_markdown(stats: dict) -> str:
-    lines = ["| class | TP | FP | FN | P | R | F1 |", "|---|---|---|---|---|---|---|"]
-    for c, v in stats["per_class"].items():
-        if v["tp"] + v["fp"] + v["fn"] == 0:
-            continue
-        lines.append(f"| {c} | {v['tp']} | {v['fp']} | {v['fn']} | {v['precision']:.2f} | "
-                     f"{v['recall']:.2f} | {v['f1']:.2f} |")
-    return "\n".join(lines) if len(lines) > 2 else "No detections matched yet."
+__all__ = ["ERROR_TYPES", "IOU_MATCH", "OCCLUSION", "ReviewPage", "build", "iou",
+           "match_detections", "metrics_markdown", "run_statistics"]
 
 
 @dataclass
