@@ -43,6 +43,7 @@ from labeling.errors import NotFound, VersionConflict
 __all__ = ["CORNER_GRAB_PX", "MIN_BOX_PX", "MODES", "STRIPE", "TOOLS", "Dirty", "Drag", "Edit",
            "Editor", "Update"]
 
+
 def _resyncs_on_conflict(fn: Callable[..., Update]) -> Callable[..., Update]:
     """An edit the store refuses as stale (or whose box is gone) becomes a conflict Update
     after the editor has taken the store's newest boxes."""
@@ -62,8 +63,9 @@ class Editor:
     """One annotator's editing state for one image at a time (see the module docstring).
 
     `author` is a name or a function giving it (the page's annotator can change after the
-    page is built). All calls are safe from several threads: the page's callbacks and the
-    server's refresh loop share `lock`."""
+    page is built). The page's callbacks and the server's refresh loop (`sync`) run on
+    different threads: every store write and `sync` hold `lock`, and so does the page while it
+    draws the state."""
 
     def __init__(self, store: Any, author: str | Callable[[], str] = "anonymous",
                  class_names: Sequence[str] | None = None) -> None:
