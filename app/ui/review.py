@@ -5,7 +5,8 @@ FP (red) / FN (orange) / wrong class (purple); filters by class, score range, er
 occlusion level; accept a detection (it becomes a human box), reject it, or accept it with a
 corrected class; a per-class metrics table and plots (P-R curve, confusion matrix, score
 histogram) for the whole run; "send misses to annotation" flags the images with FN / FP so the
-Annotate page's "needs review" filter brings them up.
+Annotate page's "needs review" filter brings them up. The matching and the statistics are
+plain functions in app/ui/review_stats.py.
 """
 
 from __future__ import annotations
@@ -19,120 +20,51 @@ import viser
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
 from app.ui.render import REVIEW_COLOURS, box_segments, plot_curve, plot_matrix
-from app.ui.state import AppState, ClientState
+from app.ui.review_stats import (
+    ERROR_TYPES,
+    IOU_MATCH,
+    OCCLUSION,
+    iou,
+    match_detections,
+    metrics_markdown,
+    run_statistics,
+)
+from app.ui.state import AppState, ByName, ClientState
 
-IOU_MATCH = 0.5
-ERROR_TYPES = ("all", "tp", "fp", "fn", "wrong_class")
-OCCLUSION = ("any", "low", "medium", "high")
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of boxes a (N, 4) and b (M, 4), xyxy."""
-    a = np.asarray(a, float).reshape(-1, 4)
-    b = np.asarray(b, float).reshape(-1, 4)
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
+__all__ = ["ERROR_TYPES", "IOU_MATCH", "OCCLUSION", "ReviewPage", "build", "iou",
+           "match_detections", "metrics_markdown", "run_statistics"]
 
 
-def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) -> list[dict]:
-    """Greedy by score: a detection overlapping an unmatched ground-truth box by >= thr is TP
-    (same class) or wrong_class; others are FP; ground truth left over is FN.
+@dataclass
+class ReviewState:
+    """Which run and image one browser's Review tab shows, and the item it selected."""
 
-    Returns one item per detection and per missed ground-truth box: {kind, det, gt}.
-    """
-    order = sorted(range(len(dets)), key=lambda i: -(dets[i].get("score") or 0.0))
-    used: set[int] = set()
-    out: list[dict] = []
-    m = iou([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in dets],
-            [[g["x1"], g["y1"], g["x2"], g["y2"]] for g in gts]) if dets and gts else None
-    for i in order:
-        d = dets[i]
-        best, best_j = 0.0, -1
-        if m is not None:
-            for j in range(len(gts)):
-                if j in used:
-                    continue
-                # prefer a same-class match; a different class only if nothing else fits
-                score = m[i, j] + (1.0 if gts[j]["class_name"] == d["class_name"] else 0.0)
-                if m[i, j] >= thr and score > best:
-                    best, best_j = score, j
-        if best_j < 0:
-            out.append({"kind": "fp", "det": d, "gt": None})
-            continue
-        used.add(best_j)
-        g = gts[best_j]
-        out.append({"kind": "tp" if g["class_name"] == d["class_name"] else "wrong_class",
-                    "det": d, "gt": g})
-    out += [{"kind": "fn", "det": None, "gt": g} for j, g in enumerate(gts) if j not in used]
-    return out
+    run_id: int | None = None
+    image_id: int | None = None
+    matches: list[dict] = field(default_factory=list)
+    selected: int | None = None  # index into matches
 
 
-def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
-    """Per-class TP/FP/FN, P/R/F1, P-R curve points, confusion matrix and score lists."""
-    dets = store.detections(run_id)
-    by_image: dict[int, list[dict]] = {}
-    for d in dets:
-        by_image.setdefault(int(d["image_id"]), []).append(d)
-    gts = store.boxes_for_images(list(by_image), source="human") if by_image else {}
-    names = list(class_names)
-    idx = {n: i for i, n in enumerate(names)}
-    n = len(names)
-    conf = np.zeros((n + 1, n + 1), int)  # rows truth (last = background), cols predicted
-    per = {c: {"tp": 0, "fp": 0, "fn": 0} for c in names}
-    scored: list[tuple[float, bool, str]] = []
-    for iid, ds in by_image.items():
-        for item in match_detections(ds, gts.get(iid, [])):
-            d, g = item["det"], item["gt"]
-            if item["kind"] == "tp":
-                per[d["class_name"]]["tp"] += 1
-                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
-                scored.append((float(d.get("score") or 0), True, d["class_name"]))
-            elif item["kind"] == "wrong_class":
-                per[d["class_name"]]["fp"] += 1
-                per[g["class_name"]]["fn"] += 1
-                conf[idx[g["class_name"]], idx[d["class_name"]]] += 1
-                scored.append((float(d.get("score") or 0), False, d["class_name"]))
-            elif item["kind"] == "fp":
-                per[d["class_name"]]["fp"] += 1
-                conf[n, idx[d["class_name"]]] += 1
-                scored.append((float(d.get("score") or 0), False, d["class_name"]))
-            else:
-                per[g["class_name"]]["fn"] += 1
-                conf[idx[g["class_name"]], n] += 1
-    rows = {}
-    for c, v in per.items():
-        p = v["tp"] / max(v["tp"] + v["fp"], 1)
-        r = v["tp"] / max(v["tp"] + v["fn"], 1)
-        rows[c] = {**v, "precision": p, "recall": r, "f1": 2 * p * r / max(p + r, 1e-9)}
-    n_gt = sum(v["tp"] + v["fn"] for v in per.values())
-    scored.sort(key=lambda t: -t[0])
-    tp_cum = np.cumsum([s[1] for s in scored]) if scored else np.zeros(0)
-    k = np.arange(1, len(scored) + 1)
-    return {
-        "per_class": rows,
-        "pr_recall": tp_cum / max(n_gt, 1),
-        "pr_precision": tp_cum / np.maximum(k, 1),
-        "confusion": conf,
-        "scores_tp": np.array([s[0] for s in scored if s[1]]),
-        "scores_fp": np.array([s[0] for s in scored if not s[1]]),
-        "images": sorted(by_image),
-    }
+@dataclass
+class ReviewHandles(ByName):
+    """The Review tab's widgets of one browser."""
 
-
-def metrics_markdown(stats: dict) -> str:
-    lines = ["| class | TP | FP | FN | P | R | F1 |", "|---|---|---|---|---|---|---|"]
-    for c, v in stats["per_class"].items():
-        if v["tp"] + v["fp"] + v["fn"] == 0:
-            continue
-        lines.append(f"| {c} | {v['tp']} | {v['fp']} | {v['fn']} | {v['precision']:.2f} | "
-                     f"{v['recall']:.2f} | {v['f1']:.2f} |")
-    return "\n".join(lines) if len(lines) > 2 else "No detections matched yet."
+    run: viser.GuiDropdownHandle
+    reload: viser.GuiButtonHandle
+    info: viser.GuiMarkdownHandle
+    nav: viser.GuiButtonGroupHandle
+    class_filter: viser.GuiDropdownHandle
+    score: viser.GuiMultiSliderHandle
+    error: viser.GuiDropdownHandle
+    occlusion: viser.GuiDropdownHandle
+    item: viser.GuiDropdownHandle
+    new_class: viser.GuiDropdownHandle
+    verdict: viser.GuiButtonGroupHandle
+    misses: viser.GuiButtonHandle
+    metrics: viser.GuiMarkdownHandle
+    pr: viser.GuiImageHandle
+    cm: viser.GuiImageHandle
+    hist: viser.GuiImageHandle
 
 
 @dataclass
@@ -140,7 +72,8 @@ class ReviewPage:
     client: viser.ClientHandle
     app: AppState
     cs: ClientState
-    gui: dict = field(default_factory=dict)
+    gui: ReviewHandles | None = None
+    rv: ReviewState = field(default_factory=ReviewState)
     image: Any = None
     images: list[int] = field(default_factory=list)
     items: list[dict] = field(default_factory=list)  # filtered matches on the current image
@@ -148,10 +81,6 @@ class ReviewPage:
     stats: dict | None = None
     quiet: bool = False  # set while the page itself changes its controls
     known_runs: list[int] = field(default_factory=list)  # the runs the list shows
-
-    @property
-    def rv(self):
-        return self.cs.review
 
     def runs(self) -> list[dict]:
         return [r for r in self.app.store.runs() if r.get("kind") in ("detect", "evaluate")]
@@ -162,7 +91,7 @@ class ReviewPage:
         opts = [f"{r['id']}: {r.get('name') or r['kind']}" for r in runs] or ["(no runs yet)"]
         self.quiet = True
         try:
-            self.gui["run"].options = opts
+            self.gui.run.options = opts
             self.refresh_runs_value()
         finally:
             self.quiet = False
@@ -179,20 +108,20 @@ class ReviewPage:
             self.quiet = False
         self.stats = run_statistics(store, run_id, self.class_names)
         self.images = self.stats["images"]
-        self.gui["metrics"].content = metrics_markdown(self.stats)
+        self.gui.metrics.content = metrics_markdown(self.stats)
         self._plots()
         if self.images:
             self.show_image(self.images[0], focus=focus)
         else:
-            self.gui["info"].content = f"Run {run_id} has no detections."
+            self.gui.info.content = f"Run {run_id} has no detections."
 
     def refresh_runs_value(self) -> None:
         if self.rv.run_id is None:
             return
-        for o in self.gui["run"].options:
+        for o in self.gui.run.options:
             if o.split(":")[0] == str(self.rv.run_id):
-                if self.gui["run"].value != o:
-                    self.gui["run"].value = o
+                if self.gui.run.value != o:
+                    self.gui.run.value = o
                 return
 
     def _plots(self) -> None:
@@ -207,13 +136,12 @@ class ReviewPage:
         peak = max(int(max(h_tp.max(initial=0), h_fp.max(initial=0))), 1)
         hist = plot_curve([bins[:-1], bins[:-1]], [h_tp, h_fp], ["TP", "FP"], "score histogram",
                           "score", "count", ylim=(0, peak))
-        for key, img in (("pr", pr), ("cm", cm), ("hist", hist)):
-            self.gui[key].image = img
+        self.gui.pr.image, self.gui.cm.image, self.gui.hist.image = pr, cm, hist
 
     def filtered(self, matches: list[dict]) -> list[dict]:
         g = self.gui
-        cls, (lo, hi) = g["class"].value, g["score"].value
-        kind, occ = g["error"].value, g["occlusion"].value
+        cls, (lo, hi) = g.class_filter.value, g.score.value
+        kind, occ = g.error.value, g.occlusion.value
         out = []
         for m in matches:
             box = m["det"] or m["gt"]
@@ -247,14 +175,14 @@ class ReviewPage:
         self._draw(w, h, gts)
         counts = {k: sum(1 for m in self.items if m["kind"] == k) for k in ERROR_TYPES[1:]}
         pos = self.images.index(image_id) + 1 if image_id in self.images else "?"
-        self.gui["info"].content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
+        self.gui.info.content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
                                     f"{len(self.images)})  \n" +
                                     " · ".join(f"{k.upper()} {v}" for k, v in counts.items()))
         self.quiet = True
         try:
-            self.gui["item"].options = ["(none)"] + [self._label(i, m)
+            self.gui.item.options = ["(none)"] + [self._label(i, m)
                                                      for i, m in enumerate(self.items)]
-            self.gui["item"].value = "(none)"
+            self.gui.item.value = "(none)"
         finally:
             self.quiet = False
         if focus:
@@ -320,7 +248,7 @@ class ReviewPage:
             store.update_detection(int(d["id"]), review="rejected")
             notify(self.client, "Rejected", f"detection {d['id']}", "gray", 2.0)
         else:
-            cls = d["class_name"] if action == "Accept" else self.gui["new_class"].value
+            cls = d["class_name"] if action == "Accept" else self.gui.new_class.value
             title, text = self._apply_verdict(store, d, m["gt"], cls)
             store.update_detection(int(d["id"]), review="accepted" if action == "Accept"
                                    else "corrected")
@@ -354,7 +282,7 @@ class ReviewPage:
             return
         self.stats = run_statistics(self.app.store, self.rv.run_id, self.class_names)
         self.images = self.stats["images"]
-        self.gui["metrics"].content = metrics_markdown(self.stats)
+        self.gui.metrics.content = metrics_markdown(self.stats)
         self._plots()
         if self.rv.image_id is not None:
             self.show_image(self.rv.image_id, focus=False)
@@ -377,9 +305,9 @@ class ReviewPage:
 def refresh_run_views(app: AppState, run_id: int | None) -> None:
     """Every open Review page showing `run_id` (any browser) reloads it."""
     with app.lock:
-        pages = [cs.pages.get("review") for cs in app.clients.values()]
+        pages = [cs.pages.review for cs in app.clients.values()]
     for page in pages:
-        if isinstance(page, ReviewPage) and page.rv.run_id == run_id:
+        if page is not None and page.rv.run_id == run_id:
             guarded(page.client)(page.reload_run)()
 
 
@@ -388,9 +316,9 @@ def refresh_runs_all(app: AppState) -> None:
     without "Reload runs": called by the server's refresh loop."""
     runs = [int(r["id"]) for r in app.store.runs() if r.get("kind") in ("detect", "evaluate")]
     with app.lock:
-        pages = [cs.pages.get("review") for cs in app.clients.values()]
+        pages = [cs.pages.review for cs in app.clients.values()]
     for page in pages:
-        if isinstance(page, ReviewPage) and page.known_runs != runs:
+        if page is not None and page.known_runs != runs:
             guarded(page.client)(page.refresh_runs)()
 
 
@@ -398,62 +326,66 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
     gui = client.gui
     page = ReviewPage(client=client, app=app, cs=cs)
     page.class_names = [c["name"] for c in app.store.classes()]
-    g = page.gui
-    g["run"] = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
-    g["reload"] = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
-    g["info"] = gui.add_markdown("Pick a detection run (made by a detect job).")
-    g["nav"] = gui.add_button_group("Image", ("Previous", "Next"))
+    names = page.class_names or ["-"]
+    run = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
+    reload = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
+    info = gui.add_markdown("Pick a detection run (made by a detect job).")
+    nav = gui.add_button_group("Image", ("Previous", "Next"))
     with gui.add_folder("Filters", expand_by_default=False):
-        g["class"] = gui.add_dropdown("Class", ["any"] + page.class_names, initial_value="any")
-        g["score"] = gui.add_multi_slider("Score", min=0.0, max=1.0, step=0.05,
-                                          initial_value=(0.0, 1.0))
-        g["error"] = gui.add_dropdown("Error type", ERROR_TYPES, initial_value="all")
-        g["occlusion"] = gui.add_dropdown("Occlusion", OCCLUSION, initial_value="any")
+        class_filter = gui.add_dropdown("Class", ["any"] + page.class_names, initial_value="any")
+        score = gui.add_multi_slider("Score", min=0.0, max=1.0, step=0.05,
+                                     initial_value=(0.0, 1.0))
+        error = gui.add_dropdown("Error type", ERROR_TYPES, initial_value="all")
+        occlusion = gui.add_dropdown("Occlusion", OCCLUSION, initial_value="any")
     with gui.add_folder("Verdict"):
-        g["item"] = gui.add_dropdown("Item", ["(none)"], initial_value="(none)")
-        g["new_class"] = gui.add_dropdown("Correct class", page.class_names or ["-"],
-                                          initial_value=(page.class_names or ["-"])[0])
-        g["verdict"] = gui.add_button_group("Verdict", ("Accept", "Reject", "Correct class"))
-        g["misses"] = gui.add_button("Send misses to annotation", icon=viser.Icon.PENCIL)
+        item = gui.add_dropdown("Item", ["(none)"], initial_value="(none)")
+        new_class = gui.add_dropdown("Correct class", names, initial_value=names[0])
+        verdict = gui.add_button_group("Verdict", ("Accept", "Reject", "Correct class"))
+        misses = gui.add_button("Send misses to annotation", icon=viser.Icon.PENCIL)
     with gui.add_folder("Metrics", expand_by_default=False):
-        g["metrics"] = gui.add_markdown("")
+        metrics = gui.add_markdown("")
         blank = np.full((60, 200, 3), 255, np.uint8)
-        g["pr"] = gui.add_image(blank, label="P-R curve")
-        g["cm"] = gui.add_image(blank, label="Confusion matrix")
-        g["hist"] = gui.add_image(blank, label="Score histogram")
+        pr = gui.add_image(blank, label="P-R curve")
+        cm = gui.add_image(blank, label="Confusion matrix")
+        hist = gui.add_image(blank, label="Score histogram")
+    g = page.gui = ReviewHandles(
+        run=run, reload=reload, info=info, nav=nav, class_filter=class_filter, score=score,
+        error=error, occlusion=occlusion, item=item, new_class=new_class, verdict=verdict,
+        misses=misses, metrics=metrics, pr=pr, cm=cm, hist=hist)
 
-    @g["run"].on_update
+    @g.run.on_update
     @guarded(client)
     def _(_e) -> None:
-        v = g["run"].value
+        v = g.run.value
         if page.quiet:
             return
         if v[0].isdigit() and int(v.split(":")[0]) != page.rv.run_id:
             page.open_run(int(v.split(":")[0]))
 
-    @g["reload"].on_click
+    @g.reload.on_click
     @guarded(client)
     def _(_e) -> None:
         page.refresh_runs()
         if page.rv.run_id is not None:
             page.open_run(page.rv.run_id)
 
-    @g["nav"].on_click
+    @g.nav.on_click
     @guarded(client)
     def _(event) -> None:
         page.step(+1 if event.target.value == "Next" else -1)
 
-    for key in ("class", "score", "error", "occlusion"):
-        @g[key].on_update
-        @guarded(client)
-        def _(_e) -> None:
-            if page.rv.image_id is not None and page.rv.run_id is not None:
-                page.show_image(page.rv.image_id)
+    @guarded(client)
+    def refilter(_e) -> None:
+        if page.rv.image_id is not None and page.rv.run_id is not None:
+            page.show_image(page.rv.image_id)
 
-    @g["item"].on_update
+    for handle in (g.class_filter, g.score, g.error, g.occlusion):
+        handle.on_update(refilter)
+
+    @g.item.on_update
     @guarded(client)
     def _(_e) -> None:
-        v = g["item"].value
+        v = g.item.value
         if page.quiet:
             return
         page.rv.selected = None if v == "(none)" else int(v.split(":")[0])
@@ -462,12 +394,12 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
             page._draw(img["width"], img["height"],
                        page.app.store.boxes(page.rv.image_id, source="human"))
 
-    @g["verdict"].on_click
+    @g.verdict.on_click
     @guarded(client)
     def _(event) -> None:
         page.verdict(event.target.value)
 
-    @g["misses"].on_click
+    @g.misses.on_click
     @guarded(client)
     def _(_e) -> None:
         page.send_misses()
