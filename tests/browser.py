@@ -197,7 +197,7 @@ class RunningUI:
             field.fill(name)
             page.get_by_role("dialog").get_by_role("button", name="Start").click()
             wait_until(lambda: cs.author == name, what=f"author set to {name}")
-        wait_until(lambda: cs.pages.get("livemap") is not None, what="pages built")
+        wait_until(lambda: cs.pages.livemap is not None, what="pages built")
         client = self.ui.server.get_clients()[cid]
         wait_until(lambda: _camera_ready(client), what="camera reported")
         return page, cid, cs

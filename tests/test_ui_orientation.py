@@ -148,8 +148,8 @@ def test_a_stored_box_around_the_red_half_is_drawn_over_red(ui, tab):
 def test_a_box_dragged_over_red_is_stored_in_the_red_half(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
-    ann = cs.pages["annotate"]
-    ann.gui["tool"].value = "Draw"
+    ann = cs.pages.annotate
+    ann.gui.tool.value = "Draw"
     img = _drawn(page, lambda i: red(i).sum() > 5000, "the red half drawn")
     # where the operator SEES red (from the pixels, not from our own coordinates), minus the
     # stored box's lines
@@ -176,8 +176,8 @@ def test_a_box_dragged_over_red_is_stored_in_the_red_half(ui, tab):
 def test_stixel_marks_sit_where_they_are_stored_and_clicks_land_there(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
-    ann = cs.pages["annotate"]
-    ann.gui["mode"].value = "Stixels"
+    ann = cs.pages.annotate
+    ann.gui.mode.value = "Stixels"
     try:
         # the mark stored at row 400 is red on the BLUE half: it must be drawn below the
         # red/blue boundary the page shows, in the stripe's columns
@@ -210,13 +210,13 @@ def test_stixel_marks_sit_where_they_are_stored_and_clicks_land_there(ui, tab):
         set_rows = [r for i, r in enumerate(rows) if r is not None and i != STIXEL_STRIPE]
         assert set_rows and all(r > H / 2 for r in set_rows), rows
     finally:
-        ann.gui["mode"].value = "Boxes"
+        ann.gui.mode.value = "Boxes"
 
 
 def test_depth_overlay_is_drawn_the_same_way_up(ui, tab):
     page, cid, cs = tab
-    ann = cs.pages["annotate"]
-    ann.gui["depth_on"].value = True
+    ann = cs.pages.annotate
+    ann.gui.depth_on.value = True
     try:
         # the bottom half has no depth: the overlay darkens it; the top half keeps colour
         def overlay_drawn(img):
@@ -231,7 +231,7 @@ def test_depth_overlay_is_drawn_the_same_way_up(ui, tab):
         assert bottom.sum() < 200, f"no-depth half not darkened: {bottom}"
         assert top.sum() > 200 and top[0] > 60, f"depth half drawn dark: {top}"
     finally:
-        ann.gui["depth_on"].value = False
+        ann.gui.depth_on.value = False
 
 
 def test_live_map_camera_picture_and_occupancy_map_are_the_right_way_up(ui, tab):

@@ -28,7 +28,7 @@ from app.ui import annotate_draw as draw
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
 from app.ui.render import hex_to_rgb
-from app.ui.state import AppState, ByName, ClientState
+from app.ui.state import AppState, ClientState
 from labeling.errors import NotFound
 from labeling.records import OCCLUSION_LEVELS
 
@@ -51,7 +51,7 @@ def image_filters(values: dict) -> dict:
 
 
 @dataclass
-class AnnotateHandles(ByName):
+class AnnotateHandles:
     """The Annotate tab's widgets of one browser."""
 
     info: viser.GuiMarkdownHandle

@@ -26,7 +26,7 @@ import viser
 
 from app.jobs.schema import Field, JobParamError, Schema
 from app.ui.notify import guarded, notify
-from app.ui.state import AppState, ByName, ClientState
+from app.ui.state import AppState, ClientState
 
 ROWS = 6
 LOG_LINES = 4
@@ -186,7 +186,7 @@ class JobRow:
 
 
 @dataclass
-class JobsHandles(ByName):
+class JobsHandles:
     """The Jobs tab's widgets of one browser: the kind picker, one form (field name -> input)
     and folder per kind, the extra-params box, Start, the counts line and the job rows."""
 

@@ -142,7 +142,7 @@ def refresh_status(app: AppState) -> None:
         return
     text = live.status
     with app.lock:
-        panels = [cs.pages.get("livemap") for cs in app.clients.values()]
+        panels = [cs.pages.livemap for cs in app.clients.values()]
     for p in panels:
         if p is not None and p.status is not None and p.status.content != text:
             try:

@@ -29,7 +29,7 @@ from app.ui.review_stats import (
     metrics_markdown,
     run_statistics,
 )
-from app.ui.state import AppState, ByName, ClientState
+from app.ui.state import AppState, ClientState
 
 __all__ = ["ERROR_TYPES", "IOU_MATCH", "OCCLUSION", "ReviewPage", "build", "iou",
            "match_detections", "metrics_markdown", "run_statistics"]
@@ -46,7 +46,7 @@ class ReviewState:
 
 
 @dataclass
-class ReviewHandles(ByName):
+class ReviewHandles:
     """The Review tab's widgets of one browser."""
 
     run: viser.GuiDropdownHandle

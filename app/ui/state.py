@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from app.annotate.editor import Editor
     from app.ui.annotate import AnnotatePage
     from app.ui.jobs_page import JobsPage
+    from app.ui.livemap import LivePanel
     from app.ui.review import ReviewPage
 
 DEFAULT_AUTHOR = "anonymous"
@@ -49,23 +50,8 @@ class StoreHub:
                 self._store = None
 
 
-class ByName:
-    """`handles["name"]` and `handles.get("name")` as the typed attribute `handles.name`: kept
-    only for callers outside the UI package's owners (app/ui/livemap.py, tests/browser.py,
-    tests/test_ui_orientation.py) until they use the attributes."""
-
-    def __getitem__(self, name: str) -> Any:
-        try:
-            return getattr(self, name)
-        except AttributeError:
-            raise KeyError(name) from None
-
-    def get(self, name: str, default: Any = None) -> Any:
-        return getattr(self, name, default)
-
-
 @dataclass
-class ClientPages(ByName):
+class ClientPages:
     """One browser's pages (each page object keeps its own handles dataclass) and the
     server-level widgets around them; None until built."""
 
@@ -75,7 +61,7 @@ class ClientPages(ByName):
     annotate: AnnotatePage | None = None
     review: ReviewPage | None = None
     jobs: JobsPage | None = None
-    livemap: Any = None  # what app.ui.livemap.build_panel returned
+    livemap: LivePanel | None = None
 
 
 @dataclass
