@@ -17,11 +17,12 @@ from inference.depth import read_depth_png
 from inference.depth_layers import HAVE_NUMBA, support_below
 from inference.distance import (
     DistanceSettings,
-    _below_edge_ranges,
     estimate_distances,
     range_factor,
     rise_factor,
 )
+from inference.distance.geometry import read_frame
+from inference.distance.grid_read import below_edge_ranges
 from inference.floor_fit import fit_floor
 from tests.conftest import REALDATA, needs_shared
 from tests.test_geometry_scene import INTR, Panel, panel_box, render_depth
@@ -102,8 +103,9 @@ def test_a_box_holding_only_the_table_top_stays_set_aside() -> None:
 
 def _marks(depth: np.ndarray, boxes: np.ndarray, intr: Intrinsics, mount: CameraMount, backend: str) -> np.ndarray:
     s = DistanceSettings()
-    below, us, vs = _below_edge_ranges(depth, boxes, intr, mount, s)
     rf, rz = range_factor(intr, mount), rise_factor(intr, mount)
+    frame = read_frame(boxes, ["furniture"] * len(boxes), depth, intr, mount)
+    below, us, vs = below_edge_ranges(frame, rf, rz, s.stages.grid)
     # the box's own grid (the estimator's contact grid over the whole box)
     t = (np.arange(s.grid) + 0.5) / s.grid
     gu = (boxes[:, :1] + (boxes[:, 2:3] - boxes[:, :1]) * t).astype(np.int64).clip(0, intr.width - 1)
