@@ -113,7 +113,7 @@ def test_refusal_settings_are_checked() -> None:
 def test_fit_refusal_recovers_a_log_linear_mean() -> None:
     """Squared errors drawn with mean exp(x . w) (exponentially: heavy-tailed, as real
     misses are): the fit finds w in the features' own units, deterministically."""
-    from app.experiments.distance import fit_refusal
+    from app.experiments.distance_fit import fit_refusal
 
     rng = np.random.default_rng(1)
     n, f = 20000, 4
@@ -126,7 +126,7 @@ def test_fit_refusal_recovers_a_log_linear_mean() -> None:
 
 
 def test_refusal_figures_count_what_was_refused() -> None:
-    from app.experiments.distance import refusal_figures
+    from app.experiments.distance_fit import refusal_figures
 
     x = np.array([[1.0, 0.0], [1.0, 1.0], [1.0, 2.0], [1.0, 3.0]])
     w = np.array([-1.0, 0.5])  # predicted exp(-1), exp(-0.5), 1, exp(0.5): only the last above 1
@@ -140,7 +140,7 @@ def test_distance_refusal_fit_command_prints_the_fit_of_its_stores(tmp_path, cap
     `fit_refusal` gives on STORE's frames, ready to paste, and what refusing with them does on
     each store."""
     from app.cli.main import main
-    from app.experiments.distance import fit_refusal, refusal_figures, refusal_training_data
+    from app.experiments.distance_fit import fit_refusal, refusal_figures, refusal_training_data
     from labeling.store import Store
     from maps.sim.dataset import generate_dataset
 
@@ -169,7 +169,7 @@ def test_experiment_distance_can_refuse_unreliable_readings(store, capsys) -> No
     """`hazardnav experiment distance --refuse-unreliable` scores the same boxes; exactly the
     readings the predictor expects worse than 1 m^2 move to "no distance", under its reason."""
     from app.cli.main import main
-    from app.experiments.distance import refusal_training_data
+    from app.experiments.distance_fit import refusal_training_data
     from maps.sim.dataset import generate_dataset
 
     generate_dataset(store, 6, seed=3)

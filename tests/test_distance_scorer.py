@@ -133,7 +133,7 @@ def test_scorer_data_from_sim_frames_fit_deterministically(store) -> None:
     """Every box the scorer chooses for has the rules' layer among two or more candidates,
     with a cost per candidate; the fit on them reproduces, and never does worse than the
     rules on its own data (it starts from their choice)."""
-    from app.experiments.distance import fit_layer_scorer, scorer_cost, scorer_training_data
+    from app.experiments.distance_fit import fit_layer_scorer, scorer_cost, scorer_training_data
     from maps.sim.dataset import generate_dataset
 
     generate_dataset(store, 8, seed=4)
@@ -152,7 +152,7 @@ def test_the_fit_learns_to_leave_a_costly_rules_choice() -> None:
     """Where the rules' layer costs much and another candidate with a telling feature costs
     nothing (and, in other boxes, the rules are right), the fitted weights take the other
     candidate exactly where that feature is set: the fit follows the costs, not the start."""
-    from app.experiments.distance import fit_layer_scorer, scorer_cost
+    from app.experiments.distance_fit import fit_layer_scorer, scorer_cost
 
     n, k, f = 40, 3, len(LAYER_FEATURES)
     chosen, tell = LAYER_FEATURES.index("chosen"), LAYER_FEATURES.index("share")
@@ -179,7 +179,7 @@ def test_distance_fit_command_prints_the_fit_of_its_stores(tmp_path, capsys) -> 
     import json
 
     from app.cli.main import main
-    from app.experiments.distance import fit_layer_scorer, scorer_cost, scorer_training_data
+    from app.experiments.distance_fit import fit_layer_scorer, scorer_cost, scorer_training_data
     from labeling.store import Store
     from maps.sim.dataset import generate_dataset
 

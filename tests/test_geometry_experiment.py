@@ -35,7 +35,7 @@ def test_experiment_distance_on_sim_frames(store, capsys) -> None:
 def test_ground_truth_is_thenearest_visible_point(store) -> None:
     """The re-rendered frame's nearest pixel of an object, back-projected, lies on the object
     (within its footprint, seen from above) and no pixel of the object is nearer."""
-    from app.experiments.distance import nearest_visible_point, rerender_frame
+    from app.experiments.distance_truth import nearest_visible_point, rerender_frame
     from app.experiments.tracking import footprint_distance
     from app.jobs.kinds.perception import pose_for
     from inference.distance import range_factor

@@ -124,7 +124,7 @@ def distance_fit(paths: list[str], lam: float | None = None) -> dict:
     scorer, and print per store the squared error the rules' choice and the new weights'
     choice give on its boxes (the fit's own data: a held-out check is `experiment distance`
     on a store not in the list), then the weights and one JSON line."""
-    from app.experiments.distance import (
+    from app.experiments.distance_fit import (
         SCORER_LAMBDA,
         fit_layer_scorer,
         scorer_cost,
@@ -152,7 +152,7 @@ def distance_refusal_fit(paths: list[str], held_out: list[str] | None = None, la
     group, the weights and one JSON line."""
     import numpy as np
 
-    from app.experiments.distance import (
+    from app.experiments.distance_fit import (
         REFUSAL_LAMBDA,
         fit_refusal,
         refusal_figures,

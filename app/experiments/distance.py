@@ -10,7 +10,8 @@ depth and the true box, in the map frame. `summarise` groups the records per cla
 occlusion level, method and true range; the headline is the plain MSE over all boxes with a
 distance, printed beside the count of boxes without one; a trimmed MSE is given only beside it.
 
-No click here: `app/cli/experiments_geometry.py` is the command and prints what this returns.
+The truth and the oracles are app/experiments/distance_truth.py, the fits of the learned
+layer scorer and the refusal predictor app/experiments/distance_fit.py. No click here: `app/cli/experiments_geometry.py` is the command and prints what this returns.
 """
 
 from __future__ import annotations
@@ -20,10 +21,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from app.experiments.distance_truth import (
+    REACH_M,
+    object_truth,
+    oracle_errors,
+    rerender_frame,
+)
 from inference.distance import DistanceSettings
 
-REACH_M = 10.0  # the simulated depth camera's reach (maps.sim.render.DEPTH_MAX)
 MIN_VISIBLE_PX = 40  # objects the generator labels with fewer visible pixels are not scored
+ORACLE_BINS: tuple[tuple[float, float], ...] = ((0.0, 2.0), (2.0, 5.0), (5.0, REACH_M))
 
 
 def _image_pose(image: dict) -> Any:
@@ -31,171 +38,6 @@ def _image_pose(image: dict) -> Any:
     from app.jobs.kinds.perception import pose_for
 
     return pose_for(image)
-
-
-def rerender_frame(meta: dict, cache: dict) -> Any | None:
-    """Re-render a stored synthetic frame from its generator record (world seed, dataset
-    seed, index, planned target): the generator is deterministic, so this reproduces the
-    frame, with the renderer's exact depth and per-pixel object ids. None when the render's
-    labels differ from the stored ones (other generator options), so a ground truth is never
-    taken from a different scene. `cache` keeps one simulator per world between calls."""
-    from maps.sim.dataset import DatasetOptions, ViewPlanner, dataset_frame
-    from maps.sim.sim import Simulator
-    from maps.sim.world import build_world
-
-    try:
-        ws, seed, i = int(meta["world_seed"]), int(meta["seed"]), int(meta["index"])
-        target_class = str(meta["plan"]["target_class"])
-    except (KeyError, TypeError, ValueError):
-        return None
-    if ws not in cache:
-        w = build_world(ws)
-        cache[ws] = (Simulator(w), ViewPlanner(w))
-    sim, planner = cache[ws]
-    frame, _plan, _split = dataset_frame(sim, planner, seed, i, target_class, DatasetOptions())
-    if [o.to_json() for o in frame.objects] != meta.get("objects"):
-        return None
-    return frame
-
-
-def nearest_visible_point(frame: Any, obj_id: int, footprints: list, pose: Any,
-                          rfac: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Ground truth for one boxed object: the point of the object the camera sees (its
-    pixels in the renderer's surface-id image, at the exact noiseless depth) nearest the
-    camera in horizontal range, as map (x, y), and that range. For a transparent object the
-    pane returns no depth, so its visible floor line (footprint boundary points whose pixel
-    shows the pane) is a candidate too. None when nothing of it is measurable."""
-    from inference.camera import backproject, project
-
-    intr, mount = frame.intrinsics, frame.mount
-    cands = []
-    v, u = np.nonzero(frame.surface_ids == obj_id)
-    if len(v):
-        z = frame.depth_m[v, u]
-        r = z * rfac[v, u]
-        k = int(np.argmin(r))
-        p = mount.optical_to_base(backproject(intr, np.array([u[k]]), np.array([v[k]]), np.array([z[k]])))
-        cands.append((float(r[k]), pose.base_to_map(p)[0, :2]))
-    pane = (frame.instances == obj_id) & (frame.surface_ids != obj_id)
-    if pane.any() and footprints:
-        pts = []
-        for poly in footprints:
-            q = np.asarray(poly, float)
-            for a, b in zip(q, np.roll(q, -1, axis=0), strict=True):
-                t = np.linspace(0, 1, max(2, int(np.ceil(np.hypot(*(b - a)) / 0.02))), endpoint=False)[:, None]
-                pts.append(a + (b - a) * t)
-        xy = np.concatenate(pts)
-        base = pose.map_to_base(np.column_stack([xy, np.zeros(len(xy))]))
-        pu, pv, pz = project(intr, mount.base_to_optical(base))
-        ok = (pz > 0.05) & (pu >= 0) & (pu < intr.width - 0.5) & (pv >= 0) & (pv < intr.height - 0.5)
-        iu, iv = np.round(pu[ok]).astype(int), np.round(pv[ok]).astype(int)
-        # visible: the pane owns that pixel or its neighbour above (the line is its lower edge)
-        seen = pane[iv, iu] | pane[np.maximum(iv - 1, 0), iu]
-        if seen.any():
-            cam = mount.translation()
-            d = np.hypot(base[ok, 0] - cam[0], base[ok, 1] - cam[1])[seen]
-            k = int(np.argmin(d))
-            cands.append((float(d[k]), xy[ok][seen][k]))
-    if not cands:
-        return None
-    r, xy = min(cands, key=lambda c: c[0])
-    return np.asarray(xy, float), r
-
-
-ORACLE_BINS: tuple[tuple[float, float], ...] = ((0.0, 2.0), (2.0, 5.0), (5.0, REACH_M))
-ORACLE_WINDOW_PX = 5  # the dense oracle's smoothing window (5 x 5 same-object pixels)
-
-
-def _place(frame: Any, pose: Any, rfac: np.ndarray, u: int, v: int, r: float) -> np.ndarray:
-    """Map (x, y) of the point at horizontal range r on pixel (u, v)'s ray, as the estimator
-    places its own reading."""
-    from inference.camera import backproject
-
-    z = np.array([r / float(rfac[v, u])])
-    p = frame.mount.optical_to_base(backproject(frame.intrinsics, np.array([u]), np.array([v]), z))
-    return pose.base_to_map(p)[0, :2]
-
-
-def oracle_errors(frame: Any, obj_id: int, box: np.ndarray, depth_m: np.ndarray, gt: tuple[np.ndarray, float],
-                  pose: Any, rfac: np.ndarray, settings: DistanceSettings) -> dict[str, float | None]:
-    """Squared map-position errors (m^2) that estimators told the object's own pixels (the
-    re-render's surface ids: a PERFECT layer choice) reach on the measured depth `depth_m`
-    (float metres, NaN = no return), against the truth `gt` (map xy, range), per variant:
-
-    - "true_pixel": the measured range at the truth's own pixel, on its ray: the sensor's
-      noise alone (no lateral error; no return there: None);
-    - "object_5x5": each of the object's pixels with a return averaged with its same-object
-      neighbours in a 5 x 5 window, the nearest of those: what a dense reader reaches that
-      knows which pixels are the object (its lateral error is real: on a broad surface the
-      nearest point moves under noise);
-    - "object_grid": the estimator's grid reader (`sample_box_ranges` over the box, same-layer
-      3 x 3 smoothing, the smooth_q-th percentile, `layer_near_part`) on the grid samples
-      that fall on the object, without the dense re-read;
-    - "object_reader": the same followed by the estimator's dense re-read
-      (`refine_near_part`, with the object's samples' range as the layer): the floor of the
-      present reader with its layer chosen right (None when settings turn the re-read off).
-
-    None where the variant has nothing to read (no return on the object's pixels, or the
-    truth is a glass pane's floor line, which depth cannot see). The gap between these and
-    the estimator, box by box, is what its layer choice and its reader cost."""
-    import cv2
-
-    from inference.depth_layers import layer_near_part, refine_near_part
-    from inference.distance import rise_factor, sample_box_ranges
-
-    intr, mount = frame.intrinsics, frame.mount
-    out: dict[str, float | None] = {"true_pixel": None, "object_5x5": None, "object_grid": None,
-                                    "object_reader": None}
-    own = frame.surface_ids == obj_id
-    v, u = np.nonzero(own)
-    if not len(v):
-        return out
-    r_exact = frame.depth_m[v, u] * rfac[v, u]
-    k = int(np.argmin(r_exact))
-    meas = depth_m * rfac  # measured horizontal range, NaN = no return
-    if abs(float(r_exact[k]) - gt[1]) < 1e-6:  # the truth is this pixel (not a pane's floor line)
-        x = float(meas[v[k], u[k]])
-        if np.isfinite(x):
-            out["true_pixel"] = float(np.sum((_place(frame, pose, rfac, int(u[k]), int(v[k]), x) - gt[0]) ** 2))
-    ok = own & np.isfinite(meas)
-    if ok.any():
-        y0, y1, x0, x1 = v.min(), v.max() + 1, u.min(), u.max() + 1
-        okc = ok[y0:y1, x0:x1]
-        val = np.where(okc, meas[y0:y1, x0:x1], 0).astype(np.float64)
-        win = (ORACLE_WINDOW_PX, ORACLE_WINDOW_PX)
-        tot = cv2.boxFilter(val, -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        cnt = cv2.boxFilter(okc.astype(np.float64), -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        sm = np.where(okc, tot / np.maximum(cnt, 1.0), np.inf)
-        i = int(np.argmin(sm))
-        iy, ix = divmod(i, sm.shape[1])
-        p = _place(frame, pose, rfac, int(x0 + ix), int(y0 + iy), float(sm.flat[i]))
-        out["object_5x5"] = float(np.sum((p - gt[0]) ** 2))
-    samples, _area, flat = sample_box_ranges(depth_m.astype(np.float32), np.asarray(box, float)[None],
-                                             intr, mount, 1.0, settings.grid)
-    mine = np.where(own.ravel()[flat[0]], samples[0], np.nan).astype(np.float32)
-    if np.isfinite(mine).any():
-        lo, hi = np.array([np.nanmin(mine)], np.float32), np.array([np.nanmax(mine)], np.float32)
-        q = settings.smooth_q if settings.smooth_q is not None else settings.contact_q
-        r, col = layer_near_part(mine[None], lo, hi, settings.grid, q)
-        if np.isfinite(r[0]):
-            px = int(flat[0, col[0]])
-            p = _place(frame, pose, rfac, px % intr.width, px // intr.width, float(r[0]))
-            out["object_grid"] = float(np.sum((p - gt[0]) ** 2))
-            if settings.refine_cells > 0:
-                b = np.asarray(box, float)
-                cu, cv = (b[2] - b[0]) / settings.grid, (b[3] - b[1]) / settings.grid
-                ru = np.array([min(np.ceil(settings.refine_cells * cu), settings.refine_max_px)], np.int64)
-                rv = np.array([min(np.ceil(settings.refine_cells * cv), settings.refine_max_px)], np.int64)
-                bi = np.array([[np.floor(b[0]), np.floor(b[1]), np.ceil(b[2]), np.ceil(b[3])]], np.int64)
-                r2, px2 = refine_near_part(depth_m.astype(np.float32), rfac, rise_factor(intr, mount), mount.height,
-                                           np.array([px]), lo, hi, np.array([True]), bi, ru, rv,
-                                           settings.refine_half_px, settings.layer_tol_m, settings.layer_tol_rel,
-                                           settings.floor_height_m, settings.floor_height_rel)
-                if np.isfinite(r2[0]):
-                    u2, v2 = int(px2[0]) % intr.width, int(px2[0]) // intr.width
-                    p = _place(frame, pose, rfac, u2, v2, float(r2[0]))
-                out["object_reader"] = float(np.sum((p - gt[0]) ** 2))
-    return out
 
 
 def oracle_summary(recs: list[dict]) -> dict[str, dict[str, dict]]:
@@ -221,17 +63,6 @@ def oracle_summary(recs: list[dict]) -> dict[str, dict[str, dict]]:
             }
         out[name] = rows
     return out
-
-
-def object_truth(frame: Any, world: Any, obj_id: int, pose: Any,
-                 rfac: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """`nearest_visible_point` of a boxed object of the world (its footprints from the world;
-    a walker or other object without one has none)."""
-    try:
-        footprints = world.object(obj_id).footprints
-    except KeyError:
-        footprints = []
-    return nearest_visible_point(frame, obj_id, footprints, pose, rfac)
 
 
 def range_bin(d: float) -> str:
@@ -324,9 +155,10 @@ def collect_records(store: Any, settings: DistanceSettings,
     return recs, len(store.image_ids(source="synthetic")), skipped, mismatched
 
 
-# seed 002's rule for a correct position (section VI.C): squared error below 0.1 m^2 (its
+# Macias-Garcia et al.'s ("CNN Based Perception System for Collision Avoidance ... Stereo
+# Vision") rule for a correct position (section VI.C): squared error below 0.1 m^2 (its
 # 47 of 54 obstacles, 87 %); reported beside the MSE, which one gross miss dominates
-SEED002_CORRECT_M2 = 0.1
+STEREO_CORRECT_M2 = 0.1
 
 
 def group_stats(rs: list[dict]) -> dict:
@@ -340,7 +172,7 @@ def group_stats(rs: list[dict]) -> dict:
             "median_abs_err_m": float(np.median(np.abs(err))) if len(err) else None,
             "p95_abs_err_m": float(np.percentile(np.abs(err), 95)) if len(err) else None,
             "position_mse_m2": float(sq.mean()) if len(sq) else None,
-            "within_0_1m2": float(np.mean(sq < SEED002_CORRECT_M2)) if len(sq) else None}
+            "within_0_1m2": float(np.mean(sq < STEREO_CORRECT_M2)) if len(sq) else None}
 
 
 def _reason_counts(recs: list[dict]) -> dict[str, dict[str, int]]:
@@ -391,7 +223,7 @@ def summarise(recs: list[dict], skipped: int, mismatched: int, settings: dict
         "median_position_sq_m2": float(np.median(sq)) if len(sq) else None,
         "median_abs_err_m": float(np.median(err)) if len(err) else None,
         "within_25cm": float(np.mean(err <= 0.25)) if len(err) else None,
-        "within_0_1m2": float(np.mean(sq < SEED002_CORRECT_M2)) if len(sq) else None,
+        "within_0_1m2": float(np.mean(sq < STEREO_CORRECT_M2)) if len(sq) else None,
         "boxes": len(recs), "no_distance": len(recs) - len(got),
         # why, by the reason's first clause (e.g. "the box's floor contact is beyond ... reach"),
         # with how many of those boxes truly lie within the reach
@@ -407,193 +239,3 @@ def summarise(recs: list[dict], skipped: int, mismatched: int, settings: dict
         # what a perfect layer choice reaches under this sensor's noise (see oracle_errors)
         figures["oracle"] = oracle_summary(recs)
     return figures, out, worst
-
-
-# The learned layer choice's fit (inference.distance.LAYER_SCORER_WEIGHTS): each candidate
-# layer of each box is scored by what choosing it really costs, i.e. the squared map-position
-# error of the whole estimator with that layer forced (its later rules included), and a
-# linear softmax over a box's candidates is fitted to minimise the expected cost.
-SCORER_LAMBDA = 1.0  # L2 penalty (leave-one-seed-out: 0.3 did worse over six seeds, 3 over ten)
-SCORER_NONE_COST = 1.0  # m^2: the cost given to a forced choice that ends with no distance
-SCORER_START_CHOSEN = 5.0  # the fit starts from "keep the rules' layer"
-
-
-def scorer_training_data(store: Any, progress: Callable[[float, str], None] | None = None,
-                         settings: DistanceSettings | None = None
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per box where the scorer chooses (two or more candidate layers, a depth reading, a
-    ground truth) of the store's synthetic frames: its candidates' features (B, K, F), which
-    candidates exist (B, K) and each one's cost (B, K): the squared map-position error of
-    `estimate_distances` forced to take it (`force_layer`), SCORER_NONE_COST where that gives
-    no distance. The rules' layer costs what the rules give (forcing it changes nothing)."""
-    from dataclasses import replace
-
-    from inference.distance import estimate_distances, range_factor
-
-    base = replace(settings or DistanceSettings(), keep_layer_features=True, force_layer=None)
-    k_max = base.layer_candidates
-    feats, valid, costs = [], [], []
-    for sf in scored_frames(store, progress):
-        if sf.frame is None:
-            continue
-        _iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
-        classes = [o["class"] for o in objs]
-        rfac = range_factor(intr, mount)
-        gts = [object_truth(frame, world, int(o["id"]), pose, rfac) for o in objs]
-        res = estimate_distances(boxes, classes, depth, intr, mount, base)
-        rows = [j for j in range(len(objs)) if res.layer_count[j] >= 2 and gts[j] is not None]
-        if not rows:
-            continue
-        cost = np.zeros((len(objs), k_max))
-        for k in range(k_max):
-            forced = estimate_distances(boxes, classes, depth, intr, mount, replace(base, force_layer=k))
-            xy = pose.base_to_map(forced.point_base)[:, :2]
-            for j in rows:
-                if k < res.layer_count[j]:
-                    ok = forced.method[j] != "none"
-                    cost[j, k] = float(np.sum((xy[j] - gts[j][0]) ** 2)) if ok else SCORER_NONE_COST
-        for j in rows:
-            feats.append(res.layer_features[j])
-            valid.append(np.arange(k_max) < res.layer_count[j])
-            costs.append(cost[j])
-    n_f = len(base.layer_weights or ()) or 1
-    if not feats:
-        return np.zeros((0, k_max, n_f)), np.zeros((0, k_max), bool), np.zeros((0, k_max))
-    return np.array(feats), np.array(valid), np.array(costs)
-
-
-def _expected_cost(w: np.ndarray, feats: np.ndarray, valid: np.ndarray, costs: np.ndarray,
-                   lam: float) -> tuple[float, np.ndarray]:
-    """Sum over boxes of the softmax-expected cost of their candidates, plus lam |w|^2, and
-    its gradient."""
-    s = np.where(valid, feats @ w, -1e9)
-    e = np.exp(s - s.max(axis=1, keepdims=True)) * valid
-    p = e / e.sum(axis=1, keepdims=True)
-    expect = (p * costs).sum(axis=1)
-    grad = np.einsum("nk,nkf->f", p * (costs - expect[:, None]), feats)
-    return float(expect.sum() + lam * w @ w), grad + 2 * lam * w
-
-
-def fit_layer_scorer(data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], lam: float = SCORER_LAMBDA
-                     ) -> np.ndarray:
-    """The layer scorer's weights from `scorer_training_data` of one or more stores:
-    minimise the expected squared position error of the softmax over each box's candidates
-    (L-BFGS from "keep the rules' layer"; deterministic). Choosing by the argmax of these
-    weights is what `estimate_distances` does."""
-    from scipy.optimize import minimize
-
-    from inference.depth_layers import LAYER_FEATURES
-
-    feats, valid, costs = (np.concatenate([d[i] for d in data]) for i in range(3))
-    w0 = np.zeros(feats.shape[2])
-    w0[LAYER_FEATURES.index("chosen")] = SCORER_START_CHOSEN
-    if not len(feats):
-        return w0
-    costs = np.where(valid, costs, 0.0)
-    return minimize(_expected_cost, w0, args=(feats, valid, costs, lam), jac=True, method="L-BFGS-B").x
-
-
-def scorer_cost(w: np.ndarray, data: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[float, float]:
-    """Total squared error (m^2) over the boxes of `data` choosing by `w`'s argmax, and
-    keeping the rules' layer: what the fit buys, box for box."""
-    from inference.depth_layers import LAYER_FEATURES
-
-    feats, valid, costs = data
-    if not len(feats):
-        return 0.0, 0.0
-    rows = np.arange(len(feats))
-    pick = np.where(valid, feats @ w, -np.inf).argmax(axis=1)
-    chosen = feats[..., LAYER_FEATURES.index("chosen")] > 0
-    # the scorer keeps the rules' layer unless its best candidate is another one
-    cost = np.where(chosen[rows, pick], costs[rows, np.argmax(chosen & valid, axis=1)], costs[rows, pick])
-    keep = costs[rows, np.argmax(chosen & valid, axis=1)]
-    return float(cost.sum()), float(keep.sum())
-
-
-# The refusal predictor's fit (inference.distance_refusal.REFUSAL_WEIGHTS): each reading's squared
-# map-position error, from the estimator's own view of its box (`refusal_features`), by a
-# log-linear mean (quasi-Poisson deviance, so exp of the fit is an expected squared error,
-# not a median, and refusing above 1 m^2 is refusing an expected error above 1 m^2).
-REFUSAL_LAMBDA = 100.0  # L2 penalty on standardised features (leave-one-seed-out deviance: 0.3-100 alike)
-GROSS_SQ_M2 = 1.0  # a reading off by more than this is a gross miss: 1 m cannot tell the zones apart
-
-
-def refusal_training_data(store: Any, progress: Callable[[float, str], None] | None = None,
-                          settings: DistanceSettings | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per box of the store's synthetic frames with a reading (refusal off) and a ground
-    truth: its REFUSAL_FEATURES (B, F) and its squared map-position error (B,)."""
-    from dataclasses import replace
-
-    from inference.distance import estimate_distances, range_factor
-    from inference.distance_refusal import REFUSAL_FEATURES
-
-    base = replace(settings or DistanceSettings(), keep_layer_features=True, force_layer=None,
-                   refuse_unreliable=False)
-    xs, ys = [], []
-    for sf in scored_frames(store, progress):
-        if sf.frame is None:
-            continue
-        _iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
-        res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, base)
-        if res.refusal_features is None:
-            continue
-        xy = pose.base_to_map(res.point_base)[:, :2]
-        rfac = range_factor(intr, mount)
-        for j, o in enumerate(objs):
-            gt = object_truth(frame, world, int(o["id"]), pose, rfac)
-            if gt is None or res.method[j] == "none":
-                continue
-            xs.append(res.refusal_features[j])
-            ys.append(float(np.sum((xy[j] - gt[0]) ** 2)))
-    if not xs:
-        return np.zeros((0, len(REFUSAL_FEATURES))), np.zeros(0)
-    return np.array(xs), np.array(ys)
-
-
-def fit_refusal(data: list[tuple[np.ndarray, np.ndarray]], lam: float = REFUSAL_LAMBDA) -> np.ndarray:
-    """The refusal predictor's weights from `refusal_training_data` of one or more stores:
-    log E[squared error] linear in the features, by minimising the quasi-Poisson deviance
-    (sum exp(eta) - y eta) plus lam |w|^2 on standardised features (the bias unpenalised),
-    L-BFGS from the mean; returned in the raw features' units (`predicted_sq_error` takes
-    them as they are). Deterministic."""
-    from scipy.optimize import minimize
-
-    x = np.concatenate([d[0] for d in data])
-    y = np.concatenate([d[1] for d in data])
-    w = np.zeros(x.shape[1])
-    if not len(y):
-        return w
-    mu, sd = x.mean(axis=0), x.std(axis=0)
-    mu[0], sd[0] = 0.0, 1.0  # the bias column
-    sd[sd < 1e-9] = 1.0
-    z = (x - mu) / sd
-    pen = np.ones(len(w))
-    pen[0] = 0.0
-
-    def obj(v: np.ndarray) -> tuple[float, np.ndarray]:
-        eta = np.clip(z @ v, -30.0, 30.0)
-        e = np.exp(eta)
-        return float((e - y * eta).sum() + lam * (pen * v) @ v), z.T @ (e - y) + 2 * lam * pen * v
-
-    w[0] = np.log(max(float(y.mean()), 1e-9))
-    v = minimize(obj, w, jac=True, method="L-BFGS-B", options={"maxiter": 5000}).x
-    raw = v / sd
-    raw[0] -= float(mu @ raw)
-    return raw
-
-
-def refusal_figures(w: np.ndarray, data: tuple[np.ndarray, np.ndarray], threshold: float = 1.0) -> dict:
-    """What refusing the readings `w` predicts worse than `threshold` m^2 does on `data`:
-    readings before and after, refused, how many of those were really gross misses (over
-    GROSS_SQ_M2; the precision), gross misses before and left, MSE before and after."""
-    from inference.distance_refusal import predicted_sq_error
-
-    x, y = data
-    ref = predicted_sq_error(x, w) > threshold if len(y) else np.zeros(0, bool)
-    gross = y > GROSS_SQ_M2
-    return {"readings": len(y), "kept": int((~ref).sum()), "refused": int(ref.sum()),
-            "refused_gross": int((ref & gross).sum()),
-            "precision": float((ref & gross).sum() / ref.sum()) if ref.any() else None,
-            "gross": int(gross.sum()), "gross_left": int((gross & ~ref).sum()),
-            "mse_m2": float(y.mean()) if len(y) else None,
-            "mse_kept_m2": float(y[~ref].mean()) if (~ref).any() else None}

@@ -16,7 +16,7 @@ if HAVE_NUMBA:
 
 # The learned layer scorer's features, one row per candidate layer (`score_layers`); the
 # weights live in inference.distance (LAYER_SCORER_WEIGHTS) and are refit by
-# app.experiments.distance.fit_layer_scorer.
+# app.experiments.distance_fit.fit_layer_scorer.
 LAYER_FEATURES: tuple[str, ...] = (
     "share", "share_obj", "logratio", "inbound", "abslogratio", "rmin", "rmax", "rmean", "cspan", "spill",
     "chosen", "farthest", "nearest", "logmed", "above_share", "transp_logratio", "fext_rmax", "far10",

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -28,13 +28,16 @@ class DistanceError(HazardnavError):
     """Bad input to distance estimation (boxes, depth or settings)."""
 
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def project(stage: type[T], settings: Any) -> T:
     """The stage settings `stage` (a dataclass) filled from the same-named fields of the
     flat DistanceSettings `settings`."""
-    return stage(**{f.name: getattr(settings, f.name) for f in dataclasses.fields(stage)})  # type: ignore[arg-type]
+    return stage(**{f.name: getattr(settings, f.name) for f in dataclasses.fields(stage)})
 
 
 def check_fraction(name: str, value: float) -> None:

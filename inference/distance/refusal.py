@@ -16,6 +16,7 @@ from inference.distance.common import METHOD_NONE, DistanceError, Reading
 from inference.distance.contact import FloorContact
 from inference.distance.geometry import Frame
 from inference.distance.point import Placed
+from inference.distance.scoring import LAYER_SCORER_WEIGHTS
 from inference.distance.verdict import Verdict
 from inference.distance_refusal import (
     REFUSAL_FEATURES,
@@ -38,7 +39,7 @@ class RefusalSettings:
     refuse_unreliable: bool = False
     refusal_weights: tuple[float, ...] = REFUSAL_WEIGHTS
     refuse_sq_m2: float = 1.0
-    layer_weights: tuple[float, ...] | None = None
+    layer_weights: tuple[float, ...] | None = LAYER_SCORER_WEIGHTS
 
     def __post_init__(self) -> None:
         if len(self.refusal_weights) != len(REFUSAL_FEATURES):
