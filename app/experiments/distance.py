@@ -134,6 +134,7 @@ def collect_records(store: Any, settings: DistanceSettings,
             mismatched += 1
             continue
         iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
+        assert depth is not None and boxes is not None  # (every reproduced frame has both)
         res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, settings)
         est_xy = pose.base_to_map(res.point_base)[:, :2]
         rfac = range_factor(intr, mount)

@@ -45,11 +45,14 @@ def scorer_training_data(store: Any, progress: Callable[[float, str], None] | No
         if sf.frame is None:
             continue
         _iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
+        assert depth is not None and boxes is not None  # (every reproduced frame has both)
         classes = [o["class"] for o in objs]
         rfac = range_factor(intr, mount)
         gts = [object_truth(frame, world, int(o["id"]), pose, rfac) for o in objs]
         res = estimate_distances(boxes, classes, depth, intr, mount, base)
-        rows = [j for j in range(len(objs)) if res.layer_count[j] >= 2 and gts[j] is not None]
+        count, layer_feats = res.layer_count, res.layer_features
+        assert count is not None and layer_feats is not None  # (keep_layer_features)
+        rows = [j for j in range(len(objs)) if count[j] >= 2 and gts[j] is not None]
         if not rows:
             continue
         cost = np.zeros((len(objs), k_max))
@@ -57,12 +60,13 @@ def scorer_training_data(store: Any, progress: Callable[[float, str], None] | No
             forced = estimate_distances(boxes, classes, depth, intr, mount, replace(base, force_layer=k))
             xy = pose.base_to_map(forced.point_base)[:, :2]
             for j in rows:
-                if k < res.layer_count[j]:
+                gt = gts[j]
+                if k < count[j] and gt is not None:
                     ok = forced.method[j] != "none"
-                    cost[j, k] = float(np.sum((xy[j] - gts[j][0]) ** 2)) if ok else SCORER_NONE_COST
+                    cost[j, k] = float(np.sum((xy[j] - gt[0]) ** 2)) if ok else SCORER_NONE_COST
         for j in rows:
-            feats.append(res.layer_features[j])
-            valid.append(np.arange(k_max) < res.layer_count[j])
+            feats.append(layer_feats[j])
+            valid.append(np.arange(k_max) < count[j])
             costs.append(cost[j])
     n_f = len(base.layer_weights or ()) or 1
     if not feats:
@@ -142,6 +146,7 @@ def refusal_training_data(store: Any, progress: Callable[[float, str], None] | N
         if sf.frame is None:
             continue
         _iid, objs, frame, world, intr, mount, pose, depth, boxes = sf
+        assert depth is not None and boxes is not None  # (every reproduced frame has both)
         res = estimate_distances(boxes, [o["class"] for o in objs], depth, intr, mount, base)
         if res.refusal_features is None:
             continue
