@@ -25,7 +25,7 @@ def test_summary_counts_no_distance_beside_the_mse() -> None:
     assert figures["per_range"]["range 10+ m"] == groups["range 10+ m"]
     assert figures["per_range"]["range <10 m (reach)"]["n"] == 3
     assert figures["within_25cm"] == pytest.approx(2 / 3)
-    assert figures["within_0_1m2"] == pytest.approx(2 / 3)  # seed 002's rule: 0.01 and 0.0 count, 1.0 does not
+    assert figures["within_0_1m2"] == pytest.approx(2 / 3)  # Macias-Garcia et al.'s (StixelNet) rule: 0.01 and 0.0 count, 1.0 does not
     assert figures["per_class"]["person"]["within_0_1m2"] == 0.5
     assert figures["per_class"]["elevator"]["within_0_1m2"] == 1.0  # over the boxes with a distance
     assert [r["true_m"] for r in figures["worst_within_reach"]] == [3.0, 1.0, 5.0]
