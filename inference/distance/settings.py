@@ -59,7 +59,9 @@ class DistanceSettings:
     BaseSettings (the object's base at its contact), ScorerSettings (the learned layer
     choice), NearPartSettings (the near-part re-read), VerdictSettings (glass, reach, too
     few pixels), RefusalSettings (the optional refusal), InnerSettings (the older
-    statistics); a field read by several stages means the same in each. keep_layer_features:
+    statistics); a field read by several stages means the same in each. transparent_classes:
+    classes whose depth may pass through (glass: the floor fallback applies, no spill test,
+    no base rule). keep_layer_features:
     keep every box's candidate features, refusal features and predicted squared error in the
     result (what the fits read). zones: the clearance zones (ZoneSettings).
     """
