@@ -32,6 +32,8 @@ lint: $(STAMP)
 
 test: $(STAMP) browser
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+	$(BIN)/mypy labeling inference
 	$(BIN)/python -m pytest tests
 
 # The README's pictures: the browser tests, writing their screenshots into docs/screenshots
