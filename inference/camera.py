@@ -66,7 +66,7 @@ class Intrinsics:
                           round(self.width * sx), round(self.height * sy), self.distortion)
 
 
-def backproject(intr: Intrinsics, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+def backproject(intr: Intrinsics, u: np.ndarray, v: np.ndarray, z: np.ndarray | float) -> np.ndarray:
     """Pixels (u, v) with depth z (metres along the optical axis) to optical-frame points (N, 3).
 
     [x, y, z] = z K^-1 [u, v, 1], vectorised; u, v, z broadcast together.

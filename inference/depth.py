@@ -19,7 +19,7 @@ from labeling.errors import HazardnavError
 try:  # numba is optional at run time: the conversion falls back to a numpy table lookup
     import numba
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba = None
+    numba = None  # type: ignore[assignment]  # callers check `numba is not None`
 
 
 class DepthError(HazardnavError):

@@ -133,10 +133,10 @@ def consensus(frames: list[FrameInput], floor_level: float | None = None) -> Mou
         level = float(np.median([levels[id(f)] for f in keep]))
         return _from_poses(frames, level, f"the poses and the floor level {len(keep)} of "
                            f"{len(fitted)} frames agree on", warnings, keep=keep)
-    keep, others = _lowest_group(fitted, lambda f: -f.fit.mount.height)
-    _disagree(keep, others, lambda f: keep[0].fit.mount.height - f.fit.mount.height, len(fitted), warnings)
-    heights = [f.fit.mount.height for f in keep]
-    pitches = [math.degrees(f.fit.mount.pitch) for f in keep]
+    keep, others = _lowest_group(fitted, lambda f: -_fit(f).mount.height)
+    _disagree(keep, others, lambda f: _fit(keep[0]).mount.height - _fit(f).mount.height, len(fitted), warnings)
+    heights = [_fit(f).mount.height for f in keep]
+    pitches = [math.degrees(_fit(f).mount.pitch) for f in keep]
     mount = CameraMount(height=float(np.median(heights)), pitch=math.radians(float(np.median(pitches))))
     if np.ptp(heights) > 2 * AGREE_M:
         warnings.append(f"the agreeing frames' height varies by {np.ptp(heights):.2f} m: the camera "
@@ -145,9 +145,9 @@ def consensus(frames: list[FrameInput], floor_level: float | None = None) -> Mou
         warnings.append(f"the agreeing frames' pitch varies by {np.ptp(pitches):.1f} deg: the camera "
                         "moves (hand-held?); without poses one mount does not fit them all")
     if len(keep) == 1:
-        warnings += assess(keep[0].fit)
+        warnings += assess(_fit(keep[0]))
     else:
-        weak = [assess(f.fit) for f in keep]
+        weak = [assess(_fit(f)) for f in keep]
         if all(weak):
             warnings.append(f"all {len(keep)} agreeing frames have a weak fit ({keep[0].name}: {weak[0][0]})")
         warnings += _plausible(mount)
@@ -155,6 +155,13 @@ def consensus(frames: list[FrameInput], floor_level: float | None = None) -> Mou
     return MountEstimate(mount, source, _unique(warnings), _frame_rows(frames, keep),
                          height_range_m=(min(heights), max(heights)),
                          pitch_range_deg=(min(pitches), max(pitches)))
+
+
+def _fit(f: FrameInput) -> FloorFit:
+    """The fit of a frame that found the floor (only those are weighed)."""
+    if f.fit is None:
+        raise ValueError(f"{f.name}: found no floor")
+    return f.fit
 
 
 def _unique(lines: list[str]) -> list[str]:
@@ -196,13 +203,14 @@ def _disagree(keep: list[FrameInput], others: list[FrameInput], above, n: int, w
 
 def _world_level(f: FrameInput, warnings: list[str]) -> float:
     """The level (map z) of the plane frame `f` fitted, through its pose."""
+    assert f.pose is not None  # only posed frames get here
     r, t = f.pose[:3, :3], f.pose[:3, 3]
-    up = r @ np.asarray(f.fit.normal)
+    up = r @ np.asarray(_fit(f).normal)
     tilt = math.degrees(math.acos(min(1.0, max(-1.0, float(up[2])))))
     if tilt > LEVEL_TOL_DEG:
         warnings.append(f"{f.name}: the fitted plane is {tilt:.0f} deg off level in the poses' world "
                         "(is --world-up right?)")
-    return float(t[2] - f.fit.mount.height)
+    return float(t[2] - _fit(f).mount.height)
 
 
 def map_axes_pose(camera_to_world: np.ndarray | list, world_up: str = "-y") -> np.ndarray:

@@ -20,6 +20,7 @@ import hashlib
 import importlib.util
 from collections import OrderedDict
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -112,7 +113,9 @@ def key_mapping(repeats: list[int]) -> dict[str, str]:
 def lukemelas_to_timm(state: dict[str, Tensor], model: nn.Module, source: object) -> dict:
     """Rename a lukemelas state_dict for ``model`` (a timm Lite classifier), checking that every
     tensor has exactly one place of the same shape and every place gets a tensor."""
-    repeats = [len(stage) for stage in model.blocks]
+    blocks = model.get_submodule("blocks")
+    assert isinstance(blocks, nn.Sequential)
+    repeats = [len(stage) for stage in blocks if isinstance(stage, nn.Sequential)]
     mapping = key_mapping(repeats)
     target = {k: v for k, v in model.state_dict().items() if not k.endswith("num_batches_tracked")}
     given = {k: v for k, v in state.items() if not k.endswith("num_batches_tracked")}
@@ -136,7 +139,9 @@ def lukemelas_to_timm(state: dict[str, Tensor], model: nn.Module, source: object
     return out
 
 
-def _read_state(path: Path) -> dict[str, Tensor]:
+def read_state(path: Path) -> dict[str, Tensor]:
+    """A state_dict of tensors from a local file (also inside a ``{"state_dict": ...}``),
+    read with ``weights_only=True``; BadWeights naming the file otherwise."""
     path = Path(path)
     if not path.is_file():
         raise BadWeights(f"{path}: backbone weights file not found")
@@ -156,7 +161,7 @@ def lite_classifier(backbone: str, weights: Path | None = None) -> nn.Module:
     lukemelas or timm key style; eval mode. What the mapping test classifies photos with."""
     model = create_lite(backbone, features=False)
     path = Path(weights) if weights is not None else wheel_weights_path(backbone)
-    state = _read_state(path)
+    state = read_state(path)
     if any(k.startswith("_conv_stem") for k in state):
         state = lukemelas_to_timm(state, model, path)
     else:
@@ -208,13 +213,11 @@ def freeze_stride_groups(body: nn.Module, trainable: int) -> None:
     if not 0 <= trainable <= len(STRIDE_GROUPS):
         raise DetectorError(f"trainable_backbone_layers must be in 0..{len(STRIDE_GROUPS)} for"
                             f" EfficientNet-Lite, got {trainable}")
-    frozen = STRIDE_GROUPS[: len(STRIDE_GROUPS) - trainable]
-    for group in frozen:
+    for group in STRIDE_GROUPS[: len(STRIDE_GROUPS) - trainable]:
         for part in group:
-            modules = [body.conv_stem, body.bn1] if part == "stem" else [body.blocks[part]]
-            for m in modules:
-                for p in m.parameters():
-                    p.requires_grad_(False)
+            names = ["conv_stem", "bn1"] if part == "stem" else [f"blocks.{part}"]
+            for name in names:
+                body.get_submodule(name).requires_grad_(False)
 
 
 class LiteFPN(nn.Module):
@@ -226,7 +229,8 @@ class LiteFPN(nn.Module):
     def __init__(self, body: nn.Module, out_channels: int = 128, one_stage: bool = False) -> None:
         super().__init__()
         self.body = body
-        channels = body.feature_info.channels()
+        info: Any = body.feature_info  # timm's FeatureInfo (timm is untyped)
+        channels = info.channels()
         extra = LastLevelP6P7(out_channels, out_channels) if one_stage else LastLevelMaxPool()
         self.fpn = FeaturePyramidNetwork(channels, out_channels, extra_blocks=extra)
         self.out_channels = out_channels

@@ -30,6 +30,8 @@ from torchvision.models.detection import FCOS, FasterRCNN, RetinaNet
 from torchvision.models.detection.anchor_utils import AnchorGenerator, DefaultBoxGenerator
 from torchvision.models.detection.backbone_utils import _mobilenet_extractor, _resnet_fpn_extractor
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.roi_heads import RoIHeads
+from torchvision.models.detection.rpn import RegionProposalNetwork
 from torchvision.models.detection.ssd import SSD
 from torchvision.models.detection.ssdlite import SSDLiteHead
 from torchvision.models.detection.ssdlite import _mobilenet_extractor as _ssdlite_extractor
@@ -41,6 +43,7 @@ from inference.detection.backbones import (
     LiteFPN,
     freeze_stride_groups,
     lite_body,
+    read_state,
     sha256_file,
 )
 from inference.detection.context import ContextEncoder, ContextRoIHeads, ContextTwoMLPHead
@@ -105,16 +108,7 @@ def _classifier(backbone: str, frozen_bn: bool) -> nn.Module:
 def load_backbone_weights(model: nn.Module, path: Path) -> None:
     """Load a local torchvision ImageNet state_dict; only the classifier head may be missing."""
     path = Path(path)
-    if not path.is_file():
-        raise BadWeights(f"{path}: backbone weights file not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for a bad file
-        raise BadWeights(f"{path}: not a torch state_dict ({e})") from e
-    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
-        state = state["state_dict"]
-    if not isinstance(state, dict):
-        raise BadWeights(f"{path}: expected a state_dict, got {type(state).__name__}")
+    state = read_state(path)
     try:
         result = model.load_state_dict(state, strict=False)
     except RuntimeError as e:
@@ -273,7 +267,7 @@ def build_detector(
     if backbone == "mobilenet_v3":
         # Depthwise convs: PyTorch's CPU weight gradient is 10-40x faster channels_last.
         model.backbone.to(memory_format=torch.channels_last)
-    model.backbone_sha256 = digest
+    setattr(model, "backbone_sha256", digest)  # noqa: B010 (nn.Module types attributes as tensors)
     return model
 
 
@@ -288,7 +282,7 @@ def _assemble(arch: str, backbone: str, body: nn.Module, trainable: int, num_cla
         rep = o["representation_size"]
         model = FasterRCNN(
             fpn,
-            box_head=TwoMLPHead(fpn.out_channels * resolution**2, rep),
+            box_head=TwoMLPHead(_channels(fpn) * resolution**2, rep),
             box_predictor=FastRCNNPredictor(rep, num_classes),
             rpn_anchor_generator=anchors,
             # torchvision's default pool (levels that exist are used), with our sampling ratio.
@@ -307,7 +301,7 @@ def _assemble(arch: str, backbone: str, body: nn.Module, trainable: int, num_cla
         if arch == "context":
             level = o["context_level"] or ("2" if backbone in LITE_BACKBONES else "pool")
             model.roi_heads = _context_heads(
-                model.roi_heads, fpn.out_channels, level, o["context_dilations"]
+                model.roi_heads, _channels(fpn), level, o["context_dilations"]
             )
         return model
 
@@ -356,8 +350,14 @@ def _assemble(arch: str, backbone: str, body: nn.Module, trainable: int, num_cla
     return HazardFCOS(fpn, num_classes, anchor_generator=gen, **one_stage)
 
 
+def _channels(fpn: nn.Module) -> int:
+    """The feature channels of an FPN body (torchvision's BackboneWithFPN or LiteFPN)."""
+    value: Any = fpn.out_channels
+    return int(value)
+
+
 def _context_heads(
-    old: nn.Module, channels: int, level: str, dilations: tuple[int, int]
+    old: RoIHeads, channels: int, level: str, dilations: tuple[int, int]
 ) -> ContextRoIHeads:
     """Swap torchvision's RoIHeads for the context-aware one, keeping every other setting."""
     resolution = old.box_roi_pool.output_size[0]
@@ -422,5 +422,6 @@ def set_inference_options(
         if value is not None:
             setattr(target, name, value)
     if heads is not None and proposals is not None:
-        model.rpn._pre_nms_top_n["testing"] = max(proposals, 1)
-        model.rpn._post_nms_top_n["testing"] = max(proposals, 1)
+        rpn: RegionProposalNetwork = model.rpn
+        rpn._pre_nms_top_n["testing"] = max(proposals, 1)
+        rpn._post_nms_top_n["testing"] = max(proposals, 1)

@@ -13,12 +13,19 @@ count before the concatenation; with 512-channel RoI features the projection is 
 
 from __future__ import annotations
 
-from collections import OrderedDict
+import functools
+from collections.abc import Mapping
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss
+
+
+def _int_padding(conv: nn.Conv2d) -> tuple[int, ...]:
+    """The branch's padding in pixels (the branches are built with numbers, never "same")."""
+    assert not isinstance(conv.padding, str)
+    return conv.padding
 
 
 class ContextEncoder(nn.Module):
@@ -43,6 +50,10 @@ class ContextEncoder(nn.Module):
         self.filters = filters
         self.out_channels = out_channels
 
+    def convs(self) -> list[nn.Conv2d]:
+        """The dilated branches, typed (a ModuleList only knows they are modules)."""
+        return [b for b in self.branches if isinstance(b, nn.Conv2d)]
+
     def fused_weight(self) -> tuple[Tensor, Tensor]:
         """Both branches' weights side by side (filters, 2*C_in*9) and their summed bias.
 
@@ -50,15 +61,17 @@ class ContextEncoder(nn.Module):
         faster than two convolutions (PyTorch runs dilated convs on a slow path there).
         Cached while no gradient is needed and the weights are unchanged.
         """
+        convs = self.convs()
+
         def build() -> tuple[Tensor, Tensor]:
-            w = torch.cat([b.weight.flatten(1) for b in self.branches], dim=1)
-            bias = sum(b.bias for b in self.branches)
-            return w, bias
+            w = torch.cat([b.weight.flatten(1) for b in convs], dim=1)
+            biases = [b.bias for b in convs if b.bias is not None]
+            return w, functools.reduce(torch.add, biases)
 
         if torch.is_grad_enabled():
             return build()
         key = tuple((b.weight.data_ptr(), b.weight._version, b.bias._version, b.weight.dtype,
-                     b.weight.device) for b in self.branches)
+                     b.weight.device) for b in convs if b.bias is not None)
         cached = getattr(self, "_fused_cache", None)
         if cached is None or cached[0] != key:
             with torch.no_grad():
@@ -74,8 +87,8 @@ class ContextEncoder(nn.Module):
         """
         b, _, h, w = x.shape
         cols = torch.cat(
-            [F.unfold(x, br.kernel_size, dilation=br.dilation, padding=br.padding)
-             for br in self.branches],
+            [F.unfold(x, br.kernel_size, dilation=br.dilation, padding=_int_padding(br))
+             for br in self.convs()],
             dim=1,
         )
         weight, bias = self.fused_weight()
@@ -158,7 +171,7 @@ class ContextRoIHeads(RoIHeads):
         self.context_encoder = context_encoder
         self.context_level = context_level
 
-    def image_context(self, features: OrderedDict[str, Tensor]) -> Tensor:
+    def image_context(self, features: Mapping[str, Tensor]) -> Tensor:
         return self.context_encoder(features[self.context_level])
 
     def forward(

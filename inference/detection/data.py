@@ -48,7 +48,7 @@ class DetectionSamples(Dataset):
 
     def __init__(
         self,
-        images: Sequence[np.ndarray],
+        images: Sequence[np.ndarray | None],  # None: a subclass's load() reads it
         boxes: Sequence[np.ndarray],
         labels: Sequence[np.ndarray],
         *,
@@ -83,7 +83,10 @@ class DetectionSamples(Dataset):
         return len(self.images)
 
     def load(self, index: int) -> np.ndarray:
-        return self.images[index]
+        image = self.images[index]
+        if image is None:
+            raise DetectorError(f"image {self.image_ids[index]} is not in memory")
+        return image
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         rgb = self.load(index)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import io
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Sequence, Sized
 from typing import Any
 
 import numpy as np
@@ -78,7 +78,8 @@ def coco_map(
     """COCOeval over in-memory GT/predictions; labels 1..num_classes are COCO category ids."""
     images = [{"id": i, "width": 1, "height": 1} for i in range(len(gts))]
     cats = [{"id": c, "name": str(c)} for c in range(1, num_classes + 1)]
-    anns, dets = [], []
+    anns: list[dict[str, Any]] = []
+    dets: list[dict[str, Any]] = []
     for i, g in enumerate(gts):
         for j, (box, lab) in enumerate(zip(g["boxes"], g["labels"], strict=True)):
             w, h = float(box[2] - box[0]), float(box[3] - box[1])
@@ -275,7 +276,9 @@ def predict(
     """Run the model over a dataset -> (gts, preds, images/s)."""
     model.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
-    gts, preds = [], []
+    total = len(dataset) if isinstance(dataset, Sized) else 0
+    gts: list[dict[str, Any]] = []
+    preds: list[dict[str, Any]] = []
     seconds = 0.0
     device = next(model.parameters()).device
     for images, targets in loader:
@@ -288,7 +291,7 @@ def predict(
             gts.append({"boxes": t["boxes"], "labels": t["labels"], "occlusion": t["occlusion"]})
             preds.append({k: v.cpu() for k, v in o.items()})
         if progress is not None:
-            progress(len(gts), len(dataset))
+            progress(len(gts), total)
     return gts, preds, (len(gts) / seconds if seconds > 0 else 0.0)
 
 

@@ -12,6 +12,8 @@ convolution is never folded with a norm that does not directly follow it.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 
@@ -28,7 +30,7 @@ FROZEN_NORMS = ("FrozenBatchNormAct2d",)
 class NormActivation(nn.Module):
     """What is left of a folded norm: its dropout (identity at eval) and its activation."""
 
-    def __init__(self, norm: nn.Module) -> None:
+    def __init__(self, norm: Any) -> None:  # timm's FrozenBatchNormAct2d (timm is untyped)
         super().__init__()
         self.drop = norm.drop
         self.act = norm.act
@@ -37,15 +39,23 @@ class NormActivation(nn.Module):
         return self.act(self.drop(x))
 
 
-def _folded(conv: nn.Conv2d, norm: nn.Module) -> nn.Conv2d:
+def _pair(size: tuple[int, ...]) -> tuple[int, int]:
+    a, b = size  # Conv2d keeps its sizes as 2-tuples
+    return a, b
+
+
+def _folded(conv: nn.Conv2d, norm: Any) -> nn.Conv2d:
+    """``conv`` followed by the frozen ``norm`` as one convolution (with a bias)."""
     with torch.no_grad():
         scale = norm.weight * (norm.running_var + norm.eps).rsqrt()
         bias = norm.bias - norm.running_mean * scale
         if conv.bias is not None:
             bias = bias + conv.bias * scale
-        out = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
-                        conv.padding, conv.dilation, conv.groups, bias=True,
-                        padding_mode=conv.padding_mode)
+        padding = conv.padding if isinstance(conv.padding, str) else _pair(conv.padding)
+        out = nn.Conv2d(conv.in_channels, conv.out_channels, _pair(conv.kernel_size),
+                        _pair(conv.stride), padding, _pair(conv.dilation), conv.groups,
+                        bias=True, padding_mode=conv.padding_mode)
+        assert out.bias is not None
         out.weight.copy_(conv.weight * scale.reshape(-1, 1, 1, 1))
         out.bias.copy_(bias)
     channels_last = conv.weight.is_contiguous(memory_format=torch.channels_last)
@@ -62,7 +72,8 @@ def fold_frozen_batchnorm(model: nn.Module) -> int:
     for module in list(model.modules()):
         for conv_name, norm_name in PAIRS.get(type(module).__name__, ()):
             conv, norm = getattr(module, conv_name, None), getattr(module, norm_name, None)
-            if type(conv) is not nn.Conv2d or type(norm).__name__ not in FROZEN_NORMS:
+            if type(conv) is not nn.Conv2d or norm is None \
+                    or type(norm).__name__ not in FROZEN_NORMS:
                 continue
             setattr(module, conv_name, _folded(conv, norm))
             setattr(module, norm_name, NormActivation(norm))

@@ -1,4 +1,6 @@
-"""Phased fine-tuning (seed 000), resumable at any step, one process or under torchrun.
+"""Phased fine-tuning of Jia et al., "Context-Aware Multi-Level Information Fusion": resumable
+at any step, one process or under torchrun. Settings and lr schedule: ``schedule.py``; what
+each phase trains: ``phases.py``.
 
 Phases (each selectable):
   1. backbone + RPN + (context-aware) box head, the whole detector;
@@ -22,88 +24,43 @@ stops training with a DetectorError naming the step.
 
 from __future__ import annotations
 
-import copy
+import functools
 import math
+import os
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence, Sized
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.distributed as dist
-import torch.nn.functional as F
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from inference.detection.checkpoint import plain, read_checkpoint, save_checkpoint
-from inference.detection.context import context_parameters
 from inference.detection.data import collate
 from inference.detection.errors import DetectorError
 from inference.detection.evaluate import compute_metrics, predict
+from inference.detection.phases import (
+    ContextClassifier,
+    check_phases,
+    context_heads,
+    phase_module,
+    record_frozen,
+    restore_trainable,
+    set_train_mode,
+)
+from inference.detection.schedule import (
+    PHASE_SHARE,
+    TrainConfig,
+    epoch_order,
+    lr_factor,
+    phase_shares,
+)
 
 ProgressFn = Callable[[float, str], None]
 LogFn = Callable[[str], None]
-PHASE_SHARE = {1: 0.7, 2: 0.1, 3: 0.2}  # default budget split of the context phases
-
-
-@dataclass
-class TrainConfig:
-    """Training settings; saved in every checkpoint. Epoch counts are per phase and only
-    apply without a time budget."""
-
-    phases: tuple[int, ...] = (1,)
-    epochs: int = 12
-    lr: float = 0.02
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
-    batch_size: int = 4
-    schedule: str = "cosine"  # or "step" (lr_steps / gamma)
-    warmup_iters: int | None = None  # None: warmup_frac of each phase
-    warmup_frac: float = 0.1
-    warmup_factor: float = 0.001
-    final_lr_factor: float = 0.02
-    lr_steps: tuple[int, ...] = (8, 11)  # "step": epochs (within a phase) where lr *= gamma
-    gamma: float = 0.1
-    grad_clip: float | None = 10.0
-    max_iters_per_epoch: int | None = None
-    time_budget_s: float | None = None  # training time of the whole run (validation excluded)
-    phase_budget: tuple[float, ...] | None = None  # shares of the budget per phase
-    val_points: int = 6  # validations per (budget) phase, evenly spaced, the last at its end
-    val_score_thresh: float = 0.5
-    eval_every: int = 1  # without a budget: validate every N epochs
-    seed: int = 0
-    log_every: int = 10
-    extra: dict = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        for name in ("lr", "momentum", "weight_decay", "warmup_factor", "final_lr_factor",
-                     "gamma", "warmup_frac"):
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-                raise DetectorError(f"training setting {name} must be a finite number >= 0,"
-                                    f" got {value!r}")
-        if not self.lr > 0:
-            raise DetectorError(f"training setting lr must be > 0, got {self.lr!r}")
-        if self.time_budget_s is not None and not (math.isfinite(self.time_budget_s)
-                                                   and self.time_budget_s > 0):
-            raise DetectorError(f"time budget must be a positive number of seconds, got"
-                                f" {self.time_budget_s!r}")
-        if self.schedule not in ("cosine", "step"):
-            raise DetectorError(f"unknown lr schedule {self.schedule!r}; choose cosine or step")
-        if self.batch_size < 1 or self.epochs < 1:
-            raise DetectorError("batch_size and epochs must be >= 1")
-
-    def to_dict(self) -> dict:
-        return plain(asdict(self))
-
-    @classmethod
-    def from_dict(cls, d: dict) -> TrainConfig:
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        for key in ("phases", "lr_steps", "phase_budget"):
-            if known.get(key) is not None:
-                known[key] = tuple(known[key])
-        return cls(**known)
+__all__ = ["PHASE_SHARE", "TrainConfig", "lr_factor", "phase_shares", "train"]
 
 
 def _rank() -> tuple[int, int]:
@@ -115,91 +72,8 @@ def _rank() -> tuple[int, int]:
 def _device() -> torch.device:
     """cuda:<local rank> when a GPU is there (nccl under torchrun), else the CPU (gloo)."""
     if torch.cuda.is_available():
-        import os
-
         return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
     return torch.device("cpu")
-
-
-def _check_phases(phases: Sequence[int], arch: str) -> None:
-    for p in phases:
-        if p not in (1, 2, 3):
-            raise DetectorError(f"unknown phase {p}; phases are 1, 2, 3")
-        if p in (2, 3) and arch != "context":
-            raise DetectorError(f"phase {p} trains the context encoder: it needs arch 'context'")
-
-
-class _ContextClassifier(nn.Module):
-    """Phase 2: backbone copy -> context encoder -> class-presence logits."""
-
-    def __init__(self, model: nn.Module, num_classes: int) -> None:
-        super().__init__()
-        heads = model.roi_heads
-        self.backbone = copy.deepcopy(model.backbone)
-        self.encoder = copy.deepcopy(heads.context_encoder)
-        self.level = heads.context_level
-        self.transform = model.transform
-        self.classify = nn.Linear(self.encoder.out_channels, num_classes)
-
-    def forward(self, images: list[torch.Tensor], targets: list[dict]) -> dict[str, torch.Tensor]:
-        batch, _ = self.transform(images, None)
-        feats = self.backbone(batch.tensors)
-        logits = self.classify(self.encoder(feats[self.level]))
-        present = torch.zeros_like(logits)
-        for i, t in enumerate(targets):
-            present[i, t["labels"]] = 1.0
-        return {"loss_presence": F.binary_cross_entropy_with_logits(logits, present)}
-
-
-def _phase_module(model: nn.Module, phase: int, num_classes: int) -> nn.Module:
-    """What the phase's optimiser updates, with everything else frozen."""
-    for p in model.parameters():
-        p.requires_grad_(True)
-    if phase == 1:
-        _respect_frozen_backbone(model)
-        return model
-    if phase == 2:
-        module = _ContextClassifier(model, num_classes)
-        frozen = getattr(model, "_hazardnav_frozen", set())
-        for n, p in module.backbone.named_parameters():
-            p.requires_grad_(f"backbone.{n}" not in frozen)
-        return module
-    for p in model.parameters():
-        p.requires_grad_(False)
-    for p in context_parameters(model):
-        p.requires_grad_(True)
-    return model
-
-
-def _respect_frozen_backbone(model: nn.Module) -> None:
-    """Keep the layers the builder froze (trainable_backbone_layers) frozen in phase 1."""
-    frozen = getattr(model, "_hazardnav_frozen", set())
-    for n, p in model.named_parameters():
-        if n in frozen:
-            p.requires_grad_(False)
-
-
-def _set_train_mode(module: nn.Module, model: nn.Module, phase: int) -> None:
-    module.train()
-    if phase == 3:
-        model.backbone.eval()  # frozen: keep BN statistics too
-        model.rpn.eval()
-        model.roi_heads.train()
-
-
-def lr_factor(cfg: TrainConfig, progress: float, step: int, epoch: int) -> float:
-    """Multiplier of the base lr at ``progress`` (0..1) of a phase, its ``step``-th step."""
-    if cfg.warmup_iters is not None:
-        alpha = min(step / max(cfg.warmup_iters, 1), 1.0)
-    else:
-        alpha = min(progress / cfg.warmup_frac, 1.0) if cfg.warmup_frac > 0 else 1.0
-    warm = cfg.warmup_factor * (1 - alpha) + alpha
-    if cfg.schedule == "step":
-        if cfg.time_budget_s is not None:  # the steps as fractions of the phase
-            return warm * cfg.gamma ** sum(progress >= s / cfg.epochs for s in cfg.lr_steps)
-        return warm * cfg.gamma ** sum(epoch >= s for s in cfg.lr_steps)
-    p = min(max(progress, 0.0), 1.0)
-    return warm * (cfg.final_lr_factor + (1 - cfg.final_lr_factor) * 0.5 * (1 + math.cos(math.pi * p)))
 
 
 def _sync_buffers(module: nn.Module) -> None:
@@ -218,26 +92,6 @@ def _shared(value: float, device: torch.device) -> float:
     return float(t.item())
 
 
-def phase_shares(cfg: TrainConfig) -> list[float]:
-    shares = list(cfg.phase_budget or [])[: len(cfg.phases)]
-    if len(shares) < len(cfg.phases):
-        shares = [PHASE_SHARE[p] for p in cfg.phases]
-    total = sum(shares)
-    if not total > 0 or any(s < 0 for s in shares):
-        raise DetectorError(f"phase budget shares must be >= 0 with a positive sum, got {shares}")
-    return [s / total for s in shares]
-
-
-def _epoch_order(n: int, seed: int, rank: int, world: int, batch: int) -> list[int]:
-    """This rank's sample order for one epoch (drop-last under DDP, so ranks stay in step)."""
-    g = torch.Generator().manual_seed(seed)
-    order = torch.randperm(n, generator=g).tolist()
-    if world > 1:
-        usable = (n // (world * batch)) * world * batch
-        order = order[:usable][rank::world]
-    return order
-
-
 class _Run:
     """One training run's mutable state and the steps that change it."""
 
@@ -247,6 +101,9 @@ class _Run:
         self.rank, self.world = _rank()
         self.main = self.rank == 0
         self.model, self.train_set, self.val_set = model, train_set, val_set
+        if not isinstance(train_set, Sized):
+            raise DetectorError("the training set must be a map-style dataset (with a length)")
+        self.n_train = len(train_set)
         self.classes, self.build, self.cfg = list(classes), build_config, cfg
         self.last_path, self.best_path = work_dir / "last.pt", work_dir / "best.pt"
         self.say = log if (log is not None and self.main) else (lambda _line: None)
@@ -266,7 +123,7 @@ class _Run:
 
     # -- schedule -----------------------------------------------------------------------
     def iters_per_epoch(self) -> int:
-        per_rank = len(_epoch_order(len(self.train_set), 0, self.rank, self.world,
+        per_rank = len(epoch_order(self.n_train, 0, self.rank, self.world,
                                     self.cfg.batch_size))
         iters = math.ceil(per_rank / self.cfg.batch_size) if self.world == 1 else \
             per_rank // self.cfg.batch_size
@@ -298,7 +155,7 @@ class _Run:
     def run_phase(self) -> None:
         s, cfg = self.state, self.cfg
         phase = cfg.phases[s["phase_index"]]
-        module = _phase_module(self.model, phase, len(self.classes) + 1).to(self.device)
+        module = phase_module(self.model, phase, len(self.classes) + 1).to(self.device)
         resume, self.resume = self.resume, None
         if phase == 2 and resume is not None and "phase2_module" in resume:
             module.load_state_dict(resume["phase2_module"])
@@ -318,8 +175,13 @@ class _Run:
         while not self.phase_done(iters):
             self.run_epoch(ctx)
         if phase == 2:
-            self.model.roi_heads.context_encoder.load_state_dict(module.encoder.state_dict())
+            self._copy_back(module)
         self.state.update(self.advanced())
+
+    def _copy_back(self, module: nn.Module) -> None:
+        """Phase 2 trained a copy of the context encoder: put its weights into the model."""
+        assert isinstance(module, ContextClassifier)
+        context_heads(self.model).context_encoder.load_state_dict(module.encoder.state_dict())
 
     def phase_done(self, iters: int) -> bool:
         if self.shares is not None:
@@ -332,11 +194,11 @@ class _Run:
         epoch_seed = cfg.seed * 100003 + s["phase_index"] * 1009 + s["epoch"]
         if hasattr(self.train_set, "set_epoch"):
             self.train_set.set_epoch(s["phase_index"] * 1000 + s["epoch"])
-        order = _epoch_order(len(self.train_set), epoch_seed, self.rank, self.world,
+        order = epoch_order(self.n_train, epoch_seed, self.rank, self.world,
                              cfg.batch_size)[s["batch"] * cfg.batch_size:]
         loader = DataLoader(self.train_set, batch_size=cfg.batch_size, sampler=order,
                             collate_fn=collate, drop_last=self.world > 1)
-        _set_train_mode(ctx["module"], self.model, phase)
+        set_train_mode(ctx["module"], self.model, phase)
         for images, targets in loader:
             if s["batch"] >= iters:
                 break
@@ -345,7 +207,7 @@ class _Run:
                 break
             if self.shares is not None and self.val_due(iters):
                 self.checkpoint(ctx, validate=True)
-                _set_train_mode(ctx["module"], self.model, phase)
+                set_train_mode(ctx["module"], self.model, phase)
         if s["batch"] >= iters:
             s["epoch"] += 1
             s["batch"] = 0
@@ -371,7 +233,7 @@ class _Run:
         targets = [{k: v.to(self.device) for k, v in t.items() if k in ("boxes", "labels")}
                    for t in targets]
         loss_dict = ctx["wrapped"](images, targets)
-        loss = sum(loss_dict.values())
+        loss = functools.reduce(torch.add, loss_dict.values())
         value = float(loss.item())
         if not math.isfinite(value):
             raise DetectorError(
@@ -402,7 +264,7 @@ class _Run:
     def checkpoint(self, ctx: dict, *, validate: bool) -> None:
         s, cfg, phase = self.state, self.cfg, ctx["phase"]
         if phase == 2:
-            self.model.roi_heads.context_encoder.load_state_dict(ctx["module"].encoder.state_dict())
+            self._copy_back(ctx["module"])
         _sync_buffers(ctx["module"])
         n = self.window["n"]
         record: dict[str, Any] = {
@@ -484,9 +346,7 @@ class _Run:
     def run(self) -> dict[str, Any]:
         while self.state["phase_index"] < len(self.cfg.phases):
             self.run_phase()
-        for p in self.model.parameters():
-            p.requires_grad_(True)
-        _respect_frozen_backbone(self.model)
+        restore_trainable(self.model)
         s = self.state
         s["elapsed_s"] = self.elapsed()
         self.report(1.0, "training finished")
@@ -518,11 +378,10 @@ def train(
     log: LogFn | None = None,
 ) -> dict[str, Any]:
     """Train in place (model ends with the last weights); returns metrics and checkpoint paths."""
-    _check_phases(config.phases, build_config["arch"])
+    check_phases(config.phases, build_config["arch"])
     work_dir = Path(work_dir)
     run = _Run(model, train_set, val_set, classes, build_config, config, work_dir, progress, log)
     model.to(run.device)
-    if not hasattr(model, "_hazardnav_frozen"):
-        model._hazardnav_frozen = {n for n, p in model.named_parameters() if not p.requires_grad}
+    record_frozen(model)
     run.load_resume()
     return run.run()

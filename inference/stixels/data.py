@@ -37,7 +37,8 @@ class StixelData:
 
     def labelled_stripes(self) -> tuple[np.ndarray, np.ndarray]:
         """(image index, stripe index) of every stripe with an obstacle row."""
-        return np.nonzero(np.isfinite(self.labels))
+        images, stripes = np.nonzero(np.isfinite(self.labels))
+        return images, stripes
 
     def canonical(self) -> tuple[np.ndarray, np.ndarray]:
         """(image index, stripe index) of stripes whose label lies in the default band: the
@@ -45,7 +46,8 @@ class StixelData:
         cfg = self.config
         with np.errstate(invalid="ignore"):
             ok = (self.labels >= cfg.h_min) & (self.labels < cfg.h_max)
-        return np.nonzero(ok)
+        images, stripes = np.nonzero(ok)
+        return images, stripes
 
     def batch(self, img_idx: np.ndarray, stripe_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:
         """Stripes (B, C, rows, cols) for bands starting at full-res rows `tops` (even); cols
@@ -261,7 +263,7 @@ def load_stixel_data(
             imgs.append(halve(rgb))
         else:
             depth, mount, intr = depth_view(store, iid, config)
-            if jitter is not None:
+            if jitter is not None and mount is not None:  # no mount: half_frame refuses it
                 mount = jitter(mount)
             if mount_offset is not None and mount is not None:
                 from dataclasses import replace as _replace

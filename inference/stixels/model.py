@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import torch
@@ -248,6 +249,8 @@ class StixelNet(nn.Module):
     def band_vector(self, band: torch.Tensor) -> torch.Tensor:
         """Halved bands (n, 3, rows, W/2) -> context vectors (n, frame_context): the band
         encoder's map, mean and max over its columns (a vertical profile), projected."""
+        if self.band_encoder is None or self.frame_proj is None:
+            raise StixelError("this stixel model has no band frame encoder")
         m = self.band_encoder(band)
         n, c, r, _ = m.shape
         return self.frame_proj(torch.cat([m.mean(dim=3).reshape(n, c * r), m.amax(dim=3).reshape(n, c * r)], dim=1))
@@ -257,6 +260,8 @@ class StixelNet(nn.Module):
         each stripe's map averaged over its columns (C x r vertical profile), mean and max of
         those over the frame's S stripes, projected. Order-free over the stripes: it says what
         the frame's band holds at each height, not where across."""
+        if self.frame_proj is None:
+            raise StixelError("this stixel model has no frame encoder")
         s = self.config.n_stripes
         b, c, r, _ = fmap.shape
         if b % s:
@@ -352,6 +357,7 @@ def depth_feature(depth_m: np.ndarray, config: StixelConfig, mount: CameraMount 
     missing = [name for name, v in (("camera mount", mount), ("intrinsics", intrinsics)) if v is None]
     if missing:
         raise StixelError(f"depth_input 'floor_ratio' needs the frame's {' and '.join(missing)} with its depth")
+    assert mount is not None and intrinsics is not None  # refused above
     intr = intrinsics
     if (intr.width, intr.height) != (cfg.image_width, cfg.image_height):
         intr = intr.scaled(cfg.image_width / intr.width, cfg.image_height / intr.height)
@@ -442,7 +448,7 @@ def decode(probs: np.ndarray, config: StixelConfig, threshold: float | None = No
     return StixelPrediction(rows, config.stripe_centres()[: len(p)], conf, k, p)
 
 
-def _per_frame(value, n: int, name: str) -> list:
+def _per_frame(value: Any, n: int, name: str) -> list[Any]:
     """One value per frame: a list/tuple of n as given, else the single value for all n."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
@@ -454,7 +460,9 @@ def _per_frame(value, n: int, name: str) -> list:
 def to_channels_last(model: StixelNet) -> None:
     """Convert the conv weights to channels-last once: `Module.to` walks every parameter on
     each call (0.7 ms a frame, a tenth of the forward pass)."""
-    w = model.features[0].weight
+    first = model.features[0]
+    assert isinstance(first, nn.Conv2d)
+    w = first.weight
     if not w.is_contiguous(memory_format=torch.channels_last):
         model.to(memory_format=torch.channels_last)
 
@@ -475,14 +483,18 @@ def predict_rows(
     if isinstance(frames, np.ndarray) and frames.ndim == 3:
         frames = [frames]
     n = len(frames)
+    depths: list[np.ndarray | None]
+    mounts: list[CameraMount | None]
+    intrs: list[Intrinsics | None]
     if cfg.depth_input == "none":
         depths, mounts, intrs = [None] * n, [None] * n, [None] * n
     else:
         if depth is None:
-            depth = [None] * n
+            depths = [None] * n
         elif isinstance(depth, np.ndarray) and depth.ndim == 2:
-            depth = [depth]
-        depths = list(depth)
+            depths = [depth]
+        else:
+            depths = list(depth)
         if len(depths) != n:
             raise StixelError(f"{len(depths)} depth images for {n} frames")
         mounts, intrs = _per_frame(mount, n, "mounts"), _per_frame(intrinsics, n, "intrinsics")

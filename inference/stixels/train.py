@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -243,7 +244,8 @@ def _train(train: StixelData, val: StixelData | None, work_dir: str | Path, s: T
     model = StixelNet(cfg).to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
     rng = np.random.default_rng(s.seed)
-    start, best, history = 0, {"within": -1.0, "iteration": 0}, []
+    best: dict[str, Any] = {"within": -1.0, "iteration": 0}
+    start, history = 0, []
     if last_path.is_file():
         ck = safe_load(last_path, "StixelNet checkpoint", StixelError)
         model.load_state_dict(ck["state_dict"])
