@@ -208,7 +208,7 @@ class Distances:
 
 
 class Stixels:
-    """Each stripe's nearest floor obstacle -> map-frame obstacle points (seed 002's 3D
+    """Each stripe's nearest floor obstacle -> map-frame obstacle points (Macias-Garcia et al.'s 3D
     recovery, `inference.stixels.points`): the store's active StixelNet on the frame (with
     its depth for a depth-input model), else the simulator's ground-truth stixels, labelled
     as such. `load(model_row) -> predict(frame) -> rows` is injected (as for ModelDetections)

@@ -1,4 +1,4 @@
-"""Multi-object tracking of hazards and people in the map frame (seed 002's filtering and
+"""Multi-object tracking of hazards and people in the map frame (Macias-Garcia et al.'s filtering and
 tracking scheme).
 
 Each track has a Kalman filter: state (x, y, vx, vy) with constant velocity for moving classes
@@ -140,8 +140,8 @@ def _inv2(s: np.ndarray) -> np.ndarray:
 class TrackerSettings:
     """Tracker behaviour; lengths in metres, times in frames unless named `_s`.
 
-    dt_s: frame period (seed 002 ran at 15 frames/s).
-    max_unseen: a confirmed track unseen this many frames in a row is dropped (seed 002: T = 60).
+    dt_s: frame period (Macias-Garcia et al. ran at 15 frames/s).
+    max_unseen: a confirmed track unseen this many frames in a row is dropped (Macias-Garcia et al.: T = 60).
     confirm_hits: hits that turn a tentative track into a confirmed one.
     tentative_max_unseen: a tentative track missed this many frames in a row is dropped (false
         positives die quickly instead of lingering T frames).

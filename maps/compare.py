@@ -1,4 +1,4 @@
-"""SLAM map comparison (seed 001 compares gmapping / Hector / Cartographer / Karto maps by RMSE).
+"""SLAM map comparison (Chien's thesis compares gmapping / Hector / Cartographer / Karto maps by RMSE).
 
 The other map is resampled onto the ground truth's grid (nearest cell, through both maps' origins
 and resolutions, optionally after a rigid fit), then:

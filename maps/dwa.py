@@ -1,5 +1,5 @@
 """Dynamic Window Approach (Fox, Burgard & Thrun 1997) for a differential-drive robot, following a
-global path (seed 001's navigation stack: A* global plan, DWA local control).
+global path (the navigation stack of Chien's thesis: A* global plan, DWA local control).
 
 Each control period the reachable (v, w) window is what the acceleration limits allow from the
 current velocities within one period, clipped to the velocity limits; a grid of samples in it is

@@ -94,9 +94,6 @@ class OccupancyGrid:
     def copy(self) -> OccupancyGrid:
         return self.with_data(self.data.copy())
 
-    def unknown_mask(self) -> np.ndarray:
-        return self.data < 0
-
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """World (x, y) of every cell centre, each [H, W]."""
         rows, cols = np.mgrid[0 : self.height, 0 : self.width]
@@ -115,9 +112,6 @@ class OccupancyGrid:
         """Axis-aligned (xmin, ymin, xmax, ymax) in world metres around the whole map."""
         c = self.world_corners()
         return float(c[:, 0].min()), float(c[:, 1].min()), float(c[:, 0].max()), float(c[:, 1].max())
-
-    def contains_world(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return self.inside(*self.world_to_cell(x, y))
 
     def lookup(self, values: np.ndarray, x: np.ndarray, y: np.ndarray, outside: float) -> np.ndarray:
         """Per-cell `values` [H, W] read at world points (nearest cell); `outside` off the map."""

@@ -19,7 +19,7 @@ from maps.costmap import INSCRIBED
 from maps.errors import PlanningError
 from maps.grid import OccupancyGrid
 
-# keep-out margins in metres per class (seed 000's classes; sim/objects.CLASSES names)
+# keep-out margins in metres per class (Jia et al.'s classes; sim/objects.CLASSES names)
 DEFAULT_DANGER_RADIUS: dict[str, float] = {
     "staircase": 1.0,
     "escalator": 1.0,

@@ -2,9 +2,9 @@
 loop, so it can be tested and replayed without a robot.
 
 Every frame: hazards -> hazard layer over the inflated static costs -> zone of the robot (with
-hysteresis) -> replanning rule (seed 002) or a zone change asks for a new A* path -> DWA follows
+hysteresis) -> replanning rule (Macias-Garcia et al.) or a zone change asks for a new A* path -> DWA follows
 it; in the red zone forward motion stops and the robot turns away from the hazard, then backs off
-along its new heading until it leaves red (seed 000). The record keeps poses, zones, every path
+along its new heading until it leaves red (Jia et al.). The record keeps poses, zones, every path
 with its coloured segments, and why each replan happened.
 """
 

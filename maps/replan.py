@@ -1,4 +1,4 @@
-"""The replanning rule of seed 002: between frames the current path is kept until an obstacle or
+"""The replanning rule of Macias-Garcia et al.: between frames the current path is kept until an obstacle or
 hazard enters its safety margin, or the goal moves more than R from the path's end. Replanning
 every frame would make the robot dither between near-equal paths; never replanning would walk it
 into a person who stepped in."""

@@ -1,8 +1,8 @@
-"""RRT-Connect (Kuffner & LaValle 2000; seed 002's planner) in the plane.
+"""RRT-Connect (Kuffner & LaValle 2000; Macias-Garcia et al.'s planner) in the plane.
 
 Two trees grow from the start and the goal towards random samples and try to connect after every
 step; a point is valid when its clearance (ClearanceField: obstacle cells and hazard discs) keeps
-`safety_radius`. Samples come from a square of `area_size` metres around the robot (seed 002's
+`safety_radius`. Samples come from a square of `area_size` metres around the robot (Macias-Garcia et al.'s
 8 x 8 m bounded area: far objects do not matter), clipped to the map. The raw path is shortened
 by random shortcuts (seeded), then a greedy pass. The same seed gives the same path.
 """
@@ -53,7 +53,7 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 @dataclass(frozen=True)
 class RRTOptions:
     """safety_radius (m): clearance kept from obstacles and hazards (footprint edge to their edge).
-    robot_radius (m): footprint radius (0 = point robot, as seed 002).
+    robot_radius (m): footprint radius (0 = point robot, as Macias-Garcia et al.).
     area_size (m): side of the square sampling area centred on the start (the robot).
     step (m): longest tree extension (OMPL's `range`).
     max_samples: samples before giving up (returns None).
@@ -124,7 +124,6 @@ class RRTConnectPlanner:
         self.field = ClearanceField(grid, robot_radius=self.options.robot_radius,
                                     unknown_is_obstacle=unknown_is_obstacle, keep_out=keep_out)
         self.check_step = self.options.check_step or grid.resolution / 2
-        self.samples_used = 0
         # the same rule as the clearance field, precomputed for the hot loop: a cell mask for the
         # static obstacles, (x, y, squared radius) rows for the hazard discs
         self._ok = self.field.obstacle_distance - self.field.robot_radius >= self.options.safety_radius
@@ -213,20 +212,18 @@ class RRTConnectPlanner:
         ta, tb = _Tree(s, 1024), _Tree(g, 1024)
         a_is_start = True
         lo, span = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
-        for k in range(o.max_samples):
+        for _ in range(o.max_samples):
             q = lo + rng.random(2) * span
             status, j = self._extend(ta, q)
             if status != _TRAPPED:
                 status_b, jb = self._connect(tb, ta.pts[j])
                 if status_b == _REACHED:
-                    self.samples_used = k + 1
                     first, second = ta.branch(j)[::-1], tb.branch(jb)[1:]
                     raw = np.concatenate([first, second]) if a_is_start else np.concatenate([second[::-1], first[::-1]])
                     pts = self._smooth(raw, rng)
                     return Path(points=pts, cost=float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()))
             ta, tb = tb, ta
             a_is_start = not a_is_start
-        self.samples_used = o.max_samples
         return None
 
     def _smooth(self, pts: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Safety zones (seed 000): colour each path segment by how close the robot's footprint comes to
+"""Safety zones (Jia et al.): colour each path segment by how close the robot's footprint comes to
 the nearest hazard there (red < 0.5 m, yellow 0.5-1 m, green beyond), and the robot's own zone as a
 state with hysteresis so it does not flicker at a boundary.
 

@@ -1,4 +1,4 @@
-"""Seed 002's replanning rule fires exactly when a hazard enters the safety margin or the goal
+"""The replanning rule of Macias-Garcia et al. fires exactly when a hazard enters the safety margin or the goal
 moves more than R from the path's end, and not otherwise."""
 
 from __future__ import annotations

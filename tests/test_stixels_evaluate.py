@@ -1,4 +1,4 @@
-"""Seed 002's stixel metrics on hand-made cases."""
+"""Macias-Garcia et al.'s stixel metrics on hand-made cases."""
 
 from __future__ import annotations
 

@@ -6,14 +6,9 @@ nothing else — the floor any importer built on rosbags stands on. Target: >= 6
 
 from __future__ import annotations
 
-import sys
 import tempfile
 import time
 from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[2]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 
 def run(full: bool = False) -> dict:

@@ -110,15 +110,13 @@ def _rrt_maps() -> list[tuple[str, OccupancyGrid, list[tuple[tuple[float, float]
         clutter[r - 8 : r + 9, c - 8 : c + 9] = 0
     maps.append(("clutter 8x8 m", OccupancyGrid(clutter, 0.05), [((2.0, 2.0), (5.5, 5.5)), ((2.0, 6.0), (5.5, 2.5))]))
     try:
-        import os
-        from pathlib import Path
-
+        from inference.environment import realdata_dir
         from maps.mapserver import load_map
 
-        repo = Path(__file__).resolve().parents[2]
-        shared = Path(os.environ.get("HAZARDNAV_SHARED", repo.parent / "shared"))
-        REALDATA = shared / "realdata"  # noqa: N806 - as tests/conftest.py names it
-        tb3 = load_map(REALDATA / "maps/turtlebot3/tb3_world_ros2_nav2/map.yaml")
+        realdata = realdata_dir()
+        if realdata is None:
+            return maps
+        tb3 = load_map(realdata / "maps/turtlebot3/tb3_world_ros2_nav2/map.yaml")
         maps.append(("turtlebot3 world (real)", tb3, [((-2.0, -0.5), (1.5, 0.5)), ((-1.8, 0.0), (1.8, 0.0))]))
     except Exception:  # noqa: BLE001 - the shared data is optional
         pass

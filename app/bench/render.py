@@ -13,13 +13,7 @@ alone, stixels) per second, which is what dataset generation pays.
 from __future__ import annotations
 
 import os
-import sys
 import time
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[2]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 
 def run(full: bool = False) -> dict:

@@ -100,7 +100,7 @@ def _frames(paths: tuple[Path, ...], intrinsics: Path | None, depth_scale: float
     return out
 
 
-def _print_estimate(est: Any, frames: list[tuple], strict: bool) -> None:
+def _print_estimate(est: Any, frames: list[tuple]) -> None:
     """The mount, how it was found, the options to pass, and every reason to doubt it."""
     import math
 
@@ -176,7 +176,7 @@ def register(cli: click.Group) -> None:
         if len(inputs) == 1 and inputs[0].fit is not None:
             out = {**inputs[0].fit.to_dict(), **out}
         if not as_json:
-            _print_estimate(est, frames, strict)
+            _print_estimate(est, frames)
         click.echo(json.dumps(out))
         if strict and est.warnings:
             raise click.ClickException(f"the mount estimate has {len(est.warnings)} warning(s) (--strict)")

@@ -292,7 +292,8 @@ def register(cli: click.Group) -> None:
     @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False,
                                                         path_type=Path),
                   default=None, help="VOC folder with train/ valid/ test/ (default: the stairs "
-                                     "photos in ../shared/realdata).")
+                                     "photos in the shared realdata: $HAZARDNAV_SHARED or "
+                                     "../shared beside a checkout).")
     @click.option("--budget-minutes", type=float, default=15.0, show_default=True,
                   help="train --budget-minutes of every arm.")
     @click.option("--arms", default="pretrained,random", show_default=True,
@@ -318,8 +319,13 @@ def register(cli: click.Group) -> None:
         from app.experiments.real_detector import format_table, run_real_detector, summary_line
 
         if data_dir is None:
-            repo = Path(__file__).resolve().parents[2]
-            data_dir = repo.parent / "shared" / "realdata" / "hazards" / "laas_stairs_roboflow_voc"
+            from inference.environment import SHARED_ENV, realdata_dir
+
+            realdata = realdata_dir()
+            if realdata is None:
+                raise click.ClickException(f"no shared data folder (set {SHARED_ENV}); pass"
+                                           " --data VOC_FOLDER")
+            data_dir = realdata / "hazards" / "laas_stairs_roboflow_voc"
             if not data_dir.is_dir():
                 raise click.ClickException(f"{data_dir}: not found; pass --data VOC_FOLDER")
         work = work or Path(ctx.db_path).with_name(Path(ctx.db_path).stem + "_real")

@@ -208,7 +208,7 @@ def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[di
     n_got = figures["boxes"] - figures["no_distance"]
     click.echo(f"overall 3D (floor-plane) position MSE, all {n_got} boxes with a distance: "
                f"{overall if overall is None else round(overall, 4)} m^2, "
-               f"{figures['no_distance']} boxes without one (goal <= 0.02; seed 002: 0.084 with stereo)")
+               f"{figures['no_distance']} boxes without one (goal <= 0.02; Macias-Garcia et al.: 0.084 with stereo)")
     click.echo(f"  without the worst 5% ({len(worst)} boxes): {trimmed if trimmed is None else round(trimmed, 4)} m^2; "
                f"median position sq. error {f(figures['median_position_sq_m2']):.4f} m^2")
     for why, c in figures["no_distance_reasons"].items():
@@ -216,7 +216,7 @@ def _print_distance_table(figures: dict, groups: dict[str, dict], worst: list[di
     if figures["median_abs_err_m"] is not None:
         click.echo(f"median |distance error| {figures['median_abs_err_m']:.3f} m; "
                    f"within 0.25 m: {100 * figures['within_25cm']:.1f}%; position sq. error < 0.1 m^2 "
-                   f"(seed 002's correct detection: 87%): {100 * figures['within_0_1m2']:.1f}%")
+                   f"(Macias-Garcia et al.'s correct detection: 87%): {100 * figures['within_0_1m2']:.1f}%")
     click.echo("worst boxes (image, class, occlusion, method, true m, estimated m, sq. error m^2):")
     for r in worst[:10]:
         click.echo(f"  {r['image']:5d} {r['class']:16s} {r['level']:6s} {r['method']:11s} "

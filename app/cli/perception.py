@@ -183,7 +183,7 @@ def register(cli: click.Group) -> None:
     @click.option("--bins", "n_bins", type=int, default=None, help="Row bins N (default 50).")
     @click.option("--threads", type=int, default=0, help="torch threads (0 = default).")
     @click.option("--free-weight", type=float, default=None,
-                  help="Weight of the optional floor-only term (0 = PL-loss alone, seed 002).")
+                  help="Weight of the optional floor-only term (0 = PL-loss alone, Macias-Garcia et al.).")
     @click.option("--filters", default=None, help="Filters of the two conv layers, e.g. 32,64 (default 16,32).")
     @click.option("--kernels", default=None, help="Kernel sizes of the two conv layers (default 3,3).")
     @click.option("--fc", default=None, help="Widths of the two hidden FC layers, e.g. 512,256 (default 256,128).")
@@ -245,7 +245,7 @@ def register(cli: click.Group) -> None:
     @pass_ctx
     def eval_cmd(ctx: CliContext, model_id: int | None, split: str, source: str, threshold: float | None,
                  readout: str | None, mount_offset: str | None, as_json: bool) -> None:
-        """Seed 002's metrics: per zone within +-4 px and MSE px^2, on SPLIT's labels."""
+        """Macias-Garcia et al.'s metrics: per zone within +-4 px and MSE px^2, on SPLIT's labels."""
         offset = None
         if mount_offset is not None:
             try:
@@ -312,7 +312,7 @@ def register(cli: click.Group) -> None:
                   help="Adam learning rate (divided by 10 after 70% of the iterations).")
     @click.option("--threads", type=int, default=0, help="torch threads (0 = default).")
     @click.option("--free-weight", type=float, default=EXPERIMENT["free_weight"], show_default=True,
-                  help="Optional floor-only term (0 = the PL-loss alone, as seed 002).")
+                  help="Optional floor-only term (0 = the PL-loss alone, as Macias-Garcia et al.).")
     @click.option("--filters", default=EXPERIMENT["filters"], show_default=True, help="Filters of the two conv layers.")
     @click.option("--fc", default=EXPERIMENT["fc"], show_default=True, help="Widths of the two hidden FC layers.")
     @click.option("--readout", type=click.Choice(["bin", "pl"]), default=EXPERIMENT["readout"], show_default=True,
@@ -426,7 +426,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
     click.echo(f"val split (threshold and checkpoint chosen there), readout {readout}: {_summary(res)}")
     click.echo(f"readout {readout}: {_summary(m)}")
     click.echo(f"readout {other}: {_summary(m_other)}")
-    click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (seed 002: 85%, 41.51 px^2); MSE is over the "
+    click.echo("goal: >= 90% within +-4 px and MSE <= 41.5 px^2 (Macias-Garcia et al.: 85%, 41.51 px^2); MSE is over the "
                "stripes the model did not call free, 'missed' counts the rest (they also fail within)")
     click.echo(f"per zone, readout {readout}:")
     click.echo(_zone_table(m))

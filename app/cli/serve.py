@@ -6,7 +6,6 @@ the server's access token (the printed link carries it; app/ui/gateway.py checks
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -19,6 +18,7 @@ import click
 from app.cli.camera import camera_mount_options, mount_from_options
 from app.cli.context import CliContext, pass_ctx
 from app.cli.shared import ui_address
+from inference.environment import child_env
 
 
 class WorkerProcess:
@@ -26,10 +26,7 @@ class WorkerProcess:
 
     def __init__(self, db_path: Path, extra: list[str] | None = None) -> None:
         cmd = [sys.executable, "-m", "app.cli.main", "--db", str(db_path), "worker", *(extra or [])]
-        repo = Path(__file__).resolve().parents[2]
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(repo) + os.pathsep + env.get("PYTHONPATH", "")
-        self.proc = subprocess.Popen(cmd, cwd=str(repo), env=env)
+        self.proc = subprocess.Popen(cmd, env=child_env())
 
     def alive(self) -> bool:
         return self.proc.poll() is None

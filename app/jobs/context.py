@@ -97,10 +97,6 @@ class JobContext:
         if self._stop.is_set():
             raise WorkerStopping(f"worker {self.worker_id} is stopping")
 
-    @property
-    def cancelled(self) -> bool:
-        return self._cancel.is_set()
-
     # -- used by the worker --------------------------------------------------------------------
 
     def take_pending(self) -> tuple[float | None, str | None, str | None]:

@@ -43,15 +43,6 @@ def load_all_kinds() -> dict[str, JobFn]:
     return dict(_KINDS)
 
 
-def get_kind(name: str) -> JobFn:
-    kinds = load_all_kinds()
-    if name not in kinds:
-        from labeling.errors import HazardnavError
-
-        raise HazardnavError(f"unknown job kind '{name}'; known: {', '.join(sorted(kinds))}")
-    return kinds[name]
-
-
 def registered() -> dict[str, JobFn]:
     """Kinds registered so far, without importing the kind modules (cheap: no torch import)."""
     return dict(_KINDS)

@@ -49,12 +49,12 @@ from typing import Any
 
 from app.jobs.context import JobContext, JobFailed
 from app.jobs.schema import Schema, finite_json
+from inference.environment import child_env
 from labeling.errors import HazardnavError
 from labeling.media_gc import prune_finished_job
 
 log = logging.getLogger("hazardnav.worker")
 
-REPO = Path(__file__).resolve().parents[2]
 EXIT_SETTLED, EXIT_NOT_OURS, EXIT_INTERRUPTED = 0, 3, 75  # app/jobs/job_process.py's exits
 
 
@@ -366,11 +366,8 @@ class Worker:
             return
         log.info("worker %s: job %d (%s) attempt %d/%d started", wid, job["id"], job["kind"],
                  job["attempts"], job["max_attempts"])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"]
-                                         if env.get("PYTHONPATH") else "")
         try:
-            proc = subprocess.Popen(self._child_cmd(wid, job), env=env, stdin=subprocess.DEVNULL,
+            proc = subprocess.Popen(self._child_cmd(wid, job), env=child_env(), stdin=subprocess.DEVNULL,
                                     process_group=0)
         except OSError as e:  # no processes left, ...: not the job's fault
             self.processed += 1
@@ -388,18 +385,27 @@ class Worker:
 
     # -- watching the job processes ------------------------------------------------------------
 
-    def _watch(self) -> None:
-        """Reap ended processes; stop the cancelled, the overdue and the taken-away; renew."""
-        now = time.monotonic()
+    def _reap(self, now: float, kill_all: bool = False) -> list[_Slot]:
+        """Record the processes that ended and SIGKILL those past their grace (every one with
+        ``kill_all``); -> the slots left running untouched."""
+        running = []
         for i, s in enumerate(self._slots):
             if s is None:
                 continue
             rc = s.proc.poll()
             if rc is not None:
                 self._ended(i, s, rc)
-            elif s.kill_at is not None and now >= s.kill_at:
+            elif kill_all or (s.kill_at is not None and now >= s.kill_at):
                 self._kill(s)
-            elif s.reason is None and now - s.started > s.limit_s:
+            else:
+                running.append(s)
+        return running
+
+    def _watch(self) -> None:
+        """Reap ended processes; stop the cancelled, the overdue and the taken-away; renew."""
+        now = time.monotonic()
+        for s in self._reap(now):
+            if s.reason is None and now - s.started > s.limit_s:
                 self._halt(s, "budget")
         live = [s for s in self._slots if s is not None]
         watched = {int(s.job["id"]): s for s in live if s.reason is None}
@@ -473,15 +479,7 @@ class Worker:
                 self._halt(s, "shutdown")
         deadline = time.monotonic() + self.stop_grace_s + give_up_s
         while any(self._slots) and time.monotonic() < deadline:
-            now = time.monotonic()
-            for i, s in enumerate(self._slots):
-                if s is None:
-                    continue
-                rc = s.proc.poll()
-                if rc is not None:
-                    self._ended(i, s, rc)
-                elif self._hard.is_set() or (s.kill_at is not None and now >= s.kill_at):
-                    self._kill(s)
+            self._reap(time.monotonic(), kill_all=self._hard.is_set())
             time.sleep(0.05)
         for s in self._slots:  # unkillable (uninterruptible I/O): its lease will run out
             if s is not None:

@@ -81,7 +81,6 @@ class RosbridgeSource:
         self._index = 0
         self.bad_frames = 0  # broken colour / depth messages dropped
         self._bad_logged = -1e9
-        self.connects = 0
         self.ros = None
         self._pubs: dict[str, object] = {}
 
@@ -90,7 +89,6 @@ class RosbridgeSource:
         import roslibpy
 
         self.ros = roslibpy.Ros(host=self.host, port=self.port)
-        self.ros.on("ready", self._on_ready)
         t = self.topics
         self._sub(t.camera_info, "sensor_msgs/CameraInfo", self._on_info)
         if t.odometry:
@@ -119,9 +117,6 @@ class RosbridgeSource:
     @property
     def connected(self) -> bool:
         return bool(self.ros is not None and self.ros.is_connected)
-
-    def _on_ready(self, *_args) -> None:
-        self.connects += 1
 
     def _sub(self, name: str, mtype: str, cb: Callable[[dict], None], queue_length: int = 1) -> None:
         import roslibpy

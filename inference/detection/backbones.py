@@ -41,7 +41,6 @@ BN_EPS = 1e-3
 # Stride groups (like ResNet's conv1, layer1..4): what trainable_backbone_layers counts from
 # the top. Stage indices into timm's ``blocks``; "stem" is conv_stem + bn1.
 STRIDE_GROUPS = (("stem", 0), (1,), (2,), (3, 4), (5, 6))
-FEATURE_STAGES = (2, 4, 6)  # strides 8, 16, 32
 _BN_PARTS = ("weight", "bias", "running_mean", "running_var")
 
 

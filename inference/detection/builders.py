@@ -1,7 +1,7 @@
 """Build every detector this project trains from torchvision parts, never downloading weights.
 
 Two-stage: ``baseline`` (plain Faster R-CNN + FPN) and ``context`` (the same with
-``ContextRoIHeads``). One-stage, for the seed-001 style comparison: ``retinanet``, ``ssdlite``,
+``ContextRoIHeads``). One-stage, for the comparison in Chien's thesis: ``retinanet``, ``ssdlite``,
 ``fcos``. Backbones: ``efficientnet_lite0`` (the default: timm's network with ImageNet weights
 from the pip wheel, ``backbones.py``; FPN over its stride 8/16/32 stages, context on stride
 32), ``resnet50`` (the paper's), ``resnet18`` and ``mobilenet_v3``. Input size is a model
@@ -267,7 +267,7 @@ def build_detector(
     if backbone == "mobilenet_v3":
         # Depthwise convs: PyTorch's CPU weight gradient is 10-40x faster channels_last.
         model.backbone.to(memory_format=torch.channels_last)
-    setattr(model, "backbone_sha256", digest)  # noqa: B010 (nn.Module types attributes as tensors)
+    setattr(model, "backbone_sha256", digest)  # noqa: B010 - mypy: Module attributes are tensors
     return model
 
 

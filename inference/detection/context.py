@@ -1,4 +1,4 @@
-"""The image-level context encoding module of seed 000 and the RoI heads that use it.
+"""The image-level context encoding module of Jia et al. (context-aware Faster R-CNN) and the RoI heads that use it.
 
 The paper concatenates a 7x7 broadcast of the image's context vector with every proposal's 7x7
 RoI feature and feeds that to the box head's first FC layer (fc6). The context half of that

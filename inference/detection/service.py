@@ -33,6 +33,7 @@ from inference.detection.data import StoreDetections, store_class_names, to_tens
 from inference.detection.errors import DetectorError
 from inference.detection.evaluate import evaluate_model
 from inference.detection.launch import run_spec
+from inference.environment import child_env
 
 ProgressFn = Callable[[float, str], None]
 LogFn = Callable[[str], None]
@@ -141,10 +142,8 @@ def _run_torchrun(spec: dict, nproc: int, progress: ProgressFn, log: LogFn) -> d
     torchrun = Path(sys.executable).with_name("torchrun")
     cmd = [str(torchrun) if torchrun.exists() else "torchrun", "--standalone",
            "--nproc-per-node", str(nproc), "-m", "inference.detection.launch", str(spec_path)]
-    repo = Path(__file__).resolve().parents[2]
-    env = {**os.environ, "PYTHONPATH": f"{repo}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=env, start_new_session=True)
+                            env=child_env(), start_new_session=True)
     tail: list[str] = []
     try:
         assert proc.stdout is not None

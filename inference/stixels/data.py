@@ -1,4 +1,4 @@
-"""Stixel training data from the store's stixel labels, with seed 002's band-shift augmentation.
+"""Stixel training data from the store's stixel labels, with Macias-Garcia et al.'s band-shift augmentation.
 
 A labelled stripe says where its nearest obstacle meets the floor (row y, full resolution).
 The network always sees a band of h_max - h_min rows; shifting that band to [h', h' + H) for
@@ -38,15 +38,6 @@ class StixelData:
     def labelled_stripes(self) -> tuple[np.ndarray, np.ndarray]:
         """(image index, stripe index) of every stripe with an obstacle row."""
         images, stripes = np.nonzero(np.isfinite(self.labels))
-        return images, stripes
-
-    def canonical(self) -> tuple[np.ndarray, np.ndarray]:
-        """(image index, stripe index) of stripes whose label lies in the default band: the
-        evaluation set (seed 002 evaluates on the fixed detection zone)."""
-        cfg = self.config
-        with np.errstate(invalid="ignore"):
-            ok = (self.labels >= cfg.h_min) & (self.labels < cfg.h_max)
-        images, stripes = np.nonzero(ok)
         return images, stripes
 
     def batch(self, img_idx: np.ndarray, stripe_idx: np.ndarray, tops: np.ndarray) -> torch.Tensor:

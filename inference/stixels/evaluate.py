@@ -1,9 +1,9 @@
-"""Stixel evaluation as seed 002 does it: per zone (the N row positions of the detection band)
+"""Stixel evaluation as Macias-Garcia et al. do it: per zone (the N row positions of the detection band)
 the fraction of stripes whose predicted row is within +-4 px of the label, and the mean squared
 error in px^2; plus how often the model said "free" where there was an obstacle (missed) and
 an obstacle where the band holds none (false alarms), which the paper's table leaves out.
 
-Definitions (seed 002, section VI.A): a stripe counts when its label lies in the band
+Definitions (Macias-Garcia et al., section VI.A): a stripe counts when its label lies in the band
 [h_min, h_max). "within" is over all those stripes; a "free" answer on one of them is a miss
 and fails within. The MSE is "between real and detected positions": over the stripes the
 model did not call free, gross errors included. (It cannot be over the within-tolerance
@@ -136,7 +136,7 @@ def metrics_from_rows(pred: np.ndarray, labels: np.ndarray, config: StixelConfig
 
 
 def evaluate_model(model: StixelNet, data: StixelData, tol_px: float = 4.0) -> dict:
-    """Seed 002's metrics on `data`'s default band, plus false alarms on stripes with no
+    """Macias-Garcia et al.'s metrics on `data`'s default band, plus false alarms on stripes with no
     obstacle in the band (label free, or the obstacle's foot above the band)."""
     return metrics_from_rows(predict_canonical(model, data), data.labels, model.config, tol_px)
 

@@ -41,11 +41,3 @@ def pl_loss(logits: torch.Tensor, target_rows: torch.Tensor, centres: torch.Tens
     return -log_p.mean()
 
 
-def pl_probability(probs: torch.Tensor, target_rows: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-    """P(y) of the formula, directly (no log space); for tests and inspection."""
-    c = centres.to(probs.dtype)
-    y = target_rows.to(probs.dtype).clamp(min=float(c[0]), max=float(c[-1]))
-    i = (torch.searchsorted(c, y, right=True) - 1).clamp(0, c.numel() - 2)
-    rows = torch.arange(len(y))
-    step = c[i + 1] - c[i]
-    return probs[rows, i] * (c[i + 1] - y) / step + probs[rows, i + 1] * (y - c[i]) / step

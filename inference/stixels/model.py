@@ -1,9 +1,9 @@
-"""StixelNet (seed 002, after Levi et al., BMVC 2015): per vertical image stripe, a softmax over
+"""StixelNet (Macias-Garcia et al., "CNN Based Perception System for Collision Avoidance", after Levi et al., BMVC 2015): per vertical image stripe, a softmax over
 N row bins for where the nearest floor obstacle stands.
 
 A frame is cropped to the floor band rows [h_min, h_max), halved, and cut into vertical stripes
 (default 32 stripes of 20 px at full resolution, 10 px after halving); every stripe of a frame
-goes through the network in one batch. The network is seed 002's: two convolutional layers
+goes through the network in one batch. The network is Macias-Garcia et al.'s: two convolutional layers
 (ReLU, max-pool, batch norm) then three fully connected layers with dropout after the first two.
 The forward pass returns logits; softmax and decoding are in `predict_rows`.
 """
@@ -39,11 +39,11 @@ DEPTH_MAX_M = 8.0  # "depth": clip(z, 0, this) / this
 
 @dataclass(frozen=True)
 class StixelConfig:
-    """Geometry of the input and sizes of the network (all settings, seed 002's defaults).
+    """Geometry of the input and sizes of the network (all settings, Macias-Garcia et al.'s defaults).
 
     h_min, h_max: floor band rows at full resolution; stripe_width: full-resolution px per
     stripe; n_bins: output row bins; threshold: minimum probability of the best bin for an
-    obstacle (seed 002 used P(k) > 0.30), else the stripe is free.
+    obstacle (Macias-Garcia et al. used P(k) > 0.30), else the stripe is free.
     readout: how a row is read from the softmax. "bin" is the issue's v = (h_max - h_min) / N k
     + h_min of the best bin k; "pl" is the natural inverse of the PL-loss: the loss models the
     row as lying between two adjacent bin centres with weights proportional to their
@@ -53,7 +53,7 @@ class StixelConfig:
     context_cols: full-resolution columns of image the network also sees on each side of its
     stripe (Levi et al.'s overlapping columns: the input window is wider than the output
     stride); the image edge is repeated where the window leaves the frame. Must be even (the
-    input is halved). 0 = the stripe alone (seed 002, and every checkpoint saved before this
+    input is halved). 0 = the stripe alone (Macias-Garcia et al., and every checkpoint saved before this
     setting existed: `load_checkpoint` reads a missing key as 0). The default 2 makes the
     halved window 12 columns, a multiple of the two 2x2 poolings: a 10-column window pools to
     2 columns and the stripe's last 2 halved columns (4 px at full resolution, where a narrow

@@ -1,4 +1,4 @@
-"""Stixels to 3D floor-obstacle points for the map (seed 002's 3D recovery).
+"""Stixels to 3D floor-obstacle points for the map (Macias-Garcia et al.'s 3D recovery).
 
 A stixel (u, v) marks where an obstacle meets the floor. Its depth is the median of a small
 neighbourhood just above v (the obstacle's foot; below v is floor), back-projected through

@@ -35,7 +35,7 @@ SELECTIONS = ("within", "mse_near_best")
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """iterations of `batch_size` band-shifted stripes; Adam with `lr` (seed 002: 5.25e-5 over
+    """iterations of `batch_size` band-shifted stripes; Adam with `lr` (Macias-Garcia et al.: 5.25e-5 over
     20,000 iterations of 64; a larger rate suits the short CPU budgets here)."""
 
     iterations: int = 3000
@@ -47,7 +47,7 @@ class TrainSettings:
     checkpoint_every: int = 250
     seed: int = 0
     threads: int = 0  # torch threads; 0 = leave torch's default
-    # Optional, beyond seed 002: the PL-loss only sees stripes with an obstacle, so nothing
+    # Optional, beyond Macias-Garcia et al.: the PL-loss only sees stripes with an obstacle, so nothing
     # teaches the network to say "free". With free_weight > 0, free_fraction of each batch are
     # floor-only bands (band-shifted below the foot, or free stripes) trained towards a flat
     # softmax (cross-entropy to uniform), so their best bin stays under the threshold.
