@@ -22,9 +22,6 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("app", "labeling", "inference", "maps")
 QUICK_BENCH = "reads"  # the quickest benchmark (a few seconds)
 
-pytestmark = pytest.mark.slow
-
-
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The packages installed (not editable) into a fresh folder; -> that folder."""
@@ -56,11 +53,13 @@ def _python(site: Path, cwd: Path, *args: str, timeout: float = 300) -> subproce
                           timeout=timeout, cwd=cwd, env=_env(site))
 
 
+@pytest.mark.slow
 def test_package_data_is_installed(installed: Path) -> None:
     assert (installed / "app" / "ui" / "ui.js").is_file()
     assert not (installed / "pyproject.toml").exists()  # no checkout in the installed folder
 
 
+@pytest.mark.slow
 def test_every_benchmark_imports_from_the_installed_copy(installed: Path, tmp_path: Path) -> None:
     code = (
         "import importlib, json, sys\n"
@@ -85,8 +84,30 @@ def test_every_benchmark_imports_from_the_installed_copy(installed: Path, tmp_pa
     assert out["child_pythonpath"] == str(installed)  # left as given, no repository added
 
 
+@pytest.mark.slow
 def test_quickest_benchmark_runs_installed(installed: Path, tmp_path: Path) -> None:
     done = _python(installed, tmp_path, "-m", "app.cli.main", "bench", QUICK_BENCH)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert isinstance(result, dict) and result
+
+
+def test_a_checkout_child_gets_the_checkout_on_its_path_once() -> None:
+    from inference.environment import child_env, package_root
+
+    assert package_root() == REPO
+    env = child_env({"PYTHONPATH": "elsewhere"})
+    assert env["PYTHONPATH"].split(os.pathsep) == [str(REPO), "elsewhere"]
+    assert child_env(env)["PYTHONPATH"] == env["PYTHONPATH"]  # not added twice
+
+
+def test_shared_data_comes_from_the_environment_first(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from inference.environment import SHARED_ENV, realdata_dir, shared_dir
+
+    monkeypatch.setenv(SHARED_ENV, str(tmp_path))
+    assert shared_dir() == tmp_path
+    assert realdata_dir() == tmp_path / "realdata"
+    monkeypatch.delenv(SHARED_ENV)
+    beside = REPO.parent / "shared"
+    assert shared_dir() == (beside if beside.is_dir() else None)

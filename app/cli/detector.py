@@ -388,6 +388,8 @@ def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, fold
     import subprocess
     import sys
 
+    from inference.environment import child_env
+
     folder.mkdir(parents=True, exist_ok=True)
     procs = {}
     for arch in arms:
@@ -400,7 +402,8 @@ def _parallel_arms(db: Path, arms: list[str], settings: dict, threads: int, fold
         if settings["eval_limit"]:
             args += ["--eval-limit", str(settings["eval_limit"])]
         logf = open(folder / f"{arch}.log", "w")  # noqa: SIM115 - closed below
-        procs[arch] = (subprocess.Popen(args, stdout=logf, stderr=subprocess.STDOUT), logf)
+        procs[arch] = (subprocess.Popen(args, stdout=logf, stderr=subprocess.STDOUT,
+                                        env=child_env()), logf)
     budget = 60.0 * settings["budget_minutes"]
     start = time.monotonic()
     try:
