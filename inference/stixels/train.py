@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,7 +35,7 @@ SELECTIONS = ("within", "mse_near_best")
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """iterations of `batch_size` band-shifted stripes; Adam with `lr` (seed 002: 5.25e-5 over
+    """iterations of `batch_size` band-shifted stripes; Adam with `lr` (Macias-Garcia et al.: 5.25e-5 over
     20,000 iterations of 64; a larger rate suits the short CPU budgets here)."""
 
     iterations: int = 3000
@@ -46,7 +47,7 @@ class TrainSettings:
     checkpoint_every: int = 250
     seed: int = 0
     threads: int = 0  # torch threads; 0 = leave torch's default
-    # Optional, beyond seed 002: the PL-loss only sees stripes with an obstacle, so nothing
+    # Optional, beyond Macias-Garcia et al.: the PL-loss only sees stripes with an obstacle, so nothing
     # teaches the network to say "free". With free_weight > 0, free_fraction of each batch are
     # floor-only bands (band-shifted below the foot, or free stripes) trained towards a flat
     # softmax (cross-entropy to uniform), so their best bin stays under the threshold.
@@ -243,7 +244,8 @@ def _train(train: StixelData, val: StixelData | None, work_dir: str | Path, s: T
     model = StixelNet(cfg).to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
     rng = np.random.default_rng(s.seed)
-    start, best, history = 0, {"within": -1.0, "iteration": 0}, []
+    best: dict[str, Any] = {"within": -1.0, "iteration": 0}
+    start, history = 0, []
     if last_path.is_file():
         ck = safe_load(last_path, "StixelNet checkpoint", StixelError)
         model.load_state_dict(ck["state_dict"])
