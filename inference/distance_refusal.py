@@ -3,9 +3,9 @@ each reading's squared map-position error, predicted from what the estimator saw
 so a reading expected to be more than refuse_sq_m2 off can be given as "no distance" with
 the reason instead of a number. A log-linear model (the weights' dot product with the
 features is the log of the expected squared error), fitted by
-`app.experiments.distance.fit_refusal`; `hazardnav experiment distance-refusal-fit` refits it.
+`app.experiments.distance_fit.fit_refusal`; `hazardnav experiment distance-refusal-fit` refits it.
 Off by default: on held-out seeds it halves the gross misses, but three of four readings it
-refuses were fine (README).
+refuses were fine (docs/experiments.md).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ REFUSAL_FEATURES: tuple[str, ...] = (
     "multi", "p_top", "margin", "entropy", "candidates", "spread", "spread_max", "switched",
 )
 # Its weights (log of the predicted squared error is their dot product with the features),
-# fitted by app.experiments.distance.fit_refusal on the same seeds as the layer scorer
+# fitted by app.experiments.distance_fit.fit_refusal on the same seeds as the layer scorer
 # (0, 1, 2, 4, 5, 6, 8, 9, 10, 11): `hazardnav experiment distance-refusal-fit STORE0 ... STORE11`
 # prints them (with `--held-out STORE` per seed not fitted on: what refusing does there).
 REFUSAL_WEIGHTS: tuple[float, ...] = (

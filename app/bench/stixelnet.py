@@ -2,8 +2,8 @@
 
 Measures ms per frame (crop, halve, cut with each stripe's context columns, forward, softmax,
 decode) single-threaded and with
-torch's default threads, for the network sizes of `hazardnav experiment stixels` (the README
-table's model with its depth channel, `depth_input="floor_ratio"`, computed from the frame's
+torch's default threads, for the network sizes of `hazardnav experiment stixels` (the
+docs/experiments.md table's model with its depth channel, `depth_input="floor_ratio"`, computed from the frame's
 depth each time: what the target is about), for that network on RGB alone and for the config
 defaults, and prints frames/s.
 Target: <= 10 ms per frame on this CPU. Baseline in the same run: the default network fed

@@ -2,7 +2,7 @@
 Each rebuilds the simulator's worlds for its frames, so the ground truth is the simulated
 scene itself, and prints a table plus one JSON line of figures (`distance-fit` refits the
 distance estimator's learned layer scorer on such frames). The experiments themselves are
-app/experiments/distance.py and app/experiments/tracking.py; this is their command line.
+app/experiments/distance*.py and app/experiments/tracking.py; this is their command line.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def register(cli: click.Group) -> None:
     def experiment_distance_fit(stores: tuple[str, ...], lam: float | None) -> None:
         """Refit the distance estimator's layer scorer on the synthetic frames of STORES (each
         made by `hazardnav --db STORE experiment distance --seed N`) and print its weights, to
-        paste as LAYER_SCORER_WEIGHTS in inference/distance.py."""
+        paste as LAYER_SCORER_WEIGHTS in inference/distance/scoring.py."""
         distance_fit(list(stores), lam)
 
     @experiment.command("distance-refusal-fit")

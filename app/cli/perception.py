@@ -16,8 +16,8 @@ from app.cli.context import CliContext, pass_ctx
 from app.cli.progress import fraction_bar
 from app.cli.shared import EXPERIMENT_HELP, ensure_synthetic, shared_group
 
-# defaults of `hazardnav experiment stixels` (the README table): measured on the shared 2-core
-# machine, see the README's "Reference experiments"
+# defaults of `hazardnav experiment stixels` (docs/experiments.md): measured on the shared 2-core
+# machine, see docs/experiments.md "Reference experiments"
 EXPERIMENT = {"images": 2000, "iterations": 10000, "lr": 1e-3, "free_weight": 0.1, "filters": "32,64",
               "fc": "512,256", "readout": "bin", "context_cols": 2,
               "bottom_weight": 1.0, "frame_context": 0,
@@ -137,7 +137,7 @@ def register(cli: click.Group) -> None:
                   help="Re-choose each box's depth layer with the learned scorer (default on); off: the rules alone.")
     @click.option("--refuse-unreliable", is_flag=True, default=None,
                   help="No distance (with the reason) where the refusal predictor expects more than 1 m^2 "
-                       "of squared position error (off by default: see the README).")
+                       "of squared position error (off by default: see docs/experiments.md).")
     @click.option("--intrinsics", "intrinsics_file", type=click.Path(exists=True, dir_okay=False), default=None,
                   help="Use these intrinsics for every image instead of its own (JSON fx/fy/cx/cy, K or "
                        "intrinsic_matrix, CameraInfo YAML, or a 3x3 matrix as text).")

@@ -44,7 +44,7 @@ DISTANCE = Schema("distance", (
           help="robot footprint radius, m"),
     Field("layer_scorer", "bool", True, help="false: the estimator's rules alone"),
     *fields_from_dataclass(DistanceSettings, skip=("zones",),
-                           help="a DistanceSettings field (inference/distance.py)"),
+                           help="a DistanceSettings field (inference/distance/settings.py)"),
 ), check=_check_distance, max_minutes=6 * 60.0)
 
 STIXELS = Schema("stixels", (

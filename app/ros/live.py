@@ -14,7 +14,7 @@ The camera mount comes from /tf_static as for a bag (`app.ros.camera_tf`): the c
 colour image's frame_id to base_link, composed again whenever a new /tf_static message
 arrives (robot_state_publisher latches it, so a late subscriber still gets it). A frame
 carries the mount and a note saying where it came from or why there is none; the user's
---camera-* options win over it (`app.ui.livemap`).
+--camera-* options win over it (`app.live.camera_source`).
 """
 
 from __future__ import annotations

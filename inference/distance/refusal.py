@@ -32,7 +32,7 @@ class RefusalSettings:
     of error cannot tell the zones apart), with the reason ("ambiguous layers: ..."). Off by
     default: on the 13 held-out seeds (3, 7, 12, 13-22) only 24 % of the readings it refuses
     are really more than 1 m^2 off, and it takes a distance from 7.1 % of the boxes; it does
-    halve the gross misses (320 -> 160) and cut the MSE from 0.74 to 0.18 m^2 (README).
+    halve the gross misses (320 -> 160) and cut the MSE from 0.74 to 0.18 m^2 (docs/experiments.md).
     refusal_weights: one per REFUSAL_FEATURES name (`hazardnav experiment
     distance-refusal-fit`). layer_weights: the scorer's, whose softmax it reads."""
 

@@ -72,7 +72,7 @@ class StixelConfig:
     band pooled 4x, profiled over columns the same way; the stripes keep their per-stripe
     batches and every training sample gets the vector of its own frame at its own band shift).
     "band" exists because whole-frame batches train the per-stripe path badly (batch-norm
-    statistics of two frames, 32 correlated samples each): see the README's stixels notes.
+    statistics of two frames, 32 correlated samples each): see the stixels notes in docs/experiments.md.
     A checkpoint without the key has "stripes" (the first design's checkpoints).
     depth_input: an extra input channel from the aligned depth image, appended to the RGB
     (halved like it, the conv's input grows by one channel). "none" (the default, and every
