@@ -1,14 +1,14 @@
 """The dataset store: one SQLite file plus a content-addressed media folder beside it.
 
-`Store` is the only code that runs SQL. Everything else (importers, the job queue's callers,
-the UI, training) calls its methods and catches its named errors (labeling.errors).
-
-Layout: this module holds `StoreCore` (open/memory/close, atomic(), the SQL helpers, info)
-and composes `Store` from one mixin per table family, each in its own module:
-store_classes.py (ClassesMixin), store_images.py (ImagesMixin: images, media, filtered
-reads), store_boxes.py (BoxesMixin), store_stixels.py (StixelsMixin), store_records.py
-(RecordsMixin: import_records/export_records), store_jobs.py (JobsMixin), store_models.py
-(ModelsMixin). Input checks shared by them live in labeling/validate.py.
+`Store` is the only code that runs SQL. It is composed of one small object per table family,
+each over its sqlite-utils `Table` and the shared connection (labeling/store_core.py):
+`store.classes` (store_classes.py), `store.images` (store_images.py: rows, media, filtered
+reads), `store.boxes` (store_boxes.py), `store.stixels` (store_stixels.py), `store.models`,
+`store.runs`, `store.detections` (store_models.py) and `store.jobs` (store_jobs.py). Store itself
+keeps opening and closing, the transaction (`atomic()`), and what spans tables: `info()`,
+`gc_media()`, `import_records()` / `export_records()` (store_records.py). Everything else
+(importers, the job queue's callers, the UI, training) calls these and catches the named errors
+of labeling.errors; input checks shared by the tables live in labeling/validate.py.
 
 Concurrency model
 -----------------
@@ -17,10 +17,9 @@ Concurrency model
   `BEGIN IMMEDIATE`, so a read-check-write (version checks, job claims) cannot interleave with
   another process's write.
 * Inside one process a Store may be shared by threads (viser runs callbacks on a thread pool):
-  the connection is opened with check_same_thread=False and every public method holds
-  `self._lock` (a re-entrant lock) while it talks to SQLite; `atomic()` holds it for the whole
-  transaction. Mixins follow the same rule: write inside `with self.atomic():`, read
-  through `self._rows()` / `self._row()`.
+  the connection is opened with check_same_thread=False and every table method holds the
+  core's re-entrant lock while it talks to SQLite; `atomic()` holds it for the whole
+  transaction.
 * Optimistic concurrency for edits: boxes and stixels carry an integer `version`; an update
   naming a stale version raises VersionConflict and changes nothing.
 
@@ -34,90 +33,54 @@ import os
 import shutil
 import sqlite3
 import tempfile
-import threading
-import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import sqlite_utils
 
-from labeling import media, media_staging
-from labeling.errors import (  # noqa: F401
-    NotFound,
-    StoreError,
-    UnknownClasses,
-    ValidationError,
-    VersionConflict,
-)
+from labeling import media_gc, media_staging
+from labeling.errors import NotFound, StoreError
 from labeling.media_worker import spread_subfolders
-from labeling.records import (  # noqa: F401
-    OCCLUSION_LEVELS,
-    SPLITS,
-    BoxRecord,
-    DatasetRecords,
-    ImageRecord,
-)
+from labeling.records import SPLITS, DatasetRecords
 from labeling.schema import file_version, migrate
-
-# Besides the mixins, the private helpers below are imported only to re-export them: they
-# lived in this module before the split, and other code imports them from here
-# (store_models.py: _json_default).
-from labeling.store_boxes import _BOX_FIELDS, _BOX_SELECT, _CHUNK, BoxesMixin  # noqa: F401
-from labeling.store_classes import _PALETTE, ClassesMixin, _hash_colour  # noqa: F401
-from labeling.store_images import ImagesMixin
-from labeling.store_jobs import JobsMixin
-from labeling.store_models import ModelsMixin
-from labeling.store_records import (  # noqa: F401
-    _KEEP_BYTES,
-    RecordsMixin,
-    _box_key,
-    _prepare_record,
-)
-from labeling.store_stixels import StixelsMixin
-from labeling.validate import (  # noqa: F401
-    _COLOUR_RE,
-    _EDGE_TOL,
-    _NUM,
-    IMAGE_SOURCES,
-    REVIEW_STATES,
-    _box_coords,
-    _check_box_source,
-    _check_choice,
-    _check_class_name,
-    _check_colour,
-    _check_depth_scale,
-    _check_fraction,
-    _check_score,
-    _check_stixel_row,
-    _depth_bytes,
-    _dumps,
-    _intrinsics_dict,
-    _json_default,
-    _loads,
-    _now,
-    _pose_tuple,
-    _read_path,
-    _rgb_bytes,
-)
+from labeling.store_boxes import Boxes
+from labeling.store_classes import Classes
+from labeling.store_core import StoreCore
+from labeling.store_images import Images
+from labeling.store_jobs import Jobs
+from labeling.store_models import Detections, Models, Runs
+from labeling.store_records import RecordsIO
+from labeling.store_stixels import Stixels
 
 
-class StoreCore:
-    """Connection, transactions, SQL helpers, info; the table methods live in the mixins."""
+class Store:
+    """The dataset store: `Store.open(path)` or `Store.memory()`; its tables are attributes.
 
-    db: sqlite_utils.Database
+    Thread-safe: one connection (check_same_thread=False) guarded by a re-entrant lock, so
+    viser's thread pool may share one Store; other processes open their own (WAL). See the
+    module docstring for the whole concurrency model.
+    """
+
     path: Path | None
     media_dir: Path
 
     def __init__(self, conn: sqlite3.Connection, path: Path | None, media_dir: Path,
                  owns_media: bool = False) -> None:
-        self._conn = conn
-        self.db = sqlite_utils.Database(conn)
+        self.core = StoreCore(conn, media_dir)
+        self.db: sqlite_utils.Database = self.core.db
         self.path = path
-        self.media_dir = Path(media_dir)
-        self.media = media.MediaStore(self.media_dir)
-        self._lock = threading.RLock()
-        self._tx_media: list[str] = []
+        self.media_dir = self.core.media_dir
+        self.media = self.core.media
+        self.classes = Classes(self.core)
+        self.images = Images(self.core, self.classes)
+        self.boxes = Boxes(self.core, self.classes)
+        self.stixels = Stixels(self.core)
+        self.models = Models(self.core)
+        self.runs = Runs(self.core, self.models)
+        self.detections = Detections(self.core, self.classes, self.runs)
+        self.jobs = Jobs(self.core)
+        self._records = RecordsIO(self.core, self.classes, self.images, self.boxes)
         self._owns_media = owns_media
         self._closed = False
 
@@ -152,7 +115,7 @@ class StoreCore:
         media_dir.mkdir(parents=True, exist_ok=True)
         spread_subfolders(os.fspath(media_dir))  # its 256 fan-out folders (see media_worker)
         media_staging.remove_stale(media_dir)  # of imports that died; cheap, never a live one
-        return cls(conn, path, media_dir)  # type: ignore[return-value]
+        return cls(conn, path, media_dir)
 
     @classmethod
     def memory(cls) -> Store:
@@ -164,19 +127,19 @@ class StoreCore:
         _configure(conn, wal=False)
         migrate(conn, ":memory:")
         media_dir = Path(tempfile.mkdtemp(prefix="hazardnav-media-"))
-        return cls(conn, None, media_dir, owns_media=True)  # type: ignore[return-value]
+        return cls(conn, None, media_dir, owns_media=True)
 
     def close(self) -> None:
-        with self._lock:
+        with self.core.lock:
             if self._closed:
                 return
             self._closed = True
-            self._conn.close()
+            self.core.conn.close()
             if self._owns_media:
                 shutil.rmtree(self.media_dir, ignore_errors=True)
 
     def __enter__(self) -> Store:
-        return self  # type: ignore[return-value]
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -184,7 +147,7 @@ class StoreCore:
     def __repr__(self) -> str:
         return f"Store({str(self.path) if self.path else ':memory:'})"
 
-    def __reduce__(self) -> tuple:
+    def __reduce__(self) -> tuple[Any, ...]:
         """Pickling re-opens the same file (DataLoader workers, process pools each get their
         own connection); a memory store cannot be shared with another process."""
         if self.path is None:
@@ -196,132 +159,81 @@ class StoreCore:
 
     @property
     def schema_version(self) -> int:
-        with self._lock:
-            return file_version(self._conn)
+        with self.core.lock:
+            return file_version(self.core.conn)
 
-    # ------------------------------------------------------------------ SQL helpers
+    # ------------------------------------------------------------------ transaction
     @contextlib.contextmanager
     def atomic(self) -> Iterator[sqlite_utils.Database]:
-        """One transaction (BEGIN IMMEDIATE: takes the write lock at once). Nested blocks
-        become savepoints, so an inner failure that is caught rolls back only the inner part.
+        """One transaction across tables (BEGIN IMMEDIATE; nested blocks are savepoints);
+        see StoreCore.atomic."""
+        with self.core.atomic() as db:
+            yield db
 
-        Media files created inside a block (see `_created_media`) are deleted again when that
-        block rolls back, so a failed transaction leaves neither rows nor files behind.
-        """
-        with self._lock:
-            conn = self._conn
-            mark = len(self._tx_media)
-            if conn.in_transaction:
-                name = f"sp_{id(conn)}_{time.perf_counter_ns()}"
-                conn.execute(f"SAVEPOINT {name}")
-                try:
-                    yield self.db
-                except BaseException:
-                    if conn.in_transaction:
-                        conn.execute(f"ROLLBACK TO SAVEPOINT {name}")
-                        conn.execute(f"RELEASE SAVEPOINT {name}")
-                    self._drop_media(mark)
-                    raise
-                else:
-                    conn.execute(f"RELEASE SAVEPOINT {name}")
-            else:
-                conn.execute("BEGIN IMMEDIATE")
-                try:
-                    yield self.db
-                except BaseException:
-                    # files first, while the write lock still keeps every other writer from
-                    # taking one of them for its own (labeling/media_gc.py)
-                    self._drop_media(0)
-                    if conn.in_transaction:
-                        conn.execute("ROLLBACK")
-                    raise
-                else:
-                    conn.execute("COMMIT")
-                    self._tx_media.clear()
+    # ------------------------------------------------------------------ across tables
+    def import_records(self, records: DatasetRecords, *, add_classes: bool = False,
+                       progress: Any = None, skip_bad: bool = False) -> dict:
+        """Import a whole dataset in ONE transaction; returns counts (RecordsIO.import_records
+        says what is checked, skipped and reused)."""
+        return self._records.import_records(records, add_classes=add_classes,
+                                            progress=progress, skip_bad=skip_bad)
 
-    def _created_media(self, rel: str, new: bool) -> str:
-        """Record a media file written inside the current transaction (if `new`)."""
-        if new and self._conn.in_transaction:
-            self._tx_media.append(rel)
-        return rel
+    def export_records(self, split: str | None = None, *, human_only: bool = True
+                       ) -> DatasetRecords:
+        """The dataset (or one split) as records whose files point into the media folder."""
+        return self._records.export_records(split, human_only=human_only)
 
-    def _drop_media(self, mark: int) -> None:
-        for rel in reversed(self._tx_media[mark:]):
-            self.media.remove(rel)
-        del self._tx_media[mark:]
-
-    def _rows(self, sql: str, params: Sequence | dict = ()) -> list[dict]:
-        with self._lock:
-            cur = self._conn.execute(sql, params)
-            cols = [d[0] for d in cur.description]
-            return [dict(zip(cols, r, strict=True)) for r in cur.fetchall()]
-
-    def _row(self, sql: str, params: Sequence | dict = ()) -> dict | None:
-        rows = self._rows(sql, params)
-        return rows[0] if rows else None
-
-    def _scalar(self, sql: str, params: Sequence | dict = ()) -> Any:
-        with self._lock:
-            r = self._conn.execute(sql, params).fetchone()
-            return None if r is None else r[0]
-
-    def _exec(self, sql: str, params: Sequence | dict = ()) -> sqlite3.Cursor:
-        """One statement; autocommits unless inside atomic()."""
-        with self._lock:
-            return self._conn.execute(sql, params)
+    def gc_media(self) -> int:
+        """Delete content-addressed media files no image refers to (after deletions or a
+        crashed import), and the staging folders of dead imports; returns how many media
+        files went. Safe beside running imports in any process: labeling/media_gc.py says
+        why (the decision is made under the write lock; staged files are never looked at)."""
+        media_staging.remove_stale(self.media_dir)
+        return len(media_gc.orphans(self, apply=True))
 
     # ------------------------------------------------------------------ summary
     def info(self) -> dict:
         """Counts for `hazardnav info`: per table, boxes per class, images per split/source."""
-        with self._lock:
-            tables = {t: int(self._scalar(f"SELECT COUNT(*) FROM {t}")) for t in
+        core = self.core
+        with core.lock:
+            tables = {t: int(core.scalar(f"SELECT COUNT(*) FROM {t}")) for t in
                       ("classes", "images", "boxes", "stixels", "models", "runs",
                        "detections", "jobs")}
-            per_class = {r["name"]: r["n"] for r in self._rows(
+            per_class = {r["name"]: r["n"] for r in core.rows(
                 "SELECT c.name, COUNT(b.id) AS n FROM classes c LEFT JOIN boxes b "
                 "ON b.class_id = c.id GROUP BY c.id ORDER BY c.id")}
             splits = {s: 0 for s in SPLITS}
-            splits.update({r["split"]: r["n"] for r in self._rows(
+            splits.update({r["split"]: r["n"] for r in core.rows(
                 "SELECT split, COUNT(*) AS n FROM images GROUP BY split")})
-            sources = {r["source"]: r["n"] for r in self._rows(
+            sources = {r["source"]: r["n"] for r in core.rows(
                 "SELECT source, COUNT(*) AS n FROM images GROUP BY source ORDER BY source")}
-            box_sources = {r["s"]: r["n"] for r in self._rows(
+            box_sources = {r["s"]: r["n"] for r in core.rows(
                 "SELECT CASE WHEN source LIKE 'model:%' THEN 'model' ELSE source END AS s, "
                 "COUNT(*) AS n FROM boxes GROUP BY s ORDER BY s")}
-            review = {r["review"]: r["n"] for r in self._rows(
+            review = {r["review"]: r["n"] for r in core.rows(
                 "SELECT review, COUNT(*) AS n FROM boxes GROUP BY review ORDER BY review")}
-            jobs = {r["state"]: r["n"] for r in self._rows(
+            jobs = {r["state"]: r["n"] for r in core.rows(
                 "SELECT state, COUNT(*) AS n FROM jobs GROUP BY state ORDER BY state")}
             return {
                 "path": str(self.path) if self.path else ":memory:",
                 "media_dir": str(self.media_dir),
-                "schema_version": file_version(self._conn),
+                "schema_version": file_version(core.conn),
                 "tables": tables,
                 "boxes_per_class": per_class,
                 "images_per_split": splits,
                 "images_per_source": sources,
                 "boxes_per_source": box_sources,
                 "boxes_per_review": review,
-                "images_with_depth": int(self._scalar(
+                "images_with_depth": int(core.scalar(
                     "SELECT COUNT(*) FROM images WHERE depth_file IS NOT NULL")),
-                "images_unlabeled": self.count_images(unlabeled=True),
-                "images_need_review": self.count_images(needs_review=True),
+                "images_unlabeled": self.images.count(unlabeled=True),
+                "images_need_review": self.images.count(needs_review=True),
                 "jobs_per_state": jobs,
-                "active_models": {r["task"]: r["id"] for r in self._rows(
+                "active_models": {r["task"]: r["id"] for r in core.rows(
                     "SELECT task, MAX(id) AS id FROM models WHERE active = 1 GROUP BY task "
                     "ORDER BY task")},
             }
 
-
-
-class Store(JobsMixin, ModelsMixin, ClassesMixin, ImagesMixin, BoxesMixin, StixelsMixin,
-            RecordsMixin, StoreCore):
-    """The dataset store: `Store.open(path)` or `Store.memory()`.
-
-    Thread-safe: one connection (check_same_thread=False) guarded by a re-entrant lock, so
-    viser's thread pool may share one Store; other processes open their own (WAL). See the
-    module docstring for the whole concurrency model.
-    """
 
 
 # ---------------------------------------------------------------------- helpers
@@ -336,6 +248,6 @@ def _configure(conn: sqlite3.Connection, wal: bool) -> None:
     conn.execute("PRAGMA cache_size = -32000")  # 32 MB: bulk imports touch big indexes
 
 
-def _reopen(cls: type, path: Path) -> Store:
+def _reopen(cls: type[Store], path: Path) -> Store:
     """Unpickling target of Store (see Store.__reduce__)."""
     return cls.open(path, False)

@@ -1,10 +1,9 @@
-"""Boxes in the store: add, read, versioned update/delete, review, bulk inserts.
-Composed into `Store` (labeling/store.py).
+"""The `boxes` table, `store.boxes`: add, read, versioned update/delete, review, bulk inserts.
 
-Every box carries an integer `version`; update_box / delete_box name the version they saw and
-raise VersionConflict (changing nothing) when someone else changed the box meanwhile. The
-images' n_boxes / n_pending counters are kept by a trigger, or, for bulk inserts, once per
-image by `_insert_box_tuples`.
+Every box carries an integer `version`; update / delete name the version they saw and raise
+VersionConflict (changing nothing) when someone else changed the box meanwhile. The images'
+n_boxes / n_pending counters are kept by a trigger, or, for bulk inserts, once per image by
+`insert_tuples` (which import_records uses too). Class names are resolved by `store.classes`.
 """
 
 from __future__ import annotations
@@ -12,11 +11,10 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-import numpy as np
-
 from labeling.errors import NotFound, ValidationError, VersionConflict
 from labeling.records import OCCLUSION_LEVELS
-from labeling.store_part import StorePart
+from labeling.store_classes import Classes
+from labeling.store_core import StoreCore, TableBase
 from labeling.validate import (
     REVIEW_STATES,
     _box_coords,
@@ -40,24 +38,30 @@ _BOX_SELECT = (
 )
 
 
-class BoxesMixin(StorePart):
+class Boxes(TableBase):
     """Methods on the `boxes` table."""
 
-    def add_box_rows(self, rows: Sequence[dict]) -> int:
+    name = "boxes"
+
+    def __init__(self, core: StoreCore, classes: Classes) -> None:
+        super().__init__(core)
+        self._classes = classes
+
+    def add_rows(self, rows: Sequence[dict]) -> int:
         """Bulk insert of already-validated box rows (image_id, class_id, x1..y2; optional
         source, score, occlusion, occlusion_fraction, review, author). One transaction."""
-        with self.atomic():
-            return self._insert_box_rows(rows)
+        with self._core.atomic():
+            return self._insert_rows(rows)
 
-    def _insert_box_rows(self, rows: Sequence[dict]) -> int:
+    def _insert_rows(self, rows: Sequence[dict]) -> int:
         now = _now()
         tuples = [(r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
                    r.get("source", "human"), r.get("score"), r.get("occlusion", "unknown"),
                    r.get("occlusion_fraction"), r.get("review", "unreviewed"), r.get("author"),
                    now, now) for r in rows]
-        return self._insert_box_tuples(tuples)
+        return self.insert_tuples(tuples)
 
-    def _insert_box_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None,
+    def insert_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None,
                            now: float | None = None) -> int:
         """executemany insert of (image_id, class_id, x1, y1, x2, y2, source, score,
         occlusion, occlusion_fraction, review, author, created, updated) -- or, when `now` is
@@ -93,16 +97,16 @@ class BoxesMixin(StorePart):
             sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
                    "occlusion, occlusion_fraction, review, author, created, updated, version) "
                    "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)")
-        with self.atomic():
-            conn = self._conn
-            trigger = self._scalar(
+        with self._core.atomic():
+            conn = self._core.conn
+            trigger = self._core.scalar(
                 "SELECT sql FROM sqlite_master WHERE type = 'trigger' AND name = 'boxes_ai'")
             # Into a (nearly) empty table, building the indexes once afterwards (a sort) is
             # faster than updating them row by row: drop and re-create them inside this
             # transaction, so, like the trigger, no other connection ever sees them missing.
             # Into a big table, rebuilding would cost more than it saves: keep them.
             indexes: list[tuple[str, str]] = []
-            if len(tuples) >= _REBUILD_MIN and self._scalar(
+            if len(tuples) >= _REBUILD_MIN and self._core.scalar(
                     "SELECT COUNT(*) FROM (SELECT 1 FROM boxes LIMIT ?)",
                     (len(tuples),)) < len(tuples):
                 indexes = conn.execute(
@@ -127,17 +131,17 @@ class BoxesMixin(StorePart):
         return len(tuples)
 
     # ------------------------------------------------------------------ boxes
-    def add_box(self, image_id: int, class_name: str | int, x1: float, y1: float, x2: float,
+    def add(self, image_id: int, class_name: str | int, x1: float, y1: float, x2: float,
                 y2: float, *, source: str = "human", score: float | None = None,
                 occlusion: str = "unknown", occlusion_fraction: float | None = None,
                 review: str = "unreviewed", author: str | None = None) -> int:
         """Add a validated box (pixels, inside the image; class by name, or by id if int)."""
-        with self.atomic():
-            img = self._row("SELECT width, height FROM images WHERE id = ?", (image_id,))
+        with self._core.atomic():
+            img = self._core.row("SELECT width, height FROM images WHERE id = ?", (image_id,))
             if img is None:
                 raise NotFound(f"no image with id {image_id}")
             where = f"box on image {image_id}"
-            cid = self._resolve_class(class_name)
+            cid = self._classes.resolve(class_name)
             c = _box_coords(x1, y1, x2, y2, img["width"], img["height"], where)
             _check_box_source(source)
             _check_choice(occlusion, OCCLUSION_LEVELS, "occlusion level")
@@ -145,41 +149,35 @@ class BoxesMixin(StorePart):
             frac = _check_fraction(occlusion_fraction, where)
             sc = _check_score(score, where)
             now = _now()
-            return int(self._exec(
+            return int(self._core.execute(
                 "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
                 "occlusion, occlusion_fraction, review, author, created, updated, version) "
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)",
                 (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now),
-            ).lastrowid)
+            ).lastrowid or 0)
 
-    def _resolve_class(self, cls: str | int) -> int:
-        if isinstance(cls, (int, np.integer)) and not isinstance(cls, bool):
-            if self._scalar("SELECT 1 FROM classes WHERE id = ?", (int(cls),)) is None:
-                raise ValidationError(f"unknown class id {cls}")
-            return int(cls)
-        return self.class_id(cls)
-
-    def boxes(self, image_id: int, source: str | None = None) -> list[dict]:
+    def of_image(self, image_id: int, source: str | None = None) -> list[dict]:
         """Boxes of an image in id order, with class_name and version. source: 'human',
         'model:<id>', or 'model' for any model."""
-        sql, params = _BOX_SELECT + " WHERE b.image_id = ?", [image_id]
+        sql = _BOX_SELECT + " WHERE b.image_id = ?"
+        params: list[Any] = [image_id]
         if source == "model":
             sql += " AND b.source LIKE 'model:%'"
         elif source is not None:
             sql += " AND b.source = ?"
             params.append(source)
-        return self._rows(sql + " ORDER BY b.id", params)
+        return self._core.rows(sql + " ORDER BY b.id", params)
 
-    def box_signature(self, image_id: int) -> tuple[int, int, int]:
+    def signature(self, image_id: int) -> tuple[int, int, int]:
         """(count, sum of ids, sum of versions) of an image's boxes, any source: any add,
         delete or edit by anyone changes it, so an open page can tell cheaply (one indexed
         read) that it shows stale boxes."""
-        row = self._row("SELECT count(*) AS n, coalesce(sum(id), 0) AS ids, "
+        row = self._core.row("SELECT count(*) AS n, coalesce(sum(id), 0) AS ids, "
                         "coalesce(sum(version), 0) AS versions FROM boxes "
                         "WHERE image_id = ?", (int(image_id),))
         return (int(row["n"]), int(row["ids"]), int(row["versions"])) if row else (0, 0, 0)
 
-    def boxes_for_images(self, image_ids: Sequence[int], source: str | None = None
+    def for_images(self, image_ids: Sequence[int], source: str | None = None
                          ) -> dict[int, list[dict]]:
         """Boxes of many images at once (training loaders, exports): {image_id: [box, ...]}."""
         out: dict[int, list[dict]] = {int(i): [] for i in image_ids}
@@ -193,18 +191,18 @@ class BoxesMixin(StorePart):
             elif source is not None:
                 sql += " AND b.source = ?"
                 params.append(source)
-            for r in self._rows(sql + " ORDER BY b.id", params):
+            for r in self._core.rows(sql + " ORDER BY b.id", params):
                 out[r["image_id"]].append(r)
         return out
 
-    def box(self, box_id: int) -> dict:
-        row = self._row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
+    def get(self, box_id: int) -> dict:
+        row = self._core.row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
         if row is None:
             raise NotFound(f"no box with id {box_id}")
         return row
 
     def _check_version(self, box_id: int, expected_version: int) -> dict:
-        cur = self._row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
+        cur = self._core.row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
         if cur is None:
             raise NotFound(f"no box with id {box_id} (deleted by someone else?)")
         if cur["version"] != expected_version:
@@ -214,22 +212,22 @@ class BoxesMixin(StorePart):
             )
         return cur
 
-    def update_box(self, box_id: int, expected_version: int, **changes: Any) -> dict:
+    def update(self, box_id: int, expected_version: int, **changes: Any) -> dict:
         """Apply changes if the box is still at expected_version; returns the new row
         (version + 1). Stale version -> VersionConflict, nothing changed."""
         bad = set(changes) - set(_BOX_FIELDS)
         if bad:
             raise ValidationError(f"cannot change box field(s) {', '.join(sorted(bad))}")
-        with self.atomic():
+        with self._core.atomic():
             cur = self._check_version(box_id, expected_version)
-            img = self._row("SELECT width, height FROM images WHERE id = ?", (cur["image_id"],))
+            img = self._core.row("SELECT width, height FROM images WHERE id = ?", (cur["image_id"],))
             assert img is not None
             new = {**cur, **changes}
             where = f"box {box_id}"
             if "class_name" in changes:
-                new["class_id"] = self._resolve_class(changes["class_name"])
+                new["class_id"] = self._classes.resolve(changes["class_name"])
             elif "class_id" in changes:
-                new["class_id"] = self._resolve_class(int(changes["class_id"]))
+                new["class_id"] = self._classes.resolve(int(changes["class_id"]))
             c = _box_coords(new["x1"], new["y1"], new["x2"], new["y2"],
                             img["width"], img["height"], where)
             _check_box_source(new["source"])
@@ -237,7 +235,7 @@ class BoxesMixin(StorePart):
             _check_choice(new["review"], REVIEW_STATES, "review state")
             frac = _check_fraction(new["occlusion_fraction"], where)
             sc = _check_score(new["score"], where)
-            n = self._exec(
+            n = self._core.execute(
                 "UPDATE boxes SET class_id = ?, x1 = ?, y1 = ?, x2 = ?, y2 = ?, source = ?, "
                 "score = ?, occlusion = ?, occlusion_fraction = ?, review = ?, author = ?, "
                 "updated = ?, version = version + 1 WHERE id = ? AND version = ?",
@@ -246,13 +244,13 @@ class BoxesMixin(StorePart):
             ).rowcount
             if n != 1:  # cannot happen under BEGIN IMMEDIATE; refuse rather than guess
                 raise VersionConflict(f"box {box_id} changed while it was being updated")
-            return self.box(box_id)
+            return self.get(box_id)
 
-    def delete_box(self, box_id: int, expected_version: int) -> None:
+    def delete(self, box_id: int, expected_version: int) -> None:
         """Delete if still at expected_version, else VersionConflict."""
-        with self.atomic():
+        with self._core.atomic():
             self._check_version(box_id, expected_version)
-            self._exec("DELETE FROM boxes WHERE id = ? AND version = ?",
+            self._core.execute("DELETE FROM boxes WHERE id = ? AND version = ?",
                        (box_id, expected_version))
 
     def set_review(self, box_ids: Iterable[int], review: str) -> int:
@@ -260,8 +258,8 @@ class BoxesMixin(StorePart):
         bumps versions. Returns how many changed."""
         _check_choice(review, REVIEW_STATES, "review state")
         now = _now()
-        with self.atomic():
-            return self._conn.executemany(
+        with self._core.atomic():
+            return self._core.executemany(
                 "UPDATE boxes SET review = ?, updated = ?, version = version + 1 WHERE id = ?",
                 [(review, now, int(b)) for b in box_ids],
             ).rowcount

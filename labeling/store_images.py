@@ -1,9 +1,8 @@
-"""Images in the store: rows, their media (RGB and aligned depth), and filtered reads.
-Composed into `Store` (labeling/store.py).
+"""The `images` table, `store.images`: rows, their media (RGB and aligned depth), filtered reads.
 
 Images are content-addressed (sha256 of the RGB bytes), so adding the same bytes twice returns
-the existing id. The filtered reads (list_images / image_ids / count_images / next_image /
-prev_image) share one filter set: split, class_name, unlabeled, needs_review, source.
+the existing id. The filtered reads (find / ids / count / next / prev) share one filter set:
+split, class_name, unlabeled, needs_review, source; the class filter asks `store.classes`.
 """
 
 from __future__ import annotations
@@ -15,10 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from labeling import media, media_gc, media_staging
+from sqlite_utils.db import NotFoundError
+
+from labeling import media
 from labeling.errors import NotFound, StoreError, ValidationError
 from labeling.records import SPLITS
-from labeling.store_part import StorePart
+from labeling.store_classes import Classes
+from labeling.store_core import StoreCore, TableBase
 from labeling.validate import (
     IMAGE_SOURCES,
     _check_choice,
@@ -33,10 +35,17 @@ from labeling.validate import (
 )
 
 
-class ImagesMixin(StorePart):
+class Images(TableBase):
     """Methods on the `images` table and the media files it points to."""
 
-    def add_image(
+    name = "images"
+
+    def __init__(self, core: StoreCore, classes: Classes) -> None:
+        super().__init__(core)
+        self._classes = classes
+        self.media = core.media
+
+    def add(
         self,
         rgb: np.ndarray | bytes | Path | str,
         *,
@@ -64,7 +73,7 @@ class ImagesMixin(StorePart):
         if name is None and isinstance(rgb, (str, Path)):
             name = Path(rgb).name
         digest = media.sha256(data)
-        existing = self._scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
+        existing = self._core.scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
         if existing is not None:
             return int(existing)
         _check_choice(split, SPLITS, "split")
@@ -75,32 +84,33 @@ class ImagesMixin(StorePart):
             depth_bytes = _depth_bytes(depth, depth_scale, (w, h), what)
         intr = _intrinsics_dict(intrinsics)
         px, py, pyaw = _pose_tuple(pose)
-        with self.atomic():
-            existing = self._scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
+        with self._core.atomic():
+            existing = self._core.scalar("SELECT id FROM images WHERE sha256 = ?", (digest,))
             if existing is not None:
                 return int(existing)
-            rel = self._created_media(*self.media.put(data, ext, digest))
+            rel = self._core.created_media(*self.media.put(data, ext, digest))
             depth_rel = None
             if depth_bytes is not None:
-                depth_rel = self._created_media(*self.media.put(depth_bytes, ".png"))
-            return int(self._exec(
-                "INSERT INTO images (sha256, file, name, width, height, depth_file, "
-                "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
-                "pose_yaw, meta, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                (digest, rel, name, w, h, depth_rel,
-                 depth_scale if depth_rel else None, _dumps(intr), split, source,
-                 capture_time, px, py, pyaw, _dumps(meta), _now()),
-            ).lastrowid)
+                depth_rel = self._core.created_media(*self.media.put(depth_bytes, ".png"))
+            self.table.insert({
+                "sha256": digest, "file": rel, "name": name, "width": w, "height": h,
+                "depth_file": depth_rel, "depth_scale": depth_scale if depth_rel else None,
+                "intrinsics": _dumps(intr), "split": split, "source": source,
+                "capture_time": capture_time, "pose_x": px, "pose_y": py, "pose_yaw": pyaw,
+                "meta": _dumps(meta), "created": _now()})
+            return int(self.table.last_rowid or 0)
 
-    def image(self, image_id: int) -> dict:
+    def get(self, image_id: int) -> dict:
         """The image row: JSON fields parsed, `pose` as (x, y, yaw) or None, plus `path`."""
-        row = self._row("SELECT * FROM images WHERE id = ?", (image_id,))
-        if row is None:
-            raise NotFound(f"no image with id {image_id}")
+        try:
+            with self._core.lock:
+                row = self.table.get(int(image_id))
+        except (NotFoundError, TypeError, ValueError):
+            raise NotFound(f"no image with id {image_id}") from None
         return self._image_dict(row)
 
-    def image_by_sha(self, sha256: str) -> dict | None:
-        row = self._row("SELECT * FROM images WHERE sha256 = ?", (sha256,))
+    def by_sha(self, sha256: str) -> dict | None:
+        row = self._core.row("SELECT * FROM images WHERE sha256 = ?", (sha256,))
         return None if row is None else self._image_dict(row)
 
     def _image_dict(self, row: dict) -> dict:
@@ -112,18 +122,18 @@ class ImagesMixin(StorePart):
         row["flagged"] = bool(row["flagged"])
         return row
 
-    def image_path(self, image_id: int) -> Path:
-        return Path(self.image(image_id)["path"])
+    def path(self, image_id: int) -> Path:
+        return Path(self.get(image_id)["path"])
 
     def load_rgb(self, image_id: int) -> np.ndarray:
         """HxWx3 uint8 RGB."""
-        img = self.image(image_id)
+        img = self.get(image_id)
         return media.decode_rgb(self._read_media(img["file"]), img["path"])
 
     def load_depth(self, image_id: int) -> np.ndarray | None:
         """HxW uint16 as stored (divide by image(id)['depth_scale'] for metres); None if the
         image has no depth."""
-        img = self.image(image_id)
+        img = self.get(image_id)
         if not img["depth_file"]:
             return None
         return media.decode_depth(self._read_media(img["depth_file"]), img["depth_path"])
@@ -131,7 +141,7 @@ class ImagesMixin(StorePart):
     def load_depth_m(self, image_id: int) -> np.ndarray | None:
         """HxW float32 metres; pixels without a return (stored 0) are NaN, so means and
         medians over a box never mistake "no data" for "touching the lens"."""
-        img = self.image(image_id)
+        img = self.get(image_id)
         d = self.load_depth(image_id)
         if d is None:
             return None
@@ -147,25 +157,26 @@ class ImagesMixin(StorePart):
 
     def set_split(self, image_id: int, split: str) -> None:
         _check_choice(split, SPLITS, "split")
-        if not self._exec("UPDATE images SET split = ? WHERE id = ?", (split, image_id)).rowcount:
+        if not self._core.execute("UPDATE images SET split = ? WHERE id = ?",
+                                  (split, image_id)).rowcount:
             raise NotFound(f"no image with id {image_id}")
 
     def set_splits(self, image_ids: Iterable[int], split: str) -> int:
         """Move many images to one split in one transaction; returns how many changed."""
         _check_choice(split, SPLITS, "split")
-        with self.atomic():
-            cur = self._conn.executemany(
+        with self._core.atomic():
+            cur = self._core.executemany(
                 "UPDATE images SET split = ? WHERE id = ?", [(split, i) for i in image_ids]
             )
             return cur.rowcount
 
     def set_flag(self, image_id: int, flagged: bool = True) -> None:
         """Flag an image for review (shows up under needs_review)."""
-        if not self._exec("UPDATE images SET flagged = ? WHERE id = ?",
-                          (int(bool(flagged)), image_id)).rowcount:
+        if not self._core.execute("UPDATE images SET flagged = ? WHERE id = ?",
+                                  (int(bool(flagged)), image_id)).rowcount:
             raise NotFound(f"no image with id {image_id}")
 
-    def update_image(self, image_id: int, **fields: Any) -> None:
+    def update(self, image_id: int, **fields: Any) -> None:
         """Change metadata: split, source, name, intrinsics, capture_time, pose, meta,
         depth_scale."""
         allowed = {"split", "source", "name", "intrinsics", "capture_time", "pose", "meta",
@@ -191,37 +202,32 @@ class ImagesMixin(StorePart):
                 sets[k] = v
         if not sets:
             return
-        cols = ", ".join(f"{k} = ?" for k in sets)
-        if not self._exec(f"UPDATE images SET {cols} WHERE id = ?",
-                          (*sets.values(), image_id)).rowcount:
-            raise NotFound(f"no image with id {image_id}")
+        try:
+            with self._core.atomic():
+                self.table.update(image_id, sets)
+        except NotFoundError:
+            raise NotFound(f"no image with id {image_id}") from None
 
-    def delete_image(self, image_id: int) -> None:
+    def delete(self, image_id: int) -> None:
         """Delete an image row with its boxes, stixels and detections (media files are shared
-        by content, so they stay; see `gc_media`)."""
-        if not self._exec("DELETE FROM images WHERE id = ?", (image_id,)).rowcount:
-            raise NotFound(f"no image with id {image_id}")
+        by content, so they stay; see `Store.gc_media`)."""
+        try:
+            with self._core.atomic():
+                self.table.delete(image_id)
+        except NotFoundError:
+            raise NotFound(f"no image with id {image_id}") from None
 
     def media_in_use(self) -> set[str]:
         """Relative paths of every media file an image row names (colour and depth)."""
-        with self._lock:
-            return {r[0] for r in self._conn.execute(
-                "SELECT file FROM images UNION SELECT depth_file FROM images "
-                "WHERE depth_file IS NOT NULL")}
+        return set(self._core.column(
+            "SELECT file FROM images UNION SELECT depth_file FROM images "
+            "WHERE depth_file IS NOT NULL"))
 
     def media_rows(self) -> list[tuple[int, str, str, str | None]]:
         """(image id, sha256, file, depth_file) of every image, in id order (`hazardnav check`)."""
-        with self._lock:
-            return [tuple(r) for r in self._conn.execute(
+        with self._core.lock:
+            return [(int(r[0]), str(r[1]), str(r[2]), r[3]) for r in self._core.conn.execute(
                 "SELECT id, sha256, file, depth_file FROM images ORDER BY id")]
-
-    def gc_media(self) -> int:
-        """Delete content-addressed media files no image refers to (after deletions or a
-        crashed import), and the staging folders of dead imports; returns how many media
-        files went. Safe beside running imports in any process: labeling/media_gc.py says
-        why (the decision is made under the write lock; staged files are never looked at)."""
-        media_staging.remove_stale(self.media_dir)
-        return len(media_gc.orphans(self, apply=True))
 
     # ---- filtered reads (the UI's next/previous) ---------------------------------
     def _filters(self, split: str | None, class_name: str | None, unlabeled: bool | None,
@@ -246,7 +252,7 @@ class ImagesMixin(StorePart):
             where.append("i.n_pending = 0 AND i.flagged = 0")
         cid = None
         if class_name is not None:
-            cid = self.class_id(class_name)
+            cid = self._classes.id_of(class_name)
             if with_class:
                 where.append(
                     "EXISTS (SELECT 1 FROM boxes b WHERE b.image_id = i.id AND b.class_id = ?)"
@@ -277,7 +283,7 @@ class ImagesMixin(StorePart):
         return (f"SELECT {columns} FROM boxes b CROSS JOIN images i ON i.id = b.image_id "
                 f"WHERE {cond} GROUP BY b.image_id", params, "b.image_id")
 
-    def list_images(self, split: str | None = None, class_name: str | None = None,
+    def find(self, split: str | None = None, class_name: str | None = None,
                     unlabeled: bool | None = None, needs_review: bool | None = None,
                     source: str | None = None, limit: int | None = None,
                     offset: int = 0) -> list[dict]:
@@ -287,23 +293,22 @@ class ImagesMixin(StorePart):
                                           source)
         sql += f" ORDER BY {order} LIMIT ? OFFSET ?"
         params += [-1 if limit is None else int(limit), int(offset)]
-        return [self._image_dict(r) for r in self._rows(sql, params)]
+        return [self._image_dict(r) for r in self._core.rows(sql, params)]
 
-    def image_ids(self, split: str | None = None, class_name: str | None = None,
+    def ids(self, split: str | None = None, class_name: str | None = None,
                   unlabeled: bool | None = None, needs_review: bool | None = None,
                   source: str | None = None) -> list[int]:
         """Just the ids (cheap for training sets of thousands of images)."""
         sql, params, order = self._select("i.id", split, class_name, unlabeled, needs_review,
                                           source)
-        with self._lock:
-            return [r[0] for r in self._conn.execute(f"{sql} ORDER BY {order}", params)]
+        return [int(i) for i in self._core.column(f"{sql} ORDER BY {order}", params)]
 
-    def count_images(self, split: str | None = None, class_name: str | None = None,
+    def count(self, split: str | None = None, class_name: str | None = None,
                      unlabeled: bool | None = None, needs_review: bool | None = None,
                      source: str | None = None) -> int:
         sql, params, _ = self._select("COUNT(*)", split, class_name, unlabeled, needs_review,
                                       source)
-        return int(self._scalar(sql, params))
+        return int(self._core.scalar(sql, params))
 
     def _neighbour(self, ref_id: int | None, forward: bool, filters: dict) -> dict | None:
         bad = set(filters) - {"split", "class_name", "unlabeled", "needs_review", "source"}
@@ -331,29 +336,29 @@ class ImagesMixin(StorePart):
                 params.insert(1, ref_id)
             sql = ("SELECT i.* FROM boxes b CROSS JOIN images i ON i.id = b.image_id WHERE "
                    + " AND ".join(where) + f" ORDER BY b.image_id {order} LIMIT 1")
-        row = self._row(sql, params)
+        row = self._core.row(sql, params)
         return None if row is None else self._image_dict(row)
 
-    def next_image(self, after_id: int | None = None, **filters: Any) -> dict | None:
+    def next(self, after_id: int | None = None, **filters: Any) -> dict | None:
         """The first image with id > after_id matching the filters (after_id None: the
-        first one); None at the end. Filters as in list_images."""
+        first one); None at the end. Filters as in find()."""
         return self._neighbour(after_id, True, filters)
 
-    def prev_image(self, before_id: int | None = None, **filters: Any) -> dict | None:
+    def prev(self, before_id: int | None = None, **filters: Any) -> dict | None:
         """The last image with id < before_id matching the filters (None: the last one)."""
         return self._neighbour(before_id, False, filters)
 
-    def add_image_rows(self, rows: Sequence[dict]) -> list[int]:
+    def add_rows(self, rows: Sequence[dict]) -> list[int]:
         """Bulk insert of image rows whose media files are already in place (generators,
         benchmarks). Keys: sha256, file, width, height; optional name, split, source,
         depth_file, depth_scale, intrinsics (dict), capture_time, pose_x/y/yaw, meta (dict).
         One transaction; returns the new ids in order. Duplicate sha256 raise ValidationError."""
         rows = [{k: v for k, v in r.items() if k not in ("n_boxes", "n_pending")} for r in rows]
-        with self.atomic():
-            return self._insert_image_rows(rows)
+        with self._core.atomic():
+            return self._insert_rows(rows)
 
-    def _insert_image_rows(self, rows: Sequence[dict]) -> list[int]:
-        first = self._next_image_id()
+    def _insert_rows(self, rows: Sequence[dict]) -> list[int]:
+        first = self.next_id()
         now = _now()
         tuples = []
         for k, r in enumerate(rows):
@@ -370,20 +375,20 @@ class ImagesMixin(StorePart):
                 meta if isinstance(meta, str) or meta is None else _dumps(meta), now,
                 int(r.get("n_boxes", 0)), int(r.get("n_pending", 0)),
             ))
-        self._insert_image_tuples(tuples)
+        self.insert_tuples(tuples)
         return list(range(first, first + len(rows)))
 
-    def _next_image_id(self) -> int:
+    def next_id(self) -> int:
         """The id the next inserted image gets: ids are given explicitly, consecutive from
         the largest + 1, so a bulk insert knows them in advance."""
-        return int(self._scalar("SELECT COALESCE(MAX(id), 0) FROM images")) + 1
+        return int(self._core.scalar("SELECT COALESCE(MAX(id), 0) FROM images")) + 1
 
-    def _insert_image_tuples(self, tuples: Sequence[tuple]) -> None:
+    def insert_tuples(self, tuples: Sequence[tuple]) -> None:
         """Insert checked image rows, each (id, sha256, file, name, width, height, depth_file,
         depth_scale, intrinsics JSON, split, source, capture_time, pose_x, pose_y, pose_yaw,
         meta JSON, created, n_boxes, n_pending)."""
         try:
-            self._conn.executemany(
+            self._core.executemany(
                 "INSERT INTO images (id, sha256, file, name, width, height, depth_file, "
                 "depth_scale, intrinsics, split, source, capture_time, pose_x, pose_y, "
                 "pose_yaw, meta, created, n_boxes, n_pending) "

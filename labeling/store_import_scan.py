@@ -1,4 +1,5 @@
-"""import_records for many image files: a helper process reads them while the rows go in.
+"""import_records' row writer (`ImportWriter`), and its path for many image files, where a
+helper process reads the files while the rows go in.
 
 In an import of thousands of image files, reading, hashing and writing every file takes about
 as long as checking the boxes and writing the rows, and the two halves barely need each other.
@@ -13,8 +14,9 @@ stored is the one that was hashed: the helper reads each source once.
 Provisional ids: the box rows are written before the images' content addresses are known,
 under the ids the images get when no two of them hold the same bytes and none is already
 stored (the common case). When the report shows otherwise, the box rows are rolled back to a
-savepoint and the shared row code (RecordsMixin._import_rows) writes them, with duplicates
-merged and stored images reused.
+savepoint and the shared row code (`ImportWriter.import_rows`, below, which the in-process
+path of labeling/store_records.py uses too) writes them, with duplicates merged and stored
+images reused.
 
 Errors: the one raised is the one the in-process path raises, the first in record order (for
 one record: its file, then its size, then its fields and boxes). A record check that fails
@@ -36,6 +38,8 @@ from typing import Any
 
 from labeling.errors import ValidationError
 from labeling.import_prep import (
+    _box_key,
+    _classes_to_add,
     add_prepared,
     all_plain,
     box_tuples,
@@ -48,7 +52,10 @@ from labeling.import_prep import (
 from labeling.media_copier import HelperError, MediaCopier, ScanCopier, skipped_error, worth_it
 from labeling.media_staging import Staging
 from labeling.records import DatasetRecords, ImageRecord
-from labeling.store_part import StorePart
+from labeling.store_boxes import _CHUNK, Boxes
+from labeling.store_classes import Classes
+from labeling.store_core import StoreCore
+from labeling.store_images import Images
 from labeling.validate import _now
 
 
@@ -67,16 +74,83 @@ def scannable(images: Sequence[ImageRecord]) -> bool:
     return True
 
 
-class ScanImportMixin(StorePart):
-    """import_records' path for many image files (see the module docstring)."""
+class ImportWriter:
+    """The row half of import_records, and its path for many image files (module docstring).
 
-    def _import_scanned(self, records: DatasetRecords, used: list[str], add_classes: bool,
+    Every method runs inside the import's transaction (or opens it) on the store's core.
+    """
+
+    def __init__(self, core: StoreCore, classes: Classes, images: Images, boxes: Boxes) -> None:
+        self._core = core
+        self._classes = classes
+        self._images = images
+        self._boxes = boxes
+
+    def import_classes(self, used: list[str], add_classes: bool) -> tuple[dict[str, int], dict]:
+        """Inside the import's transaction: the class ids by name, with the missing classes
+        added (or UnknownClasses), and the counts dict the import returns."""
+        known = {c["name"]: c["id"] for c in self._classes.all()}  # as of this transaction
+        wanted = _classes_to_add(used, list(known), add_classes)
+        for n in wanted:
+            known[n] = self._classes.add(n)
+        return known, {"images": 0, "images_existing": 0, "boxes": 0, "boxes_skipped": 0,
+                       "stixels": 0, "classes_added": list(wanted), "images_skipped": 0,
+                       "skipped": []}
+
+    def import_rows(self, prepared: list[dict], new_prepared: list[dict],
+                    existing: dict[str, int], known: dict[str, int], counts: dict) -> None:
+        """The row half of import_records (inside its transaction)."""
+        have: dict[int, set] = {}
+        old_ids = [p["image_id"] for p in prepared if p["sha256"] in existing]
+        if old_ids:
+            for iid, bxs in self._boxes.for_images(old_ids).items():
+                have[iid] = {_box_key(b["class_id"], b) for b in bxs}
+        plain = all_plain(prepared, have)
+        first = self._images.next_id()
+        self._images.insert_tuples(image_tuples(new_prepared, plain, self._core.media.rel_path,
+                                                first, _now()))
+        for k, p in enumerate(new_prepared):
+            p["image_id"] = first + k
+        counts["images"] = len(new_prepared)
+        counts["images_existing"] = len(prepared) - len(new_prepared)
+        tuples = box_tuples(prepared, have, plain, known, counts)
+        counts["boxes"] = self._boxes.insert_tuples(
+            tuples, counted={p["image_id"] for p in new_prepared}, now=_now())
+        self.insert_import_stixels(prepared, existing, counts)
+
+    def insert_import_stixels(self, prepared: list[dict], existing: dict[str, int],
+                              counts: dict) -> None:
+        """The records' stixel rows: for new images, and for stored ones without human rows."""
+        stix = []
+        now = _now()
+        for p in prepared:
+            if p["stixels"] is not None and (
+                p["sha256"] not in existing or not self._core.scalar(
+                    "SELECT 1 FROM stixels WHERE image_id = ? AND source = 'human'",
+                    (p["image_id"],))):
+                stix += [(p["image_id"], k, 20, v, "human", 1, None, now)
+                         for k, v in enumerate(p["stixels"])]
+                counts["stixels"] += 1
+        self._core.executemany(
+            "INSERT INTO stixels (image_id, stripe, stripe_width, row, source, version, "
+            "author, updated) VALUES (?,?,?,?,?,?,?,?)", stix)
+
+    def ids_by_sha(self, shas: Sequence[str]) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for k in range(0, len(shas), _CHUNK):
+            chunk = shas[k:k + _CHUNK]
+            for r in self._core.rows(f"SELECT id, sha256 FROM images WHERE sha256 IN "
+                                     f"({','.join('?' * len(chunk))})", chunk):
+                out[r["sha256"]] = r["id"]
+        return out
+
+    def import_scanned(self, records: DatasetRecords, used: list[str], add_classes: bool,
                         progress: Any, skip_bad: bool = False) -> dict:
         images = records.images
         whats = [record_what(rec, k) for k, rec in enumerate(images)]
-        staging = Staging.create(self.media.root)
+        staging = Staging.create(self._core.media.root)
         try:
-            copier = MediaCopier.scan(self.media, [(rec.file, w) for rec, w in
+            copier = MediaCopier.scan(self._core.media, [(rec.file, w) for rec, w in
                                                    zip(images, whats, strict=True)],
                                       staging, skip_bad)
             try:
@@ -92,7 +166,7 @@ class ScanImportMixin(StorePart):
                         # (None: this record's file is bad, so it is skipped with it)
                     if progress is not None:
                         progress(k + 1, total)
-                with self._lock, self._foreign_keys_off():
+                with self._core.foreign_keys_off():
                     return self._write_scanned(used, images, whats, checked, copier,
                                                add_classes)
             except BaseException:
@@ -106,18 +180,18 @@ class ScanImportMixin(StorePart):
                        add_classes: bool) -> dict:
         """Rows in one transaction: box rows under provisional ids while the helper works,
         then its report checked and the image rows (or the general row code, see above)."""
-        conn = self._conn
-        with self.atomic():
+        conn = self._core.conn
+        with self._core.atomic():
             copier.go()  # we hold the write lock: the helper may put files in place now
             try:
-                known, counts = self._import_classes(used, add_classes)
-                first = self._next_image_id()
+                known, counts = self.import_classes(used, add_classes)
+                first = self._images.next_id()
                 ps = [p for _k, p in checked]
                 for j, p in enumerate(ps):
                     p["image_id"] = first + j
                 plain = all_plain(ps, {})
                 conn.execute("SAVEPOINT scanned_boxes")
-                counts["boxes"] = self._insert_box_tuples(
+                counts["boxes"] = self._boxes.insert_tuples(
                     box_tuples(ps, {}, plain, known, counts),
                     counted={p["image_id"] for p in ps}, now=_now())
                 try:
@@ -128,7 +202,7 @@ class ScanImportMixin(StorePart):
                 copier.abandon()  # before the rollback, while no other writer can start
                 raise
             for rel, new in copier.claim():  # a rollback from here on removes them
-                self._created_media(rel, new)
+                self._core.created_media(rel, new)
             for k, r in enumerate(results):  # the files the helper refused (skip_bad)
                 if r[0] is None:
                     counts["skipped"].append(skip_entry(images[k], skipped_error(
@@ -147,12 +221,12 @@ class ScanImportMixin(StorePart):
                 keep.append(p)
             shas = [p["sha256"] for p in keep]
             if (len(keep) == len(ps) and len(set(shas)) == len(shas)
-                    and (first == 1 or not self._ids_by_sha(shas))):
+                    and (first == 1 or not self.ids_by_sha(shas))):
                 conn.execute("RELEASE scanned_boxes")
-                self._insert_image_tuples(image_tuples(keep, plain, self.media.rel_path,
-                                                       first, _now()))
+                self._images.insert_tuples(image_tuples(keep, plain, self._core.media.rel_path,
+                                                        first, _now()))
                 counts["images"] = len(keep)
-                self._insert_import_stixels(keep, {}, counts)
+                self.insert_import_stixels(keep, {}, counts)
                 return counts
             # same bytes twice, images already stored, or files skipped: the general row code
             conn.execute("ROLLBACK TO scanned_boxes")
@@ -162,12 +236,12 @@ class ScanImportMixin(StorePart):
             by_sha: dict[str, dict] = {}
             for p in keep:
                 add_prepared(p, by_sha, prepared)
-            existing = self._ids_by_sha([p["sha256"] for p in prepared])
+            existing = self.ids_by_sha([p["sha256"] for p in prepared])
             for p in prepared:
                 if p["sha256"] in existing:
                     p["image_id"] = existing[p["sha256"]]
             new_prepared = [p for p in prepared if p["sha256"] not in existing]
-            self._import_rows(prepared, new_prepared, existing, known, counts)
+            self.import_rows(prepared, new_prepared, existing, known, counts)
             return counts
 
 

@@ -1,4 +1,4 @@
-"""Job-queue rows in the store (owned by the jobs feature). Composed into `Store`.
+"""The `jobs` table, `store.jobs`: the job queue's rows (owned by the jobs feature).
 
 The queue lives in the dataset's SQLite file so a dataset, its models and the work done on them
 travel together, and so the UI, the CLI and every worker see one truth without a broker.
@@ -21,7 +21,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from labeling.errors import NotFound, StoreError
-from labeling.store_part import StorePart, where_equal
+from labeling.store_core import TableBase, where_equal
 
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 TERMINAL_STATES = ("done", "failed", "cancelled")
@@ -52,10 +52,12 @@ def _row_dict(cursor: sqlite3.Cursor, row: tuple) -> dict[str, Any]:
     return job
 
 
-class JobsMixin(StorePart):
-    """Methods on the `jobs` table; `self.db` is the store's sqlite_utils.Database."""
+class Jobs(TableBase):
+    """Methods on the `jobs` table: every change is one statement (see the module docstring)."""
 
-    def _jobs_write(self, sql: str, params: Iterable[Any] = ()) -> list[dict[str, Any]]:
+    name = "jobs"
+
+    def _write(self, sql: str, params: Iterable[Any] = ()) -> list[dict[str, Any]]:
         """Run ONE writing statement and return the rows of its RETURNING clause.
 
         Every queue change is a single UPDATE/INSERT, and a single statement on an autocommit
@@ -65,23 +67,23 @@ class JobsMixin(StorePart):
         gives, without two extra round trips per call. Inside a caller's `atomic()` the
         statement simply joins that transaction.
         """
-        with self._lock:
-            conn = self._conn
+        with self._core.lock:
+            conn = self._core.conn
             if conn.isolation_level is not None and not conn.in_transaction:
-                with self.atomic():  # a connection with implicit BEGINs: be explicit
+                with self._core.atomic():  # a connection with implicit BEGINs: be explicit
                     cur = conn.execute(sql, tuple(params))
                     return [_row_dict(cur, r) for r in cur.fetchall()] if cur.description else []
             cur = conn.execute(sql, tuple(params))
             return [_row_dict(cur, r) for r in cur.fetchall()] if cur.description else []
 
-    def _jobs_read(self, sql: str, params: Iterable[Any] = ()) -> list[dict[str, Any]]:
-        with self._lock:
-            cur = self._conn.execute(sql, tuple(params))
+    def _read(self, sql: str, params: Iterable[Any] = ()) -> list[dict[str, Any]]:
+        with self._core.lock:
+            cur = self._core.conn.execute(sql, tuple(params))
             return [_row_dict(cur, r) for r in cur.fetchall()]
 
     # -- producer side -------------------------------------------------------------------------
 
-    def enqueue_job(
+    def enqueue(
         self,
         kind: str,
         params: dict | None = None,
@@ -100,7 +102,7 @@ class JobsMixin(StorePart):
             raise StoreError(f"job params for '{kind}' are not JSON-serialisable (NaN and "
                              f"infinity are not JSON either): {e}") from e
         now = time.time()
-        rows = self._jobs_write(
+        rows = self._write(
             "INSERT INTO jobs (kind, params, state, progress, message, log, attempts,"
             " max_attempts, cancel_requested, priority, created, updated)"
             " VALUES (?, ?, 'queued', 0.0, '', '', 0, ?, 0, ?, ?, ?) RETURNING id",
@@ -108,14 +110,14 @@ class JobsMixin(StorePart):
         )
         return int(rows[0]["id"])
 
-    def job(self, job_id: int) -> dict[str, Any]:
+    def get(self, job_id: int) -> dict[str, Any]:
         """One job row with `params` and `result` parsed from JSON."""
-        rows = self._jobs_read("SELECT * FROM jobs WHERE id = ?", (int(job_id),))
+        rows = self._read("SELECT * FROM jobs WHERE id = ?", (int(job_id),))
         if not rows:
             raise NotFound(f"no job with id {job_id}")
         return rows[0]
 
-    def jobs(
+    def find(
         self,
         state: str | None = None,
         kind: str | None = None,
@@ -133,25 +135,25 @@ class JobsMixin(StorePart):
         where, args = where_equal(state=state, kind=kind)
         cols, col_args = "*", []
         if log_chars is not None:
-            names = [r["name"] for r in self._jobs_read("PRAGMA table_info(jobs)")]
+            names = [r["name"] for r in self._read("PRAGMA table_info(jobs)")]
             cols = ", ".join(n if n != "log" else "substr(COALESCE(log, ''), ?) AS log"
                              for n in names)
             col_args = [-max(1, int(log_chars))]
         sql = f"SELECT {cols} FROM jobs" + where
-        return self._jobs_read(sql + " ORDER BY id DESC LIMIT ?", (*col_args, *args, int(limit)))
+        return self._read(sql + " ORDER BY id DESC LIMIT ?", (*col_args, *args, int(limit)))
 
-    def job_counts(self) -> dict[str, int]:
+    def counts(self) -> dict[str, int]:
         """How many jobs are in each state (every state present, zeros included)."""
         counts = dict.fromkeys(JOB_STATES, 0)
-        for row in self._jobs_read("SELECT state, COUNT(*) AS n FROM jobs GROUP BY state"):
+        for row in self._read("SELECT state, COUNT(*) AS n FROM jobs GROUP BY state"):
             counts[row["state"]] = row["n"]
         return counts
 
-    def cancel_job(self, job_id: int) -> str:
+    def cancel(self, job_id: int) -> str:
         """Cancel: a queued job at once; a running one is flagged, and its worker stops the
         job's process within seconds and marks it cancelled. Returns the state afterwards."""
         now = time.time()
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET"
             " state = CASE WHEN state = 'queued' THEN 'cancelled' ELSE state END,"
             " finished = CASE WHEN state = 'queued' THEN ? ELSE finished END,"
@@ -163,14 +165,14 @@ class JobsMixin(StorePart):
             (now, now, int(job_id)),
         )
         if not rows:
-            state = self.job(job_id)["state"]  # raises NotFound
+            state = self.get(job_id)["state"]  # raises NotFound
             raise JobStateError(f"job {job_id} is already {state}; nothing to cancel")
         return rows[0]["state"]
 
-    def retry_job(self, job_id: int) -> None:
+    def retry(self, job_id: int) -> None:
         """Put a failed or cancelled job back in the queue with a fresh attempt budget."""
         now = time.time()
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET state = 'queued', attempts = 0, cancel_requested = 0, progress = 0.0,"
             " message = 'retry requested', error = NULL, result = NULL, worker_id = NULL,"
             " lease_expires = NULL, started = NULL, finished = NULL, updated = ?"
@@ -178,23 +180,23 @@ class JobsMixin(StorePart):
             (now, int(job_id)),
         )
         if not rows:
-            state = self.job(job_id)["state"]
+            state = self.get(job_id)["state"]
             raise JobStateError(f"job {job_id} is {state}; only failed or cancelled jobs retry")
 
     # -- worker side ---------------------------------------------------------------------------
 
-    def job_states(self, job_ids: Iterable[int]) -> dict[int, dict[str, Any]]:
+    def states(self, job_ids: Iterable[int]) -> dict[int, dict[str, Any]]:
         """{id: {state, worker_id, cancel_requested}} for these jobs (missing ids left out):
         what a worker watching its running jobs reads a few times a second, without logs."""
         ids = [int(i) for i in job_ids]
         if not ids:
             return {}
-        rows = self._jobs_read(
+        rows = self._read(
             "SELECT id, state, worker_id, cancel_requested FROM jobs"
             f" WHERE id IN ({', '.join('?' * len(ids))})", ids)
         return {int(r["id"]): r for r in rows}
 
-    def renew_job_leases(self, owners: dict[int, str], lease_s: float = 30.0) -> set[int]:
+    def renew_leases(self, owners: dict[int, str], lease_s: float = 30.0) -> set[int]:
         """Extend the leases of running jobs {job id: worker id} in one write; returns the ids
         renewed (a job missing from it is no longer running for that worker)."""
         if not owners:
@@ -202,14 +204,14 @@ class JobsMixin(StorePart):
         now = time.time()
         pairs = [(int(j), str(w)) for j, w in owners.items()]
         values = ", ".join("(?, ?)" for _ in pairs)
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET lease_expires = ?"
             f" WHERE state = 'running' AND (id, worker_id) IN (VALUES {values}) RETURNING id",
             (now + float(lease_s), *[x for p in pairs for x in p]),
         )
         return {int(r["id"]) for r in rows}
 
-    def claim_job(
+    def claim(
         self, worker_id: str, *, lease_s: float = 30.0, kinds: Iterable[str] | None = None
     ) -> dict[str, Any] | None:
         """Atomically take the next queued job (highest priority, then oldest) for `worker_id`.
@@ -225,7 +227,7 @@ class JobsMixin(StorePart):
                 return None
             kind_sql = f" AND kind IN ({', '.join('?' * len(kinds))})"
             kind_args = kinds
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET state = 'running', worker_id = ?, attempts = attempts + 1,"
             " started = ?, lease_expires = ?, updated = ?, progress = 0.0,"
             " message = 'started'"
@@ -237,7 +239,7 @@ class JobsMixin(StorePart):
         )
         return rows[0] if rows else None
 
-    def heartbeat_job(
+    def heartbeat(
         self,
         job_id: int,
         worker_id: str,
@@ -255,7 +257,7 @@ class JobsMixin(StorePart):
         now = time.time()
         if progress is not None:
             progress = min(1.0, max(0.0, float(progress)))
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET lease_expires = ?, updated = ?,"
             " progress = COALESCE(?, progress), message = COALESCE(?, message),"
             " log = CASE WHEN ? IS NULL THEN log ELSE substr(COALESCE(log, '') || ?, ?) END"
@@ -267,14 +269,14 @@ class JobsMixin(StorePart):
             raise JobLeaseLost(f"job {job_id} is no longer running for worker {worker_id}")
         return bool(rows[0]["cancel_requested"])
 
-    def append_job_log(self, job_id: int, lines: str | Iterable[str]) -> None:
+    def append_log(self, job_id: int, lines: str | Iterable[str]) -> None:
         """Append lines to a job's log (the newest LOG_MAX_CHARS characters are kept)."""
         text = lines if isinstance(lines, str) else "\n".join(lines)
         if not text:
             return
         if not text.endswith("\n"):
             text += "\n"
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET log = substr(COALESCE(log, '') || ?, ?), updated = ?"
             " WHERE id = ? RETURNING id",
             (text, -LOG_MAX_CHARS, time.time(), int(job_id)),
@@ -282,7 +284,7 @@ class JobsMixin(StorePart):
         if not rows:
             raise NotFound(f"no job with id {job_id}")
 
-    def finish_job(self, job_id: int, worker_id: str, result: dict | None = None) -> None:
+    def finish(self, job_id: int, worker_id: str, result: dict | None = None) -> None:
         """Mark the job done with its result; only the worker holding it may do this."""
         try:  # allow_nan=False: a bare NaN in the column would not be JSON for any reader
             result_json = json.dumps(result if result is not None else {}, allow_nan=False)
@@ -290,7 +292,7 @@ class JobsMixin(StorePart):
             raise StoreError(f"job {job_id} result is not JSON-serialisable (NaN and infinity "
                              f"are not JSON either): {e}") from e
         now = time.time()
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET state = 'done', result = ?, progress = 1.0, finished = ?,"
             " updated = ?, lease_expires = NULL, error = NULL,"
             " message = CASE WHEN message IN ('', 'started') THEN 'done' ELSE message END"
@@ -300,7 +302,7 @@ class JobsMixin(StorePart):
         if not rows:
             raise JobLeaseLost(f"job {job_id} is no longer running for worker {worker_id}")
 
-    def fail_job(
+    def fail(
         self, job_id: int, worker_id: str, error: str, *, retry: bool = True
     ) -> str:
         """Record a failure: back to the queue while attempts remain (and `retry`), else failed.
@@ -308,7 +310,7 @@ class JobsMixin(StorePart):
         Returns the job's new state ('queued' or 'failed').
         """
         now = time.time()
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET"
             " state = CASE WHEN ? AND attempts < max_attempts THEN 'queued' ELSE 'failed' END,"
             " finished = CASE WHEN ? AND attempts < max_attempts THEN NULL ELSE ? END,"
@@ -322,10 +324,10 @@ class JobsMixin(StorePart):
             raise JobLeaseLost(f"job {job_id} is no longer running for worker {worker_id}")
         return rows[0]["state"]
 
-    def mark_job_cancelled(self, job_id: int, worker_id: str, message: str = "cancelled") -> None:
+    def mark_cancelled(self, job_id: int, worker_id: str, message: str = "cancelled") -> None:
         """The worker's acknowledgement that a running job stopped because it was cancelled."""
         now = time.time()
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET state = 'cancelled', finished = ?, updated = ?, message = ?,"
             " worker_id = NULL, lease_expires = NULL"
             " WHERE id = ? AND worker_id = ? AND state = 'running' RETURNING id",
@@ -334,11 +336,11 @@ class JobsMixin(StorePart):
         if not rows:
             raise JobLeaseLost(f"job {job_id} is no longer running for worker {worker_id}")
 
-    def release_job(self, job_id: int, worker_id: str, message: str = "worker stopped") -> None:
+    def release(self, job_id: int, worker_id: str, message: str = "worker stopped") -> None:
         """Hand a running job back to the queue without spending an attempt (worker shutdown:
         not the job's fault)."""
         now = time.time()
-        self._jobs_write(
+        self._write(
             "UPDATE jobs SET"
             " state = CASE WHEN cancel_requested THEN 'cancelled' ELSE 'queued' END,"
             " finished = CASE WHEN cancel_requested THEN ? ELSE NULL END,"
@@ -357,10 +359,10 @@ class JobsMixin(StorePart):
         now = time.time() if now is None else float(now)
         # Every worker calls this on every loop: a read answers the usual "nothing expired"
         # without the write lock; the UPDATE re-checks the condition itself.
-        if not self._jobs_read("SELECT 1 AS x FROM jobs WHERE state = 'running'"
+        if not self._read("SELECT 1 AS x FROM jobs WHERE state = 'running'"
                                " AND lease_expires < ? LIMIT 1", (now,)):
             return 0
-        rows = self._jobs_write(
+        rows = self._write(
             "UPDATE jobs SET"
             " state = CASE WHEN cancel_requested THEN 'cancelled'"
             "   WHEN attempts < max_attempts THEN 'queued' ELSE 'failed' END,"

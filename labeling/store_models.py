@@ -1,4 +1,4 @@
-"""Models, runs and detections in the store. Composed into `Store` (labeling/store.py).
+"""The `models`, `runs` and `detections` tables: `store.models`, `store.runs`, `store.detections`.
 
 A *model* is a trained checkpoint with what it was trained for (task, classes, config) and how
 it scored (metrics); exactly one model per task may be *active* (the one the live pipeline and
@@ -15,8 +15,12 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from sqlite_utils.db import NotFoundError
+
 from labeling.errors import NotFound, ValidationError
-from labeling.store_part import StorePart, where_equal
+from labeling.store_classes import Classes
+from labeling.store_core import StoreCore, TableBase, where_equal
+from labeling.validate import _json_default
 
 MODEL_TASKS = ("detector", "stixels")
 ZONES = ("red", "yellow", "green")
@@ -30,16 +34,10 @@ _DET_COLS = ("run_id", "image_id") + _DET_FIELDS
 
 
 def _dumps(v: Any) -> str | None:
-    if v is None:
-        return None
-    from labeling.store import _json_default
-
-    return json.dumps(v, default=_json_default)
+    return None if v is None else json.dumps(v, default=_json_default)
 
 
-def _parse(row: dict | None, cols: Sequence[str]) -> dict | None:
-    if row is None:
-        return None
+def _parse(row: dict, cols: Sequence[str]) -> dict:
     for c in cols:
         if isinstance(row.get(c), str):
             row[c] = json.loads(row[c])
@@ -58,108 +56,130 @@ def _finite_or_none(v: Any, what: str) -> float | None:
     return f if math.isfinite(f) else None
 
 
-class ModelsMixin(StorePart):
-    """Methods on `models`, `runs` and `detections` (uses the core's _rows/_exec/atomic)."""
+class Models(TableBase):
+    """Methods on `models`: trained checkpoints, one active per task."""
 
-    # -------------------------------------------------------------- models
-    def add_model(self, task: str, arch: str, backbone: str | None, classes: Sequence[str],
-                  checkpoint: str | None, *, name: str | None = None,
-                  metrics: dict | None = None, config: dict | None = None,
-                  parent_id: int | None = None, job_id: int | None = None) -> int:
-        """Record a trained model (not active until activate_model)."""
+    name = "models"
+
+    def add(self, task: str, arch: str, backbone: str | None, classes: Sequence[str],
+            checkpoint: str | None, *, name: str | None = None,
+            metrics: dict | None = None, config: dict | None = None,
+            parent_id: int | None = None, job_id: int | None = None) -> int:
+        """Record a trained model (not active until activate)."""
         if task not in MODEL_TASKS:
             raise ValidationError(f"unknown model task {task!r}: expected one of "
                                   f"{', '.join(MODEL_TASKS)}")
-        if parent_id is not None:
-            self.model(parent_id)
-        return int(self._exec(  # type: ignore[attr-defined]
-            "INSERT INTO models (task, name, arch, backbone, classes, checkpoint, metrics, "
-            "config, parent_id, job_id, active, created) VALUES (?,?,?,?,?,?,?,?,?,?,0,?)",
-            (task, name, arch, backbone, _dumps(list(classes)),
-             None if checkpoint is None else str(checkpoint), _dumps(metrics), _dumps(config),
-             parent_id, job_id, time.time()),
-        ).lastrowid)
+        with self._core.atomic():
+            if parent_id is not None:
+                self.get(parent_id)
+            self.table.insert({
+                "task": task, "name": name, "arch": arch, "backbone": backbone,
+                "classes": _dumps(list(classes)),
+                "checkpoint": None if checkpoint is None else str(checkpoint),
+                "metrics": _dumps(metrics), "config": _dumps(config), "parent_id": parent_id,
+                "job_id": job_id, "active": 0, "created": time.time()})
+            return int(self.table.last_rowid or 0)
 
-    def model(self, model_id: int) -> dict:
-        row = self._row("SELECT * FROM models WHERE id = ?", (model_id,))  # type: ignore
-        if row is None:
-            raise NotFound(f"no model with id {model_id}")
-        return _parse(row, _MODEL_JSON)  # type: ignore[return-value]
+    def get(self, model_id: int) -> dict:
+        try:
+            with self._core.lock:
+                row = self.table.get(model_id)
+        except NotFoundError:
+            raise NotFound(f"no model with id {model_id}") from None
+        return _parse(row, _MODEL_JSON)
 
-    def models(self, task: str | None = None) -> list[dict]:
-        sql, params = "SELECT * FROM models", []
-        if task is not None:
-            sql += " WHERE task = ?"
-            params.append(task)
-        return [_parse(r, _MODEL_JSON) for r in  # type: ignore[misc]
-                self._rows(sql + " ORDER BY id", params)]  # type: ignore[attr-defined]
+    def find(self, task: str | None = None) -> list[dict]:
+        where, params = where_equal(task=task)
+        return [_parse(r, _MODEL_JSON) for r in
+                self._core.rows("SELECT * FROM models" + where + " ORDER BY id", params)]
 
-    def update_model(self, model_id: int, **fields: Any) -> dict:
+    def update(self, model_id: int, **fields: Any) -> dict:
         """Change recorded fields (e.g. metrics after evaluation, checkpoint after a move)."""
         bad = set(fields) - set(_MODEL_FIELDS)
         if bad:
             raise ValidationError(f"cannot update model field(s) {', '.join(sorted(bad))}")
         if fields:
-            vals = [_dumps(v) if k in _MODEL_JSON else v for k, v in fields.items()]
-            cols = ", ".join(f"{k} = ?" for k in fields)
-            if not self._exec(f"UPDATE models SET {cols} WHERE id = ?",  # type: ignore
-                              (*vals, model_id)).rowcount:
-                raise NotFound(f"no model with id {model_id}")
-        return self.model(model_id)
+            vals = {k: _dumps(v) if k in _MODEL_JSON else v for k, v in fields.items()}
+            try:
+                with self._core.atomic():
+                    self.table.update(model_id, vals)
+            except NotFoundError:
+                raise NotFound(f"no model with id {model_id}") from None
+        return self.get(model_id)
 
-    def activate_model(self, model_id: int) -> None:
+    def activate(self, model_id: int) -> None:
         """Make this the one active model of its task (one transaction)."""
-        with self.atomic():  # type: ignore[attr-defined]
-            task = self.model(model_id)["task"]
-            self._exec("UPDATE models SET active = 0 WHERE task = ? AND active = 1",  # type: ignore
-                       (task,))
-            self._exec("UPDATE models SET active = 1 WHERE id = ?", (model_id,))  # type: ignore
+        with self._core.atomic():
+            task = self.get(model_id)["task"]
+            self._core.execute("UPDATE models SET active = 0 WHERE task = ? AND active = 1",
+                               (task,))
+            self._core.execute("UPDATE models SET active = 1 WHERE id = ?", (model_id,))
 
-    def deactivate_model(self, task: str) -> None:
-        self._exec("UPDATE models SET active = 0 WHERE task = ?", (task,))  # type: ignore
+    def deactivate(self, task: str) -> None:
+        self._core.execute("UPDATE models SET active = 0 WHERE task = ?", (task,))
 
-    def active_model(self, task: str) -> dict | None:
-        row = self._row("SELECT * FROM models WHERE task = ? AND active = 1 "  # type: ignore
-                        "ORDER BY id DESC LIMIT 1", (task,))
-        return _parse(row, _MODEL_JSON)
+    def active(self, task: str) -> dict | None:
+        row = self._core.row("SELECT * FROM models WHERE task = ? AND active = 1 "
+                             "ORDER BY id DESC LIMIT 1", (task,))
+        return None if row is None else _parse(row, _MODEL_JSON)
 
-    # -------------------------------------------------------------- runs
-    def add_run(self, model_id: int | None, kind: str, *, name: str | None = None,
-                params: dict | None = None, job_id: int | None = None) -> int:
-        """Start a run (state 'running' until finish_run)."""
-        if model_id is not None:
-            self.model(model_id)
-        return int(self._exec(  # type: ignore[attr-defined]
-            "INSERT INTO runs (model_id, kind, name, params, job_id, state, created) "
-            "VALUES (?,?,?,?,?,'running',?)",
-            (model_id, kind, name, _dumps(params), job_id, time.time()),
-        ).lastrowid)
 
-    def run(self, run_id: int) -> dict:
-        row = self._row("SELECT * FROM runs WHERE id = ?", (run_id,))  # type: ignore
-        if row is None:
-            raise NotFound(f"no run with id {run_id}")
-        return _parse(row, _RUN_JSON)  # type: ignore[return-value]
+class Runs(TableBase):
+    """Methods on `runs`: a model applied to a set of images."""
 
-    def runs(self, kind: str | None = None, model_id: int | None = None) -> list[dict]:
+    name = "runs"
+
+    def __init__(self, core: StoreCore, models: Models) -> None:
+        super().__init__(core)
+        self._models = models
+
+    def add(self, model_id: int | None, kind: str, *, name: str | None = None,
+            params: dict | None = None, job_id: int | None = None) -> int:
+        """Start a run (state 'running' until finish)."""
+        with self._core.atomic():
+            if model_id is not None:
+                self._models.get(model_id)
+            self.table.insert({"model_id": model_id, "kind": kind, "name": name,
+                               "params": _dumps(params), "job_id": job_id,
+                               "state": "running", "created": time.time()})
+            return int(self.table.last_rowid or 0)
+
+    def get(self, run_id: int) -> dict:
+        try:
+            with self._core.lock:
+                row = self.table.get(run_id)
+        except NotFoundError:
+            raise NotFound(f"no run with id {run_id}") from None
+        return _parse(row, _RUN_JSON)
+
+    def find(self, kind: str | None = None, model_id: int | None = None) -> list[dict]:
         where, params = where_equal(kind=kind, model_id=model_id)
-        sql = "SELECT * FROM runs" + where
-        return [_parse(r, _RUN_JSON) for r in  # type: ignore[misc]
-                self._rows(sql + " ORDER BY id", params)]  # type: ignore[attr-defined]
+        return [_parse(r, _RUN_JSON) for r in
+                self._core.rows("SELECT * FROM runs" + where + " ORDER BY id", params)]
 
-    def finish_run(self, run_id: int, metrics: dict | None = None, *,
-                   state: str = "done") -> None:
-        if not self._exec(  # type: ignore[attr-defined]
+    def finish(self, run_id: int, metrics: dict | None = None, *,
+               state: str = "done") -> None:
+        if not self._core.execute(
             "UPDATE runs SET state = ?, finished = ?, metrics = COALESCE(?, metrics) "
             "WHERE id = ?", (state, time.time(), _dumps(metrics), run_id)
         ).rowcount:
             raise NotFound(f"no run with id {run_id}")
 
-    # -------------------------------------------------------------- detections
-    def add_detections(self, run_id: int, image_id: int, dets: Sequence[dict]) -> int:
+
+class Detections(TableBase):
+    """Methods on `detections`: a run's raw outputs and the geometry filled in later."""
+
+    name = "detections"
+
+    def __init__(self, core: StoreCore, classes: Classes, runs: Runs) -> None:
+        super().__init__(core)
+        self._classes = classes
+        self._runs = runs
+
+    def add(self, run_id: int, image_id: int, dets: Sequence[dict]) -> int:
         """Store a model's outputs for one image (one transaction). Each det has class_name
         or class_id, x1, y1, x2, y2, score, and optionally the geometry fields."""
-        names = {c["name"]: c["id"] for c in self.classes()}  # type: ignore[attr-defined]
+        names = {c["name"]: c["id"] for c in self._classes.all()}
         ids = set(names.values())
         rows = []
         for k, d in enumerate(dets):
@@ -187,16 +207,16 @@ class ModelsMixin(StorePart):
             for f in ("score", "distance_m", "x", "y", "z", "bearing"):
                 row[f] = _finite_or_none(d.get(f), f"{where}: {f}")
             rows.append((run_id, image_id, *(row[f] for f in _DET_FIELDS)))
-        with self.atomic():  # type: ignore[attr-defined]
-            self.run(run_id)
-            if self._scalar("SELECT 1 FROM images WHERE id = ?", (image_id,)) is None:  # type: ignore
+        with self._core.atomic():
+            self._runs.get(run_id)
+            if self._core.scalar("SELECT 1 FROM images WHERE id = ?", (image_id,)) is None:
                 raise NotFound(f"no image with id {image_id}")
-            self._conn.executemany(  # type: ignore[attr-defined]
+            self._core.executemany(
                 f"INSERT INTO detections ({', '.join(_DET_COLS)}) "
                 f"VALUES ({', '.join('?' * len(_DET_COLS))})", rows)
         return len(rows)
 
-    def detections(self, run_id: int, image_id: int | None = None) -> list[dict]:
+    def of_run(self, run_id: int, image_id: int | None = None) -> list[dict]:
         """Detections of a run (optionally one image), with class_name, in id order."""
         sql = ("SELECT d.*, c.name AS class_name FROM detections d "
                "LEFT JOIN classes c ON c.id = d.class_id WHERE d.run_id = ?")
@@ -204,16 +224,17 @@ class ModelsMixin(StorePart):
         if image_id is not None:
             sql += " AND d.image_id = ?"
             params.append(image_id)
-        return self._rows(sql + " ORDER BY d.id", params)  # type: ignore[attr-defined]
+        return self._core.rows(sql + " ORDER BY d.id", params)
 
-    def detection(self, det_id: int) -> dict:
-        row = self._row("SELECT d.*, c.name AS class_name FROM detections d "  # type: ignore
-                        "LEFT JOIN classes c ON c.id = d.class_id WHERE d.id = ?", (det_id,))
+    def get(self, det_id: int) -> dict:
+        row = self._core.row("SELECT d.*, c.name AS class_name FROM detections d "
+                             "LEFT JOIN classes c ON c.id = d.class_id WHERE d.id = ?",
+                             (det_id,))
         if row is None:
             raise NotFound(f"no detection with id {det_id}")
         return row
 
-    def update_detection(self, det_id: int, **fields: Any) -> None:
+    def update(self, det_id: int, **fields: Any) -> None:
         """Fill in geometry (distance_m, distance_method, distance_reason, x, y, z, bearing,
         zone) or a review verdict."""
         allowed = ("distance_m", "distance_method", "distance_reason", "x", "y", "z",
@@ -229,12 +250,12 @@ class ModelsMixin(StorePart):
         if not vals:
             return
         cols = ", ".join(f"{k} = ?" for k in vals)
-        if not self._exec(f"UPDATE detections SET {cols} WHERE id = ?",  # type: ignore
-                          (*vals.values(), det_id)).rowcount:
+        if not self._core.execute(f"UPDATE detections SET {cols} WHERE id = ?",
+                                  (*vals.values(), det_id)).rowcount:
             raise NotFound(f"no detection with id {det_id}")
 
-    def update_detections(self, updates: Sequence[tuple[int, dict]]) -> None:
-        """Many update_detection calls in one transaction (a distance run over a dataset)."""
-        with self.atomic():  # type: ignore[attr-defined]
+    def update_many(self, updates: Sequence[tuple[int, dict]]) -> None:
+        """Many update() calls in one transaction (a distance run over a dataset)."""
+        with self._core.atomic():
             for det_id, fields in updates:
-                self.update_detection(det_id, **fields)
+                self.update(det_id, **fields)

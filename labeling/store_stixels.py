@@ -1,8 +1,8 @@
-"""Stixels in the store: per image and source, the obstacle row of each vertical stripe.
-Composed into `Store` (labeling/store.py).
+"""The `stixels` table, `store.stixels`: per image and source, the obstacle row of each stripe.
 
-Each stripe row carries a `version`; set_stixel with expected_version raises VersionConflict
-when the stripe changed meanwhile, and set_stixels bumps only the stripes it changes.
+Each stripe row carries a `version`; set_stripe with expected_version raises VersionConflict
+when the stripe changed meanwhile, and replace() bumps only the stripes it changes (an upsert
+whose version expression sqlite-utils' upsert cannot state, so it is written out).
 """
 
 from __future__ import annotations
@@ -12,24 +12,22 @@ from typing import Any
 
 from labeling.errors import NotFound, ValidationError, VersionConflict
 from labeling.records import SPLITS
-from labeling.store_part import StorePart
+from labeling.store_core import TableBase
 from labeling.validate import _check_choice, _check_stixel_row, _now
 
 
-class StixelsMixin(StorePart):
+class Stixels(TableBase):
     """Methods on the `stixels` table."""
 
+    name = "stixels"
+
     def _image_size(self, image_id: int) -> tuple[int, int]:
-        img = self._row("SELECT width, height FROM images WHERE id = ?", (image_id,))
+        img = self._core.row("SELECT width, height FROM images WHERE id = ?", (image_id,))
         if img is None:
             raise NotFound(f"no image with id {image_id}")
         return img["width"], img["height"]
 
-    # The checker lives in labeling.validate (import_records uses it too); kept reachable as
-    # Store._check_stixel_row for code that calls it there.
-    _check_stixel_row = staticmethod(_check_stixel_row)
-
-    def set_stixels(self, image_id: int, rows: Sequence[int | None], *, stripe_width: int = 20,
+    def replace(self, image_id: int, rows: Sequence[int | None], *, stripe_width: int = 20,
                     source: str = "human", author: str | None = None) -> None:
         """Replace the image's stixels for `source`: rows[k] is the obstacle row of stripe k
         (pixels [k*w, (k+1)*w)), None = free. Versions of changed stripes go up by one."""
@@ -42,11 +40,11 @@ class StixelsMixin(StorePart):
                 f"image {image_id} is {w} px wide: {stripe_width}-px stripes give at most "
                 f"{max_stripes} rows, got {len(rows)}"
             )
-        vals = [self._check_stixel_row(r, h, f"image {image_id} stripe {k}")
+        vals = [_check_stixel_row(r, h, f"image {image_id} stripe {k}")
                 for k, r in enumerate(rows)]
         now = _now()
-        with self.atomic():
-            self._conn.executemany(
+        with self._core.atomic():
+            self._core.executemany(
                 "INSERT INTO stixels (image_id, stripe, stripe_width, row, source, version, "
                 "author, updated) VALUES (?,?,?,?,?,1,?,?) "
                 "ON CONFLICT (image_id, stripe, source) DO UPDATE SET "
@@ -57,18 +55,19 @@ class StixelsMixin(StorePart):
                 [(image_id, k, int(stripe_width), v, source, author, now)
                  for k, v in enumerate(vals)],
             )
-            self._exec("DELETE FROM stixels WHERE image_id = ? AND source = ? AND stripe >= ?",
-                       (image_id, source, len(vals)))
+            self._core.execute(
+                "DELETE FROM stixels WHERE image_id = ? AND source = ? AND stripe >= ?",
+                (image_id, source, len(vals)))
 
-    def set_stixel(self, image_id: int, stripe: int, row: int | None, *,
+    def set_stripe(self, image_id: int, stripe: int, row: int | None, *,
                    expected_version: int | None = None, source: str = "human",
                    author: str | None = None, stripe_width: int | None = None) -> int:
         """Change one stripe; returns its new version. With expected_version, a stripe that
         changed meanwhile raises VersionConflict (0 = "I expect it not to exist yet")."""
         w, h = self._image_size(image_id)
-        val = self._check_stixel_row(row, h, f"image {image_id} stripe {stripe}")
-        with self.atomic():
-            cur = self._row("SELECT version, stripe_width FROM stixels WHERE image_id = ? "
+        val = _check_stixel_row(row, h, f"image {image_id} stripe {stripe}")
+        with self._core.atomic():
+            cur = self._core.row("SELECT version, stripe_width FROM stixels WHERE image_id = ? "
                             "AND stripe = ? AND source = ?", (image_id, stripe, source))
             have = 0 if cur is None else cur["version"]
             if expected_version is not None and have != expected_version:
@@ -77,25 +76,25 @@ class StixelsMixin(StorePart):
                     f"{expected_version}: someone else changed it; reload and retry"
                 )
             if cur is None:
-                sw = int(stripe_width or self._scalar(
+                sw = int(stripe_width or self._core.scalar(
                     "SELECT stripe_width FROM stixels WHERE image_id = ? AND source = ? "
                     "LIMIT 1", (image_id, source)) or 20)
                 if not 0 <= int(stripe) < -(-w // sw):
                     raise ValidationError(f"image {image_id}: stripe {stripe} is outside the "
                                           f"{w}-px image with {sw}-px stripes")
-                self._exec("INSERT INTO stixels (image_id, stripe, stripe_width, row, source, "
-                           "version, author, updated) VALUES (?,?,?,?,?,1,?,?)",
-                           (image_id, int(stripe), sw, val, source, author, _now()))
+                self.table.insert({"image_id": image_id, "stripe": int(stripe),
+                                   "stripe_width": sw, "row": val, "source": source,
+                                   "version": 1, "author": author, "updated": _now()})
                 return 1
-            self._exec("UPDATE stixels SET row = ?, author = ?, updated = ?, "
-                       "version = version + 1 WHERE image_id = ? AND stripe = ? AND source = ?",
-                       (val, author, _now(), image_id, stripe, source))
-            return have + 1
+            self._core.execute("UPDATE stixels SET row = ?, author = ?, updated = ?, "
+                               "version = version + 1 WHERE image_id = ? AND stripe = ? AND source = ?",
+                               (val, author, _now(), image_id, stripe, source))
+            return int(have) + 1
 
-    def stixels(self, image_id: int, source: str = "human") -> list[int | None] | None:
+    def of_image(self, image_id: int, source: str = "human") -> list[int | None] | None:
         """Obstacle row per stripe (None = free), or None when the image has no stixels from
         this source. Missing stripes in the middle read as None."""
-        rows = self.stixel_rows(image_id, source)
+        rows = self.stripes(image_id, source)
         if not rows:
             return None
         out: list[int | None] = [None] * (rows[-1]["stripe"] + 1)
@@ -103,13 +102,13 @@ class StixelsMixin(StorePart):
             out[r["stripe"]] = r["row"]
         return out
 
-    def stixel_rows(self, image_id: int, source: str = "human") -> list[dict]:
+    def stripes(self, image_id: int, source: str = "human") -> list[dict]:
         """Per-stripe rows with versions (for editors that do optimistic updates)."""
-        return self._rows(
+        return self._core.rows(
             "SELECT stripe, stripe_width, row, source, version, author, updated FROM stixels "
             "WHERE image_id = ? AND source = ? ORDER BY stripe", (image_id, source))
 
-    def stixel_image_ids(self, source: str = "human", split: str | None = None) -> list[int]:
+    def image_ids(self, source: str = "human", split: str | None = None) -> list[int]:
         """Images that have stixels from `source` (training sets for the stixel model)."""
         sql = ("SELECT DISTINCT s.image_id FROM stixels s JOIN images i ON i.id = s.image_id "
                "WHERE s.source = ?")
@@ -117,5 +116,4 @@ class StixelsMixin(StorePart):
         if split is not None:
             sql += " AND i.split = ?"
             params.append(_check_choice(split, SPLITS, "split"))
-        with self._lock:
-            return [r[0] for r in self._conn.execute(sql + " ORDER BY s.image_id", params)]
+        return [int(i) for i in self._core.column(sql + " ORDER BY s.image_id", params)]
