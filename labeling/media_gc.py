@@ -101,7 +101,7 @@ def orphans(store: Any, apply: bool = False) -> list[tuple[str, int]]:
     candidates = content_addressed(root)  # no lock needed to list: only deleting needs it
     found = []
     with store.atomic():  # BEGIN IMMEDIATE: no other writer is mid-import while we decide
-        used = store.media_in_use()
+        used = store.images.media_in_use()
         for rel in candidates:
             if rel in used:
                 continue
@@ -158,7 +158,7 @@ def prune_finished_job(work_dir: str | os.PathLike, params: Any) -> list[tuple[s
 def finished_job_checkpoints(store: Any, apply: bool = False) -> list[tuple[str, int]]:
     """Intermediate checkpoints of every done job that did not ask to keep them."""
     found = []
-    for job in store.jobs(state="done", limit=-1, log_chars=1):
+    for job in store.jobs.find(state="done", limit=-1, log_chars=1):
         if not keeps_checkpoints(job.get("params")):
             found += intermediate_checkpoints(Path(store.media_dir) / JOBS / str(job["id"]),
                                               apply)

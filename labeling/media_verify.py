@@ -52,11 +52,11 @@ def verify_media(store: Any, progress: Callable[[int, int], None] | None = None)
     mismatched files are reported with the row that names them."""
     root = Path(store.media_dir)
     jobs: list[tuple[str, int, str, str]] = []  # (kind, row id, relative path, expected sha)
-    for iid, sha, rel, depth in store.media_rows():
+    for iid, sha, rel, depth in store.images.media_rows():
         jobs.append(("image", iid, rel, sha))
         if depth:
             jobs.append(("depth", iid, depth, digest_of_name(depth)))
-    models = [(m["id"], m["checkpoint"]) for m in store.models() if m.get("checkpoint")]
+    models = [(m["id"], m["checkpoint"]) for m in store.models.find() if m.get("checkpoint")]
     report = CheckReport()
     total = len(jobs) + len(models)
     for k, (kind, iid, rel, sha) in enumerate(jobs):

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from sqlite_utils.db import NotFoundError
 
 from labeling import media

@@ -60,20 +60,20 @@ def test_crafted_weights_via_cli_and_job_run_nothing(store, tmp_path, capsys) ->
     from app.jobs.worker import Worker
 
     path, marker = _crafted(tmp_path)
-    store.add_image(np.zeros((64, 64, 3), np.uint8), split="train", source="synthetic")
+    store.images.add(np.zeros((64, 64, 3), np.uint8), split="train", source="synthetic")
     assert main(["--db", str(store.path), "train", "--weights", str(path), "--threads", "1",
                  "--work-dir", str(tmp_path / "w")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(path) in err[0] and "refused" in err[0]
-    job_id = store.enqueue_job("finetune", {"weights": str(path)}, max_attempts=1)
+    job_id = store.jobs.enqueue("finetune", {"weights": str(path)}, max_attempts=1)
     worker = Worker(store.path, lease_s=60)
     try:
         worker.run_one()
     finally:
         worker.close()
-    job = store.job(job_id)
+    job = store.jobs.get(job_id)
     assert job["state"] == "failed" and "refused" in (job.get("error") or "")
-    assert store.models("detector") == []
+    assert store.models.find("detector") == []
     assert not marker.exists()
 
 

@@ -78,7 +78,7 @@ def test_nan_lr_is_refused_at_submit_and_by_training(store) -> None:
 
     with pytest.raises(JobParamError, match="lr"):
         submit_job(store, "finetune", {"arch": "baseline", "lr": float("nan"), "epochs": 1})
-    assert store.jobs() == [] and store.models("detector") == []
+    assert store.jobs.find() == [] and store.models.find("detector") == []
     with pytest.raises(DetectorError, match="lr"):
         TrainConfig(lr=float("nan"))
 

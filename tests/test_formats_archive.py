@@ -52,7 +52,7 @@ def test_yolo_zip_imports_into_store(tmp_path: Path, store) -> None:
     z = _zip_dir(d, tmp_path / "y.zip")
     s = store.import_records(read_dataset("yolo", z))
     assert s["images"] == 1 and s["boxes"] == 1
-    b = store.boxes(store.list_images()[0]["id"])[0]
+    b = store.boxes.of_image(store.images.find()[0]["id"])[0]
     assert (b["x1"], b["y1"], b["x2"], b["y2"]) == (4.5, 2, 7.5, 6)
 
 

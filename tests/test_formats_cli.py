@@ -48,7 +48,7 @@ def test_import_coco_then_export_every_format(tmp_path: Path, capsys) -> None:
     assert "imported 2 images" in capsys.readouterr().out
     assert _counts(db) == (2, 2, 8)
     s = Store.open(db)
-    assert {i["split"] for i in s.list_images()} == {"val"}
+    assert {i["split"] for i in s.images.find()} == {"val"}
     s.close()
     for fmt in ("coco", "yolo", "voc", "labelme"):
         assert main(["--db", str(db), "export", fmt, str(tmp_path / fmt), "--split", "val"]) == 0

@@ -115,8 +115,8 @@ def test_real_fixtures_into_the_store(store) -> None:
     assert s["images"] == 1 and s["boxes"] == 4 and s["classes_added"] == ["label_0", "label_1"]
     s = store.import_records(read_dataset("rgbd", RGBD, intrinsics=RGBD / "camera_primesense.json"))
     assert s["images"] == 8
-    ids = [i["id"] for i in store.list_images() if i["name"].endswith("SUN_color.jpg")]
-    depth = store.load_depth(ids[0])
+    ids = [i["id"] for i in store.images.find() if i["name"].endswith("SUN_color.jpg")]
+    depth = store.images.load_depth(ids[0])
     assert depth.dtype.name == "uint16" and 1000 < depth[depth > 0].mean() < 9000  # mm, decoded
 
 

@@ -134,9 +134,9 @@ def test_rgbd_into_store_keeps_depth_and_intrinsics(tmp_path: Path, store) -> No
     (tmp_path / "i.json").write_text(json.dumps({"fx": 5, "fy": 6, "cx": 4, "cy": 3}))
     s = store.import_records(read_dataset("rgbd", tmp_path, intrinsics=tmp_path / "i.json"))
     assert s["images"] == 1
-    iid = store.list_images()[0]["id"]
-    assert int(store.load_depth(iid)[0, 0]) == 1234
-    assert store.image(iid)["intrinsics"]["fx"] == 5
+    iid = store.images.find()[0]["id"]
+    assert int(store.images.load_depth(iid)[0, 0]) == 1234
+    assert store.images.get(iid)["intrinsics"]["fx"] == 5
 
 
 def test_intrinsics_file_in_the_folder_is_used(tmp_path: Path) -> None:
@@ -165,10 +165,10 @@ def test_import_rgbd_stores_the_camera_mount_the_distance_job_reads(tmp_path: Pa
                  "--camera-pitch", "12.5"]) == 0
     store = Store.open(db, create=False)
     try:
-        imgs = store.list_images()
+        imgs = store.images.find()
         assert len(imgs) == 2
         for img in imgs:
-            m = camera_mount_for(store.image(img["id"]))
+            m = camera_mount_for(store.images.get(img["id"]))
             assert m.height == pytest.approx(1.25) and np.degrees(m.pitch) == pytest.approx(12.5)
             assert m.forward == 0.0
     finally:
@@ -177,7 +177,7 @@ def test_import_rgbd_stores_the_camera_mount_the_distance_job_reads(tmp_path: Pa
     assert main(["--db", str(db2), "import", "rgbd", str(tmp_path / "d")]) == 0
     store = Store.open(db2, create=False)
     try:  # without options: no stored mount, the default applies
-        img = store.image(store.list_images()[0]["id"])
+        img = store.images.get(store.images.find()[0]["id"])
         assert "camera_mount" not in (img.get("meta") or {}) and camera_mount_for(img) == CameraMount()
     finally:
         store.close()
@@ -187,7 +187,7 @@ def test_import_rgbd_stores_the_camera_mount_the_distance_job_reads(tmp_path: Pa
     if db3.exists():
         store = Store.open(db3, create=False)
         try:
-            assert store.list_images() == []
+            assert store.images.find() == []
         finally:
             store.close()
 
@@ -204,10 +204,10 @@ def test_a_record_meta_that_is_not_json_names_its_image_and_stores_nothing(tmp_p
     recs.images[1].meta = {"camera_mount": {"height": float("nan")}}
     with pytest.raises(ValidationError, match=r"b\.png.*meta is not JSON"):
         store.import_records(recs)
-    assert store.list_images() == []
+    assert store.images.find() == []
     recs.images[1].meta = None
     store.import_records(recs)
-    by_name = {i["name"]: store.image(i["id"]) for i in store.list_images()}
+    by_name = {i["name"]: store.images.get(i["id"]) for i in store.images.find()}
     assert len(by_name) == 2, by_name.keys()
     a, b = (by_name[k] for k in sorted(by_name))
     assert a["meta"]["camera_mount"]["height"] == 0.8 and not b["meta"]

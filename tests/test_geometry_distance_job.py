@@ -20,30 +20,30 @@ def _scene(store):
     depth = render_depth(INTR, MOUNT, [wall, glass, back])
     rgb = np.full((480, 640, 3), 128, np.uint8)
     mount = MOUNT.to_dict()
-    iid = store.add_image(rgb, split="test", source="synthetic", depth=from_metres(depth),
+    iid = store.images.add(rgb, split="test", source="synthetic", depth=from_metres(depth),
                           intrinsics=INTR, pose=(POSE.x, POSE.y, POSE.yaw), meta={"camera_mount": mount})
-    bare = store.add_image(np.full((480, 640, 3), 7, np.uint8), split="test", intrinsics=INTR)
-    run = store.add_run(None, "detect")
+    bare = store.images.add(np.full((480, 640, 3), 7, np.uint8), split="test", intrinsics=INTR)
+    run = store.runs.add(None, "detect")
     bw, bg = panel_box(INTR, MOUNT, wall), panel_box(INTR, MOUNT, glass)
-    store.add_detections(run, iid, [
+    store.detections.add(run, iid, [
         {"class_name": "furniture", "x1": bw[0], "y1": max(bw[1], 0), "x2": bw[2], "y2": bw[3], "score": 0.9},
         {"class_name": "glass_door", "x1": bg[0], "y1": max(bg[1], 0), "x2": bg[2], "y2": bg[3], "score": 0.8},
     ])
-    store.add_detections(run, bare, [{"class_name": "person", "x1": 10, "y1": 10, "x2": 50, "y2": 90, "score": 0.7}])
+    store.detections.add(run, bare, [{"class_name": "person", "x1": 10, "y1": 10, "x2": 50, "y2": 90, "score": 0.7}])
     return run
 
 
 def test_distance_job_fills_detections(store) -> None:
     run = _scene(store)
-    job = store.enqueue_job("distance", {"run_id": run})
+    job = store.jobs.enqueue("distance", {"run_id": run})
     w = Worker(store.path, poll_s=0.05)
     try:
         w.run_until_idle()
     finally:
         w.close()
-    j = store.job(job)
+    j = store.jobs.get(job)
     assert j["state"] == "done", j.get("error")
-    dets = {d["class_name"]: d for d in store.detections(run)}
+    dets = {d["class_name"]: d for d in store.detections.of_run(run)}
     f, g, p = dets["furniture"], dets["glass_door"], dets["person"]
     # map position: robot at (1, 2) facing +y, so base (bx, by) -> map (1 - by, 2 + bx)
     assert f["distance_method"] == "depth" and abs(f["y"] - (2.0 + 2.15)) < 0.03
@@ -85,7 +85,7 @@ def test_distance_cli_camera_options_override_every_images_mount(store) -> None:
 
         st = Store.open(path, create=False)
         try:
-            return next(d for d in st.detections(run) if d["class_name"] == "glass_door")["y"]
+            return next(d for d in st.detections.of_run(run) if d["class_name"] == "glass_door")["y"]
         finally:
             st.close()
 

@@ -44,8 +44,8 @@ def test_ground_truth_is_thenearest_visible_point(store) -> None:
 
     generate_dataset(store, 2, seed=5)
     checked = 0
-    for iid in store.image_ids(source="synthetic"):
-        img = store.image(iid)
+    for iid in store.images.ids(source="synthetic"):
+        img = store.images.get(iid)
         meta = img["meta"]
         frame = rerender_frame(meta, {})
         assert frame is not None
@@ -116,14 +116,14 @@ def test_oracle_is_read_from_the_rerender(store) -> None:
     generate_dataset(store, 6, seed=5)
     k = RenderOptions().depth_noise_k
     ratios, exact_grid, noisy_grid = [], [], []
-    for iid in store.image_ids(source="synthetic"):
-        img = store.image(iid)
+    for iid in store.images.ids(source="synthetic"):
+        img = store.images.get(iid)
         meta = img["meta"]
         frame = rerender_frame(meta, {})
         world = build_world(int(meta["world_seed"]))
         pose, rf = pose_for(img), range_factor(frame.intrinsics, camera_mount_for(img))
         exact = np.where(frame.depth_m > 0, frame.depth_m, np.nan).astype(np.float32)
-        noisy = to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
+        noisy = to_metres(store.images.load_depth(iid), scale=float(img["depth_scale"] or 1000.0))
         for o in meta["objects"]:
             if o.get("visible_px", 0) < MIN_VISIBLE_PX:
                 continue

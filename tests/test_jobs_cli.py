@@ -36,21 +36,21 @@ def test_submit_parses_typed_params(db, capsys):
                "-p", "resume=false", "--priority", "2") == 0
     jid = int(capsys.readouterr().out.strip())
     with Store.open(db) as s:
-        job = s.job(jid)
+        job = s.jobs.get(jid)
     assert job["params"] == {"steps": 3, "step_s": 0.01, "resume": False}
     assert job["priority"] == 2 and job["state"] == "queued"
     assert run(db, "jobs", "submit", "import", "-p", "format=coco", "-p",
                "path=/data/x.json", "-p", "class_map={\"Stairs\": \"staircase\"}") == 0
     jid = int(capsys.readouterr().out.strip())
     with Store.open(db) as s:
-        assert s.job(jid)["params"] == {"format": "coco", "path": "/data/x.json",
+        assert s.jobs.get(jid)["params"] == {"format": "coco", "path": "/data/x.json",
                                         "class_map": {"Stairs": "staircase"}}
 
     assert run(db, "jobs", "submit", "count", "--params-json", '{"n": 7}',
                "--max-attempts", "1") == 0
     jid2 = int(capsys.readouterr().out.strip())
     with Store.open(db) as s:
-        assert s.job(jid2)["params"] == {"n": 7} and s.job(jid2)["max_attempts"] == 1
+        assert s.jobs.get(jid2)["params"] == {"n": 7} and s.jobs.get(jid2)["max_attempts"] == 1
 
 
 def test_submit_refuses_bad_input_in_one_line(db, capsys):
@@ -61,7 +61,7 @@ def test_submit_refuses_bad_input_in_one_line(db, capsys):
     assert run(db, "jobs", "submit", "count", "-p", "novalue") != 0
     assert "KEY=VALUE" in capsys.readouterr().err
     with Store.open(db) as s:
-        assert s.jobs() == []
+        assert s.jobs.find() == []
 
 
 def test_submit_refuses_a_bad_value_naming_the_field_and_range(db, capsys):
@@ -87,7 +87,7 @@ def test_submit_refuses_a_bad_value_naming_the_field_and_range(db, capsys):
     assert "sleep: field 'steps' must be an integer in [0, 1000000], got -1" in \
         capsys.readouterr().err
     with Store.open(db) as s:
-        assert s.jobs() == []  # nothing queued
+        assert s.jobs.find() == []  # nothing queued
     # a refused submit does not create a store either
     fresh = db.with_name("never.db")
     assert main(["--db", str(fresh), "jobs", "submit", "sleep", "-p", "steps=-1"]) == 1
@@ -107,8 +107,8 @@ def test_params_lists_what_a_kind_accepts(db, capsys):
 
 def test_list_show_cancel_retry(db, capsys):
     with Store.open(db) as s:
-        a = s.enqueue_job("sleep", {"steps": 2})
-        b = s.enqueue_job("count", {"n": 3})
+        a = s.jobs.enqueue("sleep", {"steps": 2})
+        b = s.jobs.enqueue("count", {"n": 3})
     assert run(db, "jobs") == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["id", "kind", "state", "progress", "attempts", "age", "message"]
@@ -132,8 +132,8 @@ def test_list_show_cancel_retry(db, capsys):
 
 def test_worker_until_idle_then_follow_exit_codes(db, capsys):
     with Store.open(db) as s:
-        good = s.enqueue_job("count", {"n": 100})
-        bad = s.enqueue_job("sleep", {"steps": 2, "fail_at": 0}, max_attempts=1)
+        good = s.jobs.enqueue("count", {"n": 100})
+        bad = s.jobs.enqueue("sleep", {"steps": 2, "fail_at": 0}, max_attempts=1)
     assert run(db, "worker", "--until-idle", "--lease", "2", "--poll", "0.05",
                "--kinds", "count,sleep") == 0
     capsys.readouterr()
@@ -176,11 +176,11 @@ def test_every_jobs_command_and_option_has_help():
 def test_worker_runs_under_python_dash_m(db):
     """`hazardnav serve` starts its worker as `python -m app.cli.main ... worker`."""
     with Store.open(db) as s:
-        jid = s.enqueue_job("count", {"n": 3})
+        jid = s.jobs.enqueue("count", {"n": 3})
     p = subprocess.run([sys.executable, "-m", "app.cli.main", "--db", str(db), "worker",
                         "--until-idle", "--poll", "0.05", "--kinds", "count"], cwd=REPO,
                        capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     with Store.open(db) as s:
-        assert s.job(jid)["state"] == "done"
+        assert s.jobs.get(jid)["state"] == "done"

@@ -22,7 +22,7 @@ class CountingQueue:
 
     def heartbeat_job(self, *args, **kwargs):
         self.writes += 1
-        return self.store.heartbeat_job(*args, **kwargs)
+        return self.store.jobs.heartbeat(*args, **kwargs)
 
     def close(self) -> None:
         self.store.close()
@@ -30,8 +30,8 @@ class CountingQueue:
 
 def _running(db: Path, kind: str = "k") -> tuple[Store, int]:
     store = Store.open(db)
-    jid = store.enqueue_job(kind)
-    store.claim_job("w", lease_s=30)
+    jid = store.jobs.enqueue(kind)
+    store.jobs.claim("w", lease_s=30)
     return store, jid
 
 
@@ -56,7 +56,7 @@ def test_progress_writes_are_throttled_and_last_value_kept(tmp_path):
     assert n > 200
     assert 1 <= spy.writes <= elapsed * 10 + 3  # ~10 writes/s, not one per call
     ctx.flush(store, 30.0)  # what the worker does at the end: the last values always land
-    job = store.job(jid)
+    job = store.jobs.get(jid)
     assert job["message"] == f"n={n}"
     assert job["progress"] == pytest.approx(min(0.999, n / 1e6))
     assert job["log"].splitlines() == [f"line {k}" for k in range(50, n + 1, 50)]
@@ -70,7 +70,7 @@ def test_cancel_is_raised_at_a_progress_report(tmp_path):
     hb = HeartbeatThread(ctx, lambda: Store.open(db), lease_s=30.0)
     hb.start()
     ctx.progress(0.1)
-    Store.open(db).cancel_job(jid)
+    Store.open(db).jobs.cancel(jid)
     with pytest.raises(JobCancelled):
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
@@ -86,8 +86,8 @@ def test_lost_lease_stops_the_job(tmp_path):
     db = tmp_path / "c.db"
     store, jid = _running(db)
     other = Store.open(db)
-    other.requeue_expired(now=time.time() + 100)  # as if our lease had run out
-    other.claim_job("someone-else")
+    other.jobs.requeue_expired(now=time.time() + 100)  # as if our lease had run out
+    other.jobs.claim("someone-else")
     ctx = JobContext(store, jid, "w", 1, {}, tmp_path)
     hb = HeartbeatThread(ctx, lambda: Store.open(db), lease_s=30.0)
     hb.start()
@@ -97,7 +97,7 @@ def test_lost_lease_stops_the_job(tmp_path):
             time.sleep(0.02)
     hb.join(5)
     assert hb.lease_lost.is_set()
-    assert other.job(jid)["worker_id"] == "someone-else"  # untouched by the old owner
+    assert other.jobs.get(jid)["worker_id"] == "someone-else"  # untouched by the old owner
     other.close()
     store.close()
 
@@ -105,14 +105,14 @@ def test_lost_lease_stops_the_job(tmp_path):
 def test_worker_object_runs_until_idle(tmp_path):
     db = tmp_path / "w.db"
     store = Store.open(db)
-    a = store.enqueue_job("count", {"n": 3000})
-    b = store.enqueue_job("sleep", {"steps": 3, "step_s": 0.01}, priority=1)
+    a = store.jobs.enqueue("count", {"n": 3000})
+    b = store.jobs.enqueue("sleep", {"steps": 3, "step_s": 0.01}, priority=1)
     worker = Worker(db, worker_id="inproc", lease_s=5, poll_s=0.05, kinds=["count", "sleep"])
     assert worker.run_until_idle() == 2
-    assert store.job(a)["result"] == {"n": 3000, "sum": 3000 * 2999 // 2}
-    job = store.job(b)
+    assert store.jobs.get(a)["result"] == {"n": 3000, "sum": 3000 * 2999 // 2}
+    job = store.jobs.get(b)
     assert job["state"] == "done" and job["worker_id"] == "inproc"
-    assert job["started"] <= store.job(a)["started"]  # priority 1 ran first
+    assert job["started"] <= store.jobs.get(a)["started"]  # priority 1 ran first
     wd = job_work_dir(store, b)
     assert wd.is_dir() and (wd / "sleep_checkpoint.json").is_file()
     store.close()
@@ -123,17 +123,17 @@ def test_worker_fails_a_job_with_unreadable_params_and_goes_on(tmp_path):
 
     db = tmp_path / "w.db"
     store = Store.open(db)
-    bad = store.enqueue_job("count", {"n": 1})
-    good = store.enqueue_job("count", {"n": 2})
+    bad = store.jobs.enqueue("count", {"n": 1})
+    good = store.jobs.enqueue("count", {"n": 2})
     raw = sqlite3.connect(db)  # as if someone edited the file by hand
     with raw:
         raw.execute("UPDATE jobs SET params = '{broken' WHERE id = ?", (bad,))
     raw.close()
     assert Worker(db, lease_s=5, poll_s=0.05, kinds=["count"]).run_until_idle() == 2
-    job = store.job(bad)
+    job = store.jobs.get(bad)
     assert job["state"] == "failed" and job["attempts"] == 1
     assert "not a JSON object" in job["error"]
-    assert store.job(good)["state"] == "done"
+    assert store.jobs.get(good)["state"] == "done"
     store.close()
 
 
@@ -142,18 +142,18 @@ def test_worker_in_a_thread_stops_and_hands_the_job_back(tmp_path):
 
     db = tmp_path / "w.db"
     store = Store.open(db)
-    jid = store.enqueue_job("sleep", {"steps": 100, "step_s": 0.05})
+    jid = store.jobs.enqueue("sleep", {"steps": 100, "step_s": 0.05})
     worker = Worker(db, lease_s=30, poll_s=0.05, kinds=["sleep"])
     t = threading.Thread(target=worker.run_forever)
     t.start()
     deadline = time.monotonic() + 20
-    while store.job(jid)["progress"] == 0 and time.monotonic() < deadline:
+    while store.jobs.get(jid)["progress"] == 0 and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert store.job(jid)["state"] == "running"
+    assert store.jobs.get(jid)["state"] == "running"
     worker.stop()
     t.join(10)
     assert not t.is_alive()
-    job = store.job(jid)
+    job = store.jobs.get(jid)
     assert job["state"] == "queued" and job["attempts"] == 0 and job["worker_id"] is None
     store.close()
 

@@ -52,20 +52,20 @@ def test_import_job_writes_rows_and_export_job_writes_files(tmp_path):
     ann = _coco(tmp_path)
     db = tmp_path / "d.db"
     store = Store.open(db)
-    jid = store.enqueue_job("import", {"format": "coco", "path": str(ann),
+    jid = store.jobs.enqueue("import", {"format": "coco", "path": str(ann),
                                        "images": str(tmp_path / "images")})
     _work(db)
-    job = store.job(jid)
+    job = store.jobs.get(jid)
     assert job["state"] == "done", job["error"]
     assert job["progress"] == 1.0 and "read 3 images, 3 boxes" in job["log"]
-    images = store.list_images()
+    images = store.images.find()
     assert len(images) == 3
-    assert sum(len(store.boxes(im["id"])) for im in images) == 3
+    assert sum(len(store.boxes.of_image(im["id"])) for im in images) == 3
 
     out = tmp_path / "out"
-    ej = store.enqueue_job("export", {"format": "coco", "out_dir": str(out)})
+    ej = store.jobs.enqueue("export", {"format": "coco", "out_dir": str(out)})
     _work(db)
-    job = store.job(ej)
+    job = store.jobs.get(ej)
     assert job["state"] == "done", job["error"]
     assert job["result"]["images"] == 3 and job["result"]["boxes"] == 3
     written = list(out.rglob("*.json"))
@@ -80,16 +80,16 @@ def test_bad_import_fails_once_and_changes_nothing(tmp_path):
     db = tmp_path / "d.db"
     store = Store.open(db)
     before = _dataset_info(store)
-    jid = store.enqueue_job("import", {"format": "coco", "path": str(ann),
+    jid = store.jobs.enqueue("import", {"format": "coco", "path": str(ann),
                                        "images": str(tmp_path / "images")})
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
-    jid2 = store.enqueue_job("import", {"format": "coco", "path": str(broken)})
+    jid2 = store.jobs.enqueue("import", {"format": "coco", "path": str(broken)})
     _work(db)
-    job = store.job(jid)
+    job = store.jobs.get(jid)
     assert job["state"] == "failed" and job["attempts"] == 1  # bad input: no retry
     assert "not_a_known_class" in job["error"]
-    job2 = store.job(jid2)
+    job2 = store.jobs.get(jid2)
     assert job2["state"] == "failed" and "broken.json" in job2["error"]
     assert _dataset_info(store) == before
     store.close()
@@ -99,12 +99,12 @@ def test_import_job_with_add_classes(tmp_path):
     ann = _coco(tmp_path, class_name="wet_floor")
     db = tmp_path / "d.db"
     store = Store.open(db)
-    jid = store.enqueue_job("import", {"format": "coco", "path": str(ann),
+    jid = store.jobs.enqueue("import", {"format": "coco", "path": str(ann),
                                        "images": str(tmp_path / "images"),
                                        "add_classes": True})
     _work(db)
-    assert store.job(jid)["state"] == "done", store.job(jid)["error"]
-    assert "wet_floor" in [c["name"] for c in store.classes()]
+    assert store.jobs.get(jid)["state"] == "done", store.jobs.get(jid)["error"]
+    assert "wet_floor" in [c["name"] for c in store.classes.all()]
     store.close()
 
 
@@ -140,7 +140,7 @@ def test_an_import_killed_mid_transaction_leaves_the_store_unchanged(tmp_path):
     db = tmp_path / "d.db"
     store = Store.open(db)
     before = _dataset_info(store)
-    jid = store.enqueue_job("import", {"format": "coco", "path": str(ann),
+    jid = store.jobs.enqueue("import", {"format": "coco", "path": str(ann),
                                        "images": str(tmp_path / "images")}, max_attempts=1)
     worker = subprocess.Popen([sys.executable, "-m", "app.cli.main", "--db", str(db), "worker",
                                "--kinds", "import", "--poll", "0.05", "--until-idle"],
@@ -149,7 +149,7 @@ def test_an_import_killed_mid_transaction_leaves_the_store_unchanged(tmp_path):
         deadline = time.monotonic() + 60
         killed = False
         while time.monotonic() < deadline and not killed:
-            job = store.job(jid)
+            job = store.jobs.get(jid)
             if job["state"] != "queued" and job["state"] != "running":
                 break
             if job["state"] == "running" and job["progress"] >= 0.4 and \
@@ -158,18 +158,18 @@ def test_an_import_killed_mid_transaction_leaves_the_store_unchanged(tmp_path):
                     os.kill(pid, signal.SIGKILL)
                     killed = True
             time.sleep(0.01)
-        assert killed, f"never saw the import's transaction open: {store.job(jid)}"
+        assert killed, f"never saw the import's transaction open: {store.jobs.get(jid)}"
         assert worker.wait(60) == 0
     finally:
         if worker.poll() is None:
             worker.kill()
-    job = store.job(jid)
+    job = store.jobs.get(jid)
     assert job["state"] == "failed" and job["error"] == "job process killed by SIGKILL", job
     assert _dataset_info(store) == before  # no image, box or class row of the import
-    store.retry_job(jid)
+    store.jobs.retry(jid)
     _work(db)
-    assert store.job(jid)["state"] == "done"
-    assert store.count_images() == n
+    assert store.jobs.get(jid)["state"] == "done"
+    assert store.images.count() == n
     store.close()
 
 

@@ -27,58 +27,58 @@ while not os.path.exists(go):
     time.sleep(0.005)
 got = []
 while True:
-    job = s.claim_job(wid, lease_s=60)
+    job = s.jobs.claim(wid, lease_s=60)
     if job is None:
         break
     got.append(job["id"])
-    s.finish_job(job["id"], wid, {"by": wid})
+    s.jobs.finish(job["id"], wid, {"by": wid})
 print(json.dumps(got))
 """
 
 
 def test_enqueue_claim_finish_roundtrip(store):
-    jid = store.enqueue_job("sleep", {"steps": 3, "path": "/x"}, max_attempts=2)
-    job = store.job(jid)
+    jid = store.jobs.enqueue("sleep", {"steps": 3, "path": "/x"}, max_attempts=2)
+    job = store.jobs.get(jid)
     assert job["state"] == "queued" and job["params"] == {"steps": 3, "path": "/x"}
     assert job["attempts"] == 0 and job["max_attempts"] == 2
 
-    claimed = store.claim_job("w1", lease_s=5.0)
+    claimed = store.jobs.claim("w1", lease_s=5.0)
     assert claimed["id"] == jid and claimed["state"] == "running"
     assert claimed["attempts"] == 1 and claimed["worker_id"] == "w1"
     assert claimed["params"] == {"steps": 3, "path": "/x"}
     assert claimed["lease_expires"] == pytest.approx(time.time() + 5.0, abs=1.0)
-    assert store.claim_job("w2") is None  # nothing else queued
+    assert store.jobs.claim("w2") is None  # nothing else queued
 
-    assert store.heartbeat_job(jid, "w1", progress=0.5, message="half", log="a\n") is False
-    store.append_job_log(jid, ["b", "c"])
-    store.finish_job(jid, "w1", {"answer": 42})
-    job = store.job(jid)
+    assert store.jobs.heartbeat(jid, "w1", progress=0.5, message="half", log="a\n") is False
+    store.jobs.append_log(jid, ["b", "c"])
+    store.jobs.finish(jid, "w1", {"answer": 42})
+    job = store.jobs.get(jid)
     assert job["state"] == "done" and job["result"] == {"answer": 42}
     assert job["progress"] == 1.0 and job["log"] == "a\nb\nc\n" and job["finished"]
 
 
 def test_claim_order_priority_then_oldest(store):
-    a = store.enqueue_job("k")
-    b = store.enqueue_job("k", priority=5)
-    c = store.enqueue_job("k")
-    d = store.enqueue_job("k", priority=5)
-    order = [store.claim_job("w")["id"] for _ in range(4)]
+    a = store.jobs.enqueue("k")
+    b = store.jobs.enqueue("k", priority=5)
+    c = store.jobs.enqueue("k")
+    d = store.jobs.enqueue("k", priority=5)
+    order = [store.jobs.claim("w")["id"] for _ in range(4)]
     assert order == [b, d, a, c]
 
 
 def test_claim_filters_by_kind(store):
-    a = store.enqueue_job("train")
-    b = store.enqueue_job("import")
-    assert store.claim_job("w", kinds=["import"])["id"] == b
-    assert store.claim_job("w", kinds=["export"]) is None
-    assert store.claim_job("w", kinds=["train", "x"])["id"] == a
+    a = store.jobs.enqueue("train")
+    b = store.jobs.enqueue("import")
+    assert store.jobs.claim("w", kinds=["import"])["id"] == b
+    assert store.jobs.claim("w", kinds=["export"]) is None
+    assert store.jobs.claim("w", kinds=["train", "x"])["id"] == a
 
 
 def test_claim_atomic_across_processes(tmp_path):
     """200 jobs, 4 processes claiming as fast as they can: every job exactly once."""
     db = tmp_path / "q.db"
     s = Store.open(db)
-    ids = {s.enqueue_job("count", {"i": i}) for i in range(200)}
+    ids = {s.jobs.enqueue("count", {"i": i}) for i in range(200)}
     s.close()
     go = tmp_path / "go"
     procs = [subprocess.Popen([sys.executable, "-c", _CLAIMER, str(db), f"p{i}", str(go)],
@@ -93,7 +93,7 @@ def test_claim_atomic_across_processes(tmp_path):
         claimed += json.loads(out)
     assert sorted(claimed) == sorted(ids)  # each exactly once: no duplicate, none missed
     s = Store.open(db)
-    rows = s.jobs(limit=1000)
+    rows = s.jobs.find(limit=1000)
     assert all(r["state"] == "done" and r["attempts"] == 1 for r in rows)
     assert all(r["result"]["by"] == r["worker_id"] for r in rows)
     s.close()
@@ -104,7 +104,7 @@ def test_claim_atomic_across_threads(tmp_path):
     db = tmp_path / "q.db"
     s = Store.open(db)
     for i in range(200):
-        s.enqueue_job("count", {"i": i})
+        s.jobs.enqueue("count", {"i": i})
     got: dict[str, list[int]] = {}
     barrier = threading.Barrier(4)
 
@@ -112,7 +112,7 @@ def test_claim_atomic_across_threads(tmp_path):
         mine = Store.open(db, create=False)
         got[name] = []
         barrier.wait()
-        while (job := mine.claim_job(name)) is not None:
+        while (job := mine.jobs.claim(name)) is not None:
             got[name].append(job["id"])
         mine.close()
 
@@ -123,157 +123,157 @@ def test_claim_atomic_across_threads(tmp_path):
         t.join(60)
     flat = [i for ids in got.values() for i in ids]
     assert len(flat) == 200 and len(set(flat)) == 200
-    assert s.job_counts()["running"] == 200
+    assert s.jobs.counts()["running"] == 200
     s.close()
 
 
 def test_heartbeat_refused_for_other_worker_and_after_requeue(store):
-    jid = store.enqueue_job("k")
-    store.claim_job("w1", lease_s=1.0)
+    jid = store.jobs.enqueue("k")
+    store.jobs.claim("w1", lease_s=1.0)
     with pytest.raises(JobLeaseLost):
-        store.heartbeat_job(jid, "w2")
+        store.jobs.heartbeat(jid, "w2")
     # lease runs out; someone re-queues it and another worker takes it
-    assert store.requeue_expired(now=time.time() + 5) == 1
-    assert store.job(jid)["state"] == "queued"
-    assert store.claim_job("w2")["attempts"] == 2
-    for call in (lambda: store.heartbeat_job(jid, "w1"),
-                 lambda: store.finish_job(jid, "w1", {}),
-                 lambda: store.fail_job(jid, "w1", "x")):
+    assert store.jobs.requeue_expired(now=time.time() + 5) == 1
+    assert store.jobs.get(jid)["state"] == "queued"
+    assert store.jobs.claim("w2")["attempts"] == 2
+    for call in (lambda: store.jobs.heartbeat(jid, "w1"),
+                 lambda: store.jobs.finish(jid, "w1", {}),
+                 lambda: store.jobs.fail(jid, "w1", "x")):
         with pytest.raises(JobLeaseLost):
             call()
-    store.finish_job(jid, "w2", {"ok": 1})
-    assert store.job(jid)["result"] == {"ok": 1}
+    store.jobs.finish(jid, "w2", {"ok": 1})
+    assert store.jobs.get(jid)["result"] == {"ok": 1}
 
 
 def test_heartbeat_extends_the_lease(store):
-    jid = store.enqueue_job("k")
-    store.claim_job("w", lease_s=1.0)
-    store.heartbeat_job(jid, "w", lease_s=100.0)
-    assert store.requeue_expired(now=time.time() + 50) == 0
-    assert store.job(jid)["state"] == "running"
+    jid = store.jobs.enqueue("k")
+    store.jobs.claim("w", lease_s=1.0)
+    store.jobs.heartbeat(jid, "w", lease_s=100.0)
+    assert store.jobs.requeue_expired(now=time.time() + 50) == 0
+    assert store.jobs.get(jid)["state"] == "running"
 
 
 def test_requeue_expired_until_max_attempts_then_failed_with_reason(store):
-    jid = store.enqueue_job("k", max_attempts=2)
-    store.claim_job("w1", lease_s=1.0)
-    assert store.requeue_expired(now=time.time() + 0.5) == 0  # not expired yet
-    assert store.requeue_expired(now=time.time() + 2) == 1
-    job = store.job(jid)
+    jid = store.jobs.enqueue("k", max_attempts=2)
+    store.jobs.claim("w1", lease_s=1.0)
+    assert store.jobs.requeue_expired(now=time.time() + 0.5) == 0  # not expired yet
+    assert store.jobs.requeue_expired(now=time.time() + 2) == 1
+    job = store.jobs.get(jid)
     assert job["state"] == "queued" and job["worker_id"] is None
     assert "lost on attempt 1" in job["message"]
-    store.claim_job("w2", lease_s=1.0)
-    assert store.requeue_expired(now=time.time() + 2) == 1
-    job = store.job(jid)
+    store.jobs.claim("w2", lease_s=1.0)
+    assert store.jobs.requeue_expired(now=time.time() + 2) == 1
+    job = store.jobs.get(jid)
     assert job["state"] == "failed"
     assert job["error"] == "worker lost (lease expired) after 2 attempts"
-    assert store.claim_job("w3") is None
+    assert store.jobs.claim("w3") is None
 
 
 def test_fail_job_retries_then_fails(store):
-    jid = store.enqueue_job("k", max_attempts=2)
-    store.claim_job("w")
-    assert store.fail_job(jid, "w", "ValueError: bad") == "queued"
-    store.claim_job("w")
-    assert store.fail_job(jid, "w", "ValueError: worse") == "failed"
-    job = store.job(jid)
+    jid = store.jobs.enqueue("k", max_attempts=2)
+    store.jobs.claim("w")
+    assert store.jobs.fail(jid, "w", "ValueError: bad") == "queued"
+    store.jobs.claim("w")
+    assert store.jobs.fail(jid, "w", "ValueError: worse") == "failed"
+    job = store.jobs.get(jid)
     assert job["state"] == "failed" and job["error"] == "ValueError: worse"
     assert job["attempts"] == 2
 
-    jid2 = store.enqueue_job("k", max_attempts=5)
-    store.claim_job("w")
-    assert store.fail_job(jid2, "w", "JobFailed: no", retry=False) == "failed"
+    jid2 = store.jobs.enqueue("k", max_attempts=5)
+    store.jobs.claim("w")
+    assert store.jobs.fail(jid2, "w", "JobFailed: no", retry=False) == "failed"
 
 
 def test_cancel_queued_is_immediate(store):
-    jid = store.enqueue_job("k")
-    assert store.cancel_job(jid) == "cancelled"
-    assert store.job(jid)["state"] == "cancelled"
-    assert store.claim_job("w") is None
-    assert store.cancel_job(jid) == "cancelled"  # idempotent
+    jid = store.jobs.enqueue("k")
+    assert store.jobs.cancel(jid) == "cancelled"
+    assert store.jobs.get(jid)["state"] == "cancelled"
+    assert store.jobs.claim("w") is None
+    assert store.jobs.cancel(jid) == "cancelled"  # idempotent
 
 
 def test_cancel_running_is_flagged_and_seen_by_heartbeat(store):
-    jid = store.enqueue_job("k")
-    store.claim_job("w")
-    assert store.heartbeat_job(jid, "w", progress=0.1) is False
-    assert store.cancel_job(jid) == "running"
-    job = store.job(jid)
+    jid = store.jobs.enqueue("k")
+    store.jobs.claim("w")
+    assert store.jobs.heartbeat(jid, "w", progress=0.1) is False
+    assert store.jobs.cancel(jid) == "running"
+    job = store.jobs.get(jid)
     assert job["state"] == "running" and job["cancel_requested"] is True
-    assert store.heartbeat_job(jid, "w", progress=0.2) is True
-    store.mark_job_cancelled(jid, "w")
-    assert store.job(jid)["state"] == "cancelled"
+    assert store.jobs.heartbeat(jid, "w", progress=0.2) is True
+    store.jobs.mark_cancelled(jid, "w")
+    assert store.jobs.get(jid)["state"] == "cancelled"
 
 
 def test_cancel_finished_job_is_refused(store):
-    jid = store.enqueue_job("k")
-    store.claim_job("w")
-    store.finish_job(jid, "w", {})
+    jid = store.jobs.enqueue("k")
+    store.jobs.claim("w")
+    store.jobs.finish(jid, "w", {})
     with pytest.raises(JobStateError, match="already done"):
-        store.cancel_job(jid)
+        store.jobs.cancel(jid)
     with pytest.raises(NotFound):
-        store.cancel_job(9999)
+        store.jobs.cancel(9999)
 
 
 def test_expired_job_that_was_being_cancelled_ends_cancelled(store):
-    jid = store.enqueue_job("k")
-    store.claim_job("w", lease_s=1)
-    store.cancel_job(jid)
-    store.requeue_expired(now=time.time() + 5)
-    assert store.job(jid)["state"] == "cancelled"
+    jid = store.jobs.enqueue("k")
+    store.jobs.claim("w", lease_s=1)
+    store.jobs.cancel(jid)
+    store.jobs.requeue_expired(now=time.time() + 5)
+    assert store.jobs.get(jid)["state"] == "cancelled"
 
 
 def test_retry_resets_attempts(store):
-    jid = store.enqueue_job("k", max_attempts=1)
-    store.claim_job("w")
-    store.fail_job(jid, "w", "boom")
+    jid = store.jobs.enqueue("k", max_attempts=1)
+    store.jobs.claim("w")
+    store.jobs.fail(jid, "w", "boom")
     with pytest.raises(JobStateError):
-        store.retry_job(store.enqueue_job("k"))  # a queued job cannot be retried
-    store.retry_job(jid)
-    job = store.job(jid)
+        store.jobs.retry(store.jobs.enqueue("k"))  # a queued job cannot be retried
+    store.jobs.retry(jid)
+    job = store.jobs.get(jid)
     assert job["state"] == "queued" and job["attempts"] == 0 and job["error"] is None
-    assert store.claim_job("w")["id"] == jid
+    assert store.jobs.claim("w")["id"] == jid
 
 
 def test_release_job_does_not_spend_an_attempt(store):
-    jid = store.enqueue_job("k", max_attempts=1)
-    store.claim_job("w")
-    store.release_job(jid, "w")
-    job = store.job(jid)
+    jid = store.jobs.enqueue("k", max_attempts=1)
+    store.jobs.claim("w")
+    store.jobs.release(jid, "w")
+    job = store.jobs.get(jid)
     assert job["state"] == "queued" and job["attempts"] == 0
 
 
 def test_jobs_listing_filters_and_errors(store):
-    a = store.enqueue_job("import")
-    b = store.enqueue_job("export")
-    store.cancel_job(a)
-    assert [j["id"] for j in store.jobs()] == [b, a]
-    assert [j["id"] for j in store.jobs(state="cancelled")] == [a]
-    assert [j["id"] for j in store.jobs(kind="export")] == [b]
-    assert store.job_counts() == {"queued": 1, "running": 0, "done": 0, "failed": 0,
+    a = store.jobs.enqueue("import")
+    b = store.jobs.enqueue("export")
+    store.jobs.cancel(a)
+    assert [j["id"] for j in store.jobs.find()] == [b, a]
+    assert [j["id"] for j in store.jobs.find(state="cancelled")] == [a]
+    assert [j["id"] for j in store.jobs.find(kind="export")] == [b]
+    assert store.jobs.counts() == {"queued": 1, "running": 0, "done": 0, "failed": 0,
                                   "cancelled": 1}
     with pytest.raises(NotFound):
-        store.job(12345)
+        store.jobs.get(12345)
     with pytest.raises(Exception, match="not JSON-serialisable"):
-        store.enqueue_job("k", {"x": object()})
+        store.jobs.enqueue("k", {"x": object()})
 
 
 def test_log_keeps_the_newest_part(store, monkeypatch):
     import labeling.store_jobs as sj
 
     monkeypatch.setattr(sj, "LOG_MAX_CHARS", 100)
-    jid = store.enqueue_job("k")
+    jid = store.jobs.enqueue("k")
     for i in range(50):
-        store.append_job_log(jid, f"line {i:03d}")
-    log = store.job(jid)["log"]
+        store.jobs.append_log(jid, f"line {i:03d}")
+    log = store.jobs.get(jid)["log"]
     assert len(log) == 100 and log.endswith("line 049\n")
-    (listed,) = store.jobs(log_chars=9)
+    (listed,) = store.jobs.find(log_chars=9)
     assert listed["log"] == "line 049\n" and listed["id"] == jid and listed["kind"] == "k"
 
 
 def test_claim_inside_callers_transaction_rolls_back_with_it(store):
-    jid = store.enqueue_job("k")
+    jid = store.jobs.enqueue("k")
     with pytest.raises(RuntimeError):
         with store.atomic():
-            assert store.claim_job("w")["id"] == jid
+            assert store.jobs.claim("w")["id"] == jid
             raise RuntimeError("abort")
-    assert store.job(jid)["state"] == "queued"
+    assert store.jobs.get(jid)["state"] == "queued"

@@ -105,20 +105,20 @@ def test_finite_json_names_what_it_replaced():
 def test_the_store_refuses_nan_in_params_and_results(store):
     """The last guard, for callers that bypass the schema: the column always holds JSON."""
     with pytest.raises(StoreError, match="not JSON-serialisable"):
-        store.enqueue_job("sleep", {"step_s": math.nan})
-    jid = store.enqueue_job("sleep", {})
-    store.claim_job("w")
+        store.jobs.enqueue("sleep", {"step_s": math.nan})
+    jid = store.jobs.enqueue("sleep", {})
+    store.jobs.claim("w")
     with pytest.raises(StoreError, match="not JSON-serialisable"):
-        store.finish_job(jid, "w", {"loss": math.inf})
-    assert store.job(jid)["state"] == "running"
+        store.jobs.finish(jid, "w", {"loss": math.inf})
+    assert store.jobs.get(jid)["state"] == "running"
 
 
 def test_submit_job_queues_cleaned_params_or_nothing(store):
     jid = submit_job(store, "sleep", {"steps": 3.0, "resume": None}, priority=2)
-    assert store.job(jid)["params"] == {"steps": 3} and store.job(jid)["priority"] == 2
+    assert store.jobs.get(jid)["params"] == {"steps": 3} and store.jobs.get(jid)["priority"] == 2
     with pytest.raises(JobParamError):
         submit_job(store, "sleep", {"steps": -1})
-    assert [j["id"] for j in store.jobs()] == [jid]
+    assert [j["id"] for j in store.jobs.find()] == [jid]
 
 
 def test_ui_jobs_write_only_under_the_allowed_folders(store, tmp_path):
@@ -134,12 +134,12 @@ def test_ui_jobs_write_only_under_the_allowed_folders(store, tmp_path):
         with pytest.raises(JobParamError, match="field 'out_dir' is .* outside the folders"):
             submit_job(store, "export", {"format": "coco", "out_dir": str(bad)},
                        write_roots=[root])
-    assert [j["id"] for j in store.jobs()] == [ok]
+    assert [j["id"] for j in store.jobs.find()] == [ok]
     # another allowed folder (serve --allow-write), and the CLI (no roots) is not restricted
     submit_job(store, "export", {"format": "coco", "out_dir": str(other / "exp")},
                write_roots=[root, other])
     submit_job(store, "export", {"format": "coco", "out_dir": str(other / "cli")})
-    assert len(store.jobs()) == 3
+    assert len(store.jobs.find()) == 3
 
 
 def test_nothing_in_app_queues_a_job_but_submit_job():

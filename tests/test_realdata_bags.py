@@ -137,13 +137,13 @@ def test_a_broken_frame_stops_the_import_with_one_line_or_is_skipped(tmp_path: P
     assert len(err) == 1 and err[0].startswith(f"Error: {bag}: {topic} message 2 at 0.4")
     assert why in err[0]
     with Store.open(db) as s:
-        assert s.count_images() == 0  # nothing of the bag got in
+        assert s.images.count() == 0  # nothing of the bag got in
     assert main(["--db", str(db), "bag", "import", str(bag), "--skip-bad"]) == 0
     cap = capsys.readouterr()
     assert "imported 3 frames (3 new;" in cap.out and "1 broken frames skipped" in cap.out
     assert f"warning: skipped frame: {bag}: {topic} message 2" in cap.err
     with Store.open(db) as s:
-        assert sorted(s.image(i["id"])["meta"]["frame_index"] for i in s.list_images()) == [0, 1, 3]
+        assert sorted(s.images.get(i["id"])["meta"]["frame_index"] for i in s.images.find()) == [0, 1, 3]
 
 
 def test_an_all_zero_depth_frame_is_no_depth(tmp_path: Path, store) -> None:
@@ -171,7 +171,7 @@ def test_bag_import_takes_intrinsics_in_every_form(tmp_path: Path, store) -> Non
     k.write_text("70 0 31\n0 71 23\n0 0 1\n")
     counts = import_bag(store, bag, intrinsics=k)
     assert counts["with_intrinsics"] == 2
-    intr = store.image(store.list_images()[0]["id"])["intrinsics"]
+    intr = store.images.get(store.images.find()[0]["id"])["intrinsics"]
     assert (intr["fx"], intr["fy"], intr["width"], intr["height"]) == (70, 71, 64, 48)
 
 

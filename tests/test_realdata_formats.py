@@ -31,13 +31,13 @@ def _png(p: Path, w: int = 40, h: int = 30, c: int = 0) -> Path:
 
 def _store_classes(db: Path) -> list[str]:
     with Store.open(db) as s:
-        return s.class_names()
+        return s.classes.names()
 
 
 def _boxes(db: Path) -> list[tuple]:
     with Store.open(db) as s:
         return sorted((b["class_name"], round(b["x1"], 3), round(b["y1"], 3), round(b["x2"], 3), round(b["y2"], 3))
-                      for im in s.list_images() for b in s.boxes(im["id"]))
+                      for im in s.images.find() for b in s.boxes.of_image(im["id"]))
 
 
 # ------------------------------------------------------------------ 1. unused classes
@@ -96,7 +96,7 @@ def test_data_yaml_and_coco_categories_and_labels_txt_likewise(tmp_path: Path, c
         cap = capsys.readouterr()
         assert rc == 0, (fmt, cap.err)
         assert f"skipped {skipped.count(',') + 1} classes that no box uses (not in the store): {skipped}" in cap.err
-    assert set(_store_classes(db)) == set(Store.memory().class_names())  # nothing added
+    assert set(_store_classes(db)) == set(Store.memory().classes.names())  # nothing added
 
 
 @needs_shared
@@ -208,7 +208,7 @@ def test_labelme_import_cli_counts_and_keeps_tags(tmp_path: Path, capsys) -> Non
     assert rc == 0, cap.err
     assert "5 boxes" in cap.out
     with Store.open(db) as s:
-        metas = {im["name"]: s.image(im["id"]).get("meta") for im in s.list_images()}
+        metas = {im["name"]: s.images.get(im["id"]).get("meta") for im in s.images.find()}
     assert (metas["kitchen.png"] or {}).get("tags") == ["night"]
 
 
@@ -312,10 +312,10 @@ def test_symlinks_out_of_the_dataset_are_refused_unless_followed(tmp_path: Path,
     assert f"{d / 'a.png'}: reached through the symbolic link {d / 'a.png'} -> {outside}" in err
     assert "--follow-symlinks" in err
     with Store.open(db) as s:
-        assert s.count_images() == 0
+        assert s.images.count() == 0
     assert main(["--db", str(db), "import", "labelme", str(d), "--follow-symlinks"]) == 0
     with Store.open(db) as s:
-        assert s.count_images() == 2
+        assert s.images.count() == 2
     # a dataset folder that is itself a link (to a disk elsewhere) is the user's own setup
     (tmp_path / "linked").symlink_to(d / "..", target_is_directory=True)
     os.unlink(d / "a.png")

@@ -21,7 +21,7 @@ from tests.test_geometry_scene import INTR
 def _glass_y(path: Path, run: int, *extra: str) -> float:
     assert main(["--db", str(path), "distance", str(run), *extra]) == 0
     with Store.open(path, create=False) as st:
-        return next(d for d in st.detections(run) if d["class_name"] == "glass_door")["y"]
+        return next(d for d in st.detections.of_run(run) if d["class_name"] == "glass_door")["y"]
 
 
 def test_distance_takes_an_intrinsics_file_for_every_image(store, tmp_path: Path) -> None:

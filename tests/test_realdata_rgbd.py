@@ -82,7 +82,7 @@ def test_seven_scenes_import_cli_stores_the_poses(tmp_path: Path, capsys) -> Non
     rc = main(["--db", str(db), "import", "rgbd", str(root)])
     assert rc == 0, capsys.readouterr().err
     with Store.open(db) as s:
-        imgs = [s.image(i["id"]) for i in s.list_images()]
+        imgs = [s.images.get(i["id"]) for i in s.images.find()]
     assert len(imgs) == 3
     assert sorted(round(math.degrees(im["pose"][2])) for im in imgs) == [0, 30, 60]
 
@@ -136,7 +136,7 @@ def test_all_zero_and_all_nan_depth_keep_no_depth_with_a_warning(tmp_path: Path,
     err = capsys.readouterr().err
     assert err.count("warning:") == 3 and "zero.png: depth has no valid pixel" in err
     with Store.open(db) as s:
-        depths = sorted(s.load_depth(i["id"]) is not None for i in s.list_images())
+        depths = sorted(s.images.load_depth(i["id"]) is not None for i in s.images.find())
     assert depths == [False, False, False, True]
 
 

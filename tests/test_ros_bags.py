@@ -62,11 +62,11 @@ def test_import_into_store_is_idempotent(tmp_path, store):
     assert counts["frames"] == 4 and counts["new"] == 4 and counts["with_depth"] == 4
     again = import_bag(store, bag)
     assert again["frames"] == 4 and again["new"] == 0
-    assert store.count_images() == 4
-    img = store.list_images()[0]
-    row = store.image(img["id"])
+    assert store.images.count() == 4
+    img = store.images.find()[0]
+    row = store.images.get(img["id"])
     assert row["source"] == "bag" and row["intrinsics"]["fx"] == 60.0
-    depth = store.load_depth(img["id"])
+    depth = store.images.load_depth(img["id"])
     assert depth is not None and depth.dtype == np.uint16
 
 
@@ -77,7 +77,7 @@ def test_truncated_bag_imports_nothing(tmp_path, store):
     bad.write_bytes(data[: len(data) // 2])
     with pytest.raises(BagError, match="trunc.bag"):
         import_bag(store, bad)
-    assert store.count_images() == 0
+    assert store.images.count() == 0
     assert not [p for p in store.media_dir.glob("??/*")]
 
 
@@ -99,7 +99,7 @@ def test_real_raspicam_bag_imports_with_intrinsics(store):
     bag = REALDATA / "bags" / "fiducials" / "aruco_images.bag"
     counts = import_bag(store, bag)
     assert counts["frames"] == 1 and counts["with_intrinsics"] == 1
-    row = store.image(store.list_images()[0]["id"])
+    row = store.images.get(store.images.find()[0]["id"])
     assert (row["width"], row["height"]) == (1280, 960)
     assert row["intrinsics"]["fx"] == pytest.approx(1014.3, abs=0.1)
 
@@ -115,15 +115,15 @@ def test_export_results_writes_mcap_markers_and_zones(tmp_path, store):
 
     from app.ros.results_export import export_results
 
-    img = store.add_image(frame_rgb(1, 64, 48), source="bag", capture_time=1234.5)
-    run = store.add_run(None, "detect", name="t")
-    store.add_detections(run, img, [
+    img = store.images.add(frame_rgb(1, 64, 48), source="bag", capture_time=1234.5)
+    run = store.runs.add(None, "detect", name="t")
+    store.detections.add(run, img, [
         {"class_name": "person", "x1": 1, "y1": 2, "x2": 30, "y2": 40, "score": 0.9},
         {"class_name": "staircase", "x1": 5, "y1": 5, "x2": 20, "y2": 20, "score": 0.8},
     ])
-    d0, d1 = store.detections(run)
-    store.update_detection(d0["id"], distance_m=0.4, x=0.1, y=0.2, z=0.4, zone="red")
-    store.update_detection(d1["id"], zone="green")  # no 3D position: no marker, zone still counts
+    d0, d1 = store.detections.of_run(run)
+    store.detections.update(d0["id"], distance_m=0.4, x=0.1, y=0.2, z=0.4, zone="red")
+    store.detections.update(d1["id"], zone="green")  # no 3D position: no marker, zone still counts
     counts = export_results(store, run, tmp_path / "out")
     assert counts == {"images": 1, "detections": 2, "markers": 2, "path": str(tmp_path / "out")}
     assert list((tmp_path / "out").glob("*.mcap"))

@@ -23,7 +23,7 @@ def test_bag_import_stores_the_mount_the_distance_job_reads(tmp_path) -> None:
                  "--camera-pitch", "12.5", "--camera-forward", "0.2"]) == 0
     store = Store.open(db, create=False)
     try:
-        images = [store.image(r["id"]) for r in store.list_images()]
+        images = [store.images.get(r["id"]) for r in store.images.find()]
         assert len(images) == 3
         for img in images:
             m = camera_mount_for(img)
@@ -39,7 +39,7 @@ def test_without_the_options_the_default_mount_stays(tmp_path) -> None:
     assert main(["--db", str(db), "bag", "import", str(bag)]) == 0
     store = Store.open(db, create=False)
     try:
-        img = store.image(store.list_images()[0]["id"])
+        img = store.images.get(store.images.find()[0]["id"])
         assert "camera_mount" not in (img.get("meta") or {})
         assert camera_mount_for(img) == CameraMount()
     finally:
@@ -56,7 +56,7 @@ def test_a_bad_mount_is_refused_by_name_and_imports_nothing(tmp_path, capsys) ->
     if db.exists():
         store = Store.open(db, create=False)
         try:
-            assert store.count_images() == 0
+            assert store.images.count() == 0
         finally:
             store.close()
 
@@ -90,7 +90,7 @@ def test_the_mount_comes_from_the_bags_tf_static(tmp_path, ros2) -> None:
     try:
         counts = import_bag(store, bag)
         assert "/tf_static" in counts["mount"]
-        assert camera_mount_for(store.image(store.list_images()[0]["id"])) == m
+        assert camera_mount_for(store.images.get(store.images.find()[0]["id"])) == m
     finally:
         store.close()
     # the user's options win over the bag's transforms
@@ -98,7 +98,7 @@ def test_the_mount_comes_from_the_bags_tf_static(tmp_path, ros2) -> None:
     assert main(["--db", str(db), "bag", "import", str(bag), "--camera-height", "0.7"]) == 0
     store = Store.open(db, create=False)
     try:
-        assert camera_mount_for(store.image(store.list_images()[0]["id"])).height == 0.7
+        assert camera_mount_for(store.images.get(store.images.find()[0]["id"])).height == 0.7
     finally:
         store.close()
 

@@ -18,18 +18,18 @@ def test_generate_writes_frames_boxes_depth_stixels(store):
                            options=DatasetOptions(max_worlds=1))
     assert res["images"] == 6 and res["boxes"] > 6
     assert seen[-1] == 1.0 and seen == sorted(seen)
-    images = store.list_images()
+    images = store.images.find()
     assert len(images) == 6
     levels, classes = set(), set()
     for im in images:
         iid = im["id"]
-        rgb = store.load_rgb(iid)
-        depth = store.load_depth(iid)
+        rgb = store.images.load_rgb(iid)
+        depth = store.images.load_depth(iid)
         assert rgb.shape == (480, 640, 3) and depth.shape == (480, 640)
         assert depth.dtype == np.uint16 and depth.max() > 0
-        rows = store.stixels(iid)
+        rows = store.stixels.of_image(iid)
         assert len(rows) == 32
-        for b in store.boxes(iid):
+        for b in store.boxes.of_image(iid):
             assert 0 <= b["x1"] < b["x2"] <= 640 and 0 <= b["y1"] < b["y2"] <= 480
             levels.add(b["occlusion"])
             classes.add(b["class_name"] if "class_name" in b else b.get("class"))
@@ -44,7 +44,7 @@ def test_same_seed_same_images(tmp_path):
     for k in range(2):
         s = Store.open(tmp_path / f"s{k}.db")
         generate_dataset(s, 2, seed=9, options=DatasetOptions(max_worlds=1))
-        digests.append([s.load_rgb(im["id"]).tobytes() for im in s.list_images()])
+        digests.append([s.images.load_rgb(im["id"]).tobytes() for im in s.images.find()])
         s.close()
     assert digests[0] == digests[1]
 
@@ -58,7 +58,7 @@ def test_synthesize_job_kind(store, tmp_path):
     ctx = JobContext(store, 1, "w", 1, {"images": 2, "seed": 1}, tmp_path)
     out = fn(ctx, {"images": 2, "seed": 1})
     assert out["images"] == 2
-    assert len(store.list_images()) == 2
+    assert len(store.images.find()) == 2
     assert ctx.last_progress == 1.0
 
 

@@ -62,13 +62,13 @@ def test_band_shift_keeps_targets_in_band_and_varies_height() -> None:
 def test_store_labels_round_trip(store) -> None:
     cfg = StixelConfig()
     frames, labels = synthetic_frames(2, seed=2)
-    ids = [store.add_image(f, split="train", source="synthetic") for f in frames]
-    store.set_stixels(ids[0], labels[0], stripe_width=20)
+    ids = [store.images.add(f, split="train", source="synthetic") for f in frames]
+    store.stixels.replace(ids[0], labels[0], stripe_width=20)
     data = load_stixel_data(store, ids, cfg)
     assert data.image_ids == [ids[0]]  # the second image has no labels
     want = np.array([np.nan if r is None else r for r in labels[0]], float)
     np.testing.assert_array_equal(data.labels[0], want)
-    store.set_stixels(ids[1], [300] * 40, stripe_width=16)
+    store.stixels.replace(ids[1], [300] * 40, stripe_width=16)
     with pytest.raises(StixelError, match="16-px stripes"):
         load_stixel_data(store, ids, cfg)
 

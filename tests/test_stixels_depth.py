@@ -139,22 +139,22 @@ def test_a_depth_model_without_depth_says_what_is_missing(store) -> None:
         predict_rows(net, frame, depth=np.ones((480, 640), np.float32))
     with pytest.raises(StixelError, match="intrinsics"):
         predict_rows(net, frame, depth=np.ones((480, 640), np.float32), mount=MOUNT)
-    iid = store.add_image(frame, split="train", source="synthetic")
-    store.set_stixels(iid, [300] * 32)
+    iid = store.images.add(frame, split="train", source="synthetic")
+    store.stixels.replace(iid, [300] * 32)
     with pytest.raises(StixelError, match=f"image {iid} has no depth"):
         load_stixel_data(store, [iid], FR)
     frame2 = synthetic_frames(1, seed=2)[0][0]
-    iid2 = store.add_image(frame2, split="train", source="synthetic", depth=np.ones((480, 640), np.float32),
+    iid2 = store.images.add(frame2, split="train", source="synthetic", depth=np.ones((480, 640), np.float32),
                            intrinsics=INTR.to_dict())
-    store.set_stixels(iid2, [300] * 32)
+    store.stixels.replace(iid2, [300] * 32)
     with pytest.raises(StixelError, match=f"image {iid2} has no camera mount"):
         load_stixel_data(store, [iid2], FR)
     # "depth" needs no mount; the RGB model needs neither
     assert load_stixel_data(store, [iid2], StixelConfig(**SMALL, depth_input="depth")).images.shape[3] == 4
     assert load_stixel_data(store, [iid, iid2], StixelConfig(**SMALL)).images.shape[3] == 3
-    j = store.enqueue_job("stixel_finetune", {"depth_input": "floor_ratio", "iterations": 2, **_sizes()})
+    j = store.jobs.enqueue("stixel_finetune", {"depth_input": "floor_ratio", "iterations": 2, **_sizes()})
     _work(store)
-    r = store.job(j)
+    r = store.jobs.get(j)
     assert r["state"] == "failed" and f"image {iid}" in r["error"] and "depth" in r["error"]
 
 
@@ -188,15 +188,15 @@ def test_depth_model_learns_what_rgb_cannot_through_the_jobs_and_cli(store, caps
 
     torch.set_num_threads(1)
     for k, (rgb, d, rows) in enumerate(_depth_only_frames(16, seed=1)):
-        iid = store.add_image(rgb, split="train" if k < 12 else ("val" if k < 15 else "test"), source="synthetic",
+        iid = store.images.add(rgb, split="train" if k < 12 else ("val" if k < 15 else "test"), source="synthetic",
                               depth=d, depth_scale=1000.0, intrinsics=INTR.to_dict(), meta={"mount": MOUNT.to_dict()})
-        store.set_stixels(iid, rows)
+        store.stixels.replace(iid, rows)
     train = {**_sizes(), "iterations": 500, "batch_size": 32, "lr": 3e-3, "eval_every": 250,
              "checkpoint_every": 250, "threshold": 0.0}
-    jd = store.enqueue_job("stixel_finetune", {**train, "depth_input": "floor_ratio"})
-    jr = store.enqueue_job("stixel_finetune", train)
+    jd = store.jobs.enqueue("stixel_finetune", {**train, "depth_input": "floor_ratio"})
+    jr = store.jobs.enqueue("stixel_finetune", train)
     _work(store)
-    rd, rr = store.job(jd), store.job(jr)
+    rd, rr = store.jobs.get(jd), store.jobs.get(jr)
     assert rd["state"] == "done", rd.get("error")
     assert rr["state"] == "done", rr.get("error")
     # val metrics of each job (threshold 0: every stripe gets a row, so within is row accuracy)
@@ -204,27 +204,27 @@ def test_depth_model_learns_what_rgb_cannot_through_the_jobs_and_cli(store, caps
     assert rd["result"]["mse_px2"] < 0.1 * rr["result"]["mse_px2"]
     mid = rd["result"]["model_id"]
     # the promotion check scored the depth model on its own depth input (it stays active)
-    assert store.active_model("stixels")["id"] == mid and not rr["result"]["promoted"]
-    assert store.model(mid)["config"]["model"]["depth_input"] == "floor_ratio"
+    assert store.models.active("stixels")["id"] == mid and not rr["result"]["promoted"]
+    assert store.models.get(mid)["config"]["model"]["depth_input"] == "floor_ratio"
     from app.jobs.kinds.perception import checkpoint_path
 
-    net, _ = load_checkpoint(checkpoint_path(store, store.model(mid)))
+    net, _ = load_checkpoint(checkpoint_path(store, store.models.get(mid)))
     assert net.config.depth_input == "floor_ratio" and net.features[0].in_channels == 4
     # predict job: reads each image's depth and mount, stores rows beside the human ones
-    j = store.enqueue_job("stixels", {"model_id": mid, "split": "test"})
+    j = store.jobs.enqueue("stixels", {"model_id": mid, "split": "test"})
     _work(store)
-    r = store.job(j)
+    r = store.jobs.get(j)
     assert r["state"] == "done", r.get("error")
     assert r["result"]["images"] == 1 and r["result"]["skipped_no_depth"] == 0
-    test_id = store.image_ids(split="test")[0]
-    got, want = store.stixels(test_id, source=f"model:{mid}"), store.stixels(test_id)
+    test_id = store.images.ids(split="test")[0]
+    got, want = store.stixels.of_image(test_id, source=f"model:{mid}"), store.stixels.of_image(test_id)
     close = [g is not None and w is not None and abs(g - w) <= 8 for g, w in zip(got, want, strict=True)]
     assert sum(close) >= 8  # noise RGB: these rows came from the depth channel
     # an image without depth is skipped and named, not a crash
-    lone = store.add_image(synthetic_frames(1, seed=9)[0][0], split="test", source="synthetic")
-    j = store.enqueue_job("stixels", {"model_id": mid, "split": "test"})
+    lone = store.images.add(synthetic_frames(1, seed=9)[0][0], split="test", source="synthetic")
+    j = store.jobs.enqueue("stixels", {"model_id": mid, "split": "test"})
     _work(store)
-    r = store.job(j)
+    r = store.jobs.get(j)
     assert r["state"] == "done" and r["result"]["skipped_no_depth"] == 1
     assert f"image {lone} has no depth" in (r.get("log") or "")
     # CLI: eval reads depth for the depth model; train takes --depth-input
@@ -235,7 +235,7 @@ def test_depth_model_learns_what_rgb_cannot_through_the_jobs_and_cli(store, caps
     assert main(["--db", str(store.path), "stixels", "train", "--iterations", "3", "--threads", "1", "--filters", "8,16",
                  "--fc", "32,16", "--depth-input", "floor_ratio", "--mount-jitter", "0.02,0.5", "--no-promote"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert store.model(out["model_id"])["config"]["model"]["depth_input"] == "floor_ratio"
+    assert store.models.get(out["model_id"])["config"]["model"]["depth_input"] == "floor_ratio"
     assert main(["--db", str(store.path), "stixels", "train", "--iterations", "3", "--depth-input", "depth",
                  "--mount-jitter", "0.02,0.5"]) != 0  # the jitter is for floor_ratio's mount only
 
@@ -267,7 +267,7 @@ def test_mount_jitter_moves_the_training_floor_ratio_only(store, sim_frames) -> 
     with pytest.raises(StixelError, match=">= 0"):
         load_stixel_data(store, ids, FR, mount_jitter=(-0.01, 0.0))
     for bad in ({"depth_input": "floor_ratio", "mount_jitter": "lots"}, {"mount_jitter": [0.02, 0.5]}):
-        j = store.enqueue_job("stixel_finetune", {**bad, "iterations": 2, **_sizes()})
+        j = store.jobs.enqueue("stixel_finetune", {**bad, "iterations": 2, **_sizes()})
         _work(store)
-        r = store.job(j)
+        r = store.jobs.get(j)
         assert r["state"] == "failed" and "mount_jitter" in r["error"], r.get("error")

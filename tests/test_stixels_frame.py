@@ -213,9 +213,9 @@ def test_job_and_cli_option_reach_the_stored_model(store, capsys) -> None:
 
     torch.set_num_threads(1)
     _fill(store)
-    j = store.enqueue_job("stixel_finetune", {**TINY, "batch_size": 32, "iterations": 6, "frame_context": 4})
+    j = store.jobs.enqueue("stixel_finetune", {**TINY, "batch_size": 32, "iterations": 6, "frame_context": 4})
     _work(store)
-    r = store.job(j)
+    r = store.jobs.get(j)
     assert r["state"] == "done", r.get("error")
     _, net = stixel_model_for(store, r["result"]["model_id"])
     assert net.config.frame_context == 4 and net.config.frame_encoder == "band" and net.band_encoder is not None
@@ -256,7 +256,7 @@ def test_experiment_frame_context_reaches_the_model(tmp_path, capsys) -> None:
 
     s = Store.open(db, create=False)
     try:
-        assert s.model(js["model_id"])["config"]["train"]["batch_size"] == 96
+        assert s.models.get(js["model_id"])["config"]["train"]["batch_size"] == 96
     finally:
         s.close()
     assert main(["--db", str(db), "experiment", "stixels", "--images", "20", "--batch-size", "0"]) == 2

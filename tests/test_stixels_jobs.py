@@ -20,8 +20,8 @@ def _fill(store) -> list[int]:
     ids = []
     for k, (f, rows) in enumerate(zip(frames, labels, strict=True)):
         split = "train" if k < 5 else ("val" if k < 7 else "test")
-        iid = store.add_image(f, split=split, source="synthetic")
-        store.set_stixels(iid, rows)
+        iid = store.images.add(f, split=split, source="synthetic")
+        store.stixels.replace(iid, rows)
         ids.append(iid)
     return ids
 
@@ -37,38 +37,38 @@ def _work(store) -> None:
 def test_finetune_then_predict_jobs(store) -> None:
     torch.set_num_threads(1)
     ids = _fill(store)
-    j1 = store.enqueue_job("stixel_finetune", dict(TINY))
+    j1 = store.jobs.enqueue("stixel_finetune", dict(TINY))
     _work(store)
-    r1 = store.job(j1)
+    r1 = store.jobs.get(j1)
     assert r1["state"] == "done", r1.get("error")
     m1 = r1["result"]["model_id"]
-    assert store.active_model("stixels")["id"] == m1 and r1["result"]["promoted"]
-    assert store.model(m1)["metrics"]["n"] > 0
-    j2 = store.enqueue_job("stixel_finetune", {"parent_id": m1, "iterations": 10, "batch_size": 8,
+    assert store.models.active("stixels")["id"] == m1 and r1["result"]["promoted"]
+    assert store.models.get(m1)["metrics"]["n"] > 0
+    j2 = store.jobs.enqueue("stixel_finetune", {"parent_id": m1, "iterations": 10, "batch_size": 8,
                                                "eval_every": 10, "checkpoint_every": 5, "promote": False})
-    j3 = store.enqueue_job("stixels", {"model_id": m1, "split": "test", "threshold": 0.0})
+    j3 = store.jobs.enqueue("stixels", {"model_id": m1, "split": "test", "threshold": 0.0})
     _work(store)
-    r2, r3 = store.job(j2), store.job(j3)
+    r2, r3 = store.jobs.get(j2), store.jobs.get(j3)
     assert r2["state"] == "done", r2.get("error")
-    assert store.model(r2["result"]["model_id"])["parent_id"] == m1
-    assert store.active_model("stixels")["id"] == m1  # promote=False left the active one
+    assert store.models.get(r2["result"]["model_id"])["parent_id"] == m1
+    assert store.models.active("stixels")["id"] == m1  # promote=False left the active one
     assert r3["state"] == "done", r3.get("error")
-    test_ids = [i for i in ids if store.image(i)["split"] == "test"]
+    test_ids = [i for i in ids if store.images.get(i)["split"] == "test"]
     for iid in test_ids:
-        rows = store.stixels(iid, source=f"model:{m1}")
+        rows = store.stixels.of_image(iid, source=f"model:{m1}")
         assert rows is not None and len(rows) == 32 and all(r is None or 280 <= r < 480 for r in rows)
-        assert store.stixels(iid) is not None  # human rows untouched beside them
+        assert store.stixels.of_image(iid) is not None  # human rows untouched beside them
     assert r3["result"]["images"] == len(test_ids)
 
 
 def test_bad_params_fail_with_a_reason(store) -> None:
-    j = store.enqueue_job("stixel_finetune", {"train_split": "train"})
+    j = store.jobs.enqueue("stixel_finetune", {"train_split": "train"})
     _work(store)
-    r = store.job(j)
+    r = store.jobs.get(j)
     assert r["state"] == "failed" and "stixel labels" in r["error"]
-    j = store.enqueue_job("stixels", {})
+    j = store.jobs.enqueue("stixels", {})
     _work(store)
-    assert "none is active" in store.job(j)["error"]
+    assert "none is active" in store.jobs.get(j)["error"]
 
 
 def test_cli_train_eval_predict(store, capsys) -> None:
@@ -203,12 +203,12 @@ def test_the_jobs_page_form_starts_a_training_that_runs(store) -> None:
     assert set(fields) == {"iterations", "depth_input", "promote"}
     fields["iterations"] = 12.0
     extra = json.dumps({k: v for k, v in TINY.items() if k != "iterations"})
-    j = store.enqueue_job("stixel_finetune", job_params("stixel_finetune", fields, extra))
+    j = store.jobs.enqueue("stixel_finetune", job_params("stixel_finetune", fields, extra))
     _work(store)
-    r = store.job(j)
+    r = store.jobs.get(j)
     assert r["state"] == "done", r.get("error")
-    assert store.model(r["result"]["model_id"])["config"]["train"]["iterations"] == 12
+    assert store.models.get(r["result"]["model_id"])["config"]["train"]["iterations"] == 12
     fields["iterations"] = 2.5
-    j = store.enqueue_job("stixel_finetune", job_params("stixel_finetune", fields, extra))
+    j = store.jobs.enqueue("stixel_finetune", job_params("stixel_finetune", fields, extra))
     _work(store)
-    assert "field 'iterations' must be an integer" in (store.job(j)["error"] or "")
+    assert "field 'iterations' must be an integer" in (store.jobs.get(j)["error"] or "")

@@ -24,9 +24,9 @@ def _filled(tmp_path: Path) -> tuple[Path, Store, list[int]]:
     for k in range(3):
         rgb = np.full((12, 16, 3), 40 * k, np.uint8)
         rgb[0, 0] = (k, 7, 7)
-        ids.append(store.add_image(rgb, split="train", name=f"f{k}.png",
+        ids.append(store.images.add(rgb, split="train", name=f"f{k}.png",
                                    depth=np.full((12, 16), 1000 + k, np.uint16)))
-        store.add_box(ids[-1], "staircase", 1, 1, 9, 9)
+        store.boxes.add(ids[-1], "staircase", 1, 1, 9, 9)
     return db, store, ids
 
 
@@ -37,10 +37,10 @@ def test_check_finds_missing_and_edited_files_with_their_rows(tmp_path: Path, ca
     assert main(["--db", str(db), "check"]) == 0
     assert "checked 6 files" in capsys.readouterr().out
 
-    edited = Path(store.image(ids[1])["path"])
+    edited = Path(store.images.get(ids[1])["path"])
     edited.write_bytes(edited.read_bytes()[:-1] + b"\0")  # an edit in place
-    Path(store.image(ids[2])["depth_path"]).unlink()
-    mid = store.add_model("stixels", "stixelnet", None, [], "models/gone.pt")
+    Path(store.images.get(ids[2])["depth_path"]).unlink()
+    mid = store.models.add("stixels", "stixelnet", None, [], "models/gone.pt")
     report = verify_media(store)
     got = {(p["kind"], p["id"], p["problem"]) for p in report.problems}
     assert got == {("image", ids[1], "mismatched"), ("depth", ids[2], "missing"),
@@ -60,7 +60,7 @@ def test_check_finds_missing_and_edited_files_with_their_rows(tmp_path: Path, ca
 @pytest.mark.parametrize("fmt", ["yolo", "coco", "voc", "labelme"])
 def test_editing_an_exported_image_leaves_the_store_intact(tmp_path: Path, fmt: str) -> None:
     db, store, ids = _filled(tmp_path)
-    stored = {im["name"]: Path(im["path"]) for im in store.list_images()}
+    stored = {im["name"]: Path(im["path"]) for im in store.images.find()}
     before = {n: p.read_bytes() for n, p in stored.items()}
     out = tmp_path / "export"
     write_dataset(fmt, store.export_records(), out)

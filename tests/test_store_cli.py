@@ -19,8 +19,8 @@ def test_init_then_info_json(tmp_path: Path, capsys) -> None:
     assert p.is_file() and (tmp_path / "d" / "h_media").is_dir()
 
     s = Store.open(p)
-    i = s.add_image(np.zeros((10, 10, 3), np.uint8), split="val")
-    s.add_box(i, "staircase", 1, 1, 5, 5)
+    i = s.images.add(np.zeros((10, 10, 3), np.uint8), split="val")
+    s.boxes.add(i, "staircase", 1, 1, 5, 5)
     s.close()
 
     assert main(["--db", str(p), "info", "--json"]) == 0

@@ -175,7 +175,7 @@ def test_skip_bad_skips_and_lists_the_broken_files(store: Store, tmp_path: Path)
     assert [s["name"] for s in counts["skipped"]] == ["im0003.png", "im0011.png"]
     assert "truncated JPEG" in counts["skipped"][0]["error"]
     assert str(tmp_path / "src" / "im0003.png") == counts["skipped"][0]["file"]
-    names = {im["name"] for im in store.list_images()}
+    names = {im["name"] for im in store.images.find()}
     assert "im0003.png" not in names and "im0004.png" in names
     assert counts["boxes"] == 18
 
@@ -187,23 +187,23 @@ def test_a_truncated_depth_file_is_refused_or_skipped(store: Store, tmp_path: Pa
     assert "'im0002.png' depth" in message and "d0002.png" in message
     counts = store.import_records(recs, add_classes=True, skip_bad=True)
     assert counts["images"] == 4 and counts["skipped"][0]["name"] == "im0002.png"
-    assert store.load_depth(store.list_images()[1]["id"]) is not None
+    assert store.images.load_depth(store.images.find()[1]["id"]) is not None
 
 
 def test_add_image_decodes_in_full(store: Store, tmp_path: Path) -> None:
     """The UI's and bag import's entry: a cut JPEG is refused, naming it; nothing stored."""
     with pytest.raises(BadMediaFile, match=r"frame#7: the image is broken: truncated JPEG"):
-        store.add_image(_jpeg(1)[:-500], name="frame#7")
+        store.images.add(_jpeg(1)[:-500], name="frame#7")
     f = tmp_path / "cut.png"
     f.write_bytes(_png(1)[:-100])
     with pytest.raises(BadMediaFile, match=r"cut\.png.* is broken: truncated PNG"):
-        store.add_image(f)
+        store.images.add(f)
     with pytest.raises(BadMediaFile, match="depth"):
-        store.add_image(_png(2), depth=cv2.imencode(".png", np.ones((H, W), np.uint16))[1]
+        store.images.add(_png(2), depth=cv2.imencode(".png", np.ones((H, W), np.uint16))[1]
                         .tobytes()[:-30])
-    assert store.count_images() == 0 and not [p for p in store.media_dir.rglob("*")
+    assert store.images.count() == 0 and not [p for p in store.media_dir.rglob("*")
                                               if p.is_file()]
-    assert store.add_image(_jpeg(1)) == 1  # the whole file goes in
+    assert store.images.add(_jpeg(1)) == 1  # the whole file goes in
 
 
 def _bomb_png(w: int, h: int) -> bytes:
@@ -226,7 +226,7 @@ def test_a_header_over_the_pixel_limit_is_refused_before_decoding(store: Store,
     assert time.perf_counter() - t0 < 2
     assert "20000x20000" in message and "over the limit" in message and "'bomb.png'" in message
     with pytest.raises(ValidationError, match="over the limit"):
-        store.add_image(_bomb_png(20000, 20000), name="upload")
+        store.images.add(_bomb_png(20000, 20000), name="upload")
 
 
 # ---- the helper-process path (from MIN_ITEMS files): the same refusals, the same words ----
@@ -345,12 +345,12 @@ def test_import_job_skip_bad_param(tmp_path: Path) -> None:
     db = tmp_path / "j.db"
     store = Store.open(db)
     params = {"format": "coco", "path": str(d / "ann.json"), "images": str(d / "img")}
-    refused = store.enqueue_job("import", params)
-    skipping = store.enqueue_job("import", {**params, "skip_bad": True})
+    refused = store.jobs.enqueue("import", params)
+    skipping = store.jobs.enqueue("import", {**params, "skip_bad": True})
     Worker(db, worker_id="t", lease_s=10, poll_s=0.05, kinds=["import"]).run_until_idle()
-    job = store.job(refused)
+    job = store.jobs.get(refused)
     assert job["state"] == "failed" and "p1.jpg" in job["error"]
-    job = store.job(skipping)
+    job = store.jobs.get(skipping)
     assert job["state"] == "done" and job["result"]["images"] == 2
     assert job["result"]["skipped"][0]["name"] == "p1.jpg" and "skipped:" in job["log"]
     store.close()

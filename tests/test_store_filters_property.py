@@ -27,7 +27,7 @@ def _truth(store: Store, ids: list[int]) -> dict[int, dict]:
     """What each image is, recomputed from the box rows (not from the counters)."""
     out = {}
     for i in ids:
-        img, bxs = store.image(i), store.boxes(i)
+        img, bxs = store.images.get(i), store.boxes.of_image(i)
         out[i] = {
             "split": img["split"],
             "classes": {b["class_name"] for b in bxs},
@@ -44,22 +44,22 @@ def _truth(store: Store, ids: list[int]) -> dict[int, dict]:
 def test_filters_match_brute_force(splits: list[str], ops: list[tuple]) -> None:
     store = Store.memory()
     try:
-        ids = [store.add_image(np.full((8, 8, 3), k, np.uint8), split=s)
+        ids = [store.images.add(np.full((8, 8, 3), k, np.uint8), split=s)
                for k, s in enumerate(splits)]
         for o in ops:
-            all_boxes = [b for i in ids for b in store.boxes(i)]
+            all_boxes = [b for i in ids for b in store.boxes.of_image(i)]
             if o[0] == "box":
-                store.add_box(ids[o[1]], o[2], 1, 1, 4, 4, source=o[3])
+                store.boxes.add(ids[o[1]], o[2], 1, 1, 4, 4, source=o[3])
             elif o[0] == "flag":
-                store.set_flag(ids[o[1]], o[2])
+                store.images.set_flag(ids[o[1]], o[2])
             elif all_boxes:
                 b = all_boxes[o[1] % len(all_boxes)]
                 if o[0] == "review":
-                    store.update_box(b["id"], b["version"], review=o[2])
+                    store.boxes.update(b["id"], b["version"], review=o[2])
                 elif o[0] == "delete":
-                    store.delete_box(b["id"], b["version"])
+                    store.boxes.delete(b["id"], b["version"])
                 else:
-                    store.update_box(b["id"], b["version"], class_name=o[2])
+                    store.boxes.update(b["id"], b["version"], class_name=o[2])
         truth = _truth(store, ids)
         for split, cls, unl, rev in itertools.product(
                 [None, "train", "val"], [None, *CLASSES], [None, True, False],
@@ -70,14 +70,14 @@ def test_filters_match_brute_force(splits: list[str], ops: list[tuple]) -> None:
                     and (cls is None or cls in truth[i]["classes"])
                     and (unl is None or truth[i]["unlabeled"] == unl)
                     and (rev is None or truth[i]["needs_review"] == rev)]
-            assert [r["id"] for r in store.list_images(**f)] == want, f
-            assert store.image_ids(**f) == want, f
-            assert store.count_images(**f) == len(want), f
+            assert [r["id"] for r in store.images.find(**f)] == want, f
+            assert store.images.ids(**f) == want, f
+            assert store.images.count(**f) == len(want), f
             nf = {k: v for k, v in f.items() if v is not None}
             for ref in (None, ids[2], ids[5]):
                 after = [i for i in want if ref is None or i > ref]
                 before = [i for i in want if ref is None or i < ref]
-                nxt, prv = store.next_image(ref, **nf), store.prev_image(ref, **nf)
+                nxt, prv = store.images.next(ref, **nf), store.images.prev(ref, **nf)
                 assert (nxt and nxt["id"]) == (after[0] if after else None), (f, ref)
                 assert (prv and prv["id"]) == (before[-1] if before else None), (f, ref)
     finally:

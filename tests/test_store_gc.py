@@ -91,7 +91,7 @@ def test_a_live_import_keeps_its_staging_and_a_killed_one_loses_it(tmp_path: Pat
         assert _staged(holder.media_dir)  # (still there)
         Store.open(db).close()
         assert _staged(holder.media_dir) == []
-        assert holder.count_images() == 0
+        assert holder.images.count() == 0
     finally:
         holder.close()
         if proc is not None and proc.poll() is None:
@@ -131,8 +131,8 @@ def test_a_done_job_keeps_best_and_last_only_unless_asked(tmp_path: Path) -> Non
     runs in its own process, which only knows the package's kinds)."""
     db = tmp_path / "jobs.db"
     store = Store.open(db)
-    plain = store.enqueue_job("sleep", {"steps": 1, "step_s": 0})
-    failed = store.enqueue_job("sleep", {"steps": 1, "step_s": 0, "fail_at": 0,
+    plain = store.jobs.enqueue("sleep", {"steps": 1, "step_s": 0})
+    failed = store.jobs.enqueue("sleep", {"steps": 1, "step_s": 0, "fail_at": 0,
                                          "permanent": True}, max_attempts=1)
     jobs = store.media_dir / "jobs"
     for job in (plain, failed):
@@ -140,7 +140,7 @@ def test_a_done_job_keeps_best_and_last_only_unless_asked(tmp_path: Path) -> Non
         for name, size in CHECKPOINTS:
             (jobs / str(job) / name).write_bytes(b"x" * size)
     Worker(db, worker_id="t", lease_s=10, poll_s=0.05, kinds=["sleep"]).run_until_idle()
-    assert store.job(plain)["state"] == "done" and store.job(failed)["state"] == "failed"
+    assert store.jobs.get(plain)["state"] == "done" and store.jobs.get(failed)["state"] == "failed"
     assert _names(jobs / str(plain)) == {"best.pt", "last.pt", "notes.json",
                                          "sleep_checkpoint.json"}
     everything = {name for name, _ in CHECKPOINTS}
@@ -160,13 +160,13 @@ def test_a_done_job_keeps_best_and_last_only_unless_asked(tmp_path: Path) -> Non
 def test_gc_command_reports_bytes_and_removes_only_with_apply(tmp_path: Path, capsys) -> None:
     db = tmp_path / "g.db"
     store = Store.open(db)
-    a = store.add_image(np.full((8, 8, 3), 1, np.uint8))
-    store.add_image(np.full((8, 8, 3), 2, np.uint8))
-    orphan = Path(store.image(a)["path"])
-    store.delete_image(a)
-    job = store.enqueue_job("sleep", {})
-    store.claim_job("w", lease_s=10)
-    store.finish_job(job, "w", {})
+    a = store.images.add(np.full((8, 8, 3), 1, np.uint8))
+    store.images.add(np.full((8, 8, 3), 2, np.uint8))
+    orphan = Path(store.images.get(a)["path"])
+    store.images.delete(a)
+    job = store.jobs.enqueue("sleep", {})
+    store.jobs.claim("w", lease_s=10)
+    store.jobs.finish(job, "w", {})
     work = store.media_dir / "jobs" / str(job)
     work.mkdir(parents=True)
     for name in ("best.pt", "last.pt", "epoch_3.pt"):

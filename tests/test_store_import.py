@@ -40,10 +40,10 @@ def _snapshot(store: Store) -> tuple:
 def test_import_counts_and_content(store: Store) -> None:
     counts = store.import_records(_records())
     assert counts["images"] == 20 and counts["boxes"] == 60
-    assert store.count_images(split="val") == 5
-    first = store.next_image()
+    assert store.images.count(split="val") == 5
+    first = store.images.next()
     assert first["name"] == "im000.png"
-    bs = store.boxes(first["id"])
+    bs = store.boxes.of_image(first["id"])
     assert [b["class_name"] for b in bs] == ["staircase", "person", "staircase"]
     assert bs[0]["occlusion"] == "medium"
     assert (bs[1]["x1"], bs[1]["y1"], bs[1]["x2"], bs[1]["y2"]) == (2, 2, 11, 20)
@@ -107,7 +107,7 @@ def test_missing_file_and_size_mismatch_named(store: Store, tmp_path: Path) -> N
                                            split="dev")])
     with pytest.raises(ValidationError, match="'dev'"):
         store.import_records(r)
-    assert store.count_images() == 0
+    assert store.images.count() == 0
 
 
 def test_rgbd_fields_round_trip_through_export(store: Store, tmp_path: Path) -> None:
@@ -124,7 +124,7 @@ def test_rgbd_fields_round_trip_through_export(store: Store, tmp_path: Path) -> 
         stixels=[None, 29], boxes=[BoxRecord("person", 1, 1, 9, 9, occlusion="low")])])
     store.import_records(recs)
     out = store.export_records()
-    assert out.classes == store.class_names()
+    assert out.classes == store.classes.names()
     (im,) = out.images
     assert im.file.read_bytes() == src.read_bytes()
     assert im.file.is_relative_to(store.media_dir)
@@ -160,22 +160,22 @@ def test_filter_counters_follow_bulk_and_single_writes(store: Store) -> None:
     recs.images[2].boxes.append(BoxRecord("person", 1, 1, 5, 5, source="model:7", score=0.3))
     store.import_records(recs)
     assert _counters_consistent(store)
-    assert store.count_images(needs_review=True) == 1
-    img = store.next_image(needs_review=True)
+    assert store.images.count(needs_review=True) == 1
+    img = store.images.next(needs_review=True)
     more = _records(8)  # 6 existing images (boxes skipped) + 2 new
     more.images[0].boxes.append(BoxRecord("person", 2, 2, 9, 9, source="model:7", score=0.8))
     store.import_records(more)
     assert _counters_consistent(store)
-    assert store.count_images(needs_review=True) == 2
-    for b in store.boxes(img["id"], source="model"):
-        store.update_box(b["id"], b["version"], review="rejected")
-    first = store.next_image()
-    for b in store.boxes(first["id"]):
-        store.delete_box(b["id"], b["version"])
-    store.merge_classes("staircase", "person")
-    store.add_box(first["id"] + 1, "person", 1, 1, 3, 3, source="model:2")  # trigger is back
+    assert store.images.count(needs_review=True) == 2
+    for b in store.boxes.of_image(img["id"], source="model"):
+        store.boxes.update(b["id"], b["version"], review="rejected")
+    first = store.images.next()
+    for b in store.boxes.of_image(first["id"]):
+        store.boxes.delete(b["id"], b["version"])
+    store.classes.merge("staircase", "person")
+    store.boxes.add(first["id"] + 1, "person", 1, 1, 3, 3, source="model:2")  # trigger is back
     assert _counters_consistent(store)
-    assert store.next_image(unlabeled=True)["id"] == first["id"]
+    assert store.images.next(unlabeled=True)["id"] == first["id"]
 
 
 def test_two_processes_write_the_same_file(tmp_path: Path) -> None:
@@ -184,14 +184,14 @@ def test_two_processes_write_the_same_file(tmp_path: Path) -> None:
 
     p = tmp_path / "mp.db"
     s = Store.open(p)
-    iid = s.add_image(np.zeros((50, 50, 3), np.uint8))
+    iid = s.images.add(np.zeros((50, 50, 3), np.uint8))
     code = ("import sys; from labeling.store import Store; s = Store.open(sys.argv[1]); "
-            "[s.update_box(s.add_box(int(sys.argv[2]), 'person', 1, 1, 2 + k % 40, 3), 1, "
+            "[s.boxes.update(s.boxes.add(int(sys.argv[2]), 'person', 1, 1, 2 + k % 40, 3), 1, "
             "review='accepted') for k in range(60)]; s.close()")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(p), str(iid)],
                               cwd=Path(__file__).resolve().parents[1]) for _ in range(2)]
     assert [pr.wait(timeout=120) for pr in procs] == [0, 0]
-    assert len(s.boxes(iid)) == 120
+    assert len(s.boxes.of_image(iid)) == 120
     assert _counters_consistent(s)
     s.close()
 
@@ -261,8 +261,8 @@ def test_truncated_leftover_media_file_is_replaced(store: Store) -> None:
     assert not (store.media_dir / addr[0]).exists()
     store.import_records(recs)
     for k, d in enumerate(data):
-        iid = store.image_by_sha(hashlib.sha256(d).hexdigest())["id"]
-        assert Path(store.image(iid)["path"]).read_bytes() == d, k
+        iid = store.images.by_sha(hashlib.sha256(d).hexdigest())["id"]
+        assert Path(store.images.get(iid)["path"]).read_bytes() == d, k
     assert not list(store.media_dir.rglob(".tmp-*"))
 
 
@@ -271,7 +271,7 @@ def _foreign_keys_enforced(store: Store) -> bool:
 
     try:
         with store.atomic():
-            store._conn.execute("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, created, "
+            store.core.conn.execute("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, created, "
                                 "updated) VALUES (999999, 1, 0, 0, 1, 1, 0, 0)")
             raise AssertionError("rolled back below")
     except sqlite3.IntegrityError:
@@ -324,7 +324,7 @@ def test_many_media_files_written_by_the_helper_process(store: Store, tmp_path: 
     assert worth_it(MIN_ITEMS) or (os.cpu_count() or 1) == 1
     counts = store.import_records(recs)
     assert counts["images"] == MIN_ITEMS and counts["boxes"] == 2 * MIN_ITEMS
-    for im in store.list_images():
+    for im in store.images.find():
         data = Path(im["path"]).read_bytes()
         assert hashlib.sha256(data).hexdigest() == im["sha256"]
         assert data == (tmp_path / "src" / im["name"]).read_bytes()

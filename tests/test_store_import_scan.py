@@ -77,7 +77,7 @@ def test_scanned_import_stores_what_the_in_process_path_stores(tmp_path: Path) -
         b = plain.import_records(_records(tmp_path / "src", sized=False, stixels=True))
         assert a == b and a["images"] == MIN_ITEMS and a["boxes"] == 2 * MIN_ITEMS
         assert _content(scan) == _content(plain)
-        for im in scan.list_images()[:50]:  # each stored file holds its source's bytes
+        for im in scan.images.find()[:50]:  # each stored file holds its source's bytes
             assert Path(im["path"]).read_bytes() == (tmp_path / "src" / im["name"]).read_bytes()
         assert scan.info()["tables"] == plain.info()["tables"]
     finally:

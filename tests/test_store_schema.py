@@ -14,11 +14,11 @@ from labeling.store import Store
 
 def test_new_file_has_current_version_and_default_classes(store: Store) -> None:
     assert store.schema_version == schema.SCHEMA_VERSION
-    names = store.class_names()
+    names = store.classes.names()
     assert names == ["escalator", "moving_walkway", "elevator", "glass_door", "staircase",
                      "display_cabinet", "furniture", "person"]
-    assert [c["hotkey"] for c in store.classes()] == [str(i) for i in range(1, 9)]
-    assert len({c["colour"] for c in store.classes()}) == 8
+    assert [c["hotkey"] for c in store.classes.all()] == [str(i) for i in range(1, 9)]
+    assert len({c["colour"] for c in store.classes.all()}) == 8
     for t in ("images", "boxes", "stixels", "models", "runs", "detections", "jobs"):
         assert store.db[t].exists(), t
 
@@ -42,11 +42,11 @@ def test_media_dir_beside_db(tmp_path: Path) -> None:
 def test_reopen_keeps_data_and_does_not_reseed(tmp_path: Path) -> None:
     p = tmp_path / "a.db"
     s = Store.open(p)
-    s.add_class("trolley")
+    s.classes.add("trolley")
     s.close()
     s = Store.open(p, create=False)
-    assert s.class_names().count("person") == 1
-    assert "trolley" in s.class_names()
+    assert s.classes.names().count("person") == 1
+    assert "trolley" in s.classes.names()
     s.close()
 
 
@@ -112,18 +112,18 @@ def test_not_a_database(tmp_path: Path) -> None:
 def test_atomic_rolls_back_and_nests(store: Store) -> None:
     with pytest.raises(RuntimeError):
         with store.atomic():
-            store.add_class("a_class")
+            store.classes.add("a_class")
             raise RuntimeError("x")
-    assert "a_class" not in store.class_names()
+    assert "a_class" not in store.classes.names()
     with store.atomic():
-        store.add_class("outer")
+        store.classes.add("outer")
         try:
             with store.atomic():
-                store.add_class("inner")
+                store.classes.add("inner")
                 raise RuntimeError("inner fails")
         except RuntimeError:
             pass
-    names = store.class_names()
+    names = store.classes.names()
     assert "outer" in names and "inner" not in names
 
 
@@ -142,7 +142,7 @@ def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
 
     p = tmp_path / "race.db"
     code = ("import sys; from labeling.store import Store; s = Store.open(sys.argv[1]); "
-            "print(len(s.classes())); s.close()")
+            "print(len(s.classes.all())); s.close()")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(p)], stdout=subprocess.PIPE,
                               text=True, cwd=Path(__file__).resolve().parents[1])
              for _ in range(4)]
@@ -157,10 +157,10 @@ def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
 def test_pickle_reopens_file_store(store: Store) -> None:
     import pickle
 
-    store.add_class("trolley")
+    store.classes.add("trolley")
     other = pickle.loads(pickle.dumps(store))
     assert other.path == store.path and other is not store
-    assert "trolley" in other.class_names()
+    assert "trolley" in other.classes.names()
     other.close()
     mem = Store.memory()
     with pytest.raises(StoreError, match="in-memory"):

@@ -21,13 +21,13 @@ def _make_store(path):
         img = np.full((480, 640, 3), 60 + 40 * i, np.uint8)
         img[100:300, 150:400] = rng.integers(0, 255, (200, 250, 3), dtype=np.uint8)
         depth = np.full((480, 640), 1500 + 500 * i, np.uint16)
-        s.add_image(img, split="train", source="synthetic", depth=depth, name=f"frame{i}.png")
-    names = s.class_names()
-    s.add_box(1, names[0], 20, 30, 120, 140, author="seed")
-    s.add_box(2, names[1], 300, 200, 400, 300, author="seed")
-    model = s.add_model("detector", "context", "mobilenet_v3", names, None, name="m")
-    run = s.add_run(model, "detect", name="review me")
-    s.add_detections(run, 2, [
+        s.images.add(img, split="train", source="synthetic", depth=depth, name=f"frame{i}.png")
+    names = s.classes.names()
+    s.boxes.add(1, names[0], 20, 30, 120, 140, author="seed")
+    s.boxes.add(2, names[1], 300, 200, 400, 300, author="seed")
+    model = s.models.add("detector", "context", "mobilenet_v3", names, None, name="m")
+    run = s.runs.add(model, "detect", name="review me")
+    s.detections.add(run, 2, [
         {"class_name": names[1], "x1": 302, "y1": 198, "x2": 401, "y2": 300, "score": 0.9},
         {"class_name": names[3], "x1": 50, "y1": 50, "x2": 120, "y2": 110, "score": 0.6},
     ])
@@ -70,17 +70,17 @@ def test_page_shows_the_four_tabs(ui, tab):
 def test_two_clicks_make_exactly_that_box(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
-    before = {b["id"] for b in store.boxes(1)}
+    before = {b["id"] for b in store.boxes.of_image(1)}
     _click_pixel(ui, page, cid, 200, 150)
     wait_until(lambda: cs.annotate.first_corner is not None, what="first corner registered")
     _click_pixel(ui, page, cid, 330, 260)
-    new = wait_until(lambda: [b for b in store.boxes(1) if b["id"] not in before], what="box saved")
+    new = wait_until(lambda: [b for b in store.boxes.of_image(1) if b["id"] not in before], what="box saved")
     assert len(new) == 1
     b = new[0]
     assert abs(b["x1"] - 200) <= 2 and abs(b["y1"] - 150) <= 2, b
     assert abs(b["x2"] - 330) <= 2 and abs(b["y2"] - 260) <= 2, b
     assert b["author"] == "alice" and b["source"] == "human"
-    assert b["class_name"] == store.class_names()[0]
+    assert b["class_name"] == store.classes.names()[0]
 
 
 def _drag_pixels(ui, page, cid, a, b, steps: int = 10):
@@ -98,13 +98,13 @@ def _drag_pixels(ui, page, cid, a, b, steps: int = 10):
 def test_select_then_drag_a_corner_moves_it(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
-    target = next(b for b in store.boxes(1) if b["author"] == "alice")
+    target = next(b for b in store.boxes.of_image(1) if b["author"] == "alice")
     page.get_by_role("button", name="Select").click()
     _click_pixel(ui, page, cid, (target["x1"] + target["x2"]) / 2, target["y1"] + 10)
     wait_until(lambda: cs.annotate.selected == target["id"], what="box selected by click")
     _drag_pixels(ui, page, cid, (target["x2"], target["y2"]), (target["x2"] + 25, target["y2"] + 30))
     moved = wait_until(lambda: (lambda b: b if b["version"] > target["version"] else None)(
-        store.box(target["id"])), what="corner moved")
+        store.boxes.get(target["id"])), what="corner moved")
     assert abs(moved["x2"] - (target["x2"] + 25)) <= 2 and abs(moved["y2"] - (target["y2"] + 30)) <= 2
     assert (moved["x1"], moved["y1"]) == (target["x1"], target["y1"])
     page.get_by_role("button", name="Draw").click()
@@ -114,7 +114,7 @@ def test_select_then_drag_a_corner_moves_it(ui, tab):
 def test_drag_makes_a_box_and_undo_removes_it(ui, tab):
     page, cid, cs = tab
     store = ui.ui.state.store
-    before = {b["id"] for b in store.boxes(1)}
+    before = {b["id"] for b in store.boxes.of_image(1)}
     w = sn.pixel_to_world
     x0, y0 = screen_point(ui.client(cid), w(sn.ANNOTATE_ORIGIN, 640, 480, 420, 300))
     x1, y1 = screen_point(ui.client(cid), w(sn.ANNOTATE_ORIGIN, 640, 480, 560, 420))
@@ -124,15 +124,15 @@ def test_drag_makes_a_box_and_undo_removes_it(ui, tab):
         page.mouse.move(x0 + (x1 - x0) * k / 10, y0 + (y1 - y0) * k / 10)
         page.wait_for_timeout(30)
     page.mouse.up()
-    new = wait_until(lambda: [b for b in store.boxes(1) if b["id"] not in before], what="drag box")
+    new = wait_until(lambda: [b for b in store.boxes.of_image(1) if b["id"] not in before], what="drag box")
     assert len(new) == 1
     b = new[0]
     assert abs(b["x1"] - 420) <= 2 and abs(b["y1"] - 300) <= 2, b
     assert abs(b["x2"] - 560) <= 2 and abs(b["y2"] - 420) <= 2, b
     page.get_by_role("button", name="Undo").click()
-    wait_until(lambda: all(x["id"] != b["id"] for x in store.boxes(1)), what="undo deleted box")
+    wait_until(lambda: all(x["id"] != b["id"] for x in store.boxes.of_image(1)), what="undo deleted box")
     page.get_by_role("button", name="Redo").click()
-    wait_until(lambda: len(store.boxes(1)) == len(before) + 1, what="redo re-created box")
+    wait_until(lambda: len(store.boxes.of_image(1)) == len(before) + 1, what="redo re-created box")
 
 
 def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
@@ -142,7 +142,7 @@ def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
     wait_until(lambda: cs2.annotate.image_id == 1, what="second client on image 1")
     ann1 = ui.ui.state.clients[cid].pages["annotate"]
     ann2 = ui.ui.state.clients[cid2].pages["annotate"]
-    seed = next(b for b in store.boxes(1) if b["author"] == "seed")
+    seed = next(b for b in store.boxes.of_image(1) if b["author"] == "seed")
     # Both browsers see the seed box at its current version; alice moves it first.
     ann1.select(seed["id"])
     ann2.select(seed["id"])
@@ -151,12 +151,12 @@ def test_stale_edit_from_second_browser_is_refused(ui, tab, browser):
     # race inside that period: bob's page has not polled since alice's edit.
     with ann2.lock:
         ann1.change_box(seed["id"], x1=25.0)
-        ann2.box_sig = store.box_signature(1)
-    assert store.box(seed["id"])["version"] == seed["version"] + 1
+        ann2.box_sig = store.boxes.signature(1)
+    assert store.boxes.get(seed["id"])["version"] == seed["version"] + 1
     # Bob deletes it with the version he saw, through his browser's Delete button.
     page2.get_by_role("button", name="Delete box").click()
     page2.get_by_text("Conflict").first.wait_for(timeout=30_000)
-    assert store.box(seed["id"])["x1"] == 25.0  # alice's edit kept, not silently overwritten
+    assert store.boxes.get(seed["id"])["x1"] == 25.0  # alice's edit kept, not silently overwritten
     wait_until(lambda: any(b["id"] == seed["id"] and b["version"] == seed["version"] + 1
                            for b in ann2.ann.boxes), what="bob's page reloaded")
     screenshot(page2, "annotate_conflict")
@@ -173,9 +173,9 @@ def test_review_shows_the_run_and_accept_adds_a_human_box(ui, tab):
     fp = next(i for i, m in enumerate(review.items) if m["kind"] == "fp")
     review.gui["item"].value = review._label(fp, review.items[fp])
     wait_until(lambda: review.rv.selected == fp, what="item selected")
-    n = len(store.boxes(2, source="human"))
+    n = len(store.boxes.of_image(2, source="human"))
     page.get_by_role("button", name="Accept").click()
-    wait_until(lambda: len(store.boxes(2, source="human")) == n + 1, what="accepted box")
+    wait_until(lambda: len(store.boxes.of_image(2, source="human")) == n + 1, what="accepted box")
     review.focus()
     page.wait_for_timeout(800)
     screenshot(page, "review")
@@ -193,14 +193,14 @@ def test_stixel_mode_click_sets_a_stripe_row_and_shift_click_frees_it(ui, tab):
     ann.gui["mode"].value = "Stixels"
     wait_until(lambda: ann.gui["mode"].value == "Stixels", what="stixel mode")
     _click_pixel(ui, page, cid, 50, 300)  # stripe 2 (pixels 40..59)
-    rows = wait_until(lambda: store.stixels(1), what="stixel saved")
+    rows = wait_until(lambda: store.stixels.of_image(1), what="stixel saved")
     assert rows[2] is not None and abs(rows[2] - 300) <= 2
-    assert store.stixel_rows(1)[0]["author"] == "alice"
+    assert store.stixels.stripes(1)[0]["author"] == "alice"
     x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 50, 200))
     page.keyboard.down("Shift")
     page.mouse.click(x, y)
     page.keyboard.up("Shift")
-    wait_until(lambda: store.stixels(1)[2] is None, what="stripe marked free")
+    wait_until(lambda: store.stixels.of_image(1)[2] is None, what="stripe marked free")
     ann.gui["mode"].value = "Boxes"
 
 
@@ -225,20 +225,20 @@ def test_hotkeys_move_through_images_pick_a_class_and_undo(ui, tab):
     page.wait_for_timeout(500)
     moved = np.linalg.norm(np.asarray(ui.client(cid).camera.position, float) - cam0)
     assert moved < 1e-3, f"the image keys moved the camera by {moved:.3f}"
-    names = store.class_names()
+    names = store.classes.names()
     page.keyboard.press("3")
     wait_until(lambda: ann.gui["class"].value == names[2], what="3: third class")
-    n = len(store.boxes(2))
+    n = len(store.boxes.of_image(2))
     ann.gui["tool"].value = "Draw"
     _click_pixel(ui, page, cid, 30, 330)
     wait_until(lambda: ann.ann.first_corner is not None, what="first corner")
     _click_pixel(ui, page, cid, 90, 420)
-    new = wait_until(lambda: [b for b in store.boxes(2)][n:] or None, what="box drawn")
+    new = wait_until(lambda: [b for b in store.boxes.of_image(2)][n:] or None, what="box drawn")
     assert new[0]["class_name"] == names[2]
     page.keyboard.press("Control+z")
-    wait_until(lambda: len(store.boxes(2)) == n, what="Ctrl+Z undid the box")
+    wait_until(lambda: len(store.boxes.of_image(2)) == n, what="Ctrl+Z undid the box")
     page.keyboard.press("Control+y")
-    wait_until(lambda: len(store.boxes(2)) == n + 1, what="Ctrl+Y redid it")
+    wait_until(lambda: len(store.boxes.of_image(2)) == n + 1, what="Ctrl+Y redid it")
 
 
 def _patch(ui, page, cid, u, v):

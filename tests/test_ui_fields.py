@@ -22,7 +22,7 @@ def ui(tmp_path_factory):
     db = tmp_path_factory.mktemp("ui_fields") / "ui.db"
     s = Store.open(db)
     for i in range(12):
-        s.add_image(np.full((48, 64, 3), 10 * i, np.uint8), split="train", source="synthetic",
+        s.images.add(np.full((48, 64, 3), 10 * i, np.uint8), split="train", source="synthetic",
                     name=f"f{i}.png")
     s.close()
     r = RunningUI(db, live=False, ask_name=False)

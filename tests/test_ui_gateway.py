@@ -48,7 +48,7 @@ def _viser_version() -> str:
 
 
 def _jobs(ui) -> int:
-    return len(ui.ui.state.store.jobs())
+    return len(ui.ui.state.store.jobs.find())
 
 
 def test_a_websocket_without_the_token_is_refused_before_any_data(ui):

@@ -25,7 +25,7 @@ def ui(tmp_path_factory):
     s = Store.open(db)
     rng = np.random.default_rng(0)
     for _ in range(8):
-        s.add_image(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), split="val",
+        s.images.add(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), split="val",
                     source="synthetic")
     s.close()
     r = RunningUI(db, live=False, refresh_s=0.2)
@@ -56,9 +56,9 @@ def test_job_from_form_runs_with_visible_progress(ui, browser):
     jobs.forms["sleep"]["steps"].value = 25
     jobs.forms["sleep"]["step_s"].value = 0.12
     store = ui.ui.state.store
-    n_before = len(store.jobs())
+    n_before = len(store.jobs.find())
     page.get_by_role("button", name="Start job").click()
-    job = wait_until(lambda: len(store.jobs()) > n_before and store.jobs()[0], what="job queued")
+    job = wait_until(lambda: len(store.jobs.find()) > n_before and store.jobs.find()[0], what="job queued")
     assert job["kind"] == "sleep" and job["params"]["steps"] == 25
     seen: set[float] = set()
     deadline = time.monotonic() + 60
@@ -66,10 +66,10 @@ def test_job_from_form_runs_with_visible_progress(ui, browser):
         vals = _progress_values(page)
         if vals:
             seen.add(vals[0])
-        if store.job(job["id"])["state"] == "done":
+        if store.jobs.get(job["id"])["state"] == "done":
             break
         page.wait_for_timeout(150)
-    assert store.job(job["id"])["state"] == "done"
+    assert store.jobs.get(job["id"])["state"] == "done"
     wait_until(lambda: _progress_values(page) and _progress_values(page)[0] == 100.0,
                what="bar at 100%")
     partial = {v for v in seen if 0.0 < v < 100.0}
@@ -82,15 +82,15 @@ def test_cancel_and_retry_from_the_page(ui, browser):
     page, cid, cs = ui.connect(browser, name="carol")
     page.get_by_role("tab", name="Jobs").click()
     store = ui.ui.state.store
-    jid = store.enqueue_job("sleep", {"steps": 200, "step_s": 0.05})
-    wait_until(lambda: store.job(jid)["state"] == "running", what="long job running")
+    jid = store.jobs.enqueue("sleep", {"steps": 200, "step_s": 0.05})
+    wait_until(lambda: store.jobs.get(jid)["state"] == "running", what="long job running")
     jobs = cs.pages["jobs"]
     wait_until(lambda: jobs.rows[0].job_id == jid, what="row shows the job")
     page.get_by_role("button", name="Cancel").first.click()
-    wait_until(lambda: store.job(jid)["state"] == "cancelled", what="job cancelled")
+    wait_until(lambda: store.jobs.get(jid)["state"] == "cancelled", what="job cancelled")
     page.get_by_role("button", name="Retry").first.click()
-    wait_until(lambda: store.job(jid)["state"] in ("queued", "running"), what="job retried")
-    store.cancel_job(jid)
+    wait_until(lambda: store.jobs.get(jid)["state"] in ("queued", "running"), what="job retried")
+    store.jobs.cancel(jid)
 
 
 def test_a_bad_form_value_becomes_a_notification_not_a_crash(ui, browser):
@@ -98,11 +98,11 @@ def test_a_bad_form_value_becomes_a_notification_not_a_crash(ui, browser):
     page.get_by_role("tab", name="Jobs").click()
     jobs = cs.pages["jobs"]
     store = ui.ui.state.store
-    n = len(store.jobs(limit=1000))
+    n = len(store.jobs.find(limit=1000))
     jobs.extra.value = "{not json"
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("extra params are not JSON").first.wait_for(timeout=20_000)
-    assert len(store.jobs(limit=1000)) == n  # nothing queued
+    assert len(store.jobs.find(limit=1000)) == n  # nothing queued
     jobs.extra.value = ""
 
 
@@ -145,7 +145,7 @@ def test_a_refused_value_is_a_notification_naming_the_field_and_nothing_is_queue
     page.get_by_role("tab", name="Jobs").click()
     jobs = cs.pages["jobs"]
     store = ui.ui.state.store
-    n = len(store.jobs(limit=1000))
+    n = len(store.jobs.find(limit=1000))
     _show_form(page, jobs, "finetune")
     jobs.extra.value = '{"epochs": -3}'
     page.get_by_role("button", name="Start job").click()
@@ -159,7 +159,7 @@ def test_a_refused_value_is_a_notification_naming_the_field_and_nothing_is_queue
     jobs.extra.value = '{"epoch": 3}'
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("finetune: unknown field 'epoch'").first.wait_for(timeout=20_000)
-    assert len(store.jobs(limit=1000)) == n  # nothing queued
+    assert len(store.jobs.find(limit=1000)) == n  # nothing queued
     jobs.extra.value = ""
     screenshot(page, "jobs_refused")
 
@@ -171,7 +171,7 @@ def test_an_export_from_the_ui_writes_only_under_the_store_folder(ui, browser, t
     page.get_by_role("tab", name="Jobs").click()
     jobs = cs.pages["jobs"]
     store = ui.ui.state.store
-    n = len(store.jobs(limit=1000))
+    n = len(store.jobs.find(limit=1000))
     _show_form(page, jobs, "export")
     form = jobs.forms["export"]
     form["format"].value = "coco"
@@ -180,12 +180,12 @@ def test_an_export_from_the_ui_writes_only_under_the_store_folder(ui, browser, t
     page.get_by_role("button", name="Start job").click()
     page.get_by_text("outside the folders this server may write into").first.wait_for(
         timeout=20_000)
-    assert len(store.jobs(limit=1000)) == n and not outside.exists()
+    assert len(store.jobs.find(limit=1000)) == n and not outside.exists()
     inside = ui.ui.state.write_roots[0] / "exports" / "coco"
     form["out_dir"].value = str(inside)
     page.get_by_role("button", name="Start job").click()
-    wait_until(lambda: len(store.jobs(limit=1000)) == n + 1, what="export queued")
-    job = store.jobs(limit=1)[0]
+    wait_until(lambda: len(store.jobs.find(limit=1000)) == n + 1, what="export queued")
+    job = store.jobs.find(limit=1)[0]
     assert job["kind"] == "export" and job["params"]["out_dir"] == str(inside)
 
 
@@ -199,12 +199,12 @@ def _tiny_detector(store) -> int:
     from inference.detection.checkpoint import save_checkpoint
 
     torch.set_num_threads(1)
-    names = store.class_names()
+    names = store.classes.names()
     config = {"arch": "context", "backbone": "mobilenet_v3", "num_classes": len(names) + 1,
               "min_size": 160, "max_size": 200, "box_score_thresh": 0.0}
     path = save_checkpoint(Path(store.media_dir) / "models" / "tiny.pt", build_detector(**config),
                            classes=names, config=config)
-    return store.add_model("detector", "context", "mobilenet_v3", names, str(path), name="tiny")
+    return store.models.add("detector", "context", "mobilenet_v3", names, str(path), name="tiny")
 
 
 def test_detect_job_from_the_form_and_its_run_opens_in_review(ui, browser):
@@ -219,10 +219,10 @@ def test_detect_job_from_the_form_and_its_run_opens_in_review(ui, browser):
     jobs.forms["detect"]["score_thresh"].value = 0.0
     jobs.extra.value = '{"batch_size": 1, "threads": 1}'
     page.get_by_role("button", name="Start job").click()
-    job = wait_until(lambda: store.jobs()[0]["kind"] == "detect" and store.jobs()[0],
+    job = wait_until(lambda: store.jobs.find()[0]["kind"] == "detect" and store.jobs.find()[0],
                      what="detect job queued")
-    done = wait_until(lambda: store.job(job["id"])["state"] in ("done", "failed") and
-                      store.job(job["id"]), timeout=150, what="detect job finished")
+    done = wait_until(lambda: store.jobs.get(job["id"])["state"] in ("done", "failed") and
+                      store.jobs.get(job["id"]), timeout=150, what="detect job finished")
     assert done["state"] == "done", done.get("error")
     seen = jobs.seen_progress.get(job["id"], [])
     assert any(0.0 < p < 1.0 for p in seen), f"progress never moved: {seen}"

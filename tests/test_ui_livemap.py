@@ -60,12 +60,12 @@ def test_robot_runs_and_pause_stops_it(ui, browser):
     wait_until(lambda: live.updates > n + 3, what="playing again")
     # The closed loop: the current camera frame goes to the dataset, flagged for annotation.
     store = ui.ui.state.store
-    before = store.count_images()
+    before = store.images.count()
     page.get_by_role("button", name="Send frame to dataset").click(no_wait_after=True)
-    sent = wait_until(lambda: store.count_images() == before + 1 and store.list_images()[-1]["flagged"]
-                      and store.list_images()[-1], what="frame sent to the dataset, flagged")
+    sent = wait_until(lambda: store.images.count() == before + 1 and store.images.find()[-1]["flagged"]
+                      and store.images.find()[-1], what="frame sent to the dataset, flagged")
     assert sent["depth_file"] and sent["pose"] is not None and sent["source"] == "synthetic"
-    assert store.count_images(needs_review=True) >= 1
+    assert store.images.count(needs_review=True) >= 1
 
 
 def test_coloured_path_renders_in_the_canvas(ui, browser, tmp_path):

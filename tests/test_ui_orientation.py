@@ -35,10 +35,10 @@ def _make_store(path) -> None:
     img[H // 2 :] = (0, 0, 255)
     depth = np.zeros((H, W), np.uint16)
     depth[: H // 2] = 800  # top: 0.8 m; bottom: no return (drawn black by the overlay)
-    s.add_image(img, split="train", source="synthetic", depth=depth, name="red_over_blue.png")
-    s.add_class("probe", colour="#00ff00")
-    s.add_box(1, "probe", *BOX, author="seed")
-    s.set_stixel(1, STIXEL_STRIPE, STIXEL_ROW, expected_version=0, author="seed", stripe_width=20)
+    s.images.add(img, split="train", source="synthetic", depth=depth, name="red_over_blue.png")
+    s.classes.add("probe", colour="#00ff00")
+    s.boxes.add(1, "probe", *BOX, author="seed")
+    s.stixels.set_stripe(1, STIXEL_STRIPE, STIXEL_ROW, expected_version=0, author="seed", stripe_width=20)
     s.close()
 
 
@@ -156,20 +156,20 @@ def test_a_box_dragged_over_red_is_stored_in_the_red_half(ui, tab):
     rx1, ry1, rx2, ry2 = extent(largest(red(img)))
     a = (rx1 + 0.15 * (rx2 - rx1), ry1 + 0.15 * (ry2 - ry1))
     b = (rx1 + 0.85 * (rx2 - rx1), ry1 + 0.85 * (ry2 - ry1))
-    before = {bx["id"] for bx in store.boxes(1)}
+    before = {bx["id"] for bx in store.boxes.of_image(1)}
     page.mouse.move(*a)
     page.mouse.down()
     for k in range(1, 11):
         page.mouse.move(a[0] + (b[0] - a[0]) * k / 10, a[1] + (b[1] - a[1]) * k / 10)
         page.wait_for_timeout(30)
     page.mouse.up()
-    new = wait_until(lambda: [bx for bx in store.boxes(1) if bx["id"] not in before],
+    new = wait_until(lambda: [bx for bx in store.boxes.of_image(1) if bx["id"] not in before],
                      what="dragged box stored")
     box = new[0]
     assert box["y2"] <= H / 2 + 2, f"a box dragged over red was stored at {box}"
     assert box["y2"] - box["y1"] > 0.5 * H / 2, box
     for bx in new:
-        store.delete_box(bx["id"], bx["version"])
+        store.boxes.delete(bx["id"], bx["version"])
     ann.reload()
 
 
@@ -202,11 +202,11 @@ def test_stixel_marks_sit_where_they_are_stored_and_clicks_land_there(ui, tab):
         def clicked_row():
             # any stripe but the one stored before: which stripe 45 px in from the picture's
             # left edge falls in depends on how large the page draws the picture
-            r = store.stixels(1)
+            r = store.stixels.of_image(1)
             return r if any(v is not None for i, v in enumerate(r) if i != STIXEL_STRIPE) else None
 
         page.mouse.click(bx1 + 45, by1 + 0.5 * (by2 - by1))
-        rows = wait_until(clicked_row, what=f"a stixel row set by the click (rows {store.stixels(1)})")
+        rows = wait_until(clicked_row, what=f"a stixel row set by the click (rows {store.stixels.of_image(1)})")
         set_rows = [r for i, r in enumerate(rows) if r is not None and i != STIXEL_STRIPE]
         assert set_rows and all(r > H / 2 for r in set_rows), rows
     finally:

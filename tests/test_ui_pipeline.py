@@ -102,19 +102,19 @@ def test_pipeline_switches_to_the_active_model(store):
     from inference.detection.checkpoint import save_checkpoint
 
     torch.set_num_threads(1)
-    names = store.class_names()
+    names = store.classes.names()
     config = {"arch": "context", "backbone": "mobilenet_v3", "num_classes": len(names) + 1,
               "min_size": 240, "max_size": 320, "box_score_thresh": 0.0}
     model = build_detector(**config)
     ckpt = save_checkpoint(Path(store.media_dir) / "models" / "t.pt", model, classes=names,
                            config=config)
-    detect = ModelDetections(active=lambda: store.active_model("detector"),
+    detect = ModelDetections(active=lambda: store.models.active("detector"),
                              load=store_detector_loader(store), score_threshold=0.0,
                              check_every_s=0.0)
     drive = SimDrive(seed=1, fps=10.0, detect_stage=detect)
     assert drive.step().detection_source == GROUND_TRUTH
-    mid = store.add_model("detector", "context", "mobilenet_v3", names, str(ckpt), name="tiny")
-    store.activate_model(mid)
+    mid = store.models.add("detector", "context", "mobilenet_v3", names, str(ckpt), name="tiny")
+    store.models.activate(mid)
     res = drive.step()
     assert not res.errors, res.errors
     assert res.detection_source == "model tiny"
@@ -198,7 +198,7 @@ def _active_stixels(store):
     """The Live map's stixels stage on the store's active stixels model, checked every frame."""
     from app.pipeline import Stixels, store_stixel_loader
 
-    return Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store),
+    return Stixels(active=lambda: store.models.active("stixels"), load=store_stixel_loader(store),
                    check_every_s=0.0)
 
 
@@ -218,8 +218,8 @@ def test_pipeline_runs_the_active_stixel_model_with_its_depth(store):
     stage = _active_stixels(store)
     drive = SimDrive(seed=1, fps=10.0, stixel_stage=stage)
     assert drive.step().stixel_source == GROUND_TRUTH
-    mid = store.add_model("stixels", "stixelnet", None, [], str(path), name="deep")
-    store.activate_model(mid)
+    mid = store.models.add("stixels", "stixelnet", None, [], str(path), name="deep")
+    store.models.activate(mid)
     res = drive.step()
     assert not res.errors, res.errors
     assert res.stixel_source == "model deep" and len(res.stixel_rows) == 32
@@ -253,7 +253,7 @@ def test_a_floor_model_on_a_guessed_mount_or_a_broken_checkpoint_says_so(store, 
 
     net = _floor_model()
     path = _save_stixel_model(net, Path(store.media_dir) / "models" / "floor.pt")
-    store.activate_model(store.add_model("stixels", "stixelnet", None, [], str(path), name="floor"))
+    store.models.activate(store.models.add("stixels", "stixelnet", None, [], str(path), name="floor"))
     stage = _active_stixels(store)
     sim = SimDrive(seed=2, fps=10.0).frame()
     guessed = Frame(t=0.0, pose=(0.0, 0.0, 0.0), rgb=sim.rgb, depth=sim.depth, intrinsics=sim.intrinsics,
@@ -265,7 +265,7 @@ def test_a_floor_model_on_a_guessed_mount_or_a_broken_checkpoint_says_so(store, 
 
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"not a checkpoint")
-    store.activate_model(store.add_model("stixels", "stixelnet", None, [], str(bad), name="broken"))
+    store.models.activate(store.models.add("stixels", "stixelnet", None, [], str(bad), name="broken"))
     for _ in range(2):
         res = FramePipeline([("stixels", stage)])(sim)
         assert "could not be loaded" in res.errors["stixels"]

@@ -32,13 +32,13 @@ def test_same_class_preferred_and_each_truth_used_once():
 
 
 def test_run_statistics_on_a_store(store):
-    iid = store.add_image(np.zeros((240, 320, 3), np.uint8), split="val", source="synthetic")
-    names = store.class_names()
-    store.add_box(iid, names[0], 10, 10, 60, 60)
-    store.add_box(iid, names[1], 100, 100, 160, 160)
-    model = store.add_model("detector", "context", "mobilenet_v3", names, None)
-    run = store.add_run(model, "detect", name="t")
-    store.add_detections(run, iid, [
+    iid = store.images.add(np.zeros((240, 320, 3), np.uint8), split="val", source="synthetic")
+    names = store.classes.names()
+    store.boxes.add(iid, names[0], 10, 10, 60, 60)
+    store.boxes.add(iid, names[1], 100, 100, 160, 160)
+    model = store.models.add("detector", "context", "mobilenet_v3", names, None)
+    run = store.runs.add(model, "detect", name="t")
+    store.detections.add(run, iid, [
         {"class_name": names[0], "x1": 11, "y1": 10, "x2": 60, "y2": 61, "score": 0.9},
         {"class_name": names[2], "x1": 200, "y1": 10, "x2": 260, "y2": 60, "score": 0.4},
     ])

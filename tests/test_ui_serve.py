@@ -51,8 +51,8 @@ def test_serve_prints_url_answers_http_and_stops_its_worker(tmp_path):
 
     db = tmp_path / "s.db"
     s = Store.open(db)
-    s.add_image(np.zeros((48, 64, 3), np.uint8), split="train", source="synthetic")
-    job = s.enqueue_job("sleep", {"steps": 3, "step_s": 0.05})
+    s.images.add(np.zeros((48, 64, 3), np.uint8), split="train", source="synthetic")
+    job = s.jobs.enqueue("sleep", {"steps": 3, "step_s": 0.05})
     s.close()
     proc, url = _start(["--db", str(db), "serve", "--port", "8470", "--with-worker", "--no-live"])
     try:
@@ -65,9 +65,9 @@ def test_serve_prints_url_answers_http_and_stops_its_worker(tmp_path):
         assert refused.value.code == 401
         s = Store.open(db)
         deadline = time.monotonic() + 60
-        while s.job(job)["state"] != "done" and time.monotonic() < deadline:
+        while s.jobs.get(job)["state"] != "done" and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert s.job(job)["state"] == "done"  # the --with-worker subprocess ran it
+        assert s.jobs.get(job)["state"] == "done"  # the --with-worker subprocess ran it
         s.close()
         assert _workers_for(db), "no worker subprocess while serving"
     finally:
@@ -105,16 +105,16 @@ def test_demo_builds_its_store_then_reuses_it(tmp_path):
     from labeling.store import Store
 
     s = Store.open(db, create=False)
-    assert s.count_images() == 4
-    assert s.load_depth(s.list_images()[0]["id"]) is not None
-    ft = s.jobs(kind="finetune")
+    assert s.images.count() == 4
+    assert s.images.load_depth(s.images.find()[0]["id"]) is not None
+    ft = s.jobs.find(kind="finetune")
     assert len(ft) == 1 and ft[0]["state"] == "queued"
     s.close()
     assert (db.parent / "world" / "map.yaml").is_file()
     again = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "using the demo store" in again.stdout
     s = Store.open(db, create=False)
-    assert len(s.jobs(kind="finetune")) == 1  # not queued twice
+    assert len(s.jobs.find(kind="finetune")) == 1  # not queued twice
     s.close()
 
 

@@ -23,15 +23,15 @@ def _make_store(path) -> None:
     s = Store.open(path)
     for i in range(2):
         img = np.full((480, 640, 3), 90 + 60 * i, np.uint8)
-        s.add_image(img, split="val", source="synthetic", name=f"f{i}.png")
-    n = s.class_names()
-    s.add_box(1, n[0], *GT_A, author="seed")
-    s.add_box(1, n[1], *GT_B, author="seed")
-    s.add_box(2, n[0], 20, 30, 120, 140, author="seed")
-    s.add_box(2, n[1], 300, 200, 400, 300, author="seed")
-    model = s.add_model("detector", "context", "mobilenet_v3", n, None, name="m")
-    run = s.add_run(model, "detect", name="verdicts")
-    s.add_detections(run, 1, [
+        s.images.add(img, split="val", source="synthetic", name=f"f{i}.png")
+    n = s.classes.names()
+    s.boxes.add(1, n[0], *GT_A, author="seed")
+    s.boxes.add(1, n[1], *GT_B, author="seed")
+    s.boxes.add(2, n[0], 20, 30, 120, 140, author="seed")
+    s.boxes.add(2, n[1], 300, 200, 400, 300, author="seed")
+    model = s.models.add("detector", "context", "mobilenet_v3", n, None, name="m")
+    run = s.runs.add(model, "detect", name="verdicts")
+    s.detections.add(run, 1, [
         {"class_name": n[2], "x1": 102, "y1": 98, "x2": 201, "y2": 221, "score": 0.9},
         {"class_name": n[1], "x1": 301, "y1": 101, "x2": 399, "y2": 219, "score": 0.8},
         {"class_name": n[1], "x1": 305, "y1": 104, "x2": 402, "y2": 224, "score": 0.7},
@@ -71,7 +71,7 @@ def _select(review, kind: str, class_name: str | None = None) -> dict:
 
 
 def _human(store, image_id: int = 1) -> list[dict]:
-    return store.boxes(image_id, source="human")
+    return store.boxes.of_image(image_id, source="human")
 
 
 def _open_review(page, cs):
@@ -85,7 +85,7 @@ def _open_review(page, cs):
 def test_correct_class_updates_the_matched_box_and_every_view(ui, tabs):
     (page, _, cs), (page2, _, cs2) = tabs
     store = ui.ui.state.store
-    n = store.class_names()
+    n = store.classes.names()
     review, review2 = _open_review(page, cs), _open_review(page2, cs2)
     page.get_by_text("Metrics").first.click()
     page2.get_by_text("Metrics").first.click()
@@ -120,12 +120,12 @@ def test_accept_on_a_duplicate_adds_nothing(ui, tabs):
     store = ui.ui.state.store
     review = cs.pages["review"]
     n = len(_human(store))
-    dup = _select(review, "fp", store.class_names()[1])
+    dup = _select(review, "fp", store.classes.names()[1])
     assert dup["det"]["x1"] == 305  # the duplicate on GT_B, not the real miss
     page.get_by_role("button", name="Accept").click()
     page.get_by_text("Already labelled").first.wait_for(timeout=30_000)
     assert len(_human(store)) == n
-    assert store.detections(review.rv.run_id, 1)[2]["review"] == "accepted"
+    assert store.detections.of_run(review.rv.run_id, 1)[2]["review"] == "accepted"
 
 
 def test_accept_on_a_real_miss_adds_one_box(ui, tabs):
@@ -133,7 +133,7 @@ def test_accept_on_a_real_miss_adds_one_box(ui, tabs):
     store = ui.ui.state.store
     review = cs.pages["review"]
     n = len(_human(store))
-    miss = _select(review, "fp", store.class_names()[3])
+    miss = _select(review, "fp", store.classes.names()[3])
     page.get_by_role("button", name="Accept").click()
     added = wait_until(lambda: (lambda h: h if len(h) == n + 1 else None)(_human(store)),
                        what="the miss added")
@@ -148,8 +148,8 @@ def test_a_new_run_reaches_the_list_without_reload(ui, tabs):
     (page, _, cs), _ = tabs
     store = ui.ui.state.store
     review = cs.pages["review"]
-    model = store.models()[0]["id"]
-    run = store.add_run(model, "detect", name="fresh run")
+    model = store.models.find()[0]["id"]
+    run = store.runs.add(model, "detect", name="fresh run")
     wait_until(lambda: any(o.startswith(f"{run}:") for o in review.gui["run"].options),
                timeout=30, what="the new run in the list")
     page.get_by_label("Run").first.click()  # open the dropdown as a user would
@@ -178,13 +178,13 @@ def test_another_operators_move_and_delete_reach_an_open_page(ui, tabs):
     gone = next(b for b in ann1.ann.boxes if b["x1"] == 300)
     ann1.select(gone["id"])
     page.get_by_role("button", name="Delete box").click()
-    wait_until(lambda: all(b["id"] != gone["id"] for b in store.boxes(2)), what="deleted")
+    wait_until(lambda: all(b["id"] != gone["id"] for b in store.boxes.of_image(2)), what="deleted")
     # what bob sees: one box listed, the deleted one gone from his page (no ghost)
     page2.get_by_text("1 boxes").first.wait_for(timeout=30_000)
     assert [b["id"] for b in ann2.ann.boxes] == [moved["id"]]
     assert f"{gone['id']}:" not in " ".join(ann2.gui["box_list"].options)
     # and bob's next edit of the moved box goes through: his page holds its new version
     ann2.change_box(moved["id"], y2=150.0)
-    assert store.box(moved["id"])["y2"] == 150.0
+    assert store.boxes.get(moved["id"])["y2"] == 150.0
     wait_until(lambda: any(b["id"] == moved["id"] and b["y2"] == 150.0 for b in ann1.ann.boxes),
                timeout=15, what="bob's edit on alice's page")

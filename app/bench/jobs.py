@@ -30,11 +30,11 @@ def _ours(store, n: int, with_requeue: bool) -> float:
     t0 = time.perf_counter()
     for _ in range(n):
         if with_requeue:
-            store.requeue_expired()
-        job = store.claim_job(wid, lease_s=30.0)
+            store.jobs.requeue_expired()
+        job = store.jobs.claim(wid, lease_s=30.0)
         if job is None:
             raise RuntimeError("the queue ran dry before the benchmark finished")
-        store.finish_job(job["id"], wid, {"ok": True})
+        store.jobs.finish(job["id"], wid, {"ok": True})
     return n / (time.perf_counter() - t0)
 
 
@@ -55,7 +55,7 @@ def _worker_end_to_end(tmp: Path, n: int) -> float:
     db = tmp / "worker.db"
     with Store.open(db) as store:
         for _ in range(n):
-            store.enqueue_job("count", {"n": 1})
+            store.jobs.enqueue("count", {"n": 1})
     worker = Worker(db, worker_id="bench-worker", poll_s=0.01, kinds=["count"])
     worker.load_kinds()  # module imports are start-up cost, not per-job cost
     t0 = time.perf_counter()
@@ -78,7 +78,7 @@ def run(full: bool = False) -> dict:
         store = Store.open(db_path)
         t0 = time.perf_counter()
         for i in range(2 * m):  # jobs 1..m for the queue under test, m+1..2m for the bare loop
-            store.enqueue_job("count", {"n": i})
+            store.jobs.enqueue("count", {"n": i})
         enqueue_per_s = 2 * m / (time.perf_counter() - t0)
         ids = [j["id"] for j in store._jobs_read("SELECT id FROM jobs ORDER BY id")]
         bare_ids = ids[m:]
@@ -90,7 +90,7 @@ def run(full: bool = False) -> dict:
             ours_r.append(_ours(store, half, with_requeue=False))
             bare_r.append(_bare(bare_conn, bare_ids[b * per_block:(b + 1) * per_block]))
             loop_r.append(_ours(store, per_block - half, with_requeue=True))
-        left = store.job_counts()["queued"]
+        left = store.jobs.counts()["queued"]
         bare_conn.close()
         store.close()
         worker_per_s = _worker_end_to_end(Path(tmp), 100 if full else 20)

@@ -111,14 +111,14 @@ def _annotate_next(server, client, n_images: int) -> float:
     tmp = Path(tempfile.mkdtemp(prefix="bench-livemap-"))
     s = Store.open(tmp / "bench.db")
     rng = np.random.default_rng(1)
-    names = s.class_names()
+    names = s.classes.names()
     for i in range(n_images):
         img = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
         img = np.ascontiguousarray(np.repeat(np.repeat(img[::8, ::8], 8, 0), 8, 1))
-        iid = s.add_image(img, split="train", source="synthetic", name=f"f{i}")
+        iid = s.images.add(img, split="train", source="synthetic", name=f"f{i}")
         for b in range(6):
             x, y = 20 + 90 * b, 40 + 50 * b
-            s.add_box(iid, names[b % len(names)], x, y, x + 80, y + 120)
+            s.boxes.add(iid, names[b % len(names)], x, y, x + 80, y + 120)
     s.close()
     app = AppState(stores=StoreHub(tmp / "bench.db"))
     cs = ClientState(client_id=client.client_id)

@@ -32,8 +32,8 @@ def _build(store: Store, n_images: int, seed: int = 0) -> None:
     rows = [{"sha256": hashlib.sha256(f"img{k}".encode()).hexdigest(), "file": placeholder,
              "width": 640, "height": 480, "split": str(splits[k]), "name": f"{k:06d}.png"}
             for k in range(n_images)]
-    ids = store.add_image_rows(rows)
-    cids = [c["id"] for c in store.classes()]
+    ids = store.images.add_rows(rows)
+    cids = [c["id"] for c in store.classes.all()]
     # Class frequencies from common to rare (the last class appears on ~0.2 % of images).
     p = np.array([30, 20, 15, 12, 10, 8, 4.8, 0.2])
     p /= p.sum()
@@ -49,9 +49,9 @@ def _build(store: Store, n_images: int, seed: int = 0) -> None:
     boxes += [{"image_id": int(i), "class_id": cids[0], "x1": 1.0, "y1": 1.0, "x2": 20.0,
                "y2": 20.0, "source": "model:1", "score": 0.7}
               for i in np.asarray(ids)[r > 0.97]]
-    store.add_box_rows(boxes)
+    store.boxes.add_rows(boxes)
     for iid in rng.choice(ids, 20, replace=False):
-        store.set_flag(int(iid))
+        store.images.set_flag(int(iid))
 
 
 def _naive(store: Store, ref: int, forward: bool, f: dict) -> object:
@@ -71,7 +71,7 @@ def _naive(store: Store, ref: int, forward: bool, f: dict) -> object:
                      "AND b.review = 'unreviewed' AND b.source LIKE 'model:%'))")
     sql = (f"SELECT i.* FROM images i NOT INDEXED WHERE {' AND '.join(where)} "
            f"ORDER BY i.id {order} LIMIT 1")
-    return store._row(sql, params)
+    return store.core.row(sql, params)
 
 
 def _time(fn, refs: list[int]) -> tuple[float, float]:
@@ -93,7 +93,7 @@ def run(full: bool = False) -> dict:
         t0 = time.perf_counter()
         _build(store, n_images)
         build_s = time.perf_counter() - t0
-        names = store.class_names()
+        names = store.classes.names()
         filters = {
             "none": {},
             "split=val": {"split": "val"},
@@ -110,9 +110,9 @@ def run(full: bool = False) -> dict:
         ours, p95, base, counts = {}, {}, {}, {}
         for label, f in filters.items():
             ours[label], p95[label] = _time(
-                lambda ref, fwd, f=f: (store.next_image(ref, **f) if fwd
-                                       else store.prev_image(ref, **f)), refs)
-            counts[label], _ = _time(lambda ref, fwd, f=f: store.count_images(**f),
+                lambda ref, fwd, f=f: (store.images.next(ref, **f) if fwd
+                                       else store.images.prev(ref, **f)), refs)
+            counts[label], _ = _time(lambda ref, fwd, f=f: store.images.count(**f),
                                      refs[:15])
             base[label], _ = _time(lambda ref, fwd, f=f: _naive(store, ref, fwd, f),
                                    refs[: max(20, calls // 5)])

@@ -54,7 +54,7 @@ def register(cli: click.Group) -> None:
             verb = "opened existing" if existed else "created"
             click.echo(f"{verb} store {store.path} (schema version {store.schema_version})")
             click.echo(f"media folder {store.media_dir}")
-            click.echo(f"classes: {', '.join(store.class_names())}")
+            click.echo(f"classes: {', '.join(store.classes.names())}")
         finally:
             store.close()
 

@@ -70,7 +70,7 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
     n_boxes = sum(len(i.boxes) for i in records.images)
     store = ctx.open_store()
     try:
-        near = _near_names(records, store.class_names(), mapping)
+        near = _near_names(records, store.classes.names(), mapping)
         if near:
             from labeling.formats import rename_classes
 
@@ -80,7 +80,7 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
         if not add_classes:
             from labeling.formats import drop_unused_classes
 
-            drop_unused_classes(records, store.class_names())
+            drop_unused_classes(records, store.classes.names())
         with progress_bar(total=len(records.images), desc="storing", unit="img", leave=False,
                           disable=as_json) as bar:
 

@@ -174,7 +174,7 @@ def register(cli: click.Group) -> None:
         store = ctx.open_store(create=False)
         click.echo(f"{'':2}{'id':>4}  {'task':<9}{'arch':<10}{'backbone':<14}{'val mAP50':>10}"
                    f"{'test mAP50':>11}  name")
-        for m in store.models(task):
+        for m in store.models.find(task):
             met = m.get("metrics") or {}
 
             def fmt(v):
@@ -191,7 +191,7 @@ def register(cli: click.Group) -> None:
     def model_show(ctx: CliContext, model_id: int) -> None:
         """One model's row (classes, config, metrics) as JSON."""
         store = ctx.open_store(create=False)
-        row = dict(store.model(model_id))
+        row = dict(store.models.get(model_id))
         met = dict(row.get("metrics") or {})
         for ev in (met.get("eval") or {}).values():
             ev.pop("pr_curve", None)
@@ -206,8 +206,8 @@ def register(cli: click.Group) -> None:
     def model_activate(ctx: CliContext, model_id: int) -> None:
         """Make a model the one its task uses by default."""
         store = ctx.open_store(create=False)
-        store.activate_model(model_id)
-        row = store.model(model_id)
+        store.models.activate(model_id)
+        row = store.models.get(model_id)
         click.echo(f"model {model_id} is now the active {row['task']} model")
 
     @model.command("export")
@@ -219,7 +219,7 @@ def register(cli: click.Group) -> None:
         from inference.detection.service import checkpoint_path
 
         store = ctx.open_store(create=False)
-        src = checkpoint_path(store, store.model(model_id))
+        src = checkpoint_path(store, store.models.get(model_id))
         if not src.is_file():
             raise click.ClickException(f"model {model_id}: checkpoint file {src} is missing")
         dest.parent.mkdir(parents=True, exist_ok=True)
@@ -261,7 +261,7 @@ def register(cli: click.Group) -> None:
                             parallel) -> None:
         """Baseline vs context Faster R-CNN on the synthetic benchmark, same budget, by occlusion."""
         store = ctx.open_store(create=True)
-        if store.count_images() == 0:
+        if store.images.count() == 0:
             from maps.sim.dataset import generate_dataset
 
             with fraction_bar("generate") as (progress, _log):

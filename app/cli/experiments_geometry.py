@@ -91,7 +91,7 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
     store = ctx.open_store()
     try:
         ensure_synthetic(store, images, seed)
-        n = len(store.image_ids(source="synthetic"))
+        n = len(store.images.ids(source="synthetic"))
         with fraction_bar(f"re-rendering {n} frames for ground truth") as (progress, _log):
             recs, n_images, skipped, mismatched = collect_records(store, dset, progress, oracle)
     finally:

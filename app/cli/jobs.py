@@ -64,12 +64,12 @@ def _follow(store: Any, job_id: int, poll_s: float = 0.2) -> None:
     """Show a job's progress bar and new log lines until it ends; failure -> exit code 1."""
     from app.cli.progress import bar as progress_bar
 
-    job = store.job(job_id)
+    job = store.jobs.get(job_id)
     shown = 0
     with progress_bar(total=100, desc=f"job {job_id} {job['kind']}", unit="%", percent=True,
                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}{postfix}") as bar:
         while True:
-            job = store.job(job_id)
+            job = store.jobs.get(job_id)
             log = job.get("log") or ""
             if len(log) > shown:
                 for line in log[shown:].splitlines():
@@ -145,7 +145,7 @@ def register(cli: click.Group) -> None:
             if follow_id is not None:
                 _follow(store, follow_id)
                 return
-            rows = store.jobs(state=state, kind=kind, limit=limit, log_chars=1)
+            rows = store.jobs.find(state=state, kind=kind, limit=limit, log_chars=1)
             if as_json:
                 for r in rows:
                     r.pop("log", None)
@@ -159,7 +159,7 @@ def register(cli: click.Group) -> None:
                      for r in rows]
             click.echo(_table(table, ["id", "kind", "state", "progress", "attempts", "age",
                                       "message"]) if table else "no jobs")
-            counts = store.job_counts()
+            counts = store.jobs.counts()
             click.echo(", ".join(f"{k} {v}" for k, v in counts.items()), err=True)
         finally:
             store.close()
@@ -215,7 +215,7 @@ def register(cli: click.Group) -> None:
         """Everything about one job, its log included."""
         store = ctx.open_store(create=False)
         try:
-            job = store.job(job_id)
+            job = store.jobs.get(job_id)
         finally:
             store.close()
         if as_json:
@@ -241,7 +241,7 @@ def register(cli: click.Group) -> None:
         """Cancel a queued job now, or a running one: its worker stops it within seconds."""
         store = ctx.open_store(create=False)
         try:
-            state = store.cancel_job(job_id)
+            state = store.jobs.cancel(job_id)
         finally:
             store.close()
         click.echo(f"job {job_id}: " + ("cancelled" if state == "cancelled" else
@@ -254,7 +254,7 @@ def register(cli: click.Group) -> None:
         """Queue a failed or cancelled job again, with a fresh attempt budget."""
         store = ctx.open_store(create=False)
         try:
-            store.retry_job(job_id)
+            store.jobs.retry(job_id)
         finally:
             store.close()
         click.echo(f"job {job_id}: queued again")

@@ -266,7 +266,7 @@ def register(cli: click.Group) -> None:
 
                 net.config = replace(net.config, threshold=net.config.threshold if threshold is None else threshold,
                                      readout=readout or net.config.readout)
-            ids = store.stixel_image_ids(source=source, split=split)
+            ids = store.stixels.image_ids(source=source, split=split)
             if not ids:
                 raise click.ClickException(f"no images in split '{split}' have stixel labels from '{source}'")
             if offset is not None and net.config.depth_input != "floor_ratio":
@@ -404,7 +404,7 @@ def stixels_experiment(ctx: CliContext, images: int, seed: int, iterations: int,
             res = run_stixel_training(store, params, wd, progress, log)
         row, net = stixel_model_for(store, res["model_id"])
         ck_best = safe_load(checkpoint_path(store, row), "StixelNet checkpoint")
-        ids = store.stixel_image_ids(source="human", split="test")
+        ids = store.stixels.image_ids(source="human", split="test")
         data = load_stixel_data(store, ids, net.config, "human")
         m = evaluate_model(net, data)
         other = "bin" if net.config.readout == "pl" else "pl"

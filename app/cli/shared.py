@@ -32,7 +32,7 @@ EXPERIMENT_HELP = "Reference experiments (one command each)."
 def ensure_synthetic(store: Any, images: int, seed: int) -> int:
     """Generate the synthetic benchmark into a store without synthetic frames; reuse it when
     already there (an interrupted experiment resumes on the same data)."""
-    have = len(store.image_ids(source="synthetic"))
+    have = len(store.images.ids(source="synthetic"))
     if have:
         click.echo(f"reusing {have} synthetic images already in {store.path}", err=True)
         return have

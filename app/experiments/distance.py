@@ -266,11 +266,11 @@ def scored_frames(store: Any, progress: Callable[[float, str], None] | None = No
     from inference.intrinsics_io import from_store
 
     cache: dict[int, tuple] = {}
-    ids = store.image_ids(source="synthetic")
+    ids = store.images.ids(source="synthetic")
     for n_done, iid in enumerate(ids):
         if progress is not None:
             progress((n_done + 1) / len(ids), f"image {iid}")
-        img = store.image(iid)
+        img = store.images.get(iid)
         meta = img.get("meta") or {}
         objs = [o for o in meta.get("objects", []) if o.get("visible_px", 0) >= MIN_VISIBLE_PX]
         if not objs or meta.get("world_seed") is None:
@@ -283,7 +283,7 @@ def scored_frames(store: Any, progress: Callable[[float, str], None] | None = No
         boxes[:, 2:] += 1  # the sim's boxes are inclusive pixel bounds
         yield ScoredFrame(iid, objs, frame, cache[int(meta["world_seed"])][0].world, from_store(img["intrinsics"]),
                           camera_mount_for(img), _image_pose(img),
-                          to_metres(store.load_depth(iid), scale=float(img["depth_scale"] or 1000.0)), boxes)
+                          to_metres(store.images.load_depth(iid), scale=float(img["depth_scale"] or 1000.0)), boxes)
 
 
 def collect_records(store: Any, settings: DistanceSettings,
@@ -321,7 +321,7 @@ def collect_records(store: Any, settings: DistanceSettings,
                          "sq_m2": float(np.sum((est_xy[j] - gt[0]) ** 2)) if ok else None,
                          "reason": None if ok else str(res.reason[j]),
                          "box": [int(x) for x in o["box"]], "oracle": orc})
-    return recs, len(store.image_ids(source="synthetic")), skipped, mismatched
+    return recs, len(store.images.ids(source="synthetic")), skipped, mismatched
 
 
 # seed 002's rule for a correct position (section VI.C): squared error below 0.1 m^2 (its

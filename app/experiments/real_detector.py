@@ -76,7 +76,7 @@ def run_arm(work: Path, arm: str, data: Path, budget_minutes: float, *,
     load_after = load_average()
     store = Store.open(db, create=False)
     try:
-        row = store.models("detector")[-1]
+        row = store.models.find("detector")[-1]
         metrics = service.evaluate(store, row["id"], split="test", threads=threads)
         met = row.get("metrics") or {}
     finally:

@@ -131,7 +131,7 @@ class JobContext:
         connection this thread owns). Returns whether a cancel was requested."""
         progress, message, log = self.take_pending()
         try:
-            cancel = queue.heartbeat_job(
+            cancel = queue.jobs.heartbeat(
                 self.job_id, self.worker_id, progress=progress, message=message, log=log,
                 lease_s=lease_s,
             )

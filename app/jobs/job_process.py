@@ -129,7 +129,7 @@ def run_job(
     t0 = time.monotonic()
     store = open_store(db, create=False)
     try:
-        job = store.job(job_id)
+        job = store.jobs.get(job_id)
         if job["state"] != "running" or job["worker_id"] != worker_id:
             return EXIT_NOT_OURS
         work_dir = job_work_dir(store, job_id)

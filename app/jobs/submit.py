@@ -48,4 +48,4 @@ def submit_job(store: Any, kind: str, params: dict | None = None, *, max_attempt
     cleaned = validate_params(kind, params)
     if write_roots is not None:
         check_write_paths(kind, cleaned, write_roots)
-    return int(store.enqueue_job(kind, cleaned, max_attempts=max_attempts, priority=priority))
+    return int(store.jobs.enqueue(kind, cleaned, max_attempts=max_attempts, priority=priority))

@@ -118,22 +118,22 @@ def _settle(
             ctx.flush(store, lease_s)  # the last progress/log values, always written
         if what == "done":
             try:
-                store.finish_job(job_id, worker_id, result)
+                store.jobs.finish(job_id, worker_id, result)
             except JobLeaseLost:
                 raise
             except StoreError as e:  # a result JSON cannot hold: the same every time
-                state = store.fail_job(job_id, worker_id, _error_line(e), retry=False)
+                state = store.jobs.fail(job_id, worker_id, _error_line(e), retry=False)
                 what = f"failed ({e}); now {state}"
             else:
                 if ctx is not None:
                     prune_finished_job(ctx.work_dir, ctx.params)  # keeps best.pt, last.pt
         elif what == "cancelled":
-            store.mark_job_cancelled(job_id, worker_id, outcome[1] or "cancelled")
+            store.jobs.mark_cancelled(job_id, worker_id, outcome[1] or "cancelled")
         elif what == "release":
-            store.release_job(job_id, worker_id, outcome[1])
+            store.jobs.release(job_id, worker_id, outcome[1])
         else:
             error, retry = outcome[1]
-            state = store.fail_job(job_id, worker_id, error, retry=retry)
+            state = store.jobs.fail(job_id, worker_id, error, retry=retry)
             what = f"failed ({error}); now {state}"
     except JobLeaseLost as e:
         log.info("worker %s: job %d is no longer this worker's; nothing recorded (%s)",
@@ -308,9 +308,9 @@ class Worker:
         if self._stop.is_set() or self._slots[0] is not None:
             return None
         store = self.store
-        store.requeue_expired()
+        store.jobs.requeue_expired()
         wid = self._slot_id(0)
-        job = store.claim_job(wid, lease_s=self.lease_s, kinds=self.kinds)
+        job = store.jobs.claim(wid, lease_s=self.lease_s, kinds=self.kinds)
         if job is None:
             return None
         self._start(0, wid, job)
@@ -324,7 +324,7 @@ class Worker:
         return int(job["id"])
 
     def _idle(self) -> bool:
-        counts = self.store.job_counts()
+        counts = self.store.jobs.counts()
         return counts["queued"] == 0 and counts["running"] == 0
 
     def _slot_id(self, index: int) -> str:
@@ -336,7 +336,7 @@ class Worker:
         if not free or self._stop.is_set():
             return False
         store = self.store
-        n = store.requeue_expired()
+        n = store.jobs.requeue_expired()
         if n:
             log.info("worker %s: re-queued/failed %d job(s) whose lease expired", self.worker_id, n)
         claimed = False
@@ -344,7 +344,7 @@ class Worker:
             if self._stop.is_set():
                 break
             wid = self._slot_id(i)
-            job = store.claim_job(wid, lease_s=self.lease_s, kinds=self.kinds)
+            job = store.jobs.claim(wid, lease_s=self.lease_s, kinds=self.kinds)
             if job is None:
                 break
             claimed = True
@@ -404,7 +404,7 @@ class Worker:
         live = [s for s in self._slots if s is not None]
         watched = {int(s.job["id"]): s for s in live if s.reason is None}
         if watched:
-            states = self.store.job_states(watched)
+            states = self.store.jobs.states(watched)
             for jid, s in watched.items():
                 st = states.get(jid)
                 if st is None or st["state"] != "running" or st["worker_id"] != s.worker_id:
@@ -414,7 +414,7 @@ class Worker:
                     self._halt(s, "cancel")
         if live and now >= self._next_renew:
             owners = {int(s.job["id"]): s.worker_id for s in live if s.reason != "gone"}
-            self.store.renew_job_leases(owners, self.lease_s)
+            self.store.jobs.renew_leases(owners, self.lease_s)
             self._next_renew = now + self.lease_s / 3.0
 
     def _halt(self, s: _Slot, reason: str) -> None:
@@ -456,7 +456,7 @@ class Worker:
         elif s.reason == "gone":
             outcome = None
         elif rc in (EXIT_SETTLED, EXIT_NOT_OURS):
-            st = self.store.job_states([jid]).get(jid)
+            st = self.store.jobs.states([jid]).get(jid)
             if st and st["state"] == "running" and st["worker_id"] == s.worker_id:
                 outcome = ("fail", ("job process exited without recording an outcome", True))
         else:

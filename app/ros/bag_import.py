@@ -34,7 +34,7 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
     total = {"n": 0}
     counts: dict[str, Any] = {"frames": 0, "new": 0, "with_depth": 0, "with_pose": 0,
                               "with_intrinsics": 0, "skipped": 0, "warnings": []}
-    before = store.count_images()
+    before = store.images.count()
     name = Path(path).name
     given: dict[tuple[int, int], Any] = {}
 
@@ -59,7 +59,7 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
                 camera = {} if m is None else {"camera_mount": m.to_dict()}
                 if "mount" not in counts:
                     counts["mount"] = _mount_source(mount, frame)
-                store.add_image(
+                store.images.add(
                     frame.encoded if frame.encoded is not None else frame.rgb,
                     split=split, source="bag", name=f"{name}#{frame.index:06d}",
                     depth=frame.depth_mm, depth_scale=1000.0,
@@ -76,7 +76,7 @@ def import_bag(store, path: str | Path, *, topics: TopicMap | None = None,
     except BaseException:
         store.gc_media()
         raise
-    counts["new"] = store.count_images() - before
+    counts["new"] = store.images.count() - before
     return counts
 
 

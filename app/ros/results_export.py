@@ -30,8 +30,8 @@ def export_results(store, run_id: int, out: str | Path) -> dict:
     out = Path(out)
     if out.exists():
         raise BagError(f"{out}: already exists; choose a new folder for the results bag")
-    run = store.run(run_id)
-    dets = store.detections(run_id)
+    run = store.runs.get(run_id)
+    dets = store.detections.of_run(run_id)
     by_image: dict[int, list[dict]] = {}
     for d in dets:
         by_image.setdefault(d["image_id"], []).append(d)
@@ -43,7 +43,7 @@ def export_results(store, run_id: int, out: str | Path) -> dict:
                                   typestore=ts)
         c_zone = w.add_connection("/hazardnav/zone", "std_msgs/msg/String", typestore=ts)
         for k, image_id in enumerate(sorted(by_image)):
-            img = store.image(image_id)
+            img = store.images.get(image_id)
             t = float(img.get("capture_time") or k)
             stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int((t % 1) * 1e9))
             header = T["std_msgs/msg/Header"](stamp=stamp, frame_id=FRAME_ID)

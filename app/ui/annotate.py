@@ -55,14 +55,14 @@ def as_dict(row: Any) -> dict:
 
 
 def class_table(store) -> list[dict]:
-    return [as_dict(c) for c in store.classes()]
+    return [as_dict(c) for c in store.classes.all()]
 
 
 def load_boxes(store, image_id: int) -> list[dict]:
     """Human/ground-truth boxes of an image, normalised to the fields this page uses."""
     names = {c["id"]: c["name"] for c in class_table(store) if "id" in c}
     out = []
-    for b in store.boxes(image_id):
+    for b in store.boxes.of_image(image_id):
         d = as_dict(b)
         if str(d.get("source", "human")).startswith("model:") and d.get("review") == "rejected":
             continue
@@ -97,7 +97,7 @@ def load_stixels(store, image_id: int, n: int, source: str = "human"
     """Per-stripe obstacle rows (None = free or not labelled) and each stripe's version."""
     rows: list[int | None] = [None] * n
     versions: dict[int, int] = {}
-    for r in store.stixel_rows(image_id, source):
+    for r in store.stixels.stripes(image_id, source):
         s = int(r["stripe"])
         if 0 <= s < n:
             rows[s] = None if r["row"] is None else int(r["row"])
@@ -146,12 +146,12 @@ class AnnotatePage:
         f = self.filters()
         cur = self.ann.image_id
         if cur is None:
-            rows = store.list_images(limit=1, **f)
+            rows = store.images.find(limit=1, **f)
             target = _row_id(rows[0]) if rows else None
         elif direction > 0:
-            target = _row_id(store.next_image(cur, **f))
+            target = _row_id(store.images.next(cur, **f))
         else:
-            target = _row_id(store.prev_image(cur, **f))
+            target = _row_id(store.images.prev(cur, **f))
         if target is None:
             notify(self.client, "No more images", "No image in that direction matches the filters.",
                    "gray", 3.0)
@@ -162,8 +162,8 @@ class AnnotatePage:
         """Send the image and its boxes to this client: the timed path of `bench livemap`."""
         t0 = time.perf_counter()
         store = self.app.store
-        meta = as_dict(store.image(image_id))
-        rgb = store.load_rgb(image_id)
+        meta = as_dict(store.images.get(image_id))
+        rgb = store.images.load_rgb(image_id)
         h, w = rgb.shape[:2]
         self.rgb = rgb
         self._stixel_view = False
@@ -172,7 +172,7 @@ class AnnotatePage:
         ann.selected, ann.first_corner, ann.drag = None, None, None
         ann.undo.clear()
         ann.redo.clear()
-        self.box_sig = store.box_signature(image_id)
+        self.box_sig = store.boxes.signature(image_id)
         boxes = load_boxes(store, image_id)
         t1 = time.perf_counter()
         with self.client.atomic():
@@ -206,7 +206,7 @@ class AnnotatePage:
             if ann.image_id is None or ann.drag is not None:
                 return False
             store = self.app.store
-            sig = store.box_signature(ann.image_id)
+            sig = store.boxes.signature(ann.image_id)
             if sig == self.box_sig:
                 return False
             self.box_sig = sig
@@ -257,7 +257,7 @@ class AnnotatePage:
         self.image.on_drag("left")(self._on_drag)
 
     def _show_depth(self) -> None:
-        depth = self.app.store.load_depth(self.ann.image_id)
+        depth = self.app.store.images.load_depth(self.ann.image_id)
         if depth is None:
             if self.depth is not None:
                 self.depth.visible = False
@@ -357,7 +357,7 @@ class AnnotatePage:
     def _model_stixels(self, n: int) -> list[int | None]:
         """Stixels a model predicted (source 'model:<id>'), shown in blue for correction."""
         store = self.app.store
-        active = store.active_model("stixels")
+        active = store.models.active("stixels")
         sources = [f"model:{active['id']}"] if active else []
         for source in sources:
             rows, _ = load_stixels(store, self.ann.image_id, n, source=source)
@@ -513,7 +513,7 @@ class AnnotatePage:
         with self.lock:
             new = self._transition_locked(key, target)
             if self.ann.image_id is not None:
-                self.box_sig = self.app.store.box_signature(self.ann.image_id)
+                self.box_sig = self.app.store.boxes.signature(self.ann.image_id)
             return new
 
     def _transition_locked(self, key: int, target: dict | None) -> dict | None:
@@ -523,18 +523,18 @@ class AnnotatePage:
         if cur is None and target is None:
             return None
         if cur is None:
-            box_id = store.add_box(ann.image_id, target["class_name"], target["x1"], target["y1"],
+            box_id = store.boxes.add(ann.image_id, target["class_name"], target["x1"], target["y1"],
                                    target["x2"], target["y2"], source="human",
                                    author=self.cs.author)
             new = self._fetch(box_id)
         elif target is None:
-            store.delete_box(int(cur["id"]), int(cur["version"]))
+            store.boxes.delete(int(cur["id"]), int(cur["version"]))
             new = None
         else:
             changes = {k: v for k, v in target.items() if cur.get(k) != v}
             if not changes:
                 return cur
-            new = dict(store.update_box(int(cur["id"]), int(cur["version"]),
+            new = dict(store.boxes.update(int(cur["id"]), int(cur["version"]),
                                         author=self.cs.author, **changes))
         self.current[key] = new
         if cur is not None:
@@ -548,7 +548,7 @@ class AnnotatePage:
         return new
 
     def _fetch(self, box_id: int) -> dict:
-        return dict(self.app.store.box(int(box_id)))
+        return dict(self.app.store.boxes.get(int(box_id)))
 
     def _record(self, key: int, before: dict | None, after: dict | None) -> None:
         edit = Edit(before=before, after=after)
@@ -624,7 +624,7 @@ class AnnotatePage:
         if row is not None:
             row = int(np.clip(row, 0, ann.height - 1))
         seen = self.stixel_versions.get(stripe, 0)
-        new_version = self.app.store.set_stixel(ann.image_id, stripe, row, expected_version=seen,
+        new_version = self.app.store.stixels.set_stripe(ann.image_id, stripe, row, expected_version=seen,
                                                 author=self.cs.author, stripe_width=STRIPE)
         self.stixel_versions[stripe] = new_version
         if stripe < len(ann.stixels):
@@ -685,7 +685,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         page.go(+1 if event.target.value == "Next" else -1)
 
     def count_matching() -> None:
-        n = page.app.store.count_images(**page.filters())
+        n = page.app.store.images.count(**page.filters())
         g["matching"].content = f"{n} images match the filters"
 
     for key in ("split", "class_filter", "unlabeled", "needs_review"):

@@ -31,7 +31,7 @@ def demo_ready(db_path: Path) -> bool:
 
     s = Store.open(db_path, create=False)
     try:
-        return s.count_images() > 0 and bool(s.jobs(kind="finetune", limit=1))
+        return s.images.count() > 0 and bool(s.jobs.find(kind="finetune", limit=1))
     finally:
         s.close()
 
@@ -57,7 +57,7 @@ def build_demo(db_path: Path, n_images: int = 60, rebuild: bool = False,
     echo(f"building the demo store at {db_path} ({n_images} synthetic RGB-D frames)")
     store = Store.open(db_path)
     try:
-        if store.count_images() == 0:
+        if store.images.count() == 0:
             with tqdm(total=100, desc="synthesize", unit="%") as bar:
                 def progress(frac: float, msg: str = "") -> None:
                     bar.n = int(frac * 100)
@@ -69,12 +69,12 @@ def build_demo(db_path: Path, n_images: int = 60, rebuild: bool = False,
         paths = build_world(DEMO_SEED).write(world_dir(db_path))
         echo(f"  world map: {paths['yaml']}")
         job_id = None
-        if not store.jobs(kind="finetune", limit=1):
+        if not store.jobs.find(kind="finetune", limit=1):
             from app.jobs.submit import submit_job
 
             job_id = submit_job(store, "finetune", dict(FINETUNE_PARAMS))
             echo(f"  queued fine-tune job {job_id} (the worker runs it; watch the Jobs tab)")
-        return {"images": store.count_images(), "finetune_job": job_id,
+        return {"images": store.images.count(), "finetune_job": job_id,
                 "map": str(paths["yaml"])}
     finally:
         store.close()

@@ -261,15 +261,15 @@ class JobsPage:
             return
         store = self.app.store
         if action == "Cancel":
-            state = store.cancel_job(row.job_id)
+            state = store.jobs.cancel(row.job_id)
             notify(self.client, f"Job {row.job_id}",
                    "cancelled" if state == "cancelled" else "cancel requested: its worker "
                    "stops it within seconds", "gray", 4.0)
         elif action == "Retry":
-            store.retry_job(row.job_id)
+            store.jobs.retry(row.job_id)
             notify(self.client, f"Job {row.job_id}", "queued again", "gray", 3.0)
         elif action == "Result":
-            self.open_result(store.job(row.job_id))
+            self.open_result(store.jobs.get(row.job_id))
 
     def open_result(self, job: dict) -> None:
         r = job.get("result") or {}
@@ -283,7 +283,7 @@ class JobsPage:
             return
         model_id = r.get("model_id") if isinstance(r, dict) else None
         if model_id:
-            m = self.app.store.model(int(model_id))
+            m = self.app.store.models.get(int(model_id))
             metrics = {k: v for k, v in (m.get("metrics") or {}).items()
                        if isinstance(v, int | float)}
             text = ", ".join(f"{k} {v:.3g}" for k, v in list(metrics.items())[:10])
@@ -344,7 +344,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> JobsPag
 
 def refresh_page(page: JobsPage) -> None:
     store = page.app.store
-    page.update(store.jobs(limit=ROWS), store.job_counts())
+    page.update(store.jobs.find(limit=ROWS), store.jobs.counts())
 
 
 def refresh_all(server: viser.ViserServer, app: AppState) -> None:
@@ -355,8 +355,8 @@ def refresh_all(server: viser.ViserServer, app: AppState) -> None:
     if not pages:
         return
     store = app.store
-    jobs = store.jobs(limit=ROWS)
-    counts = store.job_counts()
+    jobs = store.jobs.find(limit=ROWS)
+    counts = store.jobs.counts()
     for p in pages:
         try:
             p.update(jobs, counts)

@@ -601,9 +601,9 @@ class LiveMap:
             )
 
             store = self.app.store
-            detect = ModelDetections(active=lambda: store.active_model("detector"),
+            detect = ModelDetections(active=lambda: store.models.active("detector"),
                                      load=store_detector_loader(store))
-            stixels = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store))
+            stixels = Stixels(active=lambda: store.models.active("stixels"), load=store_stixel_loader(store))
             if self.rosbridge:
                 self.drive = LiveRobot(self.rosbridge, self.map_yaml, fps=self.fps,
                                        detect_stage=detect, mount=self.mount, stixel_stage=stixels,
@@ -706,12 +706,12 @@ class LiveMap:
         f = res.frame
         store = self.app.store
         mount = None if f.mount is None else f.mount.to_dict()
-        iid = store.add_image(f.rgb, split="train", source="synthetic", depth=f.depth,
+        iid = store.images.add(f.rgb, split="train", source="synthetic", depth=f.depth,
                               intrinsics=f.intrinsics.to_dict() if f.intrinsics else None,
                               pose=f.pose, capture_time=time.time(),
                               meta={"from": "live map", "flag": res.flagged or "operator",
                                     "camera_mount": mount})
-        store.set_flag(iid, True)
+        store.images.set_flag(iid, True)
         return iid
 
 

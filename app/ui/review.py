@@ -75,11 +75,11 @@ def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) 
 
 def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
     """Per-class TP/FP/FN, P/R/F1, P-R curve points, confusion matrix and score lists."""
-    dets = store.detections(run_id)
+    dets = store.detections.of_run(run_id)
     by_image: dict[int, list[dict]] = {}
     for d in dets:
         by_image.setdefault(int(d["image_id"]), []).append(d)
-    gts = store.boxes_for_images(list(by_image), source="human") if by_image else {}
+    gts = store.boxes.for_images(list(by_image), source="human") if by_image else {}
     names = list(class_names)
     idx = {n: i for i, n in enumerate(names)}
     n = len(names)
@@ -154,7 +154,7 @@ class ReviewPage:
         return self.cs.review
 
     def runs(self) -> list[dict]:
-        return [r for r in self.app.store.runs() if r.get("kind") in ("detect", "evaluate")]
+        return [r for r in self.app.store.runs.find() if r.get("kind") in ("detect", "evaluate")]
 
     def refresh_runs(self) -> None:
         runs = self.runs()
@@ -230,11 +230,11 @@ class ReviewPage:
 
     def show_image(self, image_id: int, focus: bool = True) -> None:
         store = self.app.store
-        rgb = store.load_rgb(image_id)
+        rgb = store.images.load_rgb(image_id)
         h, w = rgb.shape[:2]
         self.rv.image_id = image_id
-        dets = store.detections(self.rv.run_id, image_id)
-        gts = store.boxes(image_id, source="human")
+        dets = store.detections.of_run(self.rv.run_id, image_id)
+        gts = store.boxes.of_image(image_id, source="human")
         self.items = self.filtered(match_detections(dets, gts))
         self.rv.selected = None
         if self.image is None:
@@ -317,12 +317,12 @@ class ReviewPage:
         store = self.app.store
         d = m["det"]
         if action == "Reject":
-            store.update_detection(int(d["id"]), review="rejected")
+            store.detections.update(int(d["id"]), review="rejected")
             notify(self.client, "Rejected", f"detection {d['id']}", "gray", 2.0)
         else:
             cls = d["class_name"] if action == "Accept" else self.gui["new_class"].value
             title, text = self._apply_verdict(store, d, m["gt"], cls)
-            store.update_detection(int(d["id"]), review="accepted" if action == "Accept"
+            store.detections.update(int(d["id"]), review="accepted" if action == "Accept"
                                    else "corrected")
             notify(self.client, title, text, "green", 3.0)
         refresh_run_views(self.app, self.rv.run_id)
@@ -331,7 +331,7 @@ class ReviewPage:
         """The human box a verdict leaves: the matched one (class corrected), an existing box
         that covers a false positive (left alone), or a new box for a real miss."""
         if gt is None:
-            human = store.boxes(int(d["image_id"]), source="human")
+            human = store.boxes.of_image(int(d["image_id"]), source="human")
             overlaps = (iou([[d["x1"], d["y1"], d["x2"], d["y2"]]],
                             [[h["x1"], h["y1"], h["x2"], h["y2"]] for h in human])[0]
                         if human else [])
@@ -339,12 +339,12 @@ class ReviewPage:
             if cover:
                 return "Already labelled", f"box {cover[0]['id']} ({cover[0]['class_name']}) " \
                                            "already covers this detection; nothing added"
-            box_id = store.add_box(int(d["image_id"]), cls, d["x1"], d["y1"], d["x2"], d["y2"],
+            box_id = store.boxes.add(int(d["image_id"]), cls, d["x1"], d["y1"], d["x2"], d["y2"],
                                    source="human", author=self.cs.author, review="accepted")
             return "Added as a human box", f"box {box_id} ({cls})"
         if gt["class_name"] == cls:
             return "Accepted", f"box {gt['id']} already is {cls}"
-        store.update_box(int(gt["id"]), int(gt["version"]), class_name=cls,
+        store.boxes.update(int(gt["id"]), int(gt["version"]), class_name=cls,
                          author=self.cs.author, review="accepted")
         return "Class corrected", f"box {gt['id']}: {gt['class_name']} -> {cls}"
 
@@ -364,10 +364,10 @@ class ReviewPage:
         store = self.app.store
         n = 0
         for iid in self.images:
-            items = match_detections(store.detections(self.rv.run_id, iid),
-                                     store.boxes(iid, source="human"))
+            items = match_detections(store.detections.of_run(self.rv.run_id, iid),
+                                     store.boxes.of_image(iid, source="human"))
             if any(m["kind"] != "tp" for m in items):
-                store.set_flag(iid, True)
+                store.images.set_flag(iid, True)
                 n += 1
         notify(self.client, "Sent to annotation", f"{n} images flagged: Annotate's 'Needs review "
                "only' filter shows them.", "green")
@@ -386,7 +386,7 @@ def refresh_run_views(app: AppState, run_id: int | None) -> None:
 def refresh_runs_all(app: AppState) -> None:
     """New detection runs (a detect job that just finished) reach every Review page's list
     without "Reload runs": called by the server's refresh loop."""
-    runs = [int(r["id"]) for r in app.store.runs() if r.get("kind") in ("detect", "evaluate")]
+    runs = [int(r["id"]) for r in app.store.runs.find() if r.get("kind") in ("detect", "evaluate")]
     with app.lock:
         pages = [cs.pages.get("review") for cs in app.clients.values()]
     for page in pages:
@@ -397,7 +397,7 @@ def refresh_runs_all(app: AppState) -> None:
 def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewPage:
     gui = client.gui
     page = ReviewPage(client=client, app=app, cs=cs)
-    page.class_names = [c["name"] for c in app.store.classes()]
+    page.class_names = [c["name"] for c in app.store.classes.all()]
     g = page.gui
     g["run"] = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
     g["reload"] = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
@@ -458,9 +458,9 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
             return
         page.rv.selected = None if v == "(none)" else int(v.split(":")[0])
         if page.rv.image_id is not None:
-            img = page.app.store.image(page.rv.image_id)
+            img = page.app.store.images.get(page.rv.image_id)
             page._draw(img["width"], img["height"],
-                       page.app.store.boxes(page.rv.image_id, source="human"))
+                       page.app.store.boxes.of_image(page.rv.image_id, source="human"))
 
     @g["verdict"].on_click
     @guarded(client)

@@ -27,7 +27,7 @@ def occlusion_code(value: Any) -> int:
 
 def store_class_names(store: Any) -> list[str]:
     """The store's class names in taxonomy order: label i+1 means names[i]."""
-    return [c["name"] for c in store.classes()]
+    return [c["name"] for c in store.classes.all()]
 
 
 def _box_class(box: dict) -> str:
@@ -117,9 +117,9 @@ class StoreDetections(DetectionSamples):
     ) -> None:
         names = list(classes) if classes is not None else store_class_names(store)
         index = {n: i + 1 for i, n in enumerate(names)}
-        rows = store.list_images(split=split, limit=limit)
+        rows = store.images.find(split=split, limit=limit)
         image_ids = [int(r["id"]) for r in rows]
-        by_image = store.boxes_for_images(image_ids, source=source)
+        by_image = store.boxes.for_images(image_ids, source=source)
         ids, boxes, labels, occ = [], [], [], []
         for image_id in image_ids:
             b, lab, o = [], [], []
@@ -144,7 +144,7 @@ class StoreDetections(DetectionSamples):
         self.classes = names
 
     def load(self, index: int) -> np.ndarray:
-        return np.asarray(self.store.load_rgb(self.image_ids[index]))
+        return np.asarray(self.store.images.load_rgb(self.image_ids[index]))
 
 
 def collate(batch: list) -> tuple[list[torch.Tensor], list[dict[str, torch.Tensor]]]:

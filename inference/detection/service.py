@@ -70,12 +70,12 @@ def checkpoint_path(store: Any, model: dict) -> Path:
 def resolve_model(store: Any, ref: int | str | None) -> tuple[dict | None, Path]:
     """None: the active detector; an int (or digits): a model id; else a checkpoint path."""
     if ref is None:
-        model = store.active_model(TASK)
+        model = store.models.active(TASK)
         if model is None:
             raise DetectorError("no active detector model: train one or `hazardnav model activate ID`")
         return model, checkpoint_path(store, model)
     if isinstance(ref, int) or str(ref).isdigit():
-        model = store.model(int(ref))
+        model = store.models.get(int(ref))
         if model["task"] != TASK:
             raise DetectorError(f"model {ref} is a {model['task']} model, not a detector")
         return model, checkpoint_path(store, model)
@@ -200,7 +200,7 @@ def finetune(
                      "step_s_per_image": result.get("step_s_per_image"),
                      "anchor_fit": result.get("anchor_fit"),
                      "stopped_by_budget": result["stopped_by_budget"]})
-    model_id = store.add_model(
+    model_id = store.models.add(
         TASK, spec["build"]["arch"], spec["build"]["backbone"], spec["classes"], str(dest),
         name=name, metrics=metrics, config=plain({"build": spec["build"], "train": spec["train"],
                                                   "data": spec["data"], "nproc": nproc}),
@@ -208,10 +208,10 @@ def finetune(
     )
     promoted = False
     if params.get("promote", True):
-        active = store.active_model(TASK)
+        active = store.models.active(TASK)
         active_map = (active.get("metrics") or {}).get("val_map50") if active else None
         if val_map50 is not None and (active_map is None or val_map50 > active_map):
-            store.activate_model(model_id)
+            store.models.activate(model_id)
             promoted = True
             log(f"model {model_id} promoted to active (val mAP@0.5 {val_map50:.4f}"
                 f" > {active_map if active_map is not None else 'none'})")
@@ -261,7 +261,7 @@ def evaluate(
     data = StoreDetections(store, split, classes=ckpt["classes"], limit=limit)
     if len(data) == 0:
         raise DetectorError(f"split '{split}' has no images to evaluate on")
-    run_id = store.add_run(row["id"] if row else None, "evaluate",
+    run_id = store.runs.add(row["id"] if row else None, "evaluate",
                            params={"split": split, "score_thresh": score_thresh,
                                    "images": len(data)}, job_id=job_id)
     metrics = evaluate_model(
@@ -269,12 +269,12 @@ def evaluate(
         progress=lambda done, total: progress(done / total, f"evaluated {done}/{total} images"),
     )
     metrics = plain(metrics)
-    store.finish_run(run_id, metrics)
+    store.runs.finish(run_id, metrics)
     if row is not None:
         current = dict(row.get("metrics") or {})
         current.setdefault("eval", {})[split] = metrics
         current[f"{split}_map50"] = metrics["map50"]
-        store.update_model(row["id"], metrics=current)
+        store.models.update(row["id"], metrics=current)
     metrics["run_id"] = run_id
     return metrics
 
@@ -298,10 +298,10 @@ def detect(
     classes = ckpt["classes"]
     check_classes(classes, store_class_names(store), "model")
     ids = (list(image_ids) if image_ids is not None
-           else list(store.image_ids(split=split, source=source)))
+           else list(store.images.ids(split=split, source=source)))
     if not ids:
         raise DetectorError(f"no images to run on (split={split!r}, source={source!r})")
-    run_id = store.add_run(row["id"] if row else None, "detect",
+    run_id = store.runs.add(row["id"] if row else None, "detect",
                            params={"split": split, "source": source, "images": len(ids),
                                    "score_thresh": score_thresh, "nms_thresh": nms_thresh},
                            job_id=job_id)
@@ -310,7 +310,7 @@ def detect(
     try:
         for k in range(0, len(ids), batch_size):
             chunk = ids[k:k + batch_size]
-            images = [to_tensor(store.load_rgb(i)) for i in chunk]
+            images = [to_tensor(store.images.load_rgb(i)) for i in chunk]
             with torch.inference_mode():
                 outs = model(images)
             for image_id, out in zip(chunk, outs, strict=True):
@@ -320,14 +320,14 @@ def detect(
                     for b, lab, s in zip(out["boxes"], out["labels"], out["scores"], strict=True)
                     if float(s) >= score_thresh and 1 <= int(lab) <= len(classes)
                 ]
-                total += store.add_detections(run_id, image_id, dets)
+                total += store.detections.add(run_id, image_id, dets)
             done = min(k + batch_size, len(ids))
             progress(done / len(ids), f"detected {done}/{len(ids)} images, {total} detections")
     except BaseException:
-        store.finish_run(run_id, {"detections": total, "interrupted": True}, state="failed")
+        store.runs.finish(run_id, {"detections": total, "interrupted": True}, state="failed")
         raise
     seconds = time.perf_counter() - started
     summary = {"run_id": run_id, "images": len(ids), "detections": total,
                "images_per_s": len(ids) / seconds if seconds > 0 else None}
-    store.finish_run(run_id, summary)
+    store.runs.finish(run_id, summary)
     return summary

@@ -173,8 +173,8 @@ def depth_view(store, image_id: int, config: StixelConfig) -> tuple[np.ndarray, 
     from inference.intrinsics_io import IntrinsicsError, from_store
 
     iid = int(image_id)
-    img = store.image(iid)
-    raw = store.load_depth(iid)
+    img = store.images.get(iid)
+    raw = store.images.load_depth(iid)
     depth = None if raw is None else sensor_depth_m(raw, float(img.get("depth_scale") or 1000.0))
     if depth is None:
         raise StixelError(f"image {iid} has no depth image; the stixel model has depth_input {config.depth_input!r}")
@@ -240,15 +240,15 @@ def load_stixel_data(
             a, b = rng.uniform(-1.0, 1.0, 2)
             return replace(m, height=max(0.05, m.height + dh * a), pitch=m.pitch + dp * b)
     for k, iid in enumerate(image_ids):
-        rows = store.stixels(iid, source=source)
+        rows = store.stixels.of_image(iid, source=source)
         if rows is None:
             continue
-        meta = store.stixel_rows(iid, source=source)
+        meta = store.stixels.stripes(iid, source=source)
         if meta and meta[0]["stripe_width"] != config.stripe_width:
             raise StixelError(
                 f"image {iid}: stixels have {meta[0]['stripe_width']}-px stripes, the model uses {config.stripe_width}"
             )
-        rgb = store.load_rgb(iid)
+        rgb = store.images.load_rgb(iid)
         if rgb.shape[:2] != (config.image_height, config.image_width):
             raise StixelError(
                 f"image {iid} is {rgb.shape[1]}x{rgb.shape[0]}, the model expects {config.image_width}x{config.image_height}"

@@ -235,20 +235,20 @@ def write_frame(store, frame: SimFrame, *, split: str, name: str, meta: dict,
     """One frame (image, depth, boxes, stixels) in one transaction; returns (image id, boxes)."""
     n_boxes = 0
     with store.atomic():
-        image_id = store.add_image(
+        image_id = store.images.add(
             frame.rgb, split=split, source="synthetic", name=name, depth=frame.depth,
             depth_scale=1000.0, intrinsics=frame.intrinsics.to_dict(),
             pose=(frame.pose.x, frame.pose.y, frame.pose.yaw), meta=meta)
-        if store.boxes(image_id):  # identical bytes already stored: leave it alone
+        if store.boxes.of_image(image_id):  # identical bytes already stored: leave it alone
             return image_id, 0
         for o in frame.objects:
             x1, y1, x2, y2 = o.box
             if o.visible_px < min_visible_px or x2 - x1 < 3 or y2 - y1 < 3:
                 continue
-            store.add_box(image_id, o.cls, x1, y1, x2, y2, source="human", occlusion=o.level,
+            store.boxes.add(image_id, o.cls, x1, y1, x2, y2, source="human", occlusion=o.level,
                           occlusion_fraction=float(o.occlusion), review="accepted")
             n_boxes += 1
-        store.set_stixels(image_id, frame.stixels, stripe_width=STRIPE, source="human")
+        store.stixels.replace(image_id, frame.stixels, stripe_width=STRIPE, source="human")
     return image_id, n_boxes
 
 

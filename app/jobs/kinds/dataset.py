@@ -58,7 +58,7 @@ def import_job(ctx: JobContext, params: dict) -> dict:
     if not params.get("add_classes"):
         from labeling.formats import drop_unused_classes
 
-        drop_unused_classes(records, ctx.store.class_names())
+        drop_unused_classes(records, ctx.store.classes.names())
     n_boxes = sum(len(i.boxes) for i in records.images)
     ctx.log(f"read {len(records.images)} images, {n_boxes} boxes from {path}")
     for line in records.warnings:

@@ -87,7 +87,7 @@ def sleep_job(ctx: JobContext, params: dict) -> dict:
     for i in range(start, steps):
         if crash_at is not None and i == crash_at and _applies(params, "crash", ctx.attempt):
             # written straight away: the heartbeat thread dies with the process
-            ctx.store.append_job_log(ctx.job_id, f"attempt {ctx.attempt}: crashing the job "
+            ctx.store.jobs.append_log(ctx.job_id, f"attempt {ctx.attempt}: crashing the job "
                                                  f"process at step {i}")
             os.kill(os.getpid(), signal.SIGKILL)
         if fail_at is not None and i == fail_at and _applies(params, "fail", ctx.attempt):

@@ -114,8 +114,8 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
     params = dict(params or {})
     settings = distance_settings_from(params)
     rng = DepthRange(float(params.get("min_depth_m", 0.2)), float(params.get("max_depth_m", 10.0)))
-    store.run(run_id)  # NotFound names the run
-    dets = store.detections(run_id)
+    store.runs.get(run_id)  # NotFound names the run
+    dets = store.detections.of_run(run_id)
     by_image: dict[int, list[dict]] = defaultdict(list)
     for d in dets:
         by_image[int(d["image_id"])].append(d)
@@ -128,7 +128,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
     given_file = params.get("intrinsics_file")  # one file for every image (--intrinsics)
     given: dict[tuple[int, int], Any] = {}
     for k, (iid, rows) in enumerate(sorted(by_image.items())):
-        img = store.image(iid)
+        img = store.images.get(iid)
         reason = None
         if given_file:  # a bad file is the user's error: it stops the run, naming the file
             size = (int(img["width"]), int(img["height"]))
@@ -140,7 +140,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
                 intr = from_store(img.get("intrinsics"), f"image {iid} intrinsics")
             except IntrinsicsError as e:
                 reason = str(e)
-        raw = store.load_depth(iid) if reason is None else None
+        raw = store.images.load_depth(iid) if reason is None else None
         if reason is None and raw is None:
             reason = "image has no depth"
         if reason is not None:
@@ -176,7 +176,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
             if ok:
                 per_class[classes[j]].append(r["distance_m"])
         progress((k + 1) / max(1, n_img), f"image {k + 1}/{n_img}")
-    store.update_detections(updates)
+    store.detections.update_many(updates)
     log(f"distance: {len(updates)} detections on {n_img} images; methods {dict(methods)}; zones {dict(zones)}")
     return {
         "run_id": run_id, "images": n_img, "detections": len(updates),
@@ -216,7 +216,7 @@ def stixel_model_for(store: Any, model_id: int | None):
     """(model row, StixelNet) for `model_id`, or the active stixels model."""
     from inference.stixels.train import load_checkpoint
 
-    row = store.model(int(model_id)) if model_id is not None else store.active_model("stixels")
+    row = store.models.get(int(model_id)) if model_id is not None else store.models.active("stixels")
     if row is None:
         raise JobFailed("no stixels model given and none is active (train one: hazardnav stixels train)")
     if row["task"] != "stixels":
@@ -228,7 +228,7 @@ def stixel_model_for(store: Any, model_id: int | None):
 def _image_ids(store: Any, params: dict) -> list[int]:
     if params.get("image_ids"):
         return [int(i) for i in params["image_ids"]]
-    return [int(i) for i in store.image_ids(split=params.get("split"))]
+    return [int(i) for i in store.images.ids(split=params.get("split"))]
 
 
 def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, log: Log = _noop_log) -> dict:
@@ -243,7 +243,7 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
     ids = _image_ids(store, params)
     thr = params.get("threshold")
     source = f"model:{row['id']}"
-    run_id = store.add_run(row["id"], "stixels", params={k: v for k, v in params.items() if k != "image_ids"})
+    run_id = store.runs.add(row["id"], "stixels", params={k: v for k, v in params.items() if k != "image_ids"})
     free = obstacles = skipped = no_depth = 0
     batch = max(1, int(params.get("batch_frames", 8)))
     todo: list[tuple[int, np.ndarray]] = []
@@ -257,14 +257,14 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
         preds = predict_rows(net, [f for _, f in todo], None if thr is None else float(thr), **kw)
         for (iid, _), p in zip(todo, preds, strict=True):
             rows = p.as_store_rows()
-            store.set_stixels(iid, rows, stripe_width=cfg.stripe_width, source=source)
+            store.stixels.replace(iid, rows, stripe_width=cfg.stripe_width, source=source)
             free += sum(r is None for r in rows)
             obstacles += sum(r is not None for r in rows)
         todo.clear()
         views.clear()
 
     for k, iid in enumerate(ids):
-        rgb = store.load_rgb(iid)
+        rgb = store.images.load_rgb(iid)
         if rgb.shape[:2] != (cfg.image_height, cfg.image_width):
             skipped += 1
             log(f"image {iid}: {rgb.shape[1]}x{rgb.shape[0]}, model expects {cfg.image_width}x{cfg.image_height}; skipped")
@@ -292,7 +292,7 @@ def run_stixels(store: Any, params: dict, progress: Progress = _noop_progress, l
     if cfg.depth_input != "none":
         result["depth_input"] = cfg.depth_input
         result["skipped_no_depth"] = no_depth
-    store.finish_run(run_id, metrics=result)
+    store.runs.finish(run_id, metrics=result)
     log(f"stixels: {result}")
     return result
 
@@ -348,8 +348,8 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
         init_state = pnet.state_dict()
     else:
         cfg = _config_from(params)
-    train_ids = store.stixel_image_ids(source=source, split=params.get("train_split", "train"))
-    val_ids = store.stixel_image_ids(source=source, split=params.get("val_split", "val"))
+    train_ids = store.stixels.image_ids(source=source, split=params.get("train_split", "train"))
+    val_ids = store.stixels.image_ids(source=source, split=params.get("val_split", "val"))
     if not train_ids:
         raise JobFailed(f"no images in split '{params.get('train_split', 'train')}' have stixel labels from source '{source}'")
     progress(0.0, f"loading {len(train_ids)} train / {len(val_ids)} val images")
@@ -412,13 +412,13 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
     metrics = {k: v for k, v in res_metrics.items() if k != "zones"}
     metrics["zones"] = res_metrics.get("zones")
     metrics["threshold"] = cfg.threshold
-    model_id = store.add_model("stixels", "stixelnet", None, [], str(rel),
+    model_id = store.models.add("stixels", "stixelnet", None, [], str(rel),
                                name=params.get("name") or ("stixelnet-finetune" if parent else "stixelnet"),
                                metrics=metrics, config={"model": cfg.to_dict(), "train": ts_kw, "source": source},
                                parent_id=None if parent is None else parent["id"], job_id=job_id)
     promoted = False
     if params.get("promote", True):
-        active = store.active_model("stixels")
+        active = store.models.active("stixels")
         if active is None:
             promoted = True
         elif val is not None and len(val):
@@ -433,7 +433,7 @@ def run_stixel_training(store: Any, params: dict, work_dir: Path, progress: Prog
                 theirs = -1.0
             promoted = (metrics.get("within") or 0.0) > theirs
         if promoted:
-            store.activate_model(model_id)
+            store.models.activate(model_id)
     progress(1.0, "done")
     out = {"model_id": model_id, "promoted": promoted, "resumed_from": res.resumed_from,
            "iterations": res.iterations, "checkpoint": str(rel),
