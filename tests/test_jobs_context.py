@@ -19,8 +19,9 @@ class CountingQueue:
     def __init__(self, store: Store) -> None:
         self.store = store
         self.writes = 0
+        self.jobs = self  # the heartbeat thread writes through queue.jobs.heartbeat(...)
 
-    def heartbeat_job(self, *args, **kwargs):
+    def heartbeat(self, *args, **kwargs):
         self.writes += 1
         return self.store.jobs.heartbeat(*args, **kwargs)
 
