@@ -141,9 +141,11 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
     if len(boxes) != len(fields):
         boxes = _checked_boxes(rec, what, w, h, fields)
     depth = None
-    if rec.depth_data is not None or rec.depth_file is not None:
+    src: bytes | Path | None = rec.depth_data
+    if src is None and rec.depth_file is not None:
+        src = Path(rec.depth_file)
+    if src is not None:
         scale = _check_depth_scale(rec.depth_scale, what)
-        src = rec.depth_data if rec.depth_data is not None else Path(rec.depth_file)
         depth = _depth_bytes(src, scale, (w, h), what)
     stixels = None
     if rec.stixels is not None:

@@ -91,7 +91,7 @@ def _decoder_paths() -> list[str]:
     import cv2
     import numpy
 
-    return list(dict.fromkeys(os.path.dirname(os.path.dirname(m.__file__))
+    return list(dict.fromkeys(os.path.dirname(os.path.dirname(str(m.__file__)))
                               for m in (cv2, numpy)))
 
 
@@ -180,9 +180,11 @@ class MediaCopier:
 
     def _report(self) -> tuple[str, Any]:
         self._close_go()  # waiting without go(): the import failed, nothing goes in place
-        out = self._proc.stdout.read()
+        stdout = self._proc.stdout
+        assert stdout is not None  # started with stdout=PIPE
+        out = stdout.read()
         self._feeder.join()
-        self._proc.stdout.close()
+        stdout.close()
         self._proc.wait()
         try:
             return pickle.loads(out)
@@ -201,6 +203,7 @@ class MediaCopier:
                 self._error = HelperError(self._exception(which, message, index), index, before)
         if self._error is not None:
             raise self._error
+        assert self._done is not None
         return self._done
 
     def _exception(self, which: str, message: Any, index: int) -> StoreError | ValidationError:

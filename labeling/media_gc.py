@@ -84,7 +84,8 @@ def content_addressed(media_root: str | os.PathLike) -> list[str]:
     256 fan-out folders (models/, jobs/, .staging/ and anything else are never listed)."""
     out = []
     try:
-        folders = [e.name for e in os.scandir(media_root) if _HEX2.match(e.name) and e.is_dir()]
+        folders = [e.name for e in os.scandir(os.fspath(media_root))
+                   if _HEX2.match(e.name) and e.is_dir()]
     except OSError:
         return []
     for d in sorted(folders):
@@ -122,7 +123,7 @@ def intermediate_checkpoints(work_dir: str | os.PathLike, apply: bool = False
     files of checkpoint writes, (path, bytes); deleted when `apply`."""
     found = []
     try:
-        entries = sorted(os.scandir(work_dir), key=lambda e: e.name)
+        entries = sorted(os.scandir(os.fspath(work_dir)), key=lambda e: e.name)
     except OSError:
         return []
     for e in entries:

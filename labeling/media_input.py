@@ -13,6 +13,7 @@ same order, on the files it reads.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ class BadMediaFile(ValidationError):
 def read_source(path: str | Path, what: str) -> bytes:
     """A source file's bytes; a missing or unreadable one is a BadMediaFile naming it."""
     try:
-        return read_file(path)
+        return read_file(os.fspath(path))
     except FileNotFoundError:
         raise BadMediaFile(f"{what}: file {path} does not exist") from None
     except OSError as e:
@@ -57,7 +58,7 @@ def check_encoded(data: bytes, what: str, where: Any = None) -> tuple[str, tuple
     try:
         return check_file(data, what, where, max_pixels())
     except Refused as e:
-        if e.kind == "pixels":
+        if e.kind == "pixels" and e.size is not None:
             checked_pixels(e.size[0], e.size[1], what)
         raise BadMediaFile(e.message or f"{what}: {e.size} pixels refused") from None
 

@@ -43,6 +43,7 @@ import os
 import pickle
 import select
 import sys
+from typing import Any
 
 if __name__ == "__main__":  # the helper (python -I -S this file): find our package
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -189,9 +190,10 @@ def place(target: str, data: bytes, tag: str | None = None) -> bool:
 
 
 class Failed(Exception):
-    """An error to report: which side is wrong ("source" or "store"), and the job's index."""
+    """An error to report: which side is wrong ("source", "store", or "pixels", whose
+    `message` is the refused (width, height)), and the job's index."""
 
-    def __init__(self, which: str, message: str, index: int) -> None:
+    def __init__(self, which: str, message: str | tuple[int, int] | None, index: int) -> None:
         super().__init__(message)
         self.which, self.message, self.index = which, message, index
 
@@ -233,7 +235,8 @@ class _Go:
         self.fd, self.state = fd, (None if fd is not None else "go")
 
     def poll(self, block: bool = False) -> str | None:
-        if self.state is None and (block or select.select([self.fd], [], [], 0)[0]):
+        if self.state is None and self.fd is not None and (
+                block or select.select([self.fd], [], [], 0)[0]):
             self.state = "go" if os.read(self.fd, 1) == b"g" else "dry"
         return self.state
 
@@ -329,7 +332,7 @@ def serve() -> None:
             _scan_jobs(request[1], request[2], request[3], request[4], made, staged, result)
         else:
             _write_jobs(request[1], made, result)
-        report = ("ok", result)
+        report: tuple[str, Any] = ("ok", result)
     except BaseException as e:  # noqa: BLE001 - every failure is reported, files removed
         for t in made + [t for _k, t in staged]:
             _unlink(t)

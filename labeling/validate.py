@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import time
 from collections.abc import Iterable, Sequence
@@ -84,6 +85,10 @@ def _intrinsics_dict(intrinsics: Any) -> dict | None:
 def _pose_tuple(pose: Any) -> tuple[float | None, float | None, float | None]:
     if pose is None:
         return None, None, None
+    vals: tuple[Any, ...]
+    x: Any
+    y: Any
+    yaw: Any
     if isinstance(pose, dict):
         vals = (pose.get("x"), pose.get("y"), pose.get("yaw"))
     elif hasattr(pose, "yaw"):
@@ -93,7 +98,8 @@ def _pose_tuple(pose: Any) -> tuple[float | None, float | None, float | None]:
         if len(vals) != 3:
             raise ValidationError(f"pose must be (x, y, yaw), got {pose!r}")
     try:
-        return tuple(float(v) for v in vals)  # type: ignore[return-value]
+        x, y, yaw = vals
+        return float(x), float(y), float(yaw)
     except (TypeError, ValueError):
         raise ValidationError(f"pose must be three numbers (x, y, yaw), got {pose!r}") from None
 
@@ -210,7 +216,7 @@ def _check_meta(meta: Any, what: str) -> str | None:
 
 def _read_path(p: str | Path, what: str) -> bytes:
     try:
-        return read_file(p)
+        return read_file(os.fspath(p))
     except FileNotFoundError:
         raise ValidationError(f"{what}: file {p} does not exist") from None
     except OSError as e:
