@@ -141,12 +141,12 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
     if len(boxes) != len(fields):
         boxes = _checked_boxes(rec, what, w, h, fields)
     depth = None
-    src: bytes | Path | None = rec.depth_data
-    if src is None and rec.depth_file is not None:
-        src = Path(rec.depth_file)
-    if src is not None:
+    depth_src: bytes | Path | None = rec.depth_data
+    if depth_src is None and rec.depth_file is not None:
+        depth_src = Path(rec.depth_file)
+    if depth_src is not None:
         scale = _check_depth_scale(rec.depth_scale, what)
-        depth = _depth_bytes(src, scale, (w, h), what)
+        depth = _depth_bytes(depth_src, scale, (w, h), what)
     stixels = None
     if rec.stixels is not None:
         stixels = [_check_stixel_row(r, h, f"{what} stripe {k}")

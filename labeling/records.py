@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 OCCLUSION_LEVELS = ("low", "medium", "high", "unknown")
 SPLITS = ("train", "val", "test")
@@ -71,3 +72,5 @@ class DatasetRecords:
     # files whose bytes the records carry as `data` / `depth_data` (re-encoded on the way in):
     # checked like `file` / `depth_file` (a symbolic link out of the dataset is refused)
     sources: list[Path] = field(default_factory=list)
+    # what keeps the files of an extracted archive alive as long as the records (formats/)
+    _workdir: Any = field(default=None, repr=False, compare=False)

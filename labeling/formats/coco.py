@@ -22,7 +22,9 @@ from typing import Any
 try:
     import msgspec
 except ImportError:  # pragma: no cover - installed with viser; json alone still works
-    msgspec = None
+    _HAVE_MSGSPEC = False
+else:
+    _HAVE_MSGSPEC = True
 
 from labeling.errors import ImportFormatError
 from labeling.formats.common import (
@@ -84,13 +86,20 @@ def read_coco(path: Path, images: Path | None = None, *, split: str | None = Non
     files = find_coco_files(path) if path.is_dir() else [path]
     out = DatasetRecords()
     for i, f in enumerate(files):
-        sub = _read_one(f, images, split, lambda x, i=i: report(progress, (i + x) / len(files)))
+        sub = _read_one(f, images, split, _part_progress(progress, i, len(files)))
         for c in sub.classes:
             if c not in out.classes:
                 out.classes.append(c)
         out.images.extend(sub.images)
     report(progress, 1.0)
     return out
+
+
+def _part_progress(progress: Progress, i: int, n: int) -> Progress:
+    """Progress of file i of n reported as its share of the whole."""
+    def part(x: float) -> None:
+        report(progress, (i + x) / n)
+    return part
 
 
 def _read_one(path: Path, images: Path | None, split: str | None, progress: Progress) -> DatasetRecords:
@@ -112,8 +121,8 @@ def _read_one(path: Path, images: Path | None, split: str | None, progress: Prog
                 return _read_doc(path, top, doc.annotations, images, split, progress, typed=True)
             except _Plain:
                 pass
-    doc = get_dict(load_json(path, raw), path, "(top level)")
-    return _read_doc(path, doc, None, images, split, progress, typed=False)
+    plain = get_dict(load_json(path, raw), path, "(top level)")
+    return _read_doc(path, plain, None, images, split, progress, typed=False)
 
 
 def _read_doc(path: Path, doc: dict, anns: list | None, images: Path | None, split: str | None,
@@ -126,7 +135,7 @@ def _read_doc(path: Path, doc: dict, anns: list | None, images: Path | None, spl
         the_split = (split_alias(word) if word else None) or "train"
 
     cats = get_list(doc, "categories", path, "categories")
-    cat_names: dict[int, str] = {}
+    cat_names: dict[int | str, str] = {}
     classes: list[str] = []
     for i, c in enumerate(cats):
         fld = f"categories[{i}]"
@@ -276,7 +285,7 @@ class _Plain(Exception):
     """The typed path met something only the plain path may word: read the file again."""
 
 
-if msgspec is not None:
+if _HAVE_MSGSPEC:
     class _Ann(msgspec.Struct):
         """The annotation fields we read (others are skipped without being built)."""
 
@@ -291,7 +300,7 @@ if msgspec is not None:
         images: Any = msgspec.UNSET
         annotations: list[_Ann] = []  # noqa: RUF012 (msgspec copies mutable defaults)
 
-    _DECODER = msgspec.json.Decoder(_Doc)
+    _DECODER: msgspec.json.Decoder[_Doc] | None = msgspec.json.Decoder(_Doc)
 else:  # pragma: no cover - viser depends on msgspec, so it is installed with hazardnav
     _DECODER = None
 
@@ -320,7 +329,7 @@ def _read_ann(a: object, i: int, path: Path, recs: dict, cat_names: dict) -> tup
     x, y, w, h = (as_number(v, path, f"{fld}.bbox[{k}]") for k, v in enumerate(bbox))
     if w <= 0 or h <= 0:
         raise ImportFormatError(path, f"{fld}.bbox", f"width and height must be > 0, got {w:g} x {h:g}")
-    extra = {}
+    extra: dict[str, Any] = {}
     if "score" in a and a["score"] is not None:
         extra["score"] = as_number(a["score"], path, f"{fld}.score")
     attrs = a.get("attributes")
@@ -350,7 +359,8 @@ def write_coco(records: DatasetRecords, out_dir: Path, progress: Progress = None
     (out_dir / "annotations").mkdir(parents=True, exist_ok=True)
     done = 0
     for split in splits:
-        images, annotations = [], []
+        images: list[dict[str, Any]] = []
+        annotations: list[dict[str, Any]] = []
         for im, name in zip(records.images, names, strict=True):
             if im.split != split:
                 continue

@@ -19,7 +19,7 @@ import re
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, Literal, overload
 
 from labeling.errors import ImportFormatError, ValidationError
 from labeling.limits import check_pixels
@@ -99,13 +99,13 @@ def type_name(v: Any) -> str:
             dict: "object"}.get(type(v), type(v).__name__)
 
 
-def get_dict(obj: Any, file: Path, field: str) -> dict:
+def get_dict(obj: Any, file: Path | str, field: str) -> dict:
     if not isinstance(obj, dict):
         raise ImportFormatError(file, field, f"expected an object, got {type_name(obj)}")
     return obj
 
 
-def get_list(obj: dict, key: str, file: Path, field: str, required: bool = True) -> list:
+def get_list(obj: dict, key: str, file: Path | str, field: str, required: bool = True) -> list:
     if key not in obj:
         if required:
             raise ImportFormatError(file, field, "missing")
@@ -116,7 +116,15 @@ def get_list(obj: dict, key: str, file: Path, field: str, required: bool = True)
     return v
 
 
-def get_str(obj: dict, key: str, file: Path, field: str, required: bool = True) -> str | None:
+@overload
+def get_str(obj: dict, key: str, file: Path | str, field: str,
+            required: Literal[True] = True) -> str: ...
+@overload
+def get_str(obj: dict, key: str, file: Path | str, field: str,
+            required: bool) -> str | None: ...
+def get_str(obj: dict, key: str, file: Path | str, field: str,
+            required: bool = True) -> str | None:
+    """obj[key], a non-empty string; missing: ImportFormatError, or None when not required."""
     if key not in obj:
         if required:
             raise ImportFormatError(file, field, "missing")
@@ -127,7 +135,7 @@ def get_str(obj: dict, key: str, file: Path, field: str, required: bool = True) 
     return v
 
 
-def as_number(v: Any, file: Path, field: str) -> float:
+def as_number(v: Any, file: Path | str, field: str) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ImportFormatError(file, field, f"expected a number, got {type_name(v)}")
     f = float(v) if not isinstance(v, int) or abs(v) < 2**62 else math.inf
@@ -243,7 +251,13 @@ def image_size(path: Path | None = None, data: bytes | None = None, *, label: ob
     """(width, height) read from the image header only (PIL opens lazily: no full decode)."""
     where = label if label is not None else path
     try:
-        src = io.BytesIO(data) if data is not None else open(path, "rb")  # noqa: SIM115
+        src: IO[bytes]
+        if data is not None:
+            src = io.BytesIO(data)
+        elif path is not None:
+            src = open(path, "rb")  # noqa: SIM115
+        else:
+            raise ValueError("image_size needs a path or the data")
     except OSError as e:
         raise ImportFormatError(where, None, f"cannot open image: {e.strerror or e}") from None
     try:

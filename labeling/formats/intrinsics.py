@@ -53,6 +53,7 @@ def read_intrinsics_file(path: Path) -> dict:
 
 def from_mapping(doc: dict, path: Path | str, prefix: str = "") -> dict:
     """The intrinsics of a parsed JSON / YAML object (see the module docstring)."""
+    out: dict[str, Any]
     if "intrinsic_matrix" in doc:
         m = _numbers(doc["intrinsic_matrix"], 9, path, f"{prefix}intrinsic_matrix",
                      "expected 9 numbers (column-major 3x3)")
@@ -68,11 +69,11 @@ def from_mapping(doc: dict, path: Path | str, prefix: str = "") -> dict:
         out = {}
         realsense = "ppx" in doc  # RealSense names the principal point ppx, ppy
         for key in ("fx", "fy", "cx", "cy"):
-            name = {"cx": "ppx", "cy": "ppy"}.get(key, key) if realsense else key
-            if name not in doc:
+            field = {"cx": "ppx", "cy": "ppy"}.get(key, key) if realsense else key
+            if field not in doc:
                 need = "fx, fy, ppx, ppy" if realsense else "fx, fy, cx, cy"
-                raise ImportFormatError(path, f"{prefix}{name}", f"missing (need {need})")
-            out[key] = as_number(doc[name], path, f"{prefix}{name}")
+                raise ImportFormatError(path, f"{prefix}{field}", f"missing (need {need})")
+            out[key] = as_number(doc[field], path, f"{prefix}{field}")
     else:
         for key in _STREAM_KEYS:  # RealSense dumps: {"color": {...}, "depth": {...}}
             if isinstance(doc.get(key), dict):
@@ -81,25 +82,27 @@ def from_mapping(doc: dict, path: Path | str, prefix: str = "") -> dict:
                                 "missing intrinsics: need fx/fy/cx/cy (or ppx/ppy), K, camera_matrix "
                                 "or intrinsic_matrix")
     for key, alts in (("width", ("width", "image_width")), ("height", ("height", "image_height"))):
-        name = next((a for a in alts if a in doc), None)
-        if name is not None and doc[name] not in (None, 0):  # CameraInfo says 0 when unset
-            v = as_number(doc[name], path, f"{prefix}{name}")
+        size_key = next((a for a in alts if a in doc), None)
+        if size_key is not None and doc[size_key] not in (None, 0):  # CameraInfo: 0 when unset
+            v = as_number(doc[size_key], path, f"{prefix}{size_key}")
             if v <= 0 or v != int(v):
-                raise ImportFormatError(path, f"{prefix}{name}", f"expected a positive integer, got {doc[name]!r}")
+                raise ImportFormatError(path, f"{prefix}{size_key}",
+                                        f"expected a positive integer, got {doc[size_key]!r}")
             out[key] = int(v)
     for key in ("fx", "fy"):
         if out[key] <= 0:
             raise ImportFormatError(path, f"{prefix}{key}", f"focal length must be > 0, got {out[key]:g}")
-    name = next((k for k in _DIST_KEYS if k in doc), None)
-    dist = doc[name] if name is not None else None
+    dist_key = next((k for k in _DIST_KEYS if k in doc), None)
+    dist = doc[dist_key] if dist_key is not None else None
     if isinstance(dist, dict) and "data" in dist:
         dist = dist["data"]
     if dist is None:
         out["distortion"] = []
     elif isinstance(dist, list):
-        out["distortion"] = [as_number(v, path, f"{prefix}{name}[{i}]") for i, v in enumerate(dist)]
+        out["distortion"] = [as_number(v, path, f"{prefix}{dist_key}[{i}]")
+                             for i, v in enumerate(dist)]
     else:
-        raise ImportFormatError(path, f"{prefix}{name}", "expected a list of numbers")
+        raise ImportFormatError(path, f"{prefix}{dist_key}", "expected a list of numbers")
     return out
 
 

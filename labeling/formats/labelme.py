@@ -26,6 +26,7 @@ import json
 import math
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 from labeling.errors import ImportFormatError
 from labeling.formats.common import (
@@ -186,10 +187,11 @@ def _flag_tags(flags: object, f: Path) -> list[str]:
     return [str(k) for k, v in flags.items() if v is True]
 
 
-def _read_shape(s: object, f: Path, fld: str) -> tuple[str, list[tuple[float, float]], dict] | None:
+def _read_shape(shape: object, f: Path, fld: str
+                ) -> tuple[str, list[tuple[float, float]], dict] | None:
     """(label, outline polygon in pixels, box extras) of one shape; None for shapes that mark
     no object (point, line, linestrip)."""
-    get_dict(s, f, fld)
+    s = get_dict(shape, f, fld)
     label = get_str(s, "label", f, f"{fld}.label").strip()
     kind = s.get("shape_type") or "polygon"
     if not isinstance(kind, str):
@@ -224,7 +226,7 @@ def _read_shape(s: object, f: Path, fld: str) -> tuple[str, list[tuple[float, fl
         outline = [(x1, y1), (x2, y1), (x2, y2), (x1, y2)]
     else:
         outline = xy
-    extra = {}
+    extra: dict[str, Any] = {}
     hz = s.get("hazardnav")
     if isinstance(hz, dict):
         if hz.get("occlusion") is not None:
@@ -243,9 +245,10 @@ def write_labelme(records: DatasetRecords, out_dir: Path, progress: Progress = N
         write_image(im, d / name)
         shapes = []
         for b in im.boxes:
-            s = {"label": b.class_name, "points": [[b.x1, b.y1], [b.x2, b.y2]], "group_id": None,
-                 "description": "", "shape_type": "rectangle", "flags": {}}
-            hz = {}
+            s: dict[str, Any] = {
+                "label": b.class_name, "points": [[b.x1, b.y1], [b.x2, b.y2]], "group_id": None,
+                "description": "", "shape_type": "rectangle", "flags": {}}
+            hz: dict[str, Any] = {}
             if b.occlusion != "unknown":
                 hz["occlusion"] = b.occlusion
             if b.score is not None:

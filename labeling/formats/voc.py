@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Literal, overload
 from xml.sax.saxutils import escape
 
 from labeling.errors import ImportFormatError
@@ -62,7 +63,13 @@ def parse_xml(path: Path) -> ET.Element:
         raise ImportFormatError(path, None, f"invalid XML at line {line} column {col}: {e.msg if hasattr(e, 'msg') else e}") from None
 
 
+@overload
+def _text(el: ET.Element, tag: str, path: Path, field: str,
+          required: Literal[True] = True) -> str: ...
+@overload
+def _text(el: ET.Element, tag: str, path: Path, field: str, required: bool) -> str | None: ...
 def _text(el: ET.Element, tag: str, path: Path, field: str, required: bool = True) -> str | None:
+    """The stripped text of el's child `tag`; missing: ImportFormatError, or None."""
     child = el.find(tag)
     if child is None or child.text is None or not child.text.strip():
         if required:
@@ -151,14 +158,15 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
         bb = obj.find("bndbox")
         if bb is None:
             raise ImportFormatError(x, f"{fld}.bndbox", "missing")
-        v = [parse_number(_text(bb, t, x, f"{fld}.bndbox.{t}"), x, f"{fld}.bndbox.{t}")
-             for t in ("xmin", "ymin", "xmax", "ymax")]
+        x1, y1, x2, y2 = (parse_number(_text(bb, t, x, f"{fld}.bndbox.{t}"), x,
+                                       f"{fld}.bndbox.{t}")
+                          for t in ("xmin", "ymin", "xmax", "ymax"))
         occ = _text(obj, "occluded", x, f"{fld}.occluded", required=False)
         extra = {"occlusion": occlusion_value(occ, x, f"{fld}.occluded", _OCC_FROM_VOC)} if occ else {}
         hz = _text(obj, "hazardnav_occlusion", x, "", required=False)
         if hz is not None:
             extra["occlusion"] = occlusion_value(hz, x, f"{fld}.hazardnav_occlusion")
-        rec.boxes.append(check_box(x, f"{fld}.bndbox", name, *v, w, h, **extra))
+        rec.boxes.append(check_box(x, f"{fld}.bndbox", name, x1, y1, x2, y2, w, h, **extra))
     return rec
 
 

@@ -87,9 +87,9 @@ def read_class_names(root: Path) -> list[str]:
     if data.is_file():
         kv = _read_obj_data(data)
         if "names" in kv:
-            f = _resolve_data_path(root, kv["names"])
-            if f is not None and f.is_file():
-                return [ln.strip() for ln in read_text(f).splitlines() if ln.strip()]
+            names_file = _resolve_data_path(root, kv["names"])
+            if names_file is not None and names_file.is_file():
+                return [ln.strip() for ln in read_text(names_file).splitlines() if ln.strip()]
     raise ImportFormatError(root, None, "no class names found (need data.yaml with 'names', "
                             "obj.names or classes.txt)")
 
@@ -202,9 +202,9 @@ def read_yolo(path: Path, images: Path | None = None, *, split: str | None = Non
 
     used_labels: set[Path] = set()
     out = DatasetRecords(classes=classes)
-    for i, (img, sp) in enumerate(listed):
+    for i, (img, listed_split) in enumerate(listed):
         rel = img.relative_to(root)
-        the_split = forced or sp or _split_from_parts(rel.parts) or "train"
+        the_split = forced or listed_split or _split_from_parts(rel.parts) or "train"
         label = next((c for c in _label_candidates(img, root) if c.is_file()), None)
         w, h = image_size(img)
         rec = ImageRecord(name=_name_of(rel), width=w, height=h, file=img, split=the_split)
