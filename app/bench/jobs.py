@@ -80,7 +80,7 @@ def run(full: bool = False) -> dict:
         for i in range(2 * m):  # jobs 1..m for the queue under test, m+1..2m for the bare loop
             store.jobs.enqueue("count", {"n": i})
         enqueue_per_s = 2 * m / (time.perf_counter() - t0)
-        ids = [j["id"] for j in store._jobs_read("SELECT id FROM jobs ORDER BY id")]
+        ids = [j["id"] for j in store.core.rows("SELECT id FROM jobs ORDER BY id")]
         bare_ids = ids[m:]
         bare_conn = sqlite3.connect(str(db_path), isolation_level=None, timeout=30.0)
         bare_conn.execute("PRAGMA synchronous = NORMAL")
