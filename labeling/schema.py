@@ -4,7 +4,14 @@ Each migration is applied once, in order, inside one transaction, and recorded i
 `schema_version`. A file written by newer code (a version we do not know) is refused rather
 than guessed at: an older hazardnav could silently drop columns it does not understand.
 
-To change the schema, APPEND a migration; never edit one that has shipped.
+To change the schema, APPEND a migration; never edit one that has shipped. A migration gets the
+file as a `sqlite_utils.Database` (inside the step's transaction): add a column with
+`db[name].add_column(...)`, and change or drop columns with `db[name].transform(...)`, which
+rebuilds the table. Foreign-key enforcement is off while migrations run (SQLite cannot switch it
+inside a transaction, and dropping the old table would otherwise fire its children's ON DELETE
+CASCADE), and `PRAGMA foreign_key_check` must pass before a step commits. A partial index (the
+images table has two) must be dropped and re-created by the migration itself: transform refuses
+to guess it.
 """
 
 from __future__ import annotations
@@ -14,7 +21,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from labeling.errors import SchemaTooNew
+import sqlite_utils
+
+from labeling.errors import SchemaTooNew, StoreError
 
 # Default taxonomy: (name, colour, hotkey). Colours are distinct at a glance on photos.
 DEFAULT_CLASSES: tuple[tuple[str, str, str], ...] = (
@@ -191,11 +200,11 @@ CREATE INDEX idx_detections_image ON detections(image_id);
 """
 
 
-def _v1(conn: sqlite3.Connection) -> None:
+def _v1(db: sqlite_utils.Database) -> None:
     for statement in _split_sql(_V1):
-        conn.execute(statement)
-    conn.executemany(
-        "INSERT INTO classes (name, colour, hotkey) VALUES (?, ?, ?)", DEFAULT_CLASSES
+        db.conn.execute(statement)
+    db.table("classes").insert_all(
+        {"name": n, "colour": c, "hotkey": k} for n, c, k in DEFAULT_CLASSES
     )
 
 
@@ -217,7 +226,8 @@ def _split_sql(script: str) -> list[str]:
 
 
 # Ordered forward migrations: MIGRATIONS[i] brings a file from version i to version i + 1.
-MIGRATIONS: tuple[Callable[[sqlite3.Connection], None], ...] = (_v1,)
+Migration = Callable[[sqlite_utils.Database], None]
+MIGRATIONS: tuple[Migration, ...] = (_v1,)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -235,13 +245,14 @@ def file_version(conn: sqlite3.Connection) -> int:
 def migrate(
     conn: sqlite3.Connection,
     name: str | Path,
-    migrations: tuple[Callable[[sqlite3.Connection], None], ...] = MIGRATIONS,
+    migrations: tuple[Migration, ...] = MIGRATIONS,
 ) -> int:
     """Bring the file up to the code's version; returns the version it is now at.
 
     Runs with the connection in autocommit mode (isolation_level None). Each step takes the
     write lock first (BEGIN IMMEDIATE) and re-reads the version, so two processes opening a
-    new file at once do not both create the tables.
+    new file at once do not both create the tables. Foreign keys are off meanwhile and checked
+    before each commit (see the module docstring), then switched back as they were.
     """
     ours = len(migrations)
     current = file_version(conn)
@@ -250,6 +261,21 @@ def migrate(
             f"{name} has schema version {current}, but this hazardnav only knows up to "
             f"version {ours}: upgrade hazardnav to open it"
         )
+    if current == ours:
+        return current
+    foreign_keys = conn.execute("PRAGMA foreign_keys").fetchone()[0]
+    conn.execute("PRAGMA foreign_keys = OFF")
+    try:
+        return _apply(conn, name, migrations, current)
+    finally:
+        if foreign_keys:
+            conn.execute("PRAGMA foreign_keys = ON")
+
+
+def _apply(conn: sqlite3.Connection, name: str | Path, migrations: tuple[Migration, ...],
+           current: int) -> int:
+    ours = len(migrations)
+    db = sqlite_utils.Database(conn)
     while current < ours:
         conn.execute("BEGIN IMMEDIATE")
         try:
@@ -262,7 +288,11 @@ def migrate(
                     "CREATE TABLE IF NOT EXISTS schema_version "
                     "(version INTEGER PRIMARY KEY, applied REAL NOT NULL)"
                 )
-            migrations[current](conn)
+            migrations[current](db)
+            broken = conn.execute("PRAGMA foreign_key_check").fetchall()
+            if broken:
+                raise StoreError(f"{name}: migration to version {current + 1} left rows whose "
+                                 f"foreign keys point nowhere (first: {tuple(broken[0])})")
             current += 1
             conn.execute(
                 "INSERT INTO schema_version (version, applied) VALUES (?, ?)",

@@ -5,7 +5,9 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pytest
+import sqlite_utils
 
 from labeling import schema
 from labeling.errors import NotFound, SchemaTooNew, StoreError
@@ -68,8 +70,8 @@ def test_forward_migration_applies_missing_steps(tmp_path: Path) -> None:
     p = tmp_path / "m.db"
     Store.open(p).close()
 
-    def v2(conn: sqlite3.Connection) -> None:
-        conn.execute("ALTER TABLE images ADD COLUMN weather TEXT")
+    def v2(db: sqlite_utils.Database) -> None:
+        db["images"].add_column("weather", str)
 
     conn = sqlite3.connect(p, isolation_level=None)
     assert schema.migrate(conn, p, schema.MIGRATIONS + (v2,)) == schema.SCHEMA_VERSION + 1
@@ -84,8 +86,8 @@ def test_failed_migration_rolls_back(tmp_path: Path) -> None:
     p = tmp_path / "f.db"
     Store.open(p).close()
 
-    def bad(conn: sqlite3.Connection) -> None:
-        conn.execute("ALTER TABLE images ADD COLUMN half TEXT")
+    def bad(db: sqlite_utils.Database) -> None:
+        db["images"].add_column("half", str)
         raise RuntimeError("boom")
 
     conn = sqlite3.connect(p, isolation_level=None)
@@ -93,6 +95,46 @@ def test_failed_migration_rolls_back(tmp_path: Path) -> None:
         schema.migrate(conn, p, schema.MIGRATIONS + (bad,))
     assert schema.file_version(conn) == schema.SCHEMA_VERSION
     assert "half" not in [r[1] for r in conn.execute("PRAGMA table_info(images)")]
+    conn.close()
+
+
+def test_a_migration_may_rebuild_a_table_its_children_point_at(tmp_path: Path) -> None:
+    """transform() drops the old table: with foreign keys on, detections would cascade away
+    (sqlite-utils refuses); migrate() runs its steps with them off and checks them after."""
+    p = tmp_path / "t.db"
+    s = Store.open(p)
+    iid = s.images.add(np.zeros((8, 8, 3), np.uint8))
+    run = s.runs.add(None, "detect", name="old")
+    s.detections.add(run, iid, [{"class_name": "person", "x1": 1, "y1": 1, "x2": 3, "y2": 3}])
+    s.close()
+
+    def v2(db: sqlite_utils.Database) -> None:
+        db["runs"].transform(drop={"name"})
+
+    conn = sqlite3.connect(p, isolation_level=None)
+    conn.execute("PRAGMA foreign_keys = ON")
+    assert schema.migrate(conn, p, schema.MIGRATIONS + (v2,)) == schema.SCHEMA_VERSION + 1
+    assert "name" not in [r[1] for r in conn.execute("PRAGMA table_info(runs)")]
+    assert conn.execute("SELECT COUNT(*) FROM detections").fetchone()[0] == 1
+    assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+    conn.close()
+
+
+def test_a_migration_that_breaks_a_foreign_key_rolls_back(tmp_path: Path) -> None:
+    p = tmp_path / "k.db"
+    s = Store.open(p)
+    iid = s.images.add(np.zeros((8, 8, 3), np.uint8))
+    s.boxes.add(iid, "person", 1, 1, 4, 4)
+    s.close()
+
+    def v2(db: sqlite_utils.Database) -> None:
+        db.execute("DELETE FROM images")  # foreign keys are off: the box is left dangling
+
+    conn = sqlite3.connect(p, isolation_level=None)
+    with pytest.raises(StoreError, match="foreign keys point nowhere"):
+        schema.migrate(conn, p, schema.MIGRATIONS + (v2,))
+    assert schema.file_version(conn) == schema.SCHEMA_VERSION
+    assert conn.execute("SELECT COUNT(*) FROM images").fetchone()[0] == 1
     conn.close()
 
 
