@@ -184,7 +184,7 @@ def all_plain(prepared: list[dict], have: dict) -> bool:
 
 def image_tuples(new_prepared: list[dict], plain: bool, rel_path: Any, first: int,
                  now: float) -> list[tuple]:
-    """Rows for Store._insert_image_tuples of the new images, ids from `first` on, with
+    """Rows for store.images.insert_tuples of the new images, ids from `first` on, with
     their media paths and box counters (fields checked by check_record)."""
     rows = []
     for k, p in enumerate(new_prepared):
@@ -203,7 +203,7 @@ def image_tuples(new_prepared: list[dict], plain: bool, rel_path: Any, first: in
 
 def box_tuples(prepared: list[dict], have: dict[int, set], plain: bool,
                known: dict[str, int], counts: dict) -> list[tuple]:
-    """Box tuples for Store._insert_box_tuples (six values each when plain, else nine);
+    """Box tuples for store.boxes.insert_tuples (six values each when plain, else nine);
     a box identical to one its stored image already has (`have`) is skipped and counted."""
     tuples: list[tuple] = []
     for p in prepared:

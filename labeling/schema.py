@@ -90,7 +90,7 @@ CREATE TABLE boxes (
 CREATE INDEX idx_boxes_image ON boxes(image_id, class_id);
 CREATE INDEX idx_boxes_class ON boxes(class_id, image_id);
 
--- Bulk inserts (Store._insert_box_tuples) drop boxes_ai inside their transaction, keep the
+-- Bulk inserts (store.boxes.insert_tuples) drop boxes_ai inside their transaction, keep the
 -- counters themselves and re-create it before COMMIT: per-row trigger UPDATEs would double
 -- the cost of importing 50,000 boxes.
 CREATE TRIGGER boxes_ai AFTER INSERT ON boxes BEGIN
