@@ -141,10 +141,12 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
     if len(boxes) != len(fields):
         boxes = _checked_boxes(rec, what, w, h, fields)
     depth = None
-    if rec.depth_data is not None or rec.depth_file is not None:
+    depth_src: bytes | Path | None = rec.depth_data
+    if depth_src is None and rec.depth_file is not None:
+        depth_src = Path(rec.depth_file)
+    if depth_src is not None:
         scale = _check_depth_scale(rec.depth_scale, what)
-        src = rec.depth_data if rec.depth_data is not None else Path(rec.depth_file)
-        depth = _depth_bytes(src, scale, (w, h), what)
+        depth = _depth_bytes(depth_src, scale, (w, h), what)
     stixels = None
     if rec.stixels is not None:
         stixels = [_check_stixel_row(r, h, f"{what} stripe {k}")
@@ -182,7 +184,7 @@ def all_plain(prepared: list[dict], have: dict) -> bool:
 
 def image_tuples(new_prepared: list[dict], plain: bool, rel_path: Any, first: int,
                  now: float) -> list[tuple]:
-    """Rows for Store._insert_image_tuples of the new images, ids from `first` on, with
+    """Rows for store.images.insert_tuples of the new images, ids from `first` on, with
     their media paths and box counters (fields checked by check_record)."""
     rows = []
     for k, p in enumerate(new_prepared):
@@ -201,7 +203,7 @@ def image_tuples(new_prepared: list[dict], plain: bool, rel_path: Any, first: in
 
 def box_tuples(prepared: list[dict], have: dict[int, set], plain: bool,
                known: dict[str, int], counts: dict) -> list[tuple]:
-    """Box tuples for Store._insert_box_tuples (six values each when plain, else nine);
+    """Box tuples for store.boxes.insert_tuples (six values each when plain, else nine);
     a box identical to one its stored image already has (`have`) is skipped and counted."""
     tuples: list[tuple] = []
     for p in prepared:

@@ -84,7 +84,8 @@ def content_addressed(media_root: str | os.PathLike) -> list[str]:
     256 fan-out folders (models/, jobs/, .staging/ and anything else are never listed)."""
     out = []
     try:
-        folders = [e.name for e in os.scandir(media_root) if _HEX2.match(e.name) and e.is_dir()]
+        folders = [e.name for e in os.scandir(os.fspath(media_root))
+                   if _HEX2.match(e.name) and e.is_dir()]
     except OSError:
         return []
     for d in sorted(folders):
@@ -101,7 +102,7 @@ def orphans(store: Any, apply: bool = False) -> list[tuple[str, int]]:
     candidates = content_addressed(root)  # no lock needed to list: only deleting needs it
     found = []
     with store.atomic():  # BEGIN IMMEDIATE: no other writer is mid-import while we decide
-        used = store.media_in_use()
+        used = store.images.media_in_use()
         for rel in candidates:
             if rel in used:
                 continue
@@ -122,7 +123,7 @@ def intermediate_checkpoints(work_dir: str | os.PathLike, apply: bool = False
     files of checkpoint writes, (path, bytes); deleted when `apply`."""
     found = []
     try:
-        entries = sorted(os.scandir(work_dir), key=lambda e: e.name)
+        entries = sorted(os.scandir(os.fspath(work_dir)), key=lambda e: e.name)
     except OSError:
         return []
     for e in entries:
@@ -158,7 +159,7 @@ def prune_finished_job(work_dir: str | os.PathLike, params: Any) -> list[tuple[s
 def finished_job_checkpoints(store: Any, apply: bool = False) -> list[tuple[str, int]]:
     """Intermediate checkpoints of every done job that did not ask to keep them."""
     found = []
-    for job in store.jobs(state="done", limit=-1, log_chars=1):
+    for job in store.jobs.find(state="done", limit=-1, log_chars=1):
         if not keeps_checkpoints(job.get("params")):
             found += intermediate_checkpoints(Path(store.media_dir) / JOBS / str(job["id"]),
                                               apply)

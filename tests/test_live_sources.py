@@ -116,7 +116,7 @@ def test_live_run_steps_a_bag_in_its_thread_and_sends_a_frame(tmp_path, store):
     assert "source: ROS bag" in run.status and "Zone:" in run.status
     assert run.set_goal(1.0, 2.0) and run.drive.goal == (1.0, 2.0)
     iid = run.send_frame_to_dataset()
-    row = store.image(iid)
+    row = store.images.get(iid)
     assert row["flagged"] and row["pose"] is not None
 
 

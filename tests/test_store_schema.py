@@ -5,7 +5,9 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pytest
+import sqlite_utils
 
 from labeling import schema
 from labeling.errors import NotFound, SchemaTooNew, StoreError
@@ -14,11 +16,11 @@ from labeling.store import Store
 
 def test_new_file_has_current_version_and_default_classes(store: Store) -> None:
     assert store.schema_version == schema.SCHEMA_VERSION
-    names = store.class_names()
+    names = store.classes.names()
     assert names == ["escalator", "moving_walkway", "elevator", "glass_door", "staircase",
                      "display_cabinet", "furniture", "person"]
-    assert [c["hotkey"] for c in store.classes()] == [str(i) for i in range(1, 9)]
-    assert len({c["colour"] for c in store.classes()}) == 8
+    assert [c["hotkey"] for c in store.classes.all()] == [str(i) for i in range(1, 9)]
+    assert len({c["colour"] for c in store.classes.all()}) == 8
     for t in ("images", "boxes", "stixels", "models", "runs", "detections", "jobs"):
         assert store.db[t].exists(), t
 
@@ -42,11 +44,11 @@ def test_media_dir_beside_db(tmp_path: Path) -> None:
 def test_reopen_keeps_data_and_does_not_reseed(tmp_path: Path) -> None:
     p = tmp_path / "a.db"
     s = Store.open(p)
-    s.add_class("trolley")
+    s.classes.add("trolley")
     s.close()
     s = Store.open(p, create=False)
-    assert s.class_names().count("person") == 1
-    assert "trolley" in s.class_names()
+    assert s.classes.names().count("person") == 1
+    assert "trolley" in s.classes.names()
     s.close()
 
 
@@ -68,8 +70,8 @@ def test_forward_migration_applies_missing_steps(tmp_path: Path) -> None:
     p = tmp_path / "m.db"
     Store.open(p).close()
 
-    def v2(conn: sqlite3.Connection) -> None:
-        conn.execute("ALTER TABLE images ADD COLUMN weather TEXT")
+    def v2(db: sqlite_utils.Database) -> None:
+        db["images"].add_column("weather", str)
 
     conn = sqlite3.connect(p, isolation_level=None)
     assert schema.migrate(conn, p, schema.MIGRATIONS + (v2,)) == schema.SCHEMA_VERSION + 1
@@ -84,8 +86,8 @@ def test_failed_migration_rolls_back(tmp_path: Path) -> None:
     p = tmp_path / "f.db"
     Store.open(p).close()
 
-    def bad(conn: sqlite3.Connection) -> None:
-        conn.execute("ALTER TABLE images ADD COLUMN half TEXT")
+    def bad(db: sqlite_utils.Database) -> None:
+        db["images"].add_column("half", str)
         raise RuntimeError("boom")
 
     conn = sqlite3.connect(p, isolation_level=None)
@@ -93,6 +95,46 @@ def test_failed_migration_rolls_back(tmp_path: Path) -> None:
         schema.migrate(conn, p, schema.MIGRATIONS + (bad,))
     assert schema.file_version(conn) == schema.SCHEMA_VERSION
     assert "half" not in [r[1] for r in conn.execute("PRAGMA table_info(images)")]
+    conn.close()
+
+
+def test_a_migration_may_rebuild_a_table_its_children_point_at(tmp_path: Path) -> None:
+    """transform() drops the old table: with foreign keys on, detections would cascade away
+    (sqlite-utils refuses); migrate() runs its steps with them off and checks them after."""
+    p = tmp_path / "t.db"
+    s = Store.open(p)
+    iid = s.images.add(np.zeros((8, 8, 3), np.uint8))
+    run = s.runs.add(None, "detect", name="old")
+    s.detections.add(run, iid, [{"class_name": "person", "x1": 1, "y1": 1, "x2": 3, "y2": 3}])
+    s.close()
+
+    def v2(db: sqlite_utils.Database) -> None:
+        db["runs"].transform(drop={"name"})
+
+    conn = sqlite3.connect(p, isolation_level=None)
+    conn.execute("PRAGMA foreign_keys = ON")
+    assert schema.migrate(conn, p, schema.MIGRATIONS + (v2,)) == schema.SCHEMA_VERSION + 1
+    assert "name" not in [r[1] for r in conn.execute("PRAGMA table_info(runs)")]
+    assert conn.execute("SELECT COUNT(*) FROM detections").fetchone()[0] == 1
+    assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+    conn.close()
+
+
+def test_a_migration_that_breaks_a_foreign_key_rolls_back(tmp_path: Path) -> None:
+    p = tmp_path / "k.db"
+    s = Store.open(p)
+    iid = s.images.add(np.zeros((8, 8, 3), np.uint8))
+    s.boxes.add(iid, "person", 1, 1, 4, 4)
+    s.close()
+
+    def v2(db: sqlite_utils.Database) -> None:
+        db.execute("DELETE FROM images")  # foreign keys are off: the box is left dangling
+
+    conn = sqlite3.connect(p, isolation_level=None)
+    with pytest.raises(StoreError, match="foreign keys point nowhere"):
+        schema.migrate(conn, p, schema.MIGRATIONS + (v2,))
+    assert schema.file_version(conn) == schema.SCHEMA_VERSION
+    assert conn.execute("SELECT COUNT(*) FROM images").fetchone()[0] == 1
     conn.close()
 
 
@@ -112,18 +154,18 @@ def test_not_a_database(tmp_path: Path) -> None:
 def test_atomic_rolls_back_and_nests(store: Store) -> None:
     with pytest.raises(RuntimeError):
         with store.atomic():
-            store.add_class("a_class")
+            store.classes.add("a_class")
             raise RuntimeError("x")
-    assert "a_class" not in store.class_names()
+    assert "a_class" not in store.classes.names()
     with store.atomic():
-        store.add_class("outer")
+        store.classes.add("outer")
         try:
             with store.atomic():
-                store.add_class("inner")
+                store.classes.add("inner")
                 raise RuntimeError("inner fails")
         except RuntimeError:
             pass
-    names = store.class_names()
+    names = store.classes.names()
     assert "outer" in names and "inner" not in names
 
 
@@ -142,7 +184,7 @@ def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
 
     p = tmp_path / "race.db"
     code = ("import sys; from labeling.store import Store; s = Store.open(sys.argv[1]); "
-            "print(len(s.classes())); s.close()")
+            "print(len(s.classes.all())); s.close()")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(p)], stdout=subprocess.PIPE,
                               text=True, cwd=Path(__file__).resolve().parents[1])
              for _ in range(4)]
@@ -157,10 +199,10 @@ def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
 def test_pickle_reopens_file_store(store: Store) -> None:
     import pickle
 
-    store.add_class("trolley")
+    store.classes.add("trolley")
     other = pickle.loads(pickle.dumps(store))
     assert other.path == store.path and other is not store
-    assert "trolley" in other.class_names()
+    assert "trolley" in other.classes.names()
     other.close()
     mem = Store.memory()
     with pytest.raises(StoreError, match="in-memory"):

@@ -72,7 +72,7 @@ class Editor:
         self.store = store
         self._author = author
         self.class_names = (list(class_names) if class_names is not None
-                            else [c["name"] for c in store.classes()])
+                            else [c["name"] for c in store.classes.all()])
         self.draw_class = self.class_names[0] if self.class_names else ""
         self.tool = "Draw"
         self.mode = "Boxes"
@@ -127,7 +127,7 @@ class Editor:
     def open(self, image_id: int) -> Update:
         """Show an image: its boxes (and stixels in stixel mode), empty undo history.
         NotFound for a missing image, with nothing changed."""
-        meta = self.store.image(int(image_id))
+        meta = self.store.images.get(int(image_id))
         with self.lock:
             self.image_id = int(image_id)
             self.width, self.height = int(meta["width"]), int(meta["height"])
@@ -146,12 +146,12 @@ class Editor:
         store = self.store
         cur = self.image_id
         if cur is None:
-            rows = store.list_images(limit=1, **filters)
+            rows = store.images.find(limit=1, **filters)
             target = row_id(rows[0]) if rows else None
         elif direction > 0:
-            target = row_id(store.next_image(cur, **filters))
+            target = row_id(store.images.next(cur, **filters))
         else:
-            target = row_id(store.prev_image(cur, **filters))
+            target = row_id(store.images.prev(cur, **filters))
         if target is None:
             return Update(notice=("No more images",
                                   "No image in that direction matches the filters."))
@@ -168,7 +168,7 @@ class Editor:
         with self.lock:
             if self.image_id is None or (self.drag is not None and not force):
                 return NOTHING
-            sig = self.store.box_signature(self.image_id)
+            sig = self.store.boxes.signature(self.image_id)
             if sig == self.box_sig and not force:
                 return NOTHING
             self.box_sig = sig
@@ -188,7 +188,7 @@ class Editor:
             return Update(Dirty.BOXES | Dirty.SELECTION)
 
     def _load_boxes(self) -> None:
-        self.box_sig = self.store.box_signature(self.image_id)
+        self.box_sig = self.store.boxes.signature(self.image_id)
         self.boxes = load_boxes(self.store, self.image_id)
         self._current.clear()
         self._key_of.clear()
@@ -426,22 +426,22 @@ class Editor:
                 return None
             if cur is None:
                 assert target is not None
-                box_id = store.add_box(
+                box_id = store.boxes.add(
                     self.image_id, target["class_name"], target["x1"], target["y1"],
                     target["x2"], target["y2"], source=target.get("source") or "human",
                     score=target.get("score"), occlusion=target.get("occlusion") or "unknown",
                     occlusion_fraction=target.get("occlusion_fraction"),
                     review=target.get("review") or "unreviewed",
                     author=target.get("author") or self.author)
-                new: dict | None = dict(store.box(box_id))
+                new: dict | None = dict(store.boxes.get(box_id))
             elif target is None:
-                store.delete_box(int(cur["id"]), int(cur["version"]))
+                store.boxes.delete(int(cur["id"]), int(cur["version"]))
                 new = None
             else:
                 changes = {k: target[k] for k in fields if cur.get(k) != target[k]}
                 if not changes:
                     return cur
-                new = dict(store.update_box(int(cur["id"]), int(cur["version"]),
+                new = dict(store.boxes.update(int(cur["id"]), int(cur["version"]),
                                             author=self.author, **changes))
             self._current[key] = new
             if cur is not None:
@@ -470,7 +470,7 @@ class Editor:
         n = self.stripes
         self.stixels, self.stixel_versions = load_stixels(self.store, self.image_id, n)
         self.model_stixels = [None] * n
-        active = self.store.active_model("stixels")
+        active = self.store.models.active("stixels")
         if active:
             rows, _ = load_stixels(self.store, self.image_id, n, source=f"model:{active['id']}")
             if any(r is not None for r in rows):
@@ -488,7 +488,7 @@ class Editor:
                 row = int(min(max(row, 0), self.height - 1))
             seen = self.stixel_versions.get(stripe, 0)
             try:
-                version = self.store.set_stixel(self.image_id, stripe, row,
+                version = self.store.stixels.set_stripe(self.image_id, stripe, row,
                                                 expected_version=seen, author=self.author,
                                                 stripe_width=STRIPE)
             except VersionConflict as e:

@@ -84,7 +84,7 @@ class Drag:
 def load_boxes(store: Any, image_id: int) -> list[dict]:
     """The boxes the page edits, in id order: human ones and model ones not rejected."""
     out = []
-    for b in store.boxes(image_id):
+    for b in store.boxes.of_image(image_id):
         d = dict(b)
         if str(d.get("source", "human")).startswith("model:") and d.get("review") == "rejected":
             continue
@@ -97,7 +97,7 @@ def load_stixels(store: Any, image_id: int, n: int, source: str = "human"
     """Per-stripe obstacle rows (None = free or not labelled) and each stripe's version."""
     rows: list[int | None] = [None] * n
     versions: dict[int, int] = {}
-    for r in store.stixel_rows(image_id, source):
+    for r in store.stixels.stripes(image_id, source):
         s = int(r["stripe"])
         if 0 <= s < n:
             rows[s] = None if r["row"] is None else int(r["row"])

@@ -84,9 +84,9 @@ class LiveRun:
         )
 
         store = self._store()
-        detect = ModelDetections(active=lambda: store.active_model("detector"),
+        detect = ModelDetections(active=lambda: store.models.active("detector"),
                                  load=store_detector_loader(store))
-        stixels = Stixels(active=lambda: store.active_model("stixels"), load=store_stixel_loader(store))
+        stixels = Stixels(active=lambda: store.models.active("stixels"), load=store_stixel_loader(store))
         if self.rosbridge:
             from app.live.robot import LiveRobot
 
@@ -187,10 +187,10 @@ class LiveRun:
         f = res.frame
         store = self._store()
         mount = None if f.mount is None else f.mount.to_dict()
-        iid = store.add_image(f.rgb, split="train", source="synthetic", depth=f.depth,
+        iid = store.images.add(f.rgb, split="train", source="synthetic", depth=f.depth,
                               intrinsics=f.intrinsics.to_dict() if f.intrinsics else None,
                               pose=f.pose, capture_time=time.time(),
                               meta={"from": "live map", "flag": res.flagged or "operator",
                                     "camera_mount": mount})
-        store.set_flag(iid, True)
+        store.images.set_flag(iid, True)
         return iid

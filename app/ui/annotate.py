@@ -120,8 +120,8 @@ class AnnotatePage:
         """Send the picture and its boxes to this client: the timed path of `bench livemap`."""
         t0 = time.perf_counter()
         ed = self.editor
-        meta = self.app.store.image(ed.image_id)
-        self.rgb = self.app.store.load_rgb(ed.image_id)
+        meta = self.app.store.images.get(ed.image_id)
+        self.rgb = self.app.store.images.load_rgb(ed.image_id)
         self.stixel_view = False
         t1 = time.perf_counter()
         g = self.gui
@@ -194,7 +194,7 @@ class AnnotatePage:
             self.client.camera.fov = float(PLANE_FOV)
 
     def show_depth(self) -> None:
-        depth = self.app.store.load_depth(self.editor.image_id)
+        depth = self.app.store.images.load_depth(self.editor.image_id)
         if depth is None:
             if self.depth is not None:
                 self.depth.visible = False
@@ -264,7 +264,7 @@ def sync_all(app: AppState) -> None:
 
 def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> AnnotatePage:
     """Build the Annotate tab's controls for one browser and show the first image."""
-    classes = app.store.classes()
+    classes = app.store.classes.all()
     editor = Editor(app.store, author=lambda: cs.author, class_names=[c["name"] for c in classes])
     page = AnnotatePage(client=client, app=app, cs=cs, editor=editor)
     page.class_colours = {c["name"]: hex_to_rgb(c.get("colour"), i) for i, c in enumerate(classes)}
@@ -308,7 +308,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
 
 
 def _count_matching(page: AnnotatePage) -> None:
-    n = page.app.store.count_images(**page.filters())
+    n = page.app.store.images.count(**page.filters())
     page.gui.matching.content = f"{n} images match the filters"
 
 

@@ -62,11 +62,11 @@ def match_detections(dets: list[dict], gts: list[dict], thr: float = IOU_MATCH) 
 
 def run_statistics(store: Any, run_id: int, class_names: list[str]) -> dict:
     """Per-class TP/FP/FN, P/R/F1, P-R curve points, confusion matrix and score lists."""
-    dets = store.detections(run_id)
+    dets = store.detections.of_run(run_id)
     by_image: dict[int, list[dict]] = {}
     for d in dets:
         by_image.setdefault(int(d["image_id"]), []).append(d)
-    gts = store.boxes_for_images(list(by_image), source="human") if by_image else {}
+    gts = store.boxes.for_images(list(by_image), source="human") if by_image else {}
     names = list(class_names)
     idx = {n: i for i, n in enumerate(names)}
     n = len(names)
