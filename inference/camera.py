@@ -41,10 +41,6 @@ class Intrinsics:
     def K(self) -> np.ndarray:  # noqa: N802 - the conventional name
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    @property
-    def K_inv(self) -> np.ndarray:  # noqa: N802
-        return np.linalg.inv(self.K)
-
     def to_dict(self) -> dict:
         """The form stored in the `images.intrinsics` JSON column."""
         return {

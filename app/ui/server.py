@@ -113,9 +113,6 @@ class HazardnavUI:
         """The link to open: it carries the token (a browser keeps it in a cookie after)."""
         return self.base_url + (f"/?token={self.token}" if self.token else "/")
 
-    def client_state(self, client_id: int) -> ClientState | None:
-        return self.state.clients.get(client_id)
-
     def stop(self) -> None:
         self._stop.set()
         self.live.stop()
