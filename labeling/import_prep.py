@@ -6,6 +6,10 @@ labeling/store_records.py); `check_record` checks all but the file, against a kn
 so the scanning path (labeling/store_import_scan.py) can check boxes while a helper process
 reads and hashes the files. Both produce the same prepared dict, from which the row builders at the end make the
 image rows and box tuples either path inserts.
+
+Masks: a prepared record keeps its boxes' masks (checked, as stored JSON text) in "masks", a
+list beside "boxes", or None when none of its boxes has one (the common case, whose fast paths
+are untouched); with any mask in an import, every box tuple ends in its mask (or None).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Any
 
 from labeling import media
 from labeling.errors import UnknownClasses, ValidationError
+from labeling.masks import check_mask, dumps_mask
 from labeling.records import OCCLUSION_LEVELS, SPLITS, DatasetRecords, ImageRecord
 from labeling.validate import (
     _EDGE_TOL,
@@ -147,6 +152,11 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
     if depth_src is not None:
         scale = _check_depth_scale(rec.depth_scale, what)
         depth = _depth_bytes(depth_src, scale, (w, h), what)
+    masks = None
+    if any(b.mask is not None for b in rec.boxes):
+        masks = [None if b.mask is None else dumps_mask(check_mask(
+            b.mask, w, h, f"{what} box #{j} ({b.class_name}): mask"))
+            for j, b in enumerate(rec.boxes)]
     stixels = None
     if rec.stixels is not None:
         stixels = [_check_stixel_row(r, h, f"{what} stripe {k}")
@@ -158,7 +168,7 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
            "intrinsics": _intrinsics_dict(rec.intrinsics), "capture_time": rec.capture_time,
            "pose_x": px, "pose_y": py, "pose_yaw": pyaw, "meta": _check_meta(rec.meta, what)}
     return {"sha256": None, "data": None, "file": rec.file, "what": what, "ext": None,
-            "depth": depth, "row": row, "boxes": boxes, "stixels": stixels}
+            "depth": depth, "row": row, "boxes": boxes, "masks": masks, "stixels": stixels}
 
 
 def add_prepared(p: dict, by_sha: dict[str, dict], prepared: list[dict]) -> None:
@@ -169,6 +179,9 @@ def add_prepared(p: dict, by_sha: dict[str, dict], prepared: list[dict]) -> None
         by_sha[p["sha256"]] = p
         prepared.append(p)
         return
+    if p.get("masks") is not None or first.get("masks") is not None:
+        first["masks"] = ((first.get("masks") or [None] * len(first["boxes"]))
+                          + (p.get("masks") or [None] * len(p["boxes"])))
     first["boxes"].extend(p["boxes"])
     if p["stixels"] is not None and first["stixels"] is None:
         first["stixels"] = p["stixels"]
@@ -177,7 +190,9 @@ def add_prepared(p: dict, by_sha: dict[str, dict], prepared: list[dict]) -> None
 def all_plain(prepared: list[dict], have: dict) -> bool:
     """The common case: no image already has boxes, and every box is human, unscored,
     occlusion unknown -- six parameters a row instead of nine (the rest are SQL constants).
-    Checked with C-level iteration (map/itemgetter) over all boxes."""
+    Checked with C-level iteration (map/itemgetter) over all boxes. Never with masks."""
+    if any(p.get("masks") is not None for p in prepared):
+        return False
     return not have and all(map(_PLAIN.__eq__, map(_BOX_TAIL, itertools.chain.from_iterable(
         p["boxes"] for p in prepared))))
 
@@ -204,7 +219,10 @@ def image_tuples(new_prepared: list[dict], plain: bool, rel_path: Any, first: in
 def box_tuples(prepared: list[dict], have: dict[int, set], plain: bool,
                known: dict[str, int], counts: dict) -> list[tuple]:
     """Box tuples for store.boxes.insert_tuples (six values each when plain, else nine);
-    a box identical to one its stored image already has (`have`) is skipped and counted."""
+    a box identical to one its stored image already has (`have`) is skipped and counted.
+    With a mask anywhere, every tuple has ten values, the tenth its mask (JSON or None)."""
+    if any(p.get("masks") is not None for p in prepared):
+        return _masked_box_tuples(prepared, have, known, counts)
     tuples: list[tuple] = []
     for p in prepared:
         iid = p["image_id"]
@@ -225,6 +243,27 @@ def box_tuples(prepared: list[dict], have: dict[int, set], plain: bool,
                 continue
             seen.add(key)
             tuples.append((iid, cid, x1, y1, x2, y2, source, score, occ))
+    return tuples
+
+
+def _masked_box_tuples(prepared: list[dict], have: dict[int, set], known: dict[str, int],
+                       counts: dict) -> list[tuple]:
+    """box_tuples when some box has a mask: nine values and the mask (a box identical, by
+    class, coordinates and source, to one its stored image has is skipped, mask or not)."""
+    tuples: list[tuple] = []
+    for p in prepared:
+        iid = p["image_id"]
+        seen = have.get(iid)
+        masks = p.get("masks") or [None] * len(p["boxes"])
+        for (name, x1, y1, x2, y2, source, score, occ), m in zip(p["boxes"], masks, strict=True):
+            cid = known[name]
+            if seen is not None:
+                key = (cid, round(x1, 3), round(y1, 3), round(x2, 3), round(y2, 3), source)
+                if key in seen:
+                    counts["boxes_skipped"] += 1
+                    continue
+                seen.add(key)
+            tuples.append((iid, cid, x1, y1, x2, y2, source, score, occ, m))
     return tuples
 
 

@@ -12,6 +12,7 @@ A mask is a small dict, JSON-ready as stored:
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -142,3 +143,35 @@ def mask_area(mask: Mask, height: int, width: int) -> int:
 def polygon_ring(points: Sequence[tuple[float, float]]) -> list[float]:
     """A ring as the flat [x0, y0, x1, y1, ...] list the polygons use."""
     return [float(c) for p in points for c in p]
+
+
+# ---------------------------------------------------------------- stored form (labeling store)
+CLEAR = "clear"
+"""`store.boxes.update(box_id, version, mask=CLEAR)` removes a box's mask (mask=None, or no
+mask argument, leaves it as it is)."""
+
+
+def dumps_mask(mask: Mask | None) -> str | None:
+    """The JSON text a mask is stored as (`boxes.mask`, `detections.mask`); None for none."""
+    if mask is None:
+        return None
+    return json.dumps(mask, separators=(",", ":"))
+
+
+def loads_mask(text: str | None) -> Mask | None:
+    """A stored mask column back as the dict (None for NULL)."""
+    if not text:
+        return None
+    out: Mask = json.loads(text)
+    return out
+
+
+def mask_box(mask: Mask, width: int, height: int, where: str = "mask"
+             ) -> tuple[float, float, float, float]:
+    """The box a checked mask gives its box (mask_bbox), or a ValidationError when the mask
+    covers no area (an empty RLE, a polygon folded flat)."""
+    x1, y1, x2, y2 = mask_bbox(mask, height, width)
+    if not (x1 < x2 and y1 < y2):
+        raise ValidationError(f"{where}: the mask is empty (its extent is "
+                              f"({x1:g}, {y1:g}, {x2:g}, {y2:g}))")
+    return float(x1), float(y1), float(x2), float(y2)

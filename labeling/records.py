@@ -27,9 +27,10 @@ class BoxRecord:
     occlusion: str = "unknown"
     score: float | None = None
     source: str = "human"
-    # the outlines the box was made from ([[x, y], ...] per part, pixels), when the format has
-    # them (labelme polygons, a group_id's parts); kept for mask work, the store keeps boxes
-    polygons: list[list[tuple[float, float]]] | None = None
+    # the instance mask, in labeling/masks.py's stored shape ({"polygons": [[x0, y0, ...], ...]}
+    # and/or {"rle": {"size": [h, w], "counts": ...}}), when the format has one (COCO
+    # segmentation, labelme polygons and a group_id's parts, CVAT/VOC polygons, YOLO-seg)
+    mask: dict[str, Any] | None = None
 
 
 @dataclass

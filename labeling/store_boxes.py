@@ -4,6 +4,13 @@ Every box carries an integer `version`; update / delete name the version they sa
 VersionConflict (changing nothing) when someone else changed the box meanwhile. The images'
 n_boxes / n_pending counters are kept by a trigger, or, for bulk inserts, once per image by
 `insert_tuples` (which import_records uses too). Class names are resolved by `store.classes`.
+
+Masks: a box may carry an instance mask (labeling/masks.py's stored shape, the `mask` column as
+JSON text, NULL = none). Every box dict read here has key "mask" (dict or None). A mask is
+checked against the image's size; a box given a mask without coordinates gets the mask's
+extent as its box (add, and update when the mask changes and no coordinate does);
+`update(..., mask=CLEAR)` removes it. A mask change bumps the version like any edit, so
+`signature` sees it.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from labeling.errors import NotFound, ValidationError, VersionConflict
+from labeling.masks import CLEAR, Mask, check_mask, dumps_mask, loads_mask, mask_box
 from labeling.records import OCCLUSION_LEVELS
 from labeling.store_classes import Classes
 from labeling.store_core import StoreCore, TableBase
@@ -29,13 +37,21 @@ _CHUNK = 500  # max SQL parameters per IN (...) query chunk
 _REBUILD_MIN = 5000  # bulk inserts of at least this many boxes may rebuild the box indexes
 _BOX_FIELDS = (
     "class_name", "class_id", "x1", "y1", "x2", "y2", "source", "score", "occlusion",
-    "occlusion_fraction", "review", "author",
+    "occlusion_fraction", "review", "author", "mask",
 )
 _BOX_SELECT = (
     "SELECT b.id, b.image_id, b.class_id, c.name AS class_name, b.x1, b.y1, b.x2, b.y2, "
     "b.source, b.score, b.occlusion, b.occlusion_fraction, b.review, b.author, b.created, "
-    "b.updated, b.version FROM boxes b JOIN classes c ON c.id = b.class_id"
+    "b.updated, b.version, b.mask FROM boxes b JOIN classes c ON c.id = b.class_id"
 )
+
+
+def _parsed(rows: list[dict]) -> list[dict]:
+    """Rows with their stored mask JSON as the dict (None when the box has none)."""
+    for r in rows:
+        m = r["mask"]
+        r["mask"] = loads_mask(m) if m else None
+    return rows
 
 
 class Boxes(TableBase):
@@ -49,16 +65,37 @@ class Boxes(TableBase):
 
     def add_rows(self, rows: Sequence[dict]) -> int:
         """Bulk insert of already-validated box rows (image_id, class_id, x1..y2; optional
-        source, score, occlusion, occlusion_fraction, review, author). One transaction."""
+        source, score, occlusion, occlusion_fraction, review, author, mask). One transaction.
+        Masks (the only part not taken as validated) are checked against their images."""
         with self._core.atomic():
             return self._insert_rows(rows)
 
     def _insert_rows(self, rows: Sequence[dict]) -> int:
         now = _now()
-        tuples = [(r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
-                   r.get("source", "human"), r.get("score"), r.get("occlusion", "unknown"),
-                   r.get("occlusion_fraction"), r.get("review", "unreviewed"), r.get("author"),
-                   now, now) for r in rows]
+        masked = any(r.get("mask") is not None for r in rows)
+        sizes: dict[int, tuple[int, int]] = {}
+        if masked:
+            ids = sorted({int(r["image_id"]) for r in rows if r.get("mask") is not None})
+            for k in range(0, len(ids), _CHUNK):
+                chunk = ids[k:k + _CHUNK]
+                for im in self._core.rows("SELECT id, width, height FROM images WHERE id IN "
+                                          f"({','.join('?' * len(chunk))})", chunk):
+                    sizes[im["id"]] = (im["width"], im["height"])
+        tuples = []
+        for j, r in enumerate(rows):
+            t = (r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
+                 r.get("source", "human"), r.get("score"), r.get("occlusion", "unknown"),
+                 r.get("occlusion_fraction"), r.get("review", "unreviewed"), r.get("author"),
+                 now, now)
+            if masked:
+                m = r.get("mask")
+                if m is not None:
+                    size = sizes.get(int(r["image_id"]))
+                    if size is None:
+                        raise NotFound(f"box row #{j}: no image with id {r['image_id']}")
+                    m = check_mask(m, *size, f"box row #{j} mask")
+                t = (*t, dumps_mask(m))
+            tuples.append(t)
         return self.insert_tuples(tuples)
 
     def insert_tuples(self, tuples: Sequence[tuple], counted: set[int] | None = None,
@@ -67,7 +104,9 @@ class Boxes(TableBase):
         occlusion, occlusion_fraction, review, author, created, updated) -- or, when `now` is
         given, of the first nine, the rest being NULL, 'unreviewed', NULL, now, now (a third
         fewer parameters to bind: imports are that much faster), or of the first six when
-        every tuple has six (source 'human', score NULL, occlusion 'unknown' for all).
+        every tuple has six (source 'human', score NULL, occlusion 'unknown' for all). Each of
+        these may end in one more value, the box's mask as stored JSON text (or None): every
+        tuple then has 15, 10 or 7 values.
 
         The images' box counters are updated once per image here instead of by the per-row
         trigger, which is dropped and re-created inside this transaction, so no other
@@ -77,26 +116,27 @@ class Boxes(TableBase):
         if not tuples:
             return 0
         short = now is not None
+        masked = len(tuples[0]) in (7, 10, 15)
+        base = len(tuples[0]) - masked
         delta: dict[int, list[int]] = {}
         rest = tuples if not counted else [t for t in tuples if t[0] not in counted]
         for t in rest:
             d = delta.setdefault(t[0], [0, 0])
             d[0] += 1
-            if len(t) > 6:
+            if base > 6:
                 d[1] += (short or t[10] == "unreviewed") and t[6].startswith("model:")
-        if short and len(tuples[0]) == 6:  # every box human, no score, occlusion unknown
-            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
-                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
-                   "VALUES (?,?,?,?,?,?,'human',NULL,'unknown',NULL,'unreviewed',NULL,"
-                   f"{now!r},{now!r},1)")
+        cols = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                "occlusion, occlusion_fraction, review, author, created, updated, version"
+                + (", mask) " if masked else ") "))
+        tail = ",?)" if masked else ")"
+        if short and base == 6:  # every box human, no score, occlusion unknown
+            sql = (cols + "VALUES (?,?,?,?,?,?,'human',NULL,'unknown',NULL,'unreviewed',NULL,"
+                   f"{now!r},{now!r},1" + tail)
         elif short:
-            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
-                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
-                   f"VALUES (?,?,?,?,?,?,?,?,?,NULL,'unreviewed',NULL,{now!r},{now!r},1)")
+            sql = (cols + f"VALUES (?,?,?,?,?,?,?,?,?,NULL,'unreviewed',NULL,{now!r},{now!r},1"
+                   + tail)
         else:
-            sql = ("INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
-                   "occlusion, occlusion_fraction, review, author, created, updated, version) "
-                   "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)")
+            sql = cols + "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1" + tail
         with self._core.atomic():
             conn = self._core.conn
             trigger = self._core.scalar(
@@ -131,18 +171,29 @@ class Boxes(TableBase):
         return len(tuples)
 
     # ------------------------------------------------------------------ boxes
-    def add(self, image_id: int, class_name: str | int, x1: float, y1: float, x2: float,
-                y2: float, *, source: str = "human", score: float | None = None,
-                occlusion: str = "unknown", occlusion_fraction: float | None = None,
-                review: str = "unreviewed", author: str | None = None) -> int:
-        """Add a validated box (pixels, inside the image; class by name, or by id if int)."""
+    def add(self, image_id: int, class_name: str | int, x1: float | None = None,
+            y1: float | None = None, x2: float | None = None, y2: float | None = None, *,
+            source: str = "human", score: float | None = None,
+            occlusion: str = "unknown", occlusion_fraction: float | None = None,
+            review: str = "unreviewed", author: str | None = None,
+            mask: Mask | None = None) -> int:
+        """Add a validated box (pixels, inside the image; class by name, or by id if int).
+        `mask`: its instance mask (labeling/masks.py), checked against the image; without
+        coordinates the box is the mask's extent."""
         with self._core.atomic():
             img = self._core.row("SELECT width, height FROM images WHERE id = ?", (image_id,))
             if img is None:
                 raise NotFound(f"no image with id {image_id}")
             where = f"box on image {image_id}"
             cid = self._classes.resolve(class_name)
-            c = _box_coords(x1, y1, x2, y2, img["width"], img["height"], where)
+            m = check_mask(mask, img["width"], img["height"], f"{where}: mask")
+            coords = (x1, y1, x2, y2)
+            if any(v is None for v in coords):
+                if m is None or any(v is not None for v in coords):
+                    raise ValidationError(f"{where}: give all of x1, y1, x2, y2, or none of "
+                                          f"them and a mask")
+                coords = mask_box(m, img["width"], img["height"], f"{where}: mask")
+            c = _box_coords(*coords, img["width"], img["height"], where)
             _check_box_source(source)
             _check_choice(occlusion, OCCLUSION_LEVELS, "occlusion level")
             _check_choice(review, REVIEW_STATES, "review state")
@@ -151,9 +202,10 @@ class Boxes(TableBase):
             now = _now()
             return int(self._core.execute(
                 "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
-                "occlusion, occlusion_fraction, review, author, created, updated, version) "
-                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1)",
-                (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now),
+                "occlusion, occlusion_fraction, review, author, created, updated, version, "
+                "mask) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1,?)",
+                (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now,
+                 dumps_mask(m)),
             ).lastrowid or 0)
 
     def of_image(self, image_id: int, source: str | None = None) -> list[dict]:
@@ -166,7 +218,7 @@ class Boxes(TableBase):
         elif source is not None:
             sql += " AND b.source = ?"
             params.append(source)
-        return self._core.rows(sql + " ORDER BY b.id", params)
+        return _parsed(self._core.rows(sql + " ORDER BY b.id", params))
 
     def signature(self, image_id: int) -> tuple[int, int, int]:
         """(count, sum of ids, sum of versions) of an image's boxes, any source: any add,
@@ -191,18 +243,19 @@ class Boxes(TableBase):
             elif source is not None:
                 sql += " AND b.source = ?"
                 params.append(source)
-            for r in self._core.rows(sql + " ORDER BY b.id", params):
+            for r in _parsed(self._core.rows(sql + " ORDER BY b.id", params)):
                 out[r["image_id"]].append(r)
         return out
 
     def get(self, box_id: int) -> dict:
-        row = self._core.row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
-        if row is None:
+        rows = _parsed(self._core.rows(_BOX_SELECT + " WHERE b.id = ?", (box_id,)))
+        if not rows:
             raise NotFound(f"no box with id {box_id}")
-        return row
+        return rows[0]
 
     def _check_version(self, box_id: int, expected_version: int) -> dict:
-        cur = self._core.row(_BOX_SELECT + " WHERE b.id = ?", (box_id,))
+        found = _parsed(self._core.rows(_BOX_SELECT + " WHERE b.id = ?", (box_id,)))
+        cur = found[0] if found else None
         if cur is None:
             raise NotFound(f"no box with id {box_id} (deleted by someone else?)")
         if cur["version"] != expected_version:
@@ -214,16 +267,31 @@ class Boxes(TableBase):
 
     def update(self, box_id: int, expected_version: int, **changes: Any) -> dict:
         """Apply changes if the box is still at expected_version; returns the new row
-        (version + 1). Stale version -> VersionConflict, nothing changed."""
+        (version + 1). Stale version -> VersionConflict, nothing changed.
+
+        `mask`: a new mask (checked against the image; unless x1..y2 are changed too, the box
+        becomes the mask's extent), None to leave the mask as it is, or
+        labeling.masks.CLEAR to remove it (the box stays)."""
         bad = set(changes) - set(_BOX_FIELDS)
         if bad:
             raise ValidationError(f"cannot change box field(s) {', '.join(sorted(bad))}")
+        if "mask" in changes and changes["mask"] is None:
+            del changes["mask"]
         with self._core.atomic():
             cur = self._check_version(box_id, expected_version)
             img = self._core.row("SELECT width, height FROM images WHERE id = ?", (cur["image_id"],))
             assert img is not None
             new = {**cur, **changes}
             where = f"box {box_id}"
+            if "mask" in changes:
+                if isinstance(changes["mask"], str) and changes["mask"] == CLEAR:
+                    new["mask"] = None
+                else:
+                    new["mask"] = check_mask(changes["mask"], img["width"], img["height"],
+                                             f"{where}: mask")
+                    if not {"x1", "y1", "x2", "y2"} & set(changes):
+                        new["x1"], new["y1"], new["x2"], new["y2"] = mask_box(
+                            new["mask"], img["width"], img["height"], f"{where}: mask")
             if "class_name" in changes:
                 new["class_id"] = self._classes.resolve(changes["class_name"])
             elif "class_id" in changes:
@@ -238,9 +306,10 @@ class Boxes(TableBase):
             n = self._core.execute(
                 "UPDATE boxes SET class_id = ?, x1 = ?, y1 = ?, x2 = ?, y2 = ?, source = ?, "
                 "score = ?, occlusion = ?, occlusion_fraction = ?, review = ?, author = ?, "
-                "updated = ?, version = version + 1 WHERE id = ? AND version = ?",
+                "mask = ?, updated = ?, version = version + 1 WHERE id = ? AND version = ?",
                 (new["class_id"], *c, new["source"], sc, new["occlusion"], frac,
-                 new["review"], new["author"], _now(), box_id, expected_version),
+                 new["review"], new["author"], dumps_mask(new["mask"]), _now(), box_id,
+                 expected_version),
             ).rowcount
             if n != 1:  # cannot happen under BEGIN IMMEDIATE; refuse rather than guess
                 raise VersionConflict(f"box {box_id} changed while it was being updated")

@@ -4,7 +4,9 @@ A *model* is a trained checkpoint with what it was trained for (task, classes, c
 it scored (metrics); exactly one model per task may be *active* (the one the live pipeline and
 pre-labelling use). A *run* is a model applied to a set of images (detect, stixels, distance);
 its *detections* keep the raw outputs plus the geometry filled in later (distance, 3D point,
-bearing, zone), so evaluation and the Review tab read the same rows.
+bearing, zone), so evaluation and the Review tab read the same rows. A detection may carry an
+instance mask ("mask": labeling/masks.py's stored shape, checked against the image; read back
+as the dict, or None).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any
 from sqlite_utils.db import NotFoundError
 
 from labeling.errors import NotFound, ValidationError
+from labeling.masks import check_mask, dumps_mask, loads_mask
 from labeling.store_classes import Classes
 from labeling.store_core import StoreCore, TableBase, where_equal
 from labeling.validate import _json_default
@@ -29,8 +32,15 @@ _MODEL_FIELDS = ("name", "arch", "backbone", "classes", "checkpoint", "metrics",
 _MODEL_JSON = ("classes", "metrics", "config")
 _RUN_JSON = ("params", "metrics")
 _DET_FIELDS = ("class_id", "x1", "y1", "x2", "y2", "score", "distance_m", "distance_method",
-               "distance_reason", "x", "y", "z", "bearing", "zone", "review")
+               "distance_reason", "x", "y", "z", "bearing", "zone", "review", "mask")
 _DET_COLS = ("run_id", "image_id") + _DET_FIELDS
+
+
+def _det_rows(rows: list[dict]) -> list[dict]:
+    """Detection rows with their stored mask JSON as the dict (None: no mask)."""
+    for r in rows:
+        r["mask"] = loads_mask(r.get("mask"))
+    return rows
 
 
 def _dumps(v: Any) -> str | None:
@@ -178,8 +188,15 @@ class Detections(TableBase):
 
     def add(self, run_id: int, image_id: int, dets: Sequence[dict]) -> int:
         """Store a model's outputs for one image (one transaction). Each det has class_name
-        or class_id, x1, y1, x2, y2, score, and optionally the geometry fields."""
+        or class_id, x1, y1, x2, y2, score, and optionally the geometry fields and "mask"
+        (an RLE or polygons mask, labeling/masks.py, checked against the image's size)."""
         names = {c["name"]: c["id"] for c in self._classes.all()}
+        size: tuple[int, int] | None = None
+        if any(d.get("mask") is not None for d in dets):
+            img = self._core.row("SELECT width, height FROM images WHERE id = ?", (image_id,))
+            if img is None:
+                raise NotFound(f"no image with id {image_id}")
+            size = (img["width"], img["height"])
         ids = set(names.values())
         rows = []
         for k, d in enumerate(dets):
@@ -206,6 +223,8 @@ class Detections(TableBase):
                 row[f] = v
             for f in ("score", "distance_m", "x", "y", "z", "bearing"):
                 row[f] = _finite_or_none(d.get(f), f"{where}: {f}")
+            if size is not None and d.get("mask") is not None:
+                row["mask"] = dumps_mask(check_mask(d["mask"], *size, f"{where}: mask"))
             rows.append((run_id, image_id, *(row[f] for f in _DET_FIELDS)))
         with self._core.atomic():
             self._runs.get(run_id)
@@ -224,15 +243,15 @@ class Detections(TableBase):
         if image_id is not None:
             sql += " AND d.image_id = ?"
             params.append(image_id)
-        return self._core.rows(sql + " ORDER BY d.id", params)
+        return _det_rows(self._core.rows(sql + " ORDER BY d.id", params))
 
     def get(self, det_id: int) -> dict:
-        row = self._core.row("SELECT d.*, c.name AS class_name FROM detections d "
-                             "LEFT JOIN classes c ON c.id = d.class_id WHERE d.id = ?",
-                             (det_id,))
-        if row is None:
+        rows = _det_rows(self._core.rows("SELECT d.*, c.name AS class_name FROM detections d "
+                                         "LEFT JOIN classes c ON c.id = d.class_id "
+                                         "WHERE d.id = ?", (det_id,)))
+        if not rows:
             raise NotFound(f"no detection with id {det_id}")
-        return row
+        return rows[0]
 
     def update(self, det_id: int, **fields: Any) -> None:
         """Fill in geometry (distance_m, distance_method, distance_reason, x, y, z, bearing,

@@ -147,7 +147,8 @@ class RecordsIO(ImportWriter):
                 width=im["width"], height=im["height"],
                 file=Path(im["path"]),
                 boxes=[BoxRecord(b["class_name"], b["x1"], b["y1"], b["x2"], b["y2"],
-                                 occlusion=b["occlusion"], score=b["score"], source=b["source"])
+                                 occlusion=b["occlusion"], score=b["score"], source=b["source"],
+                                 mask=b["mask"])
                        for b in boxes[im["id"]]],
                 split=im["split"], source=im["source"],
                 depth_file=Path(im["depth_path"]) if im["depth_path"] else None,

@@ -192,7 +192,8 @@ def test_processes_creating_one_file_at_once(tmp_path: Path) -> None:
     assert [pr.returncode for pr in procs] == [0] * 4
     assert outs == ["8"] * 4
     s = Store.open(p)
-    assert s.db.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == 1
+    assert s.db.execute("SELECT COUNT(*) FROM schema_version").fetchone()[0] == \
+        schema.SCHEMA_VERSION
     s.close()
 
 
