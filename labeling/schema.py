@@ -228,8 +228,8 @@ def _split_sql(script: str) -> list[str]:
 def _v2_masks(db: sqlite_utils.Database) -> None:
     """Instance masks: `boxes.mask` and `detections.mask`, JSON text of labeling/masks.py's
     stored shape ({"polygons": ...} and/or {"rle": ...}); NULL = the box has no mask."""
-    db["boxes"].add_column("mask", str)
-    db["detections"].add_column("mask", str)
+    db.table("boxes").add_column("mask", str)
+    db.table("detections").add_column("mask", str)
 
 
 # Ordered forward migrations: MIGRATIONS[i] brings a file from version i to version i + 1.

@@ -81,9 +81,9 @@ class Boxes(TableBase):
                 for im in self._core.rows("SELECT id, width, height FROM images WHERE id IN "
                                           f"({','.join('?' * len(chunk))})", chunk):
                     sizes[im["id"]] = (im["width"], im["height"])
-        tuples = []
+        tuples: list[tuple] = []
         for j, r in enumerate(rows):
-            t = (r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
+            t: tuple = (r["image_id"], r["class_id"], r["x1"], r["y1"], r["x2"], r["y2"],
                  r.get("source", "human"), r.get("score"), r.get("occlusion", "unknown"),
                  r.get("occlusion_fraction"), r.get("review", "unreviewed"), r.get("author"),
                  now, now)

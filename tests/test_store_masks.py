@@ -158,8 +158,16 @@ def _records(tmp_path: Path, n: int) -> DatasetRecords:
     return recs
 
 
-@pytest.mark.parametrize("n", [2, 70])  # in process, and the many-files (scanning) path
-def test_import_export_records_keep_masks(tmp_path: Path, n: int) -> None:
+@pytest.mark.parametrize("n", [2, 40])  # in process, and the many-files (scanning) path
+def test_import_export_records_keep_masks(tmp_path: Path, n: int,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from labeling import media_copier, store_import_scan
+
+    if n > 2:
+        if not media_copier.worth_it(media_copier.MIN_ITEMS):
+            pytest.skip("the scanning path needs a second core")
+        monkeypatch.setattr(media_copier, "MIN_ITEMS", 20)
+        assert store_import_scan.scannable(_records(tmp_path, n).images)
     s = Store.open(tmp_path / "s.db")
     recs = _records(tmp_path, n)
     counts = s.import_records(recs)

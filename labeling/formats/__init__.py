@@ -182,8 +182,14 @@ def rename_classes(records: DatasetRecords, mapping: dict[str, str]) -> None:
 
 
 def write_dataset(fmt: str, records: DatasetRecords, out_dir: Path, *,
-                  progress: Callable[[float], None] | None = None) -> None:
-    """Write records to `out_dir` in format `fmt` (coco, yolo, voc, labelme)."""
+                  progress: Callable[[float], None] | None = None,
+                  segments: bool | None = None) -> None:
+    """Write records to `out_dir` in format `fmt` (coco, yolo, voc, labelme). `segments`
+    (yolo only): polygon lines instead of boxes; None writes them when any box has a mask
+    (labeling/formats/yolo.py)."""
+    if segments is not None and fmt != "yolo":
+        raise ImportFormatError(fmt, None, "segments is an option of the yolo export only "
+                                "(the other formats write masks as they are)")
     if fmt == "coco":
         from labeling.formats.coco import write_coco as f
     elif fmt == "yolo":
@@ -197,4 +203,9 @@ def write_dataset(fmt: str, records: DatasetRecords, out_dir: Path, *,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with gc_paused():  # labeling/bulk.py
-        f(records, out_dir, progress=progress)
+        if fmt == "yolo":
+            from labeling.formats.yolo import write_yolo
+
+            write_yolo(records, out_dir, progress=progress, segments=segments)
+        else:
+            f(records, out_dir, progress=progress)

@@ -3,12 +3,17 @@
 Reading accepts one annotations JSON, or a folder holding either Datumaro's layout
 (`annotations/instances_<split>.json` + `images/<split>/`) or Roboflow's
 (`<split>/_annotations.coco.json` with the images beside it). Boxes are COCO `bbox` = [x, y, w, h]
-in pixels, turned into xyxy. Crowd annotations (`iscrowd: 1`) keep their bbox as a normal box
-(the store has no crowd flag). Segmentations are ignored (we label boxes).
+in pixels, turned into xyxy (kept as given, even where it differs from the mask's extent).
+`segmentation` becomes the box's mask: a list of polygons as {"polygons": ...}, an RLE (COCO's
+compressed `counts` string, or the uncompressed list of runs crowd annotations use) as
+{"rle": ...}; `[]` or none is no mask. Crowd annotations (`iscrowd: 1`) keep their bbox and mask
+as a normal box (the store has no crowd flag).
 
 Writing produces the Datumaro layout: `annotations/instances_<split>.json` (every category in
 every file, so the class list survives) and `images/<split>/<name>`. Coordinates are written as
-Python floats (exact), so a round trip is lossless to well below 1e-3 px.
+Python floats (exact), so a round trip is lossless to well below 1e-3 px. A mask with polygons
+is written as polygons, one with only an RLE as the compressed RLE (`area` the mask's pixels;
+`iscrowd` 0 always): both read back as they were.
 """
 
 from __future__ import annotations
@@ -50,7 +55,9 @@ from labeling.formats.common import (
     unique_names,
     write_image,
 )
+from labeling.formats.mask_io import read_mask
 from labeling.limits import max_pixels
+from labeling.masks import Mask, mask_area
 from labeling.records import SPLITS, BoxRecord, DatasetRecords, ImageRecord
 
 
@@ -222,7 +229,8 @@ def _add_plain(anns: list, path: Path, recs: dict, cat_names: dict) -> None:
     slop = BOX_SLOP_PX
     fast_get, cat_get, num, id_types = _fast_images(recs).get, cat_names.get, _NUM, _ID_TYPES
     for i, a in enumerate(anns):
-        if type(a) is dict and "score" not in a and "attributes" not in a:
+        if (type(a) is dict and "score" not in a and "attributes" not in a
+                and not a.get("segmentation")):
             iid, cid, bbox = a.get("image_id"), a.get("category_id"), a.get("bbox")
             if (type(iid) in id_types and type(cid) in id_types and type(bbox) is list
                     and len(bbox) == 4):
@@ -252,8 +260,8 @@ def _add_typed(anns: list, path: Path, recs: dict, cat_names: dict) -> None:
     slop, unset = BOX_SLOP_PX, msgspec.UNSET
     fast_get, cat_get = _fast_images(recs).get, cat_names.get
     for i, a in enumerate(anns):
-        score, attrs = a.score, a.attributes
-        if score is unset and attrs is unset:
+        score, attrs, seg = a.score, a.attributes, a.segmentation
+        if score is unset and attrs is unset and (seg is unset or not seg):
             im, cls = fast_get(a.image_id), cat_get(a.category_id)
             x, y, w, h = a.bbox
             if (im is not None and cls is not None and w > 0 and h > 0
@@ -274,6 +282,8 @@ def _add_typed(anns: list, path: Path, recs: dict, cat_names: dict) -> None:
             d["score"] = score
         if attrs is not unset:
             d["attributes"] = attrs
+        if seg is not unset:
+            d["segmentation"] = seg
         try:
             box, rec = _read_ann(d, i, path, recs, cat_names)
         except ImportFormatError:
@@ -294,6 +304,7 @@ if _HAVE_MSGSPEC:
         bbox: tuple[float, float, float, float]
         score: Any = msgspec.UNSET
         attributes: Any = msgspec.UNSET
+        segmentation: Any = msgspec.UNSET
 
     class _Doc(msgspec.Struct):
         categories: Any = msgspec.UNSET
@@ -336,7 +347,39 @@ def _read_ann(a: object, i: int, path: Path, recs: dict, cat_names: dict) -> tup
     if isinstance(attrs, dict) and attrs.get("occlusion") is not None:
         extra["occlusion"] = occlusion_value(attrs["occlusion"], path, f"{fld}.attributes.occlusion")
     box = check_box(path, f"{fld}.bbox", cls, x, y, x + w, y + h, rec.width, rec.height, **extra)
+    seg = a.get("segmentation")
+    if seg:  # [] / {} / null: no mask
+        box.mask = _read_segmentation(seg, rec, path, f"{fld}.segmentation")
     return box, rec
+
+
+def _read_segmentation(seg: object, rec: ImageRecord, path: Path, field: str) -> Mask:
+    """COCO `segmentation`: polygons (a list of flat [x0, y0, ...] rings) or an RLE object."""
+    if isinstance(seg, list):
+        return read_mask({"polygons": seg}, rec.width, rec.height, path, field)
+    if isinstance(seg, dict):
+        if "counts" not in seg or "size" not in seg:
+            raise ImportFormatError(path, field, "an RLE needs 'counts' and 'size'")
+        size = seg["size"]
+        if (not isinstance(size, list) or len(size) != 2
+                or not all(type(v) is int for v in size)):
+            raise ImportFormatError(path, f"{field}.size", "expected [height, width] integers")
+        return read_mask({"rle": {"size": size, "counts": seg["counts"]}}, rec.width,
+                         rec.height, path, field)
+    raise ImportFormatError(path, field, f"expected a list of polygons or an RLE object, got "
+                            f"{type_name(seg)}")
+
+
+def _write_segmentation(mask: Mask | None, width: int, height: int
+                        ) -> tuple[list | dict, float | None]:
+    """(COCO `segmentation`, area) of a box's mask: its polygons when it has them, else its
+    RLE; ([], None) for none."""
+    if mask is None:
+        return [], None
+    area = float(mask_area(mask, height, width))
+    if "polygons" in mask:
+        return [list(r) for r in mask["polygons"]], area
+    return {"size": list(mask["rle"]["size"]), "counts": mask["rle"]["counts"]}, area
 
 
 def _get_id(obj: dict, key: str, path: Path, field: str) -> int | str:
@@ -369,8 +412,10 @@ def write_coco(records: DatasetRecords, out_dir: Path, progress: Progress = None
             images.append({"id": iid, "file_name": name, "width": im.width, "height": im.height})
             for b in im.boxes:
                 w, h = b.x2 - b.x1, b.y2 - b.y1
+                seg, area = _write_segmentation(b.mask, im.width, im.height)
                 ann = {"id": len(annotations) + 1, "image_id": iid, "category_id": cat_id[b.class_name],
-                       "bbox": [b.x1, b.y1, w, h], "area": w * h, "iscrowd": 0, "segmentation": []}
+                       "bbox": [b.x1, b.y1, w, h], "area": w * h if area is None else area,
+                       "iscrowd": 0, "segmentation": seg}
                 if b.score is not None:
                     ann["score"] = b.score
                 if b.occlusion != "unknown":

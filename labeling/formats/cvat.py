@@ -2,7 +2,8 @@
 
 Takes the XML file, or a folder holding one or more (`annotations.xml`, `<subset>.xml`). Classes
 come from `<meta>...<labels>`; `<box>` becomes a box (a `rotation` gives its axis-aligned
-bounding box), `<polygon>` its bounding box; `<points>`, `<polyline>` and shapes without a label
+bounding box), `<polygon>` its bounding box and its outline as the box's mask (one polygon per
+instance: CVAT's `group_id` is not read); `<points>`, `<polyline>` and shapes without a label
 are skipped. The split is the image's `subset` attribute (Train/Validation/Test), else the file
 name (`train.xml`), else train. Images are looked up in `images/<subset>/`, `images/`, or beside.
 `occluded="1"` becomes occlusion "high", "0" becomes "low".
@@ -25,6 +26,7 @@ from labeling.formats.common import (
     split_alias,
     stated_size,
 )
+from labeling.formats.mask_io import polygon_mask
 from labeling.formats.voc import parse_xml
 from labeling.records import DatasetRecords, ImageRecord
 
@@ -92,10 +94,15 @@ def read_cvat(path: Path, images: Path | None = None, *, split: str | None = Non
                         raise ImportFormatError(f, f"{sfld}.points", "a polygon needs >= 3 points")
                     x1, x2 = min(p[0] for p in pts), max(p[0] for p in pts)
                     y1, y2 = min(p[1] for p in pts), max(p[1] for p in pts)
+                mask = None
+                if sh.tag == "polygon":
+                    mask = polygon_mask([[c for p in pts for c in p]], w, h, f, f"{sfld}.points")
                 occ = sh.get("occluded")
                 occ = "unknown" if occ is None else occlusion_value(occ, f, f"{sfld}.occluded",
                                                                     {"1": "high", "0": "low"})
-                rec.boxes.append(check_box(f, sfld, label, x1, y1, x2, y2, w, h, occlusion=occ))
+                box = check_box(f, sfld, label, x1, y1, x2, y2, w, h, occlusion=occ)
+                box.mask = mask
+                rec.boxes.append(box)
                 if label not in out.classes:
                     out.classes.append(label)
             out.images.append(rec)

@@ -4,8 +4,10 @@ Reading takes a folder (searched recursively) of labelme JSON files. The image i
 relative to the JSON file; when that file is missing but `imageData` (base64) is embedded, the
 embedded bytes are used. Shapes become objects as labelme's examples/instance_segmentation/
 labelme2coco.py makes them: shapes with the same `label` and `group_id` are ONE object (its box
-the union of their extents; each part's outline kept in `BoxRecord.polygons` for masks), a shape
-with `group_id` null is an object of its own. `rectangle` / `mask` (two corners, any order),
+the union of their extents), a shape with `group_id` null is an object of its own. An object
+with a `polygon` or `circle` part has a mask: every part's outline as one polygon ring (a
+circle as a 24-gon, a rectangle among polygons as its four corners, as labelme2coco fills
+them); an object of rectangles only is a plain box. `rectangle` / `mask` (two corners, any order),
 `polygon` and `circle` have an extent; `point`, `line`, `linestrip` mark no object and are
 skipped. The labels `__ignore__` and `_background_` are not classes: their shapes are skipped.
 When a `labels.txt` is present (labelme2coco's --labels), it is the class list and shapes with a
@@ -15,7 +17,10 @@ path, else train.
 
 Writing produces `<split>/<folders>/<stem>.json` + `<split>/<folders>/<image>` (imagePath
 relative, imageData null; `<folders>` those of the stored name, which reading gives back) and
-`labels.txt` (the class list, read back when present). Coordinates are written exactly.
+`labels.txt` (the class list, read back when present). Coordinates are written exactly. A box
+with a mask is written as one `polygon` shape per ring (rings traced from an RLE-only mask,
+exact to half a pixel), several rings sharing a `group_id`; its box is then the rings' extent
+when read back. A box without a mask is a `rectangle`.
 """
 
 from __future__ import annotations
@@ -52,6 +57,7 @@ from labeling.formats.common import (
     walk_files,
     write_image,
 )
+from labeling.formats.mask_io import export_rings, polygon_mask
 from labeling.records import DatasetRecords, ImageRecord
 
 _SKIPPED_SHAPES = {"point", "points", "line", "linestrip"}
@@ -149,13 +155,13 @@ def _read_one(f: Path, images: Path | None, split: str, allowed: set[str] | None
     if tags:
         rec.meta = {"tags": tags}
     # shapes sharing (label, group_id) are one object, as labelme2coco groups them
-    groups: dict[tuple, list[tuple[str, list[tuple[float, float]], dict]]] = {}
+    groups: dict[tuple, list[tuple[str, list[tuple[float, float]], dict, bool]]] = {}
     for k, s in enumerate(get_list(doc, "shapes", f, "shapes")):
         fld = f"shapes[{k}]"
         shape = _read_shape(s, f, fld)
         if shape is None:
             continue
-        label, outline, extra = shape
+        label, outline, extra, filled = shape
         if label in IGNORED_LABELS:
             continue
         if allowed is not None and label not in allowed:
@@ -166,14 +172,16 @@ def _read_one(f: Path, images: Path | None, split: str, allowed: set[str] | None
         if gid is not None and (isinstance(gid, bool) or not isinstance(gid, int | str)):
             raise ImportFormatError(f, f"{fld}.group_id", f"expected an integer or null, got {type_name(gid)}")
         groups.setdefault((label, ("group", gid) if gid is not None else ("shape", k)), []).append(
-            (fld, outline, extra))
+            (fld, outline, extra, filled))
     for (label, _gid), parts in groups.items():
-        xs = [p[0] for _, outline, _ in parts for p in outline]
-        ys = [p[1] for _, outline, _ in parts for p in outline]
-        extra = next((e for _, _, e in parts if e), {})
+        xs = [p[0] for _, outline, _, _ in parts for p in outline]
+        ys = [p[1] for _, outline, _, _ in parts for p in outline]
+        extra = next((e for _, _, e, _ in parts if e), {})
         fld = parts[0][0] if len(parts) == 1 else f"{parts[0][0]} (group of {len(parts)})"
         box = check_box(f, f"{fld}.points", label, min(xs), min(ys), max(xs), max(ys), w, h, **extra)
-        box.polygons = [outline for _, outline, _ in parts]
+        if any(filled for *_, filled in parts):
+            box.mask = polygon_mask([[c for p in outline for c in p] for _, outline, _, _ in parts],
+                                    w, h, f, f"{fld}.points")
         rec.boxes.append(box)
     return rec
 
@@ -188,9 +196,9 @@ def _flag_tags(flags: object, f: Path) -> list[str]:
 
 
 def _read_shape(shape: object, f: Path, fld: str
-                ) -> tuple[str, list[tuple[float, float]], dict] | None:
-    """(label, outline polygon in pixels, box extras) of one shape; None for shapes that mark
-    no object (point, line, linestrip)."""
+                ) -> tuple[str, list[tuple[float, float]], dict, bool] | None:
+    """(label, outline polygon in pixels, box extras, whether it outlines a mask: polygon or
+    circle) of one shape; None for shapes that mark no object (point, line, linestrip)."""
     s = get_dict(shape, f, fld)
     label = get_str(s, "label", f, f"{fld}.label").strip()
     kind = s.get("shape_type") or "polygon"
@@ -233,7 +241,7 @@ def _read_shape(shape: object, f: Path, fld: str
             extra["occlusion"] = occlusion_value(hz["occlusion"], f, f"{fld}.hazardnav.occlusion")
         if hz.get("score") is not None:
             extra["score"] = as_number(hz["score"], f, f"{fld}.hazardnav.score")
-    return label, outline, extra
+    return label, outline, extra, kind in ("polygon", "circle")
 
 
 def write_labelme(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
@@ -244,18 +252,31 @@ def write_labelme(records: DatasetRecords, out_dir: Path, progress: Progress = N
         d = out_dir / im.split / folder
         write_image(im, d / name)
         shapes = []
+        group = 0
         for b in im.boxes:
-            s: dict[str, Any] = {
-                "label": b.class_name, "points": [[b.x1, b.y1], [b.x2, b.y2]], "group_id": None,
-                "description": "", "shape_type": "rectangle", "flags": {}}
+            rings = export_rings(b, im.width, im.height)
             hz: dict[str, Any] = {}
             if b.occlusion != "unknown":
                 hz["occlusion"] = b.occlusion
             if b.score is not None:
                 hz["score"] = b.score
+            parts: list[dict[str, Any]]
+            if rings:
+                gid = None
+                if len(rings) > 1:
+                    group += 1
+                    gid = group
+                parts = [{"label": b.class_name,
+                          "points": [[r[i], r[i + 1]] for i in range(0, len(r), 2)],
+                          "group_id": gid, "description": "", "shape_type": "polygon",
+                          "flags": {}} for r in rings]
+            else:
+                parts = [{"label": b.class_name, "points": [[b.x1, b.y1], [b.x2, b.y2]],
+                          "group_id": None, "description": "", "shape_type": "rectangle",
+                          "flags": {}}]
             if hz:
-                s["hazardnav"] = hz
-            shapes.append(s)
+                parts[0]["hazardnav"] = hz
+            shapes.extend(parts)
         flags = {str(t): True for t in (im.meta or {}).get("tags", [])}
         doc = {"version": "5.4.1", "flags": flags, "shapes": shapes, "imagePath": name,
                "imageData": None, "imageHeight": im.height, "imageWidth": im.width}

@@ -15,10 +15,16 @@ Datumaro all write them so that `xmax - xmin` is the box width in pixels). VOC f
 carry fractional values, so we read floats and write up to 4 decimals (round-trip tolerance
 1e-4 px). The writer produces `Annotations/`, `JPEGImages/`, `ImageSets/Main/<split>.txt` and a
 `labels.txt` with the class list, which the reader uses when present so unused classes survive.
+
+Masks: an object's `<polygon>` (Roboflow's VOC export: `<x1>..<xN>`, `<y1>..<yN>` children) is
+its mask, the `<bndbox>` staying its box; several `<polygon>` elements are several rings of one
+mask. The writer writes a box's mask as one `<polygon>` per ring (6 decimals; rings traced
+from an RLE-only mask, exact to half a pixel).
 """
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Literal, overload
@@ -44,9 +50,33 @@ from labeling.formats.common import (
     walk_files,
     write_image,
 )
+from labeling.formats.mask_io import export_rings, polygon_mask
 from labeling.records import SPLITS, DatasetRecords, ImageRecord
 
 _OCC_FROM_VOC = {"0": "low", "1": "high"}
+_POLY_TAG = re.compile(r"^([xy])(\d+)$")
+
+
+def _polygon_ring(el: ET.Element, path: Path, field: str) -> list[float]:
+    """A Roboflow `<polygon>`: `<x1>`, `<y1>`, `<x2>`, ... in index order."""
+    xs: dict[int, float] = {}
+    ys: dict[int, float] = {}
+    for c in el:
+        m = _POLY_TAG.match(c.tag)
+        if m is None:
+            raise ImportFormatError(path, field, f"unexpected <{c.tag}> (expected <x1>, <y1>, ...)")
+        (xs if m.group(1) == "x" else ys)[int(m.group(2))] = parse_number(
+            (c.text or "").strip(), path, f"{field}.{c.tag}")
+    if sorted(xs) != sorted(ys):
+        raise ImportFormatError(path, field, "every <xN> needs its <yN> and the other way round")
+    return [v for k in sorted(xs) for v in (xs[k], ys[k])]
+
+
+def _polygon_xml(ring: list[float]) -> str:
+    pts = "".join(f"      <x{k + 1}>{fmt_num(ring[2 * k], 6)}</x{k + 1}>\n"
+                  f"      <y{k + 1}>{fmt_num(ring[2 * k + 1], 6)}</y{k + 1}>\n"
+                  for k in range(len(ring) // 2))
+    return f"    <polygon>\n{pts}    </polygon>\n"
 
 
 def parse_xml(path: Path) -> ET.Element:
@@ -166,7 +196,12 @@ def _read_one(x: Path, root: Path, images: Path | None, split: str) -> ImageReco
         hz = _text(obj, "hazardnav_occlusion", x, "", required=False)
         if hz is not None:
             extra["occlusion"] = occlusion_value(hz, x, f"{fld}.hazardnav_occlusion")
-        rec.boxes.append(check_box(x, f"{fld}.bndbox", name, x1, y1, x2, y2, w, h, **extra))
+        box = check_box(x, f"{fld}.bndbox", name, x1, y1, x2, y2, w, h, **extra)
+        polys = obj.findall("polygon")
+        if polys:
+            field = f"{fld}.polygon"
+            box.mask = polygon_mask([_polygon_ring(el, x, field) for el in polys], w, h, x, field)
+        rec.boxes.append(box)
     return rec
 
 
@@ -196,7 +231,9 @@ def write_voc(records: DatasetRecords, out_dir: Path, progress: Progress = None)
                 + "    <bndbox>\n"
                 f"      <xmin>{fmt_num(b.x1, 4)}</xmin>\n      <ymin>{fmt_num(b.y1, 4)}</ymin>\n"
                 f"      <xmax>{fmt_num(b.x2, 4)}</xmax>\n      <ymax>{fmt_num(b.y2, 4)}</ymax>\n"
-                "    </bndbox>\n  </object>\n")
+                "    </bndbox>\n"
+                + "".join(_polygon_xml(r) for r in export_rings(b, im.width, im.height))
+                + "  </object>\n")
         xml = (f"<annotation>\n  <folder>{escape('/'.join(['JPEGImages'] + ([folder] if folder else [])))}</folder>\n"
                f"  <filename>{escape(leaf)}</filename>\n"
                f"  <size>\n    <width>{im.width}</width>\n    <height>{im.height}</height>\n"

@@ -15,10 +15,19 @@ Reading finds, under the dataset folder:
 - the image's name: its path after the outermost `images` folder and the split folder, so a
   stored name with folders of its own ("cam 1/images/a.png") comes back whole.
 
-A line is `class cx cy w h` normalised to 0..1 (a 6th number is a score; more numbers are a
-polygon, whose bounding box is taken). Writing produces the Ultralytics layout: `images/<split>/`,
-`labels/<split>/<stem>.txt`, `data.yaml` with `names`. Numbers are written with 8 decimals, so a
-round trip is exact to about 1e-8 of the image size (stated tolerance: 1e-4 relative).
+A line is `class cx cy w h` normalised to 0..1 (a 6th number is a score). A line with more
+numbers (an even count, at least six) is an Ultralytics segment `class x1 y1 x2 y2 ...`: the
+polygon, normalised, is the box's mask and its extent the box. Writing produces the Ultralytics
+layout: `images/<split>/`, `labels/<split>/<stem>.txt`, `data.yaml` with `names`. Numbers are
+written with 8 decimals, so a round trip is exact to about 1e-8 of the image size (stated
+tolerance: 1e-4 relative).
+
+Segments (write_yolo's `segments`): Ultralytics reads a label file either as boxes or, when any
+line is a polygon, as segments for every line, so a dataset is one or the other. By default
+(None) the export writes segments when any exported box has a mask, else boxes; True or False
+force it. In a segment export every box is a polygon line: its mask (one ring: several rings
+joined by zero-width cuts as Ultralytics' converter joins them, an RLE-only mask traced), or
+its rectangle's four corners when it has none; the box read back is the polygon's extent.
 """
 
 from __future__ import annotations
@@ -44,7 +53,8 @@ from labeling.formats.common import (
     walk_files,
     write_image,
 )
-from labeling.records import SPLITS, DatasetRecords, ImageRecord
+from labeling.formats.mask_io import export_rings, polygon_mask, single_ring
+from labeling.records import SPLITS, BoxRecord, DatasetRecords, ImageRecord
 
 _META_TXT = {"obj.names", "classes.txt", "train.txt", "valid.txt", "val.txt", "test.txt"}
 
@@ -247,6 +257,7 @@ def _parse_label_file(path: Path, classes: list[str], w: int, h: int) -> list:
         if any(v != v or v in (float("inf"), float("-inf")) for v in nums):
             raise ImportFormatError(path, fld, "numbers must be finite")
         score = None
+        mask = None
         if len(nums) in (4, 5):
             cx, cy, bw, bh = nums[:4]
             if len(nums) == 5:
@@ -259,15 +270,31 @@ def _parse_label_file(path: Path, classes: list[str], w: int, h: int) -> list:
             xs, ys = nums[0::2], nums[1::2]
             x1, x2 = min(xs) * w, max(xs) * w
             y1, y2 = min(ys) * h, max(ys) * h
+            mask = polygon_mask([[v * (h if k % 2 else w) for k, v in enumerate(nums)]], w, h,
+                                path, fld)
         else:
-            raise ImportFormatError(path, fld, f"expected 'class cx cy w h', got {len(tok)} values")
-        boxes.append(check_box(path, fld, classes[cls], x1, y1, x2, y2, w, h, score=score))
+            raise ImportFormatError(path, fld, f"expected 'class cx cy w h' or 'class x1 y1 x2 "
+                                    f"y2 x3 y3 ...', got {len(tok)} values")
+        box = check_box(path, fld, classes[cls], x1, y1, x2, y2, w, h, score=score)
+        box.mask = mask
+        boxes.append(box)
     return boxes
 
 
-def write_yolo(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
-    """Ultralytics layout: images/<split>/, labels/<split>/*.txt, data.yaml."""
+def _segment_line(b: BoxRecord, width: int, height: int) -> list[float]:
+    """A box as one Ultralytics segment polygon, normalised: its mask, else its corners."""
+    rings = export_rings(b, width, height)
+    ring = single_ring(rings) if rings else [b.x1, b.y1, b.x2, b.y1, b.x2, b.y2, b.x1, b.y2]
+    return [v / (height if k % 2 else width) for k, v in enumerate(ring)]
+
+
+def write_yolo(records: DatasetRecords, out_dir: Path, progress: Progress = None, *,
+               segments: bool | None = None) -> None:
+    """Ultralytics layout: images/<split>/, labels/<split>/*.txt, data.yaml. `segments`:
+    polygon lines instead of boxes (None: when any box has a mask; module docstring)."""
     out_dir = Path(out_dir)
+    if segments is None:
+        segments = any(b.mask is not None for im in records.images for b in im.boxes)
     classes = all_classes(records)
     idx = {c: i for i, c in enumerate(classes)}
     names = unique_names(records.images, flat=False, per_split=True, by_stem=True)
@@ -275,6 +302,10 @@ def write_yolo(records: DatasetRecords, out_dir: Path, progress: Progress = None
         write_image(im, out_dir / "images" / im.split / name)
         lines = []
         for b in im.boxes:
+            if segments:
+                pts = " ".join(fmt_num(v, 8) for v in _segment_line(b, im.width, im.height))
+                lines.append(f"{idx[b.class_name]} {pts}")
+                continue
             cx, cy = (b.x1 + b.x2) / 2 / im.width, (b.y1 + b.y2) / 2 / im.height
             bw, bh = (b.x2 - b.x1) / im.width, (b.y2 - b.y1) / im.height
             vals = " ".join(fmt_num(v, 8) for v in (cx, cy, bw, bh))
