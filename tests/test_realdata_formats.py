@@ -178,7 +178,9 @@ def test_labelme_box_count_equals_labelme2coco(tmp_path: Path) -> None:
     kitchen = next(im for im in r.images if im.name == "kitchen.png")
     person = [b for b in kitchen.boxes if b.class_name == "person"]
     assert (person[0].x1, person[0].y1, person[0].x2, person[0].y2) == (10, 5, 30, 30)  # the union
-    assert len(person[0].polygons) == 2 and len(person[1].polygons) == 1
+    assert len(person[0].mask["polygons"]) == 2 and len(person[1].mask["polygons"]) == 1
+    assert person[0].mask["polygons"][1] == [22, 8, 30, 8, 30, 20]
+    assert next(b for b in kitchen.boxes if b.class_name == "glass_door").mask is None  # a rectangle
     assert kitchen.meta == {"tags": ["night"]}  # flags that are set become image tags
     hall = next(im for im in r.images if im.name == "hall.png")
     stairs = [b for b in hall.boxes if b.class_name == "staircase"]

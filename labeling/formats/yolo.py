@@ -273,8 +273,8 @@ def _parse_label_file(path: Path, classes: list[str], w: int, h: int) -> list:
             mask = polygon_mask([[v * (h if k % 2 else w) for k, v in enumerate(nums)]], w, h,
                                 path, fld)
         else:
-            raise ImportFormatError(path, fld, f"expected 'class cx cy w h' or 'class x1 y1 x2 "
-                                    f"y2 x3 y3 ...', got {len(tok)} values")
+            raise ImportFormatError(path, fld, f"expected 'class cx cy w h', got {len(tok)} "
+                                    f"values (or a segment 'class x1 y1 x2 y2 x3 y3 ...')")
         box = check_box(path, fld, classes[cls], x1, y1, x2, y2, w, h, score=score)
         box.mask = mask
         boxes.append(box)
