@@ -108,3 +108,34 @@ def test_cli_run_writes_frames(tmp_path: Path):
     out = tmp_path / "run"
     assert main(["synth", "run", "--seed", "1", "--frames", "2", "--out", str(out)]) == 0
     assert len((out / "frames.jsonl").read_text().splitlines()) == 2
+
+
+def test_stored_masks_are_the_objects_visible_pixels(store):
+    """Each synthetic box carries its object's true mask: decoded, exactly the pixels whose
+    id (in the map the labels count it in) is the object's, and the box its extent."""
+    from labeling.masks import mask_bbox, to_bitmap
+    from maps.sim.dataset import ViewPlanner, dataset_frame, write_frame
+    from maps.sim.objects import CLASSES
+    from maps.sim.sim import Simulator
+    from maps.sim.world import build_world
+
+    sim = Simulator(build_world(5))
+    planner = ViewPlanner(sim.world)
+    checked = 0
+    for i, cls in enumerate(("glass_door", "person")):
+        assert cls in CLASSES
+        frame, _plan, split = dataset_frame(sim, planner, 5, i, cls, DatasetOptions())
+        iid, n = write_frame(store, frame, split=split, name=f"f{i}.png", meta={})
+        kept = [o for o in frame.objects if o.visible_px >= 40
+                and o.box[2] - o.box[0] >= 3 and o.box[3] - o.box[1] >= 3]
+        boxes = store.boxes.of_image(iid)
+        assert n == len(boxes) == len(kept) > 0
+        for o, b in zip(kept, boxes, strict=True):
+            ids = frame.instances if o.glassy else frame.surface_ids
+            bm = to_bitmap(b["mask"], *ids.shape)
+            assert (bm == (ids == o.id)).all()
+            assert int(bm.sum()) == o.visible_px
+            assert mask_bbox(b["mask"], *ids.shape) == tuple(float(v) for v in o.box)
+            assert (b["x1"], b["y1"], b["x2"], b["y2"]) == tuple(float(v) for v in o.box)
+            checked += 1
+    assert checked >= 2

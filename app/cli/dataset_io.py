@@ -247,11 +247,16 @@ def register(cli: click.Group) -> None:
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Export only this split.")
     @click.option("--with-model-boxes", is_flag=True, help="Also export model boxes (with scores).")
+    @click.option("--segments/--no-segments", default=None,
+                  help="yolo: write Ultralytics segment lines (polygons) for every box, or "
+                       "plain boxes (default: segments when any box has a mask).")
     @pass_ctx
-    def export_cmd(ctx, fmt: str, out_dir: Path, split: str | None, with_model_boxes: bool) -> None:
-        """Write the store's images and boxes as FORMAT into OUT_DIR.
+    def export_cmd(ctx, fmt: str, out_dir: Path, split: str | None, with_model_boxes: bool,
+                   segments: bool | None) -> None:
+        """Write the store's images and boxes (and their masks, where FORMAT holds them) as
+        FORMAT into OUT_DIR.
 
-        Example: hazardnav export yolo out/yolo --split train"""
+        Example: hazardnav export yolo out/yolo --split train --segments"""
         from labeling.formats import write_dataset
 
         store = ctx.open_store(create=False) if ctx.db_path.exists() else ctx.open_store()
@@ -263,7 +268,8 @@ def register(cli: click.Group) -> None:
                 def progress(f: float) -> None:
                     bar.update(int(100 * f) - bar.n)
 
-                write_dataset(fmt, records, out_dir, progress=progress)
+                write_dataset(fmt, records, out_dir, progress=progress,
+                              segments=segments if fmt == "yolo" else None)
         finally:
             store.close()
         n_boxes = sum(len(i.boxes) for i in records.images)

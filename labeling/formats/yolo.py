@@ -27,7 +27,9 @@ line is a polygon, as segments for every line, so a dataset is one or the other.
 (None) the export writes segments when any exported box has a mask, else boxes; True or False
 force it. In a segment export every box is a polygon line: its mask (one ring: several rings
 joined by zero-width cuts as Ultralytics' converter joins them, an RLE-only mask traced), or
-its rectangle's four corners when it has none; the box read back is the polygon's extent.
+its rectangle's four corners when it has none; the box read back is the polygon's extent, and
+a segment that is exactly an axis-aligned rectangle (four corners) reads back as a box without
+a mask (such a mask says nothing its box does not), so a mixed dataset round-trips.
 """
 
 from __future__ import annotations
@@ -270,8 +272,9 @@ def _parse_label_file(path: Path, classes: list[str], w: int, h: int) -> list:
             xs, ys = nums[0::2], nums[1::2]
             x1, x2 = min(xs) * w, max(xs) * w
             y1, y2 = min(ys) * h, max(ys) * h
-            mask = polygon_mask([[v * (h if k % 2 else w) for k, v in enumerate(nums)]], w, h,
-                                path, fld)
+            if not _is_rectangle(nums):
+                mask = polygon_mask([[v * (h if k % 2 else w) for k, v in enumerate(nums)]], w,
+                                    h, path, fld)
         else:
             raise ImportFormatError(path, fld, f"expected 'class cx cy w h', got {len(tok)} "
                                     f"values (or a segment 'class x1 y1 x2 y2 x3 y3 ...')")
@@ -279,6 +282,15 @@ def _parse_label_file(path: Path, classes: list[str], w: int, h: int) -> list:
         box.mask = mask
         boxes.append(box)
     return boxes
+
+
+def _is_rectangle(nums: list[float]) -> bool:
+    """Whether a segment is the four corners of an axis-aligned rectangle (in any order)."""
+    if len(nums) != 8:
+        return False
+    xs, ys = sorted(set(nums[0::2])), sorted(set(nums[1::2]))
+    return (len(xs) == 2 and len(ys) == 2
+            and set(zip(nums[0::2], nums[1::2], strict=True)) == {(x, y) for x in xs for y in ys})
 
 
 def _segment_line(b: BoxRecord, width: int, height: int) -> list[float]:

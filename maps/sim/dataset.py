@@ -7,7 +7,8 @@ sight in the occupancy grid, faces it (with jitter), and for medium/high levels 
 or furniture between camera and target, re-trying placements until the measured occlusion
 level matches (or the tries run out: the labels are exact either way, only the balance
 suffers). Background people walk their loops at a random time. Several worlds (seeds
-derived from the dataset seed) are used for variety.
+derived from the dataset seed) are used for variety. Every box stored carries its object's
+true visible mask (maps/sim/labels.py) as an RLE.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from inference.camera import CameraMount, Pose2D
+from labeling.masks import from_bitmap
 from maps.sim import objects as ob
 from maps.sim.labels import STRIPE
 from maps.sim.sim import SimFrame, Simulator
@@ -232,7 +234,8 @@ def dataset_frame(sim: Simulator, planner: ViewPlanner, seed: int, index: int, t
 
 def write_frame(store, frame: SimFrame, *, split: str, name: str, meta: dict,
                 min_visible_px: int = 40) -> tuple[int, int]:
-    """One frame (image, depth, boxes, stixels) in one transaction; returns (image id, boxes)."""
+    """One frame (image, depth, boxes with their visible masks, stixels) in one transaction;
+    returns (image id, boxes)."""
     n_boxes = 0
     with store.atomic():
         image_id = store.images.add(
@@ -245,8 +248,9 @@ def write_frame(store, frame: SimFrame, *, split: str, name: str, meta: dict,
             x1, y1, x2, y2 = o.box
             if o.visible_px < min_visible_px or x2 - x1 < 3 or y2 - y1 < 3:
                 continue
+            mask = from_bitmap(o.visible_mask(frame.instances, frame.surface_ids))
             store.boxes.add(image_id, o.cls, x1, y1, x2, y2, source="human", occlusion=o.level,
-                          occlusion_fraction=float(o.occlusion), review="accepted")
+                            occlusion_fraction=float(o.occlusion), review="accepted", mask=mask)
             n_boxes += 1
         store.stixels.replace(image_id, frame.stixels, stripe_width=STRIPE, source="human")
     return image_id, n_boxes

@@ -5,6 +5,9 @@ Visible pixels of an object: where it is the surface the camera sees. For object
 (the pane is what you see); for every other object it is `surface_ids`, so a person behind a
 glass door still counts as visible through it.
 
+Mask: exactly those visible pixels (`ObjectLabel.visible_mask`; the dataset stores it as the
+box's RLE mask).
+
 Box: the tight box of the visible pixels in pixel-edge coordinates, x1 = leftmost column,
 x2 = rightmost column + 1 (same for y): a box exactly contains its pixels.
 
@@ -52,6 +55,11 @@ class ObjectLabel:
     alone_px: int
     occlusion: float
     level: str
+    glassy: bool = False  # its visible pixels are in `instances`, else in `surface_ids`
+
+    def visible_mask(self, instances: np.ndarray, surface_ids: np.ndarray) -> np.ndarray:
+        """The object's visible pixels (bool, image-sized) in the frame's id maps."""
+        return (instances if self.glassy else surface_ids) == self.id
 
     def to_json(self) -> dict:
         return {"id": self.id, "class": self.cls, "box": list(self.box),
@@ -96,7 +104,7 @@ def label_objects(raw: RawFrame, renderer: Renderer, classes: dict[int, str],
         alone, _ = renderer.coverage(faces, idx, raw.pose, raw.mount)
         alone = max(alone, n)
         occ = 1.0 - n / alone
-        out.append(ObjectLabel(oid, cls, box, n, alone, occ, occlusion_level(occ)))
+        out.append(ObjectLabel(oid, cls, box, n, alone, occ, occlusion_level(occ), g))
     return out
 
 

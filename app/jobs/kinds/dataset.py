@@ -35,6 +35,9 @@ EXPORT = Schema("export", (
     Field("out_dir", "path", required=True, form=True, writes=True,
           help="folder to write into"),
     Field("split", "choice", choices=SPLITS, help="only this split (default: all)"),
+    Field("segments", "choice", "auto", choices=("auto", "yes", "no"),
+          help="yolo: Ultralytics segment lines (polygons) instead of boxes; auto (default): "
+               "when any box has a mask"),
 ), max_minutes=12 * 60.0)
 
 
@@ -80,7 +83,8 @@ def import_job(ctx: JobContext, params: dict) -> dict:
 
 @job_kind("export", schema=EXPORT)
 def export_job(ctx: JobContext, params: dict) -> dict:
-    """Params: format, out_dir, split (optional). Result: counts written and the folder."""
+    """Params: format, out_dir, split (optional), segments (yolo: auto|yes|no). Result:
+    counts written and the folder."""
     from labeling.formats import write_dataset
 
     fmt = params["format"]
@@ -88,8 +92,10 @@ def export_job(ctx: JobContext, params: dict) -> dict:
     ctx.progress(0.0, "reading rows")
     records = ctx.store.export_records(params.get("split"))
     ctx.progress(0.1, f"writing {fmt} to {out_dir}")
+    segments = {"yes": True, "no": False}.get(params.get("segments") or "auto")
     write_dataset(fmt, records, out_dir,
-                  progress=lambda f: ctx.progress(0.1 + 0.9 * f, f"writing {out_dir.name}"))
+                  progress=lambda f: ctx.progress(0.1 + 0.9 * f, f"writing {out_dir.name}"),
+                  segments=segments if fmt == "yolo" else None)
     n_boxes = sum(len(i.boxes) for i in records.images)
     ctx.log(f"wrote {len(records.images)} images, {n_boxes} boxes to {out_dir}")
     ctx.progress(1.0, "exported")
