@@ -321,3 +321,26 @@ def test_real_roboflow_voc_stairs_polygons(tmp_path: Path) -> None:
     s.close()
     back = read_dataset("coco", tmp_path / "coco")
     assert sum(b.mask is not None for i in back.images for b in i.boxes) == n
+
+
+def test_cli_export_yolo_segments_and_import_back(tmp_path: Path) -> None:
+    from app.cli.main import main
+
+    db = tmp_path / "s.db"
+    s = Store.open(db)
+    s.import_records(_records(tmp_path, [_box("person", ONE),
+                                         BoxRecord("staircase", 1.0, 2.0, 9.0, 7.0)]))
+    s.close()
+    for flag, widths in (("--no-segments", [5, 5]), ("--segments", [7, 9])):
+        out = tmp_path / flag.strip("-")
+        assert main(["--db", str(db), "export", "yolo", str(out), flag]) == 0
+        lines = (out / "labels" / "train" / "a.txt").read_text().splitlines()
+        assert [len(ln.split()) for ln in lines] == widths
+    db2 = tmp_path / "t.db"
+    assert main(["--db", str(db2), "import", "yolo", str(tmp_path / "segments")]) == 0
+    s = Store.open(db2)
+    (im,) = s.images.find()
+    a, b = s.boxes.of_image(im["id"])
+    _same_polys(a["mask"], ONE, 1e-4 * W)
+    assert b["mask"] is None
+    s.close()
