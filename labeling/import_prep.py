@@ -22,7 +22,7 @@ from typing import Any
 
 from labeling import media
 from labeling.errors import UnknownClasses, ValidationError
-from labeling.masks import check_mask, dumps_mask
+from labeling.masks import check_mask, checked_fast, dumps_mask
 from labeling.records import OCCLUSION_LEVELS, SPLITS, DatasetRecords, ImageRecord
 from labeling.validate import (
     _EDGE_TOL,
@@ -154,8 +154,9 @@ def check_record(rec: ImageRecord, what: str, size: tuple[int, int]) -> dict:
         depth = _depth_bytes(depth_src, scale, (w, h), what)
     masks = None
     if any(b.mask is not None for b in rec.boxes):
-        masks = [None if b.mask is None else dumps_mask(check_mask(
-            b.mask, w, h, f"{what} box #{j} ({b.class_name}): mask"))
+        masks = [None if b.mask is None else dumps_mask(
+            b.mask if checked_fast(b.mask, w, h)
+            else check_mask(b.mask, w, h, f"{what} box #{j} ({b.class_name}): mask"))
             for j, b in enumerate(rec.boxes)]
     stixels = None
     if rec.stixels is not None:

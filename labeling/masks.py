@@ -151,10 +151,18 @@ CLEAR = "clear"
 mask argument, leaves it as it is)."""
 
 
+try:  # msgspec (installed with viser) writes and reads float lists several times faster
+    import msgspec as _msgspec
+except ImportError:  # pragma: no cover - json alone gives the same values
+    _msgspec = None  # type: ignore[assignment]
+
+
 def dumps_mask(mask: Mask | None) -> str | None:
     """The JSON text a mask is stored as (`boxes.mask`, `detections.mask`); None for none."""
     if mask is None:
         return None
+    if _msgspec is not None:
+        return _msgspec.json.encode(mask).decode("utf-8")
     return json.dumps(mask, separators=(",", ":"))
 
 
@@ -162,8 +170,30 @@ def loads_mask(text: str | None) -> Mask | None:
     """A stored mask column back as the dict (None for NULL)."""
     if not text:
         return None
-    out: Mask = json.loads(text)
+    out: Mask = _msgspec.json.decode(text) if _msgspec is not None else json.loads(text)
     return out
+
+
+def checked_fast(mask: Any, width: int, height: int) -> bool:
+    """Whether `mask` is already in check_mask's output form (polygons only, float values,
+    inside the image), so a bulk import can store it as it is; False means: check it."""
+    if type(mask) is not dict or len(mask) != 1:
+        return False
+    polys = mask.get("polygons")
+    if type(polys) is not list or not polys:
+        return False
+    fw, fh = float(width), float(height)
+    for ring in polys:
+        if (type(ring) is not list or len(ring) < 6 or len(ring) % 2
+                or not all(type(v) is float for v in ring)):
+            return False
+        xs, ys = ring[0::2], ring[1::2]
+        # bounded comparisons are False for NaN, so a NaN anywhere fails one of them
+        if not (0.0 <= min(xs) and max(xs) <= fw and 0.0 <= min(ys) and max(ys) <= fh):
+            return False
+        if not all(0.0 <= v <= fw for v in xs) or not all(0.0 <= v <= fh for v in ys):
+            return False
+    return True
 
 
 def mask_box(mask: Mask, width: int, height: int, where: str = "mask"

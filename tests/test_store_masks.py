@@ -191,3 +191,23 @@ def test_import_refuses_a_bad_mask_and_writes_nothing(tmp_path: Path) -> None:
     assert s.db.execute("SELECT COUNT(*) FROM images").fetchone()[0] == 0
     assert s.db.execute("SELECT COUNT(*) FROM boxes").fetchone()[0] == 0
     s.close()
+
+
+def test_import_stores_masks_in_checked_form(tmp_path: Path) -> None:
+    """The bulk path stores a mask already in checked form as it is, and checks any other:
+    ints become floats, rings past the border are clipped, NaN is refused."""
+    s = Store.open(tmp_path / "s.db")
+    recs = _records(tmp_path, 1)
+    b = recs.images[0].boxes
+    b[0].mask = {"polygons": [[10, 10, 30, 10, 30, 20]]}
+    b[1].mask = {"polygons": [[-2.0, 3.0, 70.0, 3.0, 9.0, 50.0]]}
+    s.import_records(recs)
+    (im,) = s.export_records().images
+    assert im.boxes[0].mask == {"polygons": [[10.0, 10.0, 30.0, 10.0, 30.0, 20.0]]}
+    assert im.boxes[1].mask == {"polygons": [[0.0, 3.0, 64.0, 3.0, 9.0, 48.0]]}
+    (tmp_path / "n").mkdir()
+    recs = _records(tmp_path / "n", 1)  # other image bytes: a new image
+    recs.images[0].boxes[0].mask = {"polygons": [[1.0, 1.0, float("nan"), 2.0, 3.0, 3.0]]}
+    with pytest.raises(ValidationError, match="not finite"):
+        s.import_records(recs)
+    s.close()
