@@ -344,3 +344,20 @@ def test_cli_export_yolo_segments_and_import_back(tmp_path: Path) -> None:
     _same_polys(a["mask"], ONE, 1e-4 * W)
     assert b["mask"] is None
     s.close()
+
+
+def test_export_job_segments_param(tmp_path: Path) -> None:
+    from app.jobs.worker import Worker
+
+    db = tmp_path / "s.db"
+    s = Store.open(db)
+    s.import_records(_records(tmp_path, [_box("person", ONE)]))
+    for value, width in (("no", 5), ("auto", 7)):
+        out = tmp_path / value
+        jid = s.jobs.enqueue("export", {"format": "yolo", "out_dir": str(out), "segments": value})
+        Worker(db, worker_id="t", lease_s=10, poll_s=0.05, kinds=["export"]).run_until_idle()
+        job = s.jobs.get(jid)
+        assert job["state"] == "done", job["error"]
+        (line,) = (out / "labels" / "train" / "a.txt").read_text().splitlines()
+        assert len(line.split()) == width
+    s.close()

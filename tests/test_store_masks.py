@@ -206,7 +206,7 @@ def test_import_stores_masks_in_checked_form(tmp_path: Path) -> None:
     assert im.boxes[0].mask == {"polygons": [[10.0, 10.0, 30.0, 10.0, 30.0, 20.0]]}
     assert im.boxes[1].mask == {"polygons": [[0.0, 3.0, 64.0, 3.0, 9.0, 48.0]]}
     (tmp_path / "n").mkdir()
-    recs = _records(tmp_path / "n", 1)  # other image bytes: a new image
+    recs = _records(tmp_path / "n", 1)  # (its masks are checked before anything is written)
     recs.images[0].boxes[0].mask = {"polygons": [[1.0, 1.0, float("nan"), 2.0, 3.0, 3.0]]}
     with pytest.raises(ValidationError, match="not finite"):
         s.import_records(recs)
