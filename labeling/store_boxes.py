@@ -222,8 +222,8 @@ class Boxes(TableBase):
 
     def signature(self, image_id: int) -> tuple[int, int, int]:
         """(count, sum of ids, sum of versions) of an image's boxes, any source: any add,
-        delete or edit by anyone changes it, so an open page can tell cheaply (one indexed
-        read) that it shows stale boxes."""
+        delete or edit by anyone changes it (a mask change too: it bumps the version), so an
+        open page can tell cheaply (one indexed read) that it shows stale boxes."""
         row = self._core.row("SELECT count(*) AS n, coalesce(sum(id), 0) AS ids, "
                         "coalesce(sum(version), 0) AS versions FROM boxes "
                         "WHERE image_id = ?", (int(image_id),))
