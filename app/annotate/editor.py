@@ -1,8 +1,9 @@
 """The Annotate page's editing as a plain state machine, with no viser in it.
 
 An `Editor` holds one annotator's view of one image: its boxes as the store last gave them,
-the selection, a pending two-click corner or a drag (new box, corner resize, whole-box move),
-the undo/redo stacks, the tool and mode, the class for new boxes, and the image's stixels.
+the selection, a pending two-click corner or a drag (new box, corner resize, whole-box move,
+mask vertex), the undo/redo stacks, the tool and mode, the class for new boxes, the image's
+stixels, and the mask tool's draft polygon and proposal (app/annotate/masking.py).
 Every edit goes to the store at once with the version the editor last saw; a stale version
 (another browser, a job or the CLI changed the box first) is a conflict: the editor takes the
 store's newest boxes and says so in the `Update` it returns. Each call returns an `Update`
@@ -33,12 +34,17 @@ from app.annotate.edits import (
     Drag,
     Edit,
     Update,
+    drag_geometry,
     load_boxes,
     load_stixels,
     row_id,
+    shift_signature,
     snapshot,
 )
+from app.annotate.masking import MaskEditing
+from app.annotate.polygon import refit, rings_of
 from labeling.errors import NotFound, VersionConflict
+from labeling.store_boxes import CLEAR as CLEAR_MASK
 
 __all__ = ["CORNER_GRAB_PX", "MIN_BOX_PX", "MODES", "STRIPE", "TOOLS", "Dirty", "Drag", "Edit",
            "Editor", "Update"]
@@ -59,7 +65,7 @@ def _resyncs_on_conflict(fn: Callable[..., Update]) -> Callable[..., Update]:
     return wrapper
 
 
-class Editor:
+class Editor(MaskEditing):
     """One annotator's editing state for one image at a time (see the module docstring).
 
     `author` is a name or a function giving it (the page's annotator can change after the
@@ -93,6 +99,7 @@ class Editor:
         self._current: dict[int, dict | None] = {}  # edit key -> the box's row (None = absent)
         self._key_of: dict[int, int] = {}  # box id -> edit key
         self._keys = itertools.count(1)
+        self._init_masks()
 
     # ---- queries ----------------------------------------------------------------------
     @property
@@ -117,7 +124,8 @@ class Editor:
         """The rubber band to draw (x1, y1, x2, y2): a drag's box, a small mark at a first
         corner, or None."""
         if self.drag is not None:
-            return self._geometry(self.drag)
+            return (None if self.drag.mode == "vertex"
+                    else drag_geometry(self.drag, self.width, self.height))
         if self.first_corner is not None:
             u, v = self.first_corner
             return u - 2, v - 2, u + 2, v + 2
@@ -132,6 +140,7 @@ class Editor:
             self.image_id = int(image_id)
             self.width, self.height = int(meta["width"]), int(meta["height"])
             self.selected, self.first_corner, self.drag = None, None, None
+            self._reset_masks()
             self.undo_stack.clear()
             self.redo_stack.clear()
             self._load_boxes()
@@ -185,6 +194,9 @@ class Editor:
             self.boxes = boxes
             if self.selected is not None and int(self.selected) not in by_id:
                 self.selected = None
+            if self.proposal is not None and self.proposal.box_id not in by_id:
+                self.proposal = None
+            self.vertex = None
             return Update(Dirty.BOXES | Dirty.SELECTION)
 
     def _load_boxes(self) -> None:
@@ -201,6 +213,8 @@ class Editor:
         if tool not in TOOLS:
             raise ValueError(f"tool must be one of {', '.join(TOOLS)}, not {tool!r}")
         self.tool, self.first_corner = tool, None
+        if tool != "Polygon":
+            self.draft, self.vertex = [], None
         return Update(Dirty.PENDING)
 
     def set_mode(self, mode: str) -> Update:
@@ -217,6 +231,9 @@ class Editor:
         """Select a box (None: nothing); the class for new boxes follows the selection."""
         ids = {int(b["id"]) for b in self.boxes}
         self.selected = int(box_id) if box_id is not None and int(box_id) in ids else None
+        self.vertex = None
+        if self.proposal is not None and self.proposal.box_id != self.selected:
+            self.proposal = None
         sel = self.selected_box()
         if sel is not None and sel["class_name"] in self.class_names:
             self.draw_class = sel["class_name"]
@@ -262,6 +279,8 @@ class Editor:
         if self.tool == "Select":
             hit = self.box_at(u, v)
             return self.select(hit["id"] if hit else None)
+        if self.tool == "Polygon":
+            return self.polygon_click(u, v, shift)
         if self.first_corner is None:
             self.first_corner = (u, v)
             return Update(Dirty.PENDING)
@@ -278,6 +297,8 @@ class Editor:
         if self.tool == "Draw":
             self.drag = Drag("new", start, start)
             return Update(Dirty.PENDING)
+        if self.tool == "Polygon":
+            return self.polygon_drag_start(*start)
         up = Update(Dirty.PENDING)
         sel = self.selected_box() or self.box_at(*start)
         if sel is None:
@@ -306,7 +327,9 @@ class Editor:
             return NOTHING
         self.drag.end = self._clip(u, v)
         drag, self.drag = self.drag, None
-        x1, y1, x2, y2 = self._geometry(drag)
+        if drag.mode == "vertex":
+            return self.polygon_drag_end(drag)
+        x1, y1, x2, y2 = drag_geometry(drag, self.width, self.height)
         if drag.mode == "new":
             return Update(Dirty.PENDING) | self.create_box(x1, y1, x2, y2)
         assert drag.box is not None
@@ -317,26 +340,12 @@ class Editor:
         self.drag = None
         return Update(Dirty.PENDING)
 
-    def _geometry(self, drag: Drag) -> tuple[float, float, float, float]:
-        (u0, v0), (u1, v1) = drag.start, drag.end
-        if drag.mode == "new":
-            return min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)
-        b = drag.box
-        assert b is not None
-        if drag.mode == "move":
-            du = min(max(u1 - u0, -b["x1"]), self.width - b["x2"])
-            dv = min(max(v1 - v0, -b["y1"]), self.height - b["y2"])
-            return b["x1"] + du, b["y1"] + dv, b["x2"] + du, b["y2"] + dv
-        xs, ys = [b["x1"], b["x2"]], [b["y1"], b["y2"]]
-        xs[0 if drag.corner in (0, 3) else 1] = u1
-        ys[0 if drag.corner in (0, 1) else 1] = v1
-        return min(xs), min(ys), max(xs), max(ys)
-
     # ---- edits (each saved at once, undoable) -------------------------------------------
     @_resyncs_on_conflict
     def create_box(self, x1: float, y1: float, x2: float, y2: float,
-                   class_name: str | None = None) -> Update:
-        """A new human box of `class_name` (default: the draw class), selected."""
+                   class_name: str | None = None, mask: dict | None = None) -> Update:
+        """A new human box of `class_name` (default: the draw class), selected; `mask`: its
+        polygons (the box given is their extent)."""
         x1, x2 = sorted((float(x1), float(x2)))
         y1, y2 = sorted((float(y1), float(y2)))
         if x2 - x1 < MIN_BOX_PX or y2 - y1 < MIN_BOX_PX:
@@ -345,7 +354,7 @@ class Editor:
         target = {"class_name": class_name or self.draw_class, "x1": round(x1, 1),
                   "y1": round(y1, 1), "x2": round(x2, 1), "y2": round(y2, 1),
                   "occlusion": "unknown", "occlusion_fraction": None, "review": "unreviewed",
-                  "source": "human", "score": None, "author": self.author}
+                  "source": "human", "score": None, "author": self.author, "mask": mask}
         key = next(self._keys)
         self._current[key] = None
         new = self._transition(key, target, EDIT_FIELDS)
@@ -355,7 +364,8 @@ class Editor:
 
     @_resyncs_on_conflict
     def change_box(self, box_id: int, **changes: Any) -> Update:
-        """Change fields of a box (EDIT_FIELDS: class, coordinates, occlusion, review)."""
+        """Change fields of a box (EDIT_FIELDS: class, coordinates, occlusion, review, mask).
+        New coordinates without a new mask carry the box's mask along (moved or scaled)."""
         bad = set(changes) - set(EDIT_FIELDS)
         if bad:
             raise ValueError(f"cannot change box field(s) {', '.join(sorted(bad))}")
@@ -366,6 +376,10 @@ class Editor:
         assert before is not None
         target = dict(before)
         target.update({k: (round(float(v), 1) if k in COORDS else v) for k, v in changes.items()})
+        if before.get("mask") and "mask" not in changes and set(COORDS) & set(changes):
+            rings = rings_of(before["mask"], self.height, self.width)
+            target["mask"] = {"polygons": refit(rings, [before[k] for k in COORDS],
+                                                [target[k] for k in COORDS])}
         if target == before:
             return NOTHING
         new = self._transition(key, target, EDIT_FIELDS)
@@ -392,6 +406,8 @@ class Editor:
 
     @_resyncs_on_conflict
     def undo(self) -> Update:
+        if self.draft:  # while drafting a polygon, undo takes back its last vertex
+            return self.delete_vertex()
         return self._replay(self.undo_stack, self.redo_stack, undo=True)
 
     @_resyncs_on_conflict
@@ -432,7 +448,8 @@ class Editor:
                     score=target.get("score"), occlusion=target.get("occlusion") or "unknown",
                     occlusion_fraction=target.get("occlusion_fraction"),
                     review=target.get("review") or "unreviewed",
-                    author=target.get("author") or self.author)
+                    author=target.get("author") or self.author,
+                    **({"mask": target["mask"]} if target.get("mask") else {}))
                 new: dict | None = dict(store.boxes.get(box_id))
             elif target is None:
                 store.boxes.delete(int(cur["id"]), int(cur["version"]))
@@ -441,6 +458,8 @@ class Editor:
                 changes = {k: target[k] for k in fields if cur.get(k) != target[k]}
                 if not changes:
                     return cur
+                if "mask" in changes and changes["mask"] is None:
+                    changes["mask"] = CLEAR_MASK
                 new = dict(store.boxes.update(int(cur["id"]), int(cur["version"]),
                                             author=self.author, **changes))
             self._current[key] = new
@@ -450,20 +469,8 @@ class Editor:
             if new is not None:
                 self._key_of[int(new["id"])] = key
                 self.boxes = sorted([*self.boxes, new], key=lambda b: b["id"])
-            self._shift_signature(cur, new)
+            self.box_sig = shift_signature(self.box_sig, cur, new)
             return new
-
-    def _shift_signature(self, old: dict | None, new: dict | None) -> None:
-        """Move `box_sig` by this editor's own write only (count, sum of ids, sum of versions):
-        anyone else's write since the last sync still shows as a difference at the next one."""
-        if self.box_sig is None:
-            return
-        n, ids, versions = self.box_sig
-        for row, sign in ((old, -1), (new, +1)):
-            if row is not None:
-                n, ids, versions = n + sign, ids + sign * int(row["id"]), \
-                    versions + sign * int(row["version"])
-        self.box_sig = (n, ids, versions)
 
     # ---- stixels ----------------------------------------------------------------------
     def _load_stixels(self) -> None:

@@ -11,15 +11,15 @@ from typing import Any
 STRIPE = 20  # px: stixel stripe width
 MIN_BOX_PX = 2.0  # a new box narrower or lower than this is refused
 CORNER_GRAB_PX = 12.0  # a drag starting this close to a corner of the selection resizes it
-TOOLS = ("Draw", "Select")
+TOOLS = ("Draw", "Select", "Polygon")
 MODES = ("Boxes", "Stixels")
 COORDS = ("x1", "y1", "x2", "y2")
 # what an undo keeps of a box: everything add_box can write back, so undoing a delete
 # restores the same box data (the store may give it a new id)
 SNAPSHOT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review", "source",
-                   "score", "author")
+                   "score", "author", "mask")
 # what an edit may change (through update_box)
-EDIT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review")
+EDIT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review", "mask")
 
 
 class Dirty(enum.Flag):
@@ -71,13 +71,45 @@ class Edit:
 @dataclass
 class Drag:
     """A drag in progress: a new box from `start`, a corner of `box` (0..3 clockwise from the
-    top left), or the whole `box` moved by end - start."""
+    top left), the whole `box` moved by end - start, or vertex `corner` of mask ring `ring`."""
 
-    mode: str  # "new" | "corner" | "move"
+    mode: str  # "new" | "corner" | "move" | "vertex"
     start: tuple[float, float]
     end: tuple[float, float]
     box: dict | None = None
     corner: int = 0
+    ring: int = 0
+
+
+def drag_geometry(drag: Drag, width: int, height: int) -> tuple[float, float, float, float]:
+    """The box (x1, y1, x2, y2) a new-box, corner or move drag gives so far (a move stops at
+    the image's edge)."""
+    (u0, v0), (u1, v1) = drag.start, drag.end
+    if drag.mode == "new":
+        return min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)
+    b = drag.box
+    assert b is not None
+    if drag.mode == "move":
+        du = min(max(u1 - u0, -b["x1"]), width - b["x2"])
+        dv = min(max(v1 - v0, -b["y1"]), height - b["y2"])
+        return b["x1"] + du, b["y1"] + dv, b["x2"] + du, b["y2"] + dv
+    xs, ys = [b["x1"], b["x2"]], [b["y1"], b["y2"]]
+    xs[0 if drag.corner in (0, 3) else 1] = u1
+    ys[0 if drag.corner in (0, 1) else 1] = v1
+    return min(xs), min(ys), max(xs), max(ys)
+
+
+def shift_signature(sig: tuple[int, int, int] | None, old: dict | None, new: dict | None
+                    ) -> tuple[int, int, int] | None:
+    """A box signature (count, sum of ids, sum of versions) moved by one write, old -> new."""
+    if sig is None:
+        return None
+    n, ids, versions = sig
+    for row, sign in ((old, -1), (new, +1)):
+        if row is not None:
+            n, ids, versions = n + sign, ids + sign * int(row["id"]), \
+                versions + sign * int(row["version"])
+    return n, ids, versions
 
 
 # ---- store reads ---------------------------------------------------------------------------
