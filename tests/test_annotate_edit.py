@@ -271,3 +271,231 @@ def test_author_may_be_a_function(seeded):
     who[0] = "carol"
     b = ed.create_box(300, 300, 350, 350).box
     assert store.boxes.get(b["id"])["author"] == "carol"
+
+
+# ---- the mask tool (app/annotate/masking.py, polygon.py, assist.py) -------------------------
+SQUARE = [(300.0, 200.0), (400.0, 200.0), (400.0, 300.0), (300.0, 300.0)]
+
+
+def _draw_polygon(ed: Editor, pts, close_by_click: bool = True):
+    ed.set_tool("Polygon")
+    for u, v in pts:
+        ed.click(u, v)
+    if close_by_click:
+        return ed.click(pts[0][0] + 2, pts[0][1] - 2)  # near the first vertex closes it
+    return ed.close_polygon()
+
+
+def _ring(store, box_id):
+    return store.boxes.get(box_id)["mask"]["polygons"][0]
+
+
+def test_polygon_clicks_make_a_masked_box_that_follows_the_polygon(seeded):
+    store, names, seed = seeded
+    ed = editor(store)
+    ed.set_class(names[1])
+    ed.set_tool("Polygon")
+    ed.click(300, 200)
+    ed.click(400, 200)
+    assert ed.polygon_view().draft == [(300, 200), (400, 200)]
+    assert ed.close_polygon().notice[0] == "Polygon needs 3 vertices"
+    ed.click(400, 300)
+    up = ed.click(301, 199)  # the first vertex: closes
+    b = store.boxes.get(up.box["id"])
+    assert b["mask"] == {"polygons": [[300, 200, 400, 200, 400, 300]]}
+    assert (b["x1"], b["y1"], b["x2"], b["y2"]) == (300, 200, 400, 300)
+    assert b["class_name"] == names[1] and ed.selected == b["id"] and ed.draft == []
+    ed.undo()
+    assert len(store.boxes.of_image(1)) == 1
+    ed.redo()
+    (again,) = [x for x in store.boxes.of_image(1) if x["id"] != seed]
+    assert again["mask"] == b["mask"]
+
+
+def test_enter_closes_and_a_selected_box_without_mask_takes_the_polygon(seeded):
+    store, _, seed = seeded
+    ed = editor(store)
+    ed.select(seed)
+    _draw_polygon(ed, [(30, 40), (110, 40), (100, 130), (25, 120)], close_by_click=False)
+    row = store.boxes.get(seed)
+    assert row["mask"]["polygons"] == [[30, 40, 110, 40, 100, 130, 25, 120]]
+    assert (row["x1"], row["y1"], row["x2"], row["y2"]) == (25, 40, 110, 130)  # follows it
+    assert len(store.boxes.of_image(1)) == 1
+    ed.undo()  # one edit: mask and box together
+    row = store.boxes.get(seed)
+    assert row["mask"] is None and (row["x1"], row["x2"]) == (20, 120)
+
+
+def test_undo_while_drafting_takes_back_vertices_and_escape_drops_the_draft(seeded):
+    store, _, _ = seeded
+    ed = editor(store)
+    ed.set_tool("Polygon")
+    for p in SQUARE[:3]:
+        ed.click(*p)
+    ed.undo()
+    assert ed.draft == SQUARE[:2]
+    ed.delete_vertex()  # Backspace
+    assert ed.draft == SQUARE[:1]
+    assert ed.discard().dirty & Dirty.PENDING and ed.draft == []
+    assert len(store.boxes.of_image(1)) == 1
+
+
+def test_vertex_drag_insert_delete_each_saved_and_undone(seeded):
+    store, _, _ = seeded
+    ed = editor(store)
+    box_id = _draw_polygon(ed, SQUARE).box["id"]
+    ed.drag_start(401, 301)  # the bottom-right vertex
+    assert ed.drag.mode == "vertex" and ed.pending() is None
+    ed.drag_move(450, 350)
+    assert ed.polygon_view().rings[0][4:6] == [450, 350]  # shown live, not stored yet
+    assert store.boxes.get(box_id)["version"] == 1
+    ed.drag_end(450, 350)
+    row = store.boxes.get(box_id)
+    assert row["mask"]["polygons"][0] == [300, 200, 400, 200, 450, 350, 300, 300]
+    assert (row["x2"], row["y2"]) == (450, 350)
+    ed.click(350, 201)  # on the top edge: a new vertex between 0 and 1
+    assert _ring(store, box_id) == [300, 200, 350, 200, 400, 200, 450, 350, 300, 300]
+    assert ed.vertex == (0, 1)
+    ed.click(300, 300)  # a vertex: it becomes the active one
+    assert ed.vertex == (0, 4)
+    ed.delete_vertex()
+    assert _ring(store, box_id) == [300, 200, 350, 200, 400, 200, 450, 350]
+    ed.click(350, 200, shift=True)  # shift-click deletes a vertex
+    assert _ring(store, box_id) == [300, 200, 400, 200, 450, 350]
+    ed.click(400, 200)
+    assert ed.delete_vertex().notice[0].startswith("A polygon keeps 3")
+    for expected in ([300, 200, 350, 200, 400, 200, 450, 350],
+                     [300, 200, 350, 200, 400, 200, 450, 350, 300, 300],
+                     [300, 200, 400, 200, 450, 350, 300, 300]):
+        ed.undo()
+        assert _ring(store, box_id) == expected
+    ed.undo()
+    assert _ring(store, box_id) == [300, 200, 400, 200, 400, 300, 300, 300]
+    assert store.boxes.get(box_id)["y2"] == 300
+    ed.redo()
+    assert _ring(store, box_id)[4:6] == [450, 350]
+
+
+def test_moving_or_resizing_a_masked_box_carries_its_polygon(seeded):
+    store, _, _ = seeded
+    ed = editor(store)
+    box_id = _draw_polygon(ed, SQUARE).box["id"]
+    ed.set_tool("Select")
+    ed.drag_start(350, 250)
+    ed.drag_end(360, 270)  # moved by (10, 20)
+    assert _ring(store, box_id) == [310, 220, 410, 220, 410, 320, 310, 320]
+    ed.drag_start(410, 320)  # bottom-right corner: twice as wide and high
+    ed.drag_end(510, 420)
+    assert _ring(store, box_id) == [310, 220, 510, 220, 510, 420, 310, 420]
+    ed.clear_mask()
+    assert store.boxes.get(box_id)["mask"] is None
+    ed.undo()
+    assert store.boxes.get(box_id)["mask"] is not None
+
+
+def test_a_stale_mask_edit_is_a_conflict_and_keeps_the_others(seeded):
+    store, _, _ = seeded
+    alice, bob = editor(store, "alice"), editor(store, "bob")
+    box_id = _draw_polygon(alice, SQUARE).box["id"]
+    bob.sync()
+    bob.select(box_id)
+    bob.set_tool("Polygon")
+    alice.drag_start(300, 300)
+    alice.drag_end(280, 320)  # bob has not synced since
+    bob.drag_start(400, 300)
+    up = bob.drag_end(420, 330)
+    assert up.conflict and "version" in up.conflict
+    assert _ring(store, box_id) == [300, 200, 400, 200, 400, 300, 280, 320]
+    assert bob.edited_rings()[0] == _ring(store, box_id)  # bob took the newest polygon
+    bob.drag_start(400, 300)
+    bob.drag_end(420, 330)
+    assert _ring(store, box_id) == [300, 200, 400, 200, 420, 330, 280, 320]
+
+
+def _object_image(store):
+    """Image 2 made into a textured grey picture with a red disc at (320, 240), r = 60, and a
+    depth frame: the disc at 2 m in front of a wall at 5 m."""
+    rng = np.random.default_rng(0)
+    img = rng.integers(90, 140, (480, 640, 3), dtype=np.uint8)
+    yy, xx = np.mgrid[:480, :640]
+    disc = (xx - 320) ** 2 + (yy - 240) ** 2 <= 60 ** 2
+    img[disc] = (200, 40, 40)
+    depth = np.where(disc, 2000, 5000).astype(np.uint16)
+    iid = store.images.add(img, split="train", source="synthetic", depth=depth, name="disc.png")
+    return iid, disc
+
+
+def test_propose_mask_by_grabcut_then_accept_it(seeded):
+    from labeling.masks import to_bitmap
+
+    store, names, _ = seeded
+    iid, disc = _object_image(store)
+    bid = store.boxes.add(iid, names[0], 250, 170, 390, 310)
+    ed = Editor(store, author="alice")
+    ed.open(iid)
+    assert ed.propose_mask().notice[0] == "Nothing selected"
+    ed.select(bid)
+    ed.propose_mask()
+    p = ed.proposal
+    assert p is not None and p.box_id == bid and p.source == "grabcut+depth"
+    assert ed.tool == "Polygon" and store.boxes.get(bid)["mask"] is None  # not stored yet
+    got = to_bitmap({"polygons": p.rings}, 480, 640)
+    assert (got & disc).sum() / (got | disc).sum() > 0.9
+    ed.close_polygon()  # Enter accepts
+    row = store.boxes.get(bid)
+    assert row["mask"] is not None and ed.proposal is None
+    assert abs(row["x1"] - 260) <= 3 and abs(row["x2"] - 380) <= 3  # the box hugs the disc
+
+
+def test_a_proposal_is_edited_before_accepting_and_discard_drops_it(seeded):
+    store, names, _ = seeded
+    iid, _ = _object_image(store)
+    bid = store.boxes.add(iid, names[0], 250, 170, 390, 310)
+    ed = Editor(store, author="alice")
+    ed.open(iid)
+    ed.select(bid)
+    ed.propose_mask()
+    x, y = ed.proposal.rings[0][:2]
+    ed.drag_start(x, y)
+    ed.drag_end(x - 5, y - 5)
+    assert ed.proposal.rings[0][:2] == [round(x - 5, 1), round(y - 5, 1)]
+    assert store.boxes.get(bid)["version"] == 1
+    ed.discard()
+    assert ed.proposal is None and store.boxes.get(bid)["mask"] is None
+
+
+def test_propose_prefers_the_active_models_mask(seeded):
+    from labeling.masks import from_bitmap
+
+    store, names, _ = seeded
+    iid, disc = _object_image(store)
+    model = store.models.add("detector", "context", "mobilenet_v3", names, None, name="m")
+    store.models.activate(model)
+    square = np.zeros((480, 640), bool)
+    square[200:280, 280:360] = True
+    store.boxes.add(iid, names[0], 280, 200, 360, 280, source=f"model:{model}", score=0.9,
+                    mask=from_bitmap(square))
+    bid = store.boxes.add(iid, names[0], 275, 195, 365, 285)
+    ed = Editor(store, author="alice")
+    ed.open(iid)
+    ed.select(bid)
+    ed.propose_mask()
+    assert ed.proposal.source == f"model:{model}"
+    ed.accept_proposal()
+    row = store.boxes.get(bid)
+    got = (row["x1"], row["y1"], row["x2"], row["y2"])
+    assert np.allclose(got, (280, 200, 360, 280), atol=1.0), got  # traced to half a pixel
+
+
+def test_polygon_geometry():
+    from app.annotate import polygon as pg
+
+    rings = [[0.0, 0.0, 10.0, 0.0, 10.0, 10.0, 0.0, 10.0]]
+    assert pg.nearest_vertex(rings, 9, 1) == (0, 1)
+    assert pg.nearest_vertex(rings, 5, 5) is None
+    ri, i, foot = pg.nearest_edge(rings, 5, 11, radius=2)
+    assert (ri, i, foot) == (0, 2, (5.0, 10.0))
+    assert pg.area(rings[0]) == 100
+    assert pg.extent(pg.insert_vertex(rings, 0, 3, -4, 5)) == (-4, 0, 10, 10)
+    assert pg.delete_vertex([[0, 0, 1, 0, 0, 1]], 0, 1) is None
+    assert pg.refit(rings, (0, 0, 10, 10), (5, 5, 25, 15)) == [[5, 5, 25, 5, 25, 15, 5, 15]]
