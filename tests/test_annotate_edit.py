@@ -490,12 +490,11 @@ def test_propose_prefers_the_active_models_mask(seeded):
 def test_polygon_geometry():
     from app.annotate import polygon as pg
 
-    rings = [[0.0, 0.0, 10.0, 0.0, 10.0, 10.0, 0.0, 10.0]]
-    assert pg.nearest_vertex(rings, 9, 1) == (0, 1)
-    assert pg.nearest_vertex(rings, 5, 5) is None
-    ri, i, foot = pg.nearest_edge(rings, 5, 11, radius=2)
-    assert (ri, i, foot) == (0, 2, (5.0, 10.0))
-    assert pg.area(rings[0]) == 100
-    assert pg.extent(pg.insert_vertex(rings, 0, 3, -4, 5)) == (-4, 0, 10, 10)
+    rings = [[0.0, 0.0, 100.0, 0.0, 100.0, 100.0, 0.0, 100.0]]
+    assert pg.nearest_vertex(rings, 95, 3) == (0, 1)
+    assert pg.nearest_vertex(rings, 50, 50) is None and pg.nearest_edge(rings, 50, 50) is None
+    assert pg.nearest_edge(rings, 50, 104) == (0, 2, (50.0, 100.0))
+    assert pg.area(rings[0]) == 10000
+    assert pg.extent(pg.insert_vertex(rings, 0, 3, -4, 50)) == (-4, 0, 100, 100)
     assert pg.delete_vertex([[0, 0, 1, 0, 0, 1]], 0, 1) is None
-    assert pg.refit(rings, (0, 0, 10, 10), (5, 5, 25, 15)) == [[5, 5, 25, 5, 25, 15, 5, 15]]
+    assert pg.refit(rings, (0, 0, 100, 100), (5, 5, 25, 15)) == [[5, 5, 25, 5, 25, 15, 5, 15]]
