@@ -5,7 +5,10 @@ with two clicks or one drag, choosing its class from a dropdown or number hotkey
 box (Select tool or the box list) and moving a corner or the whole box by dragging, its
 occlusion, delete, undo/redo, a depth overlay, and a stixel mode (20-px stripes as guides;
 click sets a stripe's obstacle row, shift-click marks it free; model stixels shown for
-correction).
+correction). Masks: the Polygon tool clicks a polygon's vertices (the first vertex or Enter
+closes it), drags a vertex, clicks an edge to insert one, shift-click or Backspace deletes one;
+"Propose mask" proposes one for the selected box (Accept / Enter, Discard / Escape); masks are
+drawn translucent in their class colour ("Show masks", key M).
 
 The page holds no edit logic: each browser event becomes one call on the page's
 `app.annotate.editor.Editor`, and the `Update` it returns says what to redraw
@@ -72,6 +75,11 @@ class AnnotateHandles:
     history: viser.GuiButtonGroupHandle
     depth_on: viser.GuiCheckboxHandle
     show: viser.GuiButtonHandle
+    show_masks: viser.GuiCheckboxHandle
+    propose: viser.GuiButtonHandle
+    proposal: viser.GuiButtonGroupHandle
+    polygon: viser.GuiButtonGroupHandle
+    mask_info: viser.GuiMarkdownHandle
 
 
 @dataclass
@@ -88,6 +96,8 @@ class AnnotatePage:
     class_colours: dict[str, tuple[int, int, int]] = field(default_factory=dict)
     rgb: np.ndarray | None = None  # the current picture, unmodified
     stixel_view: bool = False  # the picture on screen carries the stixel marks
+    mask_fill: Any = None  # scene ImageHandle of the translucent mask fills
+    mask_sig: tuple | None = None  # what the fills on screen show
     last_timing: dict = field(default_factory=dict)
 
     @property
@@ -295,11 +305,21 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         history = gui.add_button_group("History", ("Undo", "Redo"))
         depth_on = gui.add_checkbox("Depth overlay", False)
         show = gui.add_button("Show image", icon=viser.Icon.PHOTO)
+    with gui.add_folder("Masks"):
+        show_masks = gui.add_checkbox("Show masks", True, hint="Key M")
+        propose = gui.add_button("Propose mask", icon=viser.Icon.WAND,
+                                 hint="A mask for the selected box: the model's, else GrabCut's")
+        proposal = gui.add_button_group("Proposal", ("Accept", "Discard"))
+        polygon = gui.add_button_group("Polygon", ("Close polygon", "Delete vertex",
+                                                   "Remove mask"))
+        mask_info = gui.add_markdown("")
     g = page.gui = AnnotateHandles(
         info=info, split=split, class_filter=class_filter, unlabeled=unlabeled,
         needs_review=needs_review, nav=nav, image_id=image_id, matching=matching, mode=mode,
         tool=tool, box_class=box_class, occlusion=occlusion, box_list=box_list,
-        info_boxes=info_boxes, delete=delete, history=history, depth_on=depth_on, show=show)
+        info_boxes=info_boxes, delete=delete, history=history, depth_on=depth_on, show=show,
+        show_masks=show_masks, propose=propose, proposal=proposal, polygon=polygon,
+        mask_info=mask_info)
     _wire(page, g)
     _hotkeys(page)
     guarded(client)(_count_matching)(page)
@@ -378,10 +398,19 @@ def _wire(page: AnnotatePage, g: AnnotateHandles) -> None:
             page.depth.visible = False
 
     g.show.on_click(plain(lambda _e: page.focus(force=True)))
+    g.show_masks.on_update(plain(lambda _e: draw.masks(page)))
+    g.propose.on_click(edit(lambda _e: page.apply(ed.propose_mask())))
+    g.proposal.on_click(edit(lambda event: page.apply(
+        ed.accept_proposal() if event.target.value == "Accept" else ed.discard())))
+    polygon_actions = {"Close polygon": ed.close_polygon, "Delete vertex": ed.delete_vertex,
+                       "Remove mask": ed.clear_mask}
+    g.polygon.on_click(edit(lambda event: page.apply(polygon_actions[event.target.value]())))
 
 
 def _hotkeys(page: AnnotatePage) -> None:
-    """Number keys pick a class; N/P move through images; Delete; Ctrl+Z / Ctrl+Y. Not the
+    """Number keys pick a class; N/P move through images; Delete; Ctrl+Z / Ctrl+Y; for masks
+    Enter (close the polygon / accept the proposal), Escape (drop them), Backspace (delete a
+    vertex), M (show or hide masks). Not the
     arrow keys, and not W/A/S/D/Q/E: viser's camera controls move the camera while those are
     held, so "next image" on D also slid the image sideways (a browser test found both).
     Ctrl+K opens the palette listing every command."""
@@ -402,3 +431,12 @@ def _hotkeys(page: AnnotatePage) -> None:
     command("Delete selected box", "delete", page.delete_selected)
     command("Undo", "Z", page.undo, modifier="cmd/ctrl")
     command("Redo", "Y", page.redo, modifier="cmd/ctrl")
+    command("Close polygon / accept proposed mask", "enter",
+            lambda: page.apply(ed.close_polygon()))
+    command("Discard polygon or proposed mask", "escape", lambda: page.apply(ed.discard()))
+    command("Delete vertex", "backspace", lambda: page.apply(ed.delete_vertex()))
+
+    def toggle_masks() -> None:
+        page.gui.show_masks.value = not page.gui.show_masks.value
+
+    command("Show or hide masks (M)", "M", toggle_masks)

@@ -1,7 +1,10 @@
 """Drawing the Annotate page's state: the picture plane, the boxes and the selection as line
-segments, the rubber band, the stixel marks (drawn into the picture), the depth overlay, and
-the controls that mirror the editor (class, occlusion, box list). Each function reads the
-page's editor and writes scene nodes or widget values; none of them changes the editor."""
+segments, the rubber band, the stixel marks (drawn into the picture), the depth overlay, the
+masks (translucent class-coloured fills as one RGBA picture just over the image, sent only when
+they change, and their outlines), the mask tool's polygon and vertex handles (line segments,
+redrawn alone during a vertex drag), and the controls that mirror the editor (tool, class,
+occlusion, box list). Each function reads the page's editor and writes scene nodes or widget
+values; none of them changes the editor."""
 
 from __future__ import annotations
 
@@ -10,8 +13,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app.annotate.editor import STRIPE
+from app.annotate.polygon import points
 from app.ui import scene as sn
 from app.ui.render import box_segments, depth_colormap, draw_stixels, stripe_overlay
+from labeling.masks import to_bitmap
 
 if TYPE_CHECKING:
     from app.ui.annotate import AnnotatePage
@@ -20,6 +25,11 @@ SELECTED_COLOUR = (255, 255, 255)
 PENDING_COLOUR = (255, 255, 0)
 STIXEL_COLOUR = (255, 40, 40)
 MODEL_STIXEL_COLOUR = (40, 160, 255)
+MASK_ALPHA = 110  # of 255: the fill's opacity
+DRAFT_COLOUR = (255, 255, 0)
+PROPOSAL_COLOUR = (0, 230, 255)
+ACTIVE_VERTEX_COLOUR = (255, 60, 60)
+HANDLE_PX = 3.5  # half the side of a vertex handle, image pixels
 
 
 def hide_lines(scene: Any, name: str) -> None:
@@ -77,6 +87,8 @@ def boxes(page: AnnotatePage) -> None:
                                 thickness_units="screen")
     else:
         hide_lines(scene, sn.ANNOTATE_SELECTED)
+    masks(page)
+    polygon(page)
     controls(page)
 
 
@@ -89,6 +101,8 @@ def controls(page: AnnotatePage) -> None:
     if list(g.box_list.options) != opts:
         g.box_list.options = opts
     want = f"{sel['id']}: {sel['class_name']}" if sel else "(none)"
+    if g.tool.value != ed.tool:
+        g.tool.value = ed.tool
     if g.box_list.value != want:
         g.box_list.value = want
     text = f"{len(ed.boxes)} boxes" + (f" · selected {sel['id']} ({sel['class_name']})"
@@ -102,7 +116,8 @@ def controls(page: AnnotatePage) -> None:
 
 
 def pending(page: AnnotatePage) -> None:
-    """The rubber band of a two-click box or a drag, or nothing."""
+    """The rubber band of a two-click box or a drag (or nothing), and the mask tool's polygon."""
+    polygon(page)
     ed = page.editor
     rect = ed.pending()
     scene = page.client.scene
@@ -130,3 +145,125 @@ def stixels(page: AnnotatePage) -> None:
     img = draw_stixels(img, ed.stixels, STRIPE, STIXEL_COLOUR)
     page.image.image = img
     page.stixel_view = True
+
+
+def ring_segments(width: int, height: int, rings, colour: tuple[int, int, int],
+                  closed: bool = True, lift: float = 0.003) -> tuple[np.ndarray, np.ndarray]:
+    """Polygon rings (flat pixel lists) -> line segments on the image plane, one colour."""
+    starts, ends = [], []
+    for ring in rings:
+        pts = points(ring)
+        pairs = list(zip(pts, pts[1:] + pts[:1], strict=True)) if closed else \
+            list(zip(pts[:-1], pts[1:], strict=True))
+        for a, b in pairs:
+            starts.append(a)
+            ends.append(b)
+    if not starts:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    s0, s1 = np.asarray(starts, float), np.asarray(ends, float)
+    p0 = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, width, height, s0[:, 0], s0[:, 1])
+    p1 = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, width, height, s1[:, 0], s1[:, 1])
+    segs = np.stack([p0, p1], axis=1)
+    segs[..., 1] -= lift  # towards the camera, over the picture and the fills
+    col = np.broadcast_to(np.asarray(colour, np.uint8), segs.shape).copy()
+    return segs.astype(np.float32), col
+
+
+def masks(page: AnnotatePage) -> None:
+    """Every box's mask as a translucent fill in its class colour with an outline, or nothing
+    when "Show masks" is off. The fill picture is only sent when the masks shown change."""
+    ed, scene = page.editor, page.client.scene
+    shown = bool(page.gui.show_masks.value) if page.gui is not None else True
+    masked = [b for b in ed.boxes if b.get("mask")] if shown else []
+    sig = (ed.image_id, ed.width, ed.height,
+           tuple((b["id"], b["version"], b["class_name"]) for b in masked))
+    if not masked:
+        if page.mask_fill is not None:
+            page.mask_fill.visible = False
+        hide_lines(scene, sn.ANNOTATE_MASK_LINES)
+        page.mask_sig = sig
+        return
+    w, h = ed.width, ed.height
+    segs, cols = [], []
+    for b in masked:
+        colour = page.class_colours.get(b["class_name"], (255, 255, 255))
+        rings = b["mask"].get("polygons") or []
+        s, c = ring_segments(w, h, rings, colour, lift=0.0025)
+        segs.append(s)
+        cols.append(c)
+    scene.add_line_segments(sn.ANNOTATE_MASK_LINES, np.concatenate(segs), np.concatenate(cols),
+                            thickness=1.5, thickness_units="screen")
+    if sig == page.mask_sig and page.mask_fill is not None:
+        page.mask_fill.visible = True
+        return
+    rgba = np.zeros((h, w, 4), np.uint8)
+    for b in masked:
+        bm = to_bitmap(b["mask"], h, w)
+        rgba[bm, :3] = page.class_colours.get(b["class_name"], (255, 255, 255))
+        rgba[bm, 3] = MASK_ALPHA
+    page.mask_fill = scene.add_image(
+        sn.ANNOTATE_MASKS, rgba, w * sn.PX, h * sn.PX, format="png", wxyz=sn.PLANE_WXYZ,
+        position=tuple(sn.ANNOTATE_ORIGIN - np.array([0, 0.0015, 0])),
+        cast_shadow=False, receive_shadow=False)
+    page.mask_sig = sig
+
+
+def polygon(page: AnnotatePage) -> None:
+    """The mask tool: the draft polygon (open, yellow), the polygon being edited (the
+    selection's in the Polygon tool, white; a proposal, cyan) with its vertex handles (the
+    active one red), and the sentence saying what the keys do now."""
+    ed, scene = page.editor, page.client.scene
+    view = ed.polygon_view()
+    w, h = ed.width, ed.height
+    segs, cols, handles, hcols = [], [], [], []
+    if view.draft:
+        flat = [c for p in view.draft for c in p]
+        s, c = ring_segments(w, h, [flat], DRAFT_COLOUR, closed=False, lift=0.005)
+        segs.append(s)
+        cols.append(c)
+        handles += [(u, v, HANDLE_PX) for u, v in view.draft]
+        hcols += [DRAFT_COLOUR] * len(view.draft)
+    editing = view.proposal is not None or (ed.tool == "Polygon" and bool(view.rings))
+    if editing:
+        colour = PROPOSAL_COLOUR if view.proposal is not None else SELECTED_COLOUR
+        s, c = ring_segments(w, h, view.rings, colour, lift=0.005)
+        segs.append(s)
+        cols.append(c)
+        for ri, ring in enumerate(view.rings):
+            for vi, (u, v) in enumerate(points(ring)):
+                active = view.vertex == (ri, vi)
+                handles.append((u, v, HANDLE_PX * (1.6 if active else 1.0)))
+                hcols.append(ACTIVE_VERTEX_COLOUR if active else colour)
+    if segs:
+        scene.add_line_segments(sn.ANNOTATE_POLYGON, np.concatenate(segs), np.concatenate(cols),
+                                thickness=2.0, thickness_units="screen")
+    else:
+        hide_lines(scene, sn.ANNOTATE_POLYGON)
+    if handles:
+        s, c = box_segments(sn.ANNOTATE_ORIGIN, w, h,
+                            [[u - r, v - r, u + r, v + r] for u, v, r in handles], hcols,
+                            lift=0.006)
+        scene.add_line_segments(sn.ANNOTATE_VERTICES, s, c, thickness=3.0,
+                                thickness_units="screen")
+    else:
+        hide_lines(scene, sn.ANNOTATE_VERTICES)
+    if page.gui is not None:
+        text = _mask_help(ed, view, editing)
+        if page.gui.mask_info.content != text:
+            page.gui.mask_info.content = text
+
+
+def _mask_help(ed, view, editing: bool) -> str:
+    if view.draft:
+        return (f"Polygon: {len(view.draft)} vertices. Click the first vertex or press Enter "
+                "to close it; Backspace takes back the last; Escape drops it.")
+    if view.proposal is not None:
+        return (f"Proposed mask ({view.proposal.source}) for box {view.proposal.box_id}: edit "
+                "its vertices, then Accept (Enter) or Discard (Escape).")
+    if editing:
+        return ("Drag a vertex to move it, click an edge to add one, shift-click or Backspace "
+                "deletes the active one.")
+    if ed.tool == "Polygon":
+        return "Click the vertices of a polygon: it becomes a new box's mask (or the selected "\
+               "box's, if it has none)."
+    return ""
