@@ -118,12 +118,11 @@ def test_clicked_polygon_is_stored_and_drawn_in_its_class_colour(ui, tab):
     page.get_by_role("button", name="Show image").click()
     page.wait_for_timeout(800)
     assert _plain(ui, page, cid, 265, 215)
-    page.get_by_role("button", name="Polygon").click()
+    page.get_by_role("button", name="Polygon", exact=True).click()
     wait_until(lambda: cs.annotate.tool == "Polygon", what="polygon tool")
-    for u, v in SQUARE:
+    for k, (u, v) in enumerate(SQUARE):
         _click(ui, page, cid, u, v)
-        wait_until(lambda u=u, v=v: cs.annotate.draft and cs.annotate.draft[-1] and
-                   abs(cs.annotate.draft[-1][0] - u) <= 2, what="vertex placed")
+        wait_until(lambda k=k: len(cs.annotate.draft) == k + 1, what=f"vertex {k} placed")
     _click(ui, page, cid, *SQUARE[0])  # the first vertex closes it
     (box,) = wait_until(lambda: store.boxes.of_image(1), what="masked box saved")
     assert _close(_ring(store, box["id"]), [c for p in SQUARE for c in p])
@@ -207,7 +206,9 @@ def test_propose_mask_for_a_box_and_accept_with_enter(ui, tab):
     page.get_by_role("button", name="Propose mask").click()
     wait_until(lambda: ann.editor.proposal is not None, what="mask proposed")
     assert ann.gui.tool.value == "Polygon" and store.boxes.get(seed["id"])["mask"] is None
-    page.get_by_role("tab", name="Annotate").click()
+    assert 8 <= len(ann.editor.proposal.rings[0]) // 2 <= 40  # few enough vertices to edit
+    # focus off the button (a focused dock tab takes Enter itself), as a click on empty space
+    page.evaluate("document.activeElement && document.activeElement.blur()")
     page.keyboard.press("Enter")
     row = wait_until(lambda: (lambda b: b if b["mask"] else None)(store.boxes.get(seed["id"])),
                      what="Enter accepted the proposal")

@@ -212,7 +212,7 @@ class MaskEditing:
         depth = self.store.images.load_depth_m(self.image_id)
         box = (sel["x1"], sel["y1"], sel["x2"], sel["y2"])
         mask, source = assist.propose(rgb, box, depth, self._predictions(sel))
-        rings = pg.rings_of(mask, self.height, self.width)
+        rings = pg.rings_of(mask, self.height, self.width, pg.TRACE_TOLERANCE)
         if not rings:
             return Update(notice=("No mask found", f"{source} found no object in the box."))
         self.draft, self.vertex = [], None

@@ -19,6 +19,7 @@ Rings = list[list[float]]
 VERTEX_GRAB_PX = 8.0  # a click or drag this close to a vertex takes that vertex
 EDGE_GRAB_PX = 6.0  # a click this close to an edge (not near a vertex) inserts a vertex
 MIN_RING = 3  # vertices a ring keeps at least
+TRACE_TOLERANCE = 1.5  # px: a proposed mask's traced outline, simplified to few vertices
 
 
 def points(ring: Sequence[float]) -> list[tuple[float, float]]:
@@ -31,11 +32,12 @@ def flat(pts: Sequence[tuple[float, float]]) -> list[float]:
     return [round(float(c), 1) for p in pts for c in p]
 
 
-def rings_of(mask: dict | None, height: int, width: int) -> Rings:
-    """The editable rings of a stored mask (an RLE-only one, e.g. a model's, traced)."""
+def rings_of(mask: dict | None, height: int, width: int, tolerance: float = 0.5) -> Rings:
+    """The editable rings of a stored mask (an RLE-only one, e.g. a model's, traced and
+    simplified to `tolerance` px)."""
     if not mask:
         return []
-    return [list(map(float, r)) for r in polygons_of(mask, height, width)]
+    return [list(map(float, r)) for r in polygons_of(mask, height, width, tolerance)]
 
 
 def nearest_vertex(rings: Rings, u: float, v: float, radius: float = VERTEX_GRAB_PX
