@@ -365,7 +365,8 @@ class Editor(MaskEditing):
     @_resyncs_on_conflict
     def change_box(self, box_id: int, **changes: Any) -> Update:
         """Change fields of a box (EDIT_FIELDS: class, coordinates, occlusion, review, mask).
-        New coordinates without a new mask carry the box's mask along (moved or scaled)."""
+        New coordinates without a new mask carry the box's mask along (moved or scaled, as
+        polygons)."""
         bad = set(changes) - set(EDIT_FIELDS)
         if bad:
             raise ValueError(f"cannot change box field(s) {', '.join(sorted(bad))}")

@@ -117,6 +117,8 @@ class AnnotatePage:
                     draw.controls(self)
                 if up.dirty & Dirty.PENDING:
                     draw.pending(self)
+                    if not up.dirty & (Dirty.BOXES | Dirty.SELECTION):
+                        draw.polygon(self)  # the mask tool's (draw.boxes drew it otherwise)
                 if up.dirty & Dirty.STIXELS:
                     draw.stixels(self)
         if up.conflict:

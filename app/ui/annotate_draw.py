@@ -116,8 +116,7 @@ def controls(page: AnnotatePage) -> None:
 
 
 def pending(page: AnnotatePage) -> None:
-    """The rubber band of a two-click box or a drag (or nothing), and the mask tool's polygon."""
-    polygon(page)
+    """The rubber band of a two-click box or a drag, or nothing."""
     ed = page.editor
     rect = ed.pending()
     scene = page.client.scene
