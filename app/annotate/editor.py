@@ -44,7 +44,7 @@ from app.annotate.edits import (
 from app.annotate.masking import MaskEditing
 from app.annotate.polygon import refit, rings_of
 from labeling.errors import NotFound, VersionConflict
-from labeling.store_boxes import CLEAR as CLEAR_MASK
+from labeling.masks import CLEAR as CLEAR_MASK
 
 __all__ = ["CORNER_GRAB_PX", "MIN_BOX_PX", "MODES", "STRIPE", "TOOLS", "Dirty", "Drag", "Edit",
            "Editor", "Update"]
