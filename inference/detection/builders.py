@@ -1,9 +1,10 @@
 """Build every detector this project trains from torchvision parts, never downloading weights.
 
 Two-stage: ``baseline`` (plain Faster R-CNN + FPN) and ``context`` (the same with
-``ContextRoIHeads``). One-stage, for the comparison in Chien's thesis: ``retinanet``, ``ssdlite``,
-``fcos``. Backbones: ``efficientnet_lite0`` (the default: timm's network with ImageNet weights
-from the pip wheel, ``backbones.py``; FPN over its stride 8/16/32 stages, context on stride
+``ContextRoIHeads``), either with an optional Mask R-CNN head (``masks=True``, ``mask_head.py``).
+One-stage, for the comparison in Chien's thesis: ``retinanet``, ``ssdlite``, ``fcos``.
+Backbones: ``efficientnet_lite0`` (the default: timm's network with ImageNet weights from the
+pip wheel, ``backbones.py``; FPN over its stride 8/16/32 stages, context on stride
 32), ``resnet50`` (the paper's), ``resnet18`` and ``mobilenet_v3``. Input size is a model
 setting (416 px for Lite0, 480 for the ResNets, 320 for MobileNet), because torchvision's
 800 px default is far too slow on the CPUs this runs on.
@@ -48,6 +49,7 @@ from inference.detection.backbones import (
 )
 from inference.detection.context import ContextEncoder, ContextRoIHeads, ContextTwoMLPHead
 from inference.detection.errors import BadWeights, DetectorError
+from inference.detection.mask_head import MaskRoIHeads, mask_parts
 
 ARCHS = ("baseline", "context", "retinanet", "ssdlite", "fcos")
 TWO_STAGE = ("baseline", "context")
@@ -230,6 +232,7 @@ def build_detector(
     anchor_sizes: Any = None,
     anchor_ratios: Any = None,
     fast: bool = False,
+    masks: bool = False,
 ) -> nn.Module:
     """One detector. ``pretrained`` (default: Lite0 yes, others only with ``backbone_weights``)
     loads ImageNet weights into the body unless ``load_weights`` is False (a checkpoint's
@@ -239,6 +242,7 @@ def build_detector(
     ``roi_sampling_ratio`` is RoIAlign's samples per bin side (torchvision's 2): on a CPU its
     backward pass is the single largest cost of a training step, and 1 quarters it.
     ``anchor_sizes``: one size (or tuple of sizes) per FPN level; ``anchor_ratios``: h/w.
+    ``masks`` adds torchvision's Mask R-CNN head to a two-stage arch (``mask_head.py``).
     The digest of the weights file read is ``model.backbone_sha256`` (None: random init).
     """
     if arch not in ARCHS:
@@ -247,6 +251,8 @@ def build_detector(
         raise DetectorError(f"unknown backbone '{backbone}'; choose one of {', '.join(BACKBONES)}")
     if num_classes < 2:
         raise DetectorError(f"num_classes counts the background, so it must be >= 2, got {num_classes}")
+    if masks and arch not in TWO_STAGE:
+        raise DetectorError(f"masks need a two-stage arch ({', '.join(TWO_STAGE)}), not '{arch}'")
     min_size = int(min_size or DEFAULT_MIN_SIZE[backbone])
     max_size = int(max_size or round(min_size * 5 / 3))
     pretrained = is_pretrained(backbone, backbone_weights, pretrained)
@@ -298,11 +304,16 @@ def _assemble(arch: str, backbone: str, body: nn.Module, trainable: int, num_cla
             box_nms_thresh=o["box_nms_thresh"],
             **common,
         )
+        mask = (mask_parts(_channels(fpn), num_classes, o["roi_sampling_ratio"])
+                if o["masks"] else (None, None, None))
         if arch == "context":
             level = o["context_level"] or ("2" if backbone in LITE_BACKBONES else "pool")
             model.roi_heads = _context_heads(
-                model.roi_heads, _channels(fpn), level, o["context_dilations"]
+                model.roi_heads, _channels(fpn), level, o["context_dilations"], mask
             )
+        elif o["masks"]:
+            model.roi_heads = _heads_like(model.roi_heads, MaskRoIHeads, model.roi_heads.box_head,
+                                          mask)
         return model
 
     one_stage: dict[str, Any] = {
@@ -356,15 +367,13 @@ def _channels(fpn: nn.Module) -> int:
     return int(value)
 
 
-def _context_heads(
-    old: RoIHeads, channels: int, level: str, dilations: tuple[int, int]
-) -> ContextRoIHeads:
-    """Swap torchvision's RoIHeads for the context-aware one, keeping every other setting."""
-    resolution = old.box_roi_pool.output_size[0]
-    rep = old.box_head.fc7.out_features
-    return ContextRoIHeads(
+def _heads_like(old: RoIHeads, cls: type[MaskRoIHeads], box_head: nn.Module, mask: tuple,
+                **extra: Any) -> MaskRoIHeads:
+    """RoI heads of class ``cls`` with ``old``'s settings, ``box_head`` and the mask parts
+    (pool, head, predictor; all None: no mask head)."""
+    return cls(
         old.box_roi_pool,
-        ContextTwoMLPHead(channels, resolution, rep),
+        box_head,
         old.box_predictor,
         old.proposal_matcher.high_threshold,
         old.proposal_matcher.low_threshold,
@@ -374,6 +383,22 @@ def _context_heads(
         old.score_thresh,
         old.nms_thresh,
         old.detections_per_img,
+        mask_roi_pool=mask[0],
+        mask_head=mask[1],
+        mask_predictor=mask[2],
+        **extra,
+    )
+
+
+def _context_heads(
+    old: RoIHeads, channels: int, level: str, dilations: tuple[int, int],
+    mask: tuple = (None, None, None),
+) -> MaskRoIHeads:
+    """Swap torchvision's RoIHeads for the context-aware one, keeping every other setting."""
+    resolution = old.box_roi_pool.output_size[0]
+    rep = old.box_head.fc7.out_features
+    return _heads_like(
+        old, ContextRoIHeads, ContextTwoMLPHead(channels, resolution, rep), mask,
         context_encoder=ContextEncoder(channels, channels, dilations=dilations),
         context_level=level,
     )
@@ -385,7 +410,7 @@ BUILD_KEYS = (
     "box_detections_per_img", "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
     "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
     "rpn_batch_size_per_image", "box_batch_size_per_image", "representation_size",
-    "roi_sampling_ratio", "context_level", "context_dilations", "fast",
+    "roi_sampling_ratio", "context_level", "context_dilations", "fast", "masks",
 )
 
 

@@ -19,7 +19,8 @@ from collections.abc import Mapping
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss
+
+from inference.detection.mask_head import MaskRoIHeads
 
 
 def _int_padding(conv: nn.Conv2d) -> tuple[int, ...]:
@@ -153,11 +154,12 @@ class ContextTwoMLPHead(nn.Module):
         return F.relu(self.fc7(h))
 
 
-class ContextRoIHeads(RoIHeads):
-    """RoIHeads whose box head also sees the image-level context vector.
+class ContextRoIHeads(MaskRoIHeads):
+    """RoI heads whose box head also sees the image-level context vector.
 
     The context is computed here from one backbone level, so it never enters the features dict
-    the RPN iterates. Boxes only (no masks/keypoints), which is all this project uses.
+    the RPN iterates. Only the box stage differs from ``MaskRoIHeads``: a mask head, when the
+    model has one, reads the RoI features alone (the context stays in the box head).
     """
 
     def __init__(
@@ -174,38 +176,11 @@ class ContextRoIHeads(RoIHeads):
     def image_context(self, features: Mapping[str, Tensor]) -> Tensor:
         return self.context_encoder(features[self.context_level])
 
-    def forward(
-        self,
-        features: dict[str, Tensor],
-        proposals: list[Tensor],
-        image_shapes: list[tuple[int, int]],
-        targets: list[dict[str, Tensor]] | None = None,
-    ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
-        if self.training:
-            if targets is None:
-                raise ValueError("targets are required in training mode")
-            proposals, _, labels, regression_targets = self.select_training_samples(
-                proposals, targets
-            )
+    def box_features(self, features: dict[str, Tensor], proposals: list[Tensor],
+                     image_shapes: list[tuple[int, int]]) -> Tensor:
         context = self.image_context(features)
-        box_features = self.box_roi_pool(features, proposals, image_shapes)
-        box_features = self.box_head(box_features, context, [len(p) for p in proposals])
-        class_logits, box_regression = self.box_predictor(box_features)
-
-        result: list[dict[str, Tensor]] = []
-        losses: dict[str, Tensor] = {}
-        if self.training:
-            loss_classifier, loss_box_reg = fastrcnn_loss(
-                class_logits, box_regression, labels, regression_targets
-            )
-            losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
-        else:
-            boxes, scores, labels = self.postprocess_detections(
-                class_logits, box_regression, proposals, image_shapes
-            )
-            for b, s, lab in zip(boxes, scores, labels, strict=True):
-                result.append({"boxes": b, "labels": lab, "scores": s})
-        return result, losses
+        pooled = self.box_roi_pool(features, proposals, image_shapes)
+        return self.box_head(pooled, context, [len(p) for p in proposals])
 
 
 def context_parameters(model: nn.Module) -> list[nn.Parameter]:
