@@ -5,6 +5,7 @@ edge coordinates (pixel i spans [i, i+1)). Rotation and scaling are one affine w
 image centre on a canvas of the same size, so the detector's own resize does not undo the scale.
 A rotated box's new box is the axis-aligned hull of its four rotated corners: exact for the
 rectangle itself. Boxes pushed mostly out of the frame are dropped (``keep`` says which stay).
+Instance masks ((N, H, W) uint8, ``Augment.apply``) take the same flip and warp (nearest pixel).
 """
 
 from __future__ import annotations
@@ -13,6 +14,22 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+
+def hflip_masks(masks: np.ndarray) -> np.ndarray:
+    """(N, H, W) instance masks mirrored like ``hflip`` mirrors the image."""
+    return np.ascontiguousarray(masks[:, :, ::-1])
+
+
+def affine_masks(masks: np.ndarray, angle_deg: float, scale: float) -> np.ndarray:
+    """(N, H, W) uint8 instance masks through ``affine``'s warp (nearest pixel: still 0/1)."""
+    if len(masks) == 0:
+        return masks
+    h, w = masks.shape[1:]
+    m_edge = affine_matrix(w, h, angle_deg, scale)
+    m_centre = _centre_matrix(m_edge)
+    return np.stack([cv2.warpAffine(m, m_centre, (w, h), flags=cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT) for m in masks])
 
 
 def hflip(image: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -42,15 +59,20 @@ def transform_boxes(boxes: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return np.concatenate([mapped.min(axis=1), mapped.max(axis=1)], axis=1).astype(np.float32)
 
 
+def _centre_matrix(m_edge: np.ndarray) -> np.ndarray:
+    """The same map in pixel-centre coordinates (what cv2 warps with): edge = centre + 0.5."""
+    m_centre = m_edge.copy()
+    m_centre[:, 2] += m_edge[:, :2].sum(axis=1) * 0.5 - 0.5
+    return m_centre
+
+
 def affine(
     image: np.ndarray, boxes: np.ndarray, angle_deg: float, scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rotate + scale image and boxes together (same canvas, black border)."""
     h, w = image.shape[:2]
     m_edge = affine_matrix(w, h, angle_deg, scale)
-    # cv2 maps pixel centres; edge coords are centre coords + 0.5.
-    m_centre = m_edge.copy()
-    m_centre[:, 2] += m_edge[:, :2].sum(axis=1) * 0.5 - 0.5
+    m_centre = _centre_matrix(m_edge)
     warped = cv2.warpAffine(
         image, m_centre, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
     )
@@ -106,15 +128,29 @@ class Augment:
         self, image: np.ndarray, boxes: np.ndarray, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """-> (image, boxes, keep) where keep indexes the input boxes that survive."""
+        image, boxes, _, keep = self.apply(image, boxes, None, rng)
+        return image, boxes, keep
+
+    def apply(
+        self, image: np.ndarray, boxes: np.ndarray, masks: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+        """``__call__`` with (N, H, W) uint8 instance masks moved with their boxes (the same
+        random draws: a sample's augmentation does not depend on whether it has masks)
+        -> (image, boxes, masks of the kept boxes, keep)."""
         boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
         if rng.random() < self.hflip_prob:
             image, boxes = hflip(image, boxes)
+            masks = hflip_masks(masks) if masks is not None else None
         angle = rng.uniform(-self.max_rotation_deg, self.max_rotation_deg)
         scale = rng.uniform(*self.scale_range)
         keep = np.ones(len(boxes), dtype=bool)
         if angle != 0.0 or scale != 1.0:
             image, boxes = affine(image, boxes, angle, scale)
+            masks = affine_masks(masks, angle, scale) if masks is not None else None
             h, w = image.shape[:2]
             boxes, keep = clip_boxes(boxes, w, h)
         image = colour_jitter(image, rng, self.jitter)
-        return image, boxes, np.flatnonzero(keep)
+        if masks is not None:
+            masks = masks[keep]
+        return image, boxes, masks, np.flatnonzero(keep)
