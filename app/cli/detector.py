@@ -57,6 +57,9 @@ def _train_options(fn):
                      help="Input short side (default 416 for efficientnet_lite0, 480 for "
                           "ResNets, 320 for MobileNet)."),
         click.option("--proposals", type=int, default=None, help="RPN proposals at test time."),
+        click.option("--masks", is_flag=True, default=None,
+                     help="Add a Mask R-CNN head (baseline and context arches): it learns from "
+                          "the boxes that have masks, boxes alone train the rest."),
         click.option("--budget-minutes", type=float, default=None,
                      help="Training time: the whole schedule (phases, warm-up, decay) is "
                           "fitted into it from the measured step time."),

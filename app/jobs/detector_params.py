@@ -22,6 +22,9 @@ def _check_finetune(p: dict) -> None:
         if ph in (2, 3) and arch != "context":
             raise JobParamError(f"finetune: field 'phases' has phase {ph}, which trains the "
                                 f"context encoder: it needs arch 'context', not {arch!r}")
+    if p.get("masks") and arch not in ("baseline", "context"):
+        raise JobParamError(f"finetune: field 'masks' needs arch 'baseline' or 'context', not"
+                            f" {arch!r}")
     lo, hi = p.get("min_size"), p.get("max_size")
     if lo is not None and hi is not None and hi < lo:
         raise JobParamError(f"finetune: field 'max_size' must be >= min_size ({lo}), got {hi}")
@@ -110,6 +113,8 @@ FINETUNE = Schema("finetune", (
     Field("context_level", "str", "pool", help="feature level the context encoder reads"),
     Field("context_dilations", "list", [1, 2], item="int", min=1, length=(2, 2)),
     Field("fast", "bool", False, help="the live preset: fewer proposals"),
+    Field("masks", "bool", False,
+          help="add a Mask R-CNN head (baseline/context): trained on the boxes that have masks"),
     Field("keep_checkpoints", "bool", False,
           help="keep every intermediate checkpoint when done (default: best.pt and last.pt)"),
 ), budget_field="budget_minutes", max_minutes=48 * 60.0, grace_s=120.0, grace_fraction=0.25,

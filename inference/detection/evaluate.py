@@ -12,23 +12,30 @@
   missed GT in column 0.
 - By occlusion level: the same, with the GT of other levels marked crowd/ignored in COCOeval (a
   detection of them is neither TP nor FP) and excluded from the matching counts.
+- Mask AP (models with a mask head, GT with masks): COCOeval ``iouType="segm"`` on the RLE
+  masks (``mask_map50``, ``mask_map``, per-class ``mask_ap50``, and by occlusion level). A GT
+  box without a mask is a crowd region (its box) there: a detection of it is neither TP nor FP.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import math
 import time
 from collections.abc import Callable, Sequence, Sized
 from typing import Any
 
 import numpy as np
 import torch
+from pycocotools import mask as cocomask
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from torch.utils.data import DataLoader, Dataset
 
 from inference.detection.data import OCCLUSION_LEVELS, collate
+from inference.detection.mask_head import has_mask_head, rle_masks
+from labeling.masks import from_bitmap, to_bitmap
 
 IOU_MATCH = 0.5
 
@@ -42,10 +49,13 @@ def _as_np(x: Any, shape: tuple[int, ...] = (-1,), dtype: Any = np.float64) -> n
 def _norm(items: Sequence[dict], with_scores: bool) -> list[dict[str, np.ndarray]]:
     out = []
     for it in items:
-        d = {
+        d: dict[str, Any] = {
             "boxes": _as_np(it.get("boxes"), (-1, 4)),
             "labels": _as_np(it.get("labels"), dtype=np.int64),
         }
+        for key in ("masks", "size"):  # list of stored mask dicts (None: no mask); (h, w)
+            if it.get(key) is not None:
+                d[key] = it[key]
         if with_scores:
             d["scores"] = _as_np(it.get("scores"))
         else:
@@ -72,30 +82,66 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
+def _image_size(g: dict, p: dict) -> tuple[int, int]:
+    """(height, width) of an image: recorded, else any mask's, else what holds every box."""
+    if g.get("size") is not None:
+        return int(g["size"][0]), int(g["size"][1])
+    for m in [*g.get("masks", []), *p.get("masks", [])]:
+        if m is not None and "rle" in m:
+            return int(m["rle"]["size"][0]), int(m["rle"]["size"][1])
+    boxes = np.concatenate([g["boxes"], p["boxes"]]).reshape(-1, 4)
+    if not len(boxes):
+        return 1, 1
+    return int(math.ceil(boxes[:, 3].max())) + 1, int(math.ceil(boxes[:, 2].max())) + 1
+
+
+def _segm(mask: dict | None, box: np.ndarray, height: int, width: int) -> tuple[dict, float]:
+    """COCO RLE of a stored mask (or of its box when it has none) and its area."""
+    if mask is not None and "rle" in mask:
+        rle = {"size": list(mask["rle"]["size"]), "counts": mask["rle"]["counts"].encode("ascii")}
+    elif mask is not None:
+        rle = from_bitmap(to_bitmap(mask, height, width))["rle"]
+        rle = {"size": rle["size"], "counts": rle["counts"].encode("ascii")}
+    else:
+        x1, y1, x2, y2 = (float(v) for v in box)
+        rle = cocomask.frPyObjects([[x1, y1, x2, y1, x2, y2, x1, y2]], height, width)[0]
+    return rle, float(cocomask.area(rle))
+
+
 def coco_map(
-    gts: Sequence[dict], preds: Sequence[dict], num_classes: int, ignore_gt: list[np.ndarray] | None = None
+    gts: Sequence[dict], preds: Sequence[dict], num_classes: int,
+    ignore_gt: list[np.ndarray] | None = None, iou_type: str = "bbox",
 ) -> dict[str, Any]:
-    """COCOeval over in-memory GT/predictions; labels 1..num_classes are COCO category ids."""
-    images = [{"id": i, "width": 1, "height": 1} for i in range(len(gts))]
+    """COCOeval over in-memory GT/predictions; labels 1..num_classes are COCO category ids.
+    ``iou_type="segm"`` compares masks (``masks`` of both); a GT without one is a crowd box."""
+    segm = iou_type == "segm"
+    sizes = [_image_size(g, p) if segm else (1, 1) for g, p in zip(gts, preds, strict=True)]
+    images = [{"id": i, "width": w, "height": h} for i, (h, w) in enumerate(sizes)]
     cats = [{"id": c, "name": str(c)} for c in range(1, num_classes + 1)]
     anns: list[dict[str, Any]] = []
     dets: list[dict[str, Any]] = []
     for i, g in enumerate(gts):
+        g_masks = g.get("masks") or [None] * len(g["labels"])
         for j, (box, lab) in enumerate(zip(g["boxes"], g["labels"], strict=True)):
             w, h = float(box[2] - box[0]), float(box[3] - box[1])
             crowd = int(ignore_gt is not None and bool(ignore_gt[i][j]))
-            anns.append({
-                "id": len(anns) + 1, "image_id": i, "category_id": int(lab),
-                "bbox": [float(box[0]), float(box[1]), w, h], "area": w * h, "iscrowd": crowd,
-            })
+            ann = {"id": len(anns) + 1, "image_id": i, "category_id": int(lab),
+                   "bbox": [float(box[0]), float(box[1]), w, h], "area": w * h, "iscrowd": crowd}
+            if segm:
+                ann["segmentation"], ann["area"] = _segm(g_masks[j], box, *sizes[i])
+                ann["iscrowd"] = int(crowd or g_masks[j] is None)
+            anns.append(ann)
     for i, p in enumerate(preds):
-        for box, lab, score in zip(p["boxes"], p["labels"], p["scores"], strict=True):
+        p_masks = p.get("masks") or [None] * len(p["labels"])
+        for k, (box, lab, score) in enumerate(zip(p["boxes"], p["labels"], p["scores"],
+                                                  strict=True)):
             w, h = float(box[2] - box[0]), float(box[3] - box[1])
-            dets.append({
-                "id": len(dets) + 1, "image_id": i, "category_id": int(lab),
-                "bbox": [float(box[0]), float(box[1]), w, h], "area": w * h, "iscrowd": 0,
-                "score": float(score),
-            })
+            det = {"id": len(dets) + 1, "image_id": i, "category_id": int(lab),
+                   "bbox": [float(box[0]), float(box[1]), w, h], "area": w * h, "iscrowd": 0,
+                   "score": float(score)}
+            if segm:
+                det["segmentation"], det["area"] = _segm(p_masks[k], box, *sizes[i])
+            dets.append(det)
     has_gt = any(not a["iscrowd"] for a in anns)
     if not has_gt:
         return {"map50": float("nan"), "map": float("nan"), "per_class_ap50": {}, "pr_curve": []}
@@ -106,7 +152,7 @@ def coco_map(
         coco_dt = COCO()
         coco_dt.dataset = {"images": images, "categories": cats, "annotations": dets}
         coco_dt.createIndex()
-        ev = COCOeval(coco_gt, coco_dt, iouType="bbox")
+        ev = COCOeval(coco_gt, coco_dt, iouType=iou_type)
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
@@ -223,7 +269,9 @@ def compute_metrics(
         raise ValueError(f"{len(gts)} ground-truth images but {len(preds)} prediction sets")
     g, p = _norm(gts, False), _norm(preds, True)
     k = len(class_names)
-    out = _summary(g, p, class_names, score_thresh, None)
+    with_masks = any("masks" in x for x in p) and \
+        any(m is not None for x in g for m in x.get("masks", []))
+    out = _summary(g, p, class_names, score_thresh, None, with_masks)
     out["confusion_labels"] = ["background", *class_names]
     if by_occlusion:
         out["by_occlusion"] = {}
@@ -231,10 +279,11 @@ def compute_metrics(
             mask = [x["occlusion"] == code for x in g]
             if not any(m.any() for m in mask):
                 continue
-            s = _summary(g, p, class_names, score_thresh, mask)
+            s = _summary(g, p, class_names, score_thresh, mask, with_masks)
             out["by_occlusion"][level] = {
                 key: s[key] for key in ("map50", "map", "precision", "recall", "f1", "accuracy",
-                                        "mean_iou", "mean_tp_score", "tp", "fp", "fn", "num_gt")
+                                        "mean_iou", "mean_tp_score", "tp", "fp", "fn", "num_gt",
+                                        "mask_map50", "mask_map") if key in s
             }
     out["num_images"] = len(g)
     out["num_classes"] = k
@@ -242,23 +291,28 @@ def compute_metrics(
 
 
 def _summary(g: list, p: list, class_names: Sequence[str], score_thresh: float,
-             mask: list[np.ndarray] | None) -> dict[str, Any]:
+             mask: list[np.ndarray] | None, with_masks: bool = False) -> dict[str, Any]:
     k = len(class_names)
     ignore = [~m for m in mask] if mask is not None else None
     coco = coco_map(g, p, k, ignore)
+    segm = coco_map(g, p, k, ignore, iou_type="segm") if with_masks else None
     m = match_counts(g, p, k, score_thresh, mask)
     per_class = {}
     for c in range(1, k + 1):
         r = _ratios(m["tp"][c], m["fp"][c], m["fn"][c], m["ious"][c], m["tp_scores"][c])
         r["ap50"] = coco["per_class_ap50"].get(c)
         r["num_gt"] = int(r["tp"] + r["fn"])
+        if segm is not None:
+            r["mask_ap50"] = segm["per_class_ap50"].get(c)
         per_class[class_names[c - 1]] = r
     overall = _ratios(
         m["tp"].sum(), m["fp"].sum(), m["fn"].sum(),
         [x for c in m["ious"] for x in c], [x for c in m["tp_scores"] for x in c],
     )
+    masks = {} if segm is None else {"mask_map50": segm["map50"], "mask_map": segm["map"]}
     return {
         **overall,
+        **masks,
         "num_gt": int(overall["tp"] + overall["fn"]),
         "map50": coco["map50"], "map": coco["map"],
         "pr_curve": coco["pr_curve"],
@@ -268,12 +322,22 @@ def _summary(g: list, p: list, class_names: Sequence[str], score_thresh: float,
     }
 
 
+def _gt_masks(target: dict[str, torch.Tensor]) -> list[dict | None]:
+    has = target.get("has_mask")
+    bitmaps = target["masks"].numpy().astype(bool)
+    return [from_bitmap(b) if has is None or bool(has[i]) else None
+            for i, b in enumerate(bitmaps)]
+
+
 @torch.inference_mode()
 def predict(
     model: torch.nn.Module, dataset: Dataset, *, batch_size: int = 2,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, masks: bool | None = None,
 ) -> tuple[list[dict], list[dict], float]:
-    """Run the model over a dataset -> (gts, preds, images/s)."""
+    """Run the model over a dataset -> (gts, preds, images/s). With ``masks`` (default: when
+    the model has a mask head) predictions and GT carry ``masks`` as stored RLE dicts (turned
+    into RLE per batch: a full-size probability map per detection would not fit in memory)."""
+    want = has_mask_head(model) if masks is None else masks
     model.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
     total = len(dataset) if isinstance(dataset, Sized) else 0
@@ -287,9 +351,16 @@ def predict(
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         seconds += time.perf_counter() - start
-        for t, o in zip(targets, out, strict=True):
-            gts.append({"boxes": t["boxes"], "labels": t["labels"], "occlusion": t["occlusion"]})
-            preds.append({k: v.cpu() for k, v in o.items()})
+        for im, t, o in zip(images, targets, out, strict=True):
+            gt = {"boxes": t["boxes"], "labels": t["labels"], "occlusion": t["occlusion"],
+                  "size": tuple(im.shape[-2:])}
+            pred: dict[str, Any] = {k: v.cpu() for k, v in o.items() if k != "masks"}
+            if want and "masks" in t:
+                gt["masks"] = _gt_masks(t)
+            if want and "masks" in o:
+                pred["masks"] = rle_masks(o["masks"])
+            gts.append(gt)
+            preds.append(pred)
         if progress is not None:
             progress(len(gts), total)
     return gts, preds, (len(gts) / seconds if seconds > 0 else 0.0)
@@ -304,6 +375,10 @@ def evaluate_model(
     metrics = compute_metrics(gts, preds, class_names, score_thresh=score_thresh)
     metrics["images_per_s"] = ips
     return metrics
+
+
+def _f4(v: Any) -> str:
+    return "-" if v is None else f"{float(v):.4f}"
 
 
 def format_table(metrics: dict[str, Any]) -> str:
@@ -324,9 +399,13 @@ def format_table(metrics: dict[str, Any]) -> str:
     )
     lines.append(f"mAP@0.5 {metrics['map50']:.4f}   mAP@[.5:.95] {metrics['map']:.4f}"
                  + (f"   images/s {metrics['images_per_s']:.2f}" if "images_per_s" in metrics else ""))
+    if "mask_map50" in metrics:
+        lines.append(f"mask mAP@0.5 {_f4(metrics['mask_map50'])}   mask mAP@[.5:.95]"
+                     f" {_f4(metrics['mask_map'])}")
     for level, r in metrics.get("by_occlusion", {}).items():
         lines.append(
             f"occlusion {level:<8} mAP@0.5 {r['map50']:.4f}  recall {r['recall']:.3f}"
             f"  F1 {r['f1']:.3f}  nGT {r['num_gt']}"
+            + (f"  mask mAP@0.5 {_f4(r['mask_map50'])}" if "mask_map50" in r else "")
         )
     return "\n".join(lines)

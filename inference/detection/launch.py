@@ -8,10 +8,12 @@ rank 0 writes checkpoints and ``result.json`` in the work dir.
 Spec keys: ``build`` (build_detector kwargs, incl. arch/backbone/num_classes), ``train``
 (TrainConfig fields), ``classes``, ``work_dir``, ``data`` ({"kind": "store", "db": PATH,
 "train_split": "train", "val_split": "val", "augment": true, "limit": null} or
-{"kind": "toy", "n": 4, "val_n": 2, "seed": 0, "width": 128, "height": 96}),
-optional ``backbone_weights``, ``weights`` (one of our checkpoints to start from),
-``seed``, ``threads``, ``fit_anchors`` (default true: two-stage anchor sizes and shapes, and
-RetinaNet's shapes, from the training boxes unless ``build`` names them or ``weights`` has
+{"kind": "toy", "n": 4, "val_n": 2, "seed": 0, "width": 128, "height": 96, "masks": false,
+"unmasked": 0.0}: masks on ellipses, ``unmasked`` the share of box-only images); with
+``build.masks`` a store's training targets carry its boxes' masks. Optional
+``backbone_weights``, ``weights`` (one of our checkpoints to start from), ``seed``,
+``threads``, ``fit_anchors`` (default true: two-stage anchor sizes and shapes, and RetinaNet's
+shapes, from the training boxes unless ``build`` names them or ``weights`` has
 them), ``dump_final`` (each rank saves rank<r>.pt: used by the DDP test).
 The build settings written into every checkpoint add ``pretrained``, ``backbone_sha256`` and
 the anchors used; the result adds ``anchor_fit``.
@@ -51,7 +53,8 @@ def _datasets(spec: dict) -> tuple[Any, Any, Any]:
         from inference.detection.toy import toy_samples
 
         size = {"width": data.get("width", 128), "height": data.get("height", 96),
-                "num_classes": len(spec["classes"])}
+                "num_classes": len(spec["classes"]), "masks": bool(data.get("masks", False)),
+                "unmasked": float(data.get("unmasked", 0.0))}
         return (toy_samples(data.get("n", 4), seed=data.get("seed", 0), **size),
                 toy_samples(data.get("val_n", 2), seed=data.get("seed", 0) + 1, **size)
                 if data.get("val_n", 2) else None, None)
@@ -63,7 +66,8 @@ def _datasets(spec: dict) -> tuple[Any, Any, Any]:
         aug = Augment() if data.get("augment", True) else None
         train_set = StoreDetections(store, data.get("train_split", "train"),
                                     classes=spec["classes"], augment=aug,
-                                    seed=spec.get("seed", 0), limit=data.get("limit"))
+                                    seed=spec.get("seed", 0), limit=data.get("limit"),
+                                    masks=bool(spec["build"].get("masks", False)))
         val_split = data.get("val_split", "val")
         val_set = StoreDetections(store, val_split, classes=spec["classes"],
                                   limit=data.get("val_limit")) if val_split else None

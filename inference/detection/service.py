@@ -3,7 +3,8 @@
 Both front ends stay thin: they turn options into params and pass progress/log callbacks
 (tqdm for the CLI, the job row for jobs). Models are rows in the store's models table with the
 checkpoint under ``<media>/models/``; evaluation results are stored with the model (``metrics``)
-and as an ``evaluate`` run; detections as a ``detect`` run's rows.
+and as an ``evaluate`` run (with mask AP beside box AP when the model has a mask head);
+detections as a ``detect`` run's rows (each with its RLE ``mask`` from a mask head).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from inference.detection.data import StoreDetections, store_class_names, to_tens
 from inference.detection.errors import DetectorError
 from inference.detection.evaluate import evaluate_model
 from inference.detection.launch import run_spec
+from inference.detection.mask_head import has_mask_head, rle_masks
 from inference.environment import child_env
 
 ProgressFn = Callable[[float, str], None]
@@ -47,7 +49,7 @@ BUILD_KEYS = ("min_size", "max_size", "trainable_backbone_layers", "pretrained",
               "box_score_thresh", "box_nms_thresh", "rpn_pre_nms_top_n_test",
               "rpn_post_nms_top_n_test", "rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train",
               "rpn_batch_size_per_image", "box_batch_size_per_image", "representation_size",
-              "roi_sampling_ratio", "context_level", "context_dilations", "fast")
+              "roi_sampling_ratio", "context_level", "context_dilations", "fast", "masks")
 
 
 def _quiet(_a: Any = None, _b: Any = None) -> None:
@@ -257,7 +259,8 @@ def evaluate(
     if threads:
         torch.set_num_threads(int(threads))
     row, model, ckpt = _load(store, ref)
-    data = StoreDetections(store, split, classes=ckpt["classes"], limit=limit)
+    data = StoreDetections(store, split, classes=ckpt["classes"], limit=limit,
+                           masks=has_mask_head(model))
     if len(data) == 0:
         raise DetectorError(f"split '{split}' has no images to evaluate on")
     run_id = store.runs.add(row["id"] if row else None, "evaluate",
@@ -276,6 +279,26 @@ def evaluate(
         store.models.update(row["id"], metrics=current)
     metrics["run_id"] = run_id
     return metrics
+
+
+def detections_of(out: dict[str, torch.Tensor], classes: Sequence[str],
+                  score_thresh: float) -> list[dict[str, Any]]:
+    """One image's model output as detection rows (class_name, x1, y1, x2, y2, score), each
+    with its ``mask`` (a stored RLE dict of the image's size, labeling.masks) when the model
+    has a mask head; only detections scoring ``score_thresh`` or more, of a known class."""
+    keep = [i for i, (lab, s) in enumerate(zip(out["labels"], out["scores"], strict=True))
+            if float(s) >= score_thresh and 1 <= int(lab) <= len(classes)]
+    masks = rle_masks(out["masks"][keep]) if "masks" in out and keep else None
+    dets = []
+    for n, i in enumerate(keep):
+        b = out["boxes"][i]
+        det: dict[str, Any] = {"class_name": classes[int(out["labels"][i]) - 1],
+                               "x1": float(b[0]), "y1": float(b[1]), "x2": float(b[2]),
+                               "y2": float(b[3]), "score": float(out["scores"][i])}
+        if masks is not None:
+            det["mask"] = masks[n]
+        dets.append(det)
+    return dets
 
 
 def detect(
@@ -313,12 +336,7 @@ def detect(
             with torch.inference_mode():
                 outs = model(images)
             for image_id, out in zip(chunk, outs, strict=True):
-                dets = [
-                    {"class_name": classes[int(lab) - 1], "x1": float(b[0]), "y1": float(b[1]),
-                     "x2": float(b[2]), "y2": float(b[3]), "score": float(s)}
-                    for b, lab, s in zip(out["boxes"], out["labels"], out["scores"], strict=True)
-                    if float(s) >= score_thresh and 1 <= int(lab) <= len(classes)
-                ]
+                dets = detections_of(out, classes, score_thresh)
                 total += store.detections.add(run_id, image_id, dets)
             done = min(k + batch_size, len(ids))
             progress(done / len(ids), f"detected {done}/{len(ids)} images, {total} detections")

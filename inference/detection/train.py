@@ -41,6 +41,7 @@ from inference.detection.checkpoint import plain, read_checkpoint, save_checkpoi
 from inference.detection.data import collate
 from inference.detection.errors import DetectorError
 from inference.detection.evaluate import compute_metrics, predict
+from inference.detection.mask_head import has_mask_head
 from inference.detection.phases import (
     ContextClassifier,
     check_phases,
@@ -109,6 +110,9 @@ class _Run:
         self.say = log if (log is not None and self.main) else (lambda _line: None)
         self.report = progress if progress is not None else (lambda _f, _m: None)
         self.device = _device()
+        # What a training step passes to the model (masks only to a model with a mask head).
+        self.target_keys = ("boxes", "labels", "masks", "has_mask") if has_mask_head(model) \
+            else ("boxes", "labels")
         self.shares = phase_shares(cfg) if cfg.time_budget_s is not None else None
         self.state: dict[str, Any] = {
             "phase_index": 0, "epoch": 0, "batch": 0, "step": 0, "iteration": 0,
@@ -230,7 +234,7 @@ class _Run:
         for group in ctx["optimizer"].param_groups:
             group["lr"] = cfg.lr * factor
         images = [im.to(self.device, non_blocking=True) for im in images]
-        targets = [{k: v.to(self.device) for k, v in t.items() if k in ("boxes", "labels")}
+        targets = [{k: v.to(self.device) for k, v in t.items() if k in self.target_keys}
                    for t in targets]
         loss_dict = ctx["wrapped"](images, targets)
         loss = functools.reduce(torch.add, loss_dict.values())
@@ -276,7 +280,8 @@ class _Run:
             s["val_done"] += 1
         if validate and self.val_set is not None and self.main:
             eval_start = time.monotonic()
-            gts, preds, ips = predict(self.model, self.val_set, batch_size=cfg.batch_size)
+            gts, preds, ips = predict(self.model, self.val_set, batch_size=cfg.batch_size,
+                                      masks=False)
             val = compute_metrics(gts, preds, self.classes, score_thresh=cfg.val_score_thresh,
                                   by_occlusion=False)
             record.update(val_map50=val["map50"], val_map=val["map"], val_recall=val["recall"],

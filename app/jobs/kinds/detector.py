@@ -10,9 +10,10 @@ Params (each kind's schema, app/jobs/detector_params.py, lists them with their r
   weight_decay, batch_size, warmup_iters, lr_steps, gamma, min_size, budget_minutes,
   backbone_weights (local path), weights (our checkpoint path or model id), nproc (torchrun
   ranks), promote (default true: activate if val mAP@0.5 beats the active model's), name,
-  train_split, val_split, limit, threads, plus build settings (rpn_post_nms_top_n_test, ...).
+  train_split, val_split, limit, threads, masks (a Mask R-CNN head on baseline/context), plus
+  build settings (rpn_post_nms_top_n_test, ...).
 - evaluate: model (id or checkpoint path; default the active one), split ("test"),
-  score_thresh (0.5), limit.
+  score_thresh (0.5), limit; a model with a mask head also reports mask AP.
 - detect: model, split / source ("bag": a bag's frames) or image_ids, score_thresh (0.5), nms_thresh (0.5), batch_size,
   proposals.
 """
@@ -63,6 +64,8 @@ def evaluate_job(ctx: JobContext, params: dict) -> dict:
     )
     ctx.log(f"mAP@0.5 {m['map50']} mAP@[.5:.95] {m['map']} recall {m['recall']:.3f}"
             f" precision {m['precision']:.3f} images/s {m['images_per_s']:.2f}")
+    if "mask_map50" in m:
+        ctx.log(f"mask mAP@0.5 {m['mask_map50']} mask mAP@[.5:.95] {m['mask_map']}")
     return m
 
 
