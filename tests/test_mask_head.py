@@ -147,3 +147,34 @@ def test_predictions_carry_rle_masks_of_the_image_size(tmp_path) -> None:
         assert (to_bitmap(det["mask"], 60, 80) == (prob[0] > 0.5).numpy()).all()
     box_only = {k: v for k, v in out.items() if k != "masks"}
     assert all("mask" not in d for d in detections_of(box_only, ["a", "b"], 0.0))
+
+
+def test_a_toy_spec_trains_a_mask_model_that_reports_mask_ap(tmp_path) -> None:
+    from inference.detection.evaluate import evaluate_model
+    from inference.detection.launch import run_spec
+
+    spec = {"build": {"arch": "context", "backbone": "efficientnet_lite0", "masks": True,
+                      **dict(SMALL, num_classes=2)},
+            "train": {"phases": [1], "epochs": 1, "batch_size": 2, "lr": 0.01,
+                      "warmup_iters": 1},
+            "classes": ["a"], "work_dir": str(tmp_path), "fit_anchors": False,
+            "data": {"kind": "toy", "n": 2, "val_n": 1, "masks": True, "unmasked": 0.5}}
+    result = run_spec(spec)
+    model, ckpt = load_detector(result["last_checkpoint"], for_inference=True)
+    assert has_mask_head(model) and ckpt["config"]["masks"] is True
+    metrics = evaluate_model(model, toy_samples(2, num_classes=1, masks=True, seed=9), ["a"],
+                             score_thresh=0.0)
+    assert "mask_map50" in metrics and metrics["by_occlusion"]
+    assert all("mask_map50" in level for level in metrics["by_occlusion"].values())
+
+
+def test_cli_and_job_params_carry_masks() -> None:
+    from app.cli.detector import _params
+    from app.jobs.detector_params import FINETUNE
+    from app.jobs.schema import JobParamError
+    from inference.detection.service import BUILD_KEYS
+
+    assert "masks" in BUILD_KEYS and _params({"masks": True})["masks"] is True
+    assert "masks" not in _params({"masks": None})
+    with pytest.raises(JobParamError, match="masks"):
+        FINETUNE.validate({"arch": "retinanet", "masks": True})
