@@ -110,8 +110,7 @@ def _checkpoint(tmp_path, arch: str) -> tuple[torch.nn.Module, object]:
     torch.manual_seed(0)
     config = {"arch": arch, "backbone": "efficientnet_lite0", "masks": True,
               "box_score_thresh": 0.0, "box_detections_per_img": 10, **SMALL}
-    build = {k: v for k, v in config.items()}
-    model = build_detector(**build).eval()
+    model = build_detector(**config).eval()
     path = tmp_path / "m.pt"
     save_checkpoint(path, model, classes=["a", "b"], config=config)
     return model, path
