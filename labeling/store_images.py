@@ -3,6 +3,7 @@
 Images are content-addressed (sha256 of the RGB bytes), so adding the same bytes twice returns
 the existing id. The filtered reads (find / ids / count / next / prev) share one filter set:
 split, class_name, unlabeled, needs_review, source; the class filter asks `store.classes`.
+next / prev step in id order, or (order="useful") by labeling/ranking.py's usefulness score.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from sqlite_utils.db import NotFoundError
 
 from labeling import media
 from labeling.errors import NotFound, StoreError, ValidationError
+from labeling.ranking import latest_suggestion_run, rank_images
 from labeling.records import SPLITS
 from labeling.store_classes import Classes
 from labeling.store_core import StoreCore, TableBase
@@ -338,14 +340,52 @@ class Images(TableBase):
         row = self._core.row(sql, params)
         return None if row is None else self._image_dict(row)
 
-    def next(self, after_id: int | None = None, **filters: Any) -> dict | None:
-        """The first image with id > after_id matching the filters (after_id None: the
-        first one); None at the end. Filters as in find()."""
-        return self._neighbour(after_id, True, filters)
+    def next(self, after_id: int | None = None, *, order: str = "id", run_id: int | None = None,
+             skip: Iterable[int] = (), **filters: Any) -> dict | None:
+        """The image after `after_id` matching the filters; None at the end. Filters as in
+        find().
 
-    def prev(self, before_id: int | None = None, **filters: Any) -> dict | None:
-        """The last image with id < before_id matching the filters (None: the last one)."""
-        return self._neighbour(before_id, False, filters)
+        order "id" (default): the first image with id > after_id (after_id None: the first).
+        order "useful": the most useful image to label (labeling/ranking.py) other than
+        after_id and the ids in `skip` (the caller passes the images it has already shown,
+        since labelling an image changes its score), ranked by `run_id` (default: the newest
+        pre-annotate / detect run of the active detector; ValidationError when there is none).
+        """
+        if order == "id":
+            return self._neighbour(after_id, True, filters)
+        ranked = self._ranked(order, run_id, filters)
+        left = set(int(i) for i in skip) | ({int(after_id)} if after_id is not None else set())
+        return next((self.get(i) for i in ranked if i not in left), None)
+
+    def prev(self, before_id: int | None = None, *, order: str = "id",
+             run_id: int | None = None, **filters: Any) -> dict | None:
+        """The image before `before_id` matching the filters (None: the last one). order
+        "useful": the image ranked just above before_id now (None: it is the first; before_id
+        None or not ranked: the least useful one)."""
+        if order == "id":
+            return self._neighbour(before_id, False, filters)
+        ranked = self._ranked(order, run_id, filters)
+        if not ranked:
+            return None
+        if before_id is None or int(before_id) not in ranked:
+            return self.get(ranked[-1])
+        k = ranked.index(int(before_id))
+        return self.get(ranked[k - 1]) if k > 0 else None
+
+    def _ranked(self, order: str, run_id: int | None, filters: dict) -> list[int]:
+        """Image ids matching the filters, most useful first (order "useful")."""
+        if order != "useful":
+            raise ValidationError(f"unknown image order {order!r}: expected 'id' or 'useful'")
+        bad = set(filters) - {"split", "class_name", "unlabeled", "needs_review", "source"}
+        if bad:
+            raise ValidationError(f"unknown image filter(s): {', '.join(sorted(bad))}")
+        if run_id is None:
+            run_id = latest_suggestion_run(self._core)
+            if run_id is None:
+                raise ValidationError("no pre-annotate or detect run of the active detector to "
+                                      "rank images by: run `hazardnav pre-annotate` first")
+        return [r.image_id for r in rank_images(self._core, run_id,
+                                                image_ids=self.ids(**filters))]
 
     def add_rows(self, rows: Sequence[dict]) -> list[int]:
         """Bulk insert of image rows whose media files are already in place (generators,
