@@ -113,7 +113,7 @@ FINETUNE = Schema("finetune", (
     Field("keep_checkpoints", "bool", False,
           help="keep every intermediate checkpoint when done (default: best.pt and last.pt)"),
 ), budget_field="budget_minutes", max_minutes=48 * 60.0, grace_s=120.0, grace_fraction=0.25,
-    check=_check_finetune)
+    check=_check_finetune, background=True)
 
 EVALUATE = Schema("evaluate", (
     Field("model", "ref", step=1, form=True, help="model id or checkpoint (0: the active one)"),

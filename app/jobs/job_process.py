@@ -2,7 +2,8 @@
 the worker (app/jobs/worker.py) starts for every job it claims.
 
 The process runs the job's kind with a JobContext and a HeartbeatThread (progress, log, the
-cancel flag, lease renewal) at the priority the worker asked for, checks the params against the
+cancel flag, lease renewal) at the priority and torch thread count the worker asked for (a
+training kind: nice +10, fewer threads, so the UI stays responsive), checks the params against the
 kind's schema once more (cleaned values: 2000.0 from a form is the count 2000), and records the
 outcome itself: done, failed (retried or not), cancelled or handed back at a progress report.
 
@@ -171,6 +172,17 @@ def run_job(
         store.close()
 
 
+def limit_threads(n: int) -> None:
+    """Run torch (and the OpenMP / BLAS pools under it, here and in any torchrun child) on `n`
+    threads: set before torch is imported, so its pools start that size; a job's own `threads`
+    param still calls torch.set_num_threads later and wins."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(int(n))
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(int(n))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m app.jobs.job_process",
                                  description="Run one claimed job (started by the worker).")
@@ -182,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nice", type=int, default=0)
     ap.add_argument("--heartbeat-interval", type=float, default=0.1)
     ap.add_argument("--grace", type=float, default=3.0)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="torch / OpenMP threads (training kinds: fewer than the cores)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
     if args.nice > 0:
@@ -189,6 +203,8 @@ def main(argv: list[str] | None = None) -> int:
             os.nice(args.nice)  # below the UI: people label while a model trains
         except OSError as e:
             log.warning("job process: could not lower its priority (%s)", e)
+    if args.threads is not None and args.threads >= 1:
+        limit_threads(args.threads)
     try:
         return run_job(args.db, args.job_id, args.worker_id, lease_s=args.lease,
                        supervisor_pid=args.supervisor_pid,

@@ -108,4 +108,4 @@ STIXEL_FINETUNE = Schema("stixel_finetune", (
     Field("mount_jitter", "list", item="float", min=0, length=(2, 2),
           help="[height m, pitch degrees] half-ranges drawn into the floor_ratio mount"),
     Field("tune_threshold", "bool", False, help="choose the free threshold on val"),
-), max_minutes=24 * 60.0)
+), max_minutes=24 * 60.0, background=True)

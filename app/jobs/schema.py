@@ -269,6 +269,9 @@ class Schema:
     stops it at budget + grace_s + grace_fraction x budget (time to save its checkpoint and
     register the result). Without a budget the worker's limit is max_minutes.
     check: a cross-field check on the cleaned params (raise a HazardnavError naming the field).
+    background: a training kind, long and CPU-hungry: the worker runs its process below the UI
+    (nice +10 at least, fewer torch threads: app/jobs/worker.py), so people labelling on the
+    same machine while a model trains keep a responsive page.
     """
 
     kind: str
@@ -278,6 +281,7 @@ class Schema:
     grace_s: float = 60.0
     grace_fraction: float = 0.1
     check: Callable[[dict], None] | None = None
+    background: bool = False
 
     def __post_init__(self) -> None:
         names = [f.name for f in self.fields]

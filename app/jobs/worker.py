@@ -8,7 +8,10 @@ stop at its next progress report, and a stuck one blocked every later job. A pro
 be stopped. So the worker claims a job, checks its params against the kind's schema (a bad row
 fails once, naming the field, without starting anything), and starts
 `python -m app.jobs.job_process` for it at a lower CPU priority (nice 10 by default: people
-label in the UI on the same machine while a model trains). The child runs the kind with the
+label in the UI on the same machine while a model trains). Training kinds (a schema with
+`background=True`: finetune, stixel_finetune) run at nice `train_nice` (10) at least whatever
+`nice` is, and with `train_threads` torch / OpenMP threads (half the cores by default), so a
+fine-tune leaves cores and priority to the UI. The child runs the kind with the
 JobContext / HeartbeatThread machinery (progress, log, cancel flag, lease renewal) and records
 the outcome itself. The worker watches the job's row and the child:
 
@@ -56,6 +59,12 @@ from labeling.media_gc import prune_finished_job
 log = logging.getLogger("hazardnav.worker")
 
 EXIT_SETTLED, EXIT_NOT_OURS, EXIT_INTERRUPTED = 0, 3, 75  # app/jobs/job_process.py's exits
+TRAIN_NICE = 10  # training kinds run at least this far below the UI
+
+
+def default_train_threads() -> int:
+    """torch threads of a training job: half the cores (at least 1), the rest for the UI."""
+    return max(1, (os.cpu_count() or 2) // 2)
 
 
 def default_worker_id() -> str:
@@ -165,6 +174,8 @@ class Worker:
     main thread it handles SIGTERM/SIGINT itself; in another thread (e.g. beside the UI in one
     process) end it with `stop()`. `nice`: the CPU priority increment of job processes.
     `stop_grace_s`: how long a job process has to unwind after SIGTERM before SIGKILL.
+    `train_nice` / `train_threads`: the least nice and the torch threads of training kinds'
+    processes (threads default: half the cores, at least 1; a job's own `threads` param wins).
     """
 
     def __init__(
@@ -180,6 +191,8 @@ class Worker:
         nice: int = 10,
         stop_grace_s: float = 3.0,
         watch_s: float = 0.2,
+        train_nice: int = TRAIN_NICE,
+        train_threads: int | None = None,
     ) -> None:
         if concurrency < 1:
             raise HazardnavError(f"worker concurrency must be >= 1, got {concurrency}")
@@ -187,6 +200,10 @@ class Worker:
             raise HazardnavError(f"worker lease must be > 0 seconds, got {lease_s}")
         if not 0 <= nice <= 19:
             raise HazardnavError(f"worker nice must be in [0, 19], got {nice}")
+        if not 0 <= train_nice <= 19:
+            raise HazardnavError(f"worker train nice must be in [0, 19], got {train_nice}")
+        if train_threads is not None and train_threads < 1:
+            raise HazardnavError(f"worker train threads must be >= 1, got {train_threads}")
         if stop_grace_s < 0:
             raise HazardnavError(f"worker stop grace must be >= 0 seconds, got {stop_grace_s}")
         self.db_path = Path(db_path)
@@ -197,6 +214,8 @@ class Worker:
         self.kinds = list(kinds) if kinds is not None else None
         self.heartbeat_min_interval_s = heartbeat_min_interval_s
         self.nice = int(nice)
+        self.train_nice = int(train_nice)
+        self.train_threads = int(train_threads or default_train_threads())
         self.stop_grace_s = float(stop_grace_s)
         self.watch_s = float(watch_s)
         self._stop = threading.Event()
@@ -358,8 +377,9 @@ class Worker:
             params = job["params"] if job["params"] is not None else {}
             if not isinstance(params, dict):
                 raise JobFailed(f"params of job {job['id']} are not a JSON object: {params!r:.80}")
-            cleaned = self._schema(job["kind"]).validate(params)
-            limit_s, limit_text = self._schema(job["kind"]).time_limit(cleaned)
+            schema = self._schema(job["kind"])
+            cleaned = schema.validate(params)
+            limit_s, limit_text = schema.time_limit(cleaned)
         except HazardnavError as e:
             self.processed += 1
             _settle(self.store, wid, job, ("fail", (_error_line(e), False)), 0.0)
@@ -367,8 +387,8 @@ class Worker:
         log.info("worker %s: job %d (%s) attempt %d/%d started", wid, job["id"], job["kind"],
                  job["attempts"], job["max_attempts"])
         try:
-            proc = subprocess.Popen(self._child_cmd(wid, job), env=child_env(), stdin=subprocess.DEVNULL,
-                                    process_group=0)
+            proc = subprocess.Popen(self._child_cmd(wid, job, background=schema.background),
+                                    env=child_env(), stdin=subprocess.DEVNULL, process_group=0)
         except OSError as e:  # no processes left, ...: not the job's fault
             self.processed += 1
             _settle(self.store, wid, job, ("fail", (f"could not start its process: {e}", True)),
@@ -376,12 +396,18 @@ class Worker:
             return
         self._slots[index] = _Slot(wid, job, proc, time.monotonic(), limit_s, limit_text)
 
-    def _child_cmd(self, wid: str, job: dict) -> list[str]:
-        return [sys.executable, "-m", "app.jobs.job_process", "--db", str(self.db_path),
-                "--job-id", str(int(job["id"])), "--worker-id", wid, "--lease", str(self.lease_s),
-                "--supervisor-pid", str(os.getpid()), "--nice", str(self.nice),
-                "--heartbeat-interval", str(self.heartbeat_min_interval_s),
-                "--grace", str(self.stop_grace_s)]
+    def _child_cmd(self, wid: str, job: dict, background: bool = False) -> list[str]:
+        """The job process's command line; a training kind (`background`) runs at nice
+        train_nice at least, on train_threads threads."""
+        nice = max(self.nice, self.train_nice) if background else self.nice
+        cmd = [sys.executable, "-m", "app.jobs.job_process", "--db", str(self.db_path),
+               "--job-id", str(int(job["id"])), "--worker-id", wid, "--lease", str(self.lease_s),
+               "--supervisor-pid", str(os.getpid()), "--nice", str(nice),
+               "--heartbeat-interval", str(self.heartbeat_min_interval_s),
+               "--grace", str(self.stop_grace_s)]
+        if background:
+            cmd += ["--threads", str(self.train_threads)]
+        return cmd
 
     # -- watching the job processes ------------------------------------------------------------
 
