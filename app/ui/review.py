@@ -4,7 +4,10 @@ What it shows: pick a run; its detections drawn over the ground truth coloured T
 FP (red) / FN (orange) / wrong class (purple); filters by class, score range, error type and
 occlusion level; accept a detection (it becomes a human box), reject it, or accept it with a
 corrected class; a per-class metrics table and plots (P-R curve, confusion matrix, score
-histogram) for the whole run; "send misses to annotation" flags the images with FN / FP so the
+histogram) for the whole run; the run's images ranked by their errors (FP, FN, wrong class, low
+IoU) under the same filters, most first, in a table that Previous / Next walk, the way
+FiftyOne's evaluation view sorts samples by their mistakes (Order: "image id" walks them in id
+order instead); "send misses to annotation" flags the images with FN / FP so the
 Annotate page's "needs review" filter brings them up. The matching and the statistics are
 plain functions in app/ui/review_stats.py.
 """
@@ -23,10 +26,16 @@ from app.ui.render import REVIEW_COLOURS, box_segments, plot_curve, plot_matrix
 from app.ui.review_stats import (
     ERROR_TYPES,
     IOU_MATCH,
+    KINDS,
     OCCLUSION,
+    ORDERS,
     iou,
+    item_kinds,
+    item_passes,
     match_detections,
     metrics_markdown,
+    rank_by_errors,
+    ranking_markdown,
     run_statistics,
 )
 from app.ui.state import AppState, ClientState
@@ -53,6 +62,8 @@ class ReviewHandles:
     reload: viser.GuiButtonHandle
     info: viser.GuiMarkdownHandle
     nav: viser.GuiButtonGroupHandle
+    order: viser.GuiDropdownHandle
+    ranking: viser.GuiMarkdownHandle
     class_filter: viser.GuiDropdownHandle
     score: viser.GuiMultiSliderHandle
     error: viser.GuiDropdownHandle
@@ -79,6 +90,7 @@ class ReviewPage:
     items: list[dict] = field(default_factory=list)  # filtered matches on the current image
     class_names: list[str] = field(default_factory=list)
     stats: dict | None = None
+    ranked: list[dict] = field(default_factory=list)  # the images by errors, filtered
     quiet: bool = False  # set while the page itself changes its controls
     known_runs: list[int] = field(default_factory=list)  # the runs the list shows
 
@@ -107,7 +119,7 @@ class ReviewPage:
         finally:
             self.quiet = False
         self.stats = run_statistics(store, run_id, self.class_names)
-        self.images = self.stats["images"]
+        self.rerank()
         self.gui.metrics.content = metrics_markdown(self.stats)
         self._plots()
         if self.images:
@@ -138,23 +150,36 @@ class ReviewPage:
                           "score", "count", ylim=(0, peak))
         self.gui.pr.image, self.gui.cm.image, self.gui.hist.image = pr, cm, hist
 
-    def filtered(self, matches: list[dict]) -> list[dict]:
+    def _filters(self) -> dict:
         g = self.gui
-        cls, (lo, hi) = g.class_filter.value, g.score.value
-        kind, occ = g.error.value, g.occlusion.value
-        out = []
-        for m in matches:
-            box = m["det"] or m["gt"]
-            if kind != "all" and m["kind"] != kind:
-                continue
-            if cls != "any" and box["class_name"] != cls and (m["gt"] or {}).get("class_name") != cls:
-                continue
-            if m["det"] is not None and not lo <= float(m["det"].get("score") or 0) <= hi:
-                continue
-            if occ != "any" and (m["gt"] or {}).get("occlusion") != occ:
-                continue
-            out.append(m)
-        return out
+        lo, hi = g.score.value
+        return {"class_name": g.class_filter.value, "occlusion": g.occlusion.value,
+                "error": g.error.value, "score": (float(lo), float(hi))}
+
+    def filtered(self, matches: list[dict]) -> list[dict]:
+        f = self._filters()
+        return [m for m in matches if item_passes(m, **f)]
+
+    def rerank(self) -> None:
+        """The run's images by their errors under the filters: the table, Previous / Next."""
+        if self.rv.run_id is None:
+            return
+        self.ranked = rank_by_errors(self.app.store, self.rv.run_id, order=self.gui.order.value,
+                                     **self._filters())
+        self.images = [int(r["image_id"]) for r in self.ranked]
+        self.gui.ranking.content = ranking_markdown(self.ranked, self.rv.image_id)
+
+    def refilter(self) -> None:
+        """Filters or order changed: rank again; stay on the image if it still passes."""
+        if self.rv.run_id is None:
+            return
+        self.rerank()
+        if self.rv.image_id in self.images:
+            self.show_image(self.rv.image_id, focus=False)
+        elif self.images:
+            self.show_image(self.images[0], focus=False)
+        elif self.rv.image_id is not None:
+            self.show_image(self.rv.image_id, focus=False)  # nothing passes: an empty list
 
     def show_image(self, image_id: int, focus: bool = True) -> None:
         store = self.app.store
@@ -173,7 +198,7 @@ class ReviewPage:
             self.image.image = rgb
         self.rv.matches = self.items
         self._draw(w, h, gts)
-        counts = {k: sum(1 for m in self.items if m["kind"] == k) for k in ERROR_TYPES[1:]}
+        counts = {k: sum(1 for m in self.items if k in item_kinds(m)) for k in KINDS}
         pos = self.images.index(image_id) + 1 if image_id in self.images else "?"
         self.gui.info.content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
                                     f"{len(self.images)})  \n" +
@@ -185,6 +210,7 @@ class ReviewPage:
             self.gui.item.value = "(none)"
         finally:
             self.quiet = False
+        self.gui.ranking.content = ranking_markdown(self.ranked, image_id)
         if focus:
             self.focus()
 
@@ -281,7 +307,7 @@ class ReviewPage:
         if self.rv.run_id is None:
             return
         self.stats = run_statistics(self.app.store, self.rv.run_id, self.class_names)
-        self.images = self.stats["images"]
+        self.rerank()
         self.gui.metrics.content = metrics_markdown(self.stats)
         self._plots()
         if self.rv.image_id is not None:
@@ -291,7 +317,7 @@ class ReviewPage:
         """Flag every image of the run with a miss or false alarm: the annotation queue."""
         store = self.app.store
         n = 0
-        for iid in self.images:
+        for iid in self.stats["images"] if self.stats else self.images:
             items = match_detections(store.detections.of_run(self.rv.run_id, iid),
                                      store.boxes.of_image(iid, source="human"))
             if any(m["kind"] != "tp" for m in items):
@@ -331,6 +357,9 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
     reload = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
     info = gui.add_markdown("Pick a detection run (made by a detect job).")
     nav = gui.add_button_group("Image", ("Previous", "Next"))
+    order = gui.add_dropdown("Order", ORDERS, initial_value=ORDERS[0])
+    with gui.add_folder("Images by errors"):
+        ranking = gui.add_markdown("")
     with gui.add_folder("Filters", expand_by_default=False):
         class_filter = gui.add_dropdown("Class", ["any"] + page.class_names, initial_value="any")
         score = gui.add_multi_slider("Score", min=0.0, max=1.0, step=0.05,
@@ -349,7 +378,8 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
         cm = gui.add_image(blank, label="Confusion matrix")
         hist = gui.add_image(blank, label="Score histogram")
     g = page.gui = ReviewHandles(
-        run=run, reload=reload, info=info, nav=nav, class_filter=class_filter, score=score,
+        run=run, reload=reload, info=info, nav=nav, order=order, ranking=ranking,
+        class_filter=class_filter, score=score,
         error=error, occlusion=occlusion, item=item, new_class=new_class, verdict=verdict,
         misses=misses, metrics=metrics, pr=pr, cm=cm, hist=hist)
 
@@ -376,10 +406,9 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
 
     @guarded(client)
     def refilter(_e) -> None:
-        if page.rv.image_id is not None and page.rv.run_id is not None:
-            page.show_image(page.rv.image_id)
+        page.refilter()
 
-    for handle in (g.class_filter, g.score, g.error, g.occlusion):
+    for handle in (g.class_filter, g.score, g.error, g.occlusion, g.order):
         handle.on_update(refilter)
 
     @g.item.on_update
