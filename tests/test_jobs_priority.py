@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from app.jobs.job_process import limit_threads
-from app.jobs.worker import Worker, default_train_threads
+from app.jobs.schema import default_train_threads
+from app.jobs.worker import Worker
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs /proc")
 

@@ -89,3 +89,18 @@ def test_pre_annotate_cli(store, capsys) -> None:
     assert main([*db, "pre-annotate", "--split", "train"]) == 1
     assert "no active detector" in capsys.readouterr().err
     assert main([*db, "pre-annotate", "--score-min", "2"]) == 2  # click refuses the range
+
+
+def test_pre_annotate_is_on_the_jobs_page_from_its_schema() -> None:
+    from app.jobs.schema import JobParamError
+    from app.jobs.submit import validate_params
+    from app.ui.jobs_page import available_kinds, kind_schema
+
+    assert "pre-annotate" in available_kinds()
+    form = [f.name for f in kind_schema("pre-annotate").form_fields()]
+    assert form == ["model", "split", "score_min"]
+    assert validate_params("pre-annotate", {"split": "train", "score_min": 0.5}) == {
+        "split": "train", "score_min": 0.5}
+    with pytest.raises(JobParamError, match="score_min"):
+        validate_params("pre-annotate", {"score_min": 1.5})
+    assert not kind_schema("pre-annotate").background  # not a training kind

@@ -28,6 +28,15 @@ from typing import Any
 from labeling.errors import HazardnavError
 
 TYPES = ("int", "float", "bool", "str", "choice", "path", "list", "dict", "ref", "any")
+TRAIN_NICE = 10  # a training kind's process runs at least this far below the UI
+
+
+def default_train_threads() -> int:
+    """torch threads of a training kind's process: half the cores (at least 1), the rest
+    for the UI and the people labelling in it."""
+    import os
+
+    return max(1, (os.cpu_count() or 2) // 2)
 
 
 class JobParamError(HazardnavError):

@@ -8,10 +8,8 @@ stop at its next progress report, and a stuck one blocked every later job. A pro
 be stopped. So the worker claims a job, checks its params against the kind's schema (a bad row
 fails once, naming the field, without starting anything), and starts
 `python -m app.jobs.job_process` for it at a lower CPU priority (nice 10 by default: people
-label in the UI on the same machine while a model trains). Training kinds (a schema with
-`background=True`: finetune, stixel_finetune) run at nice `train_nice` (10) at least whatever
-`nice` is, and with `train_threads` torch / OpenMP threads (half the cores by default), so a
-fine-tune leaves cores and priority to the UI. The child runs the kind with the
+label in the UI on the same machine while a model trains); training kinds (schema
+`background=True`) at nice 10 at least whatever `nice` is, on half the cores' torch threads. The child runs the kind with the
 JobContext / HeartbeatThread machinery (progress, log, cancel flag, lease renewal) and records
 the outcome itself. The worker watches the job's row and the child:
 
@@ -51,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from app.jobs.context import JobContext, JobFailed
-from app.jobs.schema import Schema, finite_json
+from app.jobs.schema import TRAIN_NICE, Schema, default_train_threads, finite_json
 from inference.environment import child_env
 from labeling.errors import HazardnavError
 from labeling.media_gc import prune_finished_job
@@ -59,12 +57,6 @@ from labeling.media_gc import prune_finished_job
 log = logging.getLogger("hazardnav.worker")
 
 EXIT_SETTLED, EXIT_NOT_OURS, EXIT_INTERRUPTED = 0, 3, 75  # app/jobs/job_process.py's exits
-TRAIN_NICE = 10  # training kinds run at least this far below the UI
-
-
-def default_train_threads() -> int:
-    """torch threads of a training job: half the cores (at least 1), the rest for the UI."""
-    return max(1, (os.cpu_count() or 2) // 2)
 
 
 def default_worker_id() -> str:
@@ -174,8 +166,8 @@ class Worker:
     main thread it handles SIGTERM/SIGINT itself; in another thread (e.g. beside the UI in one
     process) end it with `stop()`. `nice`: the CPU priority increment of job processes.
     `stop_grace_s`: how long a job process has to unwind after SIGTERM before SIGKILL.
-    `train_nice` / `train_threads`: the least nice and the torch threads of training kinds'
-    processes (threads default: half the cores, at least 1; a job's own `threads` param wins).
+    `train_nice` / `train_threads`: the least nice and the torch threads of a training kind's
+    process (default: half the cores; a job's own `threads` param wins).
     """
 
     def __init__(
@@ -200,10 +192,9 @@ class Worker:
             raise HazardnavError(f"worker lease must be > 0 seconds, got {lease_s}")
         if not 0 <= nice <= 19:
             raise HazardnavError(f"worker nice must be in [0, 19], got {nice}")
-        if not 0 <= train_nice <= 19:
-            raise HazardnavError(f"worker train nice must be in [0, 19], got {train_nice}")
-        if train_threads is not None and train_threads < 1:
-            raise HazardnavError(f"worker train threads must be >= 1, got {train_threads}")
+        if not 0 <= train_nice <= 19 or (train_threads is not None and train_threads < 1):
+            raise HazardnavError(f"worker train nice must be in [0, 19] and train threads >= 1,"
+                                 f" got {train_nice} and {train_threads}")
         if stop_grace_s < 0:
             raise HazardnavError(f"worker stop grace must be >= 0 seconds, got {stop_grace_s}")
         self.db_path = Path(db_path)
@@ -397,8 +388,7 @@ class Worker:
         self._slots[index] = _Slot(wid, job, proc, time.monotonic(), limit_s, limit_text)
 
     def _child_cmd(self, wid: str, job: dict, background: bool = False) -> list[str]:
-        """The job process's command line; a training kind (`background`) runs at nice
-        train_nice at least, on train_threads threads."""
+        """The job process's command line (a training kind: `background`)."""
         nice = max(self.nice, self.train_nice) if background else self.nice
         cmd = [sys.executable, "-m", "app.jobs.job_process", "--db", str(self.db_path),
                "--job-id", str(int(job["id"])), "--worker-id", wid, "--lease", str(self.lease_s),
