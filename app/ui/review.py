@@ -1,7 +1,7 @@
 """Review page: a detection run's outputs over the human ground truth, one image at a time.
 
-What it shows: pick a run; its detections drawn over the ground truth coloured TP (green) /
-FP (red) / FN (orange) / wrong class (purple); filters by class, score range, error type and
+What it shows: pick a run (detect, pre-annotate or evaluate); its detections drawn over the
+ground truth coloured TP (green) / FP (red) / FN (orange) / wrong class (purple); filters by class, score range, error type and
 occlusion level; accept a detection (it becomes a human box), reject it, or accept it with a
 corrected class; a per-class metrics table and plots (P-R curve, confusion matrix, score
 histogram) for the whole run; the run's images ranked by their errors (FP, FN, wrong class, low
@@ -42,6 +42,7 @@ from app.ui.state import AppState, ClientState
 
 __all__ = ["ERROR_TYPES", "IOU_MATCH", "OCCLUSION", "ReviewPage", "build", "iou",
            "match_detections", "metrics_markdown", "run_statistics"]
+RUN_KINDS = ("detect", "pre-annotate", "evaluate")  # the runs the Run list offers
 
 
 @dataclass
@@ -95,7 +96,7 @@ class ReviewPage:
     known_runs: list[int] = field(default_factory=list)  # the runs the list shows
 
     def runs(self) -> list[dict]:
-        return [r for r in self.app.store.runs.find() if r.get("kind") in ("detect", "evaluate")]
+        return [r for r in self.app.store.runs.find() if r.get("kind") in RUN_KINDS]
 
     def refresh_runs(self) -> None:
         runs = self.runs()
@@ -340,7 +341,7 @@ def refresh_run_views(app: AppState, run_id: int | None) -> None:
 def refresh_runs_all(app: AppState) -> None:
     """New detection runs (a detect job that just finished) reach every Review page's list
     without "Reload runs": called by the server's refresh loop."""
-    runs = [int(r["id"]) for r in app.store.runs.find() if r.get("kind") in ("detect", "evaluate")]
+    runs = [int(r["id"]) for r in app.store.runs.find() if r.get("kind") in RUN_KINDS]
     with app.lock:
         pages = [cs.pages.review for cs in app.clients.values()]
     for page in pages:
@@ -355,7 +356,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewP
     names = page.class_names or ["-"]
     run = gui.add_dropdown("Run", ["(no runs yet)"], initial_value="(no runs yet)")
     reload = gui.add_button("Reload runs", icon=viser.Icon.REFRESH)
-    info = gui.add_markdown("Pick a detection run (made by a detect job).")
+    info = gui.add_markdown("Pick a detection run (made by a detect or pre-annotate job).")
     nav = gui.add_button_group("Image", ("Previous", "Next"))
     order = gui.add_dropdown("Order", ORDERS, initial_value=ORDERS[0])
     with gui.add_folder("Images by errors"):
