@@ -32,7 +32,11 @@ to bottom:
    hazard's near part (not the box centre); the floor method's point is the contact.
 9. Refusal (`refusal`, optional): readings the refusal predictor expects more than 1 m^2 off
    get no distance.
-10. Zones from the clearance between the robot's footprint edge and the point (`result`).
+10. Masks (`mask_read`): a box that carries an instance mask is read inside its mask
+   instead (eroded, floor dropped, same-mask 5 x 5 means, a low percentile; glass that the
+   mask reads through takes the floor contact at the mask's bottom); its row replaces the box
+   path's before step 8, so boxes without a mask are read exactly as above.
+11. Zones from the clearance between the robot's footprint edge and the point (`result`).
 
 All of it is vectorised over boxes: a frame's boxes are one gather, one sort and a few array
 operations (see `hazardnav bench distance`).
@@ -41,6 +45,7 @@ operations (see `hazardnav bench distance`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -52,6 +57,7 @@ from inference.distance.contact import FloorContact, floor_contact
 from inference.distance.geometry import Frame, read_frame
 from inference.distance.grid_read import read_grid
 from inference.distance.inner import read_inner
+from inference.distance.mask_read import mask_bitmaps, overlay_masks, read_masks
 from inference.distance.near import read_near_part
 from inference.distance.point import place_points
 from inference.distance.refusal import judge_reliability
@@ -69,6 +75,7 @@ def estimate_distances(
     intr: Intrinsics,
     mount: CameraMount,
     settings: DistanceSettings | None = None,
+    masks: Sequence[Any] | None = None,
 ) -> DistanceResult:
     """Distance, 3D point, bearing, method and zone for each box (xyxy pixels) of one frame.
 
@@ -87,8 +94,15 @@ def estimate_distances(
     else:
         r = read_inner(f, st.inner)
     v = judge(f, c, r, transparent, st.verdict)
+    bitmaps = mask_bitmaps(masks, f.n, intr.height, intr.width) if s.use_masks else None
+    masked = None
+    if bitmaps is not None:
+        mr = read_masks(f, bitmaps, transparent, st.masks, st.contact, st.grid)
+        r = overlay_masks(f, c, r, v, mr, transparent, st.masks)
+        masked = mr.rows
     p = place_points(f, c, r, v)
-    refusal_x, pred_sq = (judge_reliability(f, c, r, v, p, st.refusal) if want_feats else (None, None))
+    refusal_x, pred_sq = (judge_reliability(f, c, r, v, p, st.refusal, skip=masked) if want_feats
+                          else (None, None))
     keep = s.keep_layer_features
     clearance = np.hypot(p.point_base[:, 0], p.point_base[:, 1]) - s.zones.footprint_radius_m
     return DistanceResult(

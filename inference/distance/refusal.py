@@ -49,17 +49,21 @@ class RefusalSettings:
             raise DistanceError(f"refuse_sq_m2 must be > 0, got {self.refuse_sq_m2}")
 
 
-def judge_reliability(f: Frame, c: FloorContact, r: Reading, v: Verdict, p: Placed, s: RefusalSettings
-                      ) -> tuple[np.ndarray | None, np.ndarray | None]:
+def judge_reliability(f: Frame, c: FloorContact, r: Reading, v: Verdict, p: Placed, s: RefusalSettings,
+                      skip: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Each box's REFUSAL_FEATURES and predicted squared error (NaN without a reading), or
     (None, None) without the scorer's candidates; with refuse_unreliable the readings
-    predicted too far off lose their method, point and distance (in place)."""
+    predicted too far off lose their method, point and distance (in place). Rows in `skip`
+    (read inside a mask: the predictor was fitted on box readings) are not judged."""
     if r.layer_features is None or r.layer_count is None or s.layer_weights is None:
         return None, None
     x = refusal_features(f.boxes, f.intr.width, f.intr.height, v.valid_share,
                          np.where(v.enough, r.r_depth, np.nan), c.r_floor, p.distance_m, v.use_floor, f.cls,
                          r.layer_features, r.layer_count, np.asarray(s.layer_weights))
     read = v.use_depth | v.use_floor
+    if skip is not None:
+        read = read.copy()
+        read[skip] = False
     pred_sq = np.where(read, predicted_sq_error(x, s.refusal_weights), np.nan)
     if s.refuse_unreliable:
         with np.errstate(invalid="ignore"):

@@ -22,6 +22,7 @@ from inference.distance.common import (
 from inference.distance.contact import ContactSettings
 from inference.distance.grid_read import GridSettings
 from inference.distance.inner import InnerSettings
+from inference.distance.mask_read import MaskSettings
 from inference.distance.near import NearPartSettings
 from inference.distance.refusal import RefusalSettings
 from inference.distance.result import ZoneSettings
@@ -46,6 +47,7 @@ class Stages(NamedTuple):
     near: NearPartSettings
     verdict: VerdictSettings
     refusal: RefusalSettings
+    masks: MaskSettings
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,9 @@ class DistanceSettings:
     BaseSettings (the object's base at its contact), ScorerSettings (the learned layer
     choice), NearPartSettings (the near-part re-read), VerdictSettings (glass, reach, too
     few pixels), RefusalSettings (the optional refusal), InnerSettings (the older
-    statistics); a field read by several stages means the same in each. transparent_classes:
+    statistics), MaskSettings (the mask read, for boxes that carry an instance mask;
+    use_masks false: every box read by the box path, its mask ignored); a field read by
+    several stages means the same in each. transparent_classes:
     classes whose depth may pass through (glass: the floor fallback applies, no spill test,
     no base rule). keep_layer_features:
     keep every box's candidate features, refusal features and predicted squared error in the
@@ -116,6 +120,11 @@ class DistanceSettings:
     refuse_unreliable: bool = False
     refusal_weights: tuple[float, ...] = REFUSAL_WEIGHTS
     refuse_sq_m2: float = 1.0
+    use_masks: bool = True
+    mask_erode_px: int = 1
+    mask_smooth_px: int = 5
+    mask_q: float = 2.0
+    mask_floor_classes: tuple[str, ...] = FLOOR_EXTENDED_CLASSES
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
@@ -136,6 +145,7 @@ class DistanceSettings:
             supports=project(SupportSettings, self), base=project(BaseSettings, self),
             scorer=project(ScorerSettings, self), near=project(NearPartSettings, self),
             verdict=project(VerdictSettings, self), refusal=project(RefusalSettings, self),
+            masks=project(MaskSettings, self),
         )
 
     @property
