@@ -38,14 +38,23 @@ from inference.distance.verdict import Verdict
 @dataclass(frozen=True)
 class MaskSettings:
     """mask_erode_px: the mask is eroded by this many pixels (3 x 3 steps) before it is read:
-    a mask's edge pixels straddle a depth edge (the sensor mixes object and background there,
-    and a predicted mask is a pixel or two off), so they read the background or a value in
-    between; 1 px drops them and keeps thin objects (a pole 3 px wide keeps its centre line).
-    Where erosion leaves fewer than min_valid_pixels valid pixels the whole mask is read.
+    a mask's edge pixels straddle a depth edge (the sensor mixes the object with what lies
+    beside it there) and a predicted mask is a pixel or two off, spilling onto an occluder in
+    front or the floor, whose nearer depth a low percentile would take. 2 px: on seed 0's true
+    masks it costs little (MSE 0.019 m^2 with 0 px, 0.024 with 1, 0.025 with 2) and makes a
+    mask 2 px too large harmless (0.035 m^2 where 1 px of erosion leaves 3.2), while a
+    pole 5 px wide keeps its centre line. Where erosion leaves fewer pixels than the read
+    needs (below), the whole mask is read; where it leaves enough pixels but too few of them
+    return depth, the object's own pixels gave none (beyond the reach): the returns on its
+    edge are what surrounds it and are not read (they were the gross misses of spilled masks).
     mask_smooth_px: each pixel's range is the mean of the valid same-mask pixels in a window
-    this wide (1: off), so one noisy pixel is not the nearest. mask_q: the percentile of those
-    smoothed ranges taken as the object's distance (its nearest robust point: 0 is the
-    minimum, which the few pixels of a predicted mask that spill onto an occluder set).
+    this wide (1: off; seed 0 true masks: 0.048 m^2 without, 0.024 with 5), so one noisy
+    pixel is not the nearest. mask_q: the percentile of those smoothed ranges taken as the
+    object's distance (its nearest robust point; seed 0 true masks: 1 -> 0.022, 2 -> 0.024,
+    5 -> 0.030, 10 -> 0.050 m^2; 2 keeps a margin against spilled pixels). mask_centre: the
+    reading is placed at the centre of the pixels that near, not at the percentile's own
+    pixel (on a broad surface facing the camera the nearest pixel under noise lies anywhere
+    within sqrt(2 * range * noise) of the true one: 0.031 -> 0.024 m^2).
     min_valid_pixels / min_valid_fraction: fewer valid pixels than both (of the mask's area)
     and the depth is not read. floor_height_m / floor_height_rel: pixels this near the floor
     plane are floor, dropped unless that leaves too few, or the class is one of
@@ -54,7 +63,7 @@ class MaskSettings:
     cut by the image's bottom border reads through itself beyond the border's floor range *
     glass_ratio + glass_margin_m, as in VerdictSettings."""
 
-    mask_erode_px: int = 1
+    mask_erode_px: int = 2
     mask_smooth_px: int = 5
     mask_q: float = 2.0
     min_valid_pixels: int = 12
@@ -64,6 +73,7 @@ class MaskSettings:
     glass_ratio: float = 1.25
     glass_margin_m: float = 0.25
     mask_floor_classes: tuple[str, ...] = FLOOR_EXTENDED_CLASSES
+    mask_centre: bool = True
 
     def __post_init__(self) -> None:
         if self.mask_erode_px < 0 or self.mask_smooth_px < 1:
@@ -177,7 +187,7 @@ def _read_one(f: Frame, m: np.ndarray, rf: np.ndarray, rz: np.ndarray, s: MaskSe
     if s.mask_erode_px > 0:
         er = cv2.erode(np.pad(mc, 1).astype(np.uint8), np.ones((3, 3), np.uint8),
                        iterations=s.mask_erode_px)[1:-1, 1:-1].astype(bool)
-        if (er & ret).sum() >= need:
+        if er.sum() >= need:  # (a mask too thin to erode is read whole)
             use = er
     ok = use & ret & ~floor if drop_floor else use & ret
     if ok.sum() < need:  # an object lying on the floor: keep its floor pixels
@@ -197,6 +207,12 @@ def _read_one(f: Frame, m: np.ndarray, rf: np.ndarray, rz: np.ndarray, s: MaskSe
     vals = sm[vy, vx]
     j = int(np.floor(s.mask_q / 100.0 * (len(vals) - 1)))
     k = int(np.argpartition(vals, j)[j])
+    if s.mask_centre:
+        # where on the object: the centre of the pixels read this near (on a broad surface the
+        # nearest pixel under noise is anywhere within sqrt(2 * range * noise) of the true one)
+        near = vals <= vals[k]
+        cu, cv = float(vx[near].mean()), float(vy[near].mean())
+        k = int(np.argmin((vx - cu) ** 2 + (vy - cv) ** 2 + np.where(near, 0.0, 1e12)))
     return float(vals[k]), int((y0 + vy[k]) * f.intr.width + x0 + vx[k]), n, area
 
 

@@ -121,10 +121,11 @@ class DistanceSettings:
     refusal_weights: tuple[float, ...] = REFUSAL_WEIGHTS
     refuse_sq_m2: float = 1.0
     use_masks: bool = True
-    mask_erode_px: int = 1
+    mask_erode_px: int = 2
     mask_smooth_px: int = 5
     mask_q: float = 2.0
     mask_floor_classes: tuple[str, ...] = FLOOR_EXTENDED_CLASSES
+    mask_centre: bool = True
     zones: ZoneSettings = field(default_factory=ZoneSettings)
 
     def __post_init__(self) -> None:
