@@ -1,7 +1,8 @@
 """`hazardnav experiment distance|distance-fit|tracking`: the geometry reference experiments.
 Each rebuilds the simulator's worlds for its frames, so the ground truth is the simulated
 scene itself, and prints a table plus one JSON line of figures (`distance-fit` refits the
-distance estimator's learned layer scorer on such frames). The experiments themselves are
+distance estimator's learned layer scorer on such frames; `distance --held-out` / `--masks`
+compares box and mask readings). The experiments themselves are
 app/experiments/distance*.py and app/experiments/tracking.py; this is their command line.
 """
 
@@ -47,13 +48,30 @@ def register(cli: click.Group) -> None:
     @click.option("--refuse-unreliable", is_flag=True, default=False,
                   help="Refuse the readings the refusal predictor expects to be more than 1 m^2 off "
                        "(DistanceSettings.refuse_unreliable; off by default).")
+    @click.option("--masks", "masks", is_flag=True, default=False,
+                  help="Compare box, predicted-mask and true-mask readings on this seed's frames "
+                       "instead (what --held-out does per seed).")
+    @click.option("--held-out", "held_out", is_flag=True, default=False,
+                  help="The box-versus-mask comparison on the held-out seeds 13-22 (no fit saw them), "
+                       "each in its own store beside --db (STEM-seedN.db, reused when there).")
+    @click.option("--seeds", default=None,
+                  help="With --held-out: these seeds instead of 13-22 (comma-separated).")
+    @click.option("--model", "model", default=None, metavar="CKPT_OR_MODEL_ID",
+                  help="Detector with a mask head for the mask_predicted row (a model id of the store "
+                       "or a checkpoint file); without it the row is null.")
     @pass_ctx
     def experiment_distance(ctx: CliContext, images: int, seed: int, statistic: str, percentile: float,
-                            oracle: bool, refuse_unreliable: bool) -> None:
+                            oracle: bool, refuse_unreliable: bool, masks: bool, held_out: bool,
+                            seeds: str | None, model: str | None) -> None:
         """Reference: distance/3D position of ground-truth boxes vs the simulator's objects."""
         settings: dict = {"statistic": statistic, "percentile": percentile}
         if refuse_unreliable:
             settings["refuse_unreliable"] = True
+        if held_out or masks:
+            chosen = [seed] if not held_out else (
+                [int(x) for x in seeds.split(",") if x.strip()] if seeds else list(HELD_OUT_SEEDS))
+            mask_experiment(ctx, images, chosen, settings, model, per_seed_store=held_out)
+            return
         distance_experiment(ctx, images, seed, settings, oracle)
 
     @experiment.command("distance-fit")
@@ -102,6 +120,94 @@ def distance_experiment(ctx: CliContext, images: int, seed: int, settings: dict 
         _print_oracle_table(figures["oracle"])
     click.echo(json.dumps(figures))
     return figures
+
+
+# seeds generated after every fit of the estimator (docs/experiments.md, "Reference experiments")
+HELD_OUT_SEEDS: tuple[int, ...] = tuple(range(13, 23))
+
+
+def mask_experiment(ctx: CliContext, images: int, seeds: list[int], settings: dict | None = None,
+                    model: str | None = None, per_seed_store: bool = True) -> dict:
+    """Box versus mask readings (app.experiments.distance_masks) on the synthetic frames of
+    each seed: with `per_seed_store` each seed's store is STEM-seedN.db beside --db (the
+    held-out protocol: `hazardnav --db dN.db experiment distance --seed N`, N = 13-22), else
+    --db itself holds seed seeds[0]. Prints per seed, by occlusion and by class, then one JSON
+    line (pooled over the seeds, and per seed)."""
+    import time
+
+    from app.experiments.distance_masks import (
+        collect_mask_records,
+        model_mask_source,
+        summarise_masks,
+    )
+    from app.jobs.kinds.perception import distance_settings_from
+    from labeling.store import Store
+
+    dset = distance_settings_from(settings or {})
+    recs_all: list[dict] = []
+    per_seed: dict[str, dict] = {}
+    skipped = mismatched = 0
+    reason = None if model else "no --model given: the predicted row needs a detector with a mask head"
+    started = time.monotonic()
+    for seed in seeds:
+        path = (ctx.db_path.with_name(f"{ctx.db_path.stem}-seed{seed}{ctx.db_path.suffix or '.db'}")
+                if per_seed_store else ctx.db_path)
+        store = Store.open(path, create=True)
+        try:
+            ensure_synthetic(store, images, seed)
+            source = None
+            if model and reason is None:
+                try:
+                    source = model_mask_source(store, model)
+                except Exception as e:  # a model without a mask head, a bad id: the row says why
+                    reason = f"--model {model}: {e}"
+            with fraction_bar(f"seed {seed}: re-rendering for ground truth") as (progress, _log):
+                try:
+                    recs, sk, mm = collect_mask_records(store, dset, source, progress)
+                except ValueError as e:  # the model gave no masks
+                    reason = f"--model {model}: {e}"
+                    recs, sk, mm = collect_mask_records(store, dset, None, progress)
+        finally:
+            store.close()
+        for r in recs:
+            r["seed"] = seed
+        recs_all += recs
+        skipped, mismatched = skipped + sk, mismatched + mm
+        per_seed[str(seed)] = {k: v for k, v in summarise_masks(recs, sk, mm, reason).items()
+                               if not k.startswith("by_")}
+    out = summarise_masks(recs_all, skipped, mismatched, reason)
+    out["seeds"], out["per_seed"] = seeds, per_seed
+    out["settings"], out["seconds"] = settings or {}, round(time.monotonic() - started, 1)
+    _print_mask_table(out)
+    click.echo(json.dumps(out))
+    return out
+
+
+def _print_mask_table(out: dict) -> None:
+    """Per seed, by occlusion and by class: each variant's MSE (m^2), its share within 0.1 m^2
+    and its boxes without a distance."""
+    from app.experiments.distance_masks import VARIANTS
+
+    def cell(st: dict | None) -> str:
+        if st is None:
+            return f"{'-':>22s}"
+        mse, w = st["mse_m2"], st["within_0_1_share"]
+        return (f"{'n/a' if mse is None else f'{mse:.4f}':>8s} {'' if w is None else f'{100 * w:5.1f}%':>6s} "
+                f"{st['no_distance']:4d}nd")
+
+    click.echo(f"distance: box vs mask readings of ground-truth boxes, seeds {out['seeds']} "
+               f"({out['boxes']} boxes; {out['skipped']} objects with nothing measurable, "
+               f"{out['not_reproducible']} frames not reproducible, skipped)")
+    click.echo(f"{'group':22s} {'n':>5s}  " + "  ".join(f"{v + ' MSE <0.1 nd':>22s}" for v in VARIANTS))
+    rows = [(f"seed {k}", v) for k, v in out["per_seed"].items()]
+    rows += [(f"occlusion {k}", v) for k, v in out["by_occlusion"].items()]
+    rows += [(k, v) for k, v in out["by_class"].items()]
+    rows.append(("all", out))
+    for name, g in rows:
+        n = (g.get("box") or {}).get("n", 0)
+        click.echo(f"{name:22s} {n:5d}  " + "  ".join(cell(g.get(v)) for v in VARIANTS))
+    if out.get("mask_predicted_reason"):
+        click.echo(f"mask_predicted: {out['mask_predicted_reason']}")
 
 
 def _collect(paths: list[str], what: str, read: Callable[..., Any]) -> list:

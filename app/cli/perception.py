@@ -141,6 +141,9 @@ def register(cli: click.Group) -> None:
     @click.option("--intrinsics", "intrinsics_file", type=click.Path(exists=True, dir_okay=False), default=None,
                   help="Use these intrinsics for every image instead of its own (JSON fx/fy/cx/cy, K or "
                        "intrinsic_matrix, CameraInfo YAML, or a 3x3 matrix as text).")
+    @click.option("--masks/--no-masks", "use_masks", default=None,
+                  help="Read a detection that carries an instance mask inside its mask (default on); "
+                       "off: every detection by its box alone.")
     @camera_mount_options
     @pass_ctx
     def distance(ctx: CliContext, run_id: int, camera_height: float | None, camera_pitch: float | None,
@@ -161,7 +164,8 @@ def register(cli: click.Group) -> None:
                 res = run_distance(store, run_id, {k: v for k, v in opts.items() if v is not None}, progress, log)
         finally:
             store.close()
-        click.echo(f"{res['detections']} detections on {res['images']} images")
+        click.echo(f"{res['detections']} detections on {res['images']} images, "
+                   f"{res.get('masked', 0)} read inside their mask")
         click.echo(f"methods: {res['methods']}  zones: {res['zones']}")
         click.echo(json.dumps(res))
 

@@ -124,6 +124,7 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
     zones: Counter = Counter()
     frames: Counter = Counter()
     per_class: dict[str, list[float]] = defaultdict(list)
+    masked = 0
     n_img = len(by_image)
     given_file = params.get("intrinsics_file")  # one file for every image (--intrinsics)
     given: dict[tuple[int, int], Any] = {}
@@ -158,7 +159,12 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
         pose = pose_for(img)
         boxes = np.array([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in rows], float)
         classes = [d.get("class_name") or "" for d in rows]
-        res = estimate_distances(boxes, classes, depth, intr, mount, settings)
+        # a detection with an instance mask is read inside it (inference.distance.mask_read);
+        # a stored mask is checked against the depth image's size, a bad one read as no mask
+        masks = [_checked_mask(d, depth.shape) for d in rows] if settings.use_masks else None
+        res = estimate_distances(boxes, classes, depth, intr, mount, settings, masks=masks)
+        if masks is not None:
+            masked += sum(m is not None for m in masks)
         pts = pose.base_to_map(res.point_base) if pose is not None else res.point_base
         frames["map" if pose is not None else "base"] += len(rows)
         for j, d in enumerate(rows):
@@ -177,12 +183,33 @@ def run_distance(store: Any, run_id: int, params: dict | None = None,
                 per_class[classes[j]].append(r["distance_m"])
         progress((k + 1) / max(1, n_img), f"image {k + 1}/{n_img}")
     store.detections.update_many(updates)
-    log(f"distance: {len(updates)} detections on {n_img} images; methods {dict(methods)}; zones {dict(zones)}")
+    log(f"distance: {len(updates)} detections on {n_img} images ({masked} read inside their mask); "
+        f"methods {dict(methods)}; zones {dict(zones)}")
     return {
-        "run_id": run_id, "images": n_img, "detections": len(updates),
+        "run_id": run_id, "images": n_img, "detections": len(updates), "masked": masked,
         "methods": dict(methods), "zones": dict(zones), "frames": dict(frames),
         "per_class_median_m": {c: float(np.median(v)) for c, v in sorted(per_class.items())},
     }
+
+
+def _checked_mask(det: dict, shape: tuple[int, ...]) -> dict | None:
+    """The detection's stored mask ("mask": polygons and/or RLE, labeling.masks) when it fits
+    the depth image (an RLE made for another resolution would mark the wrong pixels), else
+    None: the box is then read without it."""
+    from labeling.errors import ValidationError
+    from labeling.masks import check_mask
+
+    m = det.get("mask")
+    if m is None:
+        return None
+    if isinstance(m, str):  # (a store that hands back the column's JSON text)
+        import json
+
+        m = json.loads(m)
+    try:
+        return check_mask(m, int(shape[1]), int(shape[0]), f"detection {det.get('id')} mask")
+    except ValidationError:
+        return None
 
 
 @job_kind("distance", schema=DISTANCE)
@@ -190,7 +217,9 @@ def distance_job(ctx: JobContext, params: dict) -> dict:
     """Params: run_id (required); optional DistanceSettings fields (statistic, percentile,
     inner_fraction, red_m, yellow_m, footprint_radius_m, ...), mount {height, pitch, forward},
     intrinsics_file (a file in any form inference.intrinsics_io.load_intrinsics reads, used
-    instead of each image's own), min_depth_m / max_depth_m. Result: counts per method and zone."""
+    instead of each image's own), min_depth_m / max_depth_m, use_masks (default true: a
+    detection carrying a "mask" is read inside it). Result: counts per method and zone, and
+    how many detections were read inside their mask."""
     if params.get("run_id") is None:
         raise JobFailed("param 'run_id' is required")
     return run_distance(ctx.store, int(params["run_id"]), params, ctx.progress, ctx.log)
