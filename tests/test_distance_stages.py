@@ -36,10 +36,11 @@ PUBLIC_FIELDS = (
     "contact_min_samples", "support_min_height_m", "support_drop_m", "support_rise_m", "support_gap_px",
     "support_max_px", "refine_cells", "refine_half_px", "refine_max_px", "layer_weights", "layer_candidates",
     "ring_offset_px", "force_layer", "keep_layer_features", "refuse_unreliable", "refusal_weights",
-    "refuse_sq_m2", "zones",
+    "refuse_sq_m2", "use_masks", "mask_erode_px", "mask_smooth_px", "mask_q", "mask_floor_classes",
+    "mask_centre", "zones",
 )
 # read by the pipeline itself rather than by one stage
-PIPELINE_FIELDS = {"statistic", "transparent_classes", "keep_layer_features", "zones"}
+PIPELINE_FIELDS = {"statistic", "transparent_classes", "keep_layer_features", "use_masks", "zones"}
 
 
 def test_public_settings_keep_their_fields_and_every_one_reaches_a_stage() -> None:
