@@ -147,3 +147,23 @@ def test_oracle_is_read_from_the_rerender(store) -> None:
     assert 0.3 < float(np.mean(ratios)) < 3.0
     # the grid reader on noisy depth is worse than on exact depth (it reads what it is given)
     assert len(noisy_grid) >= 8 and np.mean(noisy_grid) > np.mean(exact_grid)
+
+
+def test_experiment_distance_held_out_compares_box_and_mask_rows(tmp_path, capsys) -> None:
+    """`experiment distance --held-out --seeds 3 --images 3`: the seed's store beside --db,
+    then one JSON line with box, mask_predicted (null without --model, with the reason) and
+    mask_true, by occlusion and by class."""
+    from app.cli.main import main
+
+    db = tmp_path / "h.db"
+    assert main(["--db", str(db), "experiment", "distance", "--held-out", "--seeds", "3", "--images", "3"]) == 0
+    assert (tmp_path / "h-seed3.db").exists()
+    out = capsys.readouterr().out.strip().splitlines()
+    res = json.loads(out[-1])
+    assert res["seeds"] == [3] and res["boxes"] > 0
+    for v in ("box", "mask_true"):
+        assert res[v]["n"] == res["boxes"] and res[v]["mse_m2"] is not None
+        assert 0 <= res[v]["within_0_1_share"] <= 1
+    assert res["mask_predicted"] is None and "--model" in res["mask_predicted_reason"]
+    assert res["by_occlusion"] and res["by_class"] and "3" in res["per_seed"]
+    assert any(line.startswith("occlusion ") for line in out)
