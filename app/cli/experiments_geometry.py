@@ -202,12 +202,18 @@ def _print_mask_table(out: dict) -> None:
     rows = [(f"seed {k}", v) for k, v in out["per_seed"].items()]
     rows += [(f"occlusion {k}", v) for k, v in out["by_occlusion"].items()]
     rows += [(k, v) for k, v in out["by_class"].items()]
+    rows += [(k, v) for k, v in out.get("by_range", {}).items()]
     rows.append(("all", out))
     for name, g in rows:
         n = (g.get("box") or {}).get("n", 0)
         click.echo(f"{name:22s} {n:5d}  " + "  ".join(cell(g.get(v)) for v in VARIANTS))
     if out.get("mask_predicted_reason"):
         click.echo(f"mask_predicted: {out['mask_predicted_reason']}")
+    click.echo("worst true-mask readings (seed, image, class, occlusion, method, true m, error m, sq m^2, box sq m^2):")
+    for r in out.get("worst_mask_true", []):
+        box = "none" if r["box_sq_m2"] is None else f"{r['box_sq_m2']:.3f}"
+        click.echo(f"  {r['seed']} {r['image']:5d} {r['class']:16s} {r['level']:6s} {r['method']:11s} "
+                   f"{r['true_m']:6.2f} {r['err_m']:6.2f} {r['sq_m2']:8.3f} {box:>8s}")
 
 
 def _collect(paths: list[str], what: str, read: Callable[..., Any]) -> list:

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from app.experiments.distance import STEREO_CORRECT_M2, ScoredFrame, scored_frames
+from app.experiments.distance import STEREO_CORRECT_M2, ScoredFrame, range_bin, scored_frames
 from app.experiments.distance_truth import object_truth
 from inference.distance import DistanceSettings
 
@@ -139,15 +139,24 @@ def variant_stats(recs: Iterable[dict], key: str) -> dict | None:
 def summarise_masks(recs: list[dict], skipped: int, mismatched: int,
                     predicted_reason: str | None = None) -> dict:
     """The comparison's figures: per variant overall (None for "mask_predicted" without a
-    mask source, with `predicted_reason`), and by occlusion level and by class."""
+    mask source, with `predicted_reason`), by occlusion level, by class and by true range, and
+    the ten worst true-mask readings (what the remaining error is made of)."""
     out: dict[str, Any] = {k: variant_stats(recs, k) for k in VARIANTS}
     if out["mask_predicted"] is None:
         out["mask_predicted_reason"] = predicted_reason or "no mask source given"
-    for name, field in (("by_occlusion", "level"), ("by_class", "class")):
+    for name, key in (("by_occlusion", lambda r: str(r["level"])), ("by_class", lambda r: str(r["class"])),
+                      ("by_range", lambda r: range_bin(r["true_m"]))):
         groups: dict[str, list[dict]] = {}
         for r in recs:
-            groups.setdefault(str(r[field]), []).append(r)
+            groups.setdefault(key(r), []).append(r)
         out[name] = {g: {k: variant_stats(rs, k) for k in VARIANTS} for g, rs in sorted(groups.items())}
+    worst = sorted((r for r in recs if r["mask_true"]["sq_m2"] is not None), key=lambda r: -r["mask_true"]["sq_m2"])
+    out["worst_mask_true"] = [
+        {"seed": r.get("seed"), "image": r["image"], "class": r["class"], "level": r["level"],
+         "true_m": round(r["true_m"], 3), "method": r["mask_true"]["method"],
+         "err_m": round(r["mask_true"]["err_m"], 3), "sq_m2": round(r["mask_true"]["sq_m2"], 4),
+         "box_sq_m2": None if r["box"]["sq_m2"] is None else round(r["box"]["sq_m2"], 4)}
+        for r in worst[:10]]
     out["boxes"], out["skipped"], out["not_reproducible"] = len(recs), skipped, mismatched
     return out
 
