@@ -1,14 +1,18 @@
 """Reading a hazard's distance inside its instance mask instead of its box: a box cannot say
 which of its depth pixels are the object (an occluder, the floor, the room behind all share
 it), a mask can. Where a box carries a mask, this stage reads the mask's pixels only: eroded
-a little (edge pixels mix the object with what lies behind it), floor-height pixels dropped,
-each pixel averaged with its same-mask neighbours (the sensor's noise grows with z^2), then a
-low percentile of their horizontal ranges, the object's nearest robust point, placed on that
-pixel's ray (K^-1, as the box path places its reading). Glass is transparent to the depth
-sensor: where a glass class's mask reads through (farther than the floor contact at the mask's
-bottom, or with too few returns), the floor contact stands in, as in the box path
-(`contact.floor_contact` on the mask's extent). The box estimator still reads every box; this
-stage replaces the rows that carry a mask (`overlay_masks`), so boxes without one are unchanged.
+2 px (edge pixels mix the object with what lies beside it, and a predicted mask spills a
+pixel or two), floor-height pixels dropped (not for the classes lying along the floor), each
+pixel averaged with its same-mask neighbours (the sensor's noise grows with z^2), then a low
+percentile of their horizontal ranges, the object's nearest robust point, placed on the ray
+(K^-1, `pixel_rays`, as the box path places its reading) of the centre of the pixels that
+near. Glass is transparent to the depth sensor: its pane reaches its floor line, so the
+floor contact at the mask's bottom (`contact.floor_contact` at each column's lowest mask
+pixel, the nearest) stands in where it is nearer than what depth the mask holds within that
+contact's bound, or where the mask holds too few returns; glass cut by the image's bottom
+border whose mask reads through it gets no distance. The box estimator still reads every
+box; this stage replaces the rows that carry a mask (`overlay_masks`), so boxes without one
+are read exactly as before.
 """
 
 from __future__ import annotations
