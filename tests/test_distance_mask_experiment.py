@@ -83,7 +83,7 @@ def test_mask_comparison_rows_with_a_stand_in_mask_source(store) -> None:
     assert bare["mask_predicted"] is None and bare["mask_predicted_reason"] == "no --model given"
 
 
-def test_distance_job_reads_a_detections_mask(store, monkeypatch) -> None:
+def test_distance_job_reads_a_detections_mask(store) -> None:
     wall = Panel(x=4.15, y0=-0.6, y1=0.6, top=1.6)
     pole = Panel(x=1.65, y0=-0.3, y1=0.1, top=1.8)
     depth = render_depth(INTR, MOUNT, [wall, pole])
@@ -95,20 +95,9 @@ def test_distance_job_reads_a_detections_mask(store, monkeypatch) -> None:
     run = store.runs.add(None, "detect")
     b = panel_box(INTR, MOUNT, wall)
     row = {"class_name": "elevator", "x1": b[0], "y1": max(b[1], 0), "x2": b[2], "y2": b[3], "score": 0.9}
-    store.detections.add(run, iid, [row, dict(row)])
-    # the store's mask column lands with another change: hand the job detections that carry
-    # one, as the contract says they will (`det.get("mask")`), the second without
-    real = store.detections.of_run
-
-    def with_mask(run_id: int) -> list[dict]:
-        dets = sorted(real(run_id), key=lambda d: d["id"])
-        dets[0] = {**dets[0], "mask": from_bitmap(mask)}
-        return dets
-
-    monkeypatch.setattr(store.detections, "of_run", with_mask)
+    store.detections.add(run, iid, [{**row, "mask": from_bitmap(mask)}, dict(row)])  # the second without
     res = run_distance(store, run)
     assert res["masked"] == 1
-    monkeypatch.undo()
     d_mask, d_box = sorted(store.detections.of_run(run), key=lambda d: d["id"])
     assert d_mask["distance_method"] == "depth" and d_mask["distance_m"] == pytest.approx(4.0, abs=0.03)
     # (the box estimator sets the pole aside here too: it continues below the box)
