@@ -498,3 +498,170 @@ def test_polygon_geometry():
     assert pg.extent(pg.insert_vertex(rings, 0, 3, -4, 50)) == (-4, 0, 100, 100)
     assert pg.delete_vertex([[0, 0, 1, 0, 0, 1]], 0, 1) is None
     assert pg.refit(rings, (0, 0, 100, 100), (5, 5, 25, 15)) == [[5, 5, 25, 5, 25, 15, 5, 15]]
+
+
+# ---- model-assisted labelling (app/annotate/suggest.py) ------------------------------------
+def _detector(store, active: bool = True) -> int:
+    """A model row (no checkpoint needed while its runs are stored), active."""
+    names = store.classes.names()
+    model = store.models.add("detector", "baseline", "mobilenet_v3", names, "none.pt", name="m")
+    if active:
+        store.models.activate(model)
+    return model
+
+
+def _pre_annotate_run(store, model: int, image_id: int, dets: list[dict]) -> int:
+    run = store.runs.add(model, "pre-annotate", name="pre-annotate", params={"split": None})
+    store.detections.add(run, image_id, dets)
+    store.runs.finish(run, {"suggestions": len(dets)})
+    return run
+
+
+def _ring_mask(x1, y1, x2, y2):
+    from labeling.masks import from_bitmap
+
+    bm = np.zeros((480, 640), bool)
+    bm[int(y1) + 2:int(y2) - 2, int(x1) + 2:int(x2) - 2] = True
+    return from_bitmap(bm)  # an RLE, as a model's mask head stores it
+
+
+def test_suggestions_from_the_pre_annotate_run_accept_reject_threshold(seeded):
+    store, names, seed = seeded
+    model = _detector(store)
+    _pre_annotate_run(store, model, 1, [
+        {"class_name": names[1], "x1": 300, "y1": 100, "x2": 400, "y2": 220, "score": 0.9,
+         "mask": _ring_mask(300, 100, 400, 220)},
+        {"class_name": names[0], "x1": 450, "y1": 300, "x2": 520, "y2": 380, "score": 0.6},
+        {"class_name": names[0], "x1": 100, "y1": 300, "x2": 160, "y2": 360, "score": 0.35},
+        {"class_name": names[0], "x1": 21, "y1": 31, "x2": 119, "y2": 141, "score": 0.8},
+    ])
+    n_boxes = store.core.scalar("SELECT COUNT(*) FROM boxes")
+    ed = editor(store)
+    up = ed.suggest(threshold=0.5)
+    assert up.dirty & Dirty.SUGGESTIONS
+    # the one repeating the seed box is hidden; the 0.35 one is under the threshold
+    assert [s["score"] for s in ed.visible_suggestions()] == [0.9, 0.6]
+    ed.set_threshold(0.3)
+    assert len(ed.visible_suggestions()) == 3
+    ed.set_threshold(0.5)
+    assert store.core.scalar("SELECT COUNT(*) FROM boxes") == n_boxes  # nothing written yet
+    # click a suggestion with the Select tool, then accept it (Enter)
+    ed.set_tool("Select")
+    ed.click(350, 150)
+    assert ed.selected_suggestion()["score"] == 0.9 and ed.selected is None
+    up = ed.accept_suggestion()
+    box = store.boxes.get(up.box["id"])
+    assert box["source"] == f"model:{model}" and box["score"] == pytest.approx(0.9)
+    assert box["review"] == "accepted" and box["class_name"] == names[1] and box["mask"]
+    assert box["author"] == "alice" and ed.selected == box["id"]
+    # reject the other: nothing stored, and it does not come back
+    ed.click(480, 340)
+    ed.reject_suggestion()
+    assert store.core.scalar("SELECT COUNT(*) FROM boxes") == n_boxes + 1
+    assert ed.visible_suggestions() == []
+    ed.suggest()
+    assert ed.visible_suggestions() == []  # accepted and rejected ones stay gone
+    ed.open(2)
+    ed.open(1)
+    ed.suggest(threshold=0.3)
+    assert [s["score"] for s in ed.visible_suggestions()] == [0.35]
+    # undo takes the accepted box back
+    ed.undo()
+
+
+def test_a_newer_run_repeating_a_rejected_suggestion_keeps_it_hidden(seeded):
+    store, names, _ = seeded
+    model = _detector(store)
+    det = {"class_name": names[0], "x1": 300, "y1": 100, "x2": 400, "y2": 220, "score": 0.9}
+    _pre_annotate_run(store, model, 1, [det])
+    ed = editor(store)
+    ed.suggest()
+    ed.reject_all()
+    _pre_annotate_run(store, model, 1, [{**det, "x1": 302, "score": 0.95},
+                                        {**det, "x1": 500, "x2": 600, "score": 0.7}])
+    ed.suggest()
+    assert [s["x1"] for s in ed.visible_suggestions()] == [500.0]
+    ed.accept_all()
+    assert [b["source"] for b in store.boxes.of_image(1)][-1] == f"model:{model}"
+    assert ed.visible_suggestions() == []
+
+
+def test_edit_a_suggestion_then_accept_it_as_corrected(seeded):
+    store, names, _ = seeded
+    model = _detector(store)
+    _pre_annotate_run(store, model, 1, [
+        {"class_name": names[0], "x1": 300, "y1": 100, "x2": 400, "y2": 220, "score": 0.9,
+         "mask": _ring_mask(300, 100, 400, 220)}])
+    ed = editor(store)
+    ed.suggest()
+    ed.set_tool("Select")
+    ed.click(350, 150)
+    ed.set_class(names[2])  # the class dropdown edits the selected suggestion
+    ed.drag_start(400, 220)  # its bottom-right corner
+    ed.drag_end(450, 260)
+    s = ed.selected_suggestion()
+    assert (s["class_name"], s["x2"], s["y2"]) == (names[2], 450.0, 260.0)
+    assert store.core.scalar("SELECT COUNT(*) FROM boxes WHERE source != 'human'") == 0
+    box = store.boxes.get(ed.accept_suggestion().box["id"])
+    assert (box["class_name"], box["x2"], box["review"]) == (names[2], 450.0, "corrected")
+    assert box["mask"]["polygons"]  # the mask followed the new corner
+    assert store.detections.of_run(1)[0]["review"] == "corrected"
+
+
+def test_suggest_runs_the_model_live_once_and_a_reject_persists(seeded):
+    from tests.test_pre_annotate import _tiny_active_detector
+
+    store, names, _ = seeded
+    import torch
+
+    torch.manual_seed(0)
+    model = _tiny_active_detector(store)
+    ed = editor(store)
+    assert ed.suggest(threshold=0.0).dirty & Dirty.SUGGESTIONS
+    (run,) = store.runs.find(kind="suggest")
+    assert run["model_id"] == model and run["params"]["image_ids"] == [1]
+    n = len(ed.suggestions)
+    assert n == len(store.detections.of_run(run["id"], 1))
+    assert store.core.scalar("SELECT COUNT(*) FROM boxes WHERE source != 'human'") == 0
+    from labeling.ranking import latest_suggestion_run
+
+    assert latest_suggestion_run(store) is None  # a one-image run does not rank images
+    if n:
+        ed.reject_suggestion(ed.suggestions[0]["id"])
+    ed.open(1)
+    ed.suggest(threshold=0.0)
+    assert len(store.runs.find(kind="suggest")) == 1  # read back, not run again
+    assert len(ed.suggestions) == max(n - 1, 0)
+
+
+def test_suggest_without_an_active_detector_says_so(seeded):
+    store, _, _ = seeded
+    ed = editor(store)
+    up = ed.suggest()
+    assert up.notice[0] == "No active detector" and ed.suggestions == []
+    assert ed.accept_suggestion().notice[0] == "No suggestion"
+
+
+def test_next_by_most_useful_skips_visited_and_needs_a_run(seeded):
+    store, names, _ = seeded
+    store.images.add(np.full((480, 640, 3), 200, np.uint8), split="train", source="synthetic")
+    ed = Editor(store, author="alice")
+    up = ed.step(+1, order="useful")
+    assert up.notice[0] == "Cannot order by usefulness" and ed.image_id is None
+    model = _detector(store)
+    run = store.runs.add(model, "pre-annotate", name="pre-annotate")
+    store.detections.add(run, 3, [{"class_name": names[0], "x1": 10, "y1": 10, "x2": 90,
+                                   "y2": 90, "score": 0.4},
+                                  {"class_name": names[0], "x1": 200, "y1": 10, "x2": 290,
+                                   "y2": 90, "score": 0.4}])
+    store.runs.finish(run, {})
+    from labeling.ranking import rank_images
+
+    ranked = [r.image_id for r in rank_images(store, run, image_ids=store.images.ids())]
+    seen = []
+    for _ in range(3):
+        assert ed.step(+1, order="useful").dirty & Dirty.IMAGE
+        seen.append(ed.image_id)
+    assert seen == ranked and sorted(seen) == [1, 2, 3]
+    assert ed.step(+1, order="useful").notice[0] == "No more images"
+    assert ed.step(-1, order="useful").dirty & Dirty.IMAGE and ed.image_id == ranked[1]

@@ -43,11 +43,16 @@ from app.annotate.edits import (
 )
 from app.annotate.masking import MaskEditing
 from app.annotate.polygon import refit, rings_of
-from labeling.errors import NotFound, VersionConflict
+from app.annotate.suggest import SuggestEditing
+from labeling.errors import NotFound, ValidationError, VersionConflict
 from labeling.masks import CLEAR as CLEAR_MASK
 
 __all__ = ["CORNER_GRAB_PX", "MIN_BOX_PX", "MODES", "STRIPE", "TOOLS", "Dirty", "Drag", "Edit",
            "Editor", "Update"]
+
+
+def _area(b: dict) -> float:
+    return (b["x2"] - b["x1"]) * (b["y2"] - b["y1"])
 
 
 def _resyncs_on_conflict(fn: Callable[..., Update]) -> Callable[..., Update]:
@@ -65,7 +70,7 @@ def _resyncs_on_conflict(fn: Callable[..., Update]) -> Callable[..., Update]:
     return wrapper
 
 
-class Editor(MaskEditing):
+class Editor(MaskEditing, SuggestEditing):
     """One annotator's editing state for one image at a time (see the module docstring).
 
     `author` is a name or a function giving it (the page's annotator can change after the
@@ -100,6 +105,8 @@ class Editor(MaskEditing):
         self._key_of: dict[int, int] = {}  # box id -> edit key
         self._keys = itertools.count(1)
         self._init_masks()
+        self._init_suggestions()
+        self.visited: set[int] = set()  # images this editor has shown ("most useful" skips)
 
     # ---- queries ----------------------------------------------------------------------
     @property
@@ -141,6 +148,8 @@ class Editor(MaskEditing):
             self.width, self.height = int(meta["width"]), int(meta["height"])
             self.selected, self.first_corner, self.drag = None, None, None
             self._reset_masks()
+            self._reset_suggestions()
+            self.visited.add(self.image_id)
             self.undo_stack.clear()
             self.redo_stack.clear()
             self._load_boxes()
@@ -149,12 +158,20 @@ class Editor(MaskEditing):
                 self._load_stixels()
         return Update(EVERYTHING)
 
-    def step(self, direction: int, **filters: Any) -> Update:
+    def step(self, direction: int, order: str = "id", **filters: Any) -> Update:
         """The next (direction > 0) or previous image matching the filters (the first one
-        when none is open yet)."""
+        when none is open yet). order "useful": by labeling/ranking.py's usefulness, Next
+        skipping the images this editor has shown; a notice when there is no run to rank by."""
         store = self.store
         cur = self.image_id
-        if cur is None:
+        if order == "useful":
+            try:
+                row = (store.images.next(cur, order="useful", skip=self.visited, **filters)
+                       if direction > 0 else store.images.prev(cur, order="useful", **filters))
+            except ValidationError as e:
+                return Update(notice=("Cannot order by usefulness", str(e)))
+            target = row_id(row)
+        elif cur is None:
             rows = store.images.find(limit=1, **filters)
             target = row_id(rows[0]) if rows else None
         elif direction > 0:
@@ -231,6 +248,8 @@ class Editor(MaskEditing):
         """Select a box (None: nothing); the class for new boxes follows the selection."""
         ids = {int(b["id"]) for b in self.boxes}
         self.selected = int(box_id) if box_id is not None and int(box_id) in ids else None
+        if self.selected is not None:
+            self.suggest_selected = None
         self.vertex = None
         if self.proposal is not None and self.proposal.box_id != self.selected:
             self.proposal = None
@@ -245,6 +264,10 @@ class Editor(MaskEditing):
         if name not in self.class_names:
             return NOTHING
         self.draw_class = name
+        sug = self.selected_suggestion()
+        if sug is not None:
+            return Update(Dirty.CLASS) | (self.edit_suggestion(sug["id"], class_name=name)
+                                          if sug["class_name"] != name else NOTHING)
         sel = self.selected_box()
         if sel is not None and sel["class_name"] != name:
             return Update(Dirty.CLASS) | self.change_box(sel["id"], class_name=name)
@@ -277,8 +300,10 @@ class Editor(MaskEditing):
         if self.mode == "Stixels":
             return self.set_stixel(int(u // STRIPE), None if shift else int(round(v)))
         if self.tool == "Select":
-            hit = self.box_at(u, v)
-            return self.select(hit["id"] if hit else None)
+            hit, sug = self.box_at(u, v), self.suggestion_at(u, v)
+            if sug is not None and (hit is None or _area(sug) <= _area(hit)):
+                return self.select(None) | self.select_suggestion(sug["id"])
+            return self.select_suggestion(None) | self.select(hit["id"] if hit else None)
         if self.tool == "Polygon":
             return self.polygon_click(u, v, shift)
         if self.first_corner is None:
@@ -300,10 +325,10 @@ class Editor(MaskEditing):
         if self.tool == "Polygon":
             return self.polygon_drag_start(*start)
         up = Update(Dirty.PENDING)
-        sel = self.selected_box() or self.box_at(*start)
+        sel = self.selected_suggestion() or self.selected_box() or self.box_at(*start)
         if sel is None:
             return up
-        if sel["id"] != self.selected:
+        if sel["id"] >= 0 and sel["id"] != self.selected:
             up = up | self.select(sel["id"])
         corners = [(sel["x1"], sel["y1"]), (sel["x2"], sel["y1"]), (sel["x2"], sel["y2"]),
                    (sel["x1"], sel["y2"])]
@@ -333,6 +358,9 @@ class Editor(MaskEditing):
         if drag.mode == "new":
             return Update(Dirty.PENDING) | self.create_box(x1, y1, x2, y2)
         assert drag.box is not None
+        if drag.box["id"] < 0:  # a suggestion, edited before it is accepted
+            return Update(Dirty.PENDING) | self.edit_suggestion(
+                drag.box["id"], x1=x1, y1=y1, x2=x2, y2=y2)
         return Update(Dirty.PENDING) | self.change_box(drag.box["id"], x1=x1, y1=y1, x2=x2,
                                                        y2=y2)
 

@@ -32,10 +32,11 @@ class Dirty(enum.Flag):
     PENDING = enum.auto()  # the rubber band of a two-click box or a drag
     STIXELS = enum.auto()
     CLASS = enum.auto()  # the class new boxes get (`draw_class`)
+    SUGGESTIONS = enum.auto()  # the model's suggestions shown (app/annotate/suggest.py)
 
 
 EVERYTHING = Dirty.IMAGE | Dirty.BOXES | Dirty.SELECTION | Dirty.PENDING | Dirty.STIXELS \
-    | Dirty.CLASS
+    | Dirty.CLASS | Dirty.SUGGESTIONS
 
 
 @dataclass(frozen=True)

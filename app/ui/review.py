@@ -295,7 +295,8 @@ class ReviewPage:
                 return "Already labelled", f"box {cover[0]['id']} ({cover[0]['class_name']}) " \
                                            "already covers this detection; nothing added"
             box_id = store.boxes.add(int(d["image_id"]), cls, d["x1"], d["y1"], d["x2"], d["y2"],
-                                   source="human", author=self.cs.author, review="accepted")
+                                   source="human", author=self.cs.author, review="accepted",
+                                   mask=d.get("mask"))
             return "Added as a human box", f"box {box_id} ({cls})"
         if gt["class_name"] == cls:
             return "Accepted", f"box {gt['id']} already is {cls}"
