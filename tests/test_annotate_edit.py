@@ -665,3 +665,23 @@ def test_next_by_most_useful_skips_visited_and_needs_a_run(seeded):
     assert seen == ranked and sorted(seen) == [1, 2, 3]
     assert ed.step(+1, order="useful").notice[0] == "No more images"
     assert ed.step(-1, order="useful").dirty & Dirty.IMAGE and ed.image_id == ranked[1]
+
+
+def test_review_accept_of_a_missed_detection_keeps_its_mask(seeded):
+    """Review's accept path (app/ui/review.py) adds the model's mask with the box."""
+    from types import SimpleNamespace
+
+    from app.ui.review import ReviewPage
+
+    store, names, _ = seeded
+    model = _detector(store)
+    run = store.runs.add(model, "detect")
+    store.detections.add(run, 1, [{"class_name": names[1], "x1": 300, "y1": 100, "x2": 400,
+                                   "y2": 220, "score": 0.9,
+                                   "mask": _ring_mask(300, 100, 400, 220)}])
+    (d,) = store.detections.of_run(run)
+    page = SimpleNamespace(cs=SimpleNamespace(author="rev"))
+    title, _ = ReviewPage._apply_verdict(page, store, d, None, names[1])
+    assert title == "Added as a human box"
+    box = store.boxes.of_image(1)[-1]
+    assert box["source"] == "human" and box["mask"] and box["author"] == "rev"

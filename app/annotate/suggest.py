@@ -79,6 +79,8 @@ class SuggestEditing:
     selected: int | None
     lock: Any
     author: str
+    class_names: list[str]
+    draw_class: str
 
     def _init_suggestions(self) -> None:
         self.threshold = DEFAULT_THRESHOLD
@@ -180,9 +182,12 @@ class SuggestEditing:
         """Select a suggestion by its id (negative; None: none); it deselects the box."""
         ids = {s["id"] for s in self.visible_suggestions()}
         self.suggest_selected = sid if sid in ids else None
-        if self.suggest_selected is not None:
+        sel = self.selected_suggestion()
+        if sel is not None:
             self.selected = None
-        return Update(Dirty.SUGGESTIONS | Dirty.SELECTION)
+            if sel["class_name"] in self.class_names:
+                self.draw_class = sel["class_name"]
+        return Update(Dirty.SUGGESTIONS | Dirty.SELECTION | Dirty.CLASS)
 
     def edit_suggestion(self, sid: int, **changes: Any) -> Update:
         """Change a suggestion before accepting it: its class or coordinates (its mask follows

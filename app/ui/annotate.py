@@ -8,7 +8,16 @@ click sets a stripe's obstacle row, shift-click marks it free; model stixels sho
 correction). Masks: the Polygon tool clicks a polygon's vertices (the first vertex or Enter
 closes it), drags a vertex, clicks an edge to insert one, shift-click or Backspace deletes one;
 "Propose mask" proposes one for the selected box (Accept / Enter, Discard / Escape); masks are
-drawn translucent in their class colour ("Show masks", key M).
+drawn translucent in their class colour ("Show masks", key M). Boxes carry their class label
+on the picture, and the active tool is named under the box list.
+
+Model-assisted labelling ("Suggestions" folder, app/annotate/suggest.py): Suggest (key G; S is
+one of viser's camera keys) shows the active detector's boxes and masks on this image as dashed,
+translucent suggestions labelled with class and score, those at or above the "Min score"
+slider. Click one with the Select tool, then Enter (or Accept) makes it a box of source
+"model:<id>"; drag its corners or pick a class first to edit it; R (or Reject) rejects it for
+good; Accept all / Reject all act on every suggestion shown. "Order: most useful" makes
+Next/Previous follow labeling/ranking.py's usefulness (Next skips the images already seen here).
 
 The page holds no edit logic: each browser event becomes one call on the page's
 `app.annotate.editor.Editor`, and the `Update` it returns says what to redraw
@@ -80,6 +89,15 @@ class AnnotateHandles:
     proposal: viser.GuiButtonGroupHandle
     polygon: viser.GuiButtonGroupHandle
     mask_info: viser.GuiMarkdownHandle
+    order: viser.GuiDropdownHandle
+    suggest: viser.GuiButtonHandle
+    threshold: viser.GuiSliderHandle
+    accept: viser.GuiButtonGroupHandle
+    reject: viser.GuiButtonGroupHandle
+    suggest_info: viser.GuiMarkdownHandle
+
+
+ORDERS = ("file", "most useful")
 
 
 @dataclass
@@ -99,6 +117,11 @@ class AnnotatePage:
     mask_fill: Any = None  # scene ImageHandle of the translucent mask fills
     mask_sig: tuple | None = None  # what the fills on screen show
     last_timing: dict = field(default_factory=dict)
+    suggest_fill: Any = None  # scene ImageHandle of the suggestions' translucent fills
+    suggest_sig: tuple | None = None
+    label_handles: dict[int, Any] = field(default_factory=dict)  # class labels on the picture
+    label_texts: list[str] = field(default_factory=list)
+    label_pos: list[tuple[float, float]] = field(default_factory=list)
 
     @property
     def lock(self) -> Any:
@@ -113,8 +136,11 @@ class AnnotatePage:
             else:
                 if up.dirty & (Dirty.BOXES | Dirty.SELECTION):
                     draw.boxes(self)
-                elif up.dirty & Dirty.CLASS:
-                    draw.controls(self)
+                else:
+                    if up.dirty & Dirty.SUGGESTIONS:
+                        draw.suggestions(self)
+                    if up.dirty & Dirty.CLASS:
+                        draw.controls(self)
                 if up.dirty & Dirty.PENDING:
                     draw.pending(self)
                     if not up.dirty & (Dirty.BOXES | Dirty.SELECTION):
@@ -163,7 +189,17 @@ class AnnotatePage:
                               "needs_review": g.needs_review.value})
 
     def go(self, direction: int) -> Update:
-        return self.apply(self.editor.step(direction, **self.filters()))
+        order = "useful" if self.gui.order.value == "most useful" else "id"
+        return self.apply(self.editor.step(direction, order=order, **self.filters()))
+
+    def suggest(self) -> Update:
+        return self.apply(self.editor.suggest(self.gui.threshold.value))
+
+    def enter(self) -> Update:
+        """Enter: accept the selected suggestion, else close the polygon / accept the mask."""
+        ed = self.editor
+        return self.apply(ed.accept_suggestion() if ed.selected_suggestion() is not None
+                          else ed.close_polygon())
 
     def show_image(self, image_id: int) -> Update:
         return self.apply(self.editor.open(image_id))
@@ -289,6 +325,8 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
                                         initial_value="any")
         unlabeled = gui.add_checkbox("Unlabeled only", False)
         needs_review = gui.add_checkbox("Needs review only", False)
+        order = gui.add_dropdown("Order", ORDERS, initial_value="file",
+                                 hint="most useful: by the model's latest pre-annotate run")
         nav = gui.add_button_group("Go", ("Previous", "Next"))
         # text, not a number field: a whole-number field rounds "2.7" to 2 in the browser, and
         # the id is checked here instead (the page commits it on Enter or when it loses focus)
@@ -315,13 +353,21 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         polygon = gui.add_button_group("Polygon", ("Close polygon", "Delete vertex",
                                                    "Remove mask"))
         mask_info = gui.add_markdown("")
+    with gui.add_folder("Suggestions"):
+        suggest = gui.add_button("Suggest (G)", icon=viser.Icon.SPARKLES,
+                                 hint="The active detector's boxes on this image")
+        threshold = gui.add_slider("Min score", 0.0, 1.0, 0.05, editor.threshold)
+        accept = gui.add_button_group("Accept", ("Accept", "Accept all"))
+        reject = gui.add_button_group("Reject", ("Reject", "Reject all"))
+        suggest_info = gui.add_markdown("")
     g = page.gui = AnnotateHandles(
         info=info, split=split, class_filter=class_filter, unlabeled=unlabeled,
         needs_review=needs_review, nav=nav, image_id=image_id, matching=matching, mode=mode,
         tool=tool, box_class=box_class, occlusion=occlusion, box_list=box_list,
         info_boxes=info_boxes, delete=delete, history=history, depth_on=depth_on, show=show,
         show_masks=show_masks, propose=propose, proposal=proposal, polygon=polygon,
-        mask_info=mask_info)
+        mask_info=mask_info, order=order, suggest=suggest, threshold=threshold, accept=accept,
+        reject=reject, suggest_info=suggest_info)
     _wire(page, g)
     _hotkeys(page)
     guarded(client)(_count_matching)(page)
@@ -404,15 +450,22 @@ def _wire(page: AnnotatePage, g: AnnotateHandles) -> None:
     g.propose.on_click(edit(lambda _e: page.apply(ed.propose_mask())))
     g.proposal.on_click(edit(lambda event: page.apply(
         ed.accept_proposal() if event.target.value == "Accept" else ed.discard())))
+    g.suggest.on_click(edit(lambda _e: page.suggest()))
+    g.threshold.on_update(plain(lambda _e: page.apply(ed.set_threshold(g.threshold.value))))
+    g.accept.on_click(edit(lambda event: page.apply(
+        ed.accept_suggestion() if event.target.value == "Accept" else ed.accept_all())))
+    g.reject.on_click(edit(lambda event: page.apply(
+        ed.reject_suggestion() if event.target.value == "Reject" else ed.reject_all())))
     polygon_actions = {"Close polygon": ed.close_polygon, "Delete vertex": ed.delete_vertex,
                        "Remove mask": ed.clear_mask}
     g.polygon.on_click(edit(lambda event: page.apply(polygon_actions[event.target.value]())))
 
 
 def _hotkeys(page: AnnotatePage) -> None:
-    """Number keys pick a class; N/P move through images; Delete; Ctrl+Z / Ctrl+Y; for masks
-    Enter (close the polygon / accept the proposal), Escape (drop them), Backspace (delete a
-    vertex), M (show or hide masks). Not the
+    """Number keys pick a class; N/P move through images; Delete; Ctrl+Z / Ctrl+Y; G suggests,
+    Enter accepts the selected suggestion and R rejects it; for masks Enter (close the polygon /
+    accept the proposal), Escape (drop them), Backspace (delete a vertex), M (show or hide
+    masks). Not the
     arrow keys, and not W/A/S/D/Q/E: viser's camera controls move the camera while those are
     held, so "next image" on D also slid the image sideways (a browser test found both).
     Ctrl+K opens the palette listing every command."""
@@ -433,8 +486,9 @@ def _hotkeys(page: AnnotatePage) -> None:
     command("Delete selected box", "delete", page.delete_selected)
     command("Undo", "Z", page.undo, modifier="cmd/ctrl")
     command("Redo", "Y", page.redo, modifier="cmd/ctrl")
-    command("Close polygon / accept proposed mask", "enter",
-            lambda: page.apply(ed.close_polygon()))
+    command("Accept suggestion / close polygon / accept proposed mask", "enter", page.enter)
+    command("Suggest: the model's boxes (G)", "G", page.suggest)
+    command("Reject the selected suggestion (R)", "R", lambda: page.apply(ed.reject_suggestion()))
     command("Discard polygon or proposed mask", "escape", lambda: page.apply(ed.discard()))
     command("Delete vertex", "backspace", lambda: page.apply(ed.delete_vertex()))
 

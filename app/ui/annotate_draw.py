@@ -2,8 +2,10 @@
 segments, the rubber band, the stixel marks (drawn into the picture), the depth overlay, the
 masks (translucent class-coloured fills as one RGBA picture just over the image, sent only when
 they change, and their outlines), the mask tool's polygon and vertex handles (line segments,
-redrawn alone during a vertex drag), and the controls that mirror the editor (tool, class,
-occlusion, box list). Each function reads the page's editor and writes scene nodes or widget
+redrawn alone during a vertex drag), the model's suggestions (dashed outlines over a faint
+translucent fill, the selected one thicker in magenta, each labelled with its class and score),
+the boxes' class labels, and the controls that mirror the editor (tool, class, occlusion, box
+list, suggestion count). Each function reads the page's editor and writes scene nodes or widget
 values; none of them changes the editor."""
 
 from __future__ import annotations
@@ -30,6 +32,10 @@ DRAFT_COLOUR = (255, 255, 0)
 PROPOSAL_COLOUR = (0, 230, 255)
 ACTIVE_VERTEX_COLOUR = (255, 60, 60)
 HANDLE_PX = 3.5  # half the side of a vertex handle, image pixels
+SUGGEST_ALPHA = 70  # of 255: a suggestion's fill
+SUGGEST_SELECTED_COLOUR = (255, 0, 255)
+DASH_PX, GAP_PX = 9.0, 6.0  # a suggestion's outline: dashes and gaps, image pixels
+MAX_LABELS = 60  # class labels on the picture (DOM elements: a few dozen at most)
 
 
 def hide_lines(scene: Any, name: str) -> None:
@@ -89,6 +95,7 @@ def boxes(page: AnnotatePage) -> None:
         hide_lines(scene, sn.ANNOTATE_SELECTED)
     masks(page)
     polygon(page)
+    suggestions(page)
     controls(page)
 
 
@@ -105,8 +112,8 @@ def controls(page: AnnotatePage) -> None:
         g.tool.value = ed.tool
     if g.box_list.value != want:
         g.box_list.value = want
-    text = f"{len(ed.boxes)} boxes" + (f" · selected {sel['id']} ({sel['class_name']})"
-                                       if sel else "")
+    text = f"Tool: **{ed.tool}** · {len(ed.boxes)} boxes" + (
+        f" · selected {sel['id']} ({sel['class_name']})" if sel else "")
     if g.info_boxes.content != text:
         g.info_boxes.content = text
     if ed.draw_class in ed.class_names and g.box_class.value != ed.draw_class:
@@ -266,3 +273,121 @@ def _mask_help(ed, view, editing: bool) -> str:
         return "Click the vertices of a polygon: it becomes a new box's mask (or the selected "\
                "box's, if it has none)."
     return ""
+
+
+def dashed_segments(width: int, height: int, rects, colours, lift: float = 0.0045
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Rectangles (x1, y1, x2, y2 pixels) -> dashed outlines as line segments, one colour
+    each."""
+    starts, ends, cols = [], [], []
+    for (x1, y1, x2, y2), colour in zip(rects, colours, strict=True):
+        for (a, b) in (((x1, y1), (x2, y1)), ((x2, y1), (x2, y2)), ((x2, y2), (x1, y2)),
+                       ((x1, y2), (x1, y1))):
+            length = float(np.hypot(b[0] - a[0], b[1] - a[1]))
+            t = 0.0
+            while t < length:
+                t1 = min(t + DASH_PX, length)
+                for tt, out in ((t, starts), (t1, ends)):
+                    f = tt / length if length else 0.0
+                    out.append((a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])))
+                cols.append(colour)
+                t = t1 + GAP_PX
+    if not starts:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    s0, s1 = np.asarray(starts, float), np.asarray(ends, float)
+    p0 = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, width, height, s0[:, 0], s0[:, 1])
+    p1 = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, width, height, s1[:, 0], s1[:, 1])
+    segs = np.stack([p0, p1], axis=1)
+    segs[..., 1] -= lift
+    c = np.asarray(cols, np.uint8)[:, None, :].repeat(2, axis=1)
+    return segs.astype(np.float32), c
+
+
+def suggestions(page: AnnotatePage) -> None:
+    """The visible suggestions: dashed outlines in their class colour over a translucent fill
+    (their mask, else their box), the selected one's outline thicker in magenta; then the
+    labels (boxes' classes, suggestions' class and score) and the suggestion line."""
+    ed, scene = page.editor, page.client.scene
+    shown = ed.visible_suggestions()
+    w, h = ed.width, ed.height
+    if shown:
+        rects = [[s["x1"], s["y1"], s["x2"], s["y2"]] for s in shown]
+        cols = [page.class_colours.get(s["class_name"], (255, 255, 255)) for s in shown]
+        segs, c = dashed_segments(w, h, rects, cols)
+        scene.add_line_segments(sn.ANNOTATE_SUGGESTIONS, segs, c, thickness=2.5,
+                                thickness_units="screen")
+    else:
+        hide_lines(scene, sn.ANNOTATE_SUGGESTIONS)
+    sel = ed.selected_suggestion()
+    if sel is not None:
+        segs, c = dashed_segments(w, h, [[sel["x1"], sel["y1"], sel["x2"], sel["y2"]]],
+                                  [SUGGEST_SELECTED_COLOUR], lift=0.0055)
+        scene.add_line_segments(sn.ANNOTATE_SUGGESTION_SELECTED, segs, c, thickness=5.0,
+                                thickness_units="screen")
+    else:
+        hide_lines(scene, sn.ANNOTATE_SUGGESTION_SELECTED)
+    _suggestion_fill(page, shown)
+    labels(page, shown)
+    if page.gui is not None:
+        n, hidden = len(shown), len(ed.suggestions) - len(shown)
+        text = "" if not ed.suggestions else (
+            f"{n} suggestions of model {ed.suggest_model} at score >= {ed.threshold:.2f}"
+            + (f" ({hidden} below)" if hidden else "")
+            + (f"  \nSelected: {sel['class_name']} {sel['score'] or 0:.2f}: Enter accepts, "
+               "R rejects, drag to edit" if sel is not None else
+               "  \nClick one (Select tool), then Enter accepts, R rejects"))
+        if page.gui.suggest_info.content != text:
+            page.gui.suggest_info.content = text
+
+
+def _suggestion_fill(page: AnnotatePage, shown: list[dict]) -> None:
+    ed, scene = page.editor, page.client.scene
+    sig = (ed.image_id, ed.width, ed.height,
+           tuple((s["id"], s["class_name"], s["x1"], s["y1"], s["x2"], s["y2"]) for s in shown))
+    if not shown:
+        if page.suggest_fill is not None:
+            page.suggest_fill.visible = False
+        page.suggest_sig = sig
+        return
+    if sig == page.suggest_sig and page.suggest_fill is not None:
+        page.suggest_fill.visible = True
+        return
+    w, h = ed.width, ed.height
+    rgba = np.zeros((h, w, 4), np.uint8)
+    for s in shown:
+        colour = page.class_colours.get(s["class_name"], (255, 255, 255))
+        if s.get("mask"):
+            area = to_bitmap(s["mask"], h, w)
+        else:
+            area = np.zeros((h, w), bool)
+            area[max(int(s["y1"]), 0):int(np.ceil(s["y2"])),
+                 max(int(s["x1"]), 0):int(np.ceil(s["x2"]))] = True
+        rgba[area, :3] = colour
+        rgba[area, 3] = SUGGEST_ALPHA
+    page.suggest_fill = scene.add_image(
+        sn.ANNOTATE_SUGGESTION_FILL, rgba, w * sn.PX, h * sn.PX, format="png",
+        wxyz=sn.PLANE_WXYZ, position=tuple(sn.ANNOTATE_ORIGIN - np.array([0, 0.0012, 0])),
+        cast_shadow=False, receive_shadow=False)
+    page.suggest_sig = sig
+
+
+def labels(page: AnnotatePage, shown: list[dict]) -> None:
+    """A label at each box's top-left corner with its class, and at each suggestion's with
+    its class and score (the first MAX_LABELS); labels no longer needed are removed."""
+    ed, scene = page.editor, page.client.scene
+    want = [(b["x1"], b["y1"], b["class_name"]) for b in ed.boxes]
+    want += [(s["x1"], s["y1"], f"{s['class_name']} {s['score'] or 0:.2f}?") for s in shown]
+    want = want[:MAX_LABELS]
+    if [t for *_, t in want] == page.label_texts and page.label_pos == [
+            (u, v) for u, v, _ in want]:
+        return
+    for k, (u, v, text) in enumerate(want):
+        p = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, ed.width, ed.height, np.array([u]),
+                              np.array([v]))[0]
+        page.label_handles[k] = scene.add_label(
+            f"{sn.ANNOTATE_LABELS}/{k}", text, position=(float(p[0]), float(p[1]) - 0.006,
+                                                       float(p[2])),
+            anchor="bottom-left", font_screen_scale=0.8)
+    for k in [k for k in page.label_handles if k >= len(want)]:
+        page.label_handles.pop(k).remove()
+    page.label_texts, page.label_pos = [t for *_, t in want], [(u, v) for u, v, _ in want]
