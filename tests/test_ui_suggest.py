@@ -27,8 +27,9 @@ def _make_store(path):
 
     s = Store.open(path)
     for i in range(2):
-        s.images.add(np.full((480, 640, 3), GREY, np.uint8), split="train", source="synthetic",
-                     name=f"plain{i}.png")
+        img = np.full((480, 640, 3), GREY, np.uint8)
+        img[0, 0] = i  # two pictures, not one stored twice
+        s.images.add(img, split="train", source="synthetic", name=f"plain{i}.png")
     names = s.classes.names()
     model = s.models.add("detector", "baseline", "mobilenet_v3", names, None, name="m")
     s.models.activate(model)
@@ -36,7 +37,8 @@ def _make_store(path):
     s.detections.add(run, 1, [
         {"class_name": names[0], "x1": A[0], "y1": A[1], "x2": A[2], "y2": A[3], "score": 0.9},
         {"class_name": names[1], "x1": B[0], "y1": B[1], "x2": B[2], "y2": B[3], "score": 0.8},
-        {"class_name": names[1], "x1": 20, "y1": 20, "x2": 90, "y2": 90, "score": 0.1},
+        {"class_name": names[1], "x1": 420, "y1": 40, "x2": 500, "y2": 100,
+         "score": 0.1},
     ])
     s.runs.finish(run, {})
     s.close()
@@ -112,9 +114,9 @@ def test_suggest_accept_and_reject(ui, tab):
     wait_until(lambda: _tinted(ui, page, cid, *_centre(A), _colour(store, names[0])),
                what="suggestion A drawn translucent")
     assert _tinted(ui, page, cid, *_centre(B), _colour(store, names[1]))
-    assert _plain(ui, page, cid, 55, 55)  # the 0.1 one is under the threshold
-    # the dashed outline: along A's top edge some pixels are coloured and some are not
-    row = [np.abs(_patch(ui, page, cid, u, A[1]) - GREY).max() for u in range(170, 280, 3)]
+    assert _plain(ui, page, cid, 460, 70)  # the 0.1 one is under the threshold
+    # the dashed outline: along A's bottom edge some pixels are coloured and some are not
+    row = [np.abs(_patch(ui, page, cid, u, A[3]) - GREY).max() for u in range(170, 280, 3)]
     assert max(row) > 40 and min(row) < 30, row
     assert store.core.scalar("SELECT COUNT(*) FROM boxes") == 0
     # accept A: Select, click it, Enter
