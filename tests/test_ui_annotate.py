@@ -241,6 +241,27 @@ def test_hotkeys_move_through_images_pick_a_class_and_undo(ui, tab):
     wait_until(lambda: len(store.boxes.of_image(2)) == n + 1, what="Ctrl+Y redid it")
 
 
+def test_a_class_change_keeps_the_box_selected_and_its_label_follows(ui, tab):
+    """The box carries its class on the picture; the tool in use is named; a class picked for
+    the selected box changes it and keeps it selected (the box list must not drop it)."""
+    page, cid, cs = tab
+    store = ui.ui.state.store
+    ann = cs.pages.annotate
+    ann.show_image(2)
+    wait_until(lambda: ann.editor.image_id == 2, what="image 2")
+    names = store.classes.names()
+    box = store.boxes.of_image(2)[0]
+    ann.select(box["id"])
+    wait_until(lambda: page.get_by_text("Tool: ").count() >= 1, what="the tool is named")
+    other = next(n for n in names if n != box["class_name"])
+    ann.gui.box_class.value = other
+    wait_until(lambda: store.boxes.get(box["id"])["class_name"] == other, what="class changed")
+    page.wait_for_timeout(800)
+    assert ann.editor.selected == box["id"] and ann.gui.box_list.value.startswith(str(box["id"]))
+    wait_until(lambda: page.get_by_text(other, exact=True).count() >= 1,
+               what="the label on the picture shows it")
+
+
 def _patch(ui, page, cid, u, v):
     """Mean RGB of the page's pixels around image pixel (u, v), as the browser drew them."""
     import io
