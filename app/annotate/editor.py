@@ -3,7 +3,9 @@
 An `Editor` holds one annotator's view of one image: its boxes as the store last gave them,
 the selection, a pending two-click corner or a drag (new box, corner resize, whole-box move,
 mask vertex), the undo/redo stacks, the tool and mode, the class for new boxes, the image's
-stixels, and the mask tool's draft polygon and proposal (app/annotate/masking.py).
+stixels (app/annotate/stixels.py), the mask tool's draft polygon and proposal
+(app/annotate/masking.py), and the model's suggestions to accept or reject
+(app/annotate/suggest.py).
 Every edit goes to the store at once with the version the editor last saw; a stale version
 (another browser, a job or the CLI changed the box first) is a conflict: the editor takes the
 store's newest boxes and says so in the `Update` it returns. Each call returns an `Update`
@@ -36,13 +38,13 @@ from app.annotate.edits import (
     Update,
     drag_geometry,
     load_boxes,
-    load_stixels,
     row_id,
     shift_signature,
     snapshot,
 )
 from app.annotate.masking import MaskEditing
 from app.annotate.polygon import refit, rings_of
+from app.annotate.stixels import StixelEditing
 from app.annotate.suggest import SuggestEditing
 from labeling.errors import NotFound, ValidationError, VersionConflict
 from labeling.masks import CLEAR as CLEAR_MASK
@@ -70,7 +72,7 @@ def _resyncs_on_conflict(fn: Callable[..., Update]) -> Callable[..., Update]:
     return wrapper
 
 
-class Editor(MaskEditing, SuggestEditing):
+class Editor(MaskEditing, SuggestEditing, StixelEditing):
     """One annotator's editing state for one image at a time (see the module docstring).
 
     `author` is a name or a function giving it (the page's annotator can change after the
@@ -112,10 +114,6 @@ class Editor(MaskEditing, SuggestEditing):
     @property
     def author(self) -> str:
         return self._author() if callable(self._author) else self._author
-
-    @property
-    def stripes(self) -> int:
-        return (self.width + STRIPE - 1) // STRIPE if self.width else 0
 
     def selected_box(self) -> dict | None:
         return next((b for b in self.boxes if b["id"] == self.selected), None)
@@ -500,36 +498,3 @@ class Editor(MaskEditing, SuggestEditing):
                 self.boxes = sorted([*self.boxes, new], key=lambda b: b["id"])
             self.box_sig = shift_signature(self.box_sig, cur, new)
             return new
-
-    # ---- stixels ----------------------------------------------------------------------
-    def _load_stixels(self) -> None:
-        n = self.stripes
-        self.stixels, self.stixel_versions = load_stixels(self.store, self.image_id, n)
-        self.model_stixels = [None] * n
-        active = self.store.models.active("stixels")
-        if active:
-            rows, _ = load_stixels(self.store, self.image_id, n, source=f"model:{active['id']}")
-            if any(r is not None for r in rows):
-                self.model_stixels = rows
-
-    def set_stixel(self, stripe: int, row: int | None) -> Update:
-        """One stripe's obstacle row (None: free), saved with the version this editor saw
-        (0 = not labelled yet); a stale one is a conflict and the stixels are read again."""
-        with self.lock:
-            if self.image_id is None or not 0 <= stripe < self.stripes:
-                return NOTHING
-            if len(self.stixels) != self.stripes:
-                self._load_stixels()
-            if row is not None:
-                row = int(min(max(row, 0), self.height - 1))
-            seen = self.stixel_versions.get(stripe, 0)
-            try:
-                version = self.store.stixels.set_stripe(self.image_id, stripe, row,
-                                                expected_version=seen, author=self.author,
-                                                stripe_width=STRIPE)
-            except VersionConflict as e:
-                self._load_stixels()
-                return Update(Dirty.STIXELS, conflict=str(e))
-            self.stixel_versions[stripe] = version
-            self.stixels[stripe] = row
-            return Update(Dirty.STIXELS)
