@@ -153,3 +153,21 @@ def test_suggest_accept_and_reject(ui, tab):
     assert cs.annotate.visible_suggestions() == []
     assert _plain(ui, page, cid, *_centre(B))
     assert len(store.boxes.of_image(1)) == 1
+
+
+def test_order_most_useful_steps_by_the_ranking(ui, tab):
+    """Order "most useful": N goes to the most useful image not yet seen here; with every
+    image seen, a notice and no move."""
+    page, cid, cs = tab
+    ann = cs.pages.annotate
+    ann.show_image(1)
+    wait_until(lambda: cs.annotate.image_id == 1, what="image 1")
+    ann.gui.order.value = "most useful"
+    ann.editor.visited.discard(2)
+    _press(page, "n")
+    wait_until(lambda: cs.annotate.image_id == 2, what="N: the most useful unseen image")
+    _press(page, "n")
+    page.wait_for_timeout(800)
+    assert cs.annotate.image_id == 2
+    assert page.get_by_text("No more images").count() >= 1
+    ann.gui.order.value = "file"
