@@ -258,8 +258,24 @@ def test_a_class_change_keeps_the_box_selected_and_its_label_follows(ui, tab):
     wait_until(lambda: store.boxes.get(box["id"])["class_name"] == other, what="class changed")
     page.wait_for_timeout(800)
     assert ann.editor.selected == box["id"] and ann.gui.box_list.value.startswith(str(box["id"]))
-    wait_until(lambda: page.get_by_text(other, exact=True).count() >= 1,
-               what="the label on the picture shows it")
+    assert other in ann.label_texts
+    page.get_by_role("button", name="Show image").click()
+    page.wait_for_timeout(800)
+    wait_until(lambda: _label_drawn(ui, page, cid, box["x1"], box["y1"]),
+               what="a label drawn at the box's top-left corner")
+
+
+def _label_drawn(ui, page, cid, u, v):
+    """A light label just above image pixel (u, v), the box's top-left corner (the labels are
+    drawn in the canvas, not as page text)."""
+    import io
+
+    from PIL import Image
+
+    x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, u, v))
+    png = page.screenshot(clip={"x": x + 4, "y": y - 9, "width": 20, "height": 5})
+    # a white label with dark text: ~165 here; the picture's noise there: ~127
+    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean() > 148
 
 
 def _patch(ui, page, cid, u, v):
