@@ -231,7 +231,11 @@ class Boxes(TableBase):
 
     def for_images(self, image_ids: Sequence[int], source: str | None = None
                          ) -> dict[int, list[dict]]:
-        """Boxes of many images at once (training loaders, exports): {image_id: [box, ...]}."""
+        """Boxes of many images at once (training loaders, exports): {image_id: [box, ...]}.
+
+        source: None (all), "model" (any model's), "labelled" (what a labelled dataset means:
+        human boxes plus model suggestions an operator accepted or corrected in Annotate or
+        Review), or one exact source ("human", "model:3")."""
         out: dict[int, list[dict]] = {int(i): [] for i in image_ids}
         ids = list(out)
         for k in range(0, len(ids), _CHUNK):
@@ -240,6 +244,9 @@ class Boxes(TableBase):
             params: list[Any] = list(chunk)
             if source == "model":
                 sql += " AND b.source LIKE 'model:%'"
+            elif source == "labelled":
+                sql += (" AND (b.source = 'human' OR (b.source LIKE 'model:%'"
+                        " AND b.review IN ('accepted', 'corrected')))")
             elif source is not None:
                 sql += " AND b.source = ?"
                 params.append(source)

@@ -125,15 +125,15 @@ class RecordsIO(ImportWriter):
     def export_records(self, split: str | None = None, *, human_only: bool = True
                        ) -> DatasetRecords:
         """The dataset (or one split) as records whose files point into the media folder.
-        human_only: export only human boxes (what a labelled dataset means); False adds
-        model boxes (with their source and score)."""
+        human_only: export only labelled boxes (human ones and model suggestions an operator
+        accepted or corrected); False adds every model box (with its source and score)."""
         with gc_paused():  # one record per image and box (labeling/bulk.py)
             return self._export_records(split, human_only)
 
     def _export_records(self, split: str | None, human_only: bool) -> DatasetRecords:
         images = self._images.find(split=split)
         boxes = self._boxes.for_images([i["id"] for i in images],
-                                      source="human" if human_only else None)
+                                      source="labelled" if human_only else None)
         stix: dict[int, list[int | None]] = {}
         for r in self._core.rows("SELECT image_id, stripe, row FROM stixels WHERE source = 'human' "
                             "ORDER BY image_id, stripe"):

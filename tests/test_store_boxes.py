@@ -183,3 +183,21 @@ def test_concurrent_threads_share_one_store(store: Store) -> None:
         list(ex.map(work, range(200)))
     assert len(store.boxes.of_image(i)) == 200
     assert {b["version"] for b in store.boxes.of_image(i)} == {2}
+
+
+def test_accepted_suggestions_are_labels_for_training_and_export(store: Store) -> None:
+    """A model box an operator accepted or corrected (Annotate's Suggest, Review) is a label:
+    the training loader and the export keep it; unreviewed or rejected model boxes are not."""
+    iid = _img(store)
+    human = store.boxes.add(iid, "person", 1, 1, 10, 10)
+    kept = {human}
+    for review in ("accepted", "corrected", "unreviewed", "rejected"):
+        bid = store.boxes.add(iid, "person", 20, 20, 30, 30, source="model:1", score=0.8,
+                              review=review)
+        if review in ("accepted", "corrected"):
+            kept.add(bid)
+    assert {b["id"] for b in store.boxes.for_images([iid], source="labelled")[iid]} == kept
+    recs = store.export_records()
+    assert len(recs.images[0].boxes) == 3
+    assert sorted(b.source for b in recs.images[0].boxes) == ["human", "model:1", "model:1"]
+    assert len(store.export_records(human_only=False).images[0].boxes) == 5

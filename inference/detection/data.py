@@ -162,13 +162,14 @@ class StoreDetections(DetectionSamples):
         split: str,
         *,
         classes: Sequence[str] | None = None,
-        source: str = "human",
+        source: str = "labelled",
         augment: Augment | None = None,
         seed: int = 0,
         limit: int | None = None,
         masks: bool = False,
     ) -> None:
-        """``masks``: targets carry the boxes' masks ("mask" of the store's box dicts)."""
+        """``source``: which boxes are truth (labeling Boxes.for_images: "labelled" = human boxes
+        and accepted suggestions). ``masks``: targets carry the boxes' masks."""
         names = list(classes) if classes is not None else store_class_names(store)
         index = {n: i + 1 for i, n in enumerate(names)}
         rows = store.images.find(split=split, limit=limit)
