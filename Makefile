@@ -40,7 +40,7 @@ test: $(STAMP) browser
 # (a plain test run writes them to a temporary folder).
 screenshots: $(STAMP) browser
 	HAZARDNAV_SCREENSHOTS=docs/screenshots $(BIN)/python -m pytest tests/test_ui_annotate.py \
-		tests/test_ui_jobs.py tests/test_ui_livemap.py
+		tests/test_ui_jobs.py tests/test_ui_livemap.py tests/test_ui_suggest.py tests/test_ui_polygon.py
 
 demo: $(STAMP)
 	$(BIN)/hazardnav --db demo/hazardnav.db demo

@@ -13,7 +13,14 @@ import pytest
 from app.ui import scene as sn
 from app.ui.annotate_draw import MASK_ALPHA
 from app.ui.render import hex_to_rgb
-from tests.browser import RunningUI, _camera_ready, open_browser, screen_point, wait_until
+from tests.browser import (
+    RunningUI,
+    _camera_ready,
+    open_browser,
+    screen_point,
+    screenshot,
+    wait_until,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -130,6 +137,7 @@ def test_clicked_polygon_is_stored_and_drawn_in_its_class_colour(ui, tab):
     colour = _colour(store, box["class_name"])
     wait_until(lambda: _tinted(ui, page, cid, 265, 215, colour), what="mask drawn translucent")
     assert _plain(ui, page, cid, 450, 400)  # outside stays the picture
+    screenshot(page, "annotate_polygon")
 
 
 def test_drag_insert_delete_and_undo_a_vertex(ui, tab):

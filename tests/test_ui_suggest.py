@@ -13,7 +13,7 @@ import pytest
 from app.ui import scene as sn
 from app.ui.annotate_draw import SUGGEST_ALPHA
 from app.ui.render import hex_to_rgb
-from tests.browser import RunningUI, open_browser, screen_point, wait_until
+from tests.browser import RunningUI, open_browser, screen_point, screenshot, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -118,6 +118,7 @@ def test_suggest_accept_and_reject(ui, tab):
     # the dashed outline: along A's bottom edge some pixels are coloured and some are not
     row = [np.abs(_patch(ui, page, cid, u, A[3]) - GREY).max() for u in range(170, 280, 3)]
     assert max(row) > 40 and min(row) < 30, row
+    screenshot(page, "annotate_suggest")
     assert store.core.scalar("SELECT COUNT(*) FROM boxes") == 0
     # accept A: Select, click it, Enter
     page.get_by_role("button", name="Select").click()
