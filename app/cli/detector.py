@@ -305,6 +305,9 @@ def register(cli: click.Group) -> None:
                   show_default=True, help="import voc --map entries.")
     @click.option("--train-arg", "train_args", multiple=True,
                   help="Extra `train` option for every arm (repeatable), e.g. --train-arg=--lr=0.01.")
+    @click.option("--masks", is_flag=True,
+                  help="Train a mask head on the photos' polygons (train --masks) and report "
+                       "mask AP beside box AP.")
     @click.option("--score-model", "score", multiple=True,
                   type=click.Path(exists=True, dir_okay=False, path_type=Path),
                   help="Also score this checkpoint on the test split, without training "
@@ -316,7 +319,7 @@ def register(cli: click.Group) -> None:
                   help="Also write the results as JSON here.")
     @pass_ctx
     def experiment_real_detector(ctx: CliContext, data_dir, budget_minutes, arms, class_map,
-                                 train_args, score, work, threads, out) -> None:
+                                 train_args, masks, score, work, threads, out) -> None:
         """Real photos, plain CLI: fresh store, import, train with a budget, test mAP, for a
         pretrained and a random-init backbone side by side."""
         from app.experiments.real_detector import format_table, run_real_detector, summary_line
@@ -335,7 +338,8 @@ def register(cli: click.Group) -> None:
         result = run_real_detector(
             work, data_dir, budget_minutes=budget_minutes,
             arms=[a.strip() for a in arms.split(",") if a.strip()], class_map=class_map,
-            extra_args=list(train_args), threads=threads, score=list(score), echo=click.echo)
+            extra_args=[*train_args, *(["--masks"] if masks else [])], threads=threads,
+            score=list(score), echo=click.echo)
         if out:
             out.write_text(json.dumps(result, indent=1))
         click.echo(format_table(result))

@@ -88,6 +88,7 @@ def run_arm(work: Path, arm: str, data: Path, budget_minutes: float, *,
         "images_per_s": metrics["images_per_s"], "steps": met.get("iterations"),
         "train_s": met.get("train_s"), "step_s_per_image": met.get("step_s_per_image"),
         "val_map50": met.get("val_map50"), "wall_s": wall,
+        "mask_map50": metrics.get("mask_map50"), "mask_map": metrics.get("mask_map"),
         "load_before": load_before, "load_after": load_after,
         "anchor_fit": met.get("anchor_fit"), "command": "hazardnav " + " ".join(args),
     }
@@ -109,6 +110,7 @@ def score_model(work: Path, data: Path, model: Path, class_map: Sequence[str],
     finally:
         store.close()
     return {"arm": f"scored:{Path(model).name}", "map50": m["map50"], "map": m["map"],
+            "mask_map50": m.get("mask_map50"), "mask_map": m.get("mask_map"),
             "precision": m["precision"], "recall": m["recall"], "mean_iou": m["mean_iou"],
             "images_per_s": m["images_per_s"]}
 
@@ -155,11 +157,16 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"{r['arm']:<26}{f(r['map50']):>7}{f(r['map']):>7}{f(r['precision']):>7}"
                      f"{f(r['recall']):>7}{f(r['mean_iou']):>7}{f(r['images_per_s'], '.2f'):>7}"
                      f"{f(r.get('steps'), 'd'):>7}{f(ms * 1000 if ms else None, '.0f'):>8}{load}")
+    masked = [r for r in result["rows"] if r.get("mask_map50") is not None]
+    if masked:
+        lines.append("mask AP (COCOeval segm) on the test split's polygons:")
+        lines += [f"{r['arm']:<26}{f(r['mask_map50']):>7}{f(r['mask_map']):>7}" for r in masked]
     return "\n".join(lines)
 
 
 def summary_line(result: dict[str, Any]) -> str:
     """The last line: one JSON object (arm -> headline numbers)."""
-    keep = ("map50", "map", "precision", "recall", "images_per_s", "steps", "step_s_per_image")
+    keep = ("map50", "map", "precision", "recall", "images_per_s", "steps", "step_s_per_image",
+            "mask_map50", "mask_map")
     return json.dumps({"experiment": "real-detector", "budget_minutes": result["budget_minutes"],
-                       **{r["arm"]: {k: r.get(k) for k in keep} for r in result["rows"]}})
+                       **{r["arm"]: {k: r.get(k) for k in keep if k in r} for r in result["rows"]}})
