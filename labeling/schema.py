@@ -232,9 +232,25 @@ def _v2_masks(db: sqlite_utils.Database) -> None:
     db.table("detections").add_column("mask", str)
 
 
+def _v3_operators(db: sqlite_utils.Database) -> None:
+    """Several operators: `box_history`, one row per box add / update / delete (who, when, the
+    box before and after as JSON; written by store_boxes.py in the edit's own transaction;
+    no foreign keys, so a deleted box or image keeps its history), and `claims`, which
+    operator has taken which image (one operator per image)."""
+    db.table("box_history").create(
+        {"id": int, "box_id": int, "image_id": int, "author": str, "at": str,
+         "action": str, "before": str, "after": str},
+        pk="id", not_null={"image_id", "at", "action"})
+    db.table("box_history").create_index(["image_id", "id"], index_name="idx_history_image")
+    db.conn.execute(  # raw SQL: sqlite-utils cannot say ON DELETE CASCADE
+        "CREATE TABLE claims (image_id INTEGER PRIMARY KEY REFERENCES images(id) "
+        "ON DELETE CASCADE, operator TEXT NOT NULL, at TEXT NOT NULL)")
+    db.conn.execute("CREATE INDEX idx_claims_operator ON claims(operator, image_id)")
+
+
 # Ordered forward migrations: MIGRATIONS[i] brings a file from version i to version i + 1.
 Migration = Callable[[sqlite_utils.Database], None]
-MIGRATIONS: tuple[Migration, ...] = (_v1, _v2_masks)
+MIGRATIONS: tuple[Migration, ...] = (_v1, _v2_masks, _v3_operators)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

@@ -11,11 +11,20 @@ checked against the image's size; a box given a mask without coordinates gets th
 extent as its box (add, and update when the mask changes and no coordinate does);
 `update(..., mask=CLEAR)` removes it. A mask change bumps the version like any edit, so
 `signature` sees it.
+
+History: every add / update / delete / set_review writes one `box_history` row (who, when as
+ISO UTC time, the box before and after as JSON) inside the edit's own transaction, so an edit
+and its history row commit or roll back together; `history(image_id)` reads them back. The
+author of a row is the edit's `author` (update's `author` change, or delete's / set_review's
+`author` argument), else the box's stored author. Bulk inserts (add_rows, insert_tuples, hence
+imports) write no history: the import itself is the record of where those boxes came from.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
 from typing import Any
 
 from labeling.errors import NotFound, ValidationError, VersionConflict
@@ -52,6 +61,14 @@ def _parsed(rows: list[dict]) -> list[dict]:
         m = r["mask"]
         r["mask"] = loads_mask(m) if m else None
     return rows
+
+
+def _iso_now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def _box_json(box: dict | None) -> str | None:
+    return None if box is None else json.dumps(box, sort_keys=True, default=str)
 
 
 class Boxes(TableBase):
@@ -200,13 +217,15 @@ class Boxes(TableBase):
             frac = _check_fraction(occlusion_fraction, where)
             sc = _check_score(score, where)
             now = _now()
-            return int(self._core.execute(
+            box_id = int(self._core.execute(
                 "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
                 "occlusion, occlusion_fraction, review, author, created, updated, version, "
                 "mask) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1,?)",
                 (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now,
                  dumps_mask(m)),
             ).lastrowid or 0)
+            self._log("add", None, self.get(box_id), author)
+            return box_id
 
     def of_image(self, image_id: int, source: str | None = None) -> list[dict]:
         """Boxes of an image in id order, with class_name and version. source: 'human',
@@ -320,22 +339,64 @@ class Boxes(TableBase):
             ).rowcount
             if n != 1:  # cannot happen under BEGIN IMMEDIATE; refuse rather than guess
                 raise VersionConflict(f"box {box_id} changed while it was being updated")
-            return self.get(box_id)
+            after = self.get(box_id)
+            self._log("update", cur, after, changes.get("author"))
+            return after
 
-    def delete(self, box_id: int, expected_version: int) -> None:
-        """Delete if still at expected_version, else VersionConflict."""
+    def delete(self, box_id: int, expected_version: int, author: str | None = None) -> None:
+        """Delete if still at expected_version, else VersionConflict. `author`: who deletes
+        it, for the history (default: the box's stored author)."""
         with self._core.atomic():
-            self._check_version(box_id, expected_version)
+            cur = self._check_version(box_id, expected_version)
             self._core.execute("DELETE FROM boxes WHERE id = ? AND version = ?",
                        (box_id, expected_version))
+            self._log("delete", cur, None, author)
 
-    def set_review(self, box_ids: Iterable[int], review: str) -> int:
+    def set_review(self, box_ids: Iterable[int], review: str, author: str | None = None) -> int:
         """Set the review state of many boxes at once (bulk accept/reject in the Review tab);
-        bumps versions. Returns how many changed."""
+        bumps versions. Returns how many changed. `author`: who, for the history."""
         _check_choice(review, REVIEW_STATES, "review state")
         now = _now()
+        ids = [int(b) for b in box_ids]
         with self._core.atomic():
-            return self._core.executemany(
+            before = {b["id"]: b for k in range(0, len(ids), _CHUNK) for b in _parsed(
+                self._core.rows(_BOX_SELECT + " WHERE b.id IN "
+                                f"({','.join('?' * len(ids[k:k + _CHUNK]))})",
+                                ids[k:k + _CHUNK]))}
+            n = self._core.executemany(
                 "UPDATE boxes SET review = ?, updated = ?, version = version + 1 WHERE id = ?",
-                [(review, now, int(b)) for b in box_ids],
+                [(review, now, b) for b in ids],
             ).rowcount
+            for b in dict.fromkeys(ids):
+                if b in before:
+                    self._log("update", before[b], self.get(b), author)
+            return n
+
+    # ------------------------------------------------------------------ history
+    def _log(self, action: str, before: dict | None, after: dict | None,
+             author: str | None) -> None:
+        """One box_history row; the caller holds the edit's transaction."""
+        box = after if after is not None else before
+        assert box is not None
+        self._core.execute(
+            "INSERT INTO box_history (box_id, image_id, author, at, action, before, after) "
+            "VALUES (?,?,?,?,?,?,?)",
+            (box["id"], box["image_id"], author or box.get("author"), _iso_now(), action,
+             _box_json(before), _box_json(after)))
+
+    def history(self, image_id: int | None = None) -> list[dict]:
+        """The edit history of one image's boxes (all images when None), oldest first: dicts
+        id, box_id, image_id, image_name (None once the image is gone), author, at (ISO UTC),
+        action ('add' | 'update' | 'delete'), before / after (the box as a dict, or None)."""
+        sql = ("SELECT h.id, h.box_id, h.image_id, i.name AS image_name, h.author, h.at, "
+               "h.action, h.before, h.after FROM box_history h "
+               "LEFT JOIN images i ON i.id = h.image_id")
+        params: list[Any] = []
+        if image_id is not None:
+            sql += " WHERE h.image_id = ?"
+            params.append(int(image_id))
+        rows = self._core.rows(sql + " ORDER BY h.id", params)
+        for r in rows:
+            for k in ("before", "after"):
+                r[k] = json.loads(r[k]) if r[k] else None
+        return rows

@@ -4,12 +4,15 @@ Images are content-addressed (sha256 of the RGB bytes), so adding the same bytes
 the existing id. The filtered reads (find / ids / count / next / prev) share one filter set:
 split, class_name, unlabeled, needs_review, source; the class filter asks `store.classes`.
 next / prev step in id order, or (order="useful") by labeling/ranking.py's usefulness score.
+Claims (the `claims` table): an operator takes a batch of images (`claim`, `claim_next`), one
+operator per image, until `release`; `claimed_by` says who holds one.
 """
 
 from __future__ import annotations
 
 import sqlite3
 from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -434,3 +437,40 @@ class Images(TableBase):
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", tuples)
         except sqlite3.IntegrityError as e:
             raise ValidationError(f"cannot insert images: {e}") from None
+
+    # ------------------------------------------------------------------ claims
+    def claim(self, image_ids: Iterable[int], operator: str) -> list[int]:
+        """Claim images for `operator` (one transaction): returns those now held by them,
+        the ones another operator holds are left alone (claims are exclusive)."""
+        if not operator:
+            raise ValidationError("a claim needs an operator name")
+        ids = list(dict.fromkeys(int(i) for i in image_ids))
+        at = datetime.now(UTC).isoformat(timespec="milliseconds")
+        with self._core.atomic():
+            self._core.executemany(
+                "INSERT OR IGNORE INTO claims (image_id, operator, at) "
+                "SELECT id, ?, ? FROM images WHERE id = ?",
+                [(operator, at, i) for i in ids])
+            held = set(self._core.column("SELECT image_id FROM claims WHERE operator = ?",
+                                         (operator,)))
+        return [i for i in ids if i in held]
+
+    def claim_next(self, operator: str, n: int = 20) -> list[int]:
+        """Claim the first `n` images (id order) nobody has claimed; returns their ids."""
+        with self._core.atomic():
+            ids = self._core.column(
+                "SELECT id FROM images WHERE id NOT IN (SELECT image_id FROM claims) "
+                "ORDER BY id LIMIT ?", (int(n),))
+            return self.claim(ids, operator)
+
+    def release(self, image_ids: Iterable[int], operator: str) -> int:
+        """Give back `operator`'s claims on these images; returns how many went."""
+        with self._core.atomic():
+            return self._core.executemany(
+                "DELETE FROM claims WHERE image_id = ? AND operator = ?",
+                [(int(i), operator) for i in image_ids]).rowcount
+
+    def claimed_by(self, image_id: int) -> str | None:
+        """The operator holding a claim on this image, or None."""
+        v = self._core.scalar("SELECT operator FROM claims WHERE image_id = ?", (int(image_id),))
+        return None if v is None else str(v)
