@@ -87,3 +87,27 @@ def test_claims_are_exclusive_between_operators(tmp_path) -> None:
         assert b.images.claim_next("bob", 1) == [ids[0]]
         a.images.delete(ids[0])
         assert b.images.claimed_by(ids[0]) is None
+
+
+def test_export_with_history_writes_history_json(tmp_path, capsys) -> None:
+    import json
+
+    from app.cli.main import main
+
+    db = tmp_path / "h.db"
+    with Store.open(db) as store:
+        im = _image(store, 3)
+        b = store.boxes.add(im, "person", 1, 2, 30, 40, author="ann")
+        store.boxes.update(b, 1, class_name="staircase", author="bob")
+    out = tmp_path / "out"
+    assert main(["--db", str(db), "export", "coco", str(out), "--with-history"]) == 0
+    rows = json.loads((out / "history.json").read_text())
+    assert [(r["action"], r["author"], r["image_name"]) for r in rows] == [
+        ("add", "ann", "im3.png"), ("update", "bob", "im3.png")]
+    assert rows[1]["before"]["class_name"] == "person"
+    assert rows[1]["after"]["class_name"] == "staircase"
+    assert main(["--db", str(db), "export", "coco", str(tmp_path / "plain")]) == 0
+    assert not (tmp_path / "plain" / "history.json").exists()
+    assert main(["--db", str(db), "export", "coco", str(tmp_path / "v"), "--split", "val",
+                 "--with-history"]) == 0
+    assert json.loads((tmp_path / "v" / "history.json").read_text()) == []

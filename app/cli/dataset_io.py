@@ -109,6 +109,19 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
             click.echo(f"  {entry['error']}")
 
 
+def _write_history(store, path: Path, split: str | None) -> None:
+    """The box edit history (of the split's images when given) as a JSON list of rows."""
+    import json
+
+    rows = store.boxes.history()
+    if split is not None:
+        keep = set(store.images.ids(split=split))
+        rows = [r for r in rows if r["image_id"] in keep]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rows, indent=1, default=str))
+    click.echo(f"wrote {len(rows)} history rows to {path}")
+
+
 def _print_warnings(lines: list[str], most: int = 10) -> None:
     """What the reader left out or changed, one line each (the first `most`, then a count)."""
     for line in lines[:most]:
@@ -250,9 +263,12 @@ def register(cli: click.Group) -> None:
     @click.option("--segments/--no-segments", default=None,
                   help="yolo: write Ultralytics segment lines (polygons) for every box, or "
                        "plain boxes (default: segments when any box has a mask).")
+    @click.option("--with-history", is_flag=True,
+                  help="Also write OUT_DIR/history.json: every box edit (who, when, action, "
+                       "the box before and after), with its image's name.")
     @pass_ctx
     def export_cmd(ctx, fmt: str, out_dir: Path, split: str | None, with_model_boxes: bool,
-                   segments: bool | None) -> None:
+                   segments: bool | None, with_history: bool) -> None:
         """Write the store's images and boxes (and their masks, where FORMAT holds them) as
         FORMAT into OUT_DIR.
 
@@ -270,6 +286,8 @@ def register(cli: click.Group) -> None:
 
                 write_dataset(fmt, records, out_dir, progress=progress,
                               segments=segments if fmt == "yolo" else None)
+            if with_history:
+                _write_history(store, out_dir / "history.json", split)
         finally:
             store.close()
         n_boxes = sum(len(i.boxes) for i in records.images)
