@@ -37,6 +37,7 @@ import viser
 
 from app.annotate.editor import MODES, TOOLS, Dirty, Editor, Update
 from app.ui import annotate_draw as draw
+from app.ui import annotate_history
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
 from app.ui.render import hex_to_rgb
@@ -122,6 +123,7 @@ class AnnotatePage:
     label_handles: dict[int, Any] = field(default_factory=dict)  # class labels on the picture
     label_texts: list[str] = field(default_factory=list)
     label_pos: list[tuple[float, float]] = field(default_factory=list)
+    history_md: Any = None  # the "History & claims" folder's text (app/ui/annotate_history.py)
 
     @property
     def lock(self) -> Any:
@@ -147,6 +149,8 @@ class AnnotatePage:
                         draw.polygon(self)  # the mask tool's (draw.boxes drew it otherwise)
                 if up.dirty & Dirty.STIXELS:
                     draw.stixels(self)
+            if up.dirty & (Dirty.IMAGE | Dirty.BOXES):
+                annotate_history.refresh(self)
         if up.conflict:
             notify(self.client, "Conflict: someone else changed this first",
                    f"{up.conflict} Reloaded.", "orange")
@@ -360,6 +364,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         accept = gui.add_button_group("Accept", ("Accept", "Accept all"))
         reject = gui.add_button_group("Reject", ("Reject", "Reject all"))
         suggest_info = gui.add_markdown("")
+    page.history_md = annotate_history.build(page)
     g = page.gui = AnnotateHandles(
         info=info, split=split, class_filter=class_filter, unlabeled=unlabeled,
         needs_review=needs_review, nav=nav, image_id=image_id, matching=matching, mode=mode,
