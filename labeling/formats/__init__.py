@@ -25,7 +25,7 @@ from labeling.formats.common import printable
 from labeling.records import DatasetRecords
 
 READ_FORMATS = ("coco", "yolo", "voc", "labelme", "rgbd", "cvat")
-WRITE_FORMATS = ("coco", "yolo", "voc", "labelme")
+WRITE_FORMATS = ("coco", "yolo", "voc", "labelme", "cvat")
 ZIP_FORMATS = ("coco", "yolo", "voc", "labelme", "cvat")
 
 
@@ -184,7 +184,7 @@ def rename_classes(records: DatasetRecords, mapping: dict[str, str]) -> None:
 def write_dataset(fmt: str, records: DatasetRecords, out_dir: Path, *,
                   progress: Callable[[float], None] | None = None,
                   segments: bool | None = None) -> None:
-    """Write records to `out_dir` in format `fmt` (coco, yolo, voc, labelme). `segments`
+    """Write records to `out_dir` in format `fmt` (coco, yolo, voc, labelme, cvat). `segments`
     (yolo only): polygon lines instead of boxes; None writes them when any box has a mask
     (labeling/formats/yolo.py)."""
     if segments is not None and fmt != "yolo":
@@ -198,6 +198,8 @@ def write_dataset(fmt: str, records: DatasetRecords, out_dir: Path, *,
         from labeling.formats.voc import write_voc as f
     elif fmt == "labelme":
         from labeling.formats.labelme import write_labelme as f
+    elif fmt == "cvat":
+        from labeling.formats.cvat import write_cvat as f
     else:
         raise ImportFormatError(fmt, None, f"cannot export this format (known: {', '.join(WRITE_FORMATS)})")
     out_dir = Path(out_dir)

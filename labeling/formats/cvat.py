@@ -1,34 +1,51 @@
-"""CVAT "for images" XML (1.1) -> records (reading only: a bonus format CVAT users export).
+"""CVAT "for images" XML (1.1) <-> records: a bonus format CVAT users export and import.
 
-Takes the XML file, or a folder holding one or more (`annotations.xml`, `<subset>.xml`). Classes
-come from `<meta>...<labels>`; `<box>` becomes a box (a `rotation` gives its axis-aligned
-bounding box), `<polygon>` its bounding box and its outline as the box's mask (one polygon per
-instance: CVAT's `group_id` is not read); `<points>`, `<polyline>` and shapes without a label
-are skipped. The split is the image's `subset` attribute (Train/Validation/Test), else the file
-name (`train.xml`), else train. Images are looked up in `images/<subset>/`, `images/`, or beside.
-`occluded="1"` becomes occlusion "high", "0" becomes "low".
+Reading takes the XML file, or a folder holding one or more (`annotations.xml`, `<subset>.xml`).
+Classes come from `<meta>...<labels>`; `<box>` becomes a box (a `rotation` gives its
+axis-aligned bounding box), `<polygon>` its bounding box and its outline as the box's mask;
+polygons sharing a label and a non-zero `group_id` on one image are ONE instance (a mask of
+several rings, its box their extent), as CVAT groups the parts of an object. `<points>`,
+`<polyline>` and shapes without a label are skipped. The split is the image's `subset`
+attribute (Train/Validation/Test), else the file name (`train.xml`), else train. Images are
+looked up in `images/<subset>/`, `images/`, or beside. The occlusion is the shape's
+`<attribute name="occlusion">` when it names one of our levels (the export writes it), else
+`occluded="1"` becomes "high" and "0" "low".
+
+Writing produces `annotations.xml` (version 1.1, `<meta><task>` with every class in `<labels>`,
+each with the `occlusion` attribute declared) and `images/<Subset>/<name>` (Train, Validation,
+Test, CVAT's own project layout). A box without a mask is a `<box>`; a box with a mask is one
+`<polygon>` per ring (rings traced from an RLE-only mask, exact to half a pixel), several rings
+sharing a `group_id`; its box is then the rings' extent when read back. Coordinates are written
+with 4 decimals. `occluded` is "1" for medium and high occlusion, "0" otherwise.
 """
 
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from labeling.errors import ImportFormatError
 from labeling.formats.common import (
     Progress,
+    all_classes,
     check_box,
     check_split,
     find_image,
+    fmt_num,
     occlusion_value,
     parse_number,
     report,
     split_alias,
     stated_size,
+    unique_names,
+    write_image,
 )
-from labeling.formats.mask_io import polygon_mask
+from labeling.formats.mask_io import export_rings, polygon_mask
 from labeling.formats.voc import parse_xml
-from labeling.records import DatasetRecords, ImageRecord
+from labeling.records import OCCLUSION_LEVELS, BoxRecord, DatasetRecords, ImageRecord
+
+_SUBSETS = {"train": "Train", "val": "Validation", "test": "Test"}
 
 
 def read_cvat(path: Path, images: Path | None = None, *, split: str | None = None,
@@ -68,43 +85,138 @@ def read_cvat(path: Path, images: Path | None = None, *, split: str | None = Non
                                parse_number(im.get("height"), f, f"{fld}.height"), f,
                                f"{fld}.width", f"{fld}.height")
             rec = ImageRecord(name=rel, width=w, height=h, file=file, split=sp)
-            for j, sh in enumerate(list(im)):
-                sfld = f"{fld}.{sh.tag}[{j}]"
-                label = (sh.get("label") or "").strip()
-                if sh.tag not in ("box", "polygon") or not label:
-                    continue
-                if sh.tag == "box":
-                    x1, y1, x2, y2 = (parse_number(sh.get(a), f, f"{sfld}.{a}")
-                                      for a in ("xtl", "ytl", "xbr", "ybr"))
-                    rot = parse_number(sh.get("rotation", "0"), f, f"{sfld}.rotation")
-                    if rot:
-                        cx, cy, hw, hh = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) / 2, (y2 - y1) / 2
-                        c, s = abs(math.cos(math.radians(rot))), abs(math.sin(math.radians(rot)))
-                        ex, ey = hw * c + hh * s, hw * s + hh * c
-                        x1, y1, x2, y2 = cx - ex, cy - ey, cx + ex, cy + ey
-                else:
-                    pts = []
-                    for p in (sh.get("points") or "").split(";"):
-                        xy = p.split(",")
-                        if len(xy) != 2:
-                            raise ImportFormatError(f, f"{sfld}.points", f"expected 'x,y;x,y;...', got {p[:30]!r}")
-                        pts.append((parse_number(xy[0], f, f"{sfld}.points"),
-                                    parse_number(xy[1], f, f"{sfld}.points")))
-                    if len(pts) < 3:
-                        raise ImportFormatError(f, f"{sfld}.points", "a polygon needs >= 3 points")
-                    x1, x2 = min(p[0] for p in pts), max(p[0] for p in pts)
-                    y1, y2 = min(p[1] for p in pts), max(p[1] for p in pts)
-                mask = None
-                if sh.tag == "polygon":
-                    mask = polygon_mask([[c for p in pts for c in p]], w, h, f, f"{sfld}.points")
-                occ = sh.get("occluded")
-                occ = "unknown" if occ is None else occlusion_value(occ, f, f"{sfld}.occluded",
-                                                                    {"1": "high", "0": "low"})
-                box = check_box(f, sfld, label, x1, y1, x2, y2, w, h, occlusion=occ)
-                box.mask = mask
-                rec.boxes.append(box)
-                if label not in out.classes:
-                    out.classes.append(label)
+            rec.boxes = _read_shapes(im, f, fld, w, h)
+            for box in rec.boxes:
+                if box.class_name not in out.classes:
+                    out.classes.append(box.class_name)
             out.images.append(rec)
         report(progress, (k + 1) / len(files))
     return out
+
+
+def _read_shapes(im: ET.Element, f: Path, fld: str, w: int, h: int) -> list[BoxRecord]:
+    """The image's boxes, in the order their first shape appears; polygons sharing
+    (label, group_id) joined into one instance."""
+    # key -> (field, label, occlusion, box xyxy or None, polygon rings)
+    parts: dict[tuple, tuple[str, str, str, tuple[float, ...] | None, list[list[float]]]] = {}
+    for j, sh in enumerate(list(im)):
+        sfld = f"{fld}.{sh.tag}[{j}]"
+        label = (sh.get("label") or "").strip()
+        if sh.tag not in ("box", "polygon") or not label:
+            continue
+        occ = _occlusion(sh, f, sfld)
+        if sh.tag == "box":
+            x1, y1, x2, y2 = (parse_number(sh.get(a), f, f"{sfld}.{a}")
+                              for a in ("xtl", "ytl", "xbr", "ybr"))
+            rot = parse_number(sh.get("rotation", "0"), f, f"{sfld}.rotation")
+            if rot:
+                cx, cy, hw, hh = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) / 2, (y2 - y1) / 2
+                c, s = abs(math.cos(math.radians(rot))), abs(math.sin(math.radians(rot)))
+                ex, ey = hw * c + hh * s, hw * s + hh * c
+                x1, y1, x2, y2 = cx - ex, cy - ey, cx + ex, cy + ey
+            parts[("shape", j)] = (sfld, label, occ, (x1, y1, x2, y2), [])
+            continue
+        ring = _points(sh.get("points") or "", f, f"{sfld}.points")
+        gid = (sh.get("group_id") or "").strip()
+        key = ("group", label, gid) if gid not in ("", "0") else ("shape", j)
+        if key in parts:
+            parts[key][4].append(ring)
+        else:
+            parts[key] = (sfld, label, occ, None, [ring])
+    boxes = []
+    for sfld, label, occ, xyxy, rings in parts.values():
+        mask = None
+        if rings:
+            where = sfld if len(rings) == 1 else f"{sfld} (group of {len(rings)})"
+            xs = [v for r in rings for v in r[0::2]]
+            ys = [v for r in rings for v in r[1::2]]
+            xyxy = (min(xs), min(ys), max(xs), max(ys))
+            mask = polygon_mask(rings, w, h, f, f"{where}.points")
+            sfld = where
+        assert xyxy is not None
+        x1, y1, x2, y2 = xyxy
+        box = check_box(f, sfld, label, x1, y1, x2, y2, w, h, occlusion=occ)
+        box.mask = mask
+        boxes.append(box)
+    return boxes
+
+
+def _points(text: str, f: Path, field: str) -> list[float]:
+    """CVAT's 'x,y;x,y;...' as a flat ring."""
+    ring: list[float] = []
+    for p in text.split(";"):
+        xy = p.split(",")
+        if len(xy) != 2:
+            raise ImportFormatError(f, field, f"expected 'x,y;x,y;...', got {p[:30]!r}")
+        ring += [parse_number(xy[0], f, field), parse_number(xy[1], f, field)]
+    if len(ring) < 6:
+        raise ImportFormatError(f, field, "a polygon needs >= 3 points")
+    return ring
+
+
+def _occlusion(sh: ET.Element, f: Path, field: str) -> str:
+    """Our level from `<attribute name="occlusion">` when it names one (a CVAT project's own
+    attribute of that name with other values is left alone), else from `occluded`."""
+    for a in sh.findall("attribute"):
+        if a.get("name") == "occlusion" and (a.text or "").strip().lower() in OCCLUSION_LEVELS:
+            return (a.text or "").strip().lower()
+    occ = sh.get("occluded")
+    return "unknown" if occ is None else occlusion_value(occ, f, f"{field}.occluded",
+                                                         {"1": "high", "0": "low"})
+
+
+def write_cvat(records: DatasetRecords, out_dir: Path, progress: Progress = None) -> None:
+    """annotations.xml (CVAT for images 1.1) + images/<Subset>/<name>."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = unique_names(records.images, flat=False, per_split=True)
+    root = ET.Element("annotations")
+    ET.SubElement(root, "version").text = "1.1"
+    task = ET.SubElement(ET.SubElement(root, "meta"), "task")
+    for tag, text in (("id", "0"), ("name", "hazardnav export"),
+                      ("size", str(len(records.images))), ("mode", "annotation"),
+                      ("overlap", "0")):
+        ET.SubElement(task, tag).text = text
+    labels = ET.SubElement(task, "labels")
+    for c in all_classes(records):
+        lab = ET.SubElement(labels, "label")
+        ET.SubElement(lab, "name").text = c
+        ET.SubElement(lab, "type").text = "any"
+        attr = ET.SubElement(ET.SubElement(lab, "attributes"), "attribute")
+        for tag, text in (("name", "occlusion"), ("mutable", "False"), ("input_type", "select"),
+                          ("default_value", "unknown"), ("values", "\n".join(OCCLUSION_LEVELS))):
+            ET.SubElement(attr, tag).text = text
+    used = [s for s in _SUBSETS if any(im.split == s for im in records.images)]
+    ET.SubElement(task, "subsets").text = "\n".join(_SUBSETS[s] for s in used)
+    group = 0
+    for k, (im, name) in enumerate(zip(records.images, names, strict=True)):
+        subset = _SUBSETS.get(im.split, "Train")
+        write_image(im, out_dir / "images" / subset / name)
+        el = ET.SubElement(root, "image", {"id": str(k), "name": name, "subset": subset,
+                                           "width": str(im.width), "height": str(im.height)})
+        for b in im.boxes:
+            common = {"label": b.class_name, "source": "manual",
+                      "occluded": "1" if b.occlusion in ("medium", "high") else "0",
+                      "z_order": "0"}
+            rings = export_rings(b, im.width, im.height)
+            shapes = []
+            if rings:
+                gid = {}
+                if len(rings) > 1:
+                    group += 1
+                    gid = {"group_id": str(group)}
+                for r in rings:
+                    pts = ";".join(f"{fmt_num(r[i], 4)},{fmt_num(r[i + 1], 4)}"
+                                   for i in range(0, len(r), 2))
+                    shapes.append(ET.SubElement(el, "polygon", {**common, "points": pts, **gid}))
+            else:
+                shapes.append(ET.SubElement(el, "box", {
+                    **common, "xtl": fmt_num(b.x1, 4), "ytl": fmt_num(b.y1, 4),
+                    "xbr": fmt_num(b.x2, 4), "ybr": fmt_num(b.y2, 4)}))
+            for sh in shapes:
+                ET.SubElement(sh, "attribute", {"name": "occlusion"}).text = b.occlusion
+        if k % 200 == 0:
+            report(progress, k / max(1, len(records.images)))
+    ET.indent(root, "  ")
+    ET.ElementTree(root).write(out_dir / "annotations.xml", encoding="utf-8", xml_declaration=True)
+    report(progress, 1.0)
