@@ -193,10 +193,11 @@ class Boxes(TableBase):
             source: str = "human", score: float | None = None,
             occlusion: str = "unknown", occlusion_fraction: float | None = None,
             review: str = "unreviewed", author: str | None = None,
-            mask: Mask | None = None) -> int:
+            mask: Mask | None = None, by: str | None = None) -> int:
         """Add a validated box (pixels, inside the image; class by name, or by id if int).
         `mask`: its instance mask (labeling/masks.py), checked against the image; without
-        coordinates the box is the mask's extent."""
+        coordinates the box is the mask's extent. `by`: who adds it, for the history, when
+        that is not its author (an undo restoring another operator's deleted box)."""
         with self._core.atomic():
             img = self._core.row("SELECT width, height FROM images WHERE id = ?", (image_id,))
             if img is None:
@@ -224,7 +225,7 @@ class Boxes(TableBase):
                 (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now,
                  dumps_mask(m)),
             ).lastrowid or 0)
-            self._log("add", None, self.get(box_id), author)
+            self._log("add", None, self.get(box_id), by or author)
             return box_id
 
     def of_image(self, image_id: int, source: str | None = None) -> list[dict]:

@@ -685,3 +685,17 @@ def test_review_accept_of_a_missed_detection_keeps_its_mask(seeded):
     assert title == "Added as a human box"
     box = store.boxes.of_image(1)[-1]
     assert box["source"] == "human" and box["mask"] and box["author"] == "rev"
+
+
+def test_history_credits_each_edit_to_the_operator_who_made_it(seeded):
+    """A box another operator made, deleted from this page, is recorded as this operator's
+    delete (the history says who changed which box), and its undo as this operator's add,
+    while the restored box keeps its own author."""
+    store, _, seed = seeded
+    ed = editor(store, author="bob")
+    ed.delete_box(seed)
+    ed.undo()
+    rows = store.boxes.history(1)
+    assert [(r["action"], r["author"]) for r in rows] == [("add", "seed"), ("delete", "bob"),
+                                                          ("add", "bob")]
+    assert rows[1]["before"]["id"] == seed and rows[2]["after"]["author"] == "seed"

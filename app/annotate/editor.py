@@ -475,11 +475,11 @@ class Editor(MaskEditing, SuggestEditing, StixelEditing):
                     score=target.get("score"), occlusion=target.get("occlusion") or "unknown",
                     occlusion_fraction=target.get("occlusion_fraction"),
                     review=target.get("review") or "unreviewed",
-                    author=target.get("author") or self.author,
+                    author=target.get("author") or self.author, by=self.author,
                     **({"mask": target["mask"]} if target.get("mask") else {}))
                 new: dict | None = dict(store.boxes.get(box_id))
             elif target is None:
-                store.boxes.delete(int(cur["id"]), int(cur["version"]))
+                store.boxes.delete(int(cur["id"]), int(cur["version"]), author=self.author)
                 new = None
             else:
                 changes = {k: target[k] for k in fields if cur.get(k) != target[k]}

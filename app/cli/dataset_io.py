@@ -16,6 +16,7 @@ from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
 from app.cli.context import pass_ctx
 from app.cli.progress import bar as progress_bar
 from labeling.errors import HazardnavError
+from labeling.formats import WRITE_FORMATS
 
 
 class UsageError(HazardnavError):
@@ -255,7 +256,7 @@ def register(cli: click.Group) -> None:
                     parts={"color": color_files, "depth": depth_files, "pose": pose_files})
 
     @cli.command("export")
-    @click.argument("fmt", metavar="FORMAT", type=click.Choice(["coco", "yolo", "voc", "labelme"]))
+    @click.argument("fmt", metavar="FORMAT", type=click.Choice(list(WRITE_FORMATS)))
     @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Export only this split.")
