@@ -16,6 +16,7 @@ from app.cli.camera import camera_mount_options, mount_from_options, mount_meta
 from app.cli.context import pass_ctx
 from app.cli.progress import bar as progress_bar
 from labeling.errors import HazardnavError
+from labeling.formats import WRITE_FORMATS
 
 
 class UsageError(HazardnavError):
@@ -107,6 +108,19 @@ def _run_import(ctx, fmt: str, path: Path, images: Path | None, add_classes: boo
         click.echo(f"skipped {len(skipped)} bad file{'' if len(skipped) == 1 else 's'}:")
         for entry in skipped:
             click.echo(f"  {entry['error']}")
+
+
+def _write_history(store, path: Path, split: str | None) -> None:
+    """The box edit history (of the split's images when given) as a JSON list of rows."""
+    import json
+
+    rows = store.boxes.history()
+    if split is not None:
+        keep = set(store.images.ids(split=split))
+        rows = [r for r in rows if r["image_id"] in keep]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rows, indent=1, default=str))
+    click.echo(f"wrote {len(rows)} history rows to {path}")
 
 
 def _print_warnings(lines: list[str], most: int = 10) -> None:
@@ -242,7 +256,7 @@ def register(cli: click.Group) -> None:
                     parts={"color": color_files, "depth": depth_files, "pose": pose_files})
 
     @cli.command("export")
-    @click.argument("fmt", metavar="FORMAT", type=click.Choice(["coco", "yolo", "voc", "labelme"]))
+    @click.argument("fmt", metavar="FORMAT", type=click.Choice(list(WRITE_FORMATS)))
     @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
     @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
                   help="Export only this split.")
@@ -250,9 +264,12 @@ def register(cli: click.Group) -> None:
     @click.option("--segments/--no-segments", default=None,
                   help="yolo: write Ultralytics segment lines (polygons) for every box, or "
                        "plain boxes (default: segments when any box has a mask).")
+    @click.option("--with-history", is_flag=True,
+                  help="Also write OUT_DIR/history.json: every box edit (who, when, action, "
+                       "the box before and after), with its image's name.")
     @pass_ctx
     def export_cmd(ctx, fmt: str, out_dir: Path, split: str | None, with_model_boxes: bool,
-                   segments: bool | None) -> None:
+                   segments: bool | None, with_history: bool) -> None:
         """Write the store's images and boxes (and their masks, where FORMAT holds them) as
         FORMAT into OUT_DIR.
 
@@ -270,6 +287,8 @@ def register(cli: click.Group) -> None:
 
                 write_dataset(fmt, records, out_dir, progress=progress,
                               segments=segments if fmt == "yolo" else None)
+            if with_history:
+                _write_history(store, out_dir / "history.json", split)
         finally:
             store.close()
         n_boxes = sum(len(i.boxes) for i in records.images)
