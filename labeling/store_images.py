@@ -38,6 +38,10 @@ from labeling.validate import (
     _rgb_bytes,
 )
 
+# The keyword filters of find / ids / count / next / prev (see find()).
+IMAGE_FILTERS = frozenset({"split", "class_name", "unlabeled", "needs_review", "source",
+                           "free_for"})
+
 
 class Images(TableBase):
     """Methods on the `images` table and the media files it points to."""
@@ -236,9 +240,14 @@ class Images(TableBase):
     # ---- filtered reads (the UI's next/previous) ---------------------------------
     def _filters(self, split: str | None, class_name: str | None, unlabeled: bool | None,
                  needs_review: bool | None, source: str | None,
-                 with_class: bool = True) -> tuple[list[str], list[Any], int | None]:
+                 with_class: bool = True, free_for: str | None = None
+                 ) -> tuple[list[str], list[Any], int | None]:
         where: list[str] = []
         params: list[Any] = []
+        if free_for is not None:  # not claimed by another operator (claims are exclusive)
+            where.append("NOT EXISTS (SELECT 1 FROM claims c WHERE c.image_id = i.id "
+                         "AND c.operator != ?)")
+            params.append(free_for)
         if split is not None:
             _check_choice(split, SPLITS, "split")
             where.append("i.split = ?")
@@ -265,15 +274,15 @@ class Images(TableBase):
         return where, params, cid
 
     def _select(self, columns: str, split: str | None, class_name: str | None,
-                unlabeled: bool | None, needs_review: bool | None, source: str | None
-                ) -> tuple[str, list[Any], str]:
+                unlabeled: bool | None, needs_review: bool | None, source: str | None,
+                free_for: str | None = None) -> tuple[str, list[Any], str]:
         """(SELECT ... FROM ... WHERE ..., params, ordering column) for the filters.
 
         A class filter drives the query from the (class_id, image_id) index, DISTINCT in index
         order, so its cost follows the boxes of that class rather than the number of images.
         """
         where, params, cid = self._filters(split, class_name, unlabeled, needs_review, source,
-                                           with_class=False)
+                                           with_class=False, free_for=free_for)
         cond = (" WHERE " + " AND ".join(where)) if where else ""
         if cid is None:
             return f"SELECT {columns} FROM images i{cond}", params, "i.id"
@@ -290,37 +299,39 @@ class Images(TableBase):
     def find(self, split: str | None = None, class_name: str | None = None,
                     unlabeled: bool | None = None, needs_review: bool | None = None,
                     source: str | None = None, limit: int | None = None,
-                    offset: int = 0) -> list[dict]:
+                    offset: int = 0, free_for: str | None = None) -> list[dict]:
         """Images matching every filter given, in id order. needs_review = has unreviewed
-        boxes from a model, or flagged; unlabeled = has no boxes at all."""
+        boxes from a model, or flagged; unlabeled = has no boxes at all; free_for = not
+        claimed by an operator other than this one (so Next does not walk into their batch)."""
         sql, params, order = self._select("i.*", split, class_name, unlabeled, needs_review,
-                                          source)
+                                          source, free_for)
         sql += f" ORDER BY {order} LIMIT ? OFFSET ?"
         params += [-1 if limit is None else int(limit), int(offset)]
         return [self._image_dict(r) for r in self._core.rows(sql, params)]
 
     def ids(self, split: str | None = None, class_name: str | None = None,
                   unlabeled: bool | None = None, needs_review: bool | None = None,
-                  source: str | None = None) -> list[int]:
+                  source: str | None = None, free_for: str | None = None) -> list[int]:
         """Just the ids (cheap for training sets of thousands of images)."""
         sql, params, order = self._select("i.id", split, class_name, unlabeled, needs_review,
-                                          source)
+                                          source, free_for)
         return [int(i) for i in self._core.column(f"{sql} ORDER BY {order}", params)]
 
     def count(self, split: str | None = None, class_name: str | None = None,
                      unlabeled: bool | None = None, needs_review: bool | None = None,
-                     source: str | None = None) -> int:
+                     source: str | None = None, free_for: str | None = None) -> int:
         sql, params, _ = self._select("COUNT(*)", split, class_name, unlabeled, needs_review,
-                                      source)
+                                      source, free_for)
         return int(self._core.scalar(sql, params))
 
     def _neighbour(self, ref_id: int | None, forward: bool, filters: dict) -> dict | None:
-        bad = set(filters) - {"split", "class_name", "unlabeled", "needs_review", "source"}
+        bad = set(filters) - IMAGE_FILTERS
         if bad:
             raise ValidationError(f"unknown image filter(s): {', '.join(sorted(bad))}")
         where, params, cid = self._filters(
             filters.get("split"), filters.get("class_name"), filters.get("unlabeled"),
             filters.get("needs_review"), filters.get("source"), with_class=False,
+            free_for=filters.get("free_for"),
         )
         op, order = (">", "ASC") if forward else ("<", "DESC")
         if cid is None:
@@ -379,7 +390,7 @@ class Images(TableBase):
         """Image ids matching the filters, most useful first (order "useful")."""
         if order != "useful":
             raise ValidationError(f"unknown image order {order!r}: expected 'id' or 'useful'")
-        bad = set(filters) - {"split", "class_name", "unlabeled", "needs_review", "source"}
+        bad = set(filters) - IMAGE_FILTERS
         if bad:
             raise ValidationError(f"unknown image filter(s): {', '.join(sorted(bad))}")
         if run_id is None:
@@ -469,6 +480,11 @@ class Images(TableBase):
             return self._core.executemany(
                 "DELETE FROM claims WHERE image_id = ? AND operator = ?",
                 [(int(i), operator) for i in image_ids]).rowcount
+
+    def claims_of(self, operator: str) -> list[int]:
+        """The images `operator` holds, in id order (to give them back)."""
+        return [int(i) for i in self._core.column(
+            "SELECT image_id FROM claims WHERE operator = ? ORDER BY image_id", (operator,))]
 
     def claimed_by(self, image_id: int) -> str | None:
         """The operator holding a claim on this image, or None."""

@@ -176,10 +176,13 @@ class RunningUI:
     def url(self) -> str:
         return self.ui.url
 
-    def connect(self, browser: Browser, name: str | None = "tester", isolated: bool = False):
-        """Open a tab, answer the annotator-name prompt; returns (page, client_id, ClientState)."""
+    def connect(self, browser: Browser, name: str | None = "tester", isolated: bool = False,
+                url: str | None = None):
+        """Open a tab (`url`: another link than the server's), answer the annotator-name
+        prompt; returns (page, client_id, ClientState)."""
         before = set(self.ui.state.clients)
-        page = browser.new_isolated_page(self.url) if isolated else browser.new_page(self.url)
+        url = url or self.url
+        page = browser.new_isolated_page(url) if isolated else browser.new_page(url)
         page.get_by_role("tab", name="Annotate").wait_for(timeout=60_000)
         new = wait_until(lambda: set(self.ui.state.clients) - before, what="client connected")
         cid = max(new)

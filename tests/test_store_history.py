@@ -89,6 +89,24 @@ def test_claims_are_exclusive_between_operators(tmp_path) -> None:
         assert b.images.claimed_by(ids[0]) is None
 
 
+def test_free_for_leaves_out_images_another_operator_holds(tmp_path) -> None:
+    """What Annotate's Next walks (Skip others' claims): unclaimed and own images, not others'."""
+    with Store.open(tmp_path / "s.db") as s:
+        ids = [_image(s, i) for i in range(4)]
+        s.images.claim([ids[1]], "ann")
+        s.images.claim([ids[2]], "bob")
+        s.boxes.add(ids[2], s.classes.names()[0], 1, 1, 9, 9)
+        assert s.images.ids(free_for="bob") == [ids[0], ids[2], ids[3]]
+        assert s.images.count(free_for="ann") == 3
+        assert s.images.next(ids[0], free_for="bob")["id"] == ids[2]
+        assert s.images.next(ids[0], free_for="cat")["id"] == ids[3]
+        assert s.images.prev(ids[3], free_for="ann")["id"] == ids[1]
+        name = s.classes.names()[0]
+        assert s.images.next(None, class_name=name, free_for="ann") is None  # bob's box image
+        assert [r["id"] for r in s.images.find(free_for="ann", limit=1)] == [ids[0]]
+        assert s.images.claims_of("ann") == [ids[1]] and s.images.claims_of("zed") == []
+
+
 def test_export_with_history_writes_history_json(tmp_path, capsys) -> None:
     import json
 

@@ -59,3 +59,52 @@ def test_history_and_claims_between_two_operators(ui, browser):
     ann2.show_image(1)
     page2.get_by_text("Taken by alice").first.wait_for(timeout=30_000)
     assert store.images.claim_next("bob", 20) == []
+
+
+def test_operator_name_rides_on_the_login_link(ui, browser):
+    """`?token=T&operator=carol` signs a fresh browser in as carol: no name prompt, the page
+    says who is annotating, and her edits carry her name."""
+    page, _, cs = ui.connect(browser, name=None, isolated=True, url=ui.url + "&operator=carol")
+    wait_until(lambda: cs.author == "carol", timeout=30, what="operator from the link")
+    page.get_by_text("Annotator: carol").first.wait_for(timeout=30_000)
+    assert not (page.get_by_role("dialog").count()
+                and page.get_by_role("dialog").first.is_visible())
+    assert "hazardnav_operator" not in page.evaluate("document.cookie")  # read once, dropped
+    ann = cs.pages.annotate
+    ann.show_image(2)
+    wait_until(lambda: ann.editor.image_id == 2, what="image 2 open")
+    store = ui.ui.state.store
+    box_id = store.boxes.add(2, store.classes.names()[0], 10, 10, 50, 50, author="x")
+    ann.sync_boxes()
+    ann.change_box(box_id, x2=80.0)
+    assert store.boxes.history(2)[-1]["author"] == "carol"
+
+
+def test_a_bad_operator_in_the_link_is_refused_with_a_reason(ui):
+    import urllib.error
+    import urllib.request
+
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(ui.url + "&operator=" + "x" * 65, timeout=10)
+    assert e.value.code == 400 and "at most 64" in e.value.read().decode()
+
+
+def test_next_skips_images_another_operator_claimed_and_release_frees_them(ui, browser):
+    store = ui.ui.state.store
+    for i in (1, 2, 3):
+        store.images.release([i], store.images.claimed_by(i) or "")
+    store.images.claim([2], "dave")
+    page, _, cs = ui.connect(browser, name="erin", isolated=True)
+    page.get_by_role("tab", name="Annotate").click()
+    ann = cs.pages.annotate
+    ann.show_image(1)
+    wait_until(lambda: ann.editor.image_id == 1, what="image 1 open")
+    page.get_by_role("button", name="Next").first.click()
+    wait_until(lambda: ann.editor.image_id == 3, what="Next over dave's image 2")
+    page.get_by_text("2 images match the filters").first.wait_for(timeout=30_000)
+    # erin claims, then releases: her images are free for the others again
+    page.get_by_role("button", name="Claim next 20").click()
+    wait_until(lambda: store.images.claimed_by(3) == "erin", what="erin's claims")
+    page.get_by_role("button", name="Release mine").click()
+    wait_until(lambda: store.images.claims_of("erin") == [], what="erin's release")
+    assert store.images.claimed_by(2) == "dave"

@@ -72,6 +72,7 @@ class AnnotateHandles:
     class_filter: viser.GuiDropdownHandle
     unlabeled: viser.GuiCheckboxHandle
     needs_review: viser.GuiCheckboxHandle
+    skip_taken: viser.GuiCheckboxHandle
     nav: viser.GuiButtonGroupHandle
     image_id: viser.GuiTextHandle
     matching: viser.GuiMarkdownHandle
@@ -188,9 +189,12 @@ class AnnotatePage:
     # ---- what the controls and tests call ---------------------------------------------------
     def filters(self) -> dict:
         g = self.gui
-        return image_filters({"split": g.split.value, "class_name": g.class_filter.value,
-                              "unlabeled": g.unlabeled.value,
-                              "needs_review": g.needs_review.value})
+        f = image_filters({"split": g.split.value, "class_name": g.class_filter.value,
+                           "unlabeled": g.unlabeled.value,
+                           "needs_review": g.needs_review.value})
+        if g.skip_taken.value:  # Next and the count leave other operators' batches alone
+            f["free_for"] = self.cs.author
+        return f
 
     def go(self, direction: int) -> Update:
         order = "useful" if self.gui.order.value == "most useful" else "id"
@@ -329,6 +333,8 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
                                         initial_value="any")
         unlabeled = gui.add_checkbox("Unlabeled only", False)
         needs_review = gui.add_checkbox("Needs review only", False)
+        skip_taken = gui.add_checkbox("Skip others' claims", True,
+                                      hint="Leave images another operator claimed to them")
         order = gui.add_dropdown("Order", ORDERS, initial_value="file",
                                  hint="most useful: by the model's latest pre-annotate run")
         nav = gui.add_button_group("Go", ("Previous", "Next"))
@@ -367,7 +373,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
     page.history_md = annotate_history.build(page)
     g = page.gui = AnnotateHandles(
         info=info, split=split, class_filter=class_filter, unlabeled=unlabeled,
-        needs_review=needs_review, nav=nav, image_id=image_id, matching=matching, mode=mode,
+        needs_review=needs_review, skip_taken=skip_taken, nav=nav, image_id=image_id, matching=matching, mode=mode,
         tool=tool, box_class=box_class, occlusion=occlusion, box_list=box_list,
         info_boxes=info_boxes, delete=delete, history=history, depth_on=depth_on, show=show,
         show_masks=show_masks, propose=propose, proposal=proposal, polygon=polygon,
@@ -396,7 +402,7 @@ def _wire(page: AnnotatePage, g: AnnotateHandles) -> None:
     def _(event) -> None:
         page.go(+1 if event.target.value == "Next" else -1)
 
-    for handle in (g.split, g.class_filter, g.unlabeled, g.needs_review):
+    for handle in (g.split, g.class_filter, g.unlabeled, g.needs_review, g.skip_taken):
         handle.on_update(plain(lambda _e: _count_matching(page)))
 
     @g.image_id.on_update

@@ -3,7 +3,8 @@ has claimed the image (several operators).
 
 A read-only markdown block (the image's claim line, then its newest box edits from
 `store.boxes.history`) and a "Claim next 20" button that claims the next 20 unclaimed images for
-this browser's operator (`store.images.claim_next`). The page redraws it whenever its image or
+this browser's operator (`store.images.claim_next`), and "Release mine" that gives them all
+back (`store.images.release`); Next skips images others hold (Images folder). The page redraws it whenever its image or
 its boxes change, its own edits and other operators' synced ones alike (AnnotatePage.apply).
 """
 
@@ -26,6 +27,8 @@ def build(page: Any) -> viser.GuiMarkdownHandle:
         md = gui.add_markdown("No image yet.")
         claim = gui.add_button(f"Claim next {CLAIM_BATCH}", icon=viser.Icon.HAND_GRAB,
                                hint="Take the next unclaimed images for yourself")
+        release = gui.add_button("Release mine", icon=viser.Icon.HAND_STOP,
+                                 hint="Give back every image you claimed")
 
     @claim.on_click
     @guarded(page.client)
@@ -34,6 +37,14 @@ def build(page: Any) -> viser.GuiMarkdownHandle:
         span = f": {ids[0]}..{ids[-1]}" if ids else ""
         notify(page.client, "Claimed", f"{len(ids)} images for {page.cs.author}{span}.",
                "gray", 3.0)
+        refresh(page)
+
+    @release.on_click
+    @guarded(page.client)
+    def _(_e: Any) -> None:
+        store, me = page.app.store, page.cs.author
+        n = store.images.release(store.images.claims_of(me), me)
+        notify(page.client, "Released", f"{n} images {me} held are free again.", "gray", 3.0)
         refresh(page)
 
     return md

@@ -7,6 +7,8 @@ listens on an internal loopback port, and this gateway listens on the public one
 
 - `GET /?token=T` with the server's token sets an HttpOnly, SameSite=Strict cookie for this
   port and redirects to `/` (the token leaves the address bar, as in Jupyter);
+  `&operator=NAME` signs in as that operator: a short-lived cookie the page's script
+  (`ui.js`) moves into this browser's stored annotator name, so the name prompt is skipped;
 - any other HTTP request needs that cookie: the viser client page (with our small script
   `/hazardnav/ui.js` added) is served to it, a 401 page explaining the link to anyone else;
 - a websocket upgrade needs the cookie AND an `Origin` of this very host and port; anything
@@ -31,7 +33,7 @@ import secrets
 import threading
 from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, quote, urlsplit
 
 import viser
 from websockets.asyncio.client import connect
@@ -46,6 +48,7 @@ GATEWAY_HEADER = "X-Hazardnav-Gateway"
 SCRIPT_PATH = "/hazardnav/ui.js"
 MAX_MESSAGE = 50 * 1024 * 1024  # viser's own websocket limit
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+MAX_OPERATOR = 64  # characters of an operator name from the login link
 _CLIENT_BUILD = Path(viser.__file__).resolve().parent / "client" / "build"
 _SCRIPT_FILE = Path(__file__).with_name("ui.js")
 
@@ -56,6 +59,20 @@ _REFUSED_PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>hazar
 <p>Open the link that <code>hazardnav serve</code> (or <code>make demo</code>) printed when it
 started: it ends in <code>?token=...</code>. The token keeps other programs and web pages on
 this machine or network from driving the UI.</p></body></html>"""
+
+
+def operator_problem(name: str | None) -> str | None:
+    """Why a login link's `operator=` value is refused (None: fine, or absent)."""
+    if name is None:
+        return None
+    name = name.strip()
+    if not name:
+        return "The link's operator= is empty: give a name, or leave operator= out."
+    if len(name) > MAX_OPERATOR:
+        return f"The link's operator= is {len(name)} characters; at most {MAX_OPERATOR}."
+    if not name.isprintable():
+        return "The link's operator= holds control characters."
+    return None
 
 
 def new_token() -> str:
@@ -77,11 +94,12 @@ def _cookies(headers: Headers) -> dict[str, str]:
     return out
 
 
-def _html(status: http.HTTPStatus, body: str, extra: dict[str, str] | None = None) -> Response:
+def _html(status: http.HTTPStatus, body: str,
+          extra: list[tuple[str, str]] | None = None) -> Response:
     data = body.encode()
     headers = Headers({"Content-Type": "text/html; charset=utf-8",
                        "Content-Length": str(len(data)), "Cache-Control": "no-store"})
-    for k, v in (extra or {}).items():
+    for k, v in extra or []:  # a list: a login sets two cookies (two Set-Cookie headers)
         headers[k] = v
     return Response(status.value, status.phrase, headers, data)
 
@@ -115,6 +133,11 @@ class Gateway:
     def cookie_name(self) -> str:
         # per port: browsers share cookies between the ports of one host
         return f"hazardnav_token_{self.port}"
+
+    @property
+    def operator_cookie(self) -> str:
+        """Carries `?operator=` from the login link to the page (read once by ui.js)."""
+        return f"hazardnav_operator_{self.port}"
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="ui-gateway", daemon=True)
@@ -189,10 +212,17 @@ class Gateway:
                 return _html(http.HTTPStatus.FORBIDDEN,
                              _REFUSED_PAGE.format(reason="That link's token is not this "
                                                          "server's (it may have restarted)."))
+            operator = parse_qs(url.query).get("operator", [None])[0]
+            bad = operator_problem(operator)
+            if bad:
+                return _html(http.HTTPStatus.BAD_REQUEST, _REFUSED_PAGE.format(reason=bad))
             cookie = (f"{self.cookie_name}={self.token or ''}; Path=/; HttpOnly; "
                       "SameSite=Strict")
-            return _html(http.HTTPStatus.SEE_OTHER, "", {"Location": url.path or "/",
-                                                         "Set-Cookie": cookie})
+            headers = [("Location", url.path or "/"), ("Set-Cookie", cookie)]
+            if operator:
+                headers.append(("Set-Cookie", f"{self.operator_cookie}="
+                                f"{quote(operator.strip())}; Path=/; SameSite=Strict; Max-Age=300"))
+            return _html(http.HTTPStatus.SEE_OTHER, "", headers)
         if not self._authorised(request):
             return _html(http.HTTPStatus.UNAUTHORIZED, _REFUSED_PAGE.format(
                 reason="This browser has not presented the server's access token."))

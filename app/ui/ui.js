@@ -12,6 +12,22 @@
   const FIELDS = ".mantine-NumberInput-root, .mantine-TextInput-root, .mantine-Textarea-root";
   const dirty = new WeakSet();
 
+  // Signing in with a name: the gateway turns a login link's `&operator=NAME` into a
+  // short-lived cookie; move it into the annotator name the server reads from this browser's
+  // localStorage (app/ui/server.py, AUTHOR_KEY, under viser's "viser-user:" key prefix), then
+  // drop the cookie. A browser test pins both the prefix and the flow.
+  const OPERATOR_COOKIE = "hazardnav_operator_" + (location.port || "80") + "=";
+  for (const part of document.cookie.split("; ")) {
+    if (!part.startsWith(OPERATOR_COOKIE)) continue;
+    const name = decodeURIComponent(part.slice(OPERATOR_COOKIE.length)).trim();
+    try {
+      if (name) localStorage.setItem("viser-user:hazardnav.author", name);
+    } catch (err) {
+      console.error("hazardnav: could not store the operator name", err);
+    }
+    document.cookie = OPERATOR_COOKIE + "; Path=/; Max-Age=0; SameSite=Strict";
+  }
+
   function isField(t) {
     if (!(t instanceof HTMLInputElement || t instanceof HTMLTextAreaElement)) return false;
     if (t.readOnly || t.disabled) return false;
