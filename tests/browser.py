@@ -16,23 +16,13 @@ from pathlib import Path
 
 import pytest
 
-CHROMIUM = Path(os.environ.get("HAZARDNAV_CHROMIUM", "/usr/bin/chromium"))
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from app.ui.chromium import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, screen_point  # noqa: F401
+
 # Where screenshots go: under pytest's temporary folder (set by `open_browser`), so a test run
 # leaves the tree and the machine as they were; `make screenshots` points this at
 # docs/screenshots (the README's pictures) to refresh them.
 _SCREENSHOTS_ENV = os.environ.get("HAZARDNAV_SCREENSHOTS")
 SCREENSHOTS: Path | None = Path(_SCREENSHOTS_ENV) if _SCREENSHOTS_ENV else None
-VIEWPORT = {"width": 1280, "height": 800}
 
 
 def require_chromium() -> None:
@@ -219,14 +209,3 @@ def _camera_ready(client) -> bool:
         return False
 
 
-def screen_point(client, world_point) -> tuple[float, float]:
-    """Where a world point appears on the canvas, from the camera the browser reported."""
-    import numpy as np
-    import viser.transforms as vtf
-
-    cam = client.camera
-    rot = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()  # OpenCV camera frame: x right, y down
-    d = rot.T @ (np.asarray(world_point, float) - np.asarray(cam.position, float))
-    focal = (cam.image_height / 2.0) / np.tan(cam.fov / 2.0)
-    return (float(cam.image_width / 2.0 + focal * d[0] / d[2]),
-            float(cam.image_height / 2.0 + focal * d[1] / d[2]))

@@ -699,3 +699,26 @@ def test_history_credits_each_edit_to_the_operator_who_made_it(seeded):
     assert [(r["action"], r["author"]) for r in rows] == [("add", "seed"), ("delete", "bob"),
                                                           ("add", "bob")]
     assert rows[1]["before"]["id"] == seed and rows[2]["after"]["author"] == "seed"
+
+
+def test_undo_of_an_accepted_suggestion_brings_the_suggestion_back(seeded):
+    store, names, _ = seeded
+    model = _detector(store)
+    run = _pre_annotate_run(store, model, 1, [
+        {"class_name": names[1], "x1": 300, "y1": 100, "x2": 400, "y2": 220, "score": 0.9}])
+    ed = editor(store)
+    ed.suggest(threshold=0.5)
+    n_boxes = store.core.scalar("SELECT COUNT(*) FROM boxes")
+    up = ed.accept_suggestion(ed.visible_suggestions()[0]["id"])
+    assert ed.visible_suggestions() == [] and up.box["source"] == f"model:{model}"
+    up = ed.undo()
+    assert up.dirty & Dirty.SUGGESTIONS
+    assert store.core.scalar("SELECT COUNT(*) FROM boxes") == n_boxes
+    assert [s["score"] for s in ed.visible_suggestions()] == [0.9]
+    assert store.detections.of_run(run, 1)[0]["review"] == "unreviewed"
+    ed.suggest()  # and a fresh Suggest shows it too (it is not taken as accepted)
+    assert [s["score"] for s in ed.visible_suggestions()] == [0.9]
+    ed.redo()
+    assert ed.visible_suggestions() == [] and store.detections.of_run(run, 1)[0]["review"] == \
+        "accepted"
+    assert store.core.scalar("SELECT COUNT(*) FROM boxes") == n_boxes + 1

@@ -331,3 +331,70 @@ def test_review_error_type_filter_picked_in_the_page_narrows_the_items(ui, tab):
     wait_until(lambda: sorted(m["kind"] for m in review.items) == every,
                what=f"filter off: {every}, now {review.rv.image_id} {[m['kind'] for m in review.items]}")
     page.get_by_role("tab", name="Annotate").click()
+
+
+def _noise_extent(page, y: float) -> tuple[int, int]:
+    """First and last canvas column of the picture's noise patch on the screen row y."""
+    import io
+
+    from PIL import Image
+
+    png = page.screenshot(clip={"x": 0, "y": y - 2, "width": 1280, "height": 4})
+    row = np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean(0)
+    noisy = np.flatnonzero(np.abs(np.diff(row)) > 15)
+    return int(noisy[0]), int(noisy[-1])
+
+
+def test_zoom_in_enlarges_the_picture_around_the_selected_box_and_show_image_fits_it(ui, tab):
+    page, cid, cs = tab
+    ann = cs.pages.annotate
+    ann.show_image(2)
+    wait_until(lambda: ann.editor.image_id == 2, what="image 2")
+    page.get_by_role("button", name="Show image").click()
+    page.wait_for_timeout(1500)
+    box = next(b for b in ann.editor.boxes if b["x1"] == 300)
+    ann.select(box["id"])
+    y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 350, 250))[1]
+    a0, b0 = _noise_extent(page, y)
+    dist0 = float(np.linalg.norm(np.subtract(ui.client(cid).camera.position,
+                                             ui.client(cid).camera.look_at)))
+    for _ in range(2):
+        page.get_by_role("button", name="Zoom in").click()
+    wait_until(lambda: np.linalg.norm(np.subtract(ui.client(cid).camera.position,
+                                                  ui.client(cid).camera.look_at)) < dist0 / 2,
+               what="the browser's camera zoomed in")
+    page.wait_for_timeout(1500)
+    cam = ui.client(cid)
+    # the selected box's centre is now where the view looks, and the patch is 1.5^2 as wide
+    cx, cy = screen_point(cam, sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 350, 250))
+    assert abs(cx - cam.camera.image_width / 2) < 3 and abs(cy - cam.camera.image_height / 2) < 3
+    a1, b1 = _noise_extent(page, cy)
+    assert (b1 - a1) / (b0 - a0) == pytest.approx(2.25, rel=0.12), (a0, b0, a1, b1)
+    left = screen_point(cam, sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 150, 250))[0]
+    assert abs(a1 - left) < 6  # the pixels sit where the camera says they are
+    page.get_by_role("button", name="Show image").click()
+    wait_until(lambda: np.linalg.norm(np.subtract(ui.client(cid).camera.position,
+                                                  ui.client(cid).camera.look_at)) > dist0 * 0.95,
+               what="the whole image framed again")
+    page.wait_for_timeout(1500)
+    assert _noise_extent(page, y) == pytest.approx((a0, b0), abs=3)
+    ann.select(None)
+
+
+def test_the_picture_under_the_pointer_keeps_its_colours(ui, tab):
+    """Hovering the picture draws no highlight over it (viser outlines hovered clickable
+    meshes: on the flat picture that was a yellow wash shifted by ~10 px)."""
+    page, cid, cs = tab
+    ann = cs.pages.annotate
+    ann.show_image(1)
+    wait_until(lambda: ann.editor.image_id == 1, what="image 1")
+    page.get_by_role("button", name="Show image").click()
+    page.mouse.move(3, 797)  # off the picture
+    page.wait_for_timeout(1500)
+    away = _patch(ui, page, cid, 520, 420)
+    x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 560, 440))
+    page.mouse.move(x, y)
+    page.wait_for_timeout(1500)
+    over = _patch(ui, page, cid, 520, 420)
+    assert np.abs(over - away).max() < 4, (away, over)
+    assert np.abs(away - 60).max() < 8  # the frame's own grey, not a tint

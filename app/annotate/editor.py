@@ -453,10 +453,14 @@ class Editor(MaskEditing, SuggestEditing, StixelEditing):
         source.pop()
         sink.append(edit)
         self.selected = new["id"] if new else None
+        if edit.suggestion is not None:  # an accepted suggestion: it comes back / goes again
+            self._replay_suggestion(edit, undo)
+            return Update(Dirty.BOXES | Dirty.SELECTION | Dirty.SUGGESTIONS, box=new)
         return Update(Dirty.BOXES | Dirty.SELECTION, box=new)
 
-    def _record(self, key: int, before: dict | None, after: dict | None) -> None:
-        self.undo_stack.append(Edit(key=key, before=before, after=after))
+    def _record(self, key: int, before: dict | None, after: dict | None,
+                suggestion: dict | None = None) -> None:
+        self.undo_stack.append(Edit(key=key, before=before, after=after, suggestion=suggestion))
         self.redo_stack.clear()
 
     def _transition(self, key: int, target: dict | None, fields: Sequence[str]) -> dict | None:

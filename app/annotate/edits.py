@@ -67,6 +67,7 @@ class Edit:
     key: int
     before: dict | None
     after: dict | None
+    suggestion: dict | None = None  # the model suggestion this edit accepted (undo restores it)
 
 
 @dataclass

@@ -263,10 +263,25 @@ class SuggestEditing:
             key = next(self._keys)  # type: ignore[attr-defined]
             self._current[key] = None  # type: ignore[attr-defined]
             new = self._transition(key, target, EDIT_FIELDS)  # type: ignore[attr-defined]
-            self._record(key, None, snapshot(new))  # type: ignore[attr-defined]
+            self._record(key, None, snapshot(new), suggestion=s)  # type: ignore[attr-defined]
             self.store.detections.update(s["det_id"], review=review)
             self.suggestions = [x for x in self.suggestions if x["id"] != s["id"]]
         return new
+
+
+    def _replay_suggestion(self, edit: Any, undo: bool) -> None:
+        """Undo of an accept: the suggestion is unreviewed and shown again (on this image);
+        redo: accepted again and hidden."""
+        s = edit.suggestion
+        with self.lock:
+            self.suggestions = [x for x in self.suggestions if x["id"] != s["id"]]
+            if undo:
+                self.store.detections.update(s["det_id"], review="unreviewed")
+                self.suggestions = sorted([*self.suggestions, s],
+                                          key=lambda x: -(x["score"] or 0.0))
+            else:
+                self.store.detections.update(
+                    s["det_id"], review="corrected" if s["edited"] else "accepted")
 
 
 NOTHING_SUGGESTED = Update(notice=("No suggestion", "Press Suggest (G), then click a "

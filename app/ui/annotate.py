@@ -9,7 +9,9 @@ correction). Masks: the Polygon tool clicks a polygon's vertices (the first vert
 closes it), drags a vertex, clicks an edge to insert one, shift-click or Backspace deletes one;
 "Propose mask" proposes one for the selected box (Accept / Enter, Discard / Escape); masks are
 drawn translucent in their class colour ("Show masks", key M). Boxes carry their class label
-on the picture, and the active tool is named under the box list.
+on the picture, and the active tool is named under the box list. Zoom in / out (keys I, O;
+"View" buttons) moves the camera head-on toward the selected box or the view's centre; the
+right mouse button pans; "Show image" (F) frames the whole picture again.
 
 Model-assisted labelling ("Suggestions" folder, app/annotate/suggest.py): Suggest (key G; S is
 one of viser's camera keys) shows the active detector's boxes and masks on this image as dashed,
@@ -97,9 +99,13 @@ class AnnotateHandles:
     accept: viser.GuiButtonGroupHandle
     reject: viser.GuiButtonGroupHandle
     suggest_info: viser.GuiMarkdownHandle
+    view: viser.GuiButtonGroupHandle
 
 
 ORDERS = ("file", "most useful")
+VIEWS = ("Zoom in", "Zoom out")  # "Show image" (F) fits it again
+ZOOM_STEP = 1.5  # per press of Zoom in / I
+ZOOM_MAX = 12.0  # nearest: 12x the fitted view
 
 
 @dataclass
@@ -111,6 +117,7 @@ class AnnotatePage:
     cs: ClientState
     editor: Editor
     gui: AnnotateHandles | None = None
+    plane: Any = None  # scene FrameHandle the picture hangs under: it takes the pointer events
     image: Any = None  # scene ImageHandle of the picture
     depth: Any = None  # scene ImageHandle of the depth overlay
     class_colours: dict[str, tuple[int, int, int]] = field(default_factory=dict)
@@ -125,6 +132,7 @@ class AnnotatePage:
     label_texts: list[str] = field(default_factory=list)
     label_pos: list[tuple[float, float]] = field(default_factory=list)
     history_md: Any = None  # the "History & claims" folder's text (app/ui/annotate_history.py)
+    zoom_set: tuple | None = None  # the last zoom asked: (look_at, distance, camera stamp)
 
     @property
     def lock(self) -> Any:
@@ -244,9 +252,44 @@ class AnnotatePage:
         if force or np.linalg.norm(look - sn.ANNOTATE_ORIGIN) > 20.0:
             pos, look, up = sn.plane_camera(sn.ANNOTATE_ORIGIN, self.editor.width or 640,
                                             self.editor.height or 480)
+            self.zoom_set = (np.asarray(look, float), float(np.linalg.norm(look - pos)),
+                             self.client.camera.update_timestamp)
             self.client.camera.up_direction = tuple(up)
             self.client.camera.position = tuple(pos)
             self.client.camera.look_at = tuple(look)
+            self.client.camera.fov = float(PLANE_FOV)
+
+    def zoom(self, factor: float) -> None:
+        """Zoom the image: factor > 1 brings the camera nearer the picture, head-on, centred on
+        the selected box (else on where the view is centred now). viser's own wheel dollies
+        too, but its drag orbits off the image; this keeps the view square to the picture, so
+        drawing stays exact. Pan with the right mouse button, Fit (F) frames the image again."""
+        cam = self.client.camera
+        pos, look, up = (np.asarray(v, float) for v in sn.plane_camera(
+            sn.ANNOTATE_ORIGIN, self.editor.width or 640, self.editor.height or 480))
+        full = float(np.linalg.norm(look - pos))
+        try:
+            current = np.asarray(cam.look_at, float)
+            dist = float(np.linalg.norm(np.asarray(cam.position, float) - current))
+            seen = cam.update_timestamp
+        except AssertionError:  # camera not reported yet
+            current, dist, seen = look, full, None
+        if self.zoom_set is not None and self.zoom_set[2] == seen:
+            current, dist = self.zoom_set[0], self.zoom_set[1]  # a press before the browser
+            # reported the last one: build on what was asked, not on the stale camera
+        box = self.editor.selected_box()
+        target = current.copy()
+        if box is not None:
+            target = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, self.editor.width or 640,
+                                       self.editor.height or 480, (box["x1"] + box["x2"]) / 2,
+                                       (box["y1"] + box["y2"]) / 2)
+        target[1] = look[1]  # on the picture's plane
+        dist = float(np.clip(dist / factor, full / ZOOM_MAX, full))
+        self.zoom_set = (target, dist, seen)
+        with self.client.atomic():
+            self.client.camera.up_direction = tuple(up)
+            self.client.camera.look_at = tuple(target)
+            self.client.camera.position = tuple(target + (pos - look) / full * dist)
             self.client.camera.fov = float(PLANE_FOV)
 
     def show_depth(self) -> None:
@@ -256,8 +299,7 @@ class AnnotatePage:
                 self.depth.visible = False
             notify(self.client, "No depth", "This image has no depth frame.", "gray", 3.0)
             return
-        self.depth = draw.depth_plane(self, depth)
-        self._wire_pointer(self.depth)
+        self.depth = draw.depth_plane(self, depth)  # under the plane: its clicks are the plane's
 
     # ---- pointer events -------------------------------------------------------------------
     def _wire_pointer(self, node: Any) -> None:
@@ -353,6 +395,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         info_boxes = gui.add_markdown("0 boxes")
         delete = gui.add_button("Delete box", icon=viser.Icon.TRASH, color="red")
         history = gui.add_button_group("History", ("Undo", "Redo"))
+        view = gui.add_button_group("View", VIEWS)
         depth_on = gui.add_checkbox("Depth overlay", False)
         show = gui.add_button("Show image", icon=viser.Icon.PHOTO)
     with gui.add_folder("Masks"):
@@ -378,7 +421,7 @@ def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> Annotat
         info_boxes=info_boxes, delete=delete, history=history, depth_on=depth_on, show=show,
         show_masks=show_masks, propose=propose, proposal=proposal, polygon=polygon,
         mask_info=mask_info, order=order, suggest=suggest, threshold=threshold, accept=accept,
-        reject=reject, suggest_info=suggest_info)
+        reject=reject, suggest_info=suggest_info, view=view)
     _wire(page, g)
     _hotkeys(page)
     guarded(client)(_count_matching)(page)
@@ -457,6 +500,8 @@ def _wire(page: AnnotatePage, g: AnnotateHandles) -> None:
             page.depth.visible = False
 
     g.show.on_click(plain(lambda _e: page.focus(force=True)))
+    g.view.on_click(plain(lambda event: page.zoom(
+        ZOOM_STEP if event.target.value == "Zoom in" else 1.0 / ZOOM_STEP)))
     g.show_masks.on_update(plain(lambda _e: draw.masks(page)))
     g.propose.on_click(edit(lambda _e: page.apply(ed.propose_mask())))
     g.proposal.on_click(edit(lambda event: page.apply(
@@ -507,3 +552,6 @@ def _hotkeys(page: AnnotatePage) -> None:
         page.gui.show_masks.value = not page.gui.show_masks.value
 
     command("Show or hide masks (M)", "M", toggle_masks)
+    command("Zoom in (I)", "I", lambda: page.zoom(ZOOM_STEP))
+    command("Zoom out (O)", "O", lambda: page.zoom(1.0 / ZOOM_STEP))
+    command("Show the whole image (F)", "F", lambda: page.focus(force=True))

@@ -52,12 +52,14 @@ def ensure_plane(page: AnnotatePage, rgb: np.ndarray) -> None:
     if page.image is not None and (page.image.render_width, page.image.render_height) == (rw, rh):
         page.image.image = rgb
         return
+    if page.plane is None:  # the pointer-handling parent (app/ui/scene.py), once per page
+        page.plane = page.client.scene.add_frame(sn.ANNOTATE_PLANE, show_axes=False)
+        page._wire_pointer(page.plane)
     page.image = page.client.scene.add_image(
         sn.ANNOTATE_IMAGE, rgb, rw, rh, format="jpeg", jpeg_quality=90,
         wxyz=sn.PLANE_WXYZ, position=tuple(sn.ANNOTATE_ORIGIN),
         cast_shadow=False, receive_shadow=False,
     )
-    page._wire_pointer(page.image)
 
 
 def depth_plane(page: AnnotatePage, depth: np.ndarray) -> Any:

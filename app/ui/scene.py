@@ -17,8 +17,13 @@ ANNOTATE_ORIGIN = np.array([1000.0, 0.0, 0.0])
 REVIEW_ORIGIN = np.array([2000.0, 0.0, 0.0])
 
 ANNOTATE = "/annotate"
-ANNOTATE_IMAGE = "/annotate/image"
-ANNOTATE_DEPTH = "/annotate/depth"
+# The picture and its depth overlay hang under one pointer-handling parent: viser outlines a
+# hovered clickable mesh (a 10-px yellow hull that, on a flat picture, washed it yellow and
+# looked shifted); a parent without a mesh of its own takes the children's clicks and drags
+# with no outline drawn.
+ANNOTATE_PLANE = "/annotate/plane"
+ANNOTATE_IMAGE = "/annotate/plane/image"
+ANNOTATE_DEPTH = "/annotate/plane/depth"
 ANNOTATE_BOXES = "/annotate/boxes"
 ANNOTATE_SELECTED = "/annotate/selected"
 ANNOTATE_PENDING = "/annotate/pending"

@@ -1,0 +1,322 @@
+"""`hazardnav bench browser`: the UI as an operator feels it in a real Chromium, idle and while
+a fine-tune job trains on the same cores.
+
+Why a browser and a real job: the numbers users complained about (8-16 s from drag to box,
+the Live map under 1 update/s) only appear when the browser, the UI server and a training
+process share two cores. So this runs the real `HazardnavUI` (gateway, token, viser), Debian's
+Chromium through Playwright, and for the busy phase a real `finetune` job run by a real
+`hazardnav worker` child (which starts training at nice +10 on half the cores' threads,
+exactly as `make demo` / `serve --with-worker` do).
+
+Measured in the page (a script Playwright adds before viser loads wraps `WebSocket` and
+`requestAnimationFrame`; the UI itself is unchanged):
+
+- **box drawn back**: a box dragged on the Annotate image with the mouse, from the browser's
+  pointerup to the first animation frame after the websocket message that redraws the boxes
+  (the message carrying the scene node `/annotate/boxes`); median and worst of the drags.
+  Goal <= 0.3 s busy.
+- **Live map updates/s**: websocket messages carrying the robot's node (`/live/robot`) per
+  second with the Live map tab open, the simulated drive asked for 30 updates/s. Goals >= 10
+  busy, >= 20 idle.
+- **bytes per update** (every websocket byte in the window / updates), **server CPU per
+  update** (this process's CPU time: the UI server's threads, viser's encoder and sender, the
+  gateway relay), **browser frame time** (median and 95th percentile between animation frames).
+
+`ratio` = busy / idle median box-drawn-back time (the named baseline: the same page, idle,
+in the same run).
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+BOX_NODE = "/annotate/boxes"
+ROBOT_NODE = "/live/robot"
+LIVE_FPS = 30.0
+GOALS = {"drawn_busy_s": 0.3, "live_busy_per_s": 10.0, "live_idle_per_s": 20.0}
+
+# Added to the page before any of its scripts: logs every websocket message (arrival time,
+# bytes, which watched node names it carries), every animation frame and every pointerup.
+_PAGE_LOG = r"""
+(() => {
+  const now = () => performance.timeOrigin + performance.now();
+  const enc = new TextEncoder();
+  const watch = WATCH.map((w) => enc.encode(w));
+  const log = { msgs: [], frames: [], ups: [] };
+  window.__hnBench = log;
+  function has(bytes, pat) {
+    for (let i = bytes.indexOf(pat[0]); i >= 0 && i <= bytes.length - pat.length;
+         i = bytes.indexOf(pat[0], i + 1)) {
+      let k = 1;
+      while (k < pat.length && bytes[i + k] === pat[k]) k++;
+      if (k === pat.length) return true;
+    }
+    return false;
+  }
+  function record(t, data) {
+    const bytes = typeof data === "string" ? enc.encode(data) : new Uint8Array(data);
+    log.msgs.push([t, bytes.length, watch.map((p) => (has(bytes, p) ? 1 : 0))]);
+  }
+  const Native = window.WebSocket;
+  window.WebSocket = class extends Native {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener("message", (e) => {
+        const t = now();
+        if (e.data instanceof Blob) e.data.arrayBuffer().then((b) => record(t, b));
+        else record(t, e.data);
+      });
+    }
+  };
+  let last = null;
+  const frame = (ts) => {
+    const t = performance.timeOrigin + ts;
+    if (last !== null) log.frames.push([t, t - last]);
+    last = t;
+    requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
+  window.addEventListener("pointerup", () => log.ups.push(now()), true);
+})();
+""".replace("WATCH", f'["{BOX_NODE}", "{ROBOT_NODE}"]')
+
+
+class BenchError(RuntimeError):
+    """The benchmark cannot run here (no Chromium, no Playwright) or a step timed out."""
+
+
+def _wait(pred: Any, timeout: float, what: str) -> Any:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise BenchError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def _store(db: Path, n_train: int = 8, n_val: int = 2) -> None:
+    """Photos-like 640x480 frames with two boxes each: what Annotate shows and the job trains on."""
+    from labeling.store import Store
+
+    rng = np.random.default_rng(0)
+    with Store.open(db) as s:
+        names = s.classes.names()
+        for i in range(n_train + n_val):
+            img = rng.integers(0, 255, (60, 80, 3), dtype=np.uint8)
+            img = np.ascontiguousarray(np.repeat(np.repeat(img, 8, 0), 8, 1))
+            iid = s.images.add(img, split="train" if i < n_train else "val", name=f"f{i}.png")
+            for b in range(2):
+                x, y = 60 + 250 * b, 80 + 40 * b
+                s.boxes.add(iid, names[(i + b) % len(names)], x, y, x + 160, y + 200)
+
+
+class _Page:
+    """One Chromium tab on the UI, with the page log."""
+
+    def __init__(self, ui: Any, browser: Any) -> None:
+        self.ui = ui
+        before = set(ui.state.clients)
+        self.page = browser.new_page()
+        self.page.add_init_script(_PAGE_LOG)
+        self.page.goto(ui.url)
+        self.page.get_by_role("tab", name="Annotate").wait_for(timeout=120_000)
+        new = _wait(lambda: set(ui.state.clients) - before, 60, "the page to connect")
+        self.cid = max(new)
+        self.cs = ui.state.clients[self.cid]
+        _wait(lambda: self.cs.pages.livemap is not None, 120, "the pages to be built")
+        _wait(lambda: self._camera() is not None, 60, "the browser's camera")
+
+    def _camera(self) -> Any:
+        try:
+            client = self.ui.server.get_clients()[self.cid]
+            return client if client.camera.update_timestamp > 0 else None
+        except (AssertionError, KeyError):
+            return None
+
+    def now(self) -> float:
+        return float(self.page.evaluate("performance.timeOrigin + performance.now()"))
+
+    def log(self) -> dict:
+        return self.page.evaluate("window.__hnBench")
+
+    def tab(self, name: str) -> None:
+        self.page.get_by_role("tab", name=name).click()
+
+    def drag_box(self, a: tuple[float, float], b: tuple[float, float]) -> None:
+        from app.ui import scene as sn
+        from app.ui.chromium import screen_point
+
+        client = self._camera()
+        p0 = screen_point(client, sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, *a))
+        p1 = screen_point(client, sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, *b))
+        mouse = self.page.mouse
+        mouse.move(*p0)
+        mouse.down()
+        for k in range(1, 6):
+            mouse.move(p0[0] + (p1[0] - p0[0]) * k / 5, p0[1] + (p1[1] - p0[1]) * k / 5)
+            self.page.wait_for_timeout(20)
+        mouse.up()
+
+
+def _box_edits(tab: _Page, store: Any, n: int) -> list[dict]:
+    """Drag n boxes on image 1; per drag: pointerup -> boxes message -> next frame (s)."""
+    tab.tab("Annotate")
+    ann = tab.cs.pages.annotate
+    ann.show_image(1)
+    ann.focus(force=True)
+    time.sleep(1.0)  # the camera move reaches the browser and is reported back
+    out = []
+    for k in range(n):
+        count = len(store.boxes.of_image(1))
+        x, y = 40 + 110 * (k % 5), 300 + 30 * (k // 5 % 4)
+        tab.drag_box((x, y), (x + 70, y + 60))
+        stored = time.monotonic()
+        _wait(lambda n=count: len(store.boxes.of_image(1)) > n, 60, "the dragged box stored")
+        stored = time.monotonic() - stored
+        log = _wait(lambda: _drawn(tab.log()), 60, "the boxes to be drawn back")
+        out.append({**log, "stored_after_s": stored})
+        time.sleep(0.3)
+    return out
+
+
+def _drawn(log: dict) -> dict | None:
+    """The newest drag's pointerup -> its boxes message -> the frame after, from the page log."""
+    if not log["ups"]:
+        return None
+    up = log["ups"][-1]
+    msg = next((m for m in log["msgs"] if m[0] >= up and m[2][0]), None)
+    if msg is None:
+        return None
+    frame = next((f for f in log["frames"] if f[0] >= msg[0]), None)
+    if frame is None:
+        return None
+    return {"message_s": (msg[0] - up) / 1e3, "drawn_s": (frame[0] - up) / 1e3,
+            "message_bytes": msg[1]}
+
+
+def _live(tab: _Page, seconds: float) -> dict:
+    """The Live map tab open for `seconds`: updates/s, bytes and server CPU per update, frames."""
+    tab.tab("Live map")
+    time.sleep(1.0)
+    t0, c0 = tab.now(), time.process_time()
+    time.sleep(seconds)
+    t1, c1 = tab.now(), time.process_time()
+    log = tab.log()
+    msgs = [m for m in log["msgs"] if t0 <= m[0] < t1]
+    updates = sum(m[2][1] for m in msgs)
+    frames = [f[1] for f in log["frames"] if t0 <= f[0] < t1]
+    span = (t1 - t0) / 1e3
+    return {"updates_per_s": updates / span,
+            "bytes_per_update": sum(m[1] for m in msgs) / max(updates, 1),
+            "cpu_ms_per_update": (c1 - c0) * 1e3 / max(updates, 1),
+            "frame_ms_median": statistics.median(frames) if frames else float("nan"),
+            "frame_ms_p95": float(np.percentile(frames, 95)) if frames else float("nan")}
+
+
+def _phase(tab: _Page, store: Any, edits: int, seconds: float) -> dict:
+    rows = _box_edits(tab, store, edits)
+    drawn = [r["drawn_s"] for r in rows]
+    return {"drawn_median_s": statistics.median(drawn), "drawn_max_s": max(drawn),
+            "message_median_s": statistics.median(r["message_s"] for r in rows),
+            "stored_median_s": statistics.median(r["stored_after_s"] for r in rows),
+            "box_message_bytes": statistics.median(r["message_bytes"] for r in rows),
+            **_live(tab, seconds)}
+
+
+def _training(store: Any, db: Path) -> tuple[Any, int]:
+    """A real fine-tune job and a real worker process; returns once training steps run."""
+    from app.cli.serve import WorkerProcess
+    from app.jobs.submit import submit_job
+
+    job = submit_job(store, "finetune", {"arch": "baseline", "budget_minutes": 30.0,
+                                         "batch_size": 2})
+    worker = WorkerProcess(db)
+
+    def stepping() -> bool:
+        row = store.jobs.get(job)
+        if row["state"] in ("failed", "done", "cancelled"):
+            raise BenchError(f"the fine-tune job ended early ({row['state']}): "
+                             f"{row.get('error') or ''}")
+        return row["state"] == "running" and float(row["progress"] or 0) > 0
+
+    try:
+        _wait(stepping, 240, "the fine-tune job to start training")
+    except BaseException:
+        worker.stop()
+        raise
+    return worker, job
+
+
+def _launch(tmp: Path) -> tuple[Any, Any]:
+    from app.ui.chromium import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
+
+    if not CHROMIUM.is_file():
+        raise BenchError(f"bench browser needs Chromium at {CHROMIUM} (make browser, or set "
+                         "HAZARDNAV_CHROMIUM)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise BenchError("bench browser needs Playwright (pip install -e '.[test]')") from None
+    pw = sync_playwright().start()
+    ctx = pw.chromium.launch_persistent_context(str(tmp / "profile"), executable_path=str(CHROMIUM),
+                                                args=CHROMIUM_ARGS, headless=True,
+                                                viewport=VIEWPORT)
+    return pw, ctx
+
+
+def run(full: bool = False) -> dict:
+    from app.ui.server import HazardnavUI, UiOptions
+
+    edits, seconds = (12, 15.0) if full else (4, 4.0)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-browser-"))
+    db = tmp / "ui.db"
+    _store(db)
+    ui = HazardnavUI(db, UiOptions(port=8700 + os.getpid() % 200, live_fps=LIVE_FPS,
+                                   ask_name=False))
+    pw, ctx = _launch(tmp)
+    worker = None
+    try:
+        tab = _Page(ui, ctx)
+        store = ui.state.store
+        idle = _phase(tab, store, edits, seconds)
+        worker, job = _training(store, db)
+        busy = _phase(tab, store, edits, seconds)
+        store.jobs.cancel(job)
+    finally:
+        if worker is not None:
+            worker.stop()
+        ctx.close()
+        pw.stop()
+        ui.stop()
+    rows = [("box drawn back, median (s)", "drawn_median_s", ".3f"),
+            ("box drawn back, worst (s)", "drawn_max_s", ".3f"),
+            ("  boxes message arrived (s)", "message_median_s", ".3f"),
+            ("  box stored, seen by the bench (s)", "stored_median_s", ".3f"),
+            ("  boxes message (bytes)", "box_message_bytes", ".0f"),
+            ("Live map updates/s", "updates_per_s", ".1f"),
+            ("  bytes per update", "bytes_per_update", ".0f"),
+            ("  server CPU per update (ms)", "cpu_ms_per_update", ".2f"),
+            ("browser frame time, median (ms)", "frame_ms_median", ".1f"),
+            ("browser frame time, p95 (ms)", "frame_ms_p95", ".1f")]
+    print(f"UI in Chromium, {edits} dragged boxes and {seconds:g} s of Live map per phase "
+          f"(asked {LIVE_FPS:g} updates/s); busy = a fine-tune job training ({os.cpu_count()} "
+          "cores)")
+    print(f"{'':<38}{'idle':>10}{'busy':>10}")
+    for label, key, fmt in rows:
+        print(f"{label:<38}{format(idle[key], fmt):>10}{format(busy[key], fmt):>10}")
+    met = {"drawn_busy": busy["drawn_median_s"] <= GOALS["drawn_busy_s"],
+           "live_busy": busy["updates_per_s"] >= GOALS["live_busy_per_s"],
+           "live_idle": idle["updates_per_s"] >= GOALS["live_idle_per_s"]}
+    print("goals: box drawn back <= 0.3 s busy: " + ("met" if met["drawn_busy"] else "NOT met")
+          + "; Live map >= 10/s busy: " + ("met" if met["live_busy"] else "NOT met")
+          + "; >= 20/s idle: " + ("met" if met["live_idle"] else "NOT met"))
+    return {"bench": "browser", "idle": idle, "busy": busy, "goals_met": met,
+            "baseline": "idle", "ratio": busy["drawn_median_s"] / idle["drawn_median_s"]}
