@@ -8,8 +8,8 @@ Chromium through Playwright, and for the busy phase a real `finetune` job run by
 `hazardnav worker` child (which starts training at nice +10 on half the cores' threads,
 exactly as `make demo` / `serve --with-worker` do).
 
-Measured in the page (a script Playwright adds before viser loads wraps `WebSocket` and
-`requestAnimationFrame`; the UI itself is unchanged):
+Measured in the page (a script Playwright adds before viser loads listens to the Web Worker in
+which viser reads its websocket, and to `requestAnimationFrame`; the UI itself is unchanged):
 
 - **box drawn back**: a box dragged on the Annotate image with the mouse, from the browser's
   pointerup to the first animation frame after the websocket message that redraws the boxes
@@ -18,9 +18,12 @@ Measured in the page (a script Playwright adds before viser loads wraps `WebSock
 - **Live map updates/s**: websocket messages carrying the robot's node (`/live/robot`) per
   second with the Live map tab open, the simulated drive asked for 30 updates/s. Goals >= 10
   busy, >= 20 idle.
-- **bytes per update** (every websocket byte in the window / updates), **server CPU per
-  update** (this process's CPU time: the UI server's threads, viser's encoder and sender, the
-  gateway relay), **browser frame time** (median and 95th percentile between animation frames).
+- **bytes per update** (every websocket byte the page received in the window / updates),
+  **UI process CPU per update** (this process's CPU time over the window / updates: the UI
+  server's threads, viser's encoder and sender, the gateway relay, and the simulated robot's
+  frame pipeline, which runs in the UI process; `hazardnav bench livemap` times the Live map
+  update alone), **browser frame time** (median and 95th percentile between animation
+  frames; software WebGL here).
 
 `ratio` = busy / idle median box-drawn-back time (the named baseline: the same page, idle,
 in the same run).
@@ -47,31 +50,20 @@ GOALS = {"drawn_busy_s": 0.3, "live_busy_per_s": 10.0, "live_idle_per_s": 20.0}
 _PAGE_LOG = r"""
 (() => {
   const now = () => performance.timeOrigin + performance.now();
-  const enc = new TextEncoder();
-  const watch = WATCH.map((w) => enc.encode(w));
+  const watch = WATCH;
   const log = { msgs: [], frames: [], ups: [] };
   window.__hnBench = log;
-  function has(bytes, pat) {
-    for (let i = bytes.indexOf(pat[0]); i >= 0 && i <= bytes.length - pat.length;
-         i = bytes.indexOf(pat[0], i + 1)) {
-      let k = 1;
-      while (k < pat.length && bytes[i + k] === pat[k]) k++;
-      if (k === pat.length) return true;
-    }
-    return false;
-  }
-  function record(t, data) {
-    const bytes = typeof data === "string" ? enc.encode(data) : new Uint8Array(data);
-    log.msgs.push([t, bytes.length, watch.map((p) => (has(bytes, p) ? 1 : 0))]);
-  }
-  const Native = window.WebSocket;
-  window.WebSocket = class extends Native {
+  // viser reads its websocket in a Web Worker, which posts each decoded batch ({messages,
+  // buffer: the websocket message}) to the page: log those as they reach the page.
+  const NativeWorker = window.Worker;
+  window.Worker = class extends NativeWorker {
     constructor(...args) {
       super(...args);
       this.addEventListener("message", (e) => {
-        const t = now();
-        if (e.data instanceof Blob) e.data.arrayBuffer().then((b) => record(t, b));
-        else record(t, e.data);
+        const d = e.data;
+        if (!d || !Array.isArray(d.messages)) return;
+        const names = new Set(d.messages.map((m) => m && m.name));
+        log.msgs.push([now(), watch.map((w) => (names.has(w) ? 1 : 0))]);
       });
     }
   };
@@ -126,6 +118,10 @@ class _Page:
         before = set(ui.state.clients)
         self.page = browser.new_page()
         self.page.add_init_script(_PAGE_LOG)
+        self.received = [0]  # websocket bytes the page received (Playwright's frame events)
+        self.page.on("websocket", lambda ws: ws.on(
+            "framereceived", lambda payload: self.received.__setitem__(
+                0, self.received[0] + len(payload or b""))))
         self.page.goto(ui.url)
         self.page.get_by_role("tab", name="Annotate").wait_for(timeout=120_000)
         new = _wait(lambda: set(ui.state.clients) - before, 60, "the page to connect")
@@ -192,30 +188,29 @@ def _drawn(log: dict) -> dict | None:
     if not log["ups"]:
         return None
     up = log["ups"][-1]
-    msg = next((m for m in log["msgs"] if m[0] >= up and m[2][0]), None)
+    msg = next((m for m in log["msgs"] if m[0] >= up and m[1][0]), None)
     if msg is None:
         return None
     frame = next((f for f in log["frames"] if f[0] >= msg[0]), None)
     if frame is None:
         return None
-    return {"message_s": (msg[0] - up) / 1e3, "drawn_s": (frame[0] - up) / 1e3,
-            "message_bytes": msg[1]}
+    return {"message_s": (msg[0] - up) / 1e3, "drawn_s": (frame[0] - up) / 1e3}
 
 
 def _live(tab: _Page, seconds: float) -> dict:
     """The Live map tab open for `seconds`: updates/s, bytes and server CPU per update, frames."""
     tab.tab("Live map")
     time.sleep(1.0)
-    t0, c0 = tab.now(), time.process_time()
-    time.sleep(seconds)
-    t1, c1 = tab.now(), time.process_time()
+    t0, c0, b0 = tab.now(), time.process_time(), tab.received[0]
+    tab.page.wait_for_timeout(seconds * 1e3)  # (Playwright delivers frame events meanwhile)
+    t1, c1, b1 = tab.now(), time.process_time(), tab.received[0]
     log = tab.log()
     msgs = [m for m in log["msgs"] if t0 <= m[0] < t1]
-    updates = sum(m[2][1] for m in msgs)
+    updates = sum(m[1][1] for m in msgs)
     frames = [f[1] for f in log["frames"] if t0 <= f[0] < t1]
     span = (t1 - t0) / 1e3
     return {"updates_per_s": updates / span,
-            "bytes_per_update": sum(m[1] for m in msgs) / max(updates, 1),
+            "bytes_per_update": (b1 - b0) / max(updates, 1),
             "cpu_ms_per_update": (c1 - c0) * 1e3 / max(updates, 1),
             "frame_ms_median": statistics.median(frames) if frames else float("nan"),
             "frame_ms_p95": float(np.percentile(frames, 95)) if frames else float("nan")}
@@ -227,7 +222,6 @@ def _phase(tab: _Page, store: Any, edits: int, seconds: float) -> dict:
     return {"drawn_median_s": statistics.median(drawn), "drawn_max_s": max(drawn),
             "message_median_s": statistics.median(r["message_s"] for r in rows),
             "stored_median_s": statistics.median(r["stored_after_s"] for r in rows),
-            "box_message_bytes": statistics.median(r["message_bytes"] for r in rows),
             **_live(tab, seconds)}
 
 
@@ -300,10 +294,9 @@ def run(full: bool = False) -> dict:
             ("box drawn back, worst (s)", "drawn_max_s", ".3f"),
             ("  boxes message arrived (s)", "message_median_s", ".3f"),
             ("  box stored, seen by the bench (s)", "stored_median_s", ".3f"),
-            ("  boxes message (bytes)", "box_message_bytes", ".0f"),
             ("Live map updates/s", "updates_per_s", ".1f"),
             ("  bytes per update", "bytes_per_update", ".0f"),
-            ("  server CPU per update (ms)", "cpu_ms_per_update", ".2f"),
+            ("  UI process CPU per update (ms)", "cpu_ms_per_update", ".2f"),
             ("browser frame time, median (ms)", "frame_ms_median", ".1f"),
             ("browser frame time, p95 (ms)", "frame_ms_p95", ".1f")]
     print(f"UI in Chromium, {edits} dragged boxes and {seconds:g} s of Live map per phase "

@@ -39,7 +39,7 @@ import viser
 
 from app.annotate.editor import MODES, TOOLS, Dirty, Editor, Update
 from app.ui import annotate_draw as draw
-from app.ui import annotate_history
+from app.ui import annotate_history, annotate_view
 from app.ui import scene as sn
 from app.ui.notify import guarded, notify
 from app.ui.render import hex_to_rgb
@@ -104,8 +104,6 @@ class AnnotateHandles:
 
 ORDERS = ("file", "most useful")
 VIEWS = ("Zoom in", "Zoom out")  # "Show image" (F) fits it again
-ZOOM_STEP = 1.5  # per press of Zoom in / I
-ZOOM_MAX = 12.0  # nearest: 12x the fitted view
 
 
 @dataclass
@@ -144,28 +142,34 @@ class AnnotatePage:
         with self.editor.lock:
             if up.dirty & Dirty.IMAGE:
                 self._draw_image()
-            else:
-                if up.dirty & (Dirty.BOXES | Dirty.SELECTION):
-                    draw.boxes(self)
-                else:
-                    if up.dirty & Dirty.SUGGESTIONS:
-                        draw.suggestions(self)
-                    if up.dirty & Dirty.CLASS:
-                        draw.controls(self)
-                if up.dirty & Dirty.PENDING:
-                    draw.pending(self)
-                    if not up.dirty & (Dirty.BOXES | Dirty.SELECTION):
-                        draw.polygon(self)  # the mask tool's (draw.boxes drew it otherwise)
-                if up.dirty & Dirty.STIXELS:
-                    draw.stixels(self)
+            elif up.dirty:
+                with self.client.atomic():  # one batch, sent now: what the operator waits on
+                    self._draw_edit(up)
+                self.client.flush()
             if up.dirty & (Dirty.IMAGE | Dirty.BOXES):
-                annotate_history.refresh(self)
+                annotate_history.refresh(self)  # after: the boxes do not wait on the history
         if up.conflict:
             notify(self.client, "Conflict: someone else changed this first",
                    f"{up.conflict} Reloaded.", "orange")
         elif up.notice:
             notify(self.client, up.notice[0], up.notice[1], "gray", 3.0)
         return up
+
+    def _draw_edit(self, up: Update) -> None:
+        """Redraw the layers an edit changed (the picture itself is unchanged)."""
+        if up.dirty & (Dirty.BOXES | Dirty.SELECTION):
+            draw.boxes(self)
+        else:
+            if up.dirty & Dirty.SUGGESTIONS:
+                draw.suggestions(self)
+            if up.dirty & Dirty.CLASS:
+                draw.controls(self)
+        if up.dirty & Dirty.PENDING:
+            draw.pending(self)
+            if not up.dirty & (Dirty.BOXES | Dirty.SELECTION):
+                draw.polygon(self)  # the mask tool's (draw.boxes drew it otherwise)
+        if up.dirty & Dirty.STIXELS:
+            draw.stixels(self)
 
     def _draw_image(self) -> None:
         """Send the picture and its boxes to this client: the timed path of `bench livemap`."""
@@ -244,53 +248,12 @@ class AnnotatePage:
         return self.apply(self.editor.redo())
 
     def focus(self, force: bool = False) -> None:
-        """Point this client's camera at the image plane (if it looks elsewhere)."""
-        try:
-            look = np.asarray(self.client.camera.look_at)
-        except AssertionError:  # camera not reported yet: the initial camera is ours
-            return
-        if force or np.linalg.norm(look - sn.ANNOTATE_ORIGIN) > 20.0:
-            pos, look, up = sn.plane_camera(sn.ANNOTATE_ORIGIN, self.editor.width or 640,
-                                            self.editor.height or 480)
-            self.zoom_set = (np.asarray(look, float), float(np.linalg.norm(look - pos)),
-                             self.client.camera.update_timestamp)
-            self.client.camera.up_direction = tuple(up)
-            self.client.camera.position = tuple(pos)
-            self.client.camera.look_at = tuple(look)
-            self.client.camera.fov = float(PLANE_FOV)
+        """Frame the whole picture head-on (if the camera looks elsewhere, or `force`)."""
+        annotate_view.fit(self, force)
 
     def zoom(self, factor: float) -> None:
-        """Zoom the image: factor > 1 brings the camera nearer the picture, head-on, centred on
-        the selected box (else on where the view is centred now). viser's own wheel dollies
-        too, but its drag orbits off the image; this keeps the view square to the picture, so
-        drawing stays exact. Pan with the right mouse button, Fit (F) frames the image again."""
-        cam = self.client.camera
-        pos, look, up = (np.asarray(v, float) for v in sn.plane_camera(
-            sn.ANNOTATE_ORIGIN, self.editor.width or 640, self.editor.height or 480))
-        full = float(np.linalg.norm(look - pos))
-        try:
-            current = np.asarray(cam.look_at, float)
-            dist = float(np.linalg.norm(np.asarray(cam.position, float) - current))
-            seen = cam.update_timestamp
-        except AssertionError:  # camera not reported yet
-            current, dist, seen = look, full, None
-        if self.zoom_set is not None and self.zoom_set[2] == seen:
-            current, dist = self.zoom_set[0], self.zoom_set[1]  # a press before the browser
-            # reported the last one: build on what was asked, not on the stale camera
-        box = self.editor.selected_box()
-        target = current.copy()
-        if box is not None:
-            target = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, self.editor.width or 640,
-                                       self.editor.height or 480, (box["x1"] + box["x2"]) / 2,
-                                       (box["y1"] + box["y2"]) / 2)
-        target[1] = look[1]  # on the picture's plane
-        dist = float(np.clip(dist / factor, full / ZOOM_MAX, full))
-        self.zoom_set = (target, dist, seen)
-        with self.client.atomic():
-            self.client.camera.up_direction = tuple(up)
-            self.client.camera.look_at = tuple(target)
-            self.client.camera.position = tuple(target + (pos - look) / full * dist)
-            self.client.camera.fov = float(PLANE_FOV)
+        """Zoom toward the selected box (or the view's centre); see annotate_view.zoom."""
+        annotate_view.zoom(self, factor)
 
     def show_depth(self) -> None:
         depth = self.app.store.images.load_depth(self.editor.image_id)
@@ -501,7 +464,7 @@ def _wire(page: AnnotatePage, g: AnnotateHandles) -> None:
 
     g.show.on_click(plain(lambda _e: page.focus(force=True)))
     g.view.on_click(plain(lambda event: page.zoom(
-        ZOOM_STEP if event.target.value == "Zoom in" else 1.0 / ZOOM_STEP)))
+        annotate_view.ZOOM_STEP if event.target.value == "Zoom in" else 1.0 / annotate_view.ZOOM_STEP)))
     g.show_masks.on_update(plain(lambda _e: draw.masks(page)))
     g.propose.on_click(edit(lambda _e: page.apply(ed.propose_mask())))
     g.proposal.on_click(edit(lambda event: page.apply(
@@ -552,6 +515,6 @@ def _hotkeys(page: AnnotatePage) -> None:
         page.gui.show_masks.value = not page.gui.show_masks.value
 
     command("Show or hide masks (M)", "M", toggle_masks)
-    command("Zoom in (I)", "I", lambda: page.zoom(ZOOM_STEP))
-    command("Zoom out (O)", "O", lambda: page.zoom(1.0 / ZOOM_STEP))
+    command("Zoom in (I)", "I", lambda: page.zoom(annotate_view.ZOOM_STEP))
+    command("Zoom out (O)", "O", lambda: page.zoom(1.0 / annotate_view.ZOOM_STEP))
     command("Show the whole image (F)", "F", lambda: page.focus(force=True))
