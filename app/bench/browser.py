@@ -12,9 +12,10 @@ Measured in the page (a script Playwright adds before viser loads listens to the
 which viser reads its websocket, and to `requestAnimationFrame`; the UI itself is unchanged):
 
 - **box drawn back**: a box dragged on the Annotate image with the mouse, from the browser's
-  pointerup to the first animation frame after the websocket message that redraws the boxes
-  (the message carrying the scene node `/annotate/boxes`); median and worst of the drags.
-  Goal <= 0.3 s busy.
+  pointerup until the frame that renders the websocket message redrawing the boxes (the batch
+  carrying the scene node `/annotate/boxes`) has finished, i.e. the second animation frame
+  that starts after the message; median and worst of the drags, and the message's arrival
+  alone (server + network, without the browser's rendering). Goal <= 0.3 s busy.
 - **Live map updates/s**: websocket messages carrying the robot's node (`/live/robot`) per
   second with the Live map tab open, the simulated drive asked for 30 updates/s. Goals >= 10
   busy, >= 20 idle.
@@ -168,7 +169,7 @@ def _box_edits(tab: _Page, store: Any, n: int) -> list[dict]:
     ann = tab.cs.pages.annotate
     ann.show_image(1)
     ann.focus(force=True)
-    time.sleep(1.0)  # the camera move reaches the browser and is reported back
+    time.sleep(0.6)  # the camera move reaches the browser and is reported back
     out = []
     for k in range(n):
         count = len(store.boxes.of_image(1))
@@ -191,16 +192,19 @@ def _drawn(log: dict) -> dict | None:
     msg = next((m for m in log["msgs"] if m[0] >= up and m[1][0]), None)
     if msg is None:
         return None
-    frame = next((f for f in log["frames"] if f[0] >= msg[0]), None)
-    if frame is None:
+    # the frame that starts after the message renders it; it is on screen when the next
+    # frame starts (requestAnimationFrame stamps frame starts)
+    after = [f for f in log["frames"] if f[0] >= msg[0]]
+    if len(after) < 2:
         return None
+    frame = after[1]
     return {"message_s": (msg[0] - up) / 1e3, "drawn_s": (frame[0] - up) / 1e3}
 
 
 def _live(tab: _Page, seconds: float) -> dict:
     """The Live map tab open for `seconds`: updates/s, bytes and server CPU per update, frames."""
     tab.tab("Live map")
-    time.sleep(1.0)
+    time.sleep(0.5)
     t0, c0, b0 = tab.now(), time.process_time(), tab.received[0]
     tab.page.wait_for_timeout(seconds * 1e3)  # (Playwright delivers frame events meanwhile)
     t1, c1, b1 = tab.now(), time.process_time(), tab.received[0]
@@ -269,7 +273,8 @@ def _launch(tmp: Path) -> tuple[Any, Any]:
 def run(full: bool = False) -> dict:
     from app.ui.server import HazardnavUI, UiOptions
 
-    edits, seconds = (12, 15.0) if full else (4, 4.0)
+    edits, seconds = (12, 15.0) if full else (3, 3.0)
+    started = time.monotonic()
     tmp = Path(tempfile.mkdtemp(prefix="bench-browser-"))
     db = tmp / "ui.db"
     _store(db)
@@ -312,4 +317,5 @@ def run(full: bool = False) -> dict:
           + "; Live map >= 10/s busy: " + ("met" if met["live_busy"] else "NOT met")
           + "; >= 20/s idle: " + ("met" if met["live_idle"] else "NOT met"))
     return {"bench": "browser", "idle": idle, "busy": busy, "goals_met": met,
+            "wall_s": time.monotonic() - started,
             "baseline": "idle", "ratio": busy["drawn_median_s"] / idle["drawn_median_s"]}

@@ -206,13 +206,15 @@ class Gateway:
                 return _html(http.HTTPStatus.FORBIDDEN, "foreign origin")
             return None
         url = urlsplit(request.path)
-        given = parse_qs(url.query).get("token", [None])[0]
-        if given is not None:
+        query = parse_qs(url.query)
+        given = query.get("token", [None])[0]
+        operator = query.get("operator", [None])[0]
+        # a login link: the token (or, with --no-token, just an operator name)
+        if given is not None or (self.token is None and operator is not None):
             if self.token is not None and not _same(given, self.token):
                 return _html(http.HTTPStatus.FORBIDDEN,
                              _REFUSED_PAGE.format(reason="That link's token is not this "
                                                          "server's (it may have restarted)."))
-            operator = parse_qs(url.query).get("operator", [None])[0]
             bad = operator_problem(operator)
             if bad:
                 return _html(http.HTTPStatus.BAD_REQUEST, _REFUSED_PAGE.format(reason=bad))
