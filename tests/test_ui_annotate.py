@@ -339,10 +339,15 @@ def _noise_extent(page, y: float) -> tuple[int, int]:
 
     from PIL import Image
 
-    png = page.screenshot(clip={"x": 0, "y": y - 2, "width": 1280, "height": 4})
-    row = np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean(0)
-    noisy = np.flatnonzero(np.abs(np.diff(row)) > 15)
-    return int(noisy[0]), int(noisy[-1])
+    # left of viser's panel (its text is sharp too); one row: the picture is filtered when drawn
+    png = page.screenshot(clip={"x": 0, "y": y, "width": 860, "height": 1})
+    row = np.asarray(Image.open(io.BytesIO(png)).convert("L"), float)[0]
+    win = np.lib.stride_tricks.sliding_window_view(row, 7)
+    noisy = np.flatnonzero(win.std(axis=1) > 10) + 3  # texture; grey is flat
+    # the patch is one long run; the picture's borders are short ones
+    runs = np.split(noisy, np.flatnonzero(np.diff(noisy) > 12) + 1)
+    patch = max(runs, key=len)
+    return int(patch[0]), int(patch[-1])
 
 
 def test_zoom_in_enlarges_the_picture_around_the_selected_box_and_show_image_fits_it(ui, tab):
@@ -367,11 +372,11 @@ def test_zoom_in_enlarges_the_picture_around_the_selected_box_and_show_image_fit
     cam = ui.client(cid)
     # the selected box's centre is now where the view looks, and the patch is 1.5^2 as wide
     cx, cy = screen_point(cam, sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 350, 250))
-    assert abs(cx - cam.camera.image_width / 2) < 3 and abs(cy - cam.camera.image_height / 2) < 3
+    assert abs(cx - 640) < 3 and abs(cy - 400) < 3  # the middle of the 1280 x 800 canvas
     a1, b1 = _noise_extent(page, cy)
     assert (b1 - a1) / (b0 - a0) == pytest.approx(2.25, rel=0.12), (a0, b0, a1, b1)
-    left = screen_point(cam, sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 150, 250))[0]
-    assert abs(a1 - left) < 6  # the pixels sit where the camera says they are
+    # on the screen, the view's centre is the box's centre: 80% across the patch (u 150..400)
+    assert (640 - a1) / (b1 - a1) == pytest.approx(0.8, abs=0.06)
     page.get_by_role("button", name="Show image").click()
     wait_until(lambda: np.linalg.norm(np.subtract(ui.client(cid).camera.position,
                                                   ui.client(cid).camera.look_at)) > dist0 * 0.95,
@@ -382,19 +387,25 @@ def test_zoom_in_enlarges_the_picture_around_the_selected_box_and_show_image_fit
 
 
 def test_the_picture_under_the_pointer_keeps_its_colours(ui, tab):
-    """Hovering the picture draws no highlight over it (viser outlines hovered clickable
-    meshes: on the flat picture that was a yellow wash shifted by ~10 px)."""
+    """Hovering the picture draws no highlight over it. viser outlines a hovered clickable
+    mesh (a 10-px yellow hull: on the flat picture a wash, shifted); the picture is not
+    clickable itself, its parent takes the clicks and drags, so viser has no outline to
+    draw. (Chromium's software WebGL here did not draw the outline even on a clickable
+    picture, so the pixels alone cannot show the difference: the bindings are checked too.)"""
     page, cid, cs = tab
     ann = cs.pages.annotate
-    ann.show_image(1)
-    wait_until(lambda: ann.editor.image_id == 1, what="image 1")
+    ann.show_image(3)
+    wait_until(lambda: ann.editor.image_id == 3, what="image 3")
     page.get_by_role("button", name="Show image").click()
     page.mouse.move(3, 797)  # off the picture
     page.wait_for_timeout(1500)
     away = _patch(ui, page, cid, 520, 420)
     x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, 560, 440))
-    page.mouse.move(x, y)
+    for k in range(4):
+        page.mouse.move(x + 3 * k, y + 2 * k)
+        page.wait_for_timeout(100)
     page.wait_for_timeout(1500)
     over = _patch(ui, page, cid, 520, 420)
     assert np.abs(over - away).max() < 4, (away, over)
-    assert np.abs(away - 60).max() < 8  # the frame's own grey, not a tint
+    assert not ann.editor.boxes and np.abs(away - 140).max() < 8  # the frame's grey, no tint
+    assert ann.image._impl.click_cb == [] and ann.plane._impl.click_cb  # clicks: the parent's

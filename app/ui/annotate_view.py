@@ -67,6 +67,7 @@ def zoom(page: Any, factor: float) -> None:
     page.zoom_set = (target, dist, seen)
     with page.client.atomic():
         page.client.camera.up_direction = tuple(up)
-        page.client.camera.look_at = tuple(target)
+        # position first: viser's position setter carries look_at along with it
         page.client.camera.position = tuple(target + (pos - look) / full * dist)
+        page.client.camera.look_at = tuple(target)
         page.client.camera.fov = float(PLANE_FOV)

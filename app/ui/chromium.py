@@ -22,15 +22,19 @@ CHROMIUM_ARGS = [
 VIEWPORT = {"width": 1280, "height": 800}
 
 
-def screen_point(client: object, world_point: object) -> tuple[float, float]:
-    """Where a world point appears on a client's canvas (CSS pixels), from the camera its
-    browser reported: how a test or benchmark clicks a given image pixel."""
+def screen_point(client: object, world_point: object,
+                 canvas: tuple[int, int] = (VIEWPORT["width"], VIEWPORT["height"])
+                 ) -> tuple[float, float]:
+    """Where a world point appears on a client's canvas (CSS pixels; `canvas`: its CSS size,
+    the whole viewport here), from the camera its browser reported: how a test or benchmark
+    clicks a given image pixel. The camera's image size is the render buffer's, which viser
+    shrinks when frames are slow (software WebGL under load): scaled back to CSS pixels."""
     import numpy as np
     import viser.transforms as vtf
 
     cam = client.camera  # type: ignore[attr-defined]
     rot = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()  # OpenCV camera frame: x right, y down
     d = rot.T @ (np.asarray(world_point, float) - np.asarray(cam.position, float))
-    focal = (cam.image_height / 2.0) / np.tan(cam.fov / 2.0)
-    return (float(cam.image_width / 2.0 + focal * d[0] / d[2]),
-            float(cam.image_height / 2.0 + focal * d[1] / d[2]))
+    focal = (canvas[1] / 2.0) / np.tan(cam.fov / 2.0)  # fov is vertical
+    return (float(canvas[0] / 2.0 + focal * d[0] / d[2]),
+            float(canvas[1] / 2.0 + focal * d[1] / d[2]))
