@@ -141,8 +141,12 @@ class _Page:
     def now(self) -> float:
         return float(self.page.evaluate("performance.timeOrigin + performance.now()"))
 
-    def log(self) -> dict:
-        return self.page.evaluate("window.__hnBench")
+    def log(self, since: float = 0.0) -> dict:
+        """The page log from `since` (page clock, ms) on: small, however long the run."""
+        return self.page.evaluate(
+            """(t) => { const L = window.__hnBench, k = (r) => r[0] >= t;
+                        return {msgs: L.msgs.filter(k), frames: L.frames.filter(k),
+                                ups: L.ups.filter((u) => u >= t)}; }""", since)
 
     def tab(self, name: str) -> None:
         self.page.get_by_role("tab", name=name).click()
@@ -157,9 +161,7 @@ class _Page:
         mouse = self.page.mouse
         mouse.move(*p0)
         mouse.down()
-        for k in range(1, 6):
-            mouse.move(p0[0] + (p1[0] - p0[0]) * k / 5, p0[1] + (p1[1] - p0[1]) * k / 5)
-            self.page.wait_for_timeout(20)
+        mouse.move(*p1, steps=5)  # five pointermoves in one call, as a hand drags
         mouse.up()
 
 
@@ -169,18 +171,19 @@ def _box_edits(tab: _Page, store: Any, n: int) -> list[dict]:
     ann = tab.cs.pages.annotate
     ann.show_image(1)
     ann.focus(force=True)
-    time.sleep(0.6)  # the camera move reaches the browser and is reported back
+    time.sleep(0.4)  # the camera move reaches the browser and is reported back
     out = []
     for k in range(n):
         count = len(store.boxes.of_image(1))
+        since = tab.now()
         x, y = 40 + 110 * (k % 5), 300 + 30 * (k // 5 % 4)
         tab.drag_box((x, y), (x + 70, y + 60))
         stored = time.monotonic()
         _wait(lambda n=count: len(store.boxes.of_image(1)) > n, 60, "the dragged box stored")
         stored = time.monotonic() - stored
-        log = _wait(lambda: _drawn(tab.log()), 60, "the boxes to be drawn back")
+        log = _wait(lambda t=since: _drawn(tab.log(t)), 60, "the boxes to be drawn back")
         out.append({**log, "stored_after_s": stored})
-        time.sleep(0.3)
+        time.sleep(0.2)
     return out
 
 
@@ -208,7 +211,7 @@ def _live(tab: _Page, seconds: float) -> dict:
     t0, c0, b0 = tab.now(), time.process_time(), tab.received[0]
     tab.page.wait_for_timeout(seconds * 1e3)  # (Playwright delivers frame events meanwhile)
     t1, c1, b1 = tab.now(), time.process_time(), tab.received[0]
-    log = tab.log()
+    log = tab.log(t0)
     msgs = [m for m in log["msgs"] if t0 <= m[0] < t1]
     updates = sum(m[1][1] for m in msgs)
     frames = [f[1] for f in log["frames"] if t0 <= f[0] < t1]
@@ -229,14 +232,21 @@ def _phase(tab: _Page, store: Any, edits: int, seconds: float) -> dict:
             **_live(tab, seconds)}
 
 
-def _training(store: Any, db: Path) -> tuple[Any, int]:
-    """A real fine-tune job and a real worker process; returns once training steps run."""
+def _start_training(store: Any, db: Path) -> tuple[int, Any]:
+    """A real fine-tune job and a real worker process (`hazardnav worker`) to run it."""
     from app.cli.serve import WorkerProcess
     from app.jobs.submit import submit_job
 
+    # the default detector users fine-tune (Lite0 Faster R-CNN); no validation passes or
+    # anchor fitting, so its training steps start sooner
     job = submit_job(store, "finetune", {"arch": "baseline", "budget_minutes": 30.0,
-                                         "batch_size": 2})
-    worker = WorkerProcess(db)
+                                         "batch_size": 2, "val_split": "",
+                                         "fit_anchors": False})
+    return job, WorkerProcess(db)
+
+
+def _wait_training(store: Any, job: int, worker: Any) -> None:
+    """Until the job's training steps run (its progress moves)."""
 
     def stepping() -> bool:
         row = store.jobs.get(job)
@@ -245,12 +255,7 @@ def _training(store: Any, db: Path) -> tuple[Any, int]:
                              f"{row.get('error') or ''}")
         return row["state"] == "running" and float(row["progress"] or 0) > 0
 
-    try:
-        _wait(stepping, 240, "the fine-tune job to start training")
-    except BaseException:
-        worker.stop()
-        raise
-    return worker, job
+    _wait(stepping, 240, "the fine-tune job to start training")
 
 
 def _launch(tmp: Path) -> tuple[Any, Any]:
@@ -273,7 +278,7 @@ def _launch(tmp: Path) -> tuple[Any, Any]:
 def run(full: bool = False) -> dict:
     from app.ui.server import HazardnavUI, UiOptions
 
-    edits, seconds = (12, 15.0) if full else (3, 3.0)
+    edits, seconds = (12, 15.0) if full else (2, 2.5)
     started = time.monotonic()
     tmp = Path(tempfile.mkdtemp(prefix="bench-browser-"))
     db = tmp / "ui.db"
@@ -283,12 +288,20 @@ def run(full: bool = False) -> dict:
     pw, ctx = _launch(tmp)
     worker = None
     try:
-        tab = _Page(ui, ctx)
         store = ui.state.store
-        idle = _phase(tab, store, edits, seconds)
-        worker, job = _training(store, db)
+        # busy first: the job's start (torch, the model) overlaps the page's first load
+        job, worker = _start_training(store, db)
+        tab = _Page(ui, ctx)
+        marks = {"page": time.monotonic() - started}
+        _wait_training(store, job, worker)
+        marks["training"] = time.monotonic() - started
         busy = _phase(tab, store, edits, seconds)
-        store.jobs.cancel(job)
+        marks["busy"] = time.monotonic() - started
+        store.jobs.cancel(job)  # the worker ends the job's process
+        _wait(lambda: store.jobs.get(job)["state"] == "cancelled", 60, "the job cancelled")
+        time.sleep(1.0)  # the cores quiet again
+        idle = _phase(tab, store, edits, seconds)
+        marks["idle"] = time.monotonic() - started
     finally:
         if worker is not None:
             worker.stop()
@@ -317,5 +330,5 @@ def run(full: bool = False) -> dict:
           + "; Live map >= 10/s busy: " + ("met" if met["live_busy"] else "NOT met")
           + "; >= 20/s idle: " + ("met" if met["live_idle"] else "NOT met"))
     return {"bench": "browser", "idle": idle, "busy": busy, "goals_met": met,
-            "wall_s": time.monotonic() - started,
+            "wall_s": time.monotonic() - started, "marks_s": marks,
             "baseline": "idle", "ratio": busy["drawn_median_s"] / idle["drawn_median_s"]}
