@@ -722,3 +722,13 @@ def test_undo_of_an_accepted_suggestion_brings_the_suggestion_back(seeded):
     assert ed.visible_suggestions() == [] and store.detections.of_run(run, 1)[0]["review"] == \
         "accepted"
     assert store.core.scalar("SELECT COUNT(*) FROM boxes") == n_boxes + 1
+
+
+def test_a_class_change_keeps_the_box_selected(seeded):
+    store, names, seed = seeded
+    ed = editor(store)
+    ed.select(seed)
+    ed.set_class(names[3])
+    assert ed.selected == seed and store.boxes.get(seed)["class_name"] == names[3]
+    ed.set_occlusion("high")
+    assert ed.selected == seed and store.boxes.get(seed)["occlusion"] == "high"
