@@ -1,7 +1,8 @@
 """Review page: a detection run's outputs over the human ground truth, one image at a time.
 
 What it shows: pick a run (detect, pre-annotate or evaluate); its detections drawn over the
-ground truth coloured TP (green) / FP (red) / FN (orange) / wrong class (purple); filters by class, score range, error type and
+ground truth coloured TP (green) / FP (red) / FN (orange) / wrong class (purple), with their
+masks (a mask head's, a miss's ground truth) filled in the same colour; filters by class, score range, error type and
 occlusion level; accept a detection (it becomes a human box), reject it, or accept it with a
 corrected class; a per-class metrics table and plots (P-R curve, confusion matrix, score
 histogram) for the whole run; the run's images ranked by their errors (FP, FN, wrong class, low
@@ -39,10 +40,12 @@ from app.ui.review_stats import (
     run_statistics,
 )
 from app.ui.state import AppState, ClientState
+from labeling.masks import to_bitmap
 
 __all__ = ["ERROR_TYPES", "IOU_MATCH", "OCCLUSION", "ReviewPage", "build", "iou",
            "match_detections", "metrics_markdown", "run_statistics"]
 RUN_KINDS = ("detect", "pre-annotate", "evaluate")  # the runs the Run list offers
+MASK_ALPHA = 90  # of 255: a reviewed mask's fill
 
 
 @dataclass
@@ -87,6 +90,7 @@ class ReviewPage:
     gui: ReviewHandles | None = None
     rv: ReviewState = field(default_factory=ReviewState)
     image: Any = None
+    masks: Any = None  # scene ImageHandle: the items' masks, translucent in their kind's colour
     images: list[int] = field(default_factory=list)
     items: list[dict] = field(default_factory=list)  # filtered matches on the current image
     class_names: list[str] = field(default_factory=list)
@@ -234,6 +238,26 @@ class ReviewPage:
             segs, col = np.zeros((1, 2, 3), np.float32), np.zeros((1, 2, 3), np.uint8)
         self.client.scene.add_line_segments(sn.REVIEW_BOXES, segs, col, thickness=2.5,
                                             thickness_units="screen")
+        self._draw_masks(w, h)
+
+    def _draw_masks(self, w: int, h: int) -> None:
+        """Each item's mask (the detection's, a miss's ground truth) filled in its kind's
+        colour, so a mask head's output is reviewed as it is, not only its box."""
+        masked = [(m, (m["det"] or m["gt"]).get("mask")) for m in self.items]
+        masked = [(m, mask) for m, mask in masked if mask]
+        if not masked:
+            if self.masks is not None:
+                self.masks.visible = False
+            return
+        rgba = np.zeros((h, w, 4), np.uint8)
+        for m, mask in masked:
+            area = to_bitmap(mask, h, w)
+            rgba[area, :3] = REVIEW_COLOURS[m["kind"]]
+            rgba[area, 3] = MASK_ALPHA
+        self.masks = self.client.scene.add_image(
+            sn.REVIEW_MASKS, rgba, w * sn.PX, h * sn.PX, format="png", wxyz=sn.PLANE_WXYZ,
+            position=tuple(sn.REVIEW_ORIGIN - np.array([0, 0.0015, 0])), cast_shadow=False,
+            receive_shadow=False)
 
     def focus(self) -> None:
         try:

@@ -42,6 +42,7 @@ ANNOTATE_MODEL_STIXELS = "/annotate/model_stixels"
 REVIEW = "/review"
 REVIEW_IMAGE = "/review/image"
 REVIEW_BOXES = "/review/boxes"
+REVIEW_MASKS = "/review/masks"
 REVIEW_SELECTED = "/review/selected"
 
 LIVE = "/live"
