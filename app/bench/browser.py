@@ -26,6 +26,11 @@ which viser reads its websocket, and to `requestAnimationFrame`; the UI itself i
   update alone), **browser frame time** (median and 95th percentile between animation
   frames; software WebGL here).
 
+Default (under a minute): 2 drags and 2.5 s of Live map per phase, the busy phase from 5 s
+into the job's start (torch's import and the model's build are single-threaded CPU work, as
+a training step is). `--full`: 12 drags and 15 s per phase, the busy phase once the job's
+training steps run.
+
 `ratio` = busy / idle median box-drawn-back time (the named baseline: the same page, idle,
 in the same run).
 """
@@ -245,17 +250,21 @@ def _start_training(store: Any, db: Path) -> tuple[int, Any]:
     return job, WorkerProcess(db)
 
 
-def _wait_training(store: Any, job: int, worker: Any) -> None:
-    """Until the job's training steps run (its progress moves)."""
+def _wait_training(store: Any, job: int, steps: bool) -> None:
+    """Until the job's process runs (`steps`: until its training steps run, its progress
+    moving; else 5 s into its start, which keeps a core as busy: torch's import and the
+    model's build are single-threaded CPU work too)."""
 
-    def stepping() -> bool:
+    def running() -> bool:
         row = store.jobs.get(job)
         if row["state"] in ("failed", "done", "cancelled"):
             raise BenchError(f"the fine-tune job ended early ({row['state']}): "
                              f"{row.get('error') or ''}")
-        return row["state"] == "running" and float(row["progress"] or 0) > 0
+        return row["state"] == "running" and (not steps or float(row["progress"] or 0) > 0)
 
-    _wait(stepping, 240, "the fine-tune job to start training")
+    _wait(running, 240, "the fine-tune job to " + ("start training" if steps else "start"))
+    if not steps:
+        time.sleep(5.0)
 
 
 def _launch(tmp: Path) -> tuple[Any, Any]:
@@ -293,7 +302,7 @@ def run(full: bool = False) -> dict:
         job, worker = _start_training(store, db)
         tab = _Page(ui, ctx)
         marks = {"page": time.monotonic() - started}
-        _wait_training(store, job, worker)
+        _wait_training(store, job, steps=full)
         marks["training"] = time.monotonic() - started
         busy = _phase(tab, store, edits, seconds)
         marks["busy"] = time.monotonic() - started
@@ -317,9 +326,10 @@ def run(full: bool = False) -> dict:
             ("  UI process CPU per update (ms)", "cpu_ms_per_update", ".2f"),
             ("browser frame time, median (ms)", "frame_ms_median", ".1f"),
             ("browser frame time, p95 (ms)", "frame_ms_p95", ".1f")]
+    busy_is = "training" if full else "starting and training"
     print(f"UI in Chromium, {edits} dragged boxes and {seconds:g} s of Live map per phase "
-          f"(asked {LIVE_FPS:g} updates/s); busy = a fine-tune job training ({os.cpu_count()} "
-          "cores)")
+          f"(asked {LIVE_FPS:g} updates/s); busy = a fine-tune job {busy_is} "
+          f"({os.cpu_count()} cores)")
     print(f"{'':<38}{'idle':>10}{'busy':>10}")
     for label, key, fmt in rows:
         print(f"{label:<38}{format(idle[key], fmt):>10}{format(busy[key], fmt):>10}")
