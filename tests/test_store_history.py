@@ -103,6 +103,8 @@ def test_free_for_leaves_out_images_another_operator_holds(tmp_path) -> None:
         assert s.images.prev(ids[3], free_for="ann")["id"] == ids[1]
         name = s.classes.names()[0]
         assert s.images.next(None, class_name=name, free_for="ann") is None  # bob's box image
+        assert s.images.count(class_name=name, free_for="bob") == 1  # the class-driven query
+        assert s.images.ids(class_name=name, free_for="bob") == [ids[2]]
         assert [r["id"] for r in s.images.find(free_for="ann", limit=1)] == [ids[0]]
         assert s.images.claims_of("ann") == [ids[1]] and s.images.claims_of("zed") == []
 
