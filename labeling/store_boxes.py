@@ -193,11 +193,14 @@ class Boxes(TableBase):
             source: str = "human", score: float | None = None,
             occlusion: str = "unknown", occlusion_fraction: float | None = None,
             review: str = "unreviewed", author: str | None = None,
-            mask: Mask | None = None, by: str | None = None) -> int:
+            mask: Mask | None = None, by: str | None = None,
+            prefer_id: int | None = None) -> int:
         """Add a validated box (pixels, inside the image; class by name, or by id if int).
         `mask`: its instance mask (labeling/masks.py), checked against the image; without
         coordinates the box is the mask's extent. `by`: who adds it, for the history, when
-        that is not its author (an undo restoring another operator's deleted box)."""
+        that is not its author (an undo restoring another operator's deleted box).
+        `prefer_id`: the id to reuse when it is free, so an undone delete comes back as the
+        same box (its history and any reference to it stay joined); a new id otherwise."""
         with self._core.atomic():
             img = self._core.row("SELECT width, height FROM images WHERE id = ?", (image_id,))
             if img is None:
@@ -218,12 +221,14 @@ class Boxes(TableBase):
             frac = _check_fraction(occlusion_fraction, where)
             sc = _check_score(score, where)
             now = _now()
+            free = prefer_id is not None and self._core.row(
+                "SELECT 1 FROM boxes WHERE id = ?", (int(prefer_id),)) is None
             box_id = int(self._core.execute(
-                "INSERT INTO boxes (image_id, class_id, x1, y1, x2, y2, source, score, "
+                "INSERT INTO boxes (id, image_id, class_id, x1, y1, x2, y2, source, score, "
                 "occlusion, occlusion_fraction, review, author, created, updated, version, "
-                "mask) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,1,?)",
-                (image_id, cid, *c, source, sc, occlusion, frac, review, author, now, now,
-                 dumps_mask(m)),
+                "mask) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,1,?)",
+                (int(prefer_id) if free and prefer_id is not None else None, image_id, cid,
+                 *c, source, sc, occlusion, frac, review, author, now, now, dumps_mask(m)),
             ).lastrowid or 0)
             self._log("add", None, self.get(box_id), by or author)
             return box_id

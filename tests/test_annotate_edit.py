@@ -131,14 +131,44 @@ def test_delete_then_undo_restores_the_same_box_data(seeded):
     assert store.boxes.of_image(1) == []
     ed.undo()
     (back,) = store.boxes.of_image(1)
-    for k in ("class_name", "x1", "y1", "x2", "y2", "occlusion", "source", "review", "author"):
+    for k in ("id", "class_name", "x1", "y1", "x2", "y2", "occlusion", "source", "review",
+              "author"):
         assert back[k] == before[k], k
-    assert ed.selected == back["id"]
+    assert ed.selected == back["id"] == seed
     ed.redo()
     assert store.boxes.of_image(1) == []
     ed.undo()
-    assert len(store.boxes.of_image(1)) == 1
+    assert [b["id"] for b in store.boxes.of_image(1)] == [seed]
     assert ed.delete_selected().dirty & Dirty.BOXES  # the restored box is selected
+
+
+def test_undoing_a_delete_brings_back_the_same_id_and_one_history(seeded):
+    store, names, seed = seeded
+    later = store.boxes.add(1, names[1], 300, 200, 400, 300, author="bob")  # seed is not the last
+    ed = editor(store)
+    ed.select(seed)
+    ed.delete_selected()
+    ed.undo()
+    assert sorted(b["id"] for b in store.boxes.of_image(1)) == [seed, later]
+    ed.select(seed)
+    ed.set_class(names[2])  # the restored box is the same box: its history stays one thread
+    actions = [h["action"] for h in store.boxes.history(1) if h["box_id"] == seed]
+    assert actions == ["add", "delete", "add", "update"]
+
+
+def test_undoing_a_delete_whose_id_was_taken_meanwhile_gives_a_new_id(seeded):
+    store, names, seed = seeded
+    ed = editor(store)
+    ed.select(seed)
+    ed.delete_selected()
+    other = store.boxes.add(2, names[1], 10, 10, 50, 50, author="bob")  # takes the freed id
+    assert other == seed
+    ed.undo()
+    (back,) = store.boxes.of_image(1)
+    assert back["id"] != seed and (back["x1"], back["occlusion"]) == (20.0, "medium")
+    assert store.boxes.get(other)["image_id"] == 2  # bob's box is untouched
+    ed.redo()
+    assert store.boxes.of_image(1) == [] and store.boxes.get(other)["class_name"] == names[1]
 
 
 def test_undo_redo_of_a_change_and_of_a_create(seeded):

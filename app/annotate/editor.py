@@ -480,6 +480,7 @@ class Editor(MaskEditing, SuggestEditing, StixelEditing):
                     occlusion_fraction=target.get("occlusion_fraction"),
                     review=target.get("review") or "unreviewed",
                     author=target.get("author") or self.author, by=self.author,
+                    prefer_id=target.get("id"),
                     **({"mask": target["mask"]} if target.get("mask") else {}))
                 new: dict | None = dict(store.boxes.get(box_id))
             elif target is None:

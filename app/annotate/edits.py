@@ -15,9 +15,9 @@ TOOLS = ("Draw", "Select", "Polygon")
 MODES = ("Boxes", "Stixels")
 COORDS = ("x1", "y1", "x2", "y2")
 # what an undo keeps of a box: everything add_box can write back, so undoing a delete
-# restores the same box data (the store may give it a new id)
-SNAPSHOT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review", "source",
-                   "score", "author", "mask")
+# restores the same box (its id too, while no other box has taken it)
+SNAPSHOT_FIELDS = ("id", "class_name", *COORDS, "occlusion", "occlusion_fraction", "review",
+                   "source", "score", "author", "mask")
 # what an edit may change (through update_box)
 EDIT_FIELDS = ("class_name", *COORDS, "occlusion", "occlusion_fraction", "review", "mask")
 
@@ -62,7 +62,7 @@ NOTHING = Update()
 class Edit:
     """One undoable box edit: box `key` went from `before` to `after` (snapshots of
     SNAPSHOT_FIELDS; None = the box absent). The key stays with a box across undo/redo of its
-    deletion, when the store gives it a new id."""
+    deletion, also when its id was taken meanwhile and the store gives it a new one."""
 
     key: int
     before: dict | None
