@@ -76,3 +76,27 @@ def test_review_fills_each_mask_in_its_kinds_colour(ui, browser):
     outside = _patch(ui, page, cid, 505, 210)  # inside the FP box, outside its disc
     assert np.abs(outside - 128).max() < 10, outside
     assert tp[1] > 140 and fp[0] > 150, (tp, fp)
+
+
+def test_review_names_each_item_on_the_picture_and_shows_a_legend(ui, browser):
+    """Each item carries its kind, class and score at its box's top-left corner, and the info
+    line names the colours, so the picture reads without the docs."""
+    page, cid, cs = ui.connect(browser, name="rita")  # the profile remembers her
+    page.get_by_role("tab", name="Review").click()
+    review = cs.pages.review
+    wait_until(lambda: review.rv.run_id is not None and review.items, what="run opened")
+    names = ui.ui.state.store.classes.names()
+    assert sorted(review.label_texts) == sorted([f"TP {names[0]} 0.90", f"FP {names[1]} 0.80"])
+    for text in ("TP 1", "FP 1", "miss (FN) 0", "ground truth"):
+        wait_until(lambda t=text: page.get_by_text(t).count() >= 1, what=f"legend {text!r}")
+    review.focus()
+    page.wait_for_timeout(1500)
+
+    def label_drawn(u, v):
+        x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.REVIEW_ORIGIN, 640, 480, u, v))
+        png = page.screenshot(clip={"x": x + 4, "y": y - 9, "width": 20, "height": 5})
+        # a white label with dark text: ~165; the grey picture there: 128
+        return np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean() > 148
+
+    wait_until(lambda: label_drawn(400, 200), what="the FP's label at its top-left corner")
+    assert not label_drawn(300, 400)  # no label where there is no box

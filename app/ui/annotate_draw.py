@@ -35,7 +35,6 @@ HANDLE_PX = 3.5  # half the side of a vertex handle, image pixels
 SUGGEST_ALPHA = 70  # of 255: a suggestion's fill
 SUGGEST_SELECTED_COLOUR = (255, 0, 255)
 DASH_PX, GAP_PX = 9.0, 6.0  # a suggestion's outline: dashes and gaps, image pixels
-MAX_LABELS = 60  # class labels on the picture (DOM elements: a few dozen at most)
 
 
 def hide_lines(scene: Any, name: str) -> None:
@@ -375,11 +374,11 @@ def _suggestion_fill(page: AnnotatePage, shown: list[dict]) -> None:
 
 def labels(page: AnnotatePage, shown: list[dict]) -> None:
     """A label at each box's top-left corner with its class, and at each suggestion's with
-    its class and score (the first MAX_LABELS); labels no longer needed are removed."""
+    its class and score (the first sn.MAX_LABELS); labels no longer needed are removed."""
     ed, scene = page.editor, page.client.scene
     want = [(b["x1"], b["y1"], b["class_name"]) for b in ed.boxes]
     want += [(s["x1"], s["y1"], f"{s['class_name']} {s['score'] or 0:.2f}?") for s in shown]
-    want = want[:MAX_LABELS]
+    want = want[:sn.MAX_LABELS]
     if [t for *_, t in want] == page.label_texts and page.label_pos == [
             (u, v) for u, v, _ in want]:
         return

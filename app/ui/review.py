@@ -98,6 +98,9 @@ class ReviewPage:
     ranked: list[dict] = field(default_factory=list)  # the images by errors, filtered
     quiet: bool = False  # set while the page itself changes its controls
     known_runs: list[int] = field(default_factory=list)  # the runs the list shows
+    label_handles: dict[int, Any] = field(default_factory=dict)  # scene labels by position
+    label_texts: list[str] = field(default_factory=list)  # what they say, to skip redraws
+    label_pos: list[tuple[float, float]] = field(default_factory=list)  # and where
 
     def runs(self) -> list[dict]:
         return [r for r in self.app.store.runs.find() if r.get("kind") in RUN_KINDS]
@@ -206,8 +209,7 @@ class ReviewPage:
         counts = {k: sum(1 for m in self.items if k in item_kinds(m)) for k in KINDS}
         pos = self.images.index(image_id) + 1 if image_id in self.images else "?"
         self.gui.info.content = (f"**Run {self.rv.run_id}**, image {image_id} ({pos}/"
-                                    f"{len(self.images)})  \n" +
-                                    " · ".join(f"{k.upper()} {v}" for k, v in counts.items()))
+                                    f"{len(self.images)})  \n" + legend(counts))
         self.quiet = True
         try:
             self.gui.item.options = ["(none)"] + [self._label(i, m)
@@ -239,6 +241,31 @@ class ReviewPage:
         self.client.scene.add_line_segments(sn.REVIEW_BOXES, segs, col, thickness=2.5,
                                             thickness_units="screen")
         self._draw_masks(w, h)
+        self._draw_labels(w, h)
+
+    def _draw_labels(self, w: int, h: int) -> None:
+        """Each item says what it is at its box's top-left corner ("FP person 0.81"): a
+        colour alone does not tell a miss from a wrong class when a hundred boxes overlap.
+        The first sn.MAX_LABELS items (the filters narrow them); old labels are removed."""
+        want = []
+        for i, m in enumerate(self.items[:sn.MAX_LABELS]):
+            b = m["det"] or m["gt"]
+            p = sn.pixel_to_world(sn.REVIEW_ORIGIN, w, h, np.array([b["x1"]]),
+                                  np.array([b["y1"]]))[0]
+            want.append((self._label(i, m).split(": ", 1)[1], p))
+        texts = [t for t, _ in want]
+        pos = [(float(p[0]), float(p[1])) for _, p in want]
+        if texts == self.label_texts and pos == self.label_pos:
+            return
+        scene = self.client.scene
+        for k, (text, p) in enumerate(want):
+            self.label_handles[k] = scene.add_label(
+                f"{sn.REVIEW_LABELS}/{k}", text,
+                position=(float(p[0]), float(p[1]) - 0.006, float(p[2])),
+                anchor="bottom-left", font_screen_scale=0.8)
+        for k in [k for k in self.label_handles if k >= len(want)]:
+            self.label_handles.pop(k).remove()
+        self.label_texts, self.label_pos = texts, pos
 
     def _draw_masks(self, w: int, h: int) -> None:
         """Each item's mask (the detection's, a miss's ground truth) filled in its kind's
@@ -372,6 +399,19 @@ def refresh_runs_all(app: AppState) -> None:
     for page in pages:
         if page is not None and page.known_runs != runs:
             guarded(page.client)(page.refresh_runs)()
+
+
+# the picture's colours (app/ui/render.py REVIEW_COLOURS) as the info line names them
+SWATCHES = {"tp": "🟩", "fp": "🟥", "fn": "🟧", "wrong_class": "🟪", "low_iou": "🟩"}
+NAMES = {"tp": "TP", "fp": "FP", "fn": "miss (FN)", "wrong_class": "wrong class",
+         "low_iou": "low IoU"}
+
+
+def legend(counts: dict[str, int]) -> str:
+    """The info line under the run: each kind's colour swatch, name and count on this image,
+    then the ground truth's white outline, so the picture can be read without the docs."""
+    parts = [f"{SWATCHES.get(k, '')} {NAMES.get(k, k)} {v}" for k, v in counts.items()]
+    return " · ".join([*parts, "⬜ ground truth"])
 
 
 def build(client: viser.ClientHandle, app: AppState, cs: ClientState) -> ReviewPage:

@@ -43,6 +43,8 @@ REVIEW = "/review"
 REVIEW_IMAGE = "/review/image"
 REVIEW_BOXES = "/review/boxes"
 REVIEW_MASKS = "/review/masks"
+MAX_LABELS = 60  # text labels on a picture (DOM elements: a few dozen at most)
+REVIEW_LABELS = "/review/labels"  # each item's kind, class and score: /review/labels/<n>
 REVIEW_SELECTED = "/review/selected"
 
 LIVE = "/live"
