@@ -62,8 +62,17 @@ def test_robot_runs_and_pause_stops_it(ui, browser):
     store = ui.ui.state.store
     before = store.images.count()
     page.get_by_role("button", name="Send frame to dataset").click(no_wait_after=True)
-    sent = wait_until(lambda: store.images.count() == before + 1 and store.images.find()[-1]["flagged"]
-                      and store.images.find()[-1], what="frame sent to the dataset, flagged")
+
+    def sent_or_refused():
+        if page.get_by_text("No camera frame").count() or page.get_by_text("Could not do that").count() \
+                or page.get_by_text("Internal error").count():
+            raise AssertionError("the send was refused: " + page.locator(".mantine-Notification-root")
+                                 .all_inner_texts().__repr__())
+        last = store.images.find()[-1]
+        return store.images.count() == before + 1 and last["flagged"] and last
+
+    # a loaded 2-core machine late in the suite can take a while to run the click's callback
+    sent = wait_until(sent_or_refused, timeout=60, what="frame sent to the dataset, flagged")
     assert sent["depth_file"] and sent["pose"] is not None and sent["source"] == "synthetic"
     assert store.images.count(needs_review=True) >= 1
 
