@@ -209,3 +209,19 @@ def _camera_ready(client) -> bool:
         return False
 
 
+
+
+def label_drawn(ui: RunningUI, page, cid: int, origin, u: float, v: float) -> bool:
+    """A light label just above image pixel (u, v) of the picture at `origin` (a box's
+    top-left corner): the labels are drawn in the canvas, not as page text, so the page's
+    pixels are read. A white label with dark text reads ~165 there; a mid-grey picture ~128."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from app.ui import scene as sn
+
+    x, y = screen_point(ui.client(cid), sn.pixel_to_world(origin, 640, 480, u, v))
+    png = page.screenshot(clip={"x": x + 4, "y": y - 9, "width": 20, "height": 5})
+    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean() > 148

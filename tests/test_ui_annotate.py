@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from app.ui import scene as sn
-from tests.browser import RunningUI, open_browser, screen_point, screenshot, wait_until
+from tests.browser import (
+    RunningUI,
+    label_drawn,
+    open_browser,
+    screen_point,
+    screenshot,
+    wait_until,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -261,21 +268,8 @@ def test_a_class_change_keeps_the_box_selected_and_its_label_follows(ui, tab):
     assert other in ann.label_texts
     page.get_by_role("button", name="Show image").click()
     page.wait_for_timeout(800)
-    wait_until(lambda: _label_drawn(ui, page, cid, box["x1"], box["y1"]),
+    wait_until(lambda: label_drawn(ui, page, cid, sn.ANNOTATE_ORIGIN, box["x1"], box["y1"]),
                what="a label drawn at the box's top-left corner")
-
-
-def _label_drawn(ui, page, cid, u, v):
-    """A light label just above image pixel (u, v), the box's top-left corner (the labels are
-    drawn in the canvas, not as page text)."""
-    import io
-
-    from PIL import Image
-
-    x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.ANNOTATE_ORIGIN, 640, 480, u, v))
-    png = page.screenshot(clip={"x": x + 4, "y": y - 9, "width": 20, "height": 5})
-    # a white label with dark text: ~165 here; the picture's noise there: ~127
-    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean() > 148
 
 
 def _patch(ui, page, cid, u, v):

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from app.ui import scene as sn
-from tests.browser import RunningUI, open_browser, screen_point, wait_until
+from tests.browser import RunningUI, label_drawn, open_browser, screen_point, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -92,11 +92,5 @@ def test_review_names_each_item_on_the_picture_and_shows_a_legend(ui, browser):
     review.focus()
     page.wait_for_timeout(1500)
 
-    def label_drawn(u, v):
-        x, y = screen_point(ui.client(cid), sn.pixel_to_world(sn.REVIEW_ORIGIN, 640, 480, u, v))
-        png = page.screenshot(clip={"x": x + 4, "y": y - 9, "width": 20, "height": 5})
-        # a white label with dark text: ~165; the grey picture there: 128
-        return np.asarray(Image.open(io.BytesIO(png)).convert("L"), float).mean() > 148
-
-    wait_until(lambda: label_drawn(400, 200), what="the FP's label at its top-left corner")
-    assert not label_drawn(300, 400)  # no label where there is no box
+    wait_until(lambda: label_drawn(ui, page, cid, sn.REVIEW_ORIGIN, 400, 200), what="the FP's label at its top-left corner")
+    assert not label_drawn(ui, page, cid, sn.REVIEW_ORIGIN, 300, 400)  # no label where there is no box

@@ -382,13 +382,6 @@ def labels(page: AnnotatePage, shown: list[dict]) -> None:
     if [t for *_, t in want] == page.label_texts and page.label_pos == [
             (u, v) for u, v, _ in want]:
         return
-    for k, (u, v, text) in enumerate(want):
-        p = sn.pixel_to_world(sn.ANNOTATE_ORIGIN, ed.width, ed.height, np.array([u]),
-                              np.array([v]))[0]
-        page.label_handles[k] = scene.add_label(
-            f"{sn.ANNOTATE_LABELS}/{k}", text, position=(float(p[0]), float(p[1]) - 0.006,
-                                                       float(p[2])),
-            anchor="bottom-left", font_screen_scale=0.8)
-    for k in [k for k in page.label_handles if k >= len(want)]:
-        page.label_handles.pop(k).remove()
+    sn.place_labels(scene, sn.ANNOTATE_LABELS, sn.ANNOTATE_ORIGIN, ed.width, ed.height,
+                    page.label_handles, want)
     page.label_texts, page.label_pos = [t for *_, t in want], [(u, v) for u, v, _ in want]

@@ -250,21 +250,12 @@ class ReviewPage:
         want = []
         for i, m in enumerate(self.items[:sn.MAX_LABELS]):
             b = m["det"] or m["gt"]
-            p = sn.pixel_to_world(sn.REVIEW_ORIGIN, w, h, np.array([b["x1"]]),
-                                  np.array([b["y1"]]))[0]
-            want.append((self._label(i, m).split(": ", 1)[1], p))
-        texts = [t for t, _ in want]
-        pos = [(float(p[0]), float(p[1])) for _, p in want]
+            want.append((float(b["x1"]), float(b["y1"]), self._label(i, m).split(": ", 1)[1]))
+        texts, pos = [t for *_, t in want], [(u, v) for u, v, _ in want]
         if texts == self.label_texts and pos == self.label_pos:
             return
-        scene = self.client.scene
-        for k, (text, p) in enumerate(want):
-            self.label_handles[k] = scene.add_label(
-                f"{sn.REVIEW_LABELS}/{k}", text,
-                position=(float(p[0]), float(p[1]) - 0.006, float(p[2])),
-                anchor="bottom-left", font_screen_scale=0.8)
-        for k in [k for k in self.label_handles if k >= len(want)]:
-            self.label_handles.pop(k).remove()
+        sn.place_labels(self.client.scene, sn.REVIEW_LABELS, sn.REVIEW_ORIGIN, w, h,
+                        self.label_handles, want)
         self.label_texts, self.label_pos = texts, pos
 
     def _draw_masks(self, w: int, h: int) -> None:

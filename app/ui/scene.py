@@ -8,6 +8,8 @@ without any tab-change event (viser 1.1 has none).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 # World units per image pixel on the image planes (640 px -> 6.4 units).
@@ -123,3 +125,18 @@ def project_to_screen(position, look_at, up, fov: float, width: int, height: int
     x, y, z = d @ r, d @ u, d @ f
     focal = (height / 2.0) / np.tan(fov / 2.0)
     return float(width / 2.0 + focal * x / z), float(height / 2.0 - focal * y / z)
+
+
+def place_labels(scene: Any, root: str, origin: np.ndarray, width: int, height: int,
+                 handles: dict[int, Any], want: list[tuple[float, float, str]]) -> None:
+    """Text labels just above image pixels (u, v) of the picture at `origin`, as nodes
+    ROOT/0, ROOT/1, ... (each page has its own root); `handles` (label number -> handle) is
+    updated in place and labels past the end of `want` are removed. The caller skips the
+    call when nothing changed: every label is re-sent."""
+    for k, (u, v, text) in enumerate(want):
+        p = pixel_to_world(origin, width, height, np.array([u]), np.array([v]))[0]
+        handles[k] = scene.add_label(f"{root}/{k}", text,
+                                     position=(float(p[0]), float(p[1]) - 0.006, float(p[2])),
+                                     anchor="bottom-left", font_screen_scale=0.8)
+    for k in [k for k in handles if k >= len(want)]:
+        handles.pop(k).remove()
